@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from planner import PlannerError
+
 __all__ = [
     "GameError",
     "GameObject",
@@ -55,7 +57,7 @@ ROUND_PENALTY = 2.0
 """Time penalty per round played."""
 
 
-class GameError(ValueError):
+class GameError(PlannerError, ValueError):
     """A move or a game description that breaks the rules (e.g. an object not on the table)."""
 
 
