@@ -1,0 +1,86 @@
+"""``python -m app``: serve the study, apply migrations."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from app.config import Settings, SettingsError, ensure_development_secrets
+
+
+def _load_settings() -> Settings:
+    try:
+        settings = Settings()
+    except SettingsError as exc:
+        sys.exit(f"calib: {exc}")
+    except ValueError as exc:  # pydantic's validation error names the variable
+        sys.exit(f"calib: invalid settings: {exc}")
+    return settings
+
+
+def cmd_migrate(_args: argparse.Namespace) -> int:
+    from app.migrate import upgrade
+
+    settings = _load_settings()
+    upgrade(settings.resolved_database_url)
+    print(f"migrated {settings.resolved_database_url.split('@')[-1]}")
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from app.migrate import upgrade
+
+    settings = _load_settings()
+    generated = ensure_development_secrets(settings)
+    # Everything that must happen once happens here, before the workers start.
+    upgrade(settings.resolved_database_url)
+
+    base = f"http://{args.host}:{args.port}"
+    print(f"calib serving on {base} ({settings.env.value}, {args.workers} worker(s))")
+    print(f"  participant link: {base}/study" + ("?debug=1" if not settings.is_production else ""))
+    print(f"  admin dashboard:  {base}/admin")
+    if generated:
+        secrets_file = settings.var_dir / "secrets.json"
+        print(f"  development secrets (from {secrets_file}):")
+        if "admin_password" in generated:
+            print(f"    admin password: {generated['admin_password']}")
+        if "admin_token" in generated:
+            print(f"    admin API token: {generated['admin_token']}")
+    sys.stdout.flush()
+    os.environ.setdefault("CALIB_VAR_DIR", str(settings.var_dir))
+    uvicorn.run(
+        "app.main:create_app",
+        factory=True,
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        log_level=settings.log_level,
+        proxy_headers=True,
+        timeout_graceful_shutdown=10,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m app", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    serve = sub.add_parser("serve", help="migrate, prepare the stimuli and serve the study")
+    serve.add_argument("--host", default=os.environ.get("HOST", "127.0.0.1"))
+    serve.add_argument("--port", type=int, default=int(os.environ.get("PORT", "8000")))
+    serve.add_argument("--workers", type=int, default=int(os.environ.get("WORKERS", "1")))
+    serve.set_defaults(func=cmd_serve)
+
+    migrate = sub.add_parser("migrate", help="apply the database migrations and exit")
+    migrate.set_defaults(func=cmd_migrate)
+
+    args = parser.parse_args(argv)
+    result: int = args.func(args)
+    return result
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

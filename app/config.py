@@ -1,0 +1,144 @@
+"""The server's settings: one pydantic-settings class, read nowhere else.
+
+Every variable is prefixed ``CALIB_`` (see docs/configuration.md). In development
+the secrets that are not given are generated once into ``var/secrets.json`` and
+shared by every worker; in production a missing or weak secret stops the start.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from enum import StrEnum
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+# Values that must never guard a real study.
+WEAK_SECRETS = frozenset(
+    {"", "changeme", "change-me", "secret", "password", "admin", "test", "development", "dev"}
+)
+MIN_SECRET_LENGTH = {"admin_token": 32, "admin_password": 12, "secret_key": 32}
+
+
+class Environment(StrEnum):
+    development = "development"
+    production = "production"
+
+
+class SettingsError(RuntimeError):
+    """The configuration cannot run a study; the message says which variable and why."""
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="CALIB_", extra="ignore")
+
+    env: Environment = Environment.development
+    var_dir: Path = Field(default=PROJECT_ROOT / "var")
+    database_url: str = ""
+    stimuli: Path | None = None
+    admin_token: str = ""
+    admin_password: str = ""
+    secret_key: str = ""
+    # Where the study's texts live (consent, comprehension check, completion links).
+    study_config: Path | None = None
+    # Minutes without a request after which an active participant is abandoned.
+    abandon_after_minutes: float = 30.0
+    # Minutes within which an active participant still counts for assignment.
+    active_cutoff_minutes: float = 30.0
+    # Session creations per minute per client address; 0 turns the limit off.
+    session_rate_limit: int = 0
+    # Extra origins allowed to frame the participant pages (MTurk's are always in).
+    frame_ancestors: str = "https://www.mturk.com https://workersandbox.mturk.com"
+    log_level: str = "info"
+
+    @property
+    def is_production(self) -> bool:
+        return self.env is Environment.production
+
+    @property
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.var_dir / 'calib.sqlite3').as_posix()}"
+
+    @property
+    def resolved_stimuli(self) -> Path:
+        return self.stimuli or self.var_dir / "stimuli.json"
+
+    @model_validator(mode="after")
+    def _check_secrets(self) -> Settings:
+        if self.is_production:
+            problems = [
+                problem
+                for name in ("admin_token", "admin_password", "secret_key")
+                if (problem := _weakness(name, getattr(self, name)))
+            ]
+            if problems:
+                raise SettingsError("refusing to start in production: " + "; ".join(problems))
+        return self
+
+
+def _weakness(name: str, value: str) -> str | None:
+    variable = f"CALIB_{name.upper()}"
+    if not value:
+        return f"{variable} is not set"
+    if value.lower() in WEAK_SECRETS:
+        return f"{variable} is a well-known default value"
+    if len(value) < MIN_SECRET_LENGTH[name]:
+        return f"{variable} must be at least {MIN_SECRET_LENGTH[name]} characters long"
+    if len(set(value)) < 6:
+        return f"{variable} has too few distinct characters"
+    return None
+
+
+def ensure_development_secrets(settings: Settings) -> dict[str, str]:
+    """Fill in the development secrets that are not configured, from ``var/secrets.json``.
+
+    The file is written once (atomically, so concurrent starts agree) before any
+    worker starts; every later start and every worker reads the same values.
+    Returns the secrets that came from the file, for printing.
+    """
+    if settings.is_production:
+        return {}
+    path = settings.var_dir / "secrets.json"
+    stored: dict[str, Any] = {}
+    if path.exists():
+        stored = json.loads(path.read_text())
+    missing = {
+        name: secrets.token_urlsafe(32 if name != "admin_password" else 12)
+        for name in ("admin_token", "admin_password", "secret_key")
+        if name not in stored
+    }
+    if missing:
+        stored.update(missing)
+        settings.var_dir.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps(stored, indent=2))
+        tmp.chmod(0o600)
+        try:
+            # link() fails if another process won the race; then use its file.
+            os.link(tmp, path)
+        except FileExistsError:
+            stored = json.loads(path.read_text())
+        finally:
+            tmp.unlink()
+    used = {}
+    for name in ("admin_token", "admin_password", "secret_key"):
+        if not getattr(settings, name):
+            setattr(settings, name, stored[name])
+            used[name] = stored[name]
+    return used
+
+
+@lru_cache
+def get_settings() -> Settings:
+    settings = Settings()
+    ensure_development_secrets(settings)
+    return settings

@@ -1,0 +1,210 @@
+"""The database's tables. Alembic migrations (migrations/) are the only thing that changes them.
+
+Every answer a participant gives is a row of its own, written when it is given.
+Ground truth lives in the stored stimulus set, never in the participant's rows.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class StimulusSet(Base):
+    """One stimulus bundle written by ``planner generate``, keyed by its content hash."""
+
+    __tablename__ = "stimulus_set"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    content_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    config_hash: Mapped[str] = mapped_column(String(64))
+    planner_version: Mapped[str] = mapped_column(String(32))
+    schema: Mapped[str] = mapped_column(String(32))
+    bundle: Mapped[dict[str, Any]] = mapped_column(JSON)
+    source: Mapped[str] = mapped_column(String(500), default="")
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Study(Base):
+    """The study's state that researchers change while it runs (a single row, id 1)."""
+
+    __tablename__ = "study"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    recruitment_open: Mapped[bool] = mapped_column(Boolean, default=True)
+    target_per_condition: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # The stimulus set new participants are given.
+    stimulus_set_id: Mapped[int | None] = mapped_column(
+        ForeignKey("stimulus_set.id"), nullable=True
+    )
+    config_hash: Mapped[str] = mapped_column(String(64), default="")
+    config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    updated_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, onupdate=utcnow
+    )
+
+
+class Participant(Base):
+    __tablename__ = "participant"
+    __table_args__ = (
+        # One run per worker in each mode (live, sandbox, debug).
+        UniqueConstraint("mode", "worker_id"),
+        Index("ix_participant_assignment", "mode", "condition", "status"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    # The public identifier researchers and exports use; unguessable, not the token.
+    public_id: Mapped[str] = mapped_column(String(36), unique=True)
+    # sha256 of the session token; the token itself is never stored.
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    worker_id: Mapped[str] = mapped_column(String(200))
+    assignment_id: Mapped[str] = mapped_column(String(200), default="")
+    hit_id: Mapped[str] = mapped_column(String(200), default="")
+    source: Mapped[str] = mapped_column(String(16))  # mturk | prolific | direct
+    mode: Mapped[str] = mapped_column(String(16))  # live | sandbox | debug
+    condition: Mapped[str] = mapped_column(String(16))  # belief | static | traversal
+    robot_order: Mapped[list[Any]] = mapped_column(JSON)
+    step_index: Mapped[int] = mapped_column(Integer, default=0)
+    status: Mapped[str] = mapped_column(String(16), default="active")
+    excluded: Mapped[bool] = mapped_column(Boolean, default=False)
+    exclusion_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    stimulus_set_id: Mapped[int] = mapped_column(ForeignKey("stimulus_set.id"))
+    study_config_hash: Mapped[str] = mapped_column(String(64), default="")
+    # Seed of the robot's moves in the collaboration game (per participant).
+    game_seed: Mapped[int] = mapped_column(BigInteger)
+    user_agent: Mapped[str] = mapped_column(Text, default="")
+    turk_submit_to: Mapped[str | None] = mapped_column(String(500), nullable=True)
+    completion_code: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    consent_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    last_seen_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    completed_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+    stimulus_set: Mapped[StimulusSet] = relationship()
+
+
+class InstructionAttempt(Base):
+    __tablename__ = "instruction_attempt"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), index=True)
+    answers: Mapped[dict[str, Any]] = mapped_column(JSON)
+    passed: Mapped[bool] = mapped_column(Boolean)
+    wrong: Mapped[list[Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class DemoView(Base):
+    """One report of a demonstration played, with the player's duration."""
+
+    __tablename__ = "demo_view"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), index=True)
+    robot: Mapped[str] = mapped_column(String(8))
+    demo_index: Mapped[int] = mapped_column(Integer)
+    duration_ms: Mapped[float] = mapped_column(Float)
+    complete: Mapped[bool] = mapped_column(Boolean)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Estimate(Base):
+    """One query point of one participant's reachability estimate for one robot."""
+
+    __tablename__ = "estimate"
+    __table_args__ = (UniqueConstraint("participant_id", "robot", "query_index"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), index=True)
+    robot: Mapped[str] = mapped_column(String(8))
+    query_index: Mapped[int] = mapped_column(Integer)
+    selected: Mapped[bool] = mapped_column(Boolean)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class GameMove(Base):
+    """One round of the collaboration game: the human's pick and the robot's answer."""
+
+    __tablename__ = "game_move"
+    __table_args__ = (UniqueConstraint("participant_id", "robot", "round"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), index=True)
+    robot: Mapped[str] = mapped_column(String(8))
+    round: Mapped[int] = mapped_column(Integer)
+    human_object: Mapped[str] = mapped_column(String(32))
+    robot_object: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Rating(Base):
+    """One Likert answer (1-7) of one participant about one robot."""
+
+    __tablename__ = "rating"
+    __table_args__ = (UniqueConstraint("participant_id", "robot", "item"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), index=True)
+    robot: Mapped[str] = mapped_column(String(8))
+    item: Mapped[str] = mapped_column(String(32))
+    value: Mapped[int] = mapped_column(Integer)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Demographics(Base):
+    __tablename__ = "demographics"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), unique=True)
+    age: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    gender: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    feedback: Mapped[str | None] = mapped_column(Text, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Event(Base):
+    """The timeline: step changes, resumes, exclusions, anything worth a timestamp."""
+
+    __tablename__ = "event"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int | None] = mapped_column(
+        ForeignKey("participant.id"), index=True, nullable=True
+    )
+    kind: Mapped[str] = mapped_column(String(64))
+    robot: Mapped[str | None] = mapped_column(String(8), nullable=True)
+    data: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

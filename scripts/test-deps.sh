@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Makes sure the programs the tests drive are on this machine: Debian's chromium for the
+# browser tests and PostgreSQL's server binaries for the database tests. As root it installs
+# what is missing with apt-get; otherwise it says what to install. In CI (CI=true) anything
+# still missing afterwards is an error, since no test may be skipped there.
+set -euo pipefail
+
+missing=()
+[ -x /usr/bin/chromium ] || missing+=(chromium)
+if ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 && ! command -v initdb >/dev/null 2>&1; then
+  missing+=(postgresql)
+fi
+# runuser runs PostgreSQL as an unprivileged user when the tests run as root.
+command -v runuser >/dev/null 2>&1 || missing+=(util-linux)
+
+if [ ${#missing[@]} -eq 0 ]; then
+  exit 0
+fi
+
+if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
+  echo "installing test dependencies: ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq --no-install-recommends "${missing[@]}" fonts-dejavu-core >/dev/null
+else
+  echo "the browser and database tests need: ${missing[*]} (Debian: sudo apt-get install ${missing[*]})" >&2
+  if [ "${CI:-}" = "true" ]; then
+    exit 1
+  fi
+fi
