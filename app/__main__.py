@@ -40,7 +40,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     base = f"http://{args.host}:{args.port}"
     print(f"calib serving on {base} ({settings.env.value}, {args.workers} worker(s))")
-    print(f"  participant link: {base}/study" + ("?debug=1" if not settings.is_production else ""))
+    print(f"  participant link: {base}/study")
+    if not settings.is_production:
+        print(f"  try it yourself:  {base}/study?debug=1  (debug mode: never counted)")
     print(f"  admin dashboard:  {base}/admin")
     if generated:
         secrets_file = settings.var_dir / "secrets.json"
@@ -64,6 +66,21 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_backup(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from app.backup import BackupError, backup_sqlite, default_backup_path
+
+    settings = _load_settings()
+    destination = Path(args.out) if args.out else default_backup_path(settings.var_dir)
+    try:
+        summary = backup_sqlite(settings.resolved_database_url, destination)
+    except BackupError as exc:
+        sys.exit(f"calib: {exc}")
+    print(f"backed up {summary['participants']} participants to {summary['path']}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -76,6 +93,10 @@ def main(argv: list[str] | None = None) -> int:
 
     migrate = sub.add_parser("migrate", help="apply the database migrations and exit")
     migrate.set_defaults(func=cmd_migrate)
+
+    backup = sub.add_parser("backup", help="copy the SQLite database consistently, even in use")
+    backup.add_argument("--out", help="file to write (default var/backups/calib-TIME.sqlite3)")
+    backup.set_defaults(func=cmd_backup)
 
     args = parser.parse_args(argv)
     result: int = args.func(args)
