@@ -1,0 +1,417 @@
+"""Load on the study server: bots that take the whole study over HTTP.
+
+    python benchmarks/load.py paced     --participants 1000 --concurrency 200
+    python benchmarks/load.py saturated --participants 1000 --concurrency 200
+    python benchmarks/load.py burst     --participants 200
+    ... --database postgresql --workers 4
+
+Each run starts its own server (``python -m app serve``) on a fresh database (SQLite
+file, or a throwaway PostgreSQL server), unless ``--url`` names a running one. A bot
+answers like a participant (random selections, random picks, random ratings), with a
+0.5-1.5 s pause between requests in ``paced`` mode and none in ``saturated``. It
+prints throughput, latency percentiles per endpoint, errors and the server's memory,
+then checks the database: every participant's answers stored exactly once and the
+conditions balanced within one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import random
+import shlex
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tests.support.postgres import PostgresServer, start_server  # noqa: E402
+from tests.support.server import LiveServer  # noqa: E402
+
+LIKERT_ITEMS = ("reachability", "predictability", "reliability", "trust")
+
+
+class BotError(RuntimeError):
+    pass
+
+
+@dataclass
+class Stats:
+    latencies: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    errors: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    error_samples: list[str] = field(default_factory=list)
+    completed: int = 0
+    failed_bots: int = 0
+
+
+@dataclass
+class Bot:
+    client: httpx.AsyncClient
+    stats: Stats
+    pause: tuple[float, float] | None
+    rng: random.Random
+    answers: dict[str, str]
+    token: str = ""
+
+    async def call(self, method: str, path: str, name: str, body: Any = None) -> Any:
+        if self.pause:
+            await asyncio.sleep(self.rng.uniform(*self.pause))
+        headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
+        started = time.perf_counter()
+        try:
+            response = await self.client.request(method, path, json=body, headers=headers)
+        except httpx.HTTPError as exc:
+            self.stats.errors[name] += 1
+            self._sample(f"{name}: {type(exc).__name__} {exc}")
+            raise BotError(name) from exc
+        self.stats.latencies[name].append(time.perf_counter() - started)
+        if response.status_code >= 400:
+            self.stats.errors[name] += 1
+            self._sample(f"{name}: {response.status_code} {response.text[:200]}")
+            raise BotError(name)
+        return response.json() if response.content else None
+
+    def _sample(self, message: str) -> None:
+        if len(self.stats.error_samples) < 10:
+            self.stats.error_samples.append(message)
+
+    async def create_session(self, worker_id: str) -> dict[str, Any]:
+        body = {
+            "worker_id": worker_id,
+            "assignment_id": f"{worker_id}-A",
+            "hit_id": "LOADTEST",
+            "source": "mturk",
+            "mode": "live",
+            "consent": True,
+        }
+        session = await self.call("POST", "/api/sessions", "POST /api/sessions", body)
+        self.token = session["token"]
+        return dict(session)
+
+    async def run(self, worker_id: str) -> None:
+        session = await self.create_session(worker_id)
+        await self.call("GET", "/api/instructions", "GET /api/instructions")
+        await self.call(
+            "POST", "/api/instructions", "POST /api/instructions", {"answers": self.answers}
+        )
+        for robot in session["robot_order"]:
+            base = f"/api/robots/{robot}"
+            demos = await self.call("GET", f"{base}/demonstrations", "GET demonstrations")
+            for demo in demos["demos"]:
+                await self.call(
+                    "POST",
+                    f"{base}/views",
+                    "POST views",
+                    {"demo_index": demo["index"], "duration_ms": demo["duration_s"] * 1000},
+                )
+            queries = await self.call("GET", f"{base}/queries", "GET queries")
+            selected = [p["index"] for p in queries["points"] if self.rng.random() < 0.5]
+            await self.call("POST", f"{base}/estimate", "POST estimate", {"selected": selected})
+            game = await self.call("GET", f"{base}/game", "GET game")
+            remaining = list(game["remaining"])
+            while remaining:
+                move = await self.call(
+                    "POST",
+                    f"{base}/game/moves",
+                    "POST game/moves",
+                    {"object_id": self.rng.choice(remaining)},
+                )
+                remaining = list(move["remaining"])
+                if move["done"]:
+                    break
+            ratings = {item: self.rng.randint(1, 7) for item in LIKERT_ITEMS}
+            await self.call("POST", f"{base}/survey", "POST survey", {"ratings": ratings})
+        await self.call(
+            "POST",
+            "/api/demographics",
+            "POST demographics",
+            {"age": self.rng.randint(18, 70), "gender": "female", "feedback": None},
+        )
+        done = await self.call("POST", "/api/complete", "POST complete")
+        if not done.get("completion_code"):
+            raise BotError("no completion code")
+        self.stats.completed += 1
+
+
+def comprehension_answers() -> dict[str, str]:
+    from app.services.study_config import load_study_config
+
+    config = load_study_config()
+    return {q["id"]: q["answer"] for q in config.data["comprehension"]}
+
+
+async def run_bots(
+    base_url: str, prefix: str, n: int, concurrency: int, pause: tuple[float, float] | None
+) -> tuple[Stats, float]:
+    stats = Stats()
+    answers = comprehension_answers()
+    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
+    semaphore = asyncio.Semaphore(concurrency)
+    async with httpx.AsyncClient(base_url=base_url, limits=limits, timeout=60) as client:
+
+        async def one(i: int) -> None:
+            async with semaphore:
+                bot = Bot(client, stats, pause, random.Random(i), answers)
+                try:
+                    await bot.run(f"{prefix}{i:05d}")
+                except BotError:
+                    stats.failed_bots += 1
+
+        started = time.perf_counter()
+        await asyncio.gather(*(one(i) for i in range(n)))
+        return stats, time.perf_counter() - started
+
+
+async def run_burst(base_url: str, prefix: str, n: int) -> tuple[Stats, float]:
+    stats = Stats()
+    limits = httpx.Limits(max_connections=n, max_keepalive_connections=n)
+    async with httpx.AsyncClient(base_url=base_url, limits=limits, timeout=60) as client:
+        gate = asyncio.Event()
+
+        async def one(i: int) -> None:
+            bot = Bot(client, stats, None, random.Random(i), {})
+            await gate.wait()
+            try:
+                await bot.create_session(f"{prefix}{i:05d}")
+                stats.completed += 1
+            except BotError:
+                stats.failed_bots += 1
+
+        tasks = [asyncio.create_task(one(i)) for i in range(n)]
+        await asyncio.sleep(0.5)
+        started = time.perf_counter()
+        gate.set()
+        await asyncio.gather(*tasks)
+        return stats, time.perf_counter() - started
+
+
+def check_database(database_url: str, prefix: str, full_study: bool) -> list[str]:
+    """What the database holds for this run's participants; returns the problems found."""
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(database_url)
+    problems: list[str] = []
+    with engine.connect() as connection:
+        rows = connection.execute(
+            text(
+                "SELECT id, condition, status, step_index FROM participant "
+                "WHERE worker_id LIKE :prefix"
+            ),
+            {"prefix": prefix + "%"},
+        ).all()
+        counts: dict[str, int] = defaultdict(int)
+        for row in rows:
+            counts[row.condition] += 1
+        spread = max(counts.values()) - min(counts.values()) if counts else 0
+        print(f"  conditions: {dict(sorted(counts.items()))} (spread {spread})")
+        if len(counts) < 3 and len(rows) >= 3:
+            problems.append(f"only {len(counts)} conditions used")
+        if spread > 1:
+            problems.append(f"conditions differ by {spread} > 1")
+        if not full_study:
+            return problems
+        ids = [row.id for row in rows]
+        per_participant: dict[str, dict[int, int]] = {}
+        for table in ("estimate", "rating", "demographics", "game_move", "demo_view"):
+            result = connection.execute(
+                text(
+                    f"SELECT participant_id, count(*) AS n FROM {table} "
+                    "WHERE participant_id IN (SELECT id FROM participant "
+                    "WHERE worker_id LIKE :prefix) GROUP BY participant_id"
+                ),
+                {"prefix": prefix + "%"},
+            ).all()
+            per_participant[table] = {r.participant_id: r.n for r in result}
+        stored = connection.execute(
+            text("SELECT bundle FROM stimulus_set ORDER BY id DESC LIMIT 1")
+        ).scalar_one()
+        bundle = stored if isinstance(stored, dict) else json.loads(stored)
+        n_queries = sum(len(r["query_points"]) for r in bundle["robots"].values())
+        n_demos = sum(len(r["conditions"]["belief"]["demos"]) for r in bundle["robots"].values())
+        expected = {"estimate": n_queries, "rating": 4 * len(bundle["robots"]), "demographics": 1}
+        incomplete = [row.id for row in rows if row.status != "completed"]
+        if incomplete:
+            problems.append(f"{len(incomplete)} participants not completed")
+        for table, n in expected.items():
+            wrong = [i for i in ids if per_participant[table].get(i, 0) != n]
+            if wrong:
+                problems.append(f"{len(wrong)} participants without exactly {n} {table} rows")
+        views_short = [i for i in ids if per_participant["demo_view"].get(i, 0) < n_demos]
+        if views_short:
+            problems.append(f"{len(views_short)} participants with fewer than {n_demos} views")
+        moves_off = [
+            i
+            for i in ids
+            if not 2 * len(bundle["robots"])
+            <= per_participant["game_move"].get(i, 0)
+            <= 4 * len(bundle["robots"])
+        ]
+        if moves_off:
+            problems.append(f"{len(moves_off)} participants with an impossible number of moves")
+        print(
+            f"  stored: {len(rows)} participants, {sum(per_participant['estimate'].values())} "
+            f"estimates, {sum(per_participant['game_move'].values())} moves, "
+            f"{sum(per_participant['rating'].values())} ratings, "
+            f"{sum(per_participant['demo_view'].values())} views"
+        )
+    engine.dispose()
+    return problems
+
+
+class MemoryWatch:
+    """The largest resident set size of each server process, sampled every 0.5 s."""
+
+    def __init__(self, pid: int) -> None:
+        self.group = os.getpgid(pid)
+        self.peak_kib: dict[int, int] = {}
+        self._task: asyncio.Task[None] | None = None
+
+    def sample(self) -> None:
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                if os.getpgid(int(entry.name)) != self.group:
+                    continue
+                status = (entry / "status").read_text()
+            except (OSError, ProcessLookupError):
+                continue
+            for line in status.splitlines():
+                if line.startswith("VmRSS:"):
+                    kib = int(line.split()[1])
+                    pid = int(entry.name)
+                    self.peak_kib[pid] = max(self.peak_kib.get(pid, 0), kib)
+
+    async def _loop(self) -> None:
+        while True:
+            self.sample()
+            await asyncio.sleep(0.5)
+
+    def start(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(self._loop())
+
+    def stop(self) -> None:
+        if self._task:
+            self._task.cancel()
+
+
+def report(stats: Stats, seconds: float, label: str) -> None:
+    total = sum(len(v) for v in stats.latencies.values())
+    print(f"\n{label}: {stats.completed} completed, {stats.failed_bots} failed, {seconds:.1f} s")
+    print(
+        f"  throughput: {stats.completed / seconds:.2f} completed/s, "
+        f"{total / seconds:.0f} requests/s"
+    )
+    print(f"  errors: {sum(stats.errors.values())} {dict(stats.errors) if stats.errors else ''}")
+    for sample in stats.error_samples:
+        print(f"    e.g. {sample}")
+    print(f"  {'endpoint':<26} {'n':>7} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8} {'max ms':>8}")
+    every: list[float] = []
+    for name in sorted(stats.latencies):
+        values = np.array(stats.latencies[name]) * 1000
+        every.extend(values)
+        p50, p95, p99 = np.percentile(values, [50, 95, 99])
+        print(
+            f"  {name:<26} {len(values):>7} {p50:>8.1f} {p95:>8.1f} {p99:>8.1f} "
+            f"{values.max():>8.1f}"
+        )
+    if every:
+        p50, p95, p99 = np.percentile(every, [50, 95, 99])
+        print(f"  {'all':<26} {len(every):>7} {p50:>8.1f} {p95:>8.1f} {p99:>8.1f}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("load", choices=["paced", "saturated", "burst"])
+    parser.add_argument("--participants", type=int, default=None)
+    parser.add_argument("--concurrency", type=int, default=200)
+    parser.add_argument("--database", choices=["sqlite", "postgresql"], default="sqlite")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--stimuli",
+        type=Path,
+        default=ROOT / "var" / "stimuli.json",
+        help="bundle to serve (generated if missing)",
+    )
+    parser.add_argument("--url", help="a running server instead of starting one")
+    parser.add_argument("--database-url", help="with --url: its database, for the checks")
+    args = parser.parse_args()
+    n = args.participants or (200 if args.load == "burst" else 1000)
+
+    print("command: python benchmarks/load.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    postgres: PostgresServer | None = None
+    server: LiveServer | None = None
+    if args.url:
+        base_url, database_url = args.url, args.database_url
+    else:
+        var_dir = Path(tempfile.mkdtemp(prefix="calib-load-"))
+        if args.database == "postgresql":
+            postgres = start_server()
+            database_url = postgres.create_database()
+        else:
+            database_url = f"sqlite:///{(var_dir / 'calib.sqlite3').as_posix()}"
+        server = LiveServer(
+            var_dir=var_dir,
+            workers=args.workers,
+            env={"CALIB_DATABASE_URL": database_url, "CALIB_STIMULI": str(args.stimuli)},
+        )
+        server.start(timeout=300)
+        base_url = server.base_url
+    print(
+        f"server: {base_url} ({args.database}, {args.workers} worker(s)); "
+        f"{n} participants, {args.concurrency} at a time, load {args.load}"
+    )
+    prefix = f"load-{args.load}-{int(time.time())}-"
+
+    async def drive() -> tuple[Stats, float, MemoryWatch | None]:
+        watch = MemoryWatch(server.process.pid) if server and server.process else None
+        if watch:
+            watch.start()
+        try:
+            if args.load == "burst":
+                stats, seconds = await run_burst(base_url, prefix, n)
+            else:
+                pause = (0.5, 1.5) if args.load == "paced" else None
+                stats, seconds = await run_bots(base_url, prefix, n, args.concurrency, pause)
+        finally:
+            if watch:
+                watch.stop()
+        return stats, seconds, watch
+
+    try:
+        stats, seconds, watch = asyncio.run(drive())
+        report(stats, seconds, args.load)
+        if watch and watch.peak_kib:
+            peaks = sorted(watch.peak_kib.values(), reverse=True)
+            print(f"  server peak RSS per process (MiB): {[round(k / 1024) for k in peaks]}")
+        problems: list[str] = []
+        if database_url:
+            print("database check:")
+            problems = check_database(database_url, prefix, full_study=args.load != "burst")
+        lost = n - stats.completed
+        if lost:
+            problems.append(f"{lost} of {n} participants did not finish")
+        print("result: " + ("OK" if not problems else "PROBLEMS: " + "; ".join(problems)))
+        return 0 if not problems else 1
+    finally:
+        if server:
+            server.stop()
+        if postgres:
+            postgres.stop()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
