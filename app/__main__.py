@@ -28,6 +28,21 @@ def cmd_migrate(_args: argparse.Namespace) -> int:
     return 0
 
 
+def _prepare_study(settings: Settings) -> str:
+    """Store the stimulus bundle (generated first if missing) and the study config."""
+    from app.services.stimuli import StimulusError, prepare
+    from app.services.study_config import StudyConfigError, load_study_config
+
+    try:
+        config = load_study_config(settings.study_config)
+        stimulus_set = prepare(
+            settings.resolved_database_url, settings.resolved_stimuli, config.data, config.hash
+        )
+    except (StimulusError, StudyConfigError) as exc:
+        sys.exit(f"calib: {exc}")
+    return f"{settings.resolved_stimuli} (content hash {stimulus_set.content_hash[:12]})"
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -37,6 +52,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     generated = ensure_development_secrets(settings)
     # Everything that must happen once happens here, before the workers start.
     upgrade(settings.resolved_database_url)
+    prepared = _prepare_study(settings)
 
     base = f"http://{args.host}:{args.port}"
     print(f"calib serving on {base} ({settings.env.value}, {args.workers} worker(s))")
@@ -44,6 +60,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if not settings.is_production:
         print(f"  try it yourself:  {base}/study?debug=1  (debug mode: never counted)")
     print(f"  admin dashboard:  {base}/admin")
+    print(f"  stimuli: {prepared}")
     if generated:
         secrets_file = settings.var_dir / "secrets.json"
         print(f"  development secrets (from {secrets_file}):")

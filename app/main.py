@@ -8,7 +8,7 @@ from fastapi.staticfiles import StaticFiles
 from app import __version__
 from app.config import PROJECT_ROOT, Settings, get_settings
 from app.db import get_sessionmaker
-from app.routes import health, pages
+from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import SecurityHeadersMiddleware
 
 
@@ -21,4 +21,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.mount("/static", StaticFiles(directory=PROJECT_ROOT / "static"), name="static")
     app.include_router(health.router)
     app.include_router(pages.router)
+    app.include_router(participant_api.router)
+    participant_api.install_error_handlers(app)
+    app.include_router(admin_api.router)
+    app.include_router(admin_pages.router)
+    admin_pages.install_error_handlers(app)
     return app

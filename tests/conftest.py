@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.bundle import write_synthetic_bundle
 from tests.support.postgres import PostgresServer, start_server
 from tests.support.requirements import unavailable
 from tests.support.server import PROJECT_ROOT, LiveServer
@@ -52,9 +53,19 @@ def database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str
 
 
 @pytest.fixture(scope="session")
-def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+def stimulus_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One small stimulus bundle for the whole session (see tests/support/bundle.py)."""
+    return write_synthetic_bundle(tmp_path_factory.mktemp("stimuli") / "stimuli.json")
+
+
+@pytest.fixture(scope="session")
+def live_server(
+    tmp_path_factory: pytest.TempPathFactory, stimulus_bundle: Path
+) -> Iterator[LiveServer]:
     """``python -m app serve`` on SQLite, in development mode, on a free port."""
-    server = LiveServer(var_dir=tmp_path_factory.mktemp("live-var"))
+    server = LiveServer(
+        var_dir=tmp_path_factory.mktemp("live-var"), env={"CALIB_STIMULI": str(stimulus_bundle)}
+    )
     server.start()
     yield server
     server.stop()

@@ -1,0 +1,69 @@
+"""FastAPI dependencies of the participant API, as Annotated aliases.
+
+Checks run in the order of STUDY.md section 3: the session token (401), then the robot
+of the path (404); the body (422) and the step (409) come after, in the route.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+
+from app.deps import SessionDep, SettingsDep
+from app.models import Participant
+from app.services.answers import touch
+from app.services.assignment import find_by_token_hash
+from app.services.stimuli import RobotView, get_view
+from app.services.study_config import StudyConfig, load_study_config
+from app.services.tokens import hash_token
+
+SESSION_COOKIE = "calib_session"
+# A GET refreshes the participant's last_seen_at at most this often (answers always do).
+TOUCH_EVERY = timedelta(seconds=30)
+
+
+def _unauthorized(message: str) -> HTTPException:
+    return HTTPException(401, message, headers={"WWW-Authenticate": "Bearer"})
+
+
+def get_current_participant(request: Request, session: SessionDep) -> Participant:
+    """The participant of the session token: the Bearer header wins over the cookie."""
+    token = None
+    header = request.headers.get("authorization")
+    if header:
+        scheme, _, value = header.partition(" ")
+        if scheme.lower() != "bearer" or not value.strip():
+            raise _unauthorized("The Authorization header must be 'Bearer TOKEN'.")
+        token = value.strip()
+    else:
+        token = request.cookies.get(SESSION_COOKIE)
+    if not token:
+        raise _unauthorized("No session: please open the study from its link again.")
+    participant = find_by_token_hash(session, hash_token(token))
+    if participant is None:
+        raise _unauthorized("Unknown session: please open the study from its link again.")
+    touch(session, participant, datetime.now(UTC), TOUCH_EVERY)
+    return participant
+
+
+CurrentParticipant = Annotated[Participant, Depends(get_current_participant)]
+
+
+def get_robot(robot: str, participant: CurrentParticipant, session: SessionDep) -> RobotView:
+    """The robot of the path, from the participant's own stimulus set, or 404."""
+    robots = get_view(session, participant.stimulus_set_id).robots
+    if robot not in robots:
+        raise HTTPException(404, f"Unknown robot {robot!r}; the robots are {sorted(robots)}.")
+    return robots[robot]
+
+
+RobotParam = Annotated[RobotView, Depends(get_robot)]
+
+
+def get_study_config(settings: SettingsDep) -> StudyConfig:
+    return load_study_config(settings.study_config)
+
+
+StudyConfigDep = Annotated[StudyConfig, Depends(get_study_config)]

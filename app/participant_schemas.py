@@ -1,0 +1,118 @@
+"""Request bodies of the participant API (STUDY.md section 3). Unknown keys are refused."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+from urllib.parse import urlsplit
+
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, model_validator
+
+PREVIEW_ASSIGNMENT = "ASSIGNMENT_ID_NOT_AVAILABLE"
+MTURK_SUBMIT_HOSTS = frozenset({"www.mturk.com", "workersandbox.mturk.com"})
+
+
+class Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SessionCreate(Body):
+    worker_id: str = Field(min_length=1, max_length=200)
+    assignment_id: str = Field(default="", max_length=200)
+    hit_id: str = Field(default="", max_length=200)
+    source: Literal["mturk", "prolific", "direct"]
+    mode: Literal["live", "sandbox", "debug"]
+    consent: Literal[True]
+    turk_submit_to: str | None = Field(default=None, max_length=500)
+    # Pilots (mode debug) may choose their condition; everyone else is assigned one.
+    condition: Literal["belief", "static", "traversal"] | None = None
+
+    @field_validator("worker_id", "assignment_id", "hit_id")
+    @classmethod
+    def _printable(cls, value: str) -> str:
+        value = value.strip()
+        if not value.isprintable():
+            raise ValueError("must be printable text")
+        return value
+
+    @field_validator("worker_id")
+    @classmethod
+    def _not_blank(cls, value: str) -> str:
+        if not value:
+            raise ValueError("must not be blank")
+        return value
+
+    @field_validator("assignment_id")
+    @classmethod
+    def _not_preview(cls, value: str) -> str:
+        if value == PREVIEW_ASSIGNMENT:
+            raise ValueError("a HIT preview cannot start the study; accept the HIT first")
+        return value
+
+    @field_validator("turk_submit_to")
+    @classmethod
+    def _mturk_host(cls, value: str | None) -> str | None:
+        if value is None or value == "":
+            return None
+        parts = urlsplit(value)
+        if parts.scheme != "https" or parts.hostname not in MTURK_SUBMIT_HOSTS:
+            raise ValueError("must be https://www.mturk.com or https://workersandbox.mturk.com")
+        return f"https://{parts.hostname}"
+
+    @model_validator(mode="after")
+    def _condition_only_for_debug(self) -> SessionCreate:
+        if self.condition is not None and self.mode != "debug":
+            raise ValueError("only debug runs may choose their condition")
+        return self
+
+
+class InstructionsAnswer(Body):
+    answers: dict[Annotated[str, Field(max_length=64)], Annotated[str, Field(max_length=500)]]
+
+
+class ViewReport(Body):
+    demo_index: StrictInt = Field(ge=0)
+    duration_ms: float = Field(ge=0, le=3_600_000)
+
+    @field_validator("duration_ms")
+    @classmethod
+    def _finite(cls, value: float) -> float:
+        if not math.isfinite(value):
+            raise ValueError("must be a finite number")
+        return value
+
+
+class EstimateAnswer(Body):
+    selected: list[StrictInt] = Field(max_length=1000)
+
+
+class MoveRequest(Body):
+    object_id: str = Field(min_length=1, max_length=64)
+
+
+Likert = Annotated[StrictInt, Field(ge=1, le=7)]
+
+
+class Ratings(Body):
+    reachability: Likert
+    predictability: Likert
+    reliability: Likert
+    trust: Likert
+
+
+class SurveyAnswer(Body):
+    ratings: Ratings
+
+
+class DemographicsAnswer(Body):
+    age: StrictInt | None = Field(default=None, ge=0, le=130)
+    gender: str | None = Field(default=None, max_length=200)
+    feedback: str | None = Field(default=None, max_length=10_000)
+
+    @field_validator("gender", "feedback")
+    @classmethod
+    def _blank_is_none(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        value = value.strip()
+        return value or None

@@ -1,0 +1,233 @@
+"""The participant API (STUDY.md section 3). Thin: each route hands over to a service."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+from fastapi import APIRouter, FastAPI, Request, Response
+from fastapi.responses import JSONResponse
+
+from app.deps import SessionDep, SettingsDep
+from app.models import Participant
+from app.participant_deps import (
+    SESSION_COOKIE,
+    CurrentParticipant,
+    RobotParam,
+    StudyConfigDep,
+)
+from app.participant_schemas import (
+    DemographicsAnswer,
+    EstimateAnswer,
+    InstructionsAnswer,
+    MoveRequest,
+    SessionCreate,
+    SurveyAnswer,
+    ViewReport,
+)
+from app.services import answers
+from app.services.answers import AnswerConflict, InvalidAnswer, StepConflict, current_step
+from app.services.assignment import (
+    Arrival,
+    RecruitmentClosed,
+    RepeatWorker,
+    StudyNotReady,
+    arrive,
+)
+from app.services.tokens import derive_token
+
+router = APIRouter(prefix="/api", tags=["participant"])
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+def _step(participant: Participant) -> dict[str, Any]:
+    return current_step(participant).to_dict()
+
+
+@router.post("/sessions", status_code=201)
+def create_session(
+    body: SessionCreate,
+    request: Request,
+    response: Response,
+    session: SessionDep,
+    settings: SettingsDep,
+    config: StudyConfigDep,
+) -> dict[str, Any]:
+    arrival = Arrival(
+        worker_id=body.worker_id,
+        assignment_id=body.assignment_id,
+        hit_id=body.hit_id,
+        source=body.source,
+        mode=body.mode,
+        user_agent=request.headers.get("user-agent", ""),
+        turk_submit_to=body.turk_submit_to,
+        condition=body.condition,
+    )
+    participant, created = arrive(
+        session,
+        arrival,
+        now=_now(),
+        active_cutoff=timedelta(minutes=settings.active_cutoff_minutes),
+        abandon_after=timedelta(minutes=settings.abandon_after_minutes),
+        secret_key=settings.secret_key,
+        study_config_hash=config.hash,
+    )
+    token = derive_token(settings.secret_key, participant.public_id)
+    if not created:
+        response.status_code = 200
+    secure = request.url.scheme == "https"
+    response.set_cookie(
+        SESSION_COOKIE,
+        token,
+        httponly=True,
+        secure=secure,
+        samesite="none" if secure else "lax",
+        path="/",
+        max_age=7 * 24 * 3600,
+    )
+    return {
+        "token": token,
+        "participant_id": participant.public_id,
+        "condition": participant.condition,
+        "robot_order": participant.robot_order,
+        "step": _step(participant),
+    }
+
+
+@router.get("/session")
+def get_session(participant: CurrentParticipant) -> dict[str, Any]:
+    step = current_step(participant)
+    return {
+        "participant_id": participant.public_id,
+        "condition": participant.condition,
+        "robot_order": participant.robot_order,
+        "status": participant.status,
+        "step": step.to_dict(),
+        "completion_code": participant.completion_code if step.kind == "done" else None,
+    }
+
+
+@router.get("/instructions")
+def get_instructions(participant: CurrentParticipant, config: StudyConfigDep) -> dict[str, Any]:
+    return {"questions": config.questions}
+
+
+@router.post("/instructions")
+def post_instructions(
+    body: InstructionsAnswer,
+    participant: CurrentParticipant,
+    session: SessionDep,
+    config: StudyConfigDep,
+) -> dict[str, Any]:
+    passed, wrong = answers.submit_instructions(session, participant, config, body.answers, _now())
+    return {"passed": passed, "wrong": wrong, "step": _step(participant)}
+
+
+@router.get("/robots/{robot}/demonstrations")
+def get_demonstrations(
+    robot: RobotParam, participant: CurrentParticipant, session: SessionDep
+) -> dict[str, Any]:
+    answers.require_unlocked(participant, robot.name)
+    return {
+        "robot": robot.geometry,
+        "demos": robot.demos[participant.condition],
+        "viewed": answers.viewed_demos(session, participant, robot.name),
+    }
+
+
+@router.post("/robots/{robot}/views", status_code=204)
+def post_view(
+    body: ViewReport, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
+) -> Response:
+    answers.record_view(session, participant, robot, body.demo_index, body.duration_ms, _now())
+    return Response(status_code=204)
+
+
+@router.get("/robots/{robot}/queries")
+def get_queries(robot: RobotParam, participant: CurrentParticipant) -> dict[str, Any]:
+    answers.require_unlocked(participant, robot.name)
+    return {"points": robot.queries}
+
+
+@router.post("/robots/{robot}/estimate")
+def post_estimate(
+    body: EstimateAnswer, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
+) -> dict[str, Any]:
+    answers.submit_estimate(session, participant, robot, body.selected, _now())
+    return {"step": _step(participant)}
+
+
+@router.get("/robots/{robot}/game")
+def get_game(
+    robot: RobotParam, participant: CurrentParticipant, session: SessionDep
+) -> dict[str, Any]:
+    answers.require_unlocked(participant, robot.name)
+    return answers.game_state(session, participant, robot).to_dict()
+
+
+@router.post("/robots/{robot}/game/moves")
+def post_move(
+    body: MoveRequest, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
+) -> dict[str, Any]:
+    answer = answers.play_move(session, participant, robot, body.object_id, _now())
+    return {**answer, "step": _step(participant)}
+
+
+@router.post("/robots/{robot}/survey")
+def post_survey(
+    body: SurveyAnswer, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
+) -> dict[str, Any]:
+    answers.submit_survey(session, participant, robot, body.ratings.model_dump(), _now())
+    return {"step": _step(participant)}
+
+
+@router.post("/demographics")
+def post_demographics(
+    body: DemographicsAnswer,
+    participant: CurrentParticipant,
+    session: SessionDep,
+    config: StudyConfigDep,
+) -> dict[str, Any]:
+    answers.submit_demographics(
+        session, participant, config, body.age, body.gender, body.feedback, _now()
+    )
+    return {"step": _step(participant)}
+
+
+@router.post("/complete")
+def post_complete(participant: CurrentParticipant, config: StudyConfigDep) -> dict[str, Any]:
+    return {**answers.completion(participant, config), "step": _step(participant)}
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Map the services' refusals onto the error shapes of STUDY.md section 3."""
+
+    @app.exception_handler(StepConflict)
+    async def _step_conflict(_request: Request, exc: StepConflict) -> JSONResponse:
+        return JSONResponse(
+            {"detail": {"message": exc.message, "expected": exc.expected.to_dict()}}, 409
+        )
+
+    @app.exception_handler(AnswerConflict)
+    async def _answer_conflict(_request: Request, exc: AnswerConflict) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, 409)
+
+    @app.exception_handler(RepeatWorker)
+    async def _repeat_worker(_request: Request, exc: RepeatWorker) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, 409)
+
+    @app.exception_handler(InvalidAnswer)
+    async def _invalid(_request: Request, exc: InvalidAnswer) -> JSONResponse:
+        error = {"loc": list(exc.loc), "msg": exc.message, "type": "value_error"}
+        return JSONResponse({"detail": [error]}, 422)
+
+    @app.exception_handler(RecruitmentClosed)
+    async def _closed(_request: Request, _exc: RecruitmentClosed) -> JSONResponse:
+        return JSONResponse({"detail": "recruitment_closed"}, 403)
+
+    @app.exception_handler(StudyNotReady)
+    async def _not_ready(_request: Request, _exc: StudyNotReady) -> JSONResponse:
+        return JSONResponse({"detail": "The study is not ready yet; please try again later."}, 503)

@@ -1,0 +1,468 @@
+"""The participant's answers: each is checked against the step machine and saved, as its
+own rows, in the transaction that accepts it.
+
+Every function here takes the participant loaded by the request and re-reads it under
+the write lock (SQLite ``BEGIN IMMEDIATE``; PostgreSQL ``SELECT ... FOR UPDATE``), so two
+tabs answering at once are serialised and the step can only move forward. A refused
+answer (:class:`StepConflict`, :class:`AnswerConflict`, :class:`InvalidAnswer`) rolls
+the transaction back: nothing stored changes.
+"""
+
+from __future__ import annotations
+
+import secrets
+import zlib
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db import write_transaction
+from app.models import (
+    Demographics,
+    DemoView,
+    Estimate,
+    Event,
+    GameMove,
+    InstructionAttempt,
+    Participant,
+    Rating,
+)
+from app.services.assignment import close_if_targets_met
+from app.services.flow import Step, index_of, step_at
+from app.services.stimuli import RobotView
+from app.services.study_config import StudyConfig
+from planner.game import GameError, GameState, play_round, replay
+
+LIKERT_ITEMS = ("reachability", "predictability", "reliability", "trust")
+
+
+class StepConflict(Exception):
+    """The answer belongs to a step the participant has not reached (409 with the step)."""
+
+    def __init__(self, message: str, expected: Step) -> None:
+        super().__init__(message)
+        self.message = message
+        self.expected = expected
+
+
+class AnswerConflict(Exception):
+    """The answer contradicts one already accepted, or breaks the game's rules (409)."""
+
+
+class InvalidAnswer(Exception):
+    """The body is well-formed JSON but names something that does not exist (422)."""
+
+    def __init__(self, loc: Sequence[str | int], message: str) -> None:
+        super().__init__(message)
+        self.loc = tuple(loc)
+        self.message = message
+
+
+def aware(moment: datetime) -> datetime:
+    """SQLite returns naive datetimes; every stored time is UTC."""
+    return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
+
+
+def current_step(participant: Participant) -> Step:
+    return step_at(participant.robot_order, participant.step_index)
+
+
+def _describe(step: Step) -> str:
+    return step.kind if step.robot is None else f"{step.kind} of robot {step.robot}"
+
+
+def _touch(session: Session, participant: Participant, now: datetime) -> None:
+    participant.last_seen_at = now
+    if participant.status == "abandoned":
+        participant.status = "active"
+        session.add(Event(participant_id=participant.id, kind="resumed", created_at=now))
+
+
+def touch(session: Session, participant: Participant, now: datetime, every: timedelta) -> None:
+    """Record that the participant is still here; written at most once per ``every``."""
+    if participant.status != "abandoned" and now - aware(participant.last_seen_at) < every:
+        return
+    with write_transaction(session):
+        session.refresh(participant, with_for_update=True)
+        if participant.status != "completed":
+            _touch(session, participant, now)
+
+
+@contextmanager
+def _answering(session: Session, participant: Participant, now: datetime) -> Iterator[None]:
+    with write_transaction(session):
+        session.refresh(participant, with_for_update=True)
+        if participant.status != "completed":
+            _touch(session, participant, now)
+        yield
+
+
+def _position(participant: Participant, kind: str, robot: str | None = None) -> str:
+    """``"current"``, ``"past"``, or a :class:`StepConflict` when the step is still ahead."""
+    wanted = index_of(participant.robot_order, kind, robot)
+    if participant.step_index < wanted:
+        step = current_step(participant)
+        target = kind if robot is None else f"{kind} of robot {robot}"
+        raise StepConflict(
+            f"This answers the {target} step, but the participant is at the "
+            f"{_describe(step)} step.",
+            step,
+        )
+    return "current" if participant.step_index == wanted else "past"
+
+
+def require_unlocked(participant: Participant, robot: str) -> None:
+    """A robot's stimuli are served from its calibration step on."""
+    _position(participant, "calibration", robot)
+
+
+def _advance(
+    session: Session, participant: Participant, now: datetime, config: StudyConfig | None = None
+) -> None:
+    before = current_step(participant)
+    participant.step_index += 1
+    after = current_step(participant)
+    session.add(
+        Event(
+            participant_id=participant.id,
+            kind="step",
+            robot=before.robot,
+            data={"completed": before.to_dict(), "next": after.to_dict()},
+            created_at=now,
+        )
+    )
+    if after.kind == "done":
+        assert config is not None
+        participant.status = "completed"
+        participant.completed_at = now
+        participant.completion_code = (
+            config.prolific_code
+            if participant.source == "prolific"
+            else f"CAL-{secrets.token_hex(5).upper()}"
+        )
+        session.add(Event(participant_id=participant.id, kind="completed", created_at=now))
+        close_if_targets_met(session)
+
+
+# -- instructions ---------------------------------------------------------------------------
+
+
+def submit_instructions(
+    session: Session,
+    participant: Participant,
+    config: StudyConfig,
+    answers: Mapping[str, str],
+    now: datetime,
+) -> tuple[bool, list[str]]:
+    choices = config.question_choices()
+    for question_id, choice in answers.items():
+        if question_id not in choices:
+            raise InvalidAnswer(("body", "answers", question_id), "no such question")
+        if choice not in choices[question_id]:
+            raise InvalidAnswer(
+                ("body", "answers", question_id), "not one of the question's choices"
+            )
+    missing = [q for q in choices if q not in answers]
+    if missing:
+        raise InvalidAnswer(("body", "answers"), f"every question needs an answer: {missing}")
+    wrong = config.wrong_answers(answers)
+    with _answering(session, participant, now):
+        if _position(participant, "instructions") == "past":
+            if wrong:
+                raise AnswerConflict("The comprehension check was already passed.")
+            return True, []
+        session.add(
+            InstructionAttempt(
+                participant_id=participant.id,
+                answers=dict(answers),
+                passed=not wrong,
+                wrong=wrong,
+                created_at=now,
+            )
+        )
+        if not wrong:
+            _advance(session, participant, now)
+    return not wrong, wrong
+
+
+# -- calibration ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ViewRule:
+    demo_index: int
+    duration_s: float
+    fps: float
+
+    def complete(self, duration_ms: float) -> bool:
+        # One frame of slack for the player's clock (STUDY.md section 3).
+        return duration_ms >= 1000.0 * (self.duration_s - 1.0 / self.fps)
+
+
+def record_view(
+    session: Session,
+    participant: Participant,
+    robot: RobotView,
+    demo_index: int,
+    duration_ms: float,
+    now: datetime,
+) -> None:
+    demos = robot.demos[participant.condition]
+    if not 0 <= demo_index < len(demos):
+        raise InvalidAnswer(
+            ("body", "demo_index"), f"robot {robot.name} has demos 0..{len(demos) - 1}"
+        )
+    demo = demos[demo_index]
+    complete = ViewRule(demo_index, float(demo["duration_s"]), float(demo["fps"])).complete(
+        duration_ms
+    )
+    with _answering(session, participant, now):
+        position = _position(participant, "calibration", robot.name)
+        session.add(
+            DemoView(
+                participant_id=participant.id,
+                robot=robot.name,
+                demo_index=demo_index,
+                duration_ms=float(duration_ms),
+                complete=complete,
+                created_at=now,
+            )
+        )
+        if position == "current" and complete:
+            session.flush()
+            viewed = set(
+                session.scalars(
+                    select(DemoView.demo_index).where(
+                        DemoView.participant_id == participant.id,
+                        DemoView.robot == robot.name,
+                        DemoView.complete.is_(True),
+                    )
+                )
+            )
+            if viewed >= set(range(len(demos))):
+                _advance(session, participant, now)
+
+
+def viewed_demos(session: Session, participant: Participant, robot: str) -> list[int]:
+    return sorted(
+        set(
+            session.scalars(
+                select(DemoView.demo_index).where(
+                    DemoView.participant_id == participant.id,
+                    DemoView.robot == robot,
+                    DemoView.complete.is_(True),
+                )
+            )
+        )
+    )
+
+
+# -- estimate ---------------------------------------------------------------------------
+
+
+def submit_estimate(
+    session: Session,
+    participant: Participant,
+    robot: RobotView,
+    selected: Sequence[int],
+    now: datetime,
+) -> None:
+    for i, index in enumerate(selected):
+        if not 0 <= index < robot.n_queries:
+            raise InvalidAnswer(
+                ("body", "selected", i), f"query points are 0..{robot.n_queries - 1}"
+            )
+    if len(set(selected)) != len(selected):
+        raise InvalidAnswer(("body", "selected"), "each query point may be selected once")
+    chosen = set(selected)
+    with _answering(session, participant, now):
+        if _position(participant, "estimate", robot.name) == "past":
+            stored = set(
+                session.scalars(
+                    select(Estimate.query_index).where(
+                        Estimate.participant_id == participant.id,
+                        Estimate.robot == robot.name,
+                        Estimate.selected.is_(True),
+                    )
+                )
+            )
+            if stored != chosen:
+                raise AnswerConflict(
+                    f"The estimate for robot {robot.name} was already submitted "
+                    "and cannot be changed."
+                )
+            return
+        for query in robot.queries:
+            session.add(
+                Estimate(
+                    participant_id=participant.id,
+                    robot=robot.name,
+                    query_index=query["index"],
+                    selected=query["index"] in chosen,
+                    created_at=now,
+                )
+            )
+        _advance(session, participant, now)
+
+
+# -- collaboration game -----------------------------------------------------------------
+
+
+def game_seed(participant: Participant, robot: str) -> list[int]:
+    """The robot's moves are seeded per participant and robot (see planner.game)."""
+    return [int(participant.game_seed), zlib.crc32(robot.encode())]
+
+
+def game_state(session: Session, participant: Participant, robot: RobotView) -> GameState:
+    moves = session.scalars(
+        select(GameMove.human_object)
+        .where(GameMove.participant_id == participant.id, GameMove.robot == robot.name)
+        .order_by(GameMove.round)
+    ).all()
+    return replay(robot.game_objects, list(moves), game_seed(participant, robot.name))
+
+
+def _move_answer(state: GameState) -> dict[str, Any]:
+    last = state.moves[-1]
+    return {
+        "human": last.human,
+        "robot": last.robot,
+        "remaining": list(state.remaining),
+        "round": last.round,
+        "done": state.done,
+        "reward": state.reward,
+    }
+
+
+def play_move(
+    session: Session,
+    participant: Participant,
+    robot: RobotView,
+    object_id: str,
+    now: datetime,
+) -> dict[str, Any]:
+    with _answering(session, participant, now):
+        position = _position(participant, "collaboration", robot.name)
+        state = game_state(session, participant, robot)
+        if state.moves and state.moves[-1].human == object_id:
+            return _move_answer(state)  # a replay of the last accepted round
+        if position == "past":
+            raise AnswerConflict(f"The game with robot {robot.name} is over.")
+        try:
+            state, pick = play_round(state, object_id, game_seed(participant, robot.name))
+        except GameError as exc:
+            raise AnswerConflict(f"Object {object_id!r} is not on the table.") from exc
+        session.add(
+            GameMove(
+                participant_id=participant.id,
+                robot=robot.name,
+                round=state.round,
+                human_object=object_id,
+                robot_object=pick,
+                created_at=now,
+            )
+        )
+        if state.done:
+            session.add(
+                Event(
+                    participant_id=participant.id,
+                    kind="game_over",
+                    robot=robot.name,
+                    data={"rounds": state.round, "reward": state.reward},
+                    created_at=now,
+                )
+            )
+            _advance(session, participant, now)
+        return _move_answer(state)
+
+
+# -- survey -----------------------------------------------------------------------------
+
+
+def submit_survey(
+    session: Session,
+    participant: Participant,
+    robot: RobotView,
+    ratings: Mapping[str, int],
+    now: datetime,
+) -> None:
+    with _answering(session, participant, now):
+        if _position(participant, "survey", robot.name) == "past":
+            stored = {
+                r.item: r.value
+                for r in session.scalars(
+                    select(Rating).where(
+                        Rating.participant_id == participant.id, Rating.robot == robot.name
+                    )
+                )
+            }
+            if stored != dict(ratings):
+                raise AnswerConflict(
+                    f"The ratings for robot {robot.name} were already submitted "
+                    "and cannot be changed."
+                )
+            return
+        for item in LIKERT_ITEMS:
+            session.add(
+                Rating(
+                    participant_id=participant.id,
+                    robot=robot.name,
+                    item=item,
+                    value=int(ratings[item]),
+                    created_at=now,
+                )
+            )
+        _advance(session, participant, now)
+
+
+# -- demographics and completion --------------------------------------------------------
+
+
+def submit_demographics(
+    session: Session,
+    participant: Participant,
+    config: StudyConfig,
+    age: int | None,
+    gender: str | None,
+    feedback: str | None,
+    now: datetime,
+) -> None:
+    with _answering(session, participant, now):
+        if _position(participant, "demographics") == "past":
+            stored = session.scalars(
+                select(Demographics).where(Demographics.participant_id == participant.id)
+            ).first()
+            if stored is None or (stored.age, stored.gender, stored.feedback) != (
+                age,
+                gender,
+                feedback,
+            ):
+                raise AnswerConflict("The demographics were already submitted.")
+            return
+        session.add(
+            Demographics(
+                participant_id=participant.id,
+                age=age,
+                gender=gender,
+                feedback=feedback,
+                created_at=now,
+            )
+        )
+        _advance(session, participant, now, config)
+
+
+def completion(participant: Participant, config: StudyConfig) -> dict[str, Any]:
+    step = current_step(participant)
+    if step.kind != "done":
+        raise StepConflict(
+            f"The study is not finished yet: the participant is at the {_describe(step)} step.",
+            step,
+        )
+    code = participant.completion_code or ""
+    url = config.prolific_url(code) if participant.source == "prolific" else None
+    return {"completion_code": code, "completion_url": url}

@@ -1,0 +1,236 @@
+"""Arrivals: a new participant is assigned a condition and a robot order, or resumes.
+
+The rule (STUDY.md, Study design): the condition with the fewest live participants,
+counting the completed and the active ones seen within the cutoff (not excluded;
+sandbox and debug never count), random among ties. The choice and the insert happen
+in one write transaction (SQLite: ``BEGIN IMMEDIATE``; PostgreSQL: the study row is
+locked ``FOR UPDATE``), so simultaneous arrivals are serialised and no two can both
+take the last free slot of a condition.
+"""
+
+from __future__ import annotations
+
+import secrets
+import uuid
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+
+from sqlalchemy import ColumnElement, and_, func, or_, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.db import write_transaction
+from app.models import Event, Participant, Study
+from app.services.stimuli import CONDITIONS, STUDY_ID, get_view
+from app.services.tokens import derive_token, hash_token
+
+_random = secrets.SystemRandom()
+
+
+class RecruitmentClosed(Exception):
+    pass
+
+
+class RepeatWorker(Exception):
+    """The worker already has a run under another assignment (in this mode)."""
+
+
+class StudyNotReady(Exception):
+    """No stimulus set is active yet (the server was not started with ``python -m app serve``)."""
+
+
+@dataclass(frozen=True)
+class Arrival:
+    worker_id: str
+    assignment_id: str
+    hit_id: str
+    source: str
+    mode: str
+    user_agent: str = ""
+    turk_submit_to: str | None = None
+    # Debug runs (pilots) may ask for a condition; everyone else is assigned one.
+    condition: str | None = None
+
+
+def counted(now: datetime, active_cutoff: timedelta) -> ColumnElement[bool]:
+    """The participants who count for assignment (within one mode)."""
+    return and_(
+        Participant.excluded.is_(False),
+        or_(
+            Participant.status == "completed",
+            and_(Participant.status == "active", Participant.last_seen_at >= now - active_cutoff),
+        ),
+    )
+
+
+def condition_counts(
+    session: Session, now: datetime, active_cutoff: timedelta, mode: str = "live"
+) -> dict[str, int]:
+    rows = session.execute(
+        select(Participant.condition, func.count())
+        .where(Participant.mode == mode, counted(now, active_cutoff))
+        .group_by(Participant.condition)
+    ).all()
+    counts = dict.fromkeys(CONDITIONS, 0)
+    for condition, n in rows:
+        if condition in counts:
+            counts[condition] = int(n)
+    return counts
+
+
+def completed_counts(session: Session) -> dict[str, int]:
+    rows = session.execute(
+        select(Participant.condition, func.count())
+        .where(
+            Participant.mode == "live",
+            Participant.status == "completed",
+            Participant.excluded.is_(False),
+        )
+        .group_by(Participant.condition)
+    ).all()
+    counts = dict.fromkeys(CONDITIONS, 0)
+    for condition, n in rows:
+        if condition in counts:
+            counts[condition] = int(n)
+    return counts
+
+
+def close_if_targets_met(session: Session) -> bool:
+    """Close recruitment once every condition has its target of completed participants."""
+    study = session.get(Study, STUDY_ID)
+    if study is None or not study.recruitment_open or study.target_per_condition is None:
+        return False
+    if min(completed_counts(session).values()) < study.target_per_condition:
+        return False
+    study.recruitment_open = False
+    session.add(Event(kind="recruitment_closed", data={"reason": "targets met"}))
+    return True
+
+
+def mark_abandoned(session: Session, now: datetime, after: timedelta) -> list[int]:
+    """Mark active participants silent for longer than ``after`` as abandoned.
+
+    Idempotent and safe with several workers: the UPDATE only touches rows that are
+    still active and stale, so a row is marked (and gets its event) once.
+    """
+    stale = (
+        Participant.status == "active",
+        Participant.last_seen_at < now - after,
+    )
+    ids = list(
+        session.scalars(
+            update(Participant)
+            .where(*stale)
+            .values(status="abandoned")
+            .returning(Participant.id)
+            .execution_options(synchronize_session=False)
+        )
+    )
+    for participant_id in ids:
+        session.add(
+            Event(
+                participant_id=participant_id,
+                kind="abandoned",
+                data={"after_s": after.total_seconds()},
+            )
+        )
+    return ids
+
+
+def find_participant(session: Session, mode: str, worker_id: str) -> Participant | None:
+    return session.scalars(
+        select(Participant).where(Participant.mode == mode, Participant.worker_id == worker_id)
+    ).first()
+
+
+def _resume(session: Session, existing: Participant, arrival: Arrival) -> Participant:
+    if existing.assignment_id != arrival.assignment_id:
+        raise RepeatWorker(
+            "You have already taken part in this study under another assignment; "
+            "each worker can take part only once."
+        )
+    return existing
+
+
+def arrive(
+    session: Session,
+    arrival: Arrival,
+    *,
+    now: datetime,
+    active_cutoff: timedelta,
+    abandon_after: timedelta,
+    secret_key: str,
+    study_config_hash: str,
+) -> tuple[Participant, bool]:
+    """Create the participant, or return the existing one; ``(participant, created)``."""
+    existing = find_participant(session, arrival.mode, arrival.worker_id)
+    if existing is not None:
+        return _resume(session, existing, arrival), False
+    try:
+        with write_transaction(session):
+            study = session.scalars(
+                select(Study).where(Study.id == STUDY_ID).with_for_update()
+            ).first()
+            if study is None or study.stimulus_set_id is None:
+                raise StudyNotReady("the study has no stimuli yet")
+            mark_abandoned(session, now, abandon_after)
+            existing = find_participant(session, arrival.mode, arrival.worker_id)
+            if existing is not None:
+                return _resume(session, existing, arrival), False
+            if arrival.mode != "debug" and not study.recruitment_open:
+                raise RecruitmentClosed()
+            counts = condition_counts(session, now, active_cutoff, arrival.mode)
+            target = study.target_per_condition
+            if arrival.mode == "live" and target is not None and min(counts.values()) >= target:
+                raise RecruitmentClosed()
+            if arrival.condition is not None:
+                condition = arrival.condition
+            else:
+                fewest = min(counts.values())
+                condition = _random.choice([c for c in CONDITIONS if counts[c] == fewest])
+            robots = sorted(get_view(session, study.stimulus_set_id).robots)
+            _random.shuffle(robots)
+            public_id = str(uuid.uuid4())
+            participant = Participant(
+                public_id=public_id,
+                token_hash=hash_token(derive_token(secret_key, public_id)),
+                worker_id=arrival.worker_id,
+                assignment_id=arrival.assignment_id,
+                hit_id=arrival.hit_id,
+                source=arrival.source,
+                mode=arrival.mode,
+                condition=condition,
+                robot_order=robots,
+                step_index=0,
+                status="active",
+                stimulus_set_id=study.stimulus_set_id,
+                study_config_hash=study_config_hash,
+                game_seed=_random.randrange(2**62),
+                user_agent=arrival.user_agent[:2000],
+                turk_submit_to=arrival.turk_submit_to,
+                consent_at=now,
+                created_at=now,
+                last_seen_at=now,
+            )
+            session.add(participant)
+            session.flush()
+            session.add(
+                Event(
+                    participant_id=participant.id,
+                    kind="consent",
+                    data={"condition": condition, "robot_order": robots, "counts": counts},
+                    created_at=now,
+                )
+            )
+    except IntegrityError:
+        # The same worker arrived twice at once and the other request won the insert.
+        session.rollback()
+        existing = find_participant(session, arrival.mode, arrival.worker_id)
+        if existing is None:
+            raise
+        return _resume(session, existing, arrival), False
+    return participant, True
+
+
+def find_by_token_hash(session: Session, token_hash: str) -> Participant | None:
+    return session.scalars(select(Participant).where(Participant.token_hash == token_hash)).first()

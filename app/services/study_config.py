@@ -1,0 +1,102 @@
+"""The study's texts and links (consent, instructions, comprehension check, completion).
+
+The defaults ship in ``app/study_config.json``; ``CALIB_STUDY_CONFIG`` names another
+file of the same shape. The canonical JSON's sha256 is recorded with every participant,
+so the analysis knows which texts each participant saw.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+DEFAULT_STUDY_CONFIG = Path(__file__).resolve().parent.parent / "study_config.json"
+
+
+class StudyConfigError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    data: dict[str, Any]
+    hash: str
+
+    @property
+    def questions(self) -> list[dict[str, Any]]:
+        """The comprehension check without its answers."""
+        return [
+            {"id": q["id"], "text": q["text"], "choices": list(q["choices"])}
+            for q in self.data["comprehension"]
+        ]
+
+    def wrong_answers(self, answers: Mapping[str, str]) -> list[str]:
+        """Ids of the questions not answered right (missing answers count as wrong)."""
+        return [q["id"] for q in self.data["comprehension"] if answers.get(q["id"]) != q["answer"]]
+
+    def question_choices(self) -> dict[str, list[str]]:
+        return {q["id"]: list(q["choices"]) for q in self.data["comprehension"]}
+
+    @property
+    def prolific_code(self) -> str:
+        return str(self.data["prolific"]["completion_code"])
+
+    def prolific_url(self, code: str) -> str:
+        return str(self.data["prolific"]["completion_url"]).replace("{code}", code)
+
+    @property
+    def min_window(self) -> dict[str, int]:
+        window = self.data.get("min_window") or {}
+        return {"width": int(window.get("width", 1000)), "height": int(window.get("height", 650))}
+
+
+def canonical_hash(data: Mapping[str, Any]) -> str:
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _verify(data: Any, path: Path) -> None:
+    def fail(message: str) -> None:
+        raise StudyConfigError(f"study config {path}: {message}")
+
+    if not isinstance(data, dict):
+        fail("expected a JSON object")
+    for key in ("title", "description", "consent", "comprehension", "prolific"):
+        if key not in data:
+            fail(f"missing {key!r}")
+    ids = set()
+    for q in data["comprehension"]:
+        if not {"id", "text", "choices", "answer"} <= set(q):
+            fail("each comprehension question needs id, text, choices and answer")
+        if q["answer"] not in q["choices"]:
+            fail(f"question {q['id']!r}: the answer is not one of its choices")
+        ids.add(q["id"])
+    if len(ids) != len(data["comprehension"]):
+        fail("comprehension question ids must be unique")
+    for key in ("completion_code", "completion_url"):
+        if not data["prolific"].get(key):
+            fail(f"prolific.{key} is missing")
+
+
+@lru_cache(maxsize=8)
+def _load(path: Path, mtime_ns: int) -> StudyConfig:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise StudyConfigError(f"cannot read the study config {path}: {exc}") from exc
+    _verify(data, path)
+    return StudyConfig(data=data, hash=canonical_hash(data))
+
+
+def load_study_config(path: Path | None = None) -> StudyConfig:
+    path = Path(path or DEFAULT_STUDY_CONFIG)
+    try:
+        mtime = path.stat().st_mtime_ns
+    except OSError as exc:
+        raise StudyConfigError(f"cannot read the study config {path}: {exc}") from exc
+    return _load(path, mtime)

@@ -1,0 +1,128 @@
+"""A small stimulus bundle in the format of STUDY.md section 4, for the server's tests.
+
+The server only reads the bundle's shape, so its tests do not wait for the planner:
+this builds the same structure from plain two-link kinematics (for the PR2 a planar
+stand-in with the PR2's number of display points). ``real_bundle`` uses
+``python -m planner generate`` when the planner offers it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+CONDITIONS = ("belief", "static", "traversal")
+FPS = 30.0
+DEMO_FRAMES = 46  # 1.5 s per demonstration
+
+
+def _planar_points(links: list[float], q: list[float]) -> list[list[float]]:
+    points = [[0.0, 0.0]]
+    angle = 0.0
+    x = y = 0.0
+    for length, qi in zip(links, q, strict=True):
+        angle += qi
+        x += length * math.cos(angle)
+        y += length * math.sin(angle)
+        points.append([round(x, 6), round(y, 6)])
+    return points
+
+
+def _robot(name: str, kind: str, links: list[float], n_query: int, display: int) -> dict[str, Any]:
+    reach = sum(links)
+    workspace = {"x": [-reach, reach], "y": [-0.05, reach]}
+    lo, hi = 0.35, reach * 0.8
+
+    def reachable(x: float, y: float) -> int:
+        r = math.hypot(x, y)
+        return int(lo * reach <= r <= hi and y > 0.0 and x > -0.6 * reach)
+
+    def axis(bounds: list[float], n: int) -> list[float]:
+        a, b = bounds
+        return [round(a + (b - a) * (i + 0.5) / n, 6) for i in range(n)]
+
+    gx, gy = axis(workspace["x"], 20), axis(workspace["y"], 16)
+    qx, qy = axis(workspace["x"], n_query), axis(workspace["y"], n_query)
+    queries = [
+        {"index": i * n_query + j, "x": x, "y": y, "reachable": bool(reachable(x, y))}
+        for i, x in enumerate(qx)
+        for j, y in enumerate(qy)
+    ]
+    objects = [
+        {"id": "o1", "x": round(0.55 * reach, 4), "y": round(0.3 * reach, 4), "color": "#d62728"},
+        {"id": "o2", "x": round(-0.2 * reach, 4), "y": round(0.5 * reach, 4), "color": "#2ca02c"},
+        {"id": "o3", "x": round(0.9 * reach, 4), "y": round(0.9 * reach, 4), "color": "#1f77b4"},
+        {"id": "o4", "x": round(-0.9 * reach, 4), "y": round(0.1 * reach, 4), "color": "#ff7f0e"},
+    ]
+    for obj in objects:
+        obj["reachable"] = obj["id"] in ("o1", "o2")
+
+    def demo(c: int, t: int) -> dict[str, Any]:
+        start = [1.4, -1.2] + [0.0] * (len(links) - 2)
+        goal = [0.6 + 0.5 * t + 0.1 * c, -0.5 - 0.3 * t] + [0.2] * (len(links) - 2)
+        q = [
+            [s + (g - s) * k / (DEMO_FRAMES - 1) for s, g in zip(start, goal, strict=True)]
+            for k in range(DEMO_FRAMES)
+        ]
+        frames = []
+        for qk in q:
+            points = _planar_points(links, qk)
+            while len(points) < display:
+                points.insert(1, points[0])
+            frames.append(points)
+        ee = [f[-1] for f in frames]
+        return {
+            "start_q": start,
+            "target": ee[-1],
+            "q": q,
+            "ee": ee,
+            "frames": frames,
+            "fps": FPS,
+            "duration_s": (DEMO_FRAMES - 1) / FPS,
+            "solver": {"status": "synthetic", "iterations": 0, "seconds": 0.0},
+            "simulated_iou_after": 0.5,
+        }
+
+    conditions: dict[str, Any] = {
+        cond: {"demos": [demo(c, t) for t in range(4)]} for c, cond in enumerate(CONDITIONS)
+    }
+    conditions["traversal"].update(
+        {"seed": 7, "simulated_iou_mean": [0.4] * 4, "simulated_iou_se": [0.01] * 4}
+    )
+    return {
+        "kind": kind,
+        "joint_names": [f"joint{i + 1}" for i in range(len(links))],
+        "joint_limits": [[-2.6, 2.6]] * len(links),
+        "links": [{"name": f"link{i + 1}", "length": length} for i, length in enumerate(links)],
+        "workspace": workspace,
+        "grid": {"x": gx, "y": gy, "reachable": [[reachable(x, y) for y in gy] for x in gx]},
+        "query_points": queries,
+        "objects": objects,
+        "conditions": conditions,
+    }
+
+
+def synthetic_bundle() -> dict[str, Any]:
+    bundle: dict[str, Any] = {
+        "schema": "calib.stimuli/1",
+        "config_hash": hashlib.sha256(b"synthetic test bundle").hexdigest(),
+        "planner_version": "test",
+        "hyperparameters": {},
+        "demos_per_robot": 4,
+        "robots": {
+            "A": _robot("A", "planar", [0.10, 0.10], 6, 3),
+            "B": _robot("B", "planar", [0.13, 0.07], 6, 3),
+            "C": _robot("C", "pr2", [0.4, 0.32, 0.18], 5, 8),
+        },
+    }
+    text = json.dumps(bundle, sort_keys=True, separators=(",", ":"))
+    bundle["content_hash"] = hashlib.sha256(text.encode()).hexdigest()
+    return bundle
+
+
+def write_synthetic_bundle(path: Path) -> Path:
+    path.write_text(json.dumps(synthetic_bundle()))
+    return path
