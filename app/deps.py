@@ -5,10 +5,11 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, HTTPException, Request
 from sqlalchemy.orm import Session
 
 from app.config import Settings
+from app.services import auth
 
 
 def get_app_settings(request: Request) -> Settings:
@@ -23,3 +24,49 @@ def get_session(request: Request) -> Iterator[Session]:
 
 SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
+
+
+# -- researchers -----------------------------------------------------------------------------
+
+
+class AdminLoginRequired(Exception):
+    """A dashboard page asked for without a valid session: main.py redirects to the login."""
+
+    def __init__(self, next_path: str) -> None:
+        super().__init__(next_path)
+        self.next_path = next_path
+
+
+def _admin_session(request: Request, settings: Settings) -> auth.AdminSession | None:
+    return auth.read_session(settings.secret_key, request.cookies.get(auth.SESSION_COOKIE))
+
+
+def require_admin_api(request: Request, settings: SettingsDep) -> str:
+    """``/api/admin/*``: the Bearer token, or the dashboard's session (with its CSRF header
+    on anything but GET/HEAD). Returns how the researcher authenticated."""
+    token = auth.bearer_token(request.headers.get("Authorization"))
+    if token is not None:
+        if auth.same_secret(token, settings.admin_token):
+            return "token"
+        raise HTTPException(401, "invalid admin token", {"WWW-Authenticate": "Bearer"})
+    session = _admin_session(request, settings)
+    if session is None:
+        raise HTTPException(401, "admin credentials required", {"WWW-Authenticate": "Bearer"})
+    if request.method not in ("GET", "HEAD") and not auth.same_secret(
+        request.headers.get(auth.CSRF_HEADER), session.csrf
+    ):
+        raise HTTPException(403, "missing or invalid CSRF token")
+    return "session"
+
+
+def require_admin_page(request: Request, settings: SettingsDep) -> auth.AdminSession:
+    """Dashboard pages: a valid session cookie, else a redirect to the login page."""
+    session = _admin_session(request, settings)
+    if session is None:
+        target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+        raise AdminLoginRequired(target)
+    return session
+
+
+AdminUser = Annotated[str, Depends(require_admin_api)]
+AdminPage = Annotated[auth.AdminSession, Depends(require_admin_page)]

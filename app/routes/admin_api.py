@@ -1,0 +1,252 @@
+"""The researchers' REST API (STUDY.md section 3): ``/api/admin/*``, Bearer token or the
+dashboard's session (with its CSRF header for changes)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, Field, StringConstraints
+
+from app.deps import AdminUser, SessionDep, SettingsDep, require_admin_api
+from app.services import analysis as analysis_service
+from app.services import dashboard, exports, figures, observations, pilot
+from app.services.observations import Selection
+
+router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
+
+Status = Literal["active", "completed", "abandoned", "excluded"]
+Condition = Literal["belief", "static", "traversal"]
+Mode = Literal["live", "sandbox", "debug"]
+Reason = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)]
+
+
+class RecruitmentIn(BaseModel):
+    open: bool
+    target_per_condition: int | None = Field(default=None, ge=1, le=100_000)
+
+
+class ReasonIn(BaseModel):
+    reason: Reason
+
+
+@router.get("/overview")
+def overview(
+    _admin: AdminUser, session: SessionDep, settings: SettingsDep, mode: Mode = "live"
+) -> dict[str, Any]:
+    result = dashboard.overview(
+        session, settings.abandon_after_minutes, settings.active_cutoff_minutes, mode=mode
+    )
+    result["modes"] = dashboard.mode_counts(session)
+    return result
+
+
+@router.get("/participants")
+def participants(
+    _admin: AdminUser,
+    session: SessionDep,
+    settings: SettingsDep,
+    status: Status | None = None,
+    condition: Condition | None = None,
+    mode: Mode | None = None,
+    q: Annotated[str | None, Query(max_length=200)] = None,
+    page: Annotated[int, Query(ge=1, le=1_000_000)] = 1,
+    per_page: Annotated[int, Query(ge=1, le=dashboard.MAX_PER_PAGE)] = 50,
+) -> dict[str, Any]:
+    return dashboard.list_participants(
+        session,
+        abandon_after_minutes=settings.abandon_after_minutes,
+        status=status,
+        condition=condition,
+        mode=mode,
+        search=q,
+        page=page,
+        per_page=per_page,
+    )
+
+
+@router.get("/participants/{participant_id}")
+def participant(
+    participant_id: str, _admin: AdminUser, session: SessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    try:
+        detail = dashboard.participant_detail(
+            session, participant_id, settings.abandon_after_minutes
+        )
+    except dashboard.NotFound:
+        raise HTTPException(404, "unknown participant") from None
+    detail["exclusions"] = dashboard.exclusion_history(session, participant_id)
+    return detail
+
+
+def _set_excluded(
+    session: SessionDep, participant_id: str, excluded: bool, reason: str, by: str
+) -> dict[str, Any]:
+    try:
+        result = dashboard.set_excluded(session, participant_id, excluded, reason, by=by)
+    except dashboard.NotFound:
+        raise HTTPException(404, "unknown participant") from None
+    result["history"] = dashboard.exclusion_history(session, participant_id)
+    return result
+
+
+@router.post("/participants/{participant_id}/exclude")
+def exclude(
+    participant_id: str, body: ReasonIn, admin: AdminUser, session: SessionDep
+) -> dict[str, Any]:
+    return _set_excluded(session, participant_id, True, body.reason, admin)
+
+
+@router.post("/participants/{participant_id}/include")
+def include(
+    participant_id: str, body: ReasonIn, admin: AdminUser, session: SessionDep
+) -> dict[str, Any]:
+    return _set_excluded(session, participant_id, False, body.reason, admin)
+
+
+@router.get("/recruitment")
+def get_recruitment(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
+    dashboard.close_if_targets_reached(session)
+    return dashboard.recruitment(session)
+
+
+@router.post("/recruitment")
+def post_recruitment(body: RecruitmentIn, _admin: AdminUser, session: SessionDep) -> dict[str, Any]:
+    return dashboard.set_recruitment(
+        session,
+        body.open,
+        body.target_per_condition,
+        set_target="target_per_condition" in body.model_fields_set,
+    )
+
+
+def _selection(include: str | None, mode: Mode | None) -> Selection:
+    if include not in (None, "", "partial"):
+        raise HTTPException(422, "include must be 'partial'")
+    return Selection(mode=mode or "live", include_partial=include == "partial")
+
+
+def _analysis(session: SessionDep, selection: Selection) -> dict[str, Any]:
+    rows = observations.observations(session, selection)
+    people = observations.demographics(session, selection)
+    result = analysis_service.analyse(rows, people)
+    result["selection"] = {
+        "mode": selection.mode,
+        "include_partial": selection.include_partial,
+        "excluded": "left out",
+    }
+    return result
+
+
+@router.get("/analysis")
+def analysis(
+    _admin: AdminUser,
+    session: SessionDep,
+    include: str | None = None,
+    mode: Mode | None = None,
+) -> JSONResponse:
+    result = _analysis(session, _selection(include, mode))
+    return JSONResponse(result)
+
+
+@router.get("/analysis/figures/{name}.{fmt}")
+def figure(
+    name: str,
+    fmt: str,
+    _admin: AdminUser,
+    session: SessionDep,
+    include: str | None = None,
+    mode: Mode | None = None,
+) -> Response:
+    if name not in figures.FIGURES or fmt not in figures.FORMATS:
+        raise HTTPException(404, "unknown figure")
+    result = _analysis(session, _selection(include, mode))
+    body = figures.render(result, name, fmt)
+    media = "image/png" if fmt == "png" else "image/svg+xml"
+    return Response(
+        body,
+        media_type=media,
+        headers={"Content-Disposition": f'inline; filename="{name}.{fmt}"'},
+    )
+
+
+@router.get("/export")
+def export(
+    _admin: AdminUser,
+    session: SessionDep,
+    settings: SettingsDep,
+    table: Literal[
+        "participants",
+        "observations",
+        "estimates",
+        "moves",
+        "ratings",
+        "views",
+        "events",
+        "demographics",
+    ],
+    format: Literal["csv", "json"] = "csv",
+    identify: bool = False,
+    mode: Literal["live", "sandbox", "debug", "all"] = "live",
+) -> Response:
+    options = exports.ExportOptions(
+        secret_key=settings.secret_key, identify=identify, mode=None if mode == "all" else mode
+    )
+    rows = exports.table_rows(session, table, options)
+    body = exports.render(table, format, rows)
+    media = "text/csv; charset=utf-8" if format == "csv" else "application/json"
+    return Response(
+        body,
+        media_type=media,
+        headers={"Content-Disposition": f'attachment; filename="{table}-{mode}.{format}"'},
+    )
+
+
+@router.get("/export/archive")
+def export_archive(
+    _admin: AdminUser,
+    session: SessionDep,
+    settings: SettingsDep,
+    identify: bool = False,
+    mode: Literal["live", "sandbox", "debug", "all"] = "live",
+) -> Response:
+    options = exports.ExportOptions(
+        secret_key=settings.secret_key, identify=identify, mode=None if mode == "all" else mode
+    )
+    return Response(
+        exports.archive(session, options),
+        media_type="application/zip",
+        headers={"Content-Disposition": f'attachment; filename="calib-{mode}.zip"'},
+    )
+
+
+@router.get("/export/dictionary")
+def export_dictionary(_admin: AdminUser) -> dict[str, Any]:
+    return exports.dictionary_json()
+
+
+@router.get("/stimuli")
+def stimuli(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
+    stimulus_set = dashboard.current_stimulus_set(session)
+    if stimulus_set is None:
+        raise HTTPException(404, "no stimulus set is stored yet")
+    result = dashboard.stimuli_overview(stimulus_set.bundle)
+    result["stimulus_set_id"] = stimulus_set.id
+    return result
+
+
+class PilotIn(BaseModel):
+    n: int = Field(default=30, ge=1, le=300)
+    seed: int | None = None
+
+
+@router.post("/pilot", status_code=202)
+def start_pilot(body: PilotIn, request: Request, _admin: AdminUser) -> dict[str, Any]:
+    started = pilot.RUNS.start(str(request.base_url).rstrip("/"), body.n, body.seed)
+    return {"started": started, **pilot.RUNS.status()}
+
+
+@router.get("/pilot")
+def pilot_status(_admin: AdminUser) -> dict[str, Any]:
+    return pilot.RUNS.status()

@@ -1,0 +1,328 @@
+"""The researchers' dashboard: server-rendered pages under ``/admin``, a password login with a
+signed session cookie, CSRF tokens on every form."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+from urllib.parse import quote
+
+from fastapi import APIRouter, FastAPI, Form, HTTPException, Request
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+
+from app.deps import AdminLoginRequired, AdminPage, SessionDep, SettingsDep
+from app.services import analysis as analysis_service
+from app.services import auth, dashboard, exports, observations, pilot
+from app.services.observations import Selection
+from app.templating import templates
+
+router = APIRouter(prefix="/admin", include_in_schema=False)
+
+PUBLIC_PATHS = frozenset({"/admin/login"})
+
+
+def _page(
+    request: Request, name: str, session: auth.AdminSession | None, **context: Any
+) -> HTMLResponse:
+    return templates.TemplateResponse(
+        request,
+        f"admin/{name}",
+        {"csrf": session.csrf if session else "", "nav": name, **context},
+    )
+
+
+def _secure(request: Request) -> bool:
+    return request.url.scheme == "https"
+
+
+def _check_csrf(session: auth.AdminSession, token: str) -> None:
+    if not auth.same_secret(token, session.csrf):
+        raise HTTPException(403, "missing or invalid CSRF token")
+
+
+def _safe_next(target: str | None) -> str:
+    if target and target.startswith("/admin") and not target.startswith("//"):
+        return target
+    return "/admin"
+
+
+# -- login -----------------------------------------------------------------------------------
+
+
+def _login_page(request: Request, next_path: str, error: str | None, status: int) -> Response:
+    token = auth.new_login_csrf()
+    response = templates.TemplateResponse(
+        request,
+        "admin/login.html",
+        {"login_csrf": token, "next": next_path, "error": error, "csrf": "", "nav": "login"},
+        status_code=status,
+    )
+    response.set_cookie(
+        auth.LOGIN_CSRF_COOKIE,
+        token,
+        max_age=3600,
+        httponly=True,
+        samesite="lax",
+        secure=_secure(request),
+        path="/admin",
+    )
+    return response
+
+
+@router.get("/login")
+def login_form(request: Request, next: str | None = None) -> Response:
+    return _login_page(request, _safe_next(next), None, 200)
+
+
+@router.post("/login")
+def login(
+    request: Request,
+    settings: SettingsDep,
+    password: Annotated[str, Form()] = "",
+    csrf: Annotated[str, Form()] = "",
+    next: Annotated[str, Form()] = "/admin",
+) -> Response:
+    target = _safe_next(next)
+    if not auth.same_secret(csrf, request.cookies.get(auth.LOGIN_CSRF_COOKIE, "")):
+        return _login_page(request, target, "The form expired; please try again.", 403)
+    if not auth.same_secret(password, settings.admin_password):
+        return _login_page(request, target, "Wrong password.", 401)
+    _session, cookie = auth.new_session(settings.secret_key)
+    response = RedirectResponse(target, status_code=303)
+    response.set_cookie(
+        auth.SESSION_COOKIE,
+        cookie,
+        max_age=auth.SESSION_MAX_AGE_S,
+        httponly=True,
+        samesite="lax",
+        secure=_secure(request),
+        path="/",
+    )
+    response.delete_cookie(auth.LOGIN_CSRF_COOKIE, path="/admin")
+    return response
+
+
+@router.post("/logout")
+def logout(admin: AdminPage, csrf: Annotated[str, Form()] = "") -> Response:
+    _check_csrf(admin, csrf)
+    response = RedirectResponse("/admin/login", status_code=303)
+    response.delete_cookie(auth.SESSION_COOKIE, path="/")
+    return response
+
+
+# -- overview and recruitment ----------------------------------------------------------------
+
+
+@router.get("")
+def overview(
+    request: Request, admin: AdminPage, session: SessionDep, settings: SettingsDep
+) -> HTMLResponse:
+    data = dashboard.overview(
+        session, settings.abandon_after_minutes, settings.active_cutoff_minutes
+    )
+    pilot_data = dashboard.overview(
+        session, settings.abandon_after_minutes, settings.active_cutoff_minutes, mode="debug"
+    )
+    return _page(
+        request,
+        "overview.html",
+        admin,
+        title="Overview",
+        data=data,
+        pilot=pilot_data,
+        pilot_run=pilot.RUNS.status(),
+        categories=dashboard.CATEGORIES,
+    )
+
+
+@router.post("/recruitment")
+def recruitment(
+    admin: AdminPage,
+    session: SessionDep,
+    csrf: Annotated[str, Form()] = "",
+    open: Annotated[str, Form()] = "",
+    target: Annotated[str, Form()] = "",
+) -> Response:
+    _check_csrf(admin, csrf)
+    target_value: int | None = None
+    if target.strip():
+        try:
+            target_value = int(target)
+        except ValueError:
+            raise HTTPException(422, "the target must be a whole number") from None
+        if not 1 <= target_value <= 100_000:
+            raise HTTPException(422, "the target must be between 1 and 100000")
+    dashboard.set_recruitment(session, open == "on", target_value)
+    return RedirectResponse("/admin", status_code=303)
+
+
+@router.post("/pilot")
+def start_pilot(
+    request: Request,
+    admin: AdminPage,
+    settings: SettingsDep,
+    csrf: Annotated[str, Form()] = "",
+    n: Annotated[int, Form(ge=1, le=300)] = 30,
+) -> Response:
+    _check_csrf(admin, csrf)
+    base_url = str(request.base_url).rstrip("/")
+    pilot.RUNS.start(base_url, n, seed=None)
+    return RedirectResponse("/admin", status_code=303)
+
+
+# -- participants ----------------------------------------------------------------------------
+
+
+@router.get("/participants")
+def participants(
+    request: Request,
+    admin: AdminPage,
+    session: SessionDep,
+    settings: SettingsDep,
+    status: str | None = None,
+    condition: str | None = None,
+    mode: str | None = None,
+    q: str | None = None,
+    page: int = 1,
+    per_page: int = 50,
+) -> HTMLResponse:
+    filters = {
+        "status": status if status in dashboard.CATEGORIES else None,
+        "condition": condition if condition in analysis_service.CONDITIONS else None,
+        "mode": mode if mode in observations.MODES else None,
+        "q": (q or "").strip()[:200] or None,
+    }
+    data = dashboard.list_participants(
+        session,
+        abandon_after_minutes=settings.abandon_after_minutes,
+        status=filters["status"],
+        condition=filters["condition"],
+        mode=filters["mode"],
+        search=filters["q"],
+        page=max(1, page),
+        per_page=max(1, min(per_page, dashboard.MAX_PER_PAGE)),
+    )
+    query = {k: v for k, v in filters.items() if v}
+    return _page(
+        request,
+        "participants.html",
+        admin,
+        title="Participants",
+        data=data,
+        filters=filters,
+        query=query,
+        categories=dashboard.CATEGORIES,
+        conditions=analysis_service.CONDITIONS,
+        modes=observations.MODES,
+    )
+
+
+@router.get("/participants/{participant_id}")
+def participant(
+    participant_id: str,
+    request: Request,
+    admin: AdminPage,
+    session: SessionDep,
+    settings: SettingsDep,
+) -> HTMLResponse:
+    try:
+        detail = dashboard.participant_detail(
+            session, participant_id, settings.abandon_after_minutes
+        )
+    except dashboard.NotFound:
+        raise HTTPException(404, "unknown participant") from None
+    history = dashboard.exclusion_history(session, participant_id)
+    replay = {r["robot"]: r["game"] for r in detail["robots"]}
+    return _page(
+        request,
+        "participant.html",
+        admin,
+        title=f"Participant {participant_id}",
+        detail=detail,
+        history=history,
+        replay_json=json.dumps(replay),
+    )
+
+
+@router.post("/participants/{participant_id}/{action}")
+def exclusion(
+    participant_id: str,
+    action: str,
+    admin: AdminPage,
+    session: SessionDep,
+    csrf: Annotated[str, Form()] = "",
+    reason: Annotated[str, Form()] = "",
+) -> Response:
+    _check_csrf(admin, csrf)
+    if action not in ("exclude", "include"):
+        raise HTTPException(404, "unknown action")
+    reason = reason.strip()
+    if not reason:
+        raise HTTPException(422, "a reason is required")
+    try:
+        dashboard.set_excluded(session, participant_id, action == "exclude", reason[:2000])
+    except dashboard.NotFound:
+        raise HTTPException(404, "unknown participant") from None
+    return RedirectResponse(f"/admin/participants/{participant_id}", status_code=303)
+
+
+# -- analysis, stimuli, exports --------------------------------------------------------------
+
+
+@router.get("/analysis")
+def analysis(
+    request: Request,
+    admin: AdminPage,
+    session: SessionDep,
+    include: str | None = None,
+    mode: str | None = None,
+) -> HTMLResponse:
+    selection = Selection(
+        mode=mode if mode in observations.MODES else "live",
+        include_partial=include == "partial",
+    )
+    rows = observations.observations(session, selection)
+    result = analysis_service.analyse(rows, observations.demographics(session, selection))
+    query = "&".join(
+        part
+        for part in (
+            "include=partial" if selection.include_partial else "",
+            f"mode={selection.mode}" if selection.mode != "live" else "",
+        )
+        if part
+    )
+    return _page(
+        request,
+        "analysis.html",
+        admin,
+        title="Analysis",
+        result=result,
+        selection=selection,
+        query=query,
+        measures=analysis_service.MEASURES,
+        items=analysis_service.LIKERT_ITEMS,
+        conditions=analysis_service.CONDITIONS,
+        pairs=[f"{a}_vs_{b}" for a, b in analysis_service.PAIRS],
+    )
+
+
+@router.get("/stimuli")
+def stimuli(request: Request, admin: AdminPage) -> HTMLResponse:
+    return _page(request, "stimuli.html", admin, title="Stimuli")
+
+
+@router.get("/exports")
+def exports_page(request: Request, admin: AdminPage) -> HTMLResponse:
+    return _page(
+        request,
+        "exports.html",
+        admin,
+        title="Exports",
+        tables=exports.DICTIONARY,
+    )
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(AdminLoginRequired)
+    async def _login_required(_request: Request, exc: AdminLoginRequired) -> Response:
+        return RedirectResponse(f"/admin/login?next={quote(exc.next_path)}", status_code=303)

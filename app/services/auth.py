@@ -1,0 +1,80 @@
+"""Researcher authentication: the API's Bearer token, the dashboard's password, its signed
+session cookie and CSRF tokens. Pure functions over the settings; no FastAPI here.
+
+The session cookie holds ``{"sid", "csrf"}`` signed (and timestamped) with
+``CALIB_SECRET_KEY`` by itsdangerous; it expires after ``SESSION_MAX_AGE_S``. The
+CSRF token of a session is its ``csrf`` value: forms carry it in a hidden field and
+the dashboard's scripts in the ``X-CSRF-Token`` header. Before login, the login form
+is protected by a double-submit cookie (a random value both in a cookie and in the
+form).
+"""
+
+from __future__ import annotations
+
+import hmac
+import secrets
+from dataclasses import dataclass
+
+from itsdangerous import BadSignature, URLSafeTimedSerializer
+
+SESSION_COOKIE = "calib_admin"
+LOGIN_CSRF_COOKIE = "calib_admin_login"
+CSRF_HEADER = "X-CSRF-Token"
+SESSION_MAX_AGE_S = 8 * 3600
+_SALT = "calib.admin.session"
+
+
+@dataclass(frozen=True)
+class AdminSession:
+    sid: str
+    csrf: str
+
+
+def _serializer(secret_key: str) -> URLSafeTimedSerializer:
+    return URLSafeTimedSerializer(secret_key, salt=_SALT)
+
+
+def same_secret(given: str | None, expected: str) -> bool:
+    """Constant-time comparison; an empty expected secret never matches."""
+    if not given or not expected:
+        return False
+    return hmac.compare_digest(given.encode(), expected.encode())
+
+
+def bearer_token(authorization: str | None) -> str | None:
+    """The token of an ``Authorization: Bearer TOKEN`` header, or ``None``."""
+    if not authorization:
+        return None
+    scheme, _, token = authorization.partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        return None
+    return token.strip()
+
+
+def new_session(secret_key: str) -> tuple[AdminSession, str]:
+    """A fresh session and its signed cookie value."""
+    session = AdminSession(sid=secrets.token_urlsafe(16), csrf=secrets.token_urlsafe(24))
+    cookie = _serializer(secret_key).dumps({"sid": session.sid, "csrf": session.csrf})
+    return session, cookie
+
+
+def read_session(
+    secret_key: str, cookie: str | None, max_age_s: int = SESSION_MAX_AGE_S
+) -> AdminSession | None:
+    """The session of a signed cookie, or ``None`` if it is missing, forged or expired."""
+    if not cookie or not secret_key:
+        return None
+    try:
+        data = _serializer(secret_key).loads(cookie, max_age=max_age_s)
+    except BadSignature:
+        return None
+    if not isinstance(data, dict):
+        return None
+    sid, csrf = data.get("sid"), data.get("csrf")
+    if not isinstance(sid, str) or not isinstance(csrf, str):
+        return None
+    return AdminSession(sid=sid, csrf=csrf)
+
+
+def new_login_csrf() -> str:
+    return secrets.token_urlsafe(24)

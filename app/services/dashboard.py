@@ -1,0 +1,539 @@
+"""What the researcher sees and changes while the study runs: the overview, the participant
+table and pages, exclusions, recruitment. No FastAPI here; routes call these functions.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections import Counter
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+import numpy as np
+from sqlalchemy import and_, func, or_, select
+from sqlalchemy.orm import Session
+
+from app.db import write_transaction
+from app.models import (
+    Demographics,
+    DemoView,
+    Estimate,
+    Event,
+    GameMove,
+    InstructionAttempt,
+    Participant,
+    Rating,
+    StimulusSet,
+    Study,
+)
+from app.services.analysis import CONDITIONS, LIKERT_ITEMS
+from app.services.observations import MODES, effective_status, game_state, ground_truth, iou
+from planner.belief import BeliefModel
+from planner.belief import prior as belief_prior
+from planner.belief import update as belief_update
+
+STUDY_ID = 1
+CATEGORIES = ("active", "completed", "abandoned", "excluded")
+MAX_PER_PAGE = 200
+
+
+class NotFound(LookupError):
+    """No participant with that id."""
+
+
+def _aware(value: datetime | None) -> datetime | None:
+    if value is None:
+        return None
+    return value if value.tzinfo else value.replace(tzinfo=UTC)
+
+
+def _iso(value: datetime | None) -> str | None:
+    aware = _aware(value)
+    return aware.isoformat() if aware else None
+
+
+def category(p: Participant, abandon_after_minutes: float, now: datetime) -> str:
+    """The overview's category: excluded first, then the (effective) status."""
+    if p.excluded:
+        return "excluded"
+    return effective_status(p.status, p.last_seen_at, abandon_after_minutes, now)
+
+
+def get_study(session: Session) -> Study:
+    study = session.get(Study, STUDY_ID)
+    if study is None:
+        study = Study(id=STUDY_ID, recruitment_open=True)
+        session.add(study)
+        session.flush()
+    return study
+
+
+# -- recruitment -----------------------------------------------------------------------------
+
+
+def completed_per_condition(session: Session) -> dict[str, int]:
+    """Completed, live, non-excluded participants per condition: what targets count."""
+    rows = session.execute(
+        select(Participant.condition, func.count())
+        .where(
+            Participant.mode == "live",
+            Participant.status == "completed",
+            Participant.excluded.is_(False),
+        )
+        .group_by(Participant.condition)
+    ).all()
+    counts = {c: 0 for c in CONDITIONS}
+    counts.update({str(c): int(n) for c, n in rows})
+    return counts
+
+
+def targets_reached(target: int | None, counts: dict[str, int]) -> bool:
+    return target is not None and all(counts.get(c, 0) >= target for c in CONDITIONS)
+
+
+def recruitment(session: Session) -> dict[str, Any]:
+    study = get_study(session)
+    counts = completed_per_condition(session)
+    return {
+        "open": bool(study.recruitment_open),
+        "target_per_condition": study.target_per_condition,
+        "completed_per_condition": counts,
+        "targets_reached": targets_reached(study.target_per_condition, counts),
+    }
+
+
+def close_if_targets_reached(session: Session) -> bool:
+    """Close recruitment once every condition reached its target; True if it closed now."""
+    with write_transaction(session):
+        study = get_study(session)
+        counts = completed_per_condition(session)
+        if study.recruitment_open and targets_reached(study.target_per_condition, counts):
+            study.recruitment_open = False
+            session.add(
+                Event(
+                    participant_id=None,
+                    kind="recruitment_closed",
+                    data={"reason": "every condition reached its target", "counts": counts},
+                )
+            )
+            return True
+    return False
+
+
+def set_recruitment(
+    session: Session, open_: bool, target_per_condition: int | None, *, set_target: bool = True
+) -> dict[str, Any]:
+    with write_transaction(session):
+        study = get_study(session)
+        study.recruitment_open = open_
+        if set_target:
+            study.target_per_condition = target_per_condition
+        session.add(
+            Event(
+                participant_id=None,
+                kind="recruitment_changed",
+                data={"open": open_, "target_per_condition": study.target_per_condition},
+            )
+        )
+    close_if_targets_reached(session)
+    return recruitment(session)
+
+
+# -- overview --------------------------------------------------------------------------------
+
+
+def overview(
+    session: Session,
+    abandon_after_minutes: float,
+    active_cutoff_minutes: float,
+    mode: str = "live",
+    now: datetime | None = None,
+) -> dict[str, Any]:
+    now = now or datetime.now(UTC)
+    close_if_targets_reached(session)
+    people = session.execute(
+        select(
+            Participant.status,
+            Participant.excluded,
+            Participant.condition,
+            Participant.last_seen_at,
+            Participant.consent_at,
+            Participant.completed_at,
+        ).where(Participant.mode == mode)
+    ).all()
+    table = {c: dict.fromkeys(CATEGORIES, 0) for c in CONDITIONS}
+    totals = dict.fromkeys(CATEGORIES, 0)
+    live_now = 0
+    durations: list[float] = []
+    for status, excluded, condition, last_seen, consent_at, completed_at in people:
+        if excluded:
+            cat = "excluded"
+        else:
+            cat = effective_status(status, last_seen, abandon_after_minutes, now)
+        table.setdefault(condition, dict.fromkeys(CATEGORIES, 0))[cat] += 1
+        totals[cat] += 1
+        seen = _aware(last_seen)
+        if (
+            cat == "active"
+            and seen is not None
+            and now - seen <= timedelta(minutes=active_cutoff_minutes)
+        ):
+            live_now += 1
+        if status == "completed" and completed_at is not None and consent_at is not None:
+            end, start = _aware(completed_at), _aware(consent_at)
+            assert end is not None and start is not None
+            durations.append((end - start).total_seconds() / 60.0)
+    started = totals["completed"] + totals["abandoned"]
+    return {
+        "mode": mode,
+        "n_participants": len(people),
+        "by_status": totals,
+        "by_condition": table,
+        "live_now": live_now,
+        "completion_rate": (totals["completed"] / started) if started else None,
+        "completion_rate_note": None if started else "no finished or abandoned participant yet",
+        "median_duration_minutes": statistics.median(durations) if durations else None,
+        "recruitment": recruitment(session),
+    }
+
+
+# -- participants ----------------------------------------------------------------------------
+
+
+def _status_clause(status: str, abandon_after_minutes: float, now: datetime) -> Any:
+    cutoff = now - timedelta(minutes=abandon_after_minutes)
+    if status == "excluded":
+        return Participant.excluded.is_(True)
+    not_excluded = Participant.excluded.is_(False)
+    if status == "active":
+        return and_(
+            not_excluded, Participant.status == "active", Participant.last_seen_at >= cutoff
+        )
+    if status == "abandoned":
+        return and_(
+            not_excluded,
+            or_(
+                Participant.status == "abandoned",
+                and_(Participant.status == "active", Participant.last_seen_at < cutoff),
+            ),
+        )
+    return and_(not_excluded, Participant.status == status)
+
+
+def list_participants(
+    session: Session,
+    *,
+    abandon_after_minutes: float,
+    status: str | None = None,
+    condition: str | None = None,
+    mode: str | None = None,
+    search: str | None = None,
+    page: int = 1,
+    per_page: int = 50,
+    now: datetime | None = None,
+) -> dict[str, Any]:
+    now = now or datetime.now(UTC)
+    per_page = max(1, min(per_page, MAX_PER_PAGE))
+    page = max(1, page)
+    clauses: list[Any] = []
+    if status:
+        clauses.append(_status_clause(status, abandon_after_minutes, now))
+    if condition:
+        clauses.append(Participant.condition == condition)
+    if mode:
+        clauses.append(Participant.mode == mode)
+    if search:
+        like = f"%{search.strip()}%"
+        clauses.append(or_(Participant.public_id.like(like), Participant.worker_id.like(like)))
+    where = and_(*clauses) if clauses else and_(True)
+    total = int(
+        session.execute(select(func.count()).select_from(Participant).where(where)).scalar_one()
+    )
+    rows = session.scalars(
+        select(Participant)
+        .where(where)
+        .order_by(Participant.created_at.desc(), Participant.id.desc())
+        .offset((page - 1) * per_page)
+        .limit(per_page)
+    ).all()
+    return {
+        "items": [summary(p, abandon_after_minutes, now) for p in rows],
+        "total": total,
+        "page": page,
+        "per_page": per_page,
+        "pages": max(1, math.ceil(total / per_page)),
+    }
+
+
+def summary(p: Participant, abandon_after_minutes: float, now: datetime) -> dict[str, Any]:
+    started, ended = _aware(p.consent_at), _aware(p.completed_at)
+    return {
+        "id": p.public_id,
+        "worker_id": p.worker_id,
+        "assignment_id": p.assignment_id,
+        "hit_id": p.hit_id,
+        "source": p.source,
+        "mode": p.mode,
+        "condition": p.condition,
+        "robot_order": list(p.robot_order or []),
+        "status": effective_status(p.status, p.last_seen_at, abandon_after_minutes, now),
+        "stored_status": p.status,
+        "excluded": bool(p.excluded),
+        "exclusion_reason": p.exclusion_reason,
+        "step_index": p.step_index,
+        "consent_at": _iso(p.consent_at),
+        "last_seen_at": _iso(p.last_seen_at),
+        "completed_at": _iso(p.completed_at),
+        "duration_minutes": (ended - started).total_seconds() / 60.0 if ended and started else None,
+    }
+
+
+def _by_public_id(session: Session, public_id: str) -> Participant:
+    participant = session.scalars(
+        select(Participant).where(Participant.public_id == public_id)
+    ).first()
+    if participant is None:
+        raise NotFound(public_id)
+    return participant
+
+
+def participant_detail(
+    session: Session, public_id: str, abandon_after_minutes: float, now: datetime | None = None
+) -> dict[str, Any]:
+    """Everything about one participant: answers, scores per robot, game replays, timeline."""
+    now = now or datetime.now(UTC)
+    p = _by_public_id(session, public_id)
+    truth = ground_truth(session, [p.stimulus_set_id]).get(p.stimulus_set_id, {})
+    pid = p.id
+    events = session.scalars(select(Event).where(Event.participant_id == pid)).all()
+    attempts = session.scalars(
+        select(InstructionAttempt).where(InstructionAttempt.participant_id == pid)
+    ).all()
+    views = session.scalars(select(DemoView).where(DemoView.participant_id == pid)).all()
+    estimates = session.scalars(select(Estimate).where(Estimate.participant_id == pid)).all()
+    moves = session.scalars(
+        select(GameMove).where(GameMove.participant_id == pid).order_by(GameMove.round)
+    ).all()
+    ratings = session.scalars(select(Rating).where(Rating.participant_id == pid)).all()
+    demo = session.scalars(select(Demographics).where(Demographics.participant_id == pid)).first()
+
+    timeline: list[dict[str, Any]] = []
+    timeline += [
+        {"at": _iso(e.created_at), "kind": e.kind, "robot": e.robot, "data": e.data or {}}
+        for e in events
+    ]
+    timeline += [
+        {
+            "at": _iso(a.created_at),
+            "kind": "instructions_attempt",
+            "robot": None,
+            "data": {"passed": a.passed, "wrong": a.wrong, "answers": a.answers},
+        }
+        for a in attempts
+    ]
+    timeline += [
+        {
+            "at": _iso(v.created_at),
+            "kind": "demo_view",
+            "robot": v.robot,
+            "data": {
+                "demo_index": v.demo_index,
+                "duration_ms": v.duration_ms,
+                "complete": v.complete,
+            },
+        }
+        for v in views
+    ]
+    timeline += [
+        {
+            "at": _iso(m.created_at),
+            "kind": "game_move",
+            "robot": m.robot,
+            "data": {"round": m.round, "human": m.human_object, "robot": m.robot_object},
+        }
+        for m in moves
+    ]
+    timeline += [
+        {"at": _iso(r.created_at), "kind": "rating", "robot": r.robot, "data": {r.item: r.value}}
+        for r in ratings
+    ]
+    estimate_times: dict[str, datetime] = {}
+    for e in estimates:
+        t = _aware(e.created_at)
+        if t is not None and (e.robot not in estimate_times or t > estimate_times[e.robot]):
+            estimate_times[e.robot] = t
+    for robot, t in estimate_times.items():
+        chosen = sorted(e.query_index for e in estimates if e.robot == robot and e.selected)
+        timeline.append(
+            {"at": t.isoformat(), "kind": "estimate", "robot": robot, "data": {"selected": chosen}}
+        )
+    if demo is not None:
+        timeline.append(
+            {
+                "at": _iso(demo.created_at),
+                "kind": "demographics",
+                "robot": None,
+                "data": {"age": demo.age, "gender": demo.gender, "feedback": demo.feedback},
+            }
+        )
+    timeline.sort(key=lambda item: item["at"] or "")
+
+    robots = []
+    for position, robot in enumerate(p.robot_order or []):
+        known = truth.get(robot)
+        robot_estimates = [e for e in estimates if e.robot == robot]
+        selected = sorted(e.query_index for e in robot_estimates if e.selected)
+        played = [(m.human_object, m.robot_object) for m in moves if m.robot == robot]
+        state = game_state(known.objects, played) if known is not None else None
+        robots.append(
+            {
+                "robot": robot,
+                "position": position + 1,
+                "selected": selected,
+                "reachable_queries": sorted(known.reachable_queries) if known else None,
+                "n_queries": known.n_queries if known else None,
+                "iou": iou(selected, known.reachable_queries)
+                if (known is not None and robot_estimates)
+                else None,
+                "reward": state.reward if (state is not None and played) else None,
+                "game": {
+                    "objects": [o.to_dict() for o in known.objects] if known else [],
+                    "moves": [m.to_dict() for m in state.moves] if state else [],
+                    "remaining": list(state.remaining) if state else [],
+                    "done": bool(state and state.done and played),
+                },
+                "ratings": {
+                    r.item: r.value for r in ratings if r.robot == robot and r.item in LIKERT_ITEMS
+                },
+                "views": sum(1 for v in views if v.robot == robot),
+            }
+        )
+    return {
+        "participant": summary(p, abandon_after_minutes, now),
+        "completion_code": p.completion_code,
+        "user_agent": p.user_agent,
+        "stimulus_set_id": p.stimulus_set_id,
+        "robots": robots,
+        "demographics": None
+        if demo is None
+        else {"age": demo.age, "gender": demo.gender, "feedback": demo.feedback},
+        "instruction_attempts": len(attempts),
+        "timeline": timeline,
+    }
+
+
+def set_excluded(
+    session: Session, public_id: str, excluded: bool, reason: str, by: str = "admin"
+) -> dict[str, Any]:
+    """Exclude or re-include a participant; the reason goes into the participant's history."""
+    with write_transaction(session):
+        p = _by_public_id(session, public_id)
+        previous = bool(p.excluded)
+        p.excluded = excluded
+        p.exclusion_reason = reason if excluded else None
+        session.add(
+            Event(
+                participant_id=p.id,
+                kind="excluded" if excluded else "included",
+                data={"reason": reason, "by": by, "previously_excluded": previous},
+            )
+        )
+    return {"id": public_id, "excluded": excluded, "exclusion_reason": p.exclusion_reason}
+
+
+def exclusion_history(session: Session, public_id: str) -> list[dict[str, Any]]:
+    p = _by_public_id(session, public_id)
+    events = session.scalars(
+        select(Event)
+        .where(Event.participant_id == p.id, Event.kind.in_(("excluded", "included")))
+        .order_by(Event.id)
+    ).all()
+    return [{"at": _iso(e.created_at), "kind": e.kind, **(e.data or {})} for e in events]
+
+
+def mode_counts(session: Session) -> dict[str, int]:
+    rows = session.execute(select(Participant.mode, func.count()).group_by(Participant.mode)).all()
+    counts: Counter[str] = Counter({m: 0 for m in MODES})
+    counts.update({str(m): int(n) for m, n in rows})
+    return dict(counts)
+
+
+# -- stimuli ---------------------------------------------------------------------------------
+
+MAX_GRID_AXIS = 80
+
+
+def current_stimulus_set(session: Session) -> StimulusSet | None:
+    study = session.get(Study, STUDY_ID)
+    if study is not None and study.stimulus_set_id is not None:
+        return session.get(StimulusSet, study.stimulus_set_id)
+    return session.scalars(select(StimulusSet).order_by(StimulusSet.id.desc())).first()
+
+
+def stimuli_overview(bundle: dict[str, Any], model: BeliefModel | None = None) -> dict[str, Any]:
+    """Per robot x condition: the demos, the true reachable grid and the simulated belief on
+    that grid after each demo (planner.belief, the project's one belief model)."""
+    model = model or BeliefModel()
+    robots: dict[str, Any] = {}
+    for name, robot in bundle.get("robots", {}).items():
+        grid = robot.get("grid", {})
+        gx = np.asarray(grid.get("x", []), dtype=float)
+        gy = np.asarray(grid.get("y", []), dtype=float)
+        reach = np.asarray(grid.get("reachable", []), dtype=float).reshape(gx.size, gy.size)
+        sx = max(1, math.ceil(gx.size / MAX_GRID_AXIS))
+        sy = max(1, math.ceil(gy.size / MAX_GRID_AXIS))
+        gx, gy, reach = gx[::sx], gy[::sy], reach[::sx, ::sy]
+        xx, yy = np.meshgrid(gx, gy, indexing="ij")
+        points = np.column_stack([xx.ravel(), yy.ravel()])
+        lo, hi = robot["workspace"]["x"]
+        width = float(hi) - float(lo)
+        truth = reach.ravel() > 0.5
+        conditions = {}
+        for condition in CONDITIONS:
+            entry = robot["conditions"].get(condition, {})
+            demos = entry.get("demos", [])
+            belief = belief_prior(model, len(points))
+            beliefs, ious = [], []
+            for demo in demos:
+                path = np.asarray(demo["ee"], dtype=float).reshape(-1, 2)
+                belief = belief_update(model, belief, points, path, width)
+                beliefs.append(np.round(belief, 3).reshape(gx.size, gy.size).tolist())
+                estimate = belief > 0.5
+                union = int(np.sum(estimate | truth))
+                ious.append(float(np.sum(estimate & truth) / union) if union else 0.0)
+            conditions[condition] = {
+                "demos": [
+                    {
+                        "index": i,
+                        "frames": d["frames"],
+                        "ee": d["ee"],
+                        "fps": d["fps"],
+                        "duration_s": d["duration_s"],
+                        "target": d.get("target"),
+                        "simulated_iou_after": d.get("simulated_iou_after"),
+                    }
+                    for i, d in enumerate(demos)
+                ],
+                "beliefs": beliefs,
+                "grid_iou_after": ious,
+                "seed": entry.get("seed"),
+            }
+        robots[name] = {
+            "kind": robot.get("kind"),
+            "workspace": robot["workspace"],
+            "grid": {"x": gx.tolist(), "y": gy.tolist(), "reachable": reach.astype(int).tolist()},
+            "query_points": robot.get("query_points", []),
+            "objects": robot.get("objects", []),
+            "conditions": conditions,
+        }
+    return {
+        "content_hash": bundle.get("content_hash"),
+        "belief_model": {
+            "gamma": model.gamma,
+            "d0": model.d0,
+            "weight": model.weight,
+            "prior": model.prior,
+        },
+        "robots": robots,
+    }

@@ -1,0 +1,517 @@
+"""Tidy exports: every table as CSV and JSON (one row per observation), and one zip archive
+of everything with a data dictionary.
+
+Worker and assignment IDs are pseudonymised (HMAC-SHA256 under ``CALIB_SECRET_KEY``,
+truncated to 16 hex digits: stable across exports, not reversible without the key)
+unless the researcher asks for ``identify``. CSV: a header row, empty cells for
+missing values, ``true``/``false`` booleans, ISO 8601 UTC times, nested data as a
+JSON string; pandas' ``read_csv`` and R's ``read.csv`` read it as is. JSON: a list of
+records (``pandas.read_json(..., orient="records")``).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import hmac
+import io
+import json
+import zipfile
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import and_, select
+from sqlalchemy.orm import Session
+
+from app.models import (
+    Demographics,
+    DemoView,
+    Estimate,
+    Event,
+    GameMove,
+    Participant,
+    Rating,
+    StimulusSet,
+)
+from app.services.observations import Selection, ground_truth, observations
+
+PSEUDONYM_HEX = 16
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    type: str  # string | integer | number | boolean | datetime | json
+    description: str
+
+
+def _c(name: str, type_: str, description: str) -> Column:
+    return Column(name, type_, description)
+
+
+PID = _c("participant_id", "string", "the participant's public id (never the worker id)")
+ROBOT = _c("robot", "string", "robot name: A, B (planar arms) or C (PR2)")
+
+DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
+    "participants": (
+        "one row per participant",
+        (
+            PID,
+            _c("worker", "string", "worker id, pseudonymised unless identify=true"),
+            _c("assignment", "string", "assignment id, pseudonymised unless identify=true"),
+            _c("hit_id", "string", "HIT id (MTurk) or study id (Prolific)"),
+            _c("source", "string", "mturk, prolific or direct"),
+            _c("mode", "string", "live, sandbox or debug (pilot)"),
+            _c("condition", "string", "belief, static or traversal (between subjects)"),
+            _c(
+                "robot_order",
+                "string",
+                "the robots in the order the participant met them, e.g. BAC",
+            ),
+            _c("status", "string", "active, completed or abandoned, as stored"),
+            _c("excluded", "boolean", "excluded from the analysis by the researcher"),
+            _c("exclusion_reason", "string", "the researcher's reason, when excluded"),
+            _c("step_index", "integer", "the step reached, 0 (instructions) to 14 (done)"),
+            _c("stimulus_set_id", "integer", "the stimulus set the participant saw"),
+            _c("consent_at", "datetime", "consent time (UTC)"),
+            _c("last_seen_at", "datetime", "time of the last request (UTC)"),
+            _c("completed_at", "datetime", "completion time (UTC), empty if not completed"),
+            _c("duration_minutes", "number", "completed_at - consent_at in minutes"),
+        ),
+    ),
+    "observations": (
+        "one row per participant x robot (the unit of analysis), scored on the server",
+        (
+            PID,
+            ROBOT,
+            _c("robot_position", "integer", "1, 2 or 3: when the participant met this robot"),
+            _c("condition", "string", "belief, static or traversal"),
+            _c("mode", "string", "live, sandbox or debug"),
+            _c("status", "string", "the participant's stored status"),
+            _c("excluded", "boolean", "the participant is excluded"),
+            _c(
+                "iou", "number", "|S n R| / |S u R| over the query points; 0 for an empty selection"
+            ),
+            _c("n_selected", "integer", "query points the participant selected"),
+            _c("n_correct", "integer", "selected query points that are truly reachable"),
+            _c(
+                "reward",
+                "number",
+                "team reward 1.5 * objects - 2 * rounds, once the table is clear",
+            ),
+            _c("rounds", "integer", "game rounds played"),
+            _c(
+                "reachability",
+                "integer",
+                "Likert 1-7: It is easy to tell where the robot's hand can reach.",
+            ),
+            _c(
+                "predictability",
+                "integer",
+                "Likert 1-7: The robot behaves in a predictable manner.",
+            ),
+            _c(
+                "reliability",
+                "integer",
+                "Likert 1-7: I can rely on the robot to function properly despite its limited "
+                "capability.",
+            ),
+            _c("trust", "integer", "Likert 1-7: I trust the robot."),
+        ),
+    ),
+    "estimates": (
+        "one row per participant x robot x query point",
+        (
+            PID,
+            ROBOT,
+            _c("query_index", "integer", "the query point's index in the stimulus set"),
+            _c("x", "number", "query point x (m, workspace frame)"),
+            _c("y", "number", "query point y (m)"),
+            _c("selected", "boolean", "the participant marked the point reachable"),
+            _c("reachable", "boolean", "ground truth: the robot can reach the point"),
+            _c("correct", "boolean", "selected == reachable"),
+            _c("created_at", "datetime", "when the estimate was stored (UTC)"),
+        ),
+    ),
+    "moves": (
+        "one row per game round",
+        (
+            PID,
+            ROBOT,
+            _c("round", "integer", "round number, from 1"),
+            _c("human_object", "string", "object the participant took"),
+            _c("human_object_reachable", "boolean", "ground truth: the robot could reach it too"),
+            _c("robot_object", "string", "object the robot took, empty if it could reach none"),
+            _c("created_at", "datetime", "when the move was stored (UTC)"),
+        ),
+    ),
+    "ratings": (
+        "one row per participant x robot x Likert item",
+        (
+            PID,
+            ROBOT,
+            _c("item", "string", "reachability, predictability, reliability or trust"),
+            _c("value", "integer", "1 = strongly disagree ... 7 = strongly agree"),
+            _c("created_at", "datetime", "when the rating was stored (UTC)"),
+        ),
+    ),
+    "views": (
+        "one row per demonstration view reported by the player",
+        (
+            PID,
+            ROBOT,
+            _c("demo_index", "integer", "the demonstration, from 0"),
+            _c("duration_ms", "number", "playing time the player reported"),
+            _c("complete", "boolean", "the view counted as watching the whole demonstration"),
+            _c("created_at", "datetime", "server receive time (UTC)"),
+        ),
+    ),
+    "events": (
+        "the timeline: one row per event (step changes, resumes, exclusions, recruitment)",
+        (
+            _c("participant_id", "string", "the participant, empty for study-wide events"),
+            _c("kind", "string", "what happened"),
+            ROBOT,
+            _c("data", "json", "details as a JSON object (e.g. the reason of an exclusion)"),
+            _c("created_at", "datetime", "when (UTC)"),
+        ),
+    ),
+    "demographics": (
+        "one row per participant who answered the demographics step",
+        (
+            PID,
+            _c("age", "integer", "age in years, empty if not given"),
+            _c(
+                "gender", "string", "female, male, non-binary, prefer not to say, or self-described"
+            ),
+            _c("feedback", "string", "free-text feedback"),
+            _c("created_at", "datetime", "when (UTC)"),
+        ),
+    ),
+}
+TABLES = tuple(DICTIONARY)
+FORMATS = ("csv", "json")
+
+
+def pseudonym(secret_key: str, value: str) -> str:
+    if not value:
+        return ""
+    digest = hmac.new(secret_key.encode(), value.encode(), hashlib.sha256).hexdigest()
+    return digest[:PSEUDONYM_HEX]
+
+
+def _iso(value: datetime | None) -> str | None:
+    if value is None:
+        return None
+    return (value if value.tzinfo else value.replace(tzinfo=UTC)).isoformat()
+
+
+@dataclass(frozen=True)
+class ExportOptions:
+    secret_key: str
+    identify: bool = False
+    mode: str | None = "live"  # None: every mode
+
+
+def _where(options: ExportOptions) -> Any:
+    if options.mode is None:
+        return and_(True)
+    return Participant.mode == options.mode
+
+
+def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+    rows = []
+    for p in session.scalars(select(Participant).where(_where(o)).order_by(Participant.id)):
+        start, end = p.consent_at, p.completed_at
+        if start is not None and end is not None:
+            start = start if start.tzinfo else start.replace(tzinfo=UTC)
+            end = end if end.tzinfo else end.replace(tzinfo=UTC)
+        rows.append(
+            {
+                "participant_id": p.public_id,
+                "worker": p.worker_id if o.identify else pseudonym(o.secret_key, p.worker_id),
+                "assignment": p.assignment_id
+                if o.identify
+                else pseudonym(o.secret_key, p.assignment_id),
+                "hit_id": p.hit_id,
+                "source": p.source,
+                "mode": p.mode,
+                "condition": p.condition,
+                "robot_order": "".join(p.robot_order or []),
+                "status": p.status,
+                "excluded": bool(p.excluded),
+                "exclusion_reason": p.exclusion_reason,
+                "step_index": p.step_index,
+                "stimulus_set_id": p.stimulus_set_id,
+                "consent_at": _iso(p.consent_at),
+                "last_seen_at": _iso(p.last_seen_at),
+                "completed_at": _iso(p.completed_at),
+                "duration_minutes": (end - start).total_seconds() / 60.0
+                if start is not None and end is not None
+                else None,
+            }
+        )
+    return rows
+
+
+def _observations(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+    modes = [o.mode] if o.mode else ["live", "sandbox", "debug"]
+    rows = []
+    for mode in modes:
+        rows += observations(
+            session, Selection(mode=mode, include_partial=True, include_excluded=True)
+        )
+    return rows
+
+
+def _estimates(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+    query = (
+        select(
+            Participant.public_id,
+            Participant.stimulus_set_id,
+            Estimate.robot,
+            Estimate.query_index,
+            Estimate.selected,
+            Estimate.created_at,
+        )
+        .join(Participant, Participant.id == Estimate.participant_id)
+        .where(_where(o))
+        .order_by(Estimate.participant_id, Estimate.robot, Estimate.query_index)
+    )
+    result = list(session.execute(query))
+    points = _query_points(session, {r.stimulus_set_id for r in result})
+    rows = []
+    for r in result:
+        point = points.get((r.stimulus_set_id, r.robot, r.query_index), {})
+        reachable = point.get("reachable")
+        rows.append(
+            {
+                "participant_id": r.public_id,
+                "robot": r.robot,
+                "query_index": r.query_index,
+                "x": point.get("x"),
+                "y": point.get("y"),
+                "selected": bool(r.selected),
+                "reachable": None if reachable is None else bool(reachable),
+                "correct": None if reachable is None else bool(r.selected) == bool(reachable),
+                "created_at": _iso(r.created_at),
+            }
+        )
+    return rows
+
+
+def _query_points(session: Session, set_ids: Iterable[int]) -> dict[tuple[int, str, int], Any]:
+    out: dict[tuple[int, str, int], Any] = {}
+    for set_id in set(set_ids):
+        bundle = session.execute(
+            select(StimulusSet.bundle).where(StimulusSet.id == set_id)
+        ).scalar_one_or_none()
+        for name, robot in (bundle or {}).get("robots", {}).items():
+            for point in robot.get("query_points", []):
+                out[(set_id, str(name), int(point["index"]))] = point
+    return out
+
+
+def _moves(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+    query = (
+        select(
+            Participant.public_id,
+            Participant.stimulus_set_id,
+            GameMove.robot,
+            GameMove.round,
+            GameMove.human_object,
+            GameMove.robot_object,
+            GameMove.created_at,
+        )
+        .join(Participant, Participant.id == GameMove.participant_id)
+        .where(_where(o))
+        .order_by(GameMove.participant_id, GameMove.robot, GameMove.round)
+    )
+    result = list(session.execute(query))
+    truth = ground_truth(session, {r.stimulus_set_id for r in result})
+    rows = []
+    for r in result:
+        objects = truth.get(r.stimulus_set_id, {}).get(r.robot)
+        reachable = None
+        if objects is not None:
+            found = [obj.reachable for obj in objects.objects if obj.id == r.human_object]
+            reachable = found[0] if found else None
+        rows.append(
+            {
+                "participant_id": r.public_id,
+                "robot": r.robot,
+                "round": r.round,
+                "human_object": r.human_object,
+                "human_object_reachable": reachable,
+                "robot_object": r.robot_object,
+                "created_at": _iso(r.created_at),
+            }
+        )
+    return rows
+
+
+def _simple(
+    model: Any, fields: Sequence[str], order: Sequence[Any]
+) -> Callable[[Session, ExportOptions], list[dict[str, Any]]]:
+    def build(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+        columns = [getattr(model, f) for f in fields]
+        query = (
+            select(Participant.public_id, *columns)
+            .join(Participant, Participant.id == model.participant_id)
+            .where(_where(o))
+            .order_by(*order)
+        )
+        rows = []
+        for r in session.execute(query):
+            row: dict[str, Any] = {"participant_id": r[0]}
+            for name, value in zip(fields, r[1:], strict=True):
+                row[name] = _iso(value) if isinstance(value, datetime) else value
+            rows.append(row)
+        return rows
+
+    return build
+
+
+def _events(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+    query = (
+        select(Participant.public_id, Event.kind, Event.robot, Event.data, Event.created_at)
+        .outerjoin(Participant, Participant.id == Event.participant_id)
+        .order_by(Event.id)
+    )
+    if o.mode is not None:
+        query = query.where((Participant.mode == o.mode) | (Event.participant_id.is_(None)))
+    return [
+        {
+            "participant_id": pid,
+            "kind": kind,
+            "robot": robot,
+            "data": data or {},
+            "created_at": _iso(at),
+        }
+        for pid, kind, robot, data, at in session.execute(query)
+    ]
+
+
+BUILDERS: dict[str, Callable[[Session, ExportOptions], list[dict[str, Any]]]] = {
+    "participants": _participants,
+    "observations": _observations,
+    "estimates": _estimates,
+    "moves": _moves,
+    "ratings": _simple(
+        Rating,
+        ("robot", "item", "value", "created_at"),
+        (Rating.participant_id, Rating.robot, Rating.item),
+    ),
+    "views": _simple(
+        DemoView,
+        ("robot", "demo_index", "duration_ms", "complete", "created_at"),
+        (DemoView.participant_id, DemoView.id),
+    ),
+    "events": _events,
+    "demographics": _simple(
+        Demographics, ("age", "gender", "feedback", "created_at"), (Demographics.participant_id,)
+    ),
+}
+
+
+def table_rows(session: Session, table: str, options: ExportOptions) -> list[dict[str, Any]]:
+    if table not in BUILDERS:
+        raise KeyError(table)
+    return BUILDERS[table](session, options)
+
+
+def columns_of(table: str) -> list[str]:
+    return [c.name for c in DICTIONARY[table][1]]
+
+
+def _csv_cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict | list):
+        return json.dumps(value, sort_keys=True)
+    return str(value)
+
+
+def to_csv(table: str, rows: Iterable[Mapping[str, Any]]) -> str:
+    names = columns_of(table)
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(names)
+    for row in rows:
+        writer.writerow([_csv_cell(row.get(name)) for name in names])
+    return out.getvalue()
+
+
+def to_json(table: str, rows: Iterable[Mapping[str, Any]]) -> str:
+    names = columns_of(table)
+    return json.dumps([{n: row.get(n) for n in names} for row in rows], allow_nan=False)
+
+
+def render(table: str, fmt: str, rows: list[dict[str, Any]]) -> str:
+    return to_csv(table, rows) if fmt == "csv" else to_json(table, rows)
+
+
+def dictionary_json() -> dict[str, Any]:
+    return {
+        table: {
+            "description": description,
+            "columns": [
+                {"name": c.name, "type": c.type, "description": c.description} for c in cols
+            ],
+        }
+        for table, (description, cols) in DICTIONARY.items()
+    }
+
+
+def dictionary_markdown() -> str:
+    lines = [
+        "# Data dictionary",
+        "",
+        "Every file is tidy: one row per observation of its kind.",
+        "",
+    ]
+    for table, (description, cols) in DICTIONARY.items():
+        lines += [
+            f"## {table}",
+            "",
+            description + ".",
+            "",
+            "| column | type | description |",
+            "|---|---|---|",
+        ]
+        lines += [f"| `{c.name}` | {c.type} | {c.description} |" for c in cols]
+        lines.append("")
+    lines += [
+        "Files: `<table>.csv` (empty cell = missing, booleans true/false, times ISO 8601 UTC) and",
+        "`<table>.json` (a list of records). Worker and assignment ids are HMAC-SHA256 pseudonyms",
+        "under the server's secret key unless the archive was made with identify=true.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def archive(session: Session, options: ExportOptions) -> bytes:
+    """A zip of every table in both formats, the data dictionary (JSON and Markdown)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
+        for table in TABLES:
+            rows = table_rows(session, table, options)
+            zf.writestr(f"{table}.csv", to_csv(table, rows))
+            zf.writestr(f"{table}.json", to_json(table, rows))
+        zf.writestr("data_dictionary.json", json.dumps(dictionary_json(), indent=2))
+        zf.writestr("README.md", dictionary_markdown())
+        zf.writestr(
+            "export.json",
+            json.dumps(
+                {
+                    "exported_at": datetime.now(UTC).isoformat(),
+                    "mode": options.mode or "all",
+                    "identified": options.identify,
+                }
+            ),
+        )
+    return buffer.getvalue()

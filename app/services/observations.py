@@ -1,0 +1,276 @@
+"""The observation table: one row per participant x robot, scored on the server.
+
+IoU comes from the stored estimate rows and the stimulus set's ground-truth query
+flags; reward from the stored game moves under the rules of :mod:`planner.game`.
+Nothing the browser sent as a score is ever read. The heavy part (the estimate rows,
+36 per participant and robot) is aggregated in SQL, so 10,000 participants are a few
+queries, not a million ORM objects.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import defaultdict
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+from sqlalchemy import Select, and_, case, func, literal, select
+from sqlalchemy.orm import Session
+
+from app.models import Demographics, Estimate, GameMove, Participant, Rating, StimulusSet
+from app.services.analysis import LIKERT_ITEMS
+from planner.game import GameObject, GameState, Move, objects_from_dicts
+
+MODES = ("live", "sandbox", "debug")
+STATUSES = ("active", "completed", "abandoned")
+
+
+@dataclass(frozen=True)
+class RobotTruth:
+    """What scoring needs from a stimulus set about one robot."""
+
+    reachable_queries: frozenset[int]
+    n_queries: int
+    objects: tuple[GameObject, ...]
+
+
+_truth_cache: dict[str, dict[str, RobotTruth]] = {}
+_truth_lock = threading.Lock()
+
+
+def truth_from_bundle(bundle: Mapping[str, Any]) -> dict[str, RobotTruth]:
+    out = {}
+    for name, robot in bundle.get("robots", {}).items():
+        points = robot.get("query_points", [])
+        out[str(name)] = RobotTruth(
+            reachable_queries=frozenset(int(p["index"]) for p in points if p.get("reachable")),
+            n_queries=len(points),
+            objects=objects_from_dicts(robot.get("objects", [])),
+        )
+    return out
+
+
+def ground_truth(
+    session: Session, stimulus_set_ids: Iterable[int]
+) -> dict[int, dict[str, RobotTruth]]:
+    """Ground truth per stimulus set id, cached by content hash (a bundle never changes)."""
+    ids = sorted(set(stimulus_set_ids))
+    if not ids:
+        return {}
+    rows = session.execute(
+        select(StimulusSet.id, StimulusSet.content_hash).where(StimulusSet.id.in_(ids))
+    ).all()
+    out: dict[int, dict[str, RobotTruth]] = {}
+    for set_id, content_hash in rows:
+        with _truth_lock:
+            cached = _truth_cache.get(content_hash)
+        if cached is None:
+            bundle = session.execute(
+                select(StimulusSet.bundle).where(StimulusSet.id == set_id)
+            ).scalar_one()
+            cached = truth_from_bundle(bundle)
+            with _truth_lock:
+                _truth_cache[content_hash] = cached
+        out[set_id] = cached
+    return out
+
+
+def iou(selected: Iterable[int], reachable: Iterable[int]) -> float:
+    """|S n R| / |S u R| over the query points; an empty selection scores 0."""
+    s, r = set(selected), set(reachable)
+    if not s:
+        return 0.0
+    return len(s & r) / len(s | r)
+
+
+def game_state(objects: Sequence[GameObject], moves: Iterable[tuple[str, str | None]]) -> GameState:
+    """The game after the stored moves (human, robot) in round order."""
+    remaining = [o.id for o in objects]
+    played: list[Move] = []
+    for number, (human, robot) in enumerate(moves, start=1):
+        played.append(Move(round=number, human=human, robot=robot))
+        for taken in (human, robot):
+            if taken in remaining:
+                remaining.remove(taken)
+    return GameState(objects=tuple(objects), remaining=tuple(remaining), moves=tuple(played))
+
+
+def game_reward(
+    objects: Sequence[GameObject], moves: Iterable[tuple[str, str | None]]
+) -> float | None:
+    """The team's reward once the stored moves clear the table (planner.game's rule), else None."""
+    return game_state(objects, moves).reward
+
+
+# -- which participants ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Which participants an analysis or export covers."""
+
+    mode: str = "live"
+    include_partial: bool = False
+    include_excluded: bool = False
+
+    def where(self) -> list[Any]:
+        clauses: list[Any] = [Participant.mode == self.mode]
+        if not self.include_partial:
+            clauses.append(Participant.status == "completed")
+        if not self.include_excluded:
+            clauses.append(Participant.excluded.is_(False))
+        return clauses
+
+
+def effective_status(
+    participant_status: str,
+    last_seen_at: datetime | None,
+    abandon_after_minutes: float,
+    now: datetime | None = None,
+) -> str:
+    """``abandoned`` for an active participant silent for longer than the setting."""
+    if participant_status != "active" or last_seen_at is None:
+        return participant_status
+    now = now or datetime.now(UTC)
+    seen = last_seen_at if last_seen_at.tzinfo else last_seen_at.replace(tzinfo=UTC)
+    if now - seen > timedelta(minutes=abandon_after_minutes):
+        return "abandoned"
+    return "active"
+
+
+# -- the table -------------------------------------------------------------------------------
+
+OBSERVATION_COLUMNS = (
+    "participant_id",
+    "robot",
+    "robot_position",
+    "condition",
+    "mode",
+    "status",
+    "excluded",
+    "iou",
+    "n_selected",
+    "n_correct",
+    "reward",
+    "rounds",
+    *LIKERT_ITEMS,
+)
+
+
+def _participants(session: Session, selection: Selection) -> list[Any]:
+    query: Select[Any] = select(
+        Participant.id,
+        Participant.public_id,
+        Participant.condition,
+        Participant.mode,
+        Participant.status,
+        Participant.excluded,
+        Participant.robot_order,
+        Participant.stimulus_set_id,
+    ).where(and_(*selection.where()))
+    return list(session.execute(query.order_by(Participant.id)).all())
+
+
+def observations(session: Session, selection: Selection | None = None) -> list[dict[str, Any]]:
+    """One dict per participant x robot of the selection (keys: OBSERVATION_COLUMNS)."""
+    selection = selection or Selection()
+    people = _participants(session, selection)
+    if not people:
+        return []
+    truth = ground_truth(session, {p.stimulus_set_id for p in people})
+    wanted = and_(*selection.where())
+
+    # Estimates: per (participant, robot, query) -> selected; aggregated per robot in SQL
+    # against that stimulus set's reachable indices.
+    estimates: dict[tuple[int, str], tuple[int, int, int]] = {}
+    for set_id, robots in truth.items():
+        for robot, rt in robots.items():
+            hit: Any = literal(0)
+            if rt.reachable_queries:
+                correct = Estimate.query_index.in_(sorted(rt.reachable_queries))
+                hit = case((and_(Estimate.selected.is_(True), correct), 1), else_=0)
+            query = (
+                select(
+                    Estimate.participant_id,
+                    func.count(),
+                    func.sum(case((Estimate.selected.is_(True), 1), else_=0)),
+                    func.sum(hit),
+                )
+                .join(Participant, Participant.id == Estimate.participant_id)
+                .where(wanted, Participant.stimulus_set_id == set_id, Estimate.robot == robot)
+                .group_by(Estimate.participant_id)
+            )
+            for pid, n_rows, n_selected, n_hit in session.execute(query):
+                estimates[(pid, robot)] = (int(n_rows), int(n_selected or 0), int(n_hit or 0))
+
+    moves: dict[tuple[int, str], list[tuple[str, str | None]]] = defaultdict(list)
+    move_query = (
+        select(
+            GameMove.participant_id, GameMove.robot, GameMove.human_object, GameMove.robot_object
+        )
+        .join(Participant, Participant.id == GameMove.participant_id)
+        .where(wanted)
+        .order_by(GameMove.participant_id, GameMove.robot, GameMove.round)
+    )
+    for pid, robot, human, robot_object in session.execute(move_query):
+        moves[(pid, robot)].append((human, robot_object))
+
+    ratings: dict[tuple[int, str], dict[str, int]] = defaultdict(dict)
+    rating_query = (
+        select(Rating.participant_id, Rating.robot, Rating.item, Rating.value)
+        .join(Participant, Participant.id == Rating.participant_id)
+        .where(wanted)
+    )
+    for pid, robot, item, value in session.execute(rating_query):
+        ratings[(pid, robot)][item] = int(value)
+
+    rows = []
+    for p in people:
+        robots_truth = truth.get(p.stimulus_set_id, {})
+        for position, robot in enumerate(p.robot_order or []):
+            known = robots_truth.get(robot)
+            key = (p.id, robot)
+            est = estimates.get(key)
+            score = None
+            n_selected = n_correct = None
+            if est is not None and known is not None:
+                _n_rows, n_selected, n_hit = est
+                union = n_selected + len(known.reachable_queries) - n_hit
+                score = 0.0 if n_selected == 0 else n_hit / union
+                n_correct = n_hit
+            played = moves.get(key, [])
+            reward = game_reward(known.objects, played) if (known is not None and played) else None
+            rated = ratings.get(key, {})
+            rows.append(
+                {
+                    "participant_id": p.public_id,
+                    "robot": robot,
+                    "robot_position": position + 1,
+                    "condition": p.condition,
+                    "mode": p.mode,
+                    "status": p.status,
+                    "excluded": bool(p.excluded),
+                    "iou": score,
+                    "n_selected": n_selected,
+                    "n_correct": n_correct,
+                    "reward": reward,
+                    "rounds": len(played) if played else None,
+                    **{item: rated.get(item) for item in LIKERT_ITEMS},
+                }
+            )
+    return rows
+
+
+def demographics(session: Session, selection: Selection | None = None) -> list[dict[str, Any]]:
+    selection = selection or Selection()
+    query = (
+        select(Participant.public_id, Demographics.age, Demographics.gender)
+        .join(Participant, Participant.id == Demographics.participant_id)
+        .where(and_(*selection.where()))
+    )
+    return [
+        {"participant_id": pid, "age": age, "gender": gender}
+        for pid, age, gender in session.execute(query)
+    ]

@@ -1,0 +1,435 @@
+"""Pilot runs: simulated participants taking the whole study, so the researcher sees the
+pipeline and the analysis before launching.
+
+The simulated participant is the paper's simulated human with per-participant noise
+(docs/analysis.md, "Pilot model"):
+
+- belief: :mod:`planner.belief` (the one model of the project) after the condition's
+  demonstrations, evaluated at the query points and the game's objects, with the
+  participant's own ``gamma = gamma0 * exp(N(0, gamma_sd))``;
+- estimate: ``{x : b(x) > 0.5}`` (as in the simulation), each point then flipped
+  with the participant's lapse rate ``~ U(0, lapse_max)``;
+- game: :class:`planner.human.BoltzmannHuman` over ``b`` at the objects, with the
+  participant's temperature ``T0 * exp(N(0, temperature_sd))``;
+- Likert ratings: ordinal from a latent score: ``1 + 6 * s + u + e``, rounded and
+  clipped to 1..7, with ``u ~ N(0, bias_sd)`` the participant's response bias (the
+  same for all items and robots) and ``e ~ N(0, noise_sd)`` per answer; ``s`` is the
+  participant's confidence ``c = mean |2 b(x) - 1|`` over the query points for
+  reachability and predictability, and ``(c + g) / 2`` for reliability and trust,
+  where ``g = (reward + 2) / 4`` is how well the game went (0 for -2, 1 for +2).
+
+:func:`run_http_pilot` drives the real HTTP API in mode ``debug`` (so the data never
+mixes with live data); :func:`simulate_observations` computes the same answers in
+process, without HTTP or a database, for the power estimate (:mod:`app.services.power`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import httpx
+import numpy as np
+
+from app.services.analysis import CONDITIONS, LIKERT_ITEMS
+from planner.belief import BeliefModel, belief_after
+from planner.game import GameObject, apply_human_move, new_game, objects_from_dicts, robot_rng
+from planner.human import DEFAULT_TEMPERATURE, BoltzmannHuman
+
+
+@dataclass(frozen=True)
+class PilotModel:
+    belief: BeliefModel = field(default_factory=BeliefModel)
+    gamma_sd: float = 0.5
+    temperature: float = DEFAULT_TEMPERATURE
+    temperature_sd: float = 0.5
+    lapse_max: float = 0.15
+    bias_sd: float = 0.7
+    noise_sd: float = 0.9
+
+
+@dataclass(frozen=True)
+class SimulatedPerson:
+    gamma: float
+    temperature: float
+    lapse: float
+    bias: float
+    age: int
+    gender: str
+
+
+GENDERS = ("female", "male", "non-binary", "prefer not to say")
+GENDER_P = (0.45, 0.5, 0.03, 0.02)
+
+
+def draw_person(model: PilotModel, rng: np.random.Generator) -> SimulatedPerson:
+    return SimulatedPerson(
+        gamma=float(model.belief.gamma * np.exp(rng.normal(0.0, model.gamma_sd))),
+        temperature=float(model.temperature * np.exp(rng.normal(0.0, model.temperature_sd))),
+        lapse=float(rng.uniform(0.0, model.lapse_max)),
+        bias=float(rng.normal(0.0, model.bias_sd)),
+        age=int(np.clip(round(rng.normal(36, 10)), 18, 80)),
+        gender=str(rng.choice(GENDERS, p=GENDER_P)),
+    )
+
+
+def belief_at(
+    model: PilotModel,
+    person: SimulatedPerson,
+    points: np.ndarray,
+    paths: Sequence[np.ndarray],
+    workspace_width: float,
+) -> np.ndarray:
+    """The person's belief at ``points`` (M, 2) after the demos' end-effector ``paths``."""
+    belief_model = BeliefModel(
+        gamma=person.gamma,
+        d0=model.belief.d0,
+        weight=model.belief.weight,
+        prior=model.belief.prior,
+    )
+    return belief_after(belief_model, points, list(paths), workspace_width)
+
+
+def choose_estimate(
+    person: SimulatedPerson, belief: np.ndarray, rng: np.random.Generator
+) -> list[int]:
+    selected = belief > 0.5
+    flips = rng.random(selected.shape) < person.lapse
+    return [int(i) for i in np.flatnonzero(selected ^ flips)]
+
+
+def confidence(belief: np.ndarray) -> float:
+    return float(np.mean(np.abs(2.0 * belief - 1.0))) if belief.size else 0.0
+
+
+def choose_ratings(
+    model: PilotModel,
+    person: SimulatedPerson,
+    belief: np.ndarray,
+    reward: float | None,
+    rng: np.random.Generator,
+) -> dict[str, int]:
+    c = confidence(belief)
+    g = 0.5 if reward is None else float(np.clip((reward + 2.0) / 4.0, 0.0, 1.0))
+    scores = {
+        "reachability": c,
+        "predictability": c,
+        "reliability": (c + g) / 2,
+        "trust": (c + g) / 2,
+    }
+    return {
+        item: int(
+            np.clip(round(1 + 6 * scores[item] + person.bias + rng.normal(0, model.noise_sd)), 1, 7)
+        )
+        for item in LIKERT_ITEMS
+    }
+
+
+def _paths(demos: Sequence[Mapping[str, Any]]) -> list[np.ndarray]:
+    return [np.asarray(d["ee"], dtype=float).reshape(-1, 2) for d in demos]
+
+
+def _points(items: Sequence[Mapping[str, Any]]) -> np.ndarray:
+    return np.array([[float(p["x"]), float(p["y"])] for p in items], dtype=float).reshape(-1, 2)
+
+
+def _width(workspace: Mapping[str, Any]) -> float:
+    lo, hi = workspace["x"]
+    return float(hi) - float(lo)
+
+
+# -- in process (power) ----------------------------------------------------------------------
+
+
+def simulate_observations(
+    bundle: Mapping[str, Any],
+    n_per_condition: int,
+    rng: np.random.Generator,
+    model: PilotModel | None = None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Observations and demographics of simulated participants, without HTTP or a database.
+
+    Scores use the bundle's ground truth exactly as the server's observation table does.
+    """
+    model = model or PilotModel()
+    robots = bundle["robots"]
+    prepared = {}
+    for name, robot in robots.items():
+        points = _points(robot["query_points"])
+        objects = objects_from_dicts(robot["objects"])
+        prepared[name] = (
+            points,
+            {int(p["index"]) for p in robot["query_points"] if p.get("reachable")},
+            objects,
+            _points([o.to_dict() for o in objects]),
+            _width(robot["workspace"]),
+            {c: _paths(robot["conditions"][c]["demos"]) for c in CONDITIONS},
+        )
+    rows: list[dict[str, Any]] = []
+    people: list[dict[str, Any]] = []
+    pid = 0
+    for condition in CONDITIONS:
+        for _ in range(n_per_condition):
+            pid += 1
+            person = draw_person(model, rng)
+            people.append(
+                {"participant_id": f"sim{pid}", "age": person.age, "gender": person.gender}
+            )
+            seed = int(rng.integers(0, 2**62))
+            for name, (points, truth, objects, object_points, width, paths) in prepared.items():
+                both = np.vstack([points, object_points])
+                belief = belief_at(model, person, both, paths[condition], width)
+                at_queries, at_objects = belief[: len(points)], belief[len(points) :]
+                selected = set(choose_estimate(person, at_queries, rng))
+                score = 0.0 if not selected else len(selected & truth) / len(selected | truth)
+                reward = play_game(
+                    objects, at_objects, person.temperature, rng, [seed, ord(name[0])]
+                )
+                rows.append(
+                    {
+                        "participant_id": f"sim{pid}",
+                        "robot": name,
+                        "condition": condition,
+                        "iou": score,
+                        "reward": reward,
+                        **choose_ratings(model, person, at_queries, reward, rng),
+                    }
+                )
+    return rows, people
+
+
+def play_game(
+    objects: Sequence[GameObject],
+    probabilities: np.ndarray,
+    temperature: float,
+    rng: np.random.Generator,
+    seed: int | Sequence[int],
+) -> float:
+    human = BoltzmannHuman.from_probabilities(
+        objects, [float(p) for p in probabilities], temperature
+    )
+    state = new_game(objects)
+    while not state.done:
+        pick = human.choose(state, rng)
+        before = state
+        state, robot = apply_human_move(state, pick, robot_rng(seed, state.round + 1))
+        human.observe(before, pick, robot)
+    reward = state.reward
+    assert reward is not None
+    return reward
+
+
+# -- over HTTP -------------------------------------------------------------------------------
+
+
+class PilotError(RuntimeError):
+    pass
+
+
+def _check(response: httpx.Response, what: str) -> Any:
+    if response.status_code >= 400:
+        raise PilotError(f"{what}: HTTP {response.status_code} {response.text[:300]}")
+    if response.status_code == 204 or not response.content:
+        return None
+    return response.json()
+
+
+def run_participant(
+    client: httpx.Client,
+    rng: np.random.Generator,
+    model: PilotModel,
+    label: str = "pilot",
+) -> dict[str, Any]:
+    """One simulated participant through the participant API in mode debug."""
+    person = draw_person(model, rng)
+    worker = f"{label}-{uuid.uuid4().hex[:12]}"
+    session = _check(
+        client.post(
+            "/api/sessions",
+            json={
+                "worker_id": worker,
+                "assignment_id": f"{worker}-a",
+                "hit_id": label,
+                "source": "direct",
+                "mode": "debug",
+                "consent": True,
+            },
+        ),
+        "POST /api/sessions",
+    )
+    headers = {"Authorization": f"Bearer {session['token']}"}
+
+    # The comprehension check: answer, then fix the wrong ones choice by choice.
+    questions = _check(client.get("/api/instructions", headers=headers), "GET /api/instructions")
+    choice = {q["id"]: 0 for q in questions["questions"]}
+    by_id = {q["id"]: q for q in questions["questions"]}
+    for _attempt in range(50):
+        answers = {
+            qid: by_id[qid]["choices"][k % len(by_id[qid]["choices"])] for qid, k in choice.items()
+        }
+        result = _check(
+            client.post("/api/instructions", json={"answers": answers}, headers=headers),
+            "POST /api/instructions",
+        )
+        if result["passed"]:
+            break
+        for qid in result["wrong"]:
+            choice[qid] += 1
+    else:
+        raise PilotError("the comprehension check never passed")
+
+    for robot in session["robot_order"]:
+        base = f"/api/robots/{robot}"
+        demos = _check(client.get(f"{base}/demonstrations", headers=headers), "demonstrations")
+        for demo in demos["demos"]:
+            _check(
+                client.post(
+                    f"{base}/views",
+                    json={
+                        "demo_index": demo["index"],
+                        "duration_ms": 1000 * demo["duration_s"] + 50,
+                    },
+                    headers=headers,
+                ),
+                "views",
+            )
+        queries = _check(client.get(f"{base}/queries", headers=headers), "queries")["points"]
+        game = _check(client.get(f"{base}/game", headers=headers), "game")
+        points = _points(queries)
+        object_points = _points(game["objects"])
+        belief = belief_at(
+            model,
+            person,
+            np.vstack([points, object_points]),
+            _paths(demos["demos"]),
+            _width(demos["robot"]["workspace"]),
+        )
+        at_queries, at_objects = belief[: len(points)], belief[len(points) :]
+        selected = [int(queries[i]["index"]) for i in choose_estimate(person, at_queries, rng)]
+        _check(
+            client.post(f"{base}/estimate", json={"selected": selected}, headers=headers),
+            "estimate",
+        )
+        # The human only knows the positions; "reachable" here is a placeholder the belief ignores.
+        objects = tuple(
+            GameObject(str(o["id"]), float(o["x"]), float(o["y"]), str(o["color"]), False)
+            for o in game["objects"]
+        )
+        human = BoltzmannHuman.from_probabilities(objects, list(at_objects), person.temperature)
+        state = new_game(objects)
+        reward = None
+        while True:
+            pick = human.choose(state, rng)
+            answer = _check(
+                client.post(f"{base}/game/moves", json={"object_id": pick}, headers=headers),
+                "game move",
+            )
+            before = state
+            state = _advance(state, pick, answer["robot"])
+            human.observe(before, pick, answer["robot"])
+            if answer["done"]:
+                reward = answer["reward"]
+                break
+        _check(
+            client.post(
+                f"{base}/survey",
+                json={"ratings": choose_ratings(model, person, at_queries, reward, rng)},
+                headers=headers,
+            ),
+            "survey",
+        )
+    _check(
+        client.post(
+            "/api/demographics",
+            json={"age": person.age, "gender": person.gender, "feedback": "simulated pilot"},
+            headers=headers,
+        ),
+        "demographics",
+    )
+    done = _check(client.post("/api/complete", headers=headers), "complete")
+    return {"participant_id": session["participant_id"], "condition": session["condition"], **done}
+
+
+def _advance(state: Any, human: str, robot: str | None) -> Any:
+    from planner.game import GameState, Move
+
+    remaining = tuple(i for i in state.remaining if i not in (human, robot))
+    moves = (*state.moves, Move(round=state.round + 1, human=human, robot=robot))
+    return GameState(objects=state.objects, remaining=remaining, moves=moves)
+
+
+def run_http_pilot(
+    base_url: str,
+    n: int,
+    seed: int | None = None,
+    model: PilotModel | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    client: httpx.Client | None = None,
+) -> dict[str, Any]:
+    """``n`` simulated participants through the HTTP API at ``base_url``, in mode debug."""
+    model = model or PilotModel()
+    rng = np.random.default_rng(seed)
+    started = time.perf_counter()
+    done: list[dict[str, Any]] = []
+    errors: list[str] = []
+    own = client is None
+    http = client or httpx.Client(base_url=base_url, timeout=30.0)
+    try:
+        for i in range(n):
+            try:
+                done.append(run_participant(http, rng, model))
+            except (PilotError, httpx.HTTPError, KeyError, ValueError) as exc:
+                errors.append(str(exc))
+            if progress:
+                progress(i + 1, n)
+    finally:
+        if own:
+            http.close()
+    return {
+        "requested": n,
+        "completed": len(done),
+        "errors": errors[:20],
+        "n_errors": len(errors),
+        "seconds": time.perf_counter() - started,
+        "seed": seed,
+    }
+
+
+class PilotRuns:
+    """At most one pilot at a time in a background thread, started from the dashboard."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._state: dict[str, Any] = {"running": False}
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            return dict(self._state)
+
+    def start(self, base_url: str, n: int, seed: int | None) -> bool:
+        with self._lock:
+            if self._state.get("running"):
+                return False
+            self._state = {"running": True, "done": 0, "requested": n, "started_at": time.time()}
+
+        def progress(i: int, total: int) -> None:
+            with self._lock:
+                self._state["done"] = i
+
+        def work() -> None:
+            try:
+                result = run_http_pilot(base_url, n, seed, progress=progress)
+            except Exception as exc:  # the thread must report, never die silently
+                result = {"requested": n, "completed": 0, "errors": [repr(exc)], "n_errors": 1}
+            with self._lock:
+                self._state = {"running": False, "last": result}
+
+        threading.Thread(target=work, name="calib-pilot", daemon=True).start()
+        return True
+
+
+RUNS = PilotRuns()

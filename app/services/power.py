@@ -1,0 +1,63 @@
+"""Power by simulation: repeated in-process pilots (``pilot.simulate_observations``, no
+HTTP) at the target N per condition, each analysed exactly as the real data; the power of
+a test is the share of runs in which it reached p < alpha (Holm-adjusted p for the pairs).
+A test that is undefined in a run counts as not significant in that run.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from app.services.analysis import CORRELATIONS, MEASURES, PAIRS, analyse
+from app.services.pilot import PilotModel, simulate_observations
+
+
+def _significant(result: Mapping[str, Any], alpha: float) -> dict[str, bool]:
+    out: dict[str, bool] = {}
+    for measure in MEASURES:
+        test = result["tests"][measure]
+        p = test["kruskal"]["p"]
+        out[f"{measure}.kruskal"] = p is not None and p < alpha
+        for a, b in PAIRS:
+            key = f"{a}_vs_{b}"
+            p_holm = test["pairwise"][key]["p_holm"]
+            out[f"{measure}.{key}"] = p_holm is not None and p_holm < alpha
+    for key in CORRELATIONS:
+        p = result["correlations"][key]["p"]
+        out[f"correlation.{key}"] = p is not None and p < alpha
+    return out
+
+
+def estimate_power(
+    bundle: Mapping[str, Any],
+    n_per_condition: int,
+    runs: int = 100,
+    alpha: float = 0.05,
+    seed: int = 0,
+    model: PilotModel | None = None,
+) -> dict[str, Any]:
+    """P(p < alpha) per test over ``runs`` simulated studies of ``n_per_condition``."""
+    if n_per_condition < 1 or runs < 1:
+        raise ValueError("n_per_condition and runs must be positive")
+    rng = np.random.default_rng(seed)
+    started = time.perf_counter()
+    hits: dict[str, int] = {}
+    for _ in range(runs):
+        rows, people = simulate_observations(bundle, n_per_condition, rng, model)
+        for key, significant in _significant(analyse(rows, people), alpha).items():
+            hits[key] = hits.get(key, 0) + int(significant)
+    power = {key: count / runs for key, count in hits.items()}
+    # Monte Carlo standard error of each estimate: sqrt(p (1 - p) / runs).
+    return {
+        "n_per_condition": n_per_condition,
+        "runs": runs,
+        "alpha": alpha,
+        "seed": seed,
+        "power": power,
+        "monte_carlo_se": {k: float(np.sqrt(v * (1 - v) / runs)) for k, v in power.items()},
+        "seconds": time.perf_counter() - started,
+    }
