@@ -1,0 +1,111 @@
+"""The simulated human's belief about where the robot can reach.
+
+One model, used by the planner's cost, the task planning, the simulation and
+the analysis (see docs/belief-model.md for the derivation and the reason for
+the normalisation).
+
+Each workspace point x carries an independent Bernoulli belief b(x) = P(x is
+reachable). After a demonstration xi with end-effector path P the human
+updates it by Bayes' rule with
+
+    p(xi | x reachable)   = w * exp(-gamma * d) + (1 - w) * c
+    p(xi | x unreachable) = c,           c = exp(-gamma * d0)
+
+where d is the squared distance from x to the path's closest segment, divided
+by the squared workspace width (so gamma is the same number for a 0.4 m and
+a 1.6 m workspace shown on the same screen). Hence
+
+    b' = b * L / (b * L + 1 - b),   L = w * exp(-gamma * (d - d0)) + 1 - w.
+
+With w = 1 this is the paper's b' ~ b exp(-gamma d) with a Bernoulli
+normalisation; w < 1 keeps a point far from one path recoverable by a later
+path (see the docs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BeliefModel:
+    gamma: float = 300.0  # extrapolation sharpness, per (workspace width)^2
+    d0: float = 0.01  # reference squared distance (normalised): evidence neutral here
+    weight: float = 0.5  # w: how much a path is taken to speak about nearby points
+    prior: float = 0.5  # b0, uniform; {b > 0.5} starts empty
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.weight <= 1.0:
+            raise ValueError(f"weight: expected in (0, 1], got {self.weight}")
+        if not 0.0 < self.prior < 1.0:
+            raise ValueError(f"prior: expected in (0, 1), got {self.prior}")
+        if self.gamma <= 0 or self.d0 <= 0:
+            raise ValueError("gamma and d0 must be positive")
+
+
+def squared_distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Squared distance from each of ``points`` (M, 2) to the polyline ``path`` (K, 2).
+
+    Uses the path's segments (a single-point path is its point). Returns (M,).
+    """
+    points = np.asarray(points, dtype=float)
+    path = np.asarray(path, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f"points: expected shape (M, 2), got {points.shape}")
+    if path.ndim != 2 or path.shape[1] != 2 or len(path) == 0:
+        raise ValueError(f"path: expected shape (K, 2) with K >= 1, got {path.shape}")
+    if len(path) == 1:
+        return np.sum((points - path[0]) ** 2, axis=1)
+    a, b = path[:-1], path[1:]  # (S, 2)
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, axis=1), 1e-300)  # (S,)
+    ap = points[:, None, :] - a[None, :, :]  # (M, S, 2)
+    t = np.clip(np.sum(ap * ab[None], axis=2) / denom[None], 0.0, 1.0)  # (M, S)
+    closest = a[None] + t[..., None] * ab[None]
+    return np.min(np.sum((points[:, None, :] - closest) ** 2, axis=2), axis=1)
+
+
+def prior(model: BeliefModel, n_points: int) -> np.ndarray:
+    """Uniform prior b0 of shape (n_points,)."""
+    return np.full(n_points, model.prior)
+
+
+def update(
+    model: BeliefModel, belief: np.ndarray, points: np.ndarray, path: np.ndarray, scale: float
+) -> np.ndarray:
+    """Belief after watching one end-effector ``path`` (K, 2).
+
+    ``belief`` of shape (M,) at ``points`` (M, 2); ``scale`` is the workspace
+    width in metres. Returns the new belief of shape (M,), in (0, 1).
+    """
+    belief = np.asarray(belief, dtype=float)
+    if belief.shape != (len(points),):
+        raise ValueError(f"belief: expected shape ({len(points)},), got {belief.shape}")
+    d = squared_distance_to_path(points, path) / scale**2
+    # L = w exp(-gamma (d - d0)) + 1 - w, evaluated without overflow at d ~ 0
+    ratio = model.weight * np.exp(-model.gamma * (d - model.d0)) + (1.0 - model.weight)
+    num = belief * ratio
+    return num / (num + (1.0 - belief))
+
+
+def belief_after(
+    model: BeliefModel, points: np.ndarray, paths: Sequence[np.ndarray], scale: float
+) -> np.ndarray:
+    """Belief at ``points`` (M, 2) after the demonstrations ``paths`` in order; (M,)."""
+    b = prior(model, len(points))
+    for path in paths:
+        b = update(model, b, points, path, scale)
+    return b
+
+
+def calibration_error(belief: np.ndarray, truth: np.ndarray) -> float:
+    """The paper's sigma: sum over the grid of |b(x) - f(x)|."""
+    return float(np.sum(np.abs(np.asarray(belief) - np.asarray(truth, dtype=float))))
+
+
+def estimate(belief: np.ndarray) -> np.ndarray:
+    """The simulated participant's estimate {x : b(x) > 0.5}, bool of the belief's shape."""
+    return np.asarray(belief) > 0.5

@@ -1,0 +1,156 @@
+"""Planner configuration: one dataclass tree, loaded from a versioned JSON file.
+
+``planner/configs/default.json`` is the default; ``generate --config FILE``
+replaces it. ``overrides`` holds per-robot replacements of any section, e.g.
+``{"C": {"remp": {"alpha": 2.0}}}``; :meth:`Config.for_robot` applies them.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from planner import PlannerError
+from planner.belief import BeliefModel
+from planner.remp import RempParams
+
+DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.json"
+
+
+@dataclass(frozen=True)
+class TaskPlanParams:
+    n_starts: int = 3  # |S|
+    n_targets: int = 8  # |G|
+    a1: float = 0.3  # S: ||q - q_neutral|| < a1 (rad)
+    a2: float = 0.25  # G: farther than a2 * workspace width from every ee(q), q in S
+    target_margin: float = 0.02  # targets this far (x workspace width) inside f's boundary
+    selector: str = "greedy"  # greedy | fixed_t (Algorithm 3) | incremental (Algorithm 2)
+    budget: int = 20000  # most search-tree nodes (REMP solves) Algorithms 2/3 may use
+    epsilon: float = 1.0  # Algorithm 2 stops when sigma_{t-1} - sigma_t < epsilon
+    max_demos: int = 10  # Algorithm 2's cap on T
+
+
+@dataclass(frozen=True)
+class TraversalParams:
+    seed: int = 2022  # the draw participants see
+    n_seeds: int = 100  # draws behind simulated_iou_mean / _se
+    reached_radius: float = 0.1  # x workspace width: a waypoint within this of a path is reached
+
+
+@dataclass(frozen=True)
+class AnimationParams:
+    fps: int = 30
+    speed: float = 0.35  # end-effector path length per second, in workspace widths
+    min_duration: float = 2.0  # s
+    max_duration: float = 6.0  # s
+
+
+@dataclass(frozen=True)
+class GroundTruthParams:
+    resolution: dict[str, float] = field(
+        default_factory=lambda: {"A": 0.005, "B": 0.005, "C": 0.025}
+    )
+
+
+@dataclass(frozen=True)
+class Config:
+    version: str = "0"
+    robots: tuple[str, ...] = ("A", "B", "C")
+    conditions: tuple[str, ...] = ("belief", "static", "traversal")
+    demos_per_robot: int = 4
+    seed: int = 0
+    workers: int = 2
+    belief: BeliefModel = field(default_factory=BeliefModel)
+    remp: RempParams = field(default_factory=RempParams)
+    taskplan: TaskPlanParams = field(default_factory=TaskPlanParams)
+    traversal: TraversalParams = field(default_factory=TraversalParams)
+    animation: AnimationParams = field(default_factory=AnimationParams)
+    ground_truth: GroundTruthParams = field(default_factory=GroundTruthParams)
+    overrides: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+
+    def for_robot(self, name: str) -> Config:
+        """This config with the robot's overrides applied (and no overrides left)."""
+        raw = self.to_dict()
+        for section, values in self.overrides.get(name, {}).items():
+            if section not in raw or not isinstance(raw[section], dict):
+                raise PlannerError(f"overrides.{name}: unknown section {section!r}")
+            raw[section].update(values)
+        raw["overrides"] = {}
+        return from_dict(raw)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["robots"] = list(self.robots)
+        out["conditions"] = list(self.conditions)
+        return copy.deepcopy(out)
+
+    def canonical_json(self) -> str:
+        return canonical_json(self.to_dict())
+
+    def hash(self) -> str:
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()
+
+
+SECTIONS = {
+    "belief": BeliefModel,
+    "remp": RempParams,
+    "taskplan": TaskPlanParams,
+    "traversal": TraversalParams,
+    "animation": AnimationParams,
+    "ground_truth": GroundTruthParams,
+}
+
+
+def _build(cls: type, values: dict[str, Any], where: str) -> Any:
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - known
+    if unknown:
+        raise PlannerError(f"config {where}: unknown field(s) {sorted(unknown)}")
+    return cls(**values)
+
+
+def from_dict(raw: dict[str, Any]) -> Config:
+    """Build a :class:`Config` from a plain dict (missing fields take defaults)."""
+    raw = copy.deepcopy(raw)
+    kwargs: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key in SECTIONS:
+            kwargs[key] = _build(SECTIONS[key], value, key)
+        elif key in ("robots", "conditions"):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    cfg = _build(Config, kwargs, "top level")
+    bad = set(cfg.conditions) - {"belief", "static", "traversal"}
+    if bad:
+        raise PlannerError(f"config conditions: unknown {sorted(bad)}")
+    if cfg.taskplan.selector not in ("greedy", "fixed_t", "incremental"):
+        raise PlannerError(
+            f"config taskplan.selector: expected greedy|fixed_t|incremental, "
+            f"got {cfg.taskplan.selector!r}"
+        )
+    return cfg
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a config file (default: ``planner/configs/default.json``)."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise PlannerError(f"config file not found: {path}") from None
+    except json.JSONDecodeError as exc:
+        raise PlannerError(f"config file {path} is not valid JSON: {exc}") from None
+    if "version" not in raw:
+        raise PlannerError(f"config file {path} has no 'version' field")
+    return from_dict(raw)
+
+
+def canonical_json(value: Any) -> str:
+    """Sorted keys, no whitespace, no NaN: the form every hash is taken of."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)

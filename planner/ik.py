@@ -1,0 +1,104 @@
+"""Inverse kinematics onto a workspace point, as a small CasADi NLP.
+
+Used by the ground truth (is this table-plane point reachable?), by the start
+set S (project a perturbed neutral configuration onto the tool plane) and for
+REMP's initial guesses. The problem is built once per robot and solved many
+times with parameters.
+
+    minimise    ||ee(q) - target||^2 + mu ||q - q_seed||^2
+    subject to  joint limits, configuration constraints (planner.constraints)
+
+The point is reachable when the minimum distance is below ``tolerance``:
+the distance form always has a solution, so a local failure shows as a
+distance rather than as an unreliable infeasibility verdict.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planner.constraints import configuration_constraints
+from planner.robot import Robot
+
+REACH_TOLERANCE = 1e-4  # m; below this the target counts as reached
+
+
+@dataclass(frozen=True)
+class IkResult:
+    q: np.ndarray  # of shape (n_q,)
+    distance: float  # m, from the tool to the target
+    feasible: bool  # configuration constraints hold (within 1e-6)
+    status: str
+
+    @property
+    def reached(self) -> bool:
+        return self.feasible and self.distance < REACH_TOLERANCE
+
+
+class IkSolver:
+    """Built once per robot; :meth:`solve` many times."""
+
+    def __init__(self, robot: Robot, mu: float = 1e-6, max_iter: int = 200):
+        self.robot = robot
+        n = robot.n_q
+        # decision variables and parameters
+        q = ca.SX.sym("q", n)
+        target = ca.SX.sym("target", 2)
+        seed = ca.SX.sym("seed", n)
+        # objective
+        err = robot.ee_ca(q) - target
+        objective = ca.dot(err, err) + mu * ca.dot(q - seed, q - seed)
+        # constraints
+        cons = configuration_constraints(robot, q)
+        self._lbg, self._ubg = cons.lbg, cons.ubg
+        self._lbx, self._ubx = robot.limit_arrays()
+        # solver
+        nlp = {"x": q, "p": ca.vertcat(target, seed), "f": objective, "g": cons.g}
+        opts = {
+            "expand": True,
+            "print_time": False,
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "max_iter": max_iter,
+                "tol": 1e-10,
+                "acceptable_tol": 1e-8,
+                "constr_viol_tol": 1e-8,
+            },
+        }
+        self._solver = ca.nlpsol("ik", "ipopt", nlp, opts)
+        self._g = ca.Function("g", [q], [cons.g])
+
+    def solve(self, target: np.ndarray, seed: np.ndarray) -> IkResult:
+        """IK for ``target`` of shape (2,) from ``seed`` of shape (n_q,)."""
+        target = np.asarray(target, dtype=float).reshape(2)
+        seed = np.asarray(seed, dtype=float).reshape(self.robot.n_q)
+        x0 = np.clip(seed, self._lbx + 1e-6, self._ubx - 1e-6)
+        sol = self._solver(
+            x0=x0, p=np.concatenate([target, seed]), lbx=self._lbx, ubx=self._ubx,
+            lbg=self._lbg, ubg=self._ubg,
+        )
+        q = np.asarray(sol["x"]).ravel()
+        status = self._solver.stats()["return_status"]
+        dist = float(np.linalg.norm(self.robot.ee_np(q) - target))
+        feasible = True
+        if self._lbg.size:
+            g = np.asarray(self._g(q)).ravel()
+            feasible = bool(np.all(g >= self._lbg - 1e-6) and np.all(g <= self._ubg + 1e-6))
+        feasible = feasible and bool(np.all(q >= self._lbx - 1e-9) and np.all(q <= self._ubx + 1e-9))
+        return IkResult(q=q, distance=dist, feasible=feasible, status=status)
+
+    def solve_multi(self, target: np.ndarray, seeds: list[np.ndarray]) -> IkResult:
+        """First reaching solution over ``seeds`` (in order), else the closest one."""
+        best: IkResult | None = None
+        for seed in seeds:
+            res = self.solve(target, seed)
+            if res.reached:
+                return res
+            if best is None or (res.feasible, -res.distance) > (best.feasible, -best.distance):
+                best = res
+        assert best is not None
+        return best

@@ -1,0 +1,223 @@
+"""Ground-truth reachability f(x) on a grid over the workspace and at query points.
+
+- Planar 2-link arms: closed-form IK (both elbow branches) checked against the
+  joint limits, exact at every point.
+- PR2: a point is reachable when the IK of :mod:`planner.ik` (tool on the
+  tool plane, approach horizontal, links above the table and outside the
+  body, soft joint limits) brings the tool within 0.1 mm of it from one of
+  several seeds: the solution of the previous grid cell (a continuation scan)
+  and two seeds with the shoulder pan turned toward the point.
+
+The grid is cached as ``.npz`` under the cache directory (``CALIB_CACHE_DIR``,
+default ``var/cache/planner`` relative to the working directory), keyed by the
+sha256 of the robot file, the resolution and :data:`METHOD_VERSION`. A cache
+entry also keeps one IK solution per reachable cell, used for initial guesses.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from planner.robot import Robot, load_robot
+
+METHOD_VERSION = "gt-1"
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """f on the grid: ``reachable[i, j]`` is the point (``xs[i]``, ``ys[j]``)."""
+
+    xs: np.ndarray  # of shape (nx,)
+    ys: np.ndarray  # of shape (ny,)
+    reachable: np.ndarray  # bool, of shape (nx, ny)
+    q_ik: np.ndarray  # of shape (nx, ny, n_q); NaN where unreachable
+    seconds: float  # time the computation took (0 when loaded from the cache... see cached)
+    cached: bool
+
+    @property
+    def points(self) -> np.ndarray:
+        """Grid points of shape (nx * ny, 2), row-major in (i, j)."""
+        gx, gy = np.meshgrid(self.xs, self.ys, indexing="ij")
+        return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+    @property
+    def flat(self) -> np.ndarray:
+        """f on :attr:`points`, float of shape (nx * ny,)."""
+        return self.reachable.ravel().astype(float)
+
+    def nearest(self, points: np.ndarray) -> np.ndarray:
+        """f at the grid node nearest to each of ``points`` (M, 2); bool (M,)."""
+        points = np.atleast_2d(points)
+        i = np.abs(points[:, :1] - self.xs[None, :]).argmin(axis=1)
+        j = np.abs(points[:, 1:2] - self.ys[None, :]).argmin(axis=1)
+        return self.reachable[i, j]
+
+
+def grid_axes(robot: Robot, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Grid nodes with spacing at most ``resolution`` including the rectangle's corners."""
+    if resolution <= 0:
+        raise ValueError(f"resolution: expected > 0, got {resolution}")
+    axes = []
+    for key in ("x", "y"):
+        lo, hi = robot.workspace[key]
+        n = int(np.ceil(round((hi - lo) / resolution, 9))) + 1
+        axes.append(np.linspace(lo, hi, n))
+    return axes[0], axes[1]
+
+
+def query_points(robot: Robot) -> np.ndarray:
+    """Query points (cell centres of an nx x ny grid over the workspace), shape (nx*ny, 2).
+
+    Indexed row by row from the robot's near-left corner: index = j * nx + i.
+    """
+    spec = robot.data["query_grid"]
+    nx, ny = int(spec["nx"]), int(spec["ny"])
+    (x0, x1), (y0, y1) = robot.workspace["x"], robot.workspace["y"]
+    xs = x0 + (np.arange(nx) + 0.5) * (x1 - x0) / nx
+    ys = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
+    return np.array([[x, y] for y in ys for x in xs])
+
+
+# -- planar: closed form --------------------------------------------------------
+def planar_ik(robot: Robot, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form IK within limits for points (M, 2): (reachable (M,), q (M, 2) or NaN)."""
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    l1, l2 = (float(link["length"]) for link in robot.links)
+    (lo1, hi1), (lo2, hi2) = robot.joint_limits
+    x, y = points[:, 0], points[:, 1]
+    c2 = (x**2 + y**2 - l1**2 - l2**2) / (2 * l1 * l2)
+    inside = np.abs(c2) <= 1.0
+    q_out = np.full((len(points), 2), np.nan)
+    found = np.zeros(len(points), dtype=bool)
+    for sign in (1.0, -1.0):
+        q2 = sign * np.arccos(np.clip(c2, -1.0, 1.0))
+        q1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+        for k in (-1, 0, 1):
+            a = q1 + 2 * np.pi * k
+            ok = inside & ~found & (a >= lo1) & (a <= hi1) & (q2 >= lo2) & (q2 <= hi2)
+            q_out[ok, 0], q_out[ok, 1] = a[ok], q2[ok]
+            found |= ok
+    return found, q_out
+
+
+# -- PR2: numerical IK ----------------------------------------------------------
+def pan_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
+    """Seeds with the shoulder pan turned toward ``point`` (2,), elbow bent two ways."""
+    lo, hi = robot.limit_arrays()
+    pan = robot.chain[2].origin  # the pan axis offset from the torso (URDF)
+    torso = robot.chain[1].origin
+    ax, ay = torso[0] + pan[0], torso[1] + pan[1]
+    m = np.asarray(robot.data["workspace_from_base"], dtype=float)[:, :2]
+    bx, by = np.linalg.solve(m, np.asarray(point) - np.asarray(robot.data["workspace_origin"]))
+    phi = float(np.arctan2(by - ay, bx - ax))
+    seeds = []
+    for elbow in (-1.5, -0.6):
+        s = robot.neutral_q.copy()
+        s[0] = np.clip(phi, lo[0] + 0.05, hi[0] - 0.05)
+        s[3] = elbow
+        seeds.append(s)
+    return seeds
+
+
+def _pr2_columns(args: tuple[str, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    robot_path, xs, ys = args
+    from planner.ik import IkSolver
+
+    robot = load_robot(robot_path)
+    ik = IkSolver(robot)
+    reach = np.zeros((len(xs), len(ys)), dtype=bool)
+    q_ik = np.full((len(xs), len(ys), robot.n_q), np.nan)
+    previous: np.ndarray | None = None
+    for i, x in enumerate(xs):
+        order = range(len(ys)) if i % 2 == 0 else range(len(ys) - 1, -1, -1)
+        for j in order:
+            point = np.array([x, ys[j]])
+            seeds = ([previous] if previous is not None else []) + pan_seeds(robot, point)
+            res = ik.solve_multi(point, seeds)
+            if res.reached:
+                reach[i, j], q_ik[i, j] = True, res.q
+                previous = res.q
+            else:
+                previous = None
+    return reach, q_ik
+
+
+def classify_points(robot: Robot, points: np.ndarray) -> np.ndarray:
+    """Ground truth at arbitrary points (M, 2), independent of any grid; bool (M,)."""
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    if robot.kind == "planar":
+        return planar_ik(robot, points)[0]
+    from planner.ik import IkSolver
+
+    ik = IkSolver(robot)
+    out = np.zeros(len(points), dtype=bool)
+    for k, p in enumerate(points):
+        seeds = pan_seeds(robot, p) + [robot.neutral_q]
+        out[k] = ik.solve_multi(p, seeds).reached
+    return out
+
+
+# -- grid + cache ------------------------------------------------------------------
+def cache_dir() -> Path:
+    return Path(os.environ.get("CALIB_CACHE_DIR", "var/cache/planner"))
+
+
+def cache_key(robot: Robot, resolution: float) -> str:
+    text = f"{robot.sha256}:{resolution:.6f}:{METHOD_VERSION}"
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def compute_ground_truth(robot: Robot, resolution: float, workers: int = 1) -> GroundTruth:
+    """Compute f on the grid (no cache). PR2 columns are split in fixed chunks.
+
+    The chunking is fixed (not tied to ``workers``) so the result is the same
+    for any number of processes.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    xs, ys = grid_axes(robot, resolution)
+    if robot.kind == "planar":
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        reach, q = planar_ik(robot, np.stack([gx.ravel(), gy.ravel()], 1))
+        reachable = reach.reshape(len(xs), len(ys))
+        q_ik = q.reshape(len(xs), len(ys), 2)
+    else:
+        chunks = np.array_split(np.arange(len(xs)), 4)
+        jobs = [(str(robot.path), xs[c], ys) for c in chunks]
+        if workers > 1:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                parts = list(pool.map(_pr2_columns, jobs))
+        else:
+            parts = [_pr2_columns(job) for job in jobs]
+        reachable = np.concatenate([p[0] for p in parts], axis=0)
+        q_ik = np.concatenate([p[1] for p in parts], axis=0)
+    return GroundTruth(xs, ys, reachable, q_ik, time.perf_counter() - t0, cached=False)
+
+
+def ground_truth(
+    robot: Robot, resolution: float, workers: int = 1, directory: Path | None = None
+) -> GroundTruth:
+    """f on the grid, from the cache when present (computed and stored otherwise)."""
+    directory = cache_dir() if directory is None else Path(directory)
+    path = directory / f"gt-{robot.name}-{cache_key(robot, resolution)}.npz"
+    if path.is_file():
+        with np.load(path) as data:
+            return GroundTruth(
+                data["xs"], data["ys"], data["reachable"].astype(bool), data["q_ik"],
+                float(data["seconds"]), cached=True,
+            )
+    gt = compute_ground_truth(robot, resolution, workers)
+    directory.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+    np.savez_compressed(
+        tmp, xs=gt.xs, ys=gt.ys, reachable=gt.reachable, q_ik=gt.q_ik, seconds=gt.seconds
+    )
+    os.replace(tmp, path)
+    return gt

@@ -1,0 +1,354 @@
+"""REMP: reachability-expressive motion planning as a CasADi NLP solved by Ipopt.
+
+For a start configuration xi_1 (parameter), a target x_r (parameter) and the
+simulated human's belief b sampled on a coarse belief grid (parameter):
+
+    minimise    alpha * sum_{i=2..N} exp(beta * (b~(ee(xi_i)) - 1))
+                + (1 / lambda) * sum_{i=1..N-1} ||xi_{i+1} - xi_i||^2
+    subject to  ee(xi_N) = x_r                        (terminal equality)
+                lo <= xi_i <= hi                       (joint limits, bounds)
+                g(xi_i) within bounds, i = 2..N        (planner.constraints: PR2 tool
+                                                        plane, approach, table, body)
+
+The paper's v_i = exp(beta (b - f)) has f(ee(xi_i)) = 1 at every waypoint of a
+feasible trajectory (the waypoint is reached within limits without collision,
+so its end-effector position is reachable by definition); the cost uses that
+identity rather than a smoothed f. b~ is a smooth interpolant of the belief
+grid: normalised Gaussian kernel weights along x and y (a separable
+Nadaraya-Watson smoother), b~(x, y) = k_x(x)^T B k_y(y), differentiable in q.
+The static baseline c_s is the same problem with B = b0 everywhere.
+
+The NLP is built once per robot (``build_remp``) and solved many times.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from planner import PlannerError
+from planner.constraints import configuration_constraints, constraint_violation
+from planner.robot import Robot
+
+TERMINAL_TOLERANCE = 1e-3  # m; a trajectory ending farther from its target is a failure
+CONSTRAINT_TOLERANCE = 1e-5  # violation of joint limits / configuration constraints
+
+
+class RempError(PlannerError):
+    """A REMP solve failed; carries the solver's status."""
+
+    def __init__(self, message: str, status: str):
+        super().__init__(f"{message} (solver status: {status})")
+        self.status = status
+
+
+@dataclass(frozen=True)
+class RempParams:
+    n_waypoints: int = 20
+    alpha: float = 1.0
+    beta: float = 5.0
+    lam: float = 1.0
+    belief_grid: int = 15  # belief-grid nodes along the workspace's x; y spaced alike
+    tol: float = 1e-6
+    max_iter: int = 300
+
+
+@dataclass
+class RempResult:
+    """Outcome of one solve (shapes: q (N, n_q), ee (N, 2))."""
+
+    success: bool
+    status: str
+    message: str
+    iterations: int
+    seconds: float
+    objective: float
+    q: np.ndarray
+    ee: np.ndarray
+    _x: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    _lam_x: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    _lam_g: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+
+    def raise_for_status(self) -> RempResult:
+        if not self.success:
+            raise RempError(self.message, self.status)
+        return self
+
+    def solver_stats(self) -> dict[str, Any]:
+        return {"status": self.status, "iterations": self.iterations, "seconds": self.seconds}
+
+
+def belief_grid_axes(robot: Robot, n_x: int) -> tuple[np.ndarray, np.ndarray]:
+    (x0, x1), (y0, y1) = robot.workspace["x"], robot.workspace["y"]
+    spacing = (x1 - x0) / (n_x - 1)
+    n_y = max(2, int(round((y1 - y0) / spacing)) + 1)
+    return np.linspace(x0, x1, n_x), np.linspace(y0, y1, n_y)
+
+
+def _kernel_weights(value: Any, centres: np.ndarray, width: float) -> Any:
+    w = [ca.exp(-0.5 * ((value - c) / width) ** 2) for c in centres]
+    total = w[0]
+    for wk in w[1:]:
+        total = total + wk
+    return ca.vertcat(*w) / total
+
+
+def smooth_belief_np(
+    xs: np.ndarray, ys: np.ndarray, grid: np.ndarray, points: np.ndarray
+) -> np.ndarray:
+    """NumPy twin of the NLP's belief interpolant, at points (M, 2); returns (M,)."""
+    hx, hy = xs[1] - xs[0], ys[1] - ys[0]
+    kx = np.exp(-0.5 * ((points[:, :1] - xs[None]) / hx) ** 2)
+    ky = np.exp(-0.5 * ((points[:, 1:2] - ys[None]) / hy) ** 2)
+    kx /= kx.sum(1, keepdims=True)
+    ky /= ky.sum(1, keepdims=True)
+    return np.einsum("mi,ij,mj->m", kx, grid, ky)
+
+
+class Remp:
+    """The REMP NLP for one robot, built once; :meth:`solve` many times."""
+
+    def __init__(self, robot: Robot, params: RempParams):
+        if params.n_waypoints < 3:
+            raise ValueError(f"n_waypoints: expected >= 3, got {params.n_waypoints}")
+        self.robot = robot
+        self.params = params
+        n, big_n = robot.n_q, params.n_waypoints
+        self.belief_xs, self.belief_ys = belief_grid_axes(robot, params.belief_grid)
+        nbx, nby = len(self.belief_xs), len(self.belief_ys)
+        t0 = time.perf_counter()
+
+        # -- decision variables: waypoints 2..N (the start is a parameter) ----
+        x = ca.SX.sym("xi", n, big_n - 1)
+        # -- parameters --------------------------------------------------------
+        start = ca.SX.sym("start", n)
+        target = ca.SX.sym("target", 2)
+        belief = ca.SX.sym("belief", nbx * nby)  # column-major (nbx, nby)
+        b_mat = ca.reshape(belief, nbx, nby)
+        waypoints = ca.horzcat(start, x)
+
+        # -- objective ---------------------------------------------------------
+        hx = float(self.belief_xs[1] - self.belief_xs[0])
+        hy = float(self.belief_ys[1] - self.belief_ys[0])
+        expressive = 0
+        ee_list = []
+        for i in range(1, big_n):
+            ee = robot.ee_ca(waypoints[:, i])
+            ee_list.append(ee)
+            kx = _kernel_weights(ee[0], self.belief_xs, hx)
+            ky = _kernel_weights(ee[1], self.belief_ys, hy)
+            b_here = ca.mtimes(ca.mtimes(kx.T, b_mat), ky)
+            expressive = expressive + ca.exp(params.beta * (b_here - 1.0))
+        diffs = waypoints[:, 1:] - waypoints[:, :-1]
+        smooth = ca.sumsqr(diffs)
+        objective = params.alpha * expressive + smooth / params.lam
+
+        # -- constraints ---------------------------------------------------------
+        g_parts = [ee_list[-1] - target]
+        lbg, ubg = [np.zeros(2)], [np.zeros(2)]
+        for i in range(1, big_n):
+            cons = configuration_constraints(robot, waypoints[:, i])
+            if cons.size:
+                g_parts.append(cons.g)
+                lbg.append(cons.lbg)
+                ubg.append(cons.ubg)
+        self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
+        lo, hi = robot.limit_arrays()
+        self._lbx = np.tile(lo, big_n - 1)
+        self._ubx = np.tile(hi, big_n - 1)
+
+        # -- solver --------------------------------------------------------------
+        nlp = {
+            "x": ca.vec(x),
+            "p": ca.vertcat(start, target, belief),
+            "f": objective,
+            "g": ca.vertcat(*g_parts),
+        }
+        base = {
+            "print_level": 0,
+            "sb": "yes",
+            "tol": params.tol,
+            "acceptable_tol": 1e-4,
+            "acceptable_iter": 5,
+            "constr_viol_tol": 1e-8,
+            "max_iter": params.max_iter,
+        }
+        opts = {"expand": True, "print_time": False, "ipopt": base}
+        warm = {
+            "expand": True,
+            "print_time": False,
+            "ipopt": {
+                **base,
+                "warm_start_init_point": "yes",
+                "warm_start_bound_push": 1e-6,
+                "warm_start_mult_bound_push": 1e-6,
+                "mu_init": 1e-5,
+            },
+        }
+        self._cold = ca.nlpsol("remp", "ipopt", nlp, opts)
+        self._warm = ca.nlpsol("remp_warm", "ipopt", nlp, warm)
+        self._objective = ca.Function("objective", [nlp["x"], nlp["p"]], [objective])
+        self.build_seconds = time.perf_counter() - t0
+        self._ik: Any = None
+
+    # -- helpers ---------------------------------------------------------------------
+    @property
+    def belief_points(self) -> np.ndarray:
+        """Belief-grid nodes of shape (nbx * nby, 2), the order :meth:`solve` expects."""
+        gx, gy = np.meshgrid(self.belief_xs, self.belief_ys, indexing="ij")
+        return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+    @property
+    def belief_shape(self) -> tuple[int, int]:
+        return len(self.belief_xs), len(self.belief_ys)
+
+    def goal_configurations(self, start_q: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
+        """IK solutions at the target used for initial guesses (nearest first)."""
+        from planner.reachability import pan_seeds, planar_ik
+
+        if self.robot.kind == "planar":
+            l1, l2 = (float(link["length"]) for link in self.robot.links)
+            out = []
+            found, q = planar_ik(self.robot, target[None])
+            if found[0]:
+                out.append(q[0])
+            # the other elbow branch, if it is within limits too
+            other = self._planar_other_branch(target)
+            if other is not None and (not out or np.abs(other - out[0]).max() > 1e-6):
+                out.append(other)
+            return sorted(out, key=lambda g: float(np.linalg.norm(g - start_q)))
+        if self._ik is None:
+            from planner.ik import IkSolver
+
+            self._ik = IkSolver(self.robot)
+        res = self._ik.solve_multi(target, [start_q] + pan_seeds(self.robot, target))
+        return [res.q] if res.reached else []
+
+    def _planar_other_branch(self, target: np.ndarray) -> np.ndarray | None:
+        l1, l2 = (float(link["length"]) for link in self.robot.links)
+        (lo1, hi1), (lo2, hi2) = self.robot.joint_limits
+        x, y = float(target[0]), float(target[1])
+        c2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+        if abs(c2) > 1:
+            return None
+        sols = []
+        for sign in (1.0, -1.0):
+            q2 = sign * np.arccos(c2)
+            q1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+            for k in (-1, 0, 1):
+                a = q1 + 2 * np.pi * k
+                if lo1 <= a <= hi1 and lo2 <= q2 <= hi2:
+                    sols.append(np.array([a, q2]))
+        return sols[-1] if len(sols) > 1 else None
+
+    def _check_inputs(self, start_q, target, belief) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        start_q = np.asarray(start_q, dtype=float)
+        target = np.asarray(target, dtype=float)
+        belief = np.asarray(belief, dtype=float)
+        if start_q.shape != (self.robot.n_q,):
+            raise ValueError(f"start_q: expected shape ({self.robot.n_q},), got {start_q.shape}")
+        if target.shape != (2,):
+            raise ValueError(f"target: expected shape (2,), got {target.shape}")
+        if belief.shape != self.belief_shape:
+            raise ValueError(f"belief: expected shape {self.belief_shape}, got {belief.shape}")
+        return start_q, target, belief
+
+    # -- solve ------------------------------------------------------------------------
+    def solve(
+        self,
+        start_q: np.ndarray,
+        target: np.ndarray,
+        belief: np.ndarray,
+        warm_start: RempResult | None = None,
+        init: np.ndarray | None = None,
+        goals: list[np.ndarray] | None = None,
+        check: bool = True,
+    ) -> RempResult:
+        """Plan from ``start_q`` (n_q,) to ``target`` (2,) under ``belief`` (nbx, nby).
+
+        ``belief`` is the human's belief at :attr:`belief_points` (reshaped to
+        :attr:`belief_shape`); pass a constant b0 for the static cost. Without
+        ``warm_start`` or ``init`` the initial guess is the joint-space line to
+        each IK solution at the target (``goals``, each of shape (n_q,), or
+        computed here), and the best solve is kept. ``init`` (N, n_q) gives
+        one initial guess instead. ``check``
+        raises :class:`RempError` on failure; otherwise the result says so.
+        """
+        start_q, target, belief = self._check_inputs(start_q, target, belief)
+        p = np.concatenate([start_q, target, belief.ravel(order="F")])
+        if warm_start is not None:
+            return self._run(self._warm, p, warm_start._x, start_q, target, check,
+                             warm_start._lam_x, warm_start._lam_g)
+        if init is not None:
+            guesses = [np.asarray(init, dtype=float)]
+        else:
+            if goals is None:
+                goals = self.goal_configurations(start_q, target)
+            if not goals:
+                result = self._failure("no IK solution at the target", "ik_failed", start_q)
+                return result.raise_for_status() if check else result
+            big_n = self.params.n_waypoints
+            s = np.linspace(0.0, 1.0, big_n)[:, None]
+            guesses = [start_q[None] + s * (np.asarray(g) - start_q)[None] for g in goals]
+        best: RempResult | None = None
+        spent = 0.0
+        for guess in guesses:
+            if guess.shape != (self.params.n_waypoints, self.robot.n_q):
+                raise ValueError(
+                    f"init: expected shape ({self.params.n_waypoints}, {self.robot.n_q}), "
+                    f"got {guess.shape}"
+                )
+            res = self._run(self._cold, p, guess[1:].ravel(), start_q, target, False)
+            spent += res.seconds
+            if best is None or (res.success, -res.objective) > (best.success, -best.objective):
+                best = res
+        assert best is not None
+        best.seconds = spent
+        return best.raise_for_status() if check else best
+
+    def _failure(self, message: str, status: str, start_q: np.ndarray) -> RempResult:
+        q = np.repeat(start_q[None], self.params.n_waypoints, axis=0)
+        return RempResult(False, status, message, 0, 0.0, float("inf"), q, self.robot.ee_np(q))
+
+    def _run(self, solver, p, x0, start_q, target, check, lam_x=None, lam_g=None) -> RempResult:
+        kwargs: dict[str, Any] = dict(
+            x0=np.clip(x0, self._lbx, self._ubx), p=p, lbx=self._lbx, ubx=self._ubx,
+            lbg=self._lbg, ubg=self._ubg,
+        )
+        if lam_x is not None and lam_g is not None:
+            kwargs.update(lam_x0=lam_x, lam_g0=lam_g)
+        t0 = time.perf_counter()
+        sol = solver(**kwargs)
+        seconds = time.perf_counter() - t0
+        stats = solver.stats()
+        status = str(stats["return_status"])
+        xv = np.asarray(sol["x"]).ravel()
+        q = np.vstack([start_q[None], xv.reshape(self.params.n_waypoints - 1, self.robot.n_q)])
+        ee = self.robot.ee_np(q)
+        err = float(np.linalg.norm(ee[-1] - target))
+        worst = float(constraint_violation(self.robot, q[1:]).max())
+        converged = bool(stats["success"]) or status == "Solved_To_Acceptable_Level"
+        success = converged and err <= TERMINAL_TOLERANCE and worst <= CONSTRAINT_TOLERANCE
+        if success:
+            message = "solved"
+        elif not converged:
+            message = f"Ipopt did not converge to a solution from this start to {target.tolist()}"
+        else:
+            message = (f"solution rejected: terminal error {err:.2e} m, "
+                       f"constraint violation {worst:.2e}")
+        result = RempResult(
+            success=success, status=status, message=message,
+            iterations=int(stats.get("iter_count", 0)), seconds=seconds,
+            objective=float(sol["f"]), q=q, ee=ee, _x=xv,
+            _lam_x=np.asarray(sol["lam_x"]).ravel(), _lam_g=np.asarray(sol["lam_g"]).ravel(),
+        )
+        return result.raise_for_status() if check else result
+
+
+def build_remp(robot: Robot, params: RempParams | None = None) -> Remp:
+    """Build the REMP NLP for ``robot`` once."""
+    return Remp(robot, params or RempParams())

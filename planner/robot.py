@@ -1,0 +1,308 @@
+"""Robot models loaded from data files, with one kinematic description.
+
+A robot file (``planner/robots/*.json``) holds a serial chain: each element is
+a joint (``revolute``, ``continuous``, ``prismatic`` held at ``fixed_value``, or
+``fixed``) with its URDF origin (translation, rpy = 0) and axis. Forward
+kinematics is written once, in :func:`chain_frames`, against an array
+namespace (NumPy or CasADi), so the NumPy and the CasADi models cannot drift
+apart.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from planner import PlannerError
+
+ROBOTS_DIR = Path(__file__).parent / "robots"
+MOVING_TYPES = ("revolute", "continuous")
+
+
+@dataclass(frozen=True)
+class ChainElement:
+    """One element of a serial chain (URDF joint with rpy = 0)."""
+
+    name: str
+    type: str
+    origin: tuple[float, float, float]
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    limits: tuple[float | None, float | None] = (None, None)
+    fixed_value: float = 0.0
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A robot description: kinematics, limits, workspace and study objects."""
+
+    name: str
+    kind: str
+    path: Path
+    sha256: str
+    data: dict[str, Any] = field(repr=False)
+    chain: tuple[ChainElement, ...] = field(repr=False)
+
+    # -- description -----------------------------------------------------
+    @property
+    def joints(self) -> list[ChainElement]:
+        return [el for el in self.chain if el.type in MOVING_TYPES]
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [el.name for el in self.joints]
+
+    @property
+    def n_q(self) -> int:
+        return len(self.joints)
+
+    @property
+    def joint_limits(self) -> list[tuple[float | None, float | None]]:
+        """Per joint ``(lo, hi)``; ``None`` for an unbounded continuous joint."""
+        return [el.limits for el in self.joints]
+
+    def limit_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of shape (n_q,), +-inf where unbounded."""
+        lo = np.array([-np.inf if a is None else a for a, _ in self.joint_limits])
+        hi = np.array([np.inf if b is None else b for _, b in self.joint_limits])
+        return lo, hi
+
+    @property
+    def neutral_q(self) -> np.ndarray:
+        return np.asarray(self.data["neutral_q"], dtype=float)
+
+    @property
+    def workspace(self) -> dict[str, list[float]]:
+        return {"x": list(self.data["workspace"]["x"]), "y": list(self.data["workspace"]["y"])}
+
+    @property
+    def workspace_scale(self) -> float:
+        """Width of the workspace rectangle (m): the unit the human model measures in."""
+        x = self.data["workspace"]["x"]
+        return float(x[1] - x[0])
+
+    @property
+    def links(self) -> list[dict[str, Any]]:
+        return [dict(link) for link in self.data["links"]]
+
+    @property
+    def objects(self) -> list[dict[str, Any]]:
+        return [dict(o) for o in self.data["objects"]]
+
+    @property
+    def display_indices(self) -> list[int]:
+        names = [el.name for el in self.chain]
+        return [names.index(n) for n in self.data["display_points"]]
+
+    @property
+    def tool_plane_z(self) -> float | None:
+        plane = self.data.get("tool_plane")
+        return None if plane is None else float(plane["z"])
+
+    # -- kinematics ------------------------------------------------------
+    def frames_np(self, q: np.ndarray) -> tuple[list[list[Any]], list[list[Any]]]:
+        """Positions of every chain element and the tool rotation (NumPy).
+
+        ``q`` of shape (n_q,) or (M, n_q); entries broadcast over the leading axis.
+        """
+        q = np.asarray(q, dtype=float)
+        if q.shape[-1] != self.n_q:
+            raise ValueError(f"q: expected shape (..., {self.n_q}), got {q.shape}")
+        cols = [q[..., i] for i in range(self.n_q)]
+        return chain_frames(NUMPY, self.chain, cols)
+
+    def points_np(self, q: np.ndarray) -> np.ndarray:
+        """Base-frame positions of every chain element, shape (..., n_elements, 3)."""
+        q = np.asarray(q, dtype=float)
+        pts, _ = self.frames_np(q)
+        lead = q.shape[:-1]
+        return np.stack(
+            [np.stack([np.broadcast_to(np.asarray(c, float), lead) for c in p], -1) for p in pts],
+            axis=-2,
+        )
+
+    def to_workspace(self, p: np.ndarray) -> np.ndarray:
+        """Map base-frame points (..., 3) to workspace-plane points (..., 2)."""
+        m = np.asarray(self.data["workspace_from_base"], dtype=float)
+        return np.asarray(p) @ m.T + np.asarray(self.data["workspace_origin"], dtype=float)
+
+    def ee_np(self, q: np.ndarray) -> np.ndarray:
+        """Tool position in the workspace plane, shape (..., 2) for q of shape (..., n_q)."""
+        return self.to_workspace(self.points_np(q)[..., -1, :])
+
+    def display_np(self, q: np.ndarray) -> np.ndarray:
+        """Display joints (base to tool) in the workspace plane, shape (..., n_display, 2)."""
+        return self.to_workspace(self.points_np(q)[..., self.display_indices, :])
+
+    def frames_ca(self, q: ca.SX | ca.MX) -> tuple[list[list[Any]], list[list[Any]]]:
+        """CasADi version of :meth:`frames_np` for a column ``q`` of length n_q."""
+        if q.shape != (self.n_q, 1):
+            raise ValueError(f"q: expected shape ({self.n_q}, 1), got {q.shape}")
+        return chain_frames(CASADI, self.chain, [q[i] for i in range(self.n_q)])
+
+    def points_ca(self, q: ca.SX | ca.MX) -> list[Any]:
+        """Base-frame positions of every chain element as CasADi 3-vectors."""
+        pts, _ = self.frames_ca(q)
+        return [ca.vertcat(*p) for p in pts]
+
+    def ee_ca(self, q: ca.SX | ca.MX) -> Any:
+        """Tool position in the workspace plane as a CasADi 2-vector."""
+        m = np.asarray(self.data["workspace_from_base"], dtype=float)
+        o = np.asarray(self.data["workspace_origin"], dtype=float)
+        return ca.mtimes(ca.DM(m), self.points_ca(q)[-1]) + ca.DM(o)
+
+    def ee_function(self) -> ca.Function:
+        q = ca.SX.sym("q", self.n_q)
+        return ca.Function("ee", [q], [self.ee_ca(q)])
+
+
+def _mul(a: Any, b: Any) -> Any:
+    # Skip exact zeros and ones so the NumPy and SX graphs stay small.
+    if isinstance(a, float) and a == 0.0 or isinstance(b, float) and b == 0.0:
+        return 0.0
+    if isinstance(a, float) and a == 1.0:
+        return b
+    if isinstance(b, float) and b == 1.0:
+        return a
+    return a * b
+
+
+def _add(a: Any, b: Any) -> Any:
+    if isinstance(a, float) and a == 0.0:
+        return b
+    if isinstance(b, float) and b == 0.0:
+        return a
+    return a + b
+
+
+def _matmul(r: list[list[Any]], s: list[list[Any]]) -> list[list[Any]]:
+    out = []
+    for i in range(3):
+        row = []
+        for j in range(3):
+            acc: Any = 0.0
+            for k in range(3):
+                acc = _add(acc, _mul(r[i][k], s[k][j]))
+            row.append(acc)
+        out.append(row)
+    return out
+
+
+def _matvec(r: list[list[Any]], v: tuple[float, ...] | list[Any]) -> list[Any]:
+    out = []
+    for i in range(3):
+        acc: Any = 0.0
+        for k in range(3):
+            acc = _add(acc, _mul(r[i][k], float(v[k]) if isinstance(v[k], int) else v[k]))
+        out.append(acc)
+    return out
+
+
+def _axis_rotation(xp: Any, axis: tuple[float, float, float], angle: Any) -> list[list[Any]]:
+    """Rodrigues' rotation c I + s [k]x + (1 - c) k k^T about a unit axis k."""
+    k = [float(a) for a in axis]
+    c, s = xp.cos(angle), xp.sin(angle)
+    one_minus_c = 1.0 - c
+    skew = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]]
+    rows = []
+    for i in range(3):
+        row = []
+        for j in range(3):
+            entry = _add(_mul(k[i] * k[j], one_minus_c), _mul(skew[i][j], s))
+            if i == j:
+                entry = _add(entry, c)
+            row.append(entry)
+        rows.append(row)
+    return rows
+
+
+def chain_frames(
+    xp: Any, chain: tuple[ChainElement, ...], q: list[Any]
+) -> tuple[list[list[Any]], list[list[Any]]]:
+    """Forward kinematics of a serial chain, generic over the array namespace.
+
+    ``xp`` provides ``cos`` and ``sin`` (NumPy or CasADi); ``q`` is a list of
+    n_q scalars (floats, arrays of one shape, or CasADi scalars). Returns the
+    base-frame position (list of 3 scalars) of every chain element, taken
+    after its origin offset and before its own rotation, and the rotation of
+    the last frame (3 x 3 nested lists).
+    """
+    rot: list[list[Any]] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    pos: list[Any] = [0.0, 0.0, 0.0]
+    points = []
+    i = 0
+    for el in chain:
+        offset = _matvec(rot, el.origin)
+        pos = [_add(p, o) for p, o in zip(pos, offset, strict=True)]
+        points.append(list(pos))
+        if el.type in MOVING_TYPES:
+            rot = _matmul(rot, _axis_rotation(xp, el.axis, q[i]))
+            i += 1
+        elif el.type == "prismatic":
+            slide = _matvec(rot, tuple(a * el.fixed_value for a in el.axis))
+            pos = [_add(p, o) for p, o in zip(pos, slide, strict=True)]
+            points[-1] = list(pos)
+        elif el.type != "fixed":
+            raise PlannerError(f"chain element {el.name!r}: unknown type {el.type!r}")
+    if i != len(q):
+        raise ValueError(f"q: expected {i} joint values, got {len(q)}")
+    return points, rot
+
+
+NUMPY = SimpleNamespace(cos=np.cos, sin=np.sin)
+CASADI = SimpleNamespace(cos=ca.cos, sin=ca.sin)
+
+
+def _parse_chain(raw: list[dict[str, Any]]) -> tuple[ChainElement, ...]:
+    out = []
+    for el in raw:
+        limits = el.get("limits") or [None, None]
+        out.append(
+            ChainElement(
+                name=el["name"],
+                type=el["type"],
+                origin=tuple(float(v) for v in el["origin"]),  # type: ignore[arg-type]
+                axis=tuple(float(v) for v in el.get("axis", (0, 0, 1))),  # type: ignore[arg-type]
+                limits=(
+                    None if limits[0] is None else float(limits[0]),
+                    None if limits[1] is None else float(limits[1]),
+                ),
+                fixed_value=float(el.get("fixed_value", 0.0)),
+            )
+        )
+    return tuple(out)
+
+
+def robot_names() -> list[str]:
+    return sorted(p.stem for p in ROBOTS_DIR.glob("*.json"))
+
+
+def load_robot(name_or_path: str | Path) -> Robot:
+    """Load a robot by name (``"A"``) from ``planner/robots`` or from a file path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = ROBOTS_DIR / f"{name_or_path}.json"
+    if not path.is_file():
+        raise PlannerError(f"robot file not found: {path} (known: {', '.join(robot_names())})")
+    raw_bytes = path.read_bytes()
+    data = json.loads(raw_bytes)
+    robot = Robot(
+        name=data["name"],
+        kind=data["kind"],
+        path=path,
+        sha256=hashlib.sha256(raw_bytes).hexdigest(),
+        data=data,
+        chain=_parse_chain(data["chain"]),
+    )
+    if robot.neutral_q.shape != (robot.n_q,):
+        raise PlannerError(
+            f"robot {robot.name}: neutral_q expected shape ({robot.n_q},), "
+            f"got {robot.neutral_q.shape}"
+        )
+    return robot

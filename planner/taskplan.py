@@ -1,0 +1,294 @@
+"""Task planning: which (start, target) pairs the demonstrations use.
+
+- :func:`start_set` S: configurations near the neutral one (||q - q_n|| < a1),
+  sampled deterministically (the neutral configuration first).
+- :func:`target_set` G: reachable grid nodes farther than a2 from every
+  end-effector position of S, chosen by farthest-point sampling.
+- :func:`remp_t` (Algorithm 1), :func:`greedy` (the default), :func:`fixed_t`
+  (Algorithm 3, exhaustive over ordered sequences of distinct pairs, refused
+  beyond a budget) and :func:`incremental` (Algorithm 2).
+
+Belief and static run the same selection; they differ only in the trajectory
+cost (``cost="belief"`` uses the simulated human's current belief,
+``cost="static"`` the uniform prior b0). Each selection scores a candidate by
+sigma after the candidate's own trajectory, with the belief of its own
+condition's previous demonstrations.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner import PlannerError
+from planner import belief as bm
+from planner.config import TaskPlanParams
+from planner.reachability import GroundTruth
+from planner.remp import Remp, RempResult
+from planner.robot import Robot
+
+Pair = tuple[int, int]  # (start index in S, target index in G)
+
+
+def start_set(robot: Robot, params: TaskPlanParams, seed: int) -> np.ndarray:
+    """S of shape (n_starts, n_q): the neutral configuration, then seeded samples."""
+    rng = np.random.default_rng(seed)
+    lo, hi = robot.limit_arrays()
+    out = [robot.neutral_q.copy()]
+    ik = None
+    if robot.kind == "pr2":
+        from planner.ik import IkSolver
+
+        ik = IkSolver(robot)
+    tries = 0
+    while len(out) < params.n_starts:
+        tries += 1
+        if tries > 200 * params.n_starts:
+            raise PlannerError(f"robot {robot.name}: could not sample S within a1={params.a1}")
+        direction = rng.normal(size=robot.n_q)
+        direction /= np.linalg.norm(direction)
+        q = robot.neutral_q + direction * params.a1 * rng.uniform(0.5, 0.95)
+        q = np.clip(q, lo, hi)
+        if ik is not None:  # onto the tool plane, collision-free, near the sample
+            res = ik.solve(robot.ee_np(q), q)
+            if not res.reached:
+                continue
+            q = res.q
+        if np.linalg.norm(q - robot.neutral_q) < params.a1:
+            out.append(q)
+    return np.array(out)
+
+
+def target_set(
+    robot: Robot, gt: GroundTruth, starts: np.ndarray, params: TaskPlanParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """G as (targets (n_targets, 2), IK solutions (n_targets, n_q)) from the grid."""
+    from scipy.ndimage import distance_transform_edt
+
+    spacing = float(gt.xs[1] - gt.xs[0])
+    inside = distance_transform_edt(gt.reachable) * spacing  # distance to an unreachable node
+    pts = gt.points
+    margin_ok = inside.ravel() >= params.target_margin * robot.workspace_scale
+    ee_s = robot.ee_np(starts)
+    far = np.min(np.linalg.norm(pts[:, None] - ee_s[None], axis=2), axis=1)
+    eligible = np.flatnonzero(margin_ok & (far > params.a2 * robot.workspace_scale))
+    if len(eligible) < params.n_targets:
+        raise PlannerError(
+            f"robot {robot.name}: only {len(eligible)} grid nodes qualify for G "
+            f"(a2={params.a2}, target_margin={params.target_margin}); need {params.n_targets}"
+        )
+    chosen = [int(eligible[np.argmax(far[eligible])])]
+    dist = np.linalg.norm(pts[eligible] - pts[chosen[0]], axis=1)
+    while len(chosen) < params.n_targets:
+        k = int(eligible[np.argmax(dist)])
+        chosen.append(k)
+        dist = np.minimum(dist, np.linalg.norm(pts[eligible] - pts[k], axis=1))
+    q_ik = gt.q_ik.reshape(-1, gt.q_ik.shape[-1])[chosen]
+    return pts[chosen], q_ik
+
+
+@dataclass
+class Demo:
+    """One planned demonstration."""
+
+    pair: Pair | None
+    start_q: np.ndarray  # (n_q,)
+    target: np.ndarray  # (2,)
+    result: RempResult
+
+    @property
+    def path(self) -> np.ndarray:
+        return self.result.ee
+
+
+@dataclass
+class Planner:
+    """Everything one robot's planning needs: model, ground truth, solver, S and G."""
+
+    robot: Robot
+    remp: Remp
+    gt: GroundTruth
+    model: bm.BeliefModel
+    starts: np.ndarray  # S, (n_s, n_q)
+    targets: np.ndarray  # G, (n_g, 2)
+    target_q: np.ndarray  # IK solution per target, (n_g, n_q)
+    failures: list[str] = field(default_factory=list)
+    _static: dict[Pair, RempResult] = field(default_factory=dict)
+    solves: int = 0
+
+    @property
+    def pairs(self) -> list[Pair]:
+        return [(s, g) for s in range(len(self.starts)) for g in range(len(self.targets))]
+
+    def belief_on_grid(self, paths: Sequence[np.ndarray]) -> np.ndarray:
+        return bm.belief_after(self.model, self.gt.points, paths, self.robot.workspace_scale)
+
+    def sigma(self, paths: Sequence[np.ndarray]) -> float:
+        return bm.calibration_error(self.belief_on_grid(paths), self.gt.flat)
+
+    def goals_for(self, target_q: np.ndarray) -> list[np.ndarray]:
+        if self.robot.kind == "planar":
+            return []  # the solver's closed form gives both elbow branches
+        return [target_q]
+
+    def solve_static(self, start_q: np.ndarray, target: np.ndarray, target_q: np.ndarray,
+                     check: bool = True) -> RempResult:
+        b0 = np.full(self.remp.belief_shape, self.model.prior)
+        self.solves += 1
+        goals = self.goals_for(target_q) or None
+        return self.remp.solve(start_q, target, b0, goals=goals, check=check)
+
+    def static_for(self, pair: Pair) -> RempResult:
+        if pair not in self._static:
+            s, g = pair
+            self._static[pair] = self.solve_static(
+                self.starts[s], self.targets[g], self.target_q[g], check=False
+            )
+        return self._static[pair]
+
+    def trajectory(self, pair: Pair, paths: Sequence[np.ndarray], cost: str) -> RempResult:
+        """REMP for ``pair`` after ``paths``; ``cost`` is ``"belief"`` or ``"static"``."""
+        static = self.static_for(pair)
+        if cost == "static" or not static.success:
+            return static
+        if cost != "belief":
+            raise ValueError(f"cost: expected 'belief' or 'static', got {cost!r}")
+        s, g = pair
+        belief = bm.belief_after(
+            self.model, self.remp.belief_points, paths, self.robot.workspace_scale
+        ).reshape(self.remp.belief_shape)
+        self.solves += 1
+        res = self.remp.solve(self.starts[s], self.targets[g], belief, init=static.q, check=False)
+        if not res.success:  # retry from the straight line before giving the pair up
+            self.solves += 1
+            res = self.remp.solve(self.starts[s], self.targets[g], belief,
+                                  goals=self.goals_for(self.target_q[g]) or None, check=False)
+        return res
+
+    def demo(self, pair: Pair, paths: Sequence[np.ndarray], cost: str) -> Demo | None:
+        res = self.trajectory(pair, paths, cost)
+        if not res.success:
+            self.failures.append(f"pair {pair} ({cost}): {res.status}: {res.message}")
+            return None
+        s, g = pair
+        return Demo(pair, self.starts[s].copy(), self.targets[g].copy(), res)
+
+
+def remp_t(planner: Planner, pairs: Sequence[Pair], cost: str) -> list[Demo]:
+    """Algorithm 1: REMP for each pair in order, updating the belief in between."""
+    demos: list[Demo] = []
+    for pair in pairs:
+        demo = planner.demo(pair, [d.path for d in demos], cost)
+        if demo is None:
+            raise PlannerError(f"REMP-T: {planner.failures[-1]}")
+        demos.append(demo)
+    return demos
+
+
+def greedy(planner: Planner, n_demos: int, cost: str) -> list[Demo]:
+    """At each t the unused pair whose trajectory leaves the lowest sigma (ties: first)."""
+    demos: list[Demo] = []
+    used: set[Pair] = set()
+    for t in range(n_demos):
+        paths = [d.path for d in demos]
+        best: tuple[float, Demo] | None = None
+        for pair in planner.pairs:
+            if pair in used:
+                continue
+            demo = planner.demo(pair, paths, cost)
+            if demo is None:
+                continue
+            sigma = planner.sigma(paths + [demo.path])
+            if best is None or sigma < best[0]:
+                best = (sigma, demo)
+        if best is None:
+            raise PlannerError(
+                f"robot {planner.robot.name}: no candidate pair could be planned for demo {t + 1}; "
+                f"last failure: {planner.failures[-1] if planner.failures else 'none'}"
+            )
+        demos.append(best[1])
+        assert best[1].pair is not None
+        used.add(best[1].pair)
+    return demos
+
+
+def enumeration_size(n_pairs: int, n_demos: int) -> int:
+    """Search-tree nodes of Algorithm 3: sum over t <= T of P! / (P - t)!."""
+    return sum(math.perm(n_pairs, t) for t in range(1, n_demos + 1))
+
+
+def _check_budget(planner: Planner, n_demos: int, budget: int, what: str) -> int:
+    size = enumeration_size(len(planner.pairs), n_demos)
+    if size > budget:
+        raise PlannerError(
+            f"{what}: enumerating ordered sequences of {n_demos} distinct pairs from "
+            f"|S| x |G| = {len(planner.starts)} x {len(planner.targets)} = {len(planner.pairs)} "
+            f"needs {size} REMP solves, over the budget of {budget}; use the greedy selector, "
+            f"smaller n_starts/n_targets, or raise taskplan.budget"
+        )
+    return size
+
+
+def fixed_t(planner: Planner, n_demos: int, cost: str, budget: int,
+            _cache: dict | None = None) -> tuple[list[Demo], float]:
+    """Algorithm 3: the ordered sequence of ``n_demos`` distinct pairs with the lowest sigma.
+
+    Depth-first over the search tree, each prefix planned once. Returns the
+    demos and their sigma.
+    """
+    _check_budget(planner, n_demos, budget, "Algorithm 3")
+    cache: dict[tuple[Pair, ...], Demo | None] = {} if _cache is None else _cache
+    best: tuple[float, list[Demo]] | None = None
+
+    def visit(prefix: tuple[Pair, ...], demos: list[Demo]) -> None:
+        nonlocal best
+        if len(prefix) == n_demos:
+            sigma = planner.sigma([d.path for d in demos])
+            if best is None or sigma < best[0]:
+                best = (sigma, list(demos))
+            return
+        for pair in planner.pairs:
+            if pair in prefix:
+                continue
+            key = prefix + (pair,)
+            if key not in cache:
+                cache[key] = planner.demo(pair, [d.path for d in demos], cost)
+            demo = cache[key]
+            if demo is not None:
+                visit(key, demos + [demo])
+
+    visit((), [])
+    if best is None:
+        raise PlannerError(f"Algorithm 3: no sequence of {n_demos} pairs could be planned")
+    return best[1], best[0]
+
+
+def incremental(planner: Planner, cost: str, params: TaskPlanParams) -> list[Demo]:
+    """Algorithm 2: Algorithm 3 for T = 1, 2, ... until sigma stops falling by epsilon."""
+    cache: dict = {}  # prefixes are shared between T and T + 1
+    previous = planner.sigma([])
+    best: list[Demo] = []
+    for t in range(1, params.max_demos + 1):
+        if best and enumeration_size(len(planner.pairs), t) > params.budget:
+            planner.failures.append(f"Algorithm 2 stopped at T = {t - 1}: T = {t} is over budget")
+            break
+        demos, sigma = fixed_t(planner, t, cost, params.budget, _cache=cache)
+        best = demos
+        if previous - sigma < params.epsilon:
+            break
+        previous = sigma
+    return best
+
+
+def select(planner: Planner, n_demos: int, cost: str, params: TaskPlanParams) -> list[Demo]:
+    """The configured selector."""
+    if params.selector == "greedy":
+        return greedy(planner, n_demos, cost)
+    if params.selector == "fixed_t":
+        return fixed_t(planner, n_demos, cost, params.budget)[0]
+    if params.selector == "incremental":
+        return incremental(planner, cost, params)
+    raise PlannerError(f"unknown selector {params.selector!r}")
