@@ -1,0 +1,160 @@
+"""Exports round-trip through pandas: every table in CSV and JSON, the archive with its data
+dictionary, pseudonymised worker ids unless asked otherwise."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.services.exports import DICTIONARY, TABLES, pseudonym
+from tests.app.admin_factory import (
+    AUTH,
+    BEST_GAME,
+    RATINGS,
+    SLOW_GAME,
+    STRONG,
+    RobotAnswers,
+    add_participant,
+    reachable_queries,
+    session_for,
+    settings_for,
+    store_bundle,
+)
+
+
+@pytest.fixture
+def client(database_url: str, tmp_path: Path) -> Iterator[tuple[TestClient, dict[str, Any]]]:
+    settings = settings_for(database_url, tmp_path)
+    session = session_for(settings)
+    stimulus_set = store_bundle(session)
+    people = []
+    for k, condition in enumerate(("belief", "static", "traversal")):
+        robots = {
+            r: RobotAnswers(
+                selected=reachable_queries(stimulus_set, r)[: 2 + k],
+                moves=BEST_GAME if k != 1 else SLOW_GAME,
+                ratings=RATINGS,
+            )
+            for r in ("C", "A", "B")
+        }
+        people.append(
+            add_participant(
+                session, stimulus_set, condition=condition, robots=robots, worker_id=f"WORKER{k}"
+            )
+        )
+    people.append(
+        add_participant(
+            session,
+            stimulus_set,
+            status="active",
+            robots={"A": RobotAnswers(selected=[1, 2])},
+            worker_id="WORKER-PARTIAL",
+        )
+    )
+    add_participant(session, stimulus_set, mode="debug", worker_id="PILOT")
+    with TestClient(create_app(settings)) as test_client:
+        yield test_client, {"people": people, "set": stimulus_set}
+    session.close()
+
+
+EXPECTED_ROWS = {
+    # 4 live participants: 3 complete (3 robots), 1 partial (robot A only).
+    "participants": 4,
+    "observations": 10,  # one per participant x robot of its robot order (the partial one: A)
+    "moves": 3 * 2 * 2 + 3 * 3,
+    "ratings": 3 * 3 * 4,
+    "views": 3 * 3 + 1,
+    "demographics": 3,
+}
+
+
+def read(client: TestClient, table: str, fmt: str, extra: str = "") -> pd.DataFrame:
+    response = client.get(f"/api/admin/export?table={table}&format={fmt}{extra}", headers=AUTH)
+    assert response.status_code == 200, response.text
+    if fmt == "csv":
+        assert response.headers["content-type"].startswith("text/csv")
+        return pd.read_csv(io.StringIO(response.text))
+    return pd.read_json(io.StringIO(response.text), orient="records")
+
+
+@pytest.mark.parametrize("table", TABLES)
+def test_each_table_round_trips_through_pandas(
+    client: tuple[TestClient, dict[str, Any]], table: str
+) -> None:
+    test_client, data = client
+    from_csv = read(test_client, table, "csv")
+    from_json = read(test_client, table, "json")
+    columns = [c.name for c in DICTIONARY[table][1]]
+    assert list(from_csv.columns) == columns
+    assert len(from_csv) == len(from_json)
+    if table in EXPECTED_ROWS:
+        assert len(from_csv) == EXPECTED_ROWS[table]
+    if table == "estimates":
+        n_queries = {r: len(data["set"].bundle["robots"][r]["query_points"]) for r in "ABC"}
+        assert len(from_csv) == 3 * sum(n_queries.values()) + n_queries["A"]
+        assert from_csv["selected"].dtype == bool
+        assert from_csv["reachable"].dtype == bool
+        assert (from_csv["correct"] == (from_csv["selected"] == from_csv["reachable"])).all()
+    if table == "observations":
+        assert from_csv["iou"].dtype == float
+        assert from_csv["excluded"].dtype == bool
+        complete = from_csv[from_csv["status"] == "completed"]
+        assert complete["reward"].notna().all()
+        assert set(complete["reward"]) == {2.0, 0.0}
+        assert from_csv["reachability"].dropna().astype(int).eq(6).all()
+        partial = from_csv[from_csv["status"] == "active"]
+        assert partial["iou"].notna().sum() == 1 and partial["reward"].isna().all()
+    if table == "ratings":
+        assert from_csv["value"].dtype.kind == "i"
+    if table == "participants":
+        assert from_csv["duration_minutes"].dtype == float
+        assert "WORKER0" not in set(from_csv["worker"])
+        assert pseudonym(STRONG["secret_key"], "WORKER0") in set(from_csv["worker"])
+        assert set(from_csv["mode"]) == {"live"}
+
+
+def test_identify_and_modes(client: tuple[TestClient, dict[str, Any]]) -> None:
+    test_client, _data = client
+    identified = read(test_client, "participants", "csv", "&identify=true")
+    assert "WORKER0" in set(identified["worker"])
+    pilot = read(test_client, "participants", "json", "&mode=debug")
+    assert list(pilot["mode"]) == ["debug"]
+    everyone = read(test_client, "participants", "csv", "&mode=all")
+    assert len(everyone) == 5
+    bad = test_client.get("/api/admin/export?table=secrets&format=csv", headers=AUTH)
+    assert bad.status_code == 422
+    bad = test_client.get("/api/admin/export?table=moves&format=xlsx", headers=AUTH)
+    assert bad.status_code == 422
+
+
+def test_archive_has_every_table_and_the_dictionary(
+    client: tuple[TestClient, dict[str, Any]],
+) -> None:
+    test_client, _data = client
+    response = test_client.get("/api/admin/export/archive", headers=AUTH)
+    assert response.status_code == 200
+    assert response.headers["content-type"] == "application/zip"
+    archive = zipfile.ZipFile(io.BytesIO(response.content))
+    names = set(archive.namelist())
+    for table in TABLES:
+        assert {f"{table}.csv", f"{table}.json"} <= names
+        frame = pd.read_csv(archive.open(f"{table}.csv"))
+        records = json.loads(archive.read(f"{table}.json"))
+        assert len(frame) == len(records)
+    dictionary = json.loads(archive.read("data_dictionary.json"))
+    assert set(dictionary) == set(TABLES)
+    for table in TABLES:
+        documented = [c["name"] for c in dictionary[table]["columns"]]
+        assert documented == list(pd.read_csv(archive.open(f"{table}.csv")).columns)
+        assert all(c["description"] for c in dictionary[table]["columns"])
+    assert "WORKER0" not in archive.read("participants.csv").decode()
+    assert "# Data dictionary" in archive.read("README.md").decode()
