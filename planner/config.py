@@ -51,6 +51,13 @@ class AnimationParams:
 
 
 @dataclass(frozen=True)
+class HumanParams:
+    """The simulated participant in the game (planner.human); not tuned."""
+
+    temperature: float = 0.5  # Boltzmann temperature, in reward units
+
+
+@dataclass(frozen=True)
 class GroundTruthParams:
     resolution: dict[str, float] = field(
         default_factory=lambda: {"A": 0.005, "B": 0.005, "C": 0.025}
@@ -71,6 +78,7 @@ class Config:
     traversal: TraversalParams = field(default_factory=TraversalParams)
     animation: AnimationParams = field(default_factory=AnimationParams)
     ground_truth: GroundTruthParams = field(default_factory=GroundTruthParams)
+    human: HumanParams = field(default_factory=HumanParams)
     overrides: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
 
     def for_robot(self, name: str) -> Config:
@@ -103,6 +111,7 @@ SECTIONS = {
     "traversal": TraversalParams,
     "animation": AnimationParams,
     "ground_truth": GroundTruthParams,
+    "human": HumanParams,
 }
 
 
