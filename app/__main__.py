@@ -115,6 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     backup.add_argument("--out", help="file to write (default var/backups/calib-TIME.sqlite3)")
     backup.set_defaults(func=cmd_backup)
 
+    from app.services.pilot import add_commands
+
+    add_commands(sub)
+
     args = parser.parse_args(argv)
     result: int = args.func(args)
     return result

@@ -12,6 +12,7 @@ from pydantic import BaseModel, Field, StringConstraints
 from app.deps import AdminUser, SessionDep, SettingsDep, require_admin_api
 from app.services import analysis as analysis_service
 from app.services import dashboard, exports, figures, observations, pilot
+from app.services import power as power_service
 from app.services.observations import Selection
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
@@ -250,3 +251,22 @@ def start_pilot(body: PilotIn, request: Request, _admin: AdminUser) -> dict[str,
 @router.get("/pilot")
 def pilot_status(_admin: AdminUser) -> dict[str, Any]:
     return pilot.RUNS.status()
+
+
+@router.get("/power")
+def power(
+    _admin: AdminUser,
+    session: SessionDep,
+    n_per_condition: Annotated[int | None, Query(ge=2, le=2000)] = None,
+    runs: Annotated[int, Query(ge=1, le=100)] = 20,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Power by simulation at N per condition (default: the study's target); for more runs,
+    ``python -m app power``."""
+    n = n_per_condition or dashboard.get_study(session).target_per_condition
+    if n is None:
+        raise HTTPException(422, "no target N per condition is set; pass n_per_condition")
+    stimulus_set = dashboard.current_stimulus_set(session)
+    if stimulus_set is None:
+        raise HTTPException(404, "no stimulus set is stored yet")
+    return power_service.estimate_power(stimulus_set.bundle, n, runs=runs, seed=seed)

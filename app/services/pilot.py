@@ -36,9 +36,22 @@ import httpx
 import numpy as np
 
 from app.services.analysis import CONDITIONS, LIKERT_ITEMS
-from planner.belief import BeliefModel, belief_after
-from planner.game import GameObject, apply_human_move, new_game, objects_from_dicts, robot_rng
-from planner.human import DEFAULT_TEMPERATURE, BoltzmannHuman
+from planner.belief import BeliefModel, belief_after, squared_distance_to_path
+from planner.game import (
+    GameObject,
+    GameState,
+    Move,
+    apply_human_move,
+    new_game,
+    objects_from_dicts,
+    robot_rng,
+)
+from planner.human import (
+    DEFAULT_TEMPERATURE,
+    BoltzmannHuman,
+    action_values,
+    choice_probabilities,
+)
 
 
 @dataclass(frozen=True)
@@ -92,6 +105,21 @@ def belief_at(
         prior=model.belief.prior,
     )
     return belief_after(belief_model, points, list(paths), workspace_width)
+
+
+def belief_from_distances(
+    model: PilotModel, person: SimulatedPerson, distances: Sequence[np.ndarray]
+) -> np.ndarray:
+    """:func:`planner.belief.belief_after` from precomputed normalised squared distances
+    (one (M,) array per demo), the same update formula (tested equal), for the power runs:
+    the distances do not depend on the participant, only gamma does."""
+    m = model.belief
+    b = np.full(distances[0].shape if distances else (0,), m.prior)
+    for d in distances:
+        ratio = m.weight * np.exp(-person.gamma * (d - m.d0)) + (1.0 - m.weight)
+        num = b * ratio
+        b = num / (num + (1.0 - b))
+    return b
 
 
 def choose_estimate(
@@ -161,13 +189,19 @@ def simulate_observations(
     for name, robot in robots.items():
         points = _points(robot["query_points"])
         objects = objects_from_dicts(robot["objects"])
+        object_points = _points([o.to_dict() for o in objects])
+        width = _width(robot["workspace"])
         prepared[name] = (
             points,
             {int(p["index"]) for p in robot["query_points"] if p.get("reachable")},
             objects,
-            _points([o.to_dict() for o in objects]),
-            _width(robot["workspace"]),
-            {c: _paths(robot["conditions"][c]["demos"]) for c in CONDITIONS},
+            {
+                c: [
+                    squared_distance_to_path(np.vstack([points, object_points]), path) / width**2
+                    for path in _paths(robot["conditions"][c]["demos"])
+                ]
+                for c in CONDITIONS
+            },
         )
     rows: list[dict[str, Any]] = []
     people: list[dict[str, Any]] = []
@@ -180,9 +214,8 @@ def simulate_observations(
                 {"participant_id": f"sim{pid}", "age": person.age, "gender": person.gender}
             )
             seed = int(rng.integers(0, 2**62))
-            for name, (points, truth, objects, object_points, width, paths) in prepared.items():
-                both = np.vstack([points, object_points])
-                belief = belief_at(model, person, both, paths[condition], width)
+            for name, (points, truth, objects, distances) in prepared.items():
+                belief = belief_from_distances(model, person, distances[condition])
                 at_queries, at_objects = belief[: len(points)], belief[len(points) :]
                 selected = set(choose_estimate(person, at_queries, rng))
                 score = 0.0 if not selected else len(selected & truth) / len(selected | truth)
@@ -202,6 +235,33 @@ def simulate_observations(
     return rows, people
 
 
+_VALUE_CACHE: dict[tuple[Any, ...], dict[str, float]] = {}
+_VALUE_CACHE_MAX = 200_000
+PROBABILITY_STEP = 0.01
+"""The in-process human reads its object probabilities rounded to this step, so the exact
+action values can be shared between simulated participants (the power estimate plays
+tens of thousands of games)."""
+
+
+def _cached_values(
+    objects: Sequence[GameObject], probabilities: tuple[float, ...], state: GameState
+) -> dict[str, float]:
+    key = (tuple(o.id for o in objects), probabilities, state.moves)
+    values = _VALUE_CACHE.get(key)
+    if values is None:
+        human = BoltzmannHuman.from_probabilities(objects, list(probabilities), 1.0)
+        replayed = new_game(objects)
+        for move in state.moves:
+            before = replayed
+            replayed = _advance(replayed, move.human, move.robot)
+            human.observe(before, move.human, move.robot)
+        values = action_values(state, human.belief)
+        if len(_VALUE_CACHE) >= _VALUE_CACHE_MAX:
+            _VALUE_CACHE.clear()
+        _VALUE_CACHE[key] = values
+    return values
+
+
 def play_game(
     objects: Sequence[GameObject],
     probabilities: np.ndarray,
@@ -209,15 +269,17 @@ def play_game(
     rng: np.random.Generator,
     seed: int | Sequence[int],
 ) -> float:
-    human = BoltzmannHuman.from_probabilities(
-        objects, [float(p) for p in probabilities], temperature
+    """One game of the Boltzmann human (belief ``probabilities`` at the objects) against the
+    real robot (the objects' true flags, seeded picks); returns the team's reward."""
+    rounded = tuple(
+        float(v) for v in np.round(np.asarray(probabilities) / PROBABILITY_STEP) * PROBABILITY_STEP
     )
     state = new_game(objects)
     while not state.done:
-        pick = human.choose(state, rng)
-        before = state
-        state, robot = apply_human_move(state, pick, robot_rng(seed, state.round + 1))
-        human.observe(before, pick, robot)
+        policy = choice_probabilities(_cached_values(objects, rounded, state), temperature)
+        keys = list(policy)
+        pick = keys[int(rng.choice(len(keys), p=np.array([policy[k] for k in keys])))]
+        state, _robot = apply_human_move(state, pick, robot_rng(seed, state.round + 1))
     reward = state.reward
     assert reward is not None
     return reward
@@ -354,9 +416,7 @@ def run_participant(
     return {"participant_id": session["participant_id"], "condition": session["condition"], **done}
 
 
-def _advance(state: Any, human: str, robot: str | None) -> Any:
-    from planner.game import GameState, Move
-
+def _advance(state: GameState, human: str, robot: str | None) -> GameState:
     remaining = tuple(i for i in state.remaining if i not in (human, robot))
     moves = (*state.moves, Move(round=state.round + 1, human=human, robot=robot))
     return GameState(objects=state.objects, remaining=remaining, moves=moves)
@@ -433,3 +493,81 @@ class PilotRuns:
 
 
 RUNS = PilotRuns()
+
+
+# -- command line (python -m app pilot | power) ----------------------------------------------
+
+
+def add_commands(sub: Any) -> None:
+    """Register ``pilot`` and ``power`` on ``python -m app``'s subparsers."""
+    import os
+
+    pilot = sub.add_parser(
+        "pilot", help="run N simulated participants through the HTTP API in mode debug"
+    )
+    pilot.add_argument("--n", type=int, default=30, help="simulated participants (default 30)")
+    pilot.add_argument("--seed", type=int, default=None)
+    pilot.add_argument(
+        "--base-url",
+        default=None,
+        help="a running server (default: the app in process, on the configured database)",
+    )
+    pilot.set_defaults(func=_cmd_pilot)
+
+    power = sub.add_parser("power", help="power of each test at N per condition, by simulation")
+    power.add_argument("--n-per-condition", type=int, default=None, help="default: the target")
+    power.add_argument("--runs", type=int, default=200)
+    power.add_argument("--alpha", type=float, default=0.05)
+    power.add_argument("--seed", type=int, default=0)
+    power.add_argument("--bundle", default=os.environ.get("CALIB_STIMULI"), help="bundle JSON")
+    power.set_defaults(func=_cmd_power)
+
+
+def _cmd_pilot(args: Any) -> int:
+    import json
+
+    if args.base_url:
+        result = run_http_pilot(args.base_url, args.n, args.seed)
+    else:
+        from fastapi.testclient import TestClient
+
+        from app.__main__ import _load_settings, _prepare_study
+        from app.config import ensure_development_secrets
+        from app.main import create_app
+        from app.migrate import upgrade
+
+        settings = _load_settings()
+        ensure_development_secrets(settings)
+        upgrade(settings.resolved_database_url)
+        _prepare_study(settings)
+        with TestClient(create_app(settings)) as client:
+            result = run_http_pilot("", args.n, args.seed, client=client)
+    print(json.dumps(result, indent=2))
+    return 0 if result["n_errors"] == 0 else 1
+
+
+def _cmd_power(args: Any) -> int:
+    import json
+    from pathlib import Path
+
+    from sqlalchemy.orm import Session
+
+    from app.__main__ import _load_settings
+    from app.db import build_engine
+    from app.services.dashboard import get_study
+    from app.services.power import estimate_power
+    from app.services.stimuli import load_bundle
+
+    settings = _load_settings()
+    bundle = load_bundle(Path(args.bundle) if args.bundle else settings.resolved_stimuli)
+    n = args.n_per_condition
+    if n is None:
+        engine = build_engine(settings.resolved_database_url)
+        with Session(engine) as session:
+            n = get_study(session).target_per_condition
+        engine.dispose()
+        if n is None:
+            raise SystemExit("calib: no target N per condition is set; pass --n-per-condition")
+    result = estimate_power(bundle, n, runs=args.runs, alpha=args.alpha, seed=args.seed)
+    print(json.dumps(result, indent=2))
+    return 0

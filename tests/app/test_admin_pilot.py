@@ -1,0 +1,91 @@
+"""Pilot runs: simulated participants through the real participant API in mode debug, their
+data apart from live data, the analysis defined on them; and the power estimate."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.services.analysis import MEASURES, analyse
+from app.services.pilot import run_http_pilot, simulate_observations
+from app.services.power import estimate_power
+from tests.support.bundle import synthetic_bundle, write_synthetic_bundle
+from tests.support.participant import client_for, prepared_settings
+
+
+def test_http_pilot_fills_debug_mode_only(database_url: str, tmp_path: Path) -> None:
+    bundle = write_synthetic_bundle(tmp_path / "stimuli.json")
+    settings = prepared_settings(database_url, tmp_path, bundle)
+    auth = {"Authorization": f"Bearer {settings.admin_token}"}
+    with client_for(settings) as client:
+        result = run_http_pilot("", 9, seed=3, client=client)
+        assert result["n_errors"] == 0, result["errors"]
+        assert result["completed"] == 9
+        live = client.get("/api/admin/analysis", headers=auth).json()
+        assert live["n_participants"] == 0
+        pilot = client.get("/api/admin/analysis?mode=debug", headers=auth).json()
+        json.dumps(pilot, allow_nan=False)
+        assert pilot["n_participants"] == 9
+        assert pilot["n_observations"] == 27
+        assert pilot["demographics"]["age"]["n"] == 9
+        for condition in ("belief", "static", "traversal"):
+            assert pilot["by_condition"][condition]["iou"]["n"] == 9
+        # With per-participant noise the pilot's statistics are defined.
+        for measure in ("iou", "reachability", "predictability"):
+            assert pilot["tests"][measure]["kruskal"]["H"] is not None, measure
+        listed = client.get("/api/admin/participants?mode=debug", headers=auth).json()
+        assert listed["total"] == 9
+        assert all(p["status"] == "completed" for p in listed["items"])
+        overview = client.get("/api/admin/overview", headers=auth).json()
+        assert overview["n_participants"] == 0
+
+
+def test_simulated_observations_use_ground_truth() -> None:
+    bundle = synthetic_bundle()
+    rows, people = simulate_observations(bundle, 5, np.random.default_rng(1))
+    assert len(rows) == 5 * 3 * 3 and len(people) == 15
+    assert all(0.0 <= r["iou"] <= 1.0 for r in rows)
+    assert {r["reward"] for r in rows} <= {2.0, 0.0, -2.0}
+    assert all(1 <= r[item] <= 7 for r in rows for item in ("trust", "reachability"))
+    result = analyse(rows, people)
+    json.dumps(result, allow_nan=False)
+    assert all(result["tests"][m]["kruskal"]["df"] == 2 for m in MEASURES)
+
+
+def test_power_is_a_share_of_runs() -> None:
+    bundle = synthetic_bundle()
+    result = estimate_power(bundle, 6, runs=4, seed=2)
+    assert result["runs"] == 4
+    assert set(result["power"]) >= {"iou.kruskal", "iou.belief_vs_static", "correlation.iou_reward"}
+    assert all(v in (0.0, 0.25, 0.5, 0.75, 1.0) for v in result["power"].values())
+    with pytest.raises(ValueError):
+        estimate_power(bundle, 0, runs=1)
+
+
+def test_fast_belief_equals_the_planner_model() -> None:
+    from app.services.pilot import PilotModel, belief_at, belief_from_distances, draw_person
+    from planner.belief import squared_distance_to_path
+
+    rng = np.random.default_rng(4)
+    model = PilotModel()
+    person = draw_person(model, rng)
+    points = rng.uniform(-0.2, 0.2, size=(40, 2))
+    paths = [rng.uniform(-0.2, 0.2, size=(12, 2)) for _ in range(4)]
+    width = 0.4
+    expected = belief_at(model, person, points, paths, width)
+    distances = [squared_distance_to_path(points, p) / width**2 for p in paths]
+    assert belief_from_distances(model, person, distances) == pytest.approx(expected, rel=1e-12)
+
+
+def test_power_endpoint(database_url: str, tmp_path: Path) -> None:
+    bundle = write_synthetic_bundle(tmp_path / "stimuli.json")
+    settings = prepared_settings(database_url, tmp_path, bundle)
+    auth = {"Authorization": f"Bearer {settings.admin_token}"}
+    with client_for(settings) as client:
+        assert client.get("/api/admin/power", headers=auth).status_code == 422
+        out = client.get("/api/admin/power?n_per_condition=5&runs=2", headers=auth)
+        assert out.status_code == 200
+        assert out.json()["runs"] == 2
