@@ -351,6 +351,10 @@ def _no_leading_zero(text: str) -> str:
     return text
 
 
+def _sentence_start(text: str) -> str:
+    return text[:1].upper() + text[1:]
+
+
 def _decimal(value: float, digits: int) -> str:
     return _no_leading_zero(f"{value:.{digits}f}")
 
@@ -377,9 +381,9 @@ def _apa_kruskal(result: Mapping[str, Any], measure: str) -> str:
 def _apa_mann_whitney(result: Mapping[str, Any], measure: str) -> str:
     a, b = result["groups"]
     p_holm = result["p_holm"]
-    p_text = "p_Holm undefined" if p_holm is None else format_p(p_holm).replace("p", "p_Holm", 1)
+    p_text = "Holm-adjusted p undefined" if p_holm is None else "Holm-adjusted " + format_p(p_holm)
     return (
-        f"{MEASURE_LABELS.get(measure, measure).capitalize()} in {a} (Mdn = "
+        f"{_sentence_start(MEASURE_LABELS.get(measure, measure))} in {a} (Mdn = "
         f"{result['median_x']:.2f}, n = {result['n1']}) and {b} (Mdn = {result['median_y']:.2f}, "
         f"n = {result['n2']}): Mann-Whitney U = {result['U']:.1f}, {p_text}, "
         f"r = {_decimal(result['rank_biserial'], 2)}."
