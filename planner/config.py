@@ -80,6 +80,7 @@ class Config:
     ground_truth: GroundTruthParams = field(default_factory=GroundTruthParams)
     human: HumanParams = field(default_factory=HumanParams)
     overrides: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    tuned_from: dict[str, Any] = field(default_factory=dict)  # provenance (planner.tune)
 
     def for_robot(self, name: str) -> Config:
         """This config with the robot's overrides applied (and no overrides left)."""
