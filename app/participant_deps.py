@@ -6,6 +6,7 @@ of the path (404); the body (422) and the step (409) come after, in the route.
 
 from __future__ import annotations
 
+import math
 from datetime import UTC, datetime, timedelta
 from typing import Annotated
 
@@ -13,6 +14,7 @@ from fastapi import Depends, HTTPException, Request
 
 from app.deps import SessionDep, SettingsDep
 from app.models import Participant
+from app.ratelimit import RateLimiter
 from app.services.answers import touch
 from app.services.assignment import find_by_token_hash
 from app.services.stimuli import RobotView, get_view
@@ -67,3 +69,22 @@ def get_study_config(settings: SettingsDep) -> StudyConfig:
 
 
 StudyConfigDep = Annotated[StudyConfig, Depends(get_study_config)]
+
+
+def limit_session_creation(request: Request, settings: SettingsDep) -> None:
+    """``CALIB_SESSION_RATE_LIMIT`` new sessions a minute per client address (off at 0)."""
+    limiter = getattr(request.app.state, "session_limiter", None)
+    if limiter is None:
+        limiter = request.app.state.session_limiter = RateLimiter(settings.session_rate_limit)
+    if not limiter.enabled:
+        return
+    allowed, wait_s = limiter.allow(request.client.host if request.client else "unknown")
+    if not allowed:
+        raise HTTPException(
+            429,
+            f"Too many new sessions from this address; please wait {math.ceil(wait_s)} s.",
+            headers={"Retry-After": str(math.ceil(wait_s))},
+        )
+
+
+SessionRateLimit = Depends(limit_session_creation)

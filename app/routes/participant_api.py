@@ -14,6 +14,7 @@ from app.participant_deps import (
     SESSION_COOKIE,
     CurrentParticipant,
     RobotParam,
+    SessionRateLimit,
     StudyConfigDep,
 )
 from app.participant_schemas import (
@@ -47,7 +48,7 @@ def _step(participant: Participant) -> dict[str, Any]:
     return current_step(participant).to_dict()
 
 
-@router.post("/sessions", status_code=201)
+@router.post("/sessions", status_code=201, dependencies=[SessionRateLimit])
 def create_session(
     body: SessionCreate,
     request: Request,

@@ -1,0 +1,130 @@
+// The collaboration game: the objects on the table; the participant clicks one, the
+// server answers with the robot's pick, and both picks are animated.
+
+import { drawArm, drawTable, makeView, pointerPosition, publishTargets, setupCanvas } from "./scene.js";
+
+const SIZE = 26;
+const PICK_MS = 700;
+
+function ease(s) {
+  return s < 0.5 ? 2 * s * s : 1 - (-2 * s + 2) ** 2 / 2;
+}
+
+export class GameBoard {
+  constructor(canvas, geometry, demos, game, onPick) {
+    this.canvas = canvas;
+    this.geometry = geometry;
+    this.demos = demos;
+    this.objects = game.objects;
+    this.remaining = new Set(game.remaining);
+    this.onPick = onPick;
+    this.active = !game.done;
+    this.moving = null;
+    this.onClick = (event) => this.click(event);
+    this.onMove = (event) => this.move(event);
+    canvas.addEventListener("click", this.onClick);
+    canvas.addEventListener("mousemove", this.onMove);
+    this.resize();
+  }
+
+  get enabled() {
+    return this.active;
+  }
+
+  // Clicks are taken only between rounds; the clickable objects are republished.
+  set enabled(value) {
+    this.active = value;
+    this.draw();
+  }
+
+  destroy() {
+    this.canvas.removeEventListener("click", this.onClick);
+    this.canvas.removeEventListener("mousemove", this.onMove);
+  }
+
+  resize() {
+    const { ctx, width, height } = setupCanvas(this.canvas);
+    this.ctx = ctx;
+    this.view = makeView(this.geometry, this.demos, width, height);
+    this.draw();
+  }
+
+  hit(event) {
+    const [mx, my] = pointerPosition(this.canvas, event);
+    for (const obj of this.objects) {
+      if (!this.remaining.has(obj.id)) continue;
+      const [px, py] = this.view.toPx([obj.x, obj.y]);
+      if (Math.abs(px - mx) <= SIZE / 2 + 4 && Math.abs(py - my) <= SIZE / 2 + 4) return obj.id;
+    }
+    return null;
+  }
+
+  click(event) {
+    if (!this.enabled) return;
+    const id = this.hit(event);
+    if (id !== null) this.onPick(id);
+  }
+
+  move(event) {
+    this.canvas.classList.toggle("pointing", this.enabled && this.hit(event) !== null);
+  }
+
+  drawObject(obj, [px, py], alpha = 1) {
+    const { ctx } = this;
+    ctx.save();
+    ctx.globalAlpha = alpha;
+    ctx.fillStyle = obj.color || "#888888";
+    ctx.strokeStyle = "#1d2430";
+    ctx.lineWidth = 2;
+    ctx.beginPath();
+    ctx.roundRect(px - SIZE / 2, py - SIZE / 2, SIZE, SIZE, 5);
+    ctx.fill();
+    ctx.stroke();
+    ctx.restore();
+  }
+
+  draw() {
+    const { ctx, view } = this;
+    drawTable(ctx, view, this.geometry);
+    drawArm(ctx, view, this.demos[0].frames[0]);
+    const targets = [];
+    for (const obj of this.objects) {
+      if (!this.remaining.has(obj.id)) continue;
+      const at = view.toPx([obj.x, obj.y]);
+      this.drawObject(obj, at);
+      targets.push({ id: obj.id, px: at[0], py: at[1] });
+    }
+    if (this.moving) {
+      for (const { obj, at, alpha } of this.moving) this.drawObject(obj, at, alpha);
+    }
+    publishTargets(this.canvas, this.enabled ? targets : []);
+  }
+
+  // Takes an object off the table: to the participant (bottom edge) or to the robot's base.
+  animatePick(id, who) {
+    const obj = this.objects.find((o) => o.id === id);
+    this.remaining.delete(id);
+    if (!obj) return Promise.resolve();
+    const from = this.view.toPx([obj.x, obj.y]);
+    const to = who === "human" ? [from[0], this.view.height + SIZE] : this.view.toPx([0, 0]);
+    return new Promise((resolve) => {
+      let start = null;
+      const step = (timestamp) => {
+        if (start === null) start = timestamp;
+        const s = Math.min((timestamp - start) / PICK_MS, 1);
+        const e = ease(s);
+        const at = [from[0] + (to[0] - from[0]) * e, from[1] + (to[1] - from[1]) * e];
+        this.moving = [{ obj, at, alpha: 1 - 0.7 * e }];
+        this.draw();
+        if (s < 1) {
+          requestAnimationFrame(step);
+        } else {
+          this.moving = null;
+          this.draw();
+          resolve();
+        }
+      };
+      requestAnimationFrame(step);
+    });
+  }
+}

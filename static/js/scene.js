@@ -1,0 +1,123 @@
+// Drawing the table seen from above: the workspace frame has its origin at the robot's
+// base, x to the right and y away from the robot, so the robot sits at the bottom.
+
+export function setupCanvas(canvas) {
+  const ratio = window.devicePixelRatio || 1;
+  const rect = canvas.getBoundingClientRect();
+  const width = Math.max(1, rect.width);
+  const height = Math.max(1, rect.height);
+  const pixelWidth = Math.round(width * ratio);
+  const pixelHeight = Math.round(height * ratio);
+  if (canvas.width !== pixelWidth || canvas.height !== pixelHeight) {
+    canvas.width = pixelWidth;
+    canvas.height = pixelHeight;
+  }
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+  return { ctx, width, height };
+}
+
+// The world-to-pixel map: the workspace rectangle, the base and every demonstrated pose
+// fit, with a margin, so the same robot is drawn at the same place on every step.
+export function makeView(geometry, demos, width, height) {
+  const xs = [...geometry.workspace.x, 0];
+  const ys = [...geometry.workspace.y, 0];
+  for (const demo of demos || []) {
+    for (const frame of demo.frames) {
+      for (const [x, y] of frame) {
+        xs.push(x);
+        ys.push(y);
+      }
+    }
+  }
+  let x0 = Math.min(...xs);
+  let x1 = Math.max(...xs);
+  let y0 = Math.min(...ys);
+  let y1 = Math.max(...ys);
+  const pad = 0.08 * Math.max(x1 - x0, y1 - y0);
+  x0 -= pad;
+  x1 += pad;
+  y0 -= pad;
+  y1 += pad;
+  const scale = Math.min(width / (x1 - x0), height / (y1 - y0));
+  const ox = (width - (x1 - x0) * scale) / 2;
+  const oy = (height - (y1 - y0) * scale) / 2;
+  return {
+    scale,
+    width,
+    height,
+    toPx: ([x, y]) => [ox + (x - x0) * scale, oy + (y1 - y) * scale],
+  };
+}
+
+export function drawTable(ctx, view, geometry) {
+  ctx.clearRect(0, 0, view.width, view.height);
+  ctx.fillStyle = "#eef1f5";
+  ctx.fillRect(0, 0, view.width, view.height);
+  const [ax, ay] = view.toPx([geometry.workspace.x[0], geometry.workspace.y[1]]);
+  const [bx, by] = view.toPx([geometry.workspace.x[1], geometry.workspace.y[0]]);
+  ctx.fillStyle = "#e9dcc4";
+  ctx.strokeStyle = "#a8916b";
+  ctx.lineWidth = 2;
+  ctx.fillRect(ax, ay, bx - ax, by - ay);
+  ctx.strokeRect(ax, ay, bx - ax, by - ay);
+  const [cx, cy] = view.toPx([0, 0]);
+  ctx.fillStyle = "#5b6575";
+  ctx.beginPath();
+  ctx.arc(cx, cy, Math.max(8, 0.012 * view.scale), 0, 2 * Math.PI);
+  ctx.fill();
+}
+
+export function drawArm(ctx, view, points, { faded = false } = {}) {
+  const px = points.map((p) => view.toPx(p));
+  ctx.save();
+  ctx.globalAlpha = faded ? 0.35 : 1;
+  ctx.lineCap = "round";
+  ctx.lineJoin = "round";
+  ctx.strokeStyle = "#39465a";
+  ctx.lineWidth = 9;
+  ctx.beginPath();
+  px.forEach(([x, y], i) => (i === 0 ? ctx.moveTo(x, y) : ctx.lineTo(x, y)));
+  ctx.stroke();
+  ctx.fillStyle = "#ffffff";
+  for (const [x, y] of px.slice(0, -1)) {
+    ctx.beginPath();
+    ctx.arc(x, y, 4, 0, 2 * Math.PI);
+    ctx.fill();
+  }
+  const [hx, hy] = px[px.length - 1];
+  ctx.fillStyle = "#2f6fdb";
+  ctx.beginPath();
+  ctx.arc(hx, hy, 7, 0, 2 * Math.PI);
+  ctx.fill();
+  ctx.restore();
+}
+
+export function drawTrace(ctx, view, points) {
+  if (points.length < 2) return;
+  ctx.save();
+  ctx.strokeStyle = "rgba(47, 111, 219, 0.75)";
+  ctx.lineWidth = 3;
+  ctx.setLineDash([6, 5]);
+  ctx.beginPath();
+  points.forEach((p, i) => {
+    const [x, y] = view.toPx(p);
+    if (i === 0) ctx.moveTo(x, y);
+    else ctx.lineTo(x, y);
+  });
+  ctx.stroke();
+  ctx.restore();
+}
+
+// Where the pointer is, in CSS pixels of the canvas.
+export function pointerPosition(canvas, event) {
+  const rect = canvas.getBoundingClientRect();
+  return [event.clientX - rect.left, event.clientY - rect.top];
+}
+
+// For assistive tools and tests: what can be clicked, in CSS pixels of the canvas.
+export function publishTargets(canvas, targets) {
+  canvas.dataset.targets = JSON.stringify(
+    targets.map((t) => ({ ...t, px: Math.round(t.px * 10) / 10, py: Math.round(t.py * 10) / 10 })),
+  );
+}
