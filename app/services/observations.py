@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import Select, and_, case, func, literal, select
+from sqlalchemy import Select, and_, case, func, literal, or_, select
 from sqlalchemy.orm import Session
 
 from app.models import Demographics, Estimate, GameMove, Participant, Rating, StimulusSet
@@ -173,6 +173,102 @@ def _participants(session: Session, selection: Selection) -> list[Any]:
     return list(session.execute(query.order_by(Participant.id)).all())
 
 
+@dataclass(frozen=True)
+class RobotAnswers:
+    """One participant's stored answers about one robot, reduced to what scoring needs."""
+
+    n_selected: int | None  # None: no estimate stored
+    n_hit: int | None
+    moves: tuple[tuple[str, str | None], ...]
+    ratings: tuple[tuple[str, int], ...]
+
+
+# A completed participant's answers never change (a changed answer is refused), so they
+# are read from the database once per process; the key is the unguessable public id.
+_answers_cache: dict[str, dict[str, RobotAnswers]] = {}
+_answers_lock = threading.Lock()
+ANSWERS_CACHE_MAX = 500_000
+IN_CHUNK = 500
+
+
+def _load_answers(
+    session: Session,
+    people: Sequence[Any],
+    truth: Mapping[int, Mapping[str, RobotTruth]],
+    total_participants: int,
+) -> dict[int, dict[str, RobotAnswers]]:
+    """Answers of ``people`` (rows of :func:`_participants`) per participant id and robot."""
+    ids = {p.id for p in people}
+    connection = session.connection()  # Core rows: no ORM loading for the bulk answers
+    # One pass over each answer table beats an index lookup when the participants are most
+    # of the study; a few (a pilot among live data, new ones after a cached run) are looked
+    # up by id.
+    chunks: list[list[int] | None]
+    if 4 * len(ids) < total_participants:
+        ordered = sorted(ids)
+        chunks = [ordered[i : i + IN_CHUNK] for i in range(0, len(ordered), IN_CHUNK)]
+    else:
+        chunks = [None]
+
+    def run(query: Any, table: Any) -> Iterable[Any]:
+        for chunk in chunks:
+            q = query if chunk is None else query.where(table.participant_id.in_(chunk))
+            for row in connection.execute(q):
+                if row[0] in ids:
+                    yield row
+
+    by_set: dict[int, set[int]] = defaultdict(set)
+    for p in people:
+        by_set[p.stimulus_set_id].add(p.id)
+    counts: dict[tuple[int, str], tuple[int, int]] = {}
+    for set_id, robots in truth.items():
+        correct = [
+            and_(Estimate.robot == robot, Estimate.query_index.in_(sorted(rt.reachable_queries)))
+            for robot, rt in robots.items()
+            if rt.reachable_queries
+        ]
+        hit: Any = literal(0)
+        if correct:
+            hit = case((and_(Estimate.selected.is_(True), or_(*correct)), 1), else_=0)
+        query = select(
+            Estimate.participant_id,
+            Estimate.robot,
+            func.sum(case((Estimate.selected.is_(True), 1), else_=0)),
+            func.sum(hit),
+        ).group_by(Estimate.participant_id, Estimate.robot)
+        members = by_set.get(set_id, set())
+        for pid, robot, n_selected, n_hit in run(query, Estimate):
+            if pid in members:
+                counts[(pid, robot)] = (int(n_selected or 0), int(n_hit or 0))
+
+    moves: dict[tuple[int, str], list[tuple[str, str | None]]] = defaultdict(list)
+    move_query = select(
+        GameMove.participant_id, GameMove.robot, GameMove.human_object, GameMove.robot_object
+    ).order_by(GameMove.participant_id, GameMove.robot, GameMove.round)
+    for pid, robot, human, robot_object in run(move_query, GameMove):
+        moves[(pid, robot)].append((human, robot_object))
+
+    ratings: dict[tuple[int, str], list[tuple[str, int]]] = defaultdict(list)
+    rating_query = select(Rating.participant_id, Rating.robot, Rating.item, Rating.value)
+    for pid, robot, item, value in run(rating_query, Rating):
+        ratings[(pid, robot)].append((item, int(value)))
+
+    out: dict[int, dict[str, RobotAnswers]] = {}
+    for p in people:
+        per_robot = {}
+        for robot in p.robot_order or []:
+            key = (p.id, robot)
+            n_selected, n_hit = counts.get(key, (None, None))
+            per_robot[robot] = RobotAnswers(
+                n_selected=n_selected,
+                n_hit=n_hit,
+                moves=tuple(moves.get(key, ())),
+                ratings=tuple(sorted(ratings.get(key, ()))),
+            )
+        out[p.id] = per_robot
+    return out
+
+
 def observations(session: Session, selection: Selection | None = None) -> list[dict[str, Any]]:
     """One dict per participant x robot of the selection (keys: OBSERVATION_COLUMNS)."""
     selection = selection or Selection()
@@ -180,69 +276,47 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
     if not people:
         return []
     truth = ground_truth(session, {p.stimulus_set_id for p in people})
-    wanted = and_(*selection.where())
+    with _answers_lock:
+        cached = {
+            p.id: _answers_cache[p.public_id] for p in people if p.public_id in _answers_cache
+        }
+    missing = [p for p in people if p.id not in cached]
+    answers = dict(cached)
+    if missing:
+        total = int(session.execute(select(func.count()).select_from(Participant)).scalar_one())
+        loaded = _load_answers(session, missing, truth, total)
+        answers.update(loaded)
+        with _answers_lock:
+            if len(_answers_cache) > ANSWERS_CACHE_MAX:
+                _answers_cache.clear()
+            for p in missing:
+                if p.status == "completed":
+                    _answers_cache[p.public_id] = loaded[p.id]
 
-    # Estimates: per (participant, robot, query) -> selected; aggregated per robot in SQL
-    # against that stimulus set's reachable indices.
-    estimates: dict[tuple[int, str], tuple[int, int, int]] = {}
-    for set_id, robots in truth.items():
-        for robot, rt in robots.items():
-            hit: Any = literal(0)
-            if rt.reachable_queries:
-                correct = Estimate.query_index.in_(sorted(rt.reachable_queries))
-                hit = case((and_(Estimate.selected.is_(True), correct), 1), else_=0)
-            query = (
-                select(
-                    Estimate.participant_id,
-                    func.count(),
-                    func.sum(case((Estimate.selected.is_(True), 1), else_=0)),
-                    func.sum(hit),
-                )
-                .join(Participant, Participant.id == Estimate.participant_id)
-                .where(wanted, Participant.stimulus_set_id == set_id, Estimate.robot == robot)
-                .group_by(Estimate.participant_id)
-            )
-            for pid, n_rows, n_selected, n_hit in session.execute(query):
-                estimates[(pid, robot)] = (int(n_rows), int(n_selected or 0), int(n_hit or 0))
-
-    moves: dict[tuple[int, str], list[tuple[str, str | None]]] = defaultdict(list)
-    move_query = (
-        select(
-            GameMove.participant_id, GameMove.robot, GameMove.human_object, GameMove.robot_object
-        )
-        .join(Participant, Participant.id == GameMove.participant_id)
-        .where(wanted)
-        .order_by(GameMove.participant_id, GameMove.robot, GameMove.round)
-    )
-    for pid, robot, human, robot_object in session.execute(move_query):
-        moves[(pid, robot)].append((human, robot_object))
-
-    ratings: dict[tuple[int, str], dict[str, int]] = defaultdict(dict)
-    rating_query = (
-        select(Rating.participant_id, Rating.robot, Rating.item, Rating.value)
-        .join(Participant, Participant.id == Rating.participant_id)
-        .where(wanted)
-    )
-    for pid, robot, item, value in session.execute(rating_query):
-        ratings[(pid, robot)][item] = int(value)
-
+    rewards: dict[tuple[Any, ...], float | None] = {}
     rows = []
     for p in people:
         robots_truth = truth.get(p.stimulus_set_id, {})
+        given = answers.get(p.id, {})
         for position, robot in enumerate(p.robot_order or []):
             known = robots_truth.get(robot)
-            key = (p.id, robot)
-            est = estimates.get(key)
-            score = None
-            n_selected = n_correct = None
-            if est is not None and known is not None:
-                _n_rows, n_selected, n_hit = est
-                union = n_selected + len(known.reachable_queries) - n_hit
-                score = 0.0 if n_selected == 0 else n_hit / union
-                n_correct = n_hit
-            played = moves.get(key, [])
-            reward = game_reward(known.objects, played) if (known is not None and played) else None
-            rated = ratings.get(key, {})
+            a = given.get(robot)
+            score = n_correct = n_selected = None
+            reward = None
+            rounds = None
+            rated: dict[str, int] = {}
+            if a is not None and known is not None:
+                if a.n_selected is not None and a.n_hit is not None:
+                    n_selected, n_correct = a.n_selected, a.n_hit
+                    union = n_selected + len(known.reachable_queries) - n_correct
+                    score = 0.0 if n_selected == 0 else n_correct / union
+                if a.moves:
+                    key = (id(known), a.moves)
+                    if key not in rewards:
+                        rewards[key] = game_reward(known.objects, a.moves)
+                    reward = rewards[key]
+                    rounds = len(a.moves)
+                rated = dict(a.ratings)
             rows.append(
                 {
                     "participant_id": p.public_id,
@@ -256,7 +330,7 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
                     "n_selected": n_selected,
                     "n_correct": n_correct,
                     "reward": reward,
-                    "rounds": len(played) if played else None,
+                    "rounds": rounds,
                     **{item: rated.get(item) for item in LIKERT_ITEMS},
                 }
             )
