@@ -4,12 +4,13 @@ and headless Chromium through Playwright."""
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from tests.support.bundle import write_synthetic_bundle
+from tests.support.bundle import real_bundle, write_synthetic_bundle
 from tests.support.postgres import PostgresServer, start_server
 from tests.support.requirements import unavailable
 from tests.support.server import PROJECT_ROOT, LiveServer
@@ -53,8 +54,20 @@ def database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str
 
 
 @pytest.fixture(scope="session")
-def stimulus_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One small stimulus bundle for the whole session (see tests/support/bundle.py)."""
+def stimulus_bundle(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Path:
+    """One stimulus bundle for the whole session: the real ``planner generate`` output,
+    generated once per planner version into the pytest cache; the synthetic bundle of
+    tests/support/bundle.py when ``TEST_STIMULI=synthetic`` or the planner fails."""
+    if os.environ.get("TEST_STIMULI") != "synthetic":
+        cache = Path(request.config.cache.mkdir("calib-stimuli"))
+        path = real_bundle(PROJECT_ROOT, cache)
+        if path is not None:
+            return path
+        warnings.warn(
+            "planner generate failed; the server tests use the synthetic bundle", stacklevel=2
+        )
     return write_synthetic_bundle(tmp_path_factory.mktemp("stimuli") / "stimuli.json")
 
 

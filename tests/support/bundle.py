@@ -126,3 +126,42 @@ def synthetic_bundle() -> dict[str, Any]:
 def write_synthetic_bundle(path: Path) -> Path:
     path.write_text(json.dumps(synthetic_bundle()))
     return path
+
+
+def planner_fingerprint(root: Path) -> str:
+    """A hash of everything ``planner generate`` reads: its code, robots and configs."""
+    digest = hashlib.sha256()
+    planner = root / "planner"
+    for path in sorted(
+        [*planner.rglob("*.py"), *planner.glob("robots/*.json"), *planner.glob("configs/*.json")]
+    ):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def real_bundle(root: Path, cache_dir: Path, timeout_s: float = 900.0) -> Path | None:
+    """The bundle of ``python -m planner generate`` with the default config, generated once
+    per planner version into ``cache_dir``; ``None`` when the planner cannot make one."""
+    import subprocess
+    import sys
+
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    path = cache_dir / f"stimuli-{planner_fingerprint(root)[:16]}.json"
+    if path.exists():
+        return path
+    partial = path.with_suffix(".partial.json")
+    try:
+        result = subprocess.run(
+            [sys.executable, "-m", "planner", "generate", "--out", str(partial), "--quiet"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+    except subprocess.TimeoutExpired:
+        return None
+    if result.returncode != 0 or not partial.exists():
+        return None
+    partial.replace(path)
+    return path
