@@ -52,12 +52,13 @@ def run_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _placeholder(name: str, help_text: str, subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(name, help=f"{help_text} (not available yet)")
+def _placeholder(name: str, help_text: str, subparsers: argparse._SubParsersAction,
+                 reason: str = "not available yet") -> None:
+    p = subparsers.add_parser(name, help=f"{help_text} ({reason})")
     p.add_argument("rest", nargs=argparse.REMAINDER)
 
     def run(_args: argparse.Namespace) -> int:
-        print(f"planner {name}: not available yet", file=sys.stderr)
+        print(f"planner {name}: {reason}", file=sys.stderr)
         return 2
 
     p.set_defaults(func=run)
@@ -79,6 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
             if exc.name != module_name:
                 raise
             _placeholder(name, help_text, subparsers)
+            continue
+        except Exception as exc:  # a broken sibling command must not take the others down
+            _placeholder(name, help_text, subparsers,
+                         f"unavailable: {module_name} failed to import: {exc!r}")
             continue
         if not hasattr(module, "add_parser"):  # the module exists but has no command yet
             _placeholder(name, help_text, subparsers)

@@ -95,7 +95,9 @@ def constraint_violation(robot: Robot, q: np.ndarray) -> np.ndarray:
     if robot.kind != "pr2":
         return worst
     pts, rot = robot.frames_np(q)
-    arrays = [np.stack([np.broadcast_to(np.asarray(c, float), q.shape[:1]) for c in p]) for p in pts]
+    arrays = [
+        np.stack([np.broadcast_to(np.asarray(c, float), q.shape[:1]) for c in p]) for p in pts
+    ]
     for expr, lo_b, hi_b, _ in _raw_constraints(robot, arrays, rot):
         e = np.broadcast_to(np.asarray(expr, dtype=float), q.shape[:1])
         worst = np.maximum(worst, np.maximum(lo_b - e, e - hi_b).clip(min=0.0))

@@ -16,6 +16,7 @@ distance rather than as an unreliable infeasibility verdict.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -57,7 +58,7 @@ class IkSolver:
         self._lbx, self._ubx = robot.limit_arrays()
         # solver
         nlp = {"x": q, "p": ca.vertcat(target, seed), "f": objective, "g": cons.g}
-        opts = {
+        opts: dict[str, Any] = {
             "expand": True,
             "print_time": False,
             "ipopt": {
@@ -88,7 +89,8 @@ class IkSolver:
         if self._lbg.size:
             g = np.asarray(self._g(q)).ravel()
             feasible = bool(np.all(g >= self._lbg - 1e-6) and np.all(g <= self._ubg + 1e-6))
-        feasible = feasible and bool(np.all(q >= self._lbx - 1e-9) and np.all(q <= self._ubx + 1e-9))
+        within = np.all(q >= self._lbx - 1e-9) and np.all(q <= self._ubx + 1e-9)
+        feasible = feasible and bool(within)
         return IkResult(q=q, distance=dist, feasible=feasible, status=status)
 
     def solve_multi(self, target: np.ndarray, seeds: list[np.ndarray]) -> IkResult:

@@ -27,6 +27,7 @@ import numpy as np
 from planner.robot import Robot, load_robot
 
 METHOD_VERSION = "gt-1"
+LIMIT_SLACK = 1e-9  # rad: a configuration on its limit, recovered by IK with rounding, counts
 
 
 @dataclass(frozen=True)
@@ -85,25 +86,43 @@ def query_points(robot: Robot) -> np.ndarray:
 
 
 # -- planar: closed form --------------------------------------------------------
-def planar_ik(robot: Robot, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-form IK within limits for points (M, 2): (reachable (M,), q (M, 2) or NaN)."""
-    points = np.atleast_2d(np.asarray(points, dtype=float))
+def _planar_branches(robot: Robot, points: np.ndarray):
+    """Yield (ok (M,), q (M, 2)) for each elbow branch and 2 pi shift within the limits."""
     l1, l2 = (float(link["length"]) for link in robot.links)
-    (lo1, hi1), (lo2, hi2) = robot.joint_limits
+    (lo1, lo2), (hi1, hi2) = robot.limit_arrays()
     x, y = points[:, 0], points[:, 1]
     c2 = (x**2 + y**2 - l1**2 - l2**2) / (2 * l1 * l2)
     inside = np.abs(c2) <= 1.0
-    q_out = np.full((len(points), 2), np.nan)
-    found = np.zeros(len(points), dtype=bool)
     for sign in (1.0, -1.0):
         q2 = sign * np.arccos(np.clip(c2, -1.0, 1.0))
         q1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
         for k in (-1, 0, 1):
             a = q1 + 2 * np.pi * k
-            ok = inside & ~found & (a >= lo1) & (a <= hi1) & (q2 >= lo2) & (q2 <= hi2)
-            q_out[ok, 0], q_out[ok, 1] = a[ok], q2[ok]
-            found |= ok
+            ok = (inside & (a >= lo1 - LIMIT_SLACK) & (a <= hi1 + LIMIT_SLACK)
+                  & (q2 >= lo2 - LIMIT_SLACK) & (q2 <= hi2 + LIMIT_SLACK))
+            yield ok, np.stack([np.clip(a, lo1, hi1), np.clip(q2, lo2, hi2)], axis=1)
+
+
+def planar_ik(robot: Robot, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form IK within limits for points (M, 2): (reachable (M,), q (M, 2) or NaN)."""
+    points = np.atleast_2d(np.asarray(points, dtype=float))
+    q_out = np.full((len(points), 2), np.nan)
+    found = np.zeros(len(points), dtype=bool)
+    for ok, q in _planar_branches(robot, points):
+        new = ok & ~found
+        q_out[new] = q[new]
+        found |= new
     return found, q_out
+
+
+def planar_ik_all(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
+    """Every closed-form IK solution (n_q,) within limits for one point (2,)."""
+    point = np.asarray(point, dtype=float).reshape(1, 2)
+    out: list[np.ndarray] = []
+    for ok, q in _planar_branches(robot, point):
+        if ok[0] and all(np.abs(q[0] - o).max() > 1e-9 for o in out):
+            out.append(q[0])
+    return out
 
 
 # -- PR2: numerical IK ----------------------------------------------------------

@@ -134,14 +134,19 @@ class Remp:
         # -- objective ---------------------------------------------------------
         hx = float(self.belief_xs[1] - self.belief_xs[0])
         hy = float(self.belief_ys[1] - self.belief_ys[0])
-        expressive = 0
+        point = ca.SX.sym("point", 2)
+        kx = _kernel_weights(point[0], self.belief_xs, hx)
+        ky = _kernel_weights(point[1], self.belief_ys, hy)
+        #: b~(point, belief): the smooth belief interpolant the cost uses
+        self.belief_at = ca.Function(
+            "belief_at", [point, belief], [ca.mtimes(ca.mtimes(kx.T, b_mat), ky)]
+        )
+        expressive: Any = 0
         ee_list = []
         for i in range(1, big_n):
             ee = robot.ee_ca(waypoints[:, i])
             ee_list.append(ee)
-            kx = _kernel_weights(ee[0], self.belief_xs, hx)
-            ky = _kernel_weights(ee[1], self.belief_ys, hy)
-            b_here = ca.mtimes(ca.mtimes(kx.T, b_mat), ky)
+            b_here = self.belief_at(ee, belief)
             expressive = expressive + ca.exp(params.beta * (b_here - 1.0))
         diffs = waypoints[:, 1:] - waypoints[:, :-1]
         smooth = ca.sumsqr(diffs)
@@ -168,7 +173,7 @@ class Remp:
             "f": objective,
             "g": ca.vertcat(*g_parts),
         }
-        base = {
+        base: dict[str, Any] = {
             "print_level": 0,
             "sb": "yes",
             "tol": params.tol,
@@ -177,8 +182,8 @@ class Remp:
             "constr_viol_tol": 1e-8,
             "max_iter": params.max_iter,
         }
-        opts = {"expand": True, "print_time": False, "ipopt": base}
-        warm = {
+        opts: dict[str, Any] = {"expand": True, "print_time": False, "ipopt": base}
+        warm: dict[str, Any] = {
             "expand": True,
             "print_time": False,
             "ipopt": {
@@ -208,18 +213,10 @@ class Remp:
 
     def goal_configurations(self, start_q: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
         """IK solutions at the target used for initial guesses (nearest first)."""
-        from planner.reachability import pan_seeds, planar_ik
+        from planner.reachability import pan_seeds, planar_ik_all
 
         if self.robot.kind == "planar":
-            l1, l2 = (float(link["length"]) for link in self.robot.links)
-            out = []
-            found, q = planar_ik(self.robot, target[None])
-            if found[0]:
-                out.append(q[0])
-            # the other elbow branch, if it is within limits too
-            other = self._planar_other_branch(target)
-            if other is not None and (not out or np.abs(other - out[0]).max() > 1e-6):
-                out.append(other)
+            out = planar_ik_all(self.robot, target)
             return sorted(out, key=lambda g: float(np.linalg.norm(g - start_q)))
         if self._ik is None:
             from planner.ik import IkSolver
@@ -227,23 +224,6 @@ class Remp:
             self._ik = IkSolver(self.robot)
         res = self._ik.solve_multi(target, [start_q] + pan_seeds(self.robot, target))
         return [res.q] if res.reached else []
-
-    def _planar_other_branch(self, target: np.ndarray) -> np.ndarray | None:
-        l1, l2 = (float(link["length"]) for link in self.robot.links)
-        (lo1, hi1), (lo2, hi2) = self.robot.joint_limits
-        x, y = float(target[0]), float(target[1])
-        c2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)
-        if abs(c2) > 1:
-            return None
-        sols = []
-        for sign in (1.0, -1.0):
-            q2 = sign * np.arccos(c2)
-            q1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
-            for k in (-1, 0, 1):
-                a = q1 + 2 * np.pi * k
-                if lo1 <= a <= hi1 and lo2 <= q2 <= hi2:
-                    sols.append(np.array([a, q2]))
-        return sols[-1] if len(sols) > 1 else None
 
     def _check_inputs(self, start_q, target, belief) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         start_q = np.asarray(start_q, dtype=float)

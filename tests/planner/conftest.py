@@ -2,21 +2,21 @@
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 
-@pytest.fixture(scope="session", autouse=True)
-def planner_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
-    """Every planner test reads and writes ground truth in one throwaway cache."""
-    path = tmp_path_factory.mktemp("planner-cache")
-    old = os.environ.get("CALIB_CACHE_DIR")
-    os.environ["CALIB_CACHE_DIR"] = str(path)
-    yield path
-    if old is None:
-        os.environ.pop("CALIB_CACHE_DIR", None)
-    else:
-        os.environ["CALIB_CACHE_DIR"] = old
+@pytest.fixture(scope="session")
+def planner_cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("planner-cache")
+
+
+@pytest.fixture(autouse=True)
+def planner_cache(planner_cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Every planner test reads and writes ground truth in one throwaway cache.
+
+    Function-scoped so it runs after tests/conftest.py clears the CALIB_* variables.
+    """
+    monkeypatch.setenv("CALIB_CACHE_DIR", str(planner_cache_dir))
+    return planner_cache_dir

@@ -1,0 +1,20 @@
+"""Checks shared by the planner tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.constraints import constraint_violation
+from planner.robot import Robot
+
+
+def assert_valid_trajectory(robot: Robot, q: np.ndarray, target: np.ndarray,
+                            ee: np.ndarray | None = None) -> None:
+    """Ends on the target (1 mm), within joint limits, constraints hold, ee is FK of q."""
+    q = np.asarray(q, dtype=float)
+    assert np.linalg.norm(robot.ee_np(q[-1]) - np.asarray(target)) <= 1e-3
+    lo, hi = robot.limit_arrays()
+    assert np.all(q >= lo - 1e-6) and np.all(q <= hi + 1e-6)
+    assert constraint_violation(robot, q).max() <= 1e-5
+    if ee is not None:
+        np.testing.assert_allclose(np.asarray(ee), robot.ee_np(q), atol=2e-6)
