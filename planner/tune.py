@@ -53,8 +53,8 @@ DEFAULT_GRID: dict[str, list[Any]] = {
     "remp.beta": [2.0, 5.0, 10.0],
     "remp.lam": [1.0],
     "remp.n_waypoints": [12, 20],
-    "taskplan.a1": [0.15, 0.3, 0.5],
-    "taskplan.a2": [0.15, 0.25, 0.35],
+    "taskplan.a1": [0.15, 0.4],
+    "taskplan.a2": [0.15, 0.3],
 }
 
 TUNED_PARAMS = tuple(DEFAULT_GRID)
@@ -248,7 +248,9 @@ def dataclass_dict(value: Any) -> dict[str, Any]:
 
 
 # -- command line --------------------------------------------------------------------------
-DEFAULT_OUT = Path(__file__).parent / "configs" / "tuned-v1.json"
+CONFIGS_DIR = Path(__file__).parent / "configs"
+BASE_CONFIG = CONFIGS_DIR / "default.json"  # the untuned values the search starts from
+DEFAULT_OUT = CONFIGS_DIR / "tuned-v1.json"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -292,9 +294,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_tune(args: argparse.Namespace) -> int:
-    from planner.config import DEFAULT_CONFIG
-
-    base = load_config(args.config if args.config is not None else DEFAULT_CONFIG)
+    base = load_config(args.config if args.config is not None else BASE_CONFIG)
     grid = DEFAULT_GRID if args.grid is None else json.loads(args.grid.read_text())
     robots = None if args.robots is None else [s.strip() for s in args.robots.split(",")]
     robots = list(base.robots if robots is None else robots)
