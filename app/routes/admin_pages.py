@@ -83,10 +83,20 @@ def login(
     next: Annotated[str, Form()] = "/admin",
 ) -> Response:
     target = _safe_next(next)
+    client = request.client.host if request.client else "unknown"
+    wait = auth.LOGIN_THROTTLE.retry_after(client)
+    if wait is not None:
+        response = _login_page(
+            request, target, f"Too many wrong passwords; try again in {wait:.0f} s.", 429
+        )
+        response.headers["Retry-After"] = str(int(wait))
+        return response
     if not auth.same_secret(csrf, request.cookies.get(auth.LOGIN_CSRF_COOKIE, "")):
         return _login_page(request, target, "The form expired; please try again.", 403)
     if not auth.same_secret(password, settings.admin_password):
+        auth.LOGIN_THROTTLE.failed(client)
         return _login_page(request, target, "Wrong password.", 401)
+    auth.LOGIN_THROTTLE.succeeded(client)
     _session, cookie = auth.new_session(settings.secret_key)
     response = RedirectResponse(target, status_code=303)
     response.set_cookie(

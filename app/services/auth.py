@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import hmac
 import secrets
+import threading
+import time
 from dataclasses import dataclass
 
 from itsdangerous import BadSignature, URLSafeTimedSerializer
@@ -78,3 +80,46 @@ def read_session(
 
 def new_login_csrf() -> str:
     return secrets.token_urlsafe(24)
+
+
+class LoginThrottle:
+    """At most ``max_failures`` wrong passwords per client address in ``window_s`` (per
+    process): a guessing script is slowed to a crawl, a researcher's typo is not."""
+
+    def __init__(self, max_failures: int = 10, window_s: float = 900.0) -> None:
+        self.max_failures = max_failures
+        self.window_s = window_s
+        self._failures: dict[str, list[float]] = {}
+        self._lock = threading.Lock()
+
+    def _recent(self, client: str, now: float) -> list[float]:
+        kept = [t for t in self._failures.get(client, []) if now - t < self.window_s]
+        if kept:
+            self._failures[client] = kept
+        else:
+            self._failures.pop(client, None)
+        return kept
+
+    def retry_after(self, client: str, now: float | None = None) -> float | None:
+        """Seconds to wait if the address is blocked, else None."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            recent = self._recent(client, now)
+            if len(recent) < self.max_failures:
+                return None
+            return max(1.0, self.window_s - (now - recent[0]))
+
+    def failed(self, client: str, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            self._recent(client, now)
+            self._failures.setdefault(client, []).append(now)
+            if len(self._failures) > 10_000:  # never grow without bound
+                self._failures.clear()
+
+    def succeeded(self, client: str) -> None:
+        with self._lock:
+            self._failures.pop(client, None)
+
+
+LOGIN_THROTTLE = LoginThrottle()
