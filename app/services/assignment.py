@@ -143,12 +143,21 @@ def find_participant(session: Session, mode: str, worker_id: str) -> Participant
     ).first()
 
 
-def _resume(session: Session, existing: Participant, arrival: Arrival) -> Participant:
+def _resume(
+    session: Session, existing: Participant, arrival: Arrival, secret_key: str
+) -> Participant:
     if existing.assignment_id != arrival.assignment_id:
         raise RepeatWorker(
             "You have already taken part in this study under another assignment; "
             "each worker can take part only once."
         )
+    token_hash = hash_token(derive_token(secret_key, existing.public_id))
+    if existing.token_hash != token_hash:
+        # The secret key was changed: the participant's token follows it.
+        with write_transaction(session):
+            session.refresh(existing, with_for_update=True)
+            existing.token_hash = token_hash
+            session.add(Event(participant_id=existing.id, kind="token_renewed"))
     return existing
 
 
@@ -165,71 +174,93 @@ def arrive(
     """Create the participant, or return the existing one; ``(participant, created)``."""
     existing = find_participant(session, arrival.mode, arrival.worker_id)
     if existing is not None:
-        return _resume(session, existing, arrival), False
+        return _resume(session, existing, arrival, secret_key), False
     try:
         with write_transaction(session):
-            study = session.scalars(
-                select(Study).where(Study.id == STUDY_ID).with_for_update()
-            ).first()
-            if study is None or study.stimulus_set_id is None:
-                raise StudyNotReady("the study has no stimuli yet")
-            mark_abandoned(session, now, abandon_after)
-            existing = find_participant(session, arrival.mode, arrival.worker_id)
-            if existing is not None:
-                return _resume(session, existing, arrival), False
-            if arrival.mode != "debug" and not study.recruitment_open:
-                raise RecruitmentClosed()
-            counts = condition_counts(session, now, active_cutoff, arrival.mode)
-            target = study.target_per_condition
-            if arrival.mode == "live" and target is not None and min(counts.values()) >= target:
-                raise RecruitmentClosed()
-            if arrival.condition is not None:
-                condition = arrival.condition
-            else:
-                fewest = min(counts.values())
-                condition = _random.choice([c for c in CONDITIONS if counts[c] == fewest])
-            robots = sorted(get_view(session, study.stimulus_set_id).robots)
-            _random.shuffle(robots)
-            public_id = str(uuid.uuid4())
-            participant = Participant(
-                public_id=public_id,
-                token_hash=hash_token(derive_token(secret_key, public_id)),
-                worker_id=arrival.worker_id,
-                assignment_id=arrival.assignment_id,
-                hit_id=arrival.hit_id,
-                source=arrival.source,
-                mode=arrival.mode,
-                condition=condition,
-                robot_order=robots,
-                step_index=0,
-                status="active",
-                stimulus_set_id=study.stimulus_set_id,
+            participant = _insert(
+                session,
+                arrival,
+                now=now,
+                active_cutoff=active_cutoff,
+                abandon_after=abandon_after,
+                secret_key=secret_key,
                 study_config_hash=study_config_hash,
-                game_seed=_random.randrange(2**62),
-                user_agent=arrival.user_agent[:2000],
-                turk_submit_to=arrival.turk_submit_to,
-                consent_at=now,
-                created_at=now,
-                last_seen_at=now,
-            )
-            session.add(participant)
-            session.flush()
-            session.add(
-                Event(
-                    participant_id=participant.id,
-                    kind="consent",
-                    data={"condition": condition, "robot_order": robots, "counts": counts},
-                    created_at=now,
-                )
             )
     except IntegrityError:
         # The same worker arrived twice at once and the other request won the insert.
         session.rollback()
-        existing = find_participant(session, arrival.mode, arrival.worker_id)
-        if existing is None:
-            raise
-        return _resume(session, existing, arrival), False
-    return participant, True
+        participant = None
+    if participant is not None:
+        return participant, True
+    existing = find_participant(session, arrival.mode, arrival.worker_id)
+    if existing is None:
+        raise RuntimeError("a participant that raced this arrival vanished")
+    return _resume(session, existing, arrival, secret_key), False
+
+
+def _insert(
+    session: Session,
+    arrival: Arrival,
+    *,
+    now: datetime,
+    active_cutoff: timedelta,
+    abandon_after: timedelta,
+    secret_key: str,
+    study_config_hash: str,
+) -> Participant | None:
+    """The new participant, or ``None`` when another request created this worker's run."""
+    study = session.scalars(select(Study).where(Study.id == STUDY_ID).with_for_update()).first()
+    if study is None or study.stimulus_set_id is None:
+        raise StudyNotReady("the study has no stimuli yet")
+    mark_abandoned(session, now, abandon_after)
+    if find_participant(session, arrival.mode, arrival.worker_id) is not None:
+        return None
+    if arrival.mode != "debug" and not study.recruitment_open:
+        raise RecruitmentClosed()
+    counts = condition_counts(session, now, active_cutoff, arrival.mode)
+    target = study.target_per_condition
+    if arrival.mode == "live" and target is not None and min(counts.values()) >= target:
+        raise RecruitmentClosed()
+    if arrival.condition is not None:
+        condition = arrival.condition
+    else:
+        fewest = min(counts.values())
+        condition = _random.choice([c for c in CONDITIONS if counts[c] == fewest])
+    robots = sorted(get_view(session, study.stimulus_set_id).robots)
+    _random.shuffle(robots)
+    public_id = str(uuid.uuid4())
+    participant = Participant(
+        public_id=public_id,
+        token_hash=hash_token(derive_token(secret_key, public_id)),
+        worker_id=arrival.worker_id,
+        assignment_id=arrival.assignment_id,
+        hit_id=arrival.hit_id,
+        source=arrival.source,
+        mode=arrival.mode,
+        condition=condition,
+        robot_order=robots,
+        step_index=0,
+        status="active",
+        stimulus_set_id=study.stimulus_set_id,
+        study_config_hash=study_config_hash,
+        game_seed=_random.randrange(2**62),
+        user_agent=arrival.user_agent[:2000],
+        turk_submit_to=arrival.turk_submit_to,
+        consent_at=now,
+        created_at=now,
+        last_seen_at=now,
+    )
+    session.add(participant)
+    session.flush()
+    session.add(
+        Event(
+            participant_id=participant.id,
+            kind="consent",
+            data={"condition": condition, "robot_order": robots, "counts": counts},
+            created_at=now,
+        )
+    )
+    return participant
 
 
 def find_by_token_hash(session: Session, token_hash: str) -> Participant | None:

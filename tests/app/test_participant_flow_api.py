@@ -178,3 +178,20 @@ def test_replays_return_the_same_answer(client: TestClient) -> None:
     assert bot.call("POST", f"/api/robots/{robot}/game/moves", json={"object_id": "o4"}) == last
     survey = bot.call("POST", f"/api/robots/{robot}/survey", json={"ratings": RATINGS})
     assert bot.call("POST", f"/api/robots/{robot}/survey", json={"ratings": RATINGS}) == survey
+
+
+def test_a_new_secret_key_renews_the_token_on_resume(
+    database_url: str, tmp_path: Path, stimulus_bundle: Path
+) -> None:
+    settings = prepared_settings(database_url, tmp_path / "var", stimulus_bundle)
+    with client_for(settings) as client:
+        first = Bot(client, "K1").start()
+    rotated = settings.model_copy(update={"secret_key": "another-secret-key-0123456789-abcdefgh"})
+    with client_for(rotated) as client:
+        bot = Bot(client, "K1")
+        again = bot.start(expect=200)
+        assert again["participant_id"] == first["participant_id"]
+        assert again["token"] != first["token"]
+        assert bot.call("GET", "/api/session")["step"]["kind"] == "instructions"
+        stale = client.get("/api/session", headers={"Authorization": f"Bearer {first['token']}"})
+        assert stale.status_code == 401

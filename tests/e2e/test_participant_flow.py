@@ -237,3 +237,66 @@ def test_the_study_runs_framed_inside_mturk(live_server: LiveServer, browser) ->
     assert frame.locator("#progress-text").inner_text().startswith("Step 1 of 15")
     context.close()
     framed_browser.close()
+
+
+def _finish_over_the_api(base_url: str, worker: str, **extra: Any) -> dict[str, Any]:
+    from tests.support.participant import Bot
+
+    with httpx.Client(base_url=base_url, timeout=30) as client:
+        bot = Bot(client, worker, **extra)
+        bot.start()
+        return bot.run()
+
+
+def test_mturk_completion_submits_the_assignment(live_server: LiveServer, browser) -> None:  # type: ignore[no-untyped-def]
+    done = _finish_over_the_api(
+        live_server.base_url,
+        "MTDONE",
+        mode="sandbox",
+        turk_submit_to="https://workersandbox.mturk.com",
+    )
+    context = browser.new_context(viewport={"width": 1280, "height": 900})
+    page = context.new_page()
+    submitted: list[str] = []
+
+    def external_submit(route: Any) -> None:
+        submitted.append(route.request.post_data or "")
+        route.fulfill(content_type="text/html", body="<p>HIT submitted</p>")
+
+    page.route("https://workersandbox.mturk.com/mturk/externalSubmit", external_submit)
+    page.goto(
+        f"{live_server.base_url}/study?workerId=MTDONE&assignmentId=A-MTDONE&hitId=H1&"
+        "turkSubmitTo=https%3A%2F%2Fworkersandbox.mturk.com"
+    )
+    # Another browser: the consent is asked again, then the stored step (done) is shown.
+    page.check("#consent-box")
+    page.click("#consent-button")
+    page.wait_for_selector("#code-line:not([hidden])")
+    assert page.locator("#completion-code").inner_text() == done["completion_code"]
+    page.screenshot(path=str(SHOTS / "mturk-done.png"))
+    page.click("#mturk-form button[type=submit]")
+    page.wait_for_url("https://workersandbox.mturk.com/mturk/externalSubmit")
+    assert "assignmentId=A-MTDONE" in submitted[0]
+    assert f"completion_code={done['completion_code']}" in submitted[0]
+
+    # The same worker under another assignment gets a clear page, not a second run.
+    page.goto(
+        f"{live_server.base_url}/study?workerId=MTDONE&assignmentId=OTHER&hitId=H2&"
+        "turkSubmitTo=https%3A%2F%2Fworkersandbox.mturk.com"
+    )
+    page.check("#consent-box")
+    page.click("#consent-button")
+    page.wait_for_selector("[data-screen=blocked]:not([hidden])")
+    assert "already taken part" in page.locator("#blocked-text").inner_text()
+    page.screenshot(path=str(SHOTS / "repeat-worker.png"))
+    context.close()
+
+
+def test_prolific_completion_links_back_to_prolific(live_server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
+    done = _finish_over_the_api(live_server.base_url, "PRODONE", source="prolific")
+    page.goto(f"{live_server.base_url}/study?PROLIFIC_PID=PRODONE&STUDY_ID=H1&SESSION_ID=A-PRODONE")
+    page.check("#consent-box")
+    page.click("#consent-button")
+    page.wait_for_selector("#prolific-line:not([hidden])")
+    assert page.locator("#prolific-link").get_attribute("href") == done["completion_url"]
+    page.screenshot(path=str(SHOTS / "prolific-done.png"))
