@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import shlex
 import statistics
 import sys
@@ -213,6 +214,7 @@ def main() -> None:
     parser.add_argument("--bundle", type=Path, default=None)
     args = parser.parse_args()
     print("command: python " + " ".join(shlex.quote(a) for a in sys.argv))
+    print(f"load average before: {os.getloadavg()[0]:.2f} (1 min), {os.cpu_count()} cores")
     results = []
     for n in args.participants:
         result = measure(n, args.repeat, args.bundle)
@@ -225,6 +227,7 @@ def main() -> None:
             f"filling took {result['fill_s']} s)",
             flush=True,
         )
+        print(f"  load average after: {os.getloadavg()[0]:.2f}", flush=True)
     print(json.dumps(results, indent=2))
 
 

@@ -14,7 +14,7 @@ from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Any
+from typing import Any, NamedTuple
 
 from sqlalchemy import Select, and_, case, func, literal, or_, select
 from sqlalchemy.orm import Session
@@ -173,8 +173,7 @@ def _participants(session: Session, selection: Selection) -> list[Any]:
     return list(session.execute(query.order_by(Participant.id)).all())
 
 
-@dataclass(frozen=True)
-class RobotAnswers:
+class RobotAnswers(NamedTuple):
     """One participant's stored answers about one robot, reduced to what scoring needs."""
 
     n_selected: int | None  # None: no estimate stored
@@ -213,9 +212,8 @@ def _load_answers(
     def run(query: Any, table: Any) -> Iterable[Any]:
         for chunk in chunks:
             q = query if chunk is None else query.where(table.participant_id.in_(chunk))
-            for row in connection.execute(q):
-                if row[0] in ids:
-                    yield row
+            rows = connection.execute(q).all()  # fetchall: far faster than row by row
+            yield from (row for row in rows if row[0] in ids)
 
     by_set: dict[int, set[int]] = defaultdict(set)
     for p in people:
@@ -248,10 +246,17 @@ def _load_answers(
     for pid, robot, human, robot_object in run(move_query, GameMove):
         moves[(pid, robot)].append((human, robot_object))
 
-    ratings: dict[tuple[int, str], list[tuple[str, int]]] = defaultdict(list)
-    rating_query = select(Rating.participant_id, Rating.robot, Rating.item, Rating.value)
-    for pid, robot, item, value in run(rating_query, Rating):
-        ratings[(pid, robot)].append((item, int(value)))
+    # One row per participant and robot: the items pivoted in SQL (4x fewer rows).
+    ratings: dict[tuple[int, str], tuple[tuple[str, int], ...]] = {}
+    rating_query = select(
+        Rating.participant_id,
+        Rating.robot,
+        *(func.max(case((Rating.item == item, Rating.value))) for item in LIKERT_ITEMS),
+    ).group_by(Rating.participant_id, Rating.robot)
+    for pid, robot, *values in run(rating_query, Rating):
+        ratings[(pid, robot)] = tuple(
+            (item, int(v)) for item, v in zip(LIKERT_ITEMS, values, strict=True) if v is not None
+        )
 
     out: dict[int, dict[str, RobotAnswers]] = {}
     for p in people:
@@ -263,7 +268,7 @@ def _load_answers(
                 n_selected=n_selected,
                 n_hit=n_hit,
                 moves=tuple(moves.get(key, ())),
-                ratings=tuple(sorted(ratings.get(key, ()))),
+                ratings=ratings.get(key, ()),
             )
         out[p.id] = per_robot
     return out

@@ -378,3 +378,29 @@ def test_stimuli_shows_beliefs_after_each_demo(world: dict[str, Any]) -> None:
     assert len(entry["beliefs"][0]) == nx and len(entry["beliefs"][0][0]) == ny
     assert all(0.0 <= v <= 1.0 for row in entry["beliefs"][-1] for v in row)
     assert len(entry["grid_iou_after"]) == 4
+
+
+def test_answers_added_after_an_analysis_are_counted(world: dict[str, Any]) -> None:
+    from app.models import Participant, Rating
+
+    session, stimulus_set = world["session"], world["set"]
+    p = add_participant(
+        session,
+        stimulus_set,
+        status="active",
+        robots={"A": RobotAnswers(selected=reachable_queries(stimulus_set, "A"))},
+    )
+    with client_for(world) as client:
+        first = client.get("/api/admin/analysis?include=partial", headers=AUTH).json()
+        assert first["by_condition"]["belief"]["likert"]["trust"]["n"] == 0
+        session.add(Rating(participant_id=p.id, robot="A", item="trust", value=5))
+        session.get(Participant, p.id).status = "completed"  # type: ignore[union-attr]
+        session.commit()
+        second = client.get("/api/admin/analysis", headers=AUTH).json()
+        assert second["by_condition"]["belief"]["likert"]["trust"]["n"] == 1
+        # Served from the worker's cache now; an exclusion still takes effect at once.
+        client.post(
+            f"/api/admin/participants/{p.public_id}/exclude", json={"reason": "x"}, headers=AUTH
+        )
+        third = client.get("/api/admin/analysis", headers=AUTH).json()
+        assert third["n_participants"] == 0
