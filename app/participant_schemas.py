@@ -16,6 +16,17 @@ class Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+def storable(value: str) -> str:
+    """Text every database stores as given: no NUL (PostgreSQL refuses it), valid UTF-8."""
+    if "\x00" in value:
+        raise ValueError("must not contain NUL characters")
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:
+        raise ValueError("must be valid Unicode text") from None
+    return value
+
+
 class SessionCreate(Body):
     worker_id: str = Field(min_length=1, max_length=200)
     assignment_id: str = Field(default="", max_length=200)
@@ -89,6 +100,11 @@ class EstimateAnswer(Body):
 class MoveRequest(Body):
     object_id: str = Field(min_length=1, max_length=64)
 
+    @field_validator("object_id")
+    @classmethod
+    def _storable(cls, value: str) -> str:
+        return storable(value)
+
 
 Likert = Annotated[StrictInt, Field(ge=1, le=7)]
 
@@ -114,5 +130,5 @@ class DemographicsAnswer(Body):
     def _blank_is_none(cls, value: str | None) -> str | None:
         if value is None:
             return None
-        value = value.strip()
+        value = storable(value).strip()
         return value or None

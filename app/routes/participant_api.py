@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
 from fastapi import APIRouter, FastAPI, Request, Response
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from app.deps import SessionDep, SettingsDep
@@ -205,6 +208,13 @@ def post_complete(participant: CurrentParticipant, config: StudyConfigDep) -> di
 
 def install_error_handlers(app: FastAPI) -> None:
     """Map the services' refusals onto the error shapes of STUDY.md section 3."""
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_request: Request, exc: RequestValidationError) -> Response:
+        # FastAPI's own shape, but ASCII-escaped: an input holding a lone surrogate
+        # (valid JSON, not valid UTF-8) would otherwise fail to encode and answer 500.
+        body = json.dumps({"detail": jsonable_encoder(exc.errors())}, ensure_ascii=True)
+        return Response(body, status_code=422, media_type="application/json")
 
     @app.exception_handler(StepConflict)
     async def _step_conflict(_request: Request, exc: StepConflict) -> JSONResponse:

@@ -274,3 +274,16 @@ def test_abandoned_participants_stop_counting_and_come_back(client: TestClient) 
         kinds = [e.kind for e in session.query(models.Event)]
         assert "resumed" in kinds
     engine.dispose()
+
+
+def test_text_no_database_can_store_is_422(client: TestClient) -> None:
+    bot = Bot(client, "NUL")
+    bot.run_until_demographics()
+    headers = {**bot.headers, "Content-Type": "application/json"}
+    for field, raw in (
+        ("feedback", rb'{"feedback": "a\u0000b"}'),
+        ("gender", rb'{"gender": "\ud800"}'),
+    ):
+        detail = _refused(client, "POST", "/api/demographics", 422, headers, content=raw)
+        assert detail[0]["loc"][:2] == ["body", field], detail
+    bot.call("POST", "/api/demographics", json={"feedback": "fine ✓ 🤖"})

@@ -132,6 +132,18 @@ class Bot:
 
     def run(self, picks: str = "unreachable-first") -> dict[str, Any]:
         """The whole study; returns the completion answer."""
+        step = self.run_until_demographics(picks)
+        assert step["kind"] == "demographics", step
+        step = self.call(
+            "POST",
+            "/api/demographics",
+            json={"age": 33, "gender": "female", "feedback": "fine"},
+        )["step"]
+        assert step["kind"] == "done" and step["index"] == 14
+        return dict(self.call("POST", "/api/complete"))
+
+    def run_until_demographics(self, picks: str = "unreachable-first") -> dict[str, Any]:
+        """Every step up to the demographics; returns the step then."""
         if not self.session:
             self.start()
         self.call("GET", "/api/instructions")
@@ -167,11 +179,4 @@ class Bot:
             step = self.call("POST", f"/api/robots/{robot}/survey", json={"ratings": RATINGS})[
                 "step"
             ]
-        assert step["kind"] == "demographics", step
-        step = self.call(
-            "POST",
-            "/api/demographics",
-            json={"age": 33, "gender": "female", "feedback": "fine"},
-        )["step"]
-        assert step["kind"] == "done" and step["index"] == 14
-        return self.call("POST", "/api/complete")
+        return dict(step)
