@@ -13,6 +13,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from app.deps import AdminLoginRequired, AdminPage, SessionDep, SettingsDep
 from app.services import analysis as analysis_service
 from app.services import auth, dashboard, exports, observations, pilot
+from app.services import power as power_service
 from app.services.observations import Selection
 from app.templating import templates
 
@@ -336,3 +337,35 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(AdminLoginRequired)
     async def _login_required(_request: Request, exc: AdminLoginRequired) -> Response:
         return RedirectResponse(f"/admin/login?next={quote(exc.next_path)}", status_code=303)
+
+
+@router.get("/power")
+def power_page(
+    request: Request,
+    admin: AdminPage,
+    session: SessionDep,
+    n: int | None = None,
+    runs: int = 20,
+) -> HTMLResponse:
+    target = dashboard.get_study(session).target_per_condition
+    result = None
+    error = None
+    if n is not None:
+        stimulus_set = dashboard.current_stimulus_set(session)
+        if stimulus_set is None:
+            error = "No stimulus set is stored yet."
+        elif not (2 <= n <= 2000 and 1 <= runs <= 100):
+            error = "N must be 2-2000 per condition and runs 1-100."
+        else:
+            result = power_service.estimate_power(stimulus_set.bundle, n, runs=runs)
+    return _page(
+        request,
+        "power.html",
+        admin,
+        title="Power",
+        target=target,
+        n=n or target or 70,
+        runs=runs,
+        result=result,
+        error=error,
+    )

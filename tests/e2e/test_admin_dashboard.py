@@ -130,4 +130,10 @@ def test_pilot_participant_and_analysis_pages(live_server: LiveServer, page) -> 
     page.click("#stim-play")
     page.wait_for_function("document.getElementById('stim-caption').textContent.startsWith('demo')")
     page.screenshot(path=str(ARTIFACTS / "admin-stimuli.png"), full_page=True)
+
+    page.goto(f"{live_server.base_url}/admin/power?n=6&runs=2")
+    assert page.locator("#power-table tbody tr").count() == 6 * 4 + 3
+    page.goto(f"{live_server.base_url}/admin/exports")
+    archive = page.request.get(f"{live_server.base_url}/api/admin/export/archive?mode=debug")
+    assert archive.ok and archive.body()[:2] == b"PK"
     assert page.js_errors == []
