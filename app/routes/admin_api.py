@@ -10,7 +10,6 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field, StringConstraints
 
 from app.deps import AdminUser, SessionDep, SettingsDep, require_admin_api
-from app.services import analysis as analysis_service
 from app.services import dashboard, exports, figures, observations, pilot
 from app.services import power as power_service
 from app.services.observations import Selection
@@ -129,9 +128,7 @@ def _selection(include: str | None, mode: Mode | None) -> Selection:
 
 
 def _analysis(session: SessionDep, selection: Selection) -> dict[str, Any]:
-    rows = observations.observations(session, selection)
-    people = observations.demographics(session, selection)
-    result = analysis_service.analyse(rows, people)
+    result = dict(observations.analysis(session, selection))
     result["selection"] = {
         "mode": selection.mode,
         "include_partial": selection.include_partial,

@@ -292,8 +292,7 @@ def analysis(
         mode=mode if mode in observations.MODES else "live",
         include_partial=include == "partial",
     )
-    rows = observations.observations(session, selection)
-    result = analysis_service.analyse(rows, observations.demographics(session, selection))
+    result = observations.analysis(session, selection)
     query = "&".join(
         part
         for part in (

@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 from sqlalchemy import Select, and_, case, func, literal, or_, select
 from sqlalchemy.orm import Session
 
-from app.models import Demographics, Estimate, GameMove, Participant, Rating, StimulusSet
+from app.models import Demographics, Estimate, Event, GameMove, Participant, Rating, StimulusSet
 from app.services.analysis import LIKERT_ITEMS
 from planner.game import GameObject, GameState, Move, objects_from_dicts
 
@@ -353,3 +353,45 @@ def demographics(session: Session, selection: Selection | None = None) -> list[d
         {"participant_id": pid, "age": age, "gender": gender}
         for pid, age, gender in session.execute(query)
     ]
+
+
+# -- the analysis, memoised on the data's fingerprint ----------------------------------------
+
+_analysis_cache: dict[tuple[Any, ...], dict[str, Any]] = {}
+_analysis_lock = threading.Lock()
+
+
+def data_fingerprint(session: Session) -> tuple[Any, ...]:
+    """Changes whenever an answer, a participant's status or exclusion, or an event changes:
+    the largest id of every answer table and the participants' counts and last activity."""
+    people = session.execute(
+        select(
+            func.count(),
+            func.max(Participant.id),
+            func.sum(case((Participant.excluded.is_(True), 1), else_=0)),
+            func.sum(case((Participant.status == "completed", 1), else_=0)),
+            func.sum(case((Participant.status == "abandoned", 1), else_=0)),
+            func.max(Participant.last_seen_at),
+        )
+    ).one()
+    tables = (Estimate, GameMove, Rating, Demographics, Event, StimulusSet)
+    ids = [session.execute(select(func.max(t.id))).scalar_one() for t in tables]
+    return (*people, *ids)
+
+
+def analysis(session: Session, selection: Selection) -> dict[str, Any]:
+    """:func:`app.services.analysis.analyse` of the selection, recomputed only when the data
+    changed (the analysis page asks for it once, then once per figure)."""
+    from app.services.analysis import analyse
+
+    key = (selection, data_fingerprint(session))
+    with _analysis_lock:
+        cached = _analysis_cache.get(key)
+    if cached is not None:
+        return cached
+    result = analyse(observations(session, selection), demographics(session, selection))
+    with _analysis_lock:
+        if len(_analysis_cache) > 16:
+            _analysis_cache.clear()
+        _analysis_cache[key] = result
+    return result
