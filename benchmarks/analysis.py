@@ -8,9 +8,11 @@ test bundle, 36/36/25 query points like the real one, unless ``--bundle`` names 
 the tables (bulk inserts: every query point's estimate row, the game's moves, the 4
 ratings per robot, demographics) -- the same rows the participant API writes. Then a
 real server (``python -m app serve``, 1 worker) answers the endpoint over HTTP, with
-the admin Bearer token; the first request is reported apart (it parses the bundle's
-ground truth once), then the median and max of ``--repeat`` more. Prints the figures
-and the command.
+the admin Bearer token. Reported: the cold first request (everything read from the
+database), then ``--repeat`` times a request after a change to the data (an inclusion
+event, so the analysis is recomputed; completed participants' answers come from the
+worker's cache) and one with the data unchanged (the memoised analysis). Prints the
+figures and the command.
 """
 
 from __future__ import annotations
@@ -184,14 +186,31 @@ def measure(n: int, repeat: int, bundle: Path | None) -> dict[str, Any]:
     try:
         headers = {"Authorization": f"Bearer {TOKEN}"}
         url = f"{server.base_url}/api/admin/analysis"
-        times = []
         with httpx.Client(timeout=120) as client:
-            for _ in range(repeat + 1):
+
+            def timed() -> float:
                 t0 = time.perf_counter()
                 response = client.get(url, headers=headers)
-                times.append(time.perf_counter() - t0)
+                elapsed = time.perf_counter() - t0
                 response.raise_for_status()
-        body = response.json()
+                return elapsed
+
+            cold = timed()
+            some = client.get(
+                f"{server.base_url}/api/admin/participants?per_page=1", headers=headers
+            ).json()["items"][0]["id"]
+            changed, unchanged = [], []
+            for k in range(repeat):
+                # A change to the data (an exclusion event) makes the server recompute the
+                # analysis; its cache of completed participants' answers stays valid.
+                client.post(
+                    f"{server.base_url}/api/admin/participants/{some}/include",
+                    json={"reason": f"benchmark change {k}"},
+                    headers=headers,
+                ).raise_for_status()
+                changed.append(timed())
+                unchanged.append(timed())
+            body = client.get(url, headers=headers).json()
         assert body["n_participants"] == n, body["n_participants"]
     finally:
         server.stop()
@@ -200,9 +219,10 @@ def measure(n: int, repeat: int, bundle: Path | None) -> dict[str, Any]:
         "observations": body["n_observations"],
         "rows": counts,
         "fill_s": round(fill_s, 1),
-        "first_s": round(times[0], 3),
-        "median_s": round(statistics.median(times[1:]), 3),
-        "max_s": round(max(times[1:]), 3),
+        "cold_s": round(cold, 3),
+        "after_change_median_s": round(statistics.median(changed), 3),
+        "after_change_max_s": round(max(changed), 3),
+        "unchanged_median_s": round(statistics.median(unchanged), 3),
         "iou_kruskal_H": body["tests"]["iou"]["kruskal"]["H"],
     }
 
@@ -222,9 +242,11 @@ def main() -> None:
         print(
             f"{n:>6} participants ({result['observations']} observations, "
             f"{result['rows']['estimates']} estimate rows): GET /api/admin/analysis "
-            f"first {result['first_s']:.3f} s, median {result['median_s']:.3f} s, "
-            f"max {result['max_s']:.3f} s over {args.repeat} (SQLite, 1 worker; "
-            f"filling took {result['fill_s']} s)",
+            f"cold (first request of the process) {result['cold_s']:.3f} s; after a data "
+            f"change median {result['after_change_median_s']:.3f} s, max "
+            f"{result['after_change_max_s']:.3f} s over {args.repeat}; unchanged data "
+            f"median {result['unchanged_median_s']:.3f} s (SQLite, 1 worker; filling "
+            f"took {result['fill_s']} s)",
             flush=True,
         )
         print(f"  load average after: {os.getloadavg()[0]:.2f}", flush=True)
