@@ -7,20 +7,16 @@ of the path (404); the body (422) and the step (409) come after, in the route.
 from __future__ import annotations
 
 import math
-import threading
-import time
 from datetime import UTC, datetime, timedelta
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
-from sqlalchemy.orm import Session
 
-from app.db import write_transaction
 from app.deps import SessionDep, SettingsDep
 from app.models import Participant
 from app.ratelimit import RateLimiter
 from app.services.answers import touch
-from app.services.assignment import find_by_token_hash, mark_abandoned
+from app.services.assignment import abandonment_sweep, find_by_token_hash
 from app.services.stimuli import RobotView, get_view
 from app.services.study_config import StudyConfig, load_study_config
 from app.services.tokens import hash_token
@@ -32,31 +28,6 @@ TOUCH_EVERY = timedelta(seconds=30)
 
 def _unauthorized(message: str) -> HTTPException:
     return HTTPException(401, message, headers={"WWW-Authenticate": "Bearer"})
-
-
-class _AbandonmentSweep:
-    """Marks silent participants abandoned at most once a minute per worker process.
-
-    Arrivals sweep too (inside the assignment transaction); this keeps the statuses
-    current while nobody new arrives. :func:`mark_abandoned` is idempotent, so several
-    workers sweeping at once is harmless.
-    """
-
-    def __init__(self, every_s: float = 60.0) -> None:
-        self.every_s = every_s
-        self.next_at = 0.0
-        self.lock = threading.Lock()
-
-    def maybe_run(self, session: Session, now: datetime, after: timedelta) -> None:
-        with self.lock:
-            if time.monotonic() < self.next_at:
-                return
-            self.next_at = time.monotonic() + self.every_s
-        with write_transaction(session):
-            mark_abandoned(session, now, after)
-
-
-_sweep = _AbandonmentSweep()
 
 
 def get_current_participant(
@@ -79,7 +50,7 @@ def get_current_participant(
         raise _unauthorized("Unknown session: please open the study from its link again.")
     now = datetime.now(UTC)
     touch(session, participant, now, TOUCH_EVERY)
-    _sweep.maybe_run(session, now, timedelta(minutes=settings.abandon_after_minutes))
+    abandonment_sweep.run_if_due(session, now, timedelta(minutes=settings.abandon_after_minutes))
     return participant
 
 

@@ -11,6 +11,8 @@ take the last free slot of a condition.
 from __future__ import annotations
 
 import secrets
+import threading
+import time
 import uuid
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -19,10 +21,10 @@ from sqlalchemy import ColumnElement, and_, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.db import write_transaction
 from app.models import Event, Participant, Study
 from app.services.stimuli import CONDITIONS, STUDY_ID, get_view
 from app.services.tokens import derive_token, hash_token
+from app.services.writes import serialized_write
 
 _random = secrets.SystemRandom()
 
@@ -137,6 +139,40 @@ def mark_abandoned(session: Session, now: datetime, after: timedelta) -> list[in
     return ids
 
 
+class AbandonmentSweep:
+    """Runs :func:`mark_abandoned` at most once a minute per database and process.
+
+    Arrivals and participants' requests call it; the assignment rule itself does not
+    depend on it (it counts active participants by their last request), so the sweep
+    only keeps the statuses current. Several workers sweeping at once is harmless.
+    """
+
+    def __init__(self, every_s: float = 60.0) -> None:
+        self.every_s = every_s
+        self._next: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def due(self, session: Session) -> bool:
+        key = str(session.get_bind().engine.url)
+        with self._lock:
+            if time.monotonic() < self._next.get(key, 0.0):
+                return False
+            self._next[key] = time.monotonic() + self.every_s
+            return True
+
+    def reset(self) -> None:
+        with self._lock:
+            self._next.clear()
+
+    def run_if_due(self, session: Session, now: datetime, after: timedelta) -> None:
+        if self.due(session):
+            with serialized_write(session):
+                mark_abandoned(session, now, after)
+
+
+abandonment_sweep = AbandonmentSweep()
+
+
 def find_participant(session: Session, mode: str, worker_id: str) -> Participant | None:
     return session.scalars(
         select(Participant).where(Participant.mode == mode, Participant.worker_id == worker_id)
@@ -154,7 +190,7 @@ def _resume(
     token_hash = hash_token(derive_token(secret_key, existing.public_id))
     if existing.token_hash != token_hash:
         # The secret key was changed: the participant's token follows it.
-        with write_transaction(session):
+        with serialized_write(session):
             session.refresh(existing, with_for_update=True)
             existing.token_hash = token_hash
             session.add(Event(participant_id=existing.id, kind="token_renewed"))
@@ -176,7 +212,7 @@ def arrive(
     if existing is not None:
         return _resume(session, existing, arrival, secret_key), False
     try:
-        with write_transaction(session):
+        with serialized_write(session):
             participant = _insert(
                 session,
                 arrival,
@@ -212,7 +248,8 @@ def _insert(
     study = session.scalars(select(Study).where(Study.id == STUDY_ID).with_for_update()).first()
     if study is None or study.stimulus_set_id is None:
         raise StudyNotReady("the study has no stimuli yet")
-    mark_abandoned(session, now, abandon_after)
+    if abandonment_sweep.due(session):
+        mark_abandoned(session, now, abandon_after)
     if find_participant(session, arrival.mode, arrival.worker_id) is not None:
         return None
     if arrival.mode != "debug" and not study.recruitment_open:

@@ -216,16 +216,24 @@ def build_view(bundle: Mapping[str, Any]) -> StimuliView:
 
 
 _views: dict[str, StimuliView] = {}
+_hashes: dict[tuple[str, int], str] = {}
 _views_lock = threading.Lock()
 
 
 def get_view(session: Session, stimulus_set_id: int) -> StimuliView:
-    """The participant-safe view of a stored set; parsed once per content hash per process."""
-    content_hash = session.scalar(
-        select(StimulusSet.content_hash).where(StimulusSet.id == stimulus_set_id)
-    )
+    """The participant-safe view of a stored set; parsed once per content hash per process.
+
+    A stored set never changes, so its id's content hash is remembered per database too.
+    """
+    key = (str(session.get_bind().engine.url), stimulus_set_id)
+    content_hash = _hashes.get(key)
     if content_hash is None:
-        raise StimulusError(f"stimulus set {stimulus_set_id} is not stored")
+        content_hash = session.scalar(
+            select(StimulusSet.content_hash).where(StimulusSet.id == stimulus_set_id)
+        )
+        if content_hash is None:
+            raise StimulusError(f"stimulus set {stimulus_set_id} is not stored")
+        _hashes[key] = content_hash
     view = _views.get(content_hash)
     if view is None:
         stimulus_set = session.get(StimulusSet, stimulus_set_id)

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.db import build_engine
+from app.services.assignment import abandonment_sweep
 from tests.support.participant import (
     CORRECT_ANSWERS,
     RATINGS,
@@ -261,7 +262,8 @@ def test_abandoned_participants_stop_counting_and_come_back(client: TestClient) 
             update(models.Participant).values(last_seen_at=datetime.now(UTC) - timedelta(hours=2))
         )
         session.commit()
-    # The next arrival marks the silent one abandoned, and takes its condition.
+    # The next arrival marks the silent one abandoned (the sweep runs once a minute).
+    abandonment_sweep.reset()
     newcomer = Bot(client, "Q2")
     newcomer.start()
     with Session(engine) as session:
