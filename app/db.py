@@ -6,12 +6,18 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
+from threading import RLock
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+# SQLite has one writer at a time. Within a process, writers queue on this lock instead
+# of in SQLite's busy handler, which sleeps in steps of up to 100 ms and would turn a
+# queue of a few milliseconds into a wait of hundreds. Other processes still meet the
+# busy timeout.
+_SQLITE_WRITE_LOCK = RLock()
 
 
 def is_sqlite(url: str) -> bool:
@@ -73,10 +79,20 @@ def write_transaction(session: Session) -> Iterator[Session]:
     """
     if session.in_transaction():
         session.commit()
-    if session.get_bind().dialect.name == "sqlite":
+    if session.get_bind().dialect.name != "sqlite":
+        with _committed(session):
+            yield session
+        return
+    with _SQLITE_WRITE_LOCK:
         session.connection(execution_options={"sqlite_begin": "IMMEDIATE"})
+        with _committed(session):
+            yield session
+
+
+@contextmanager
+def _committed(session: Session) -> Iterator[None]:
     try:
-        yield session
+        yield
         session.commit()
     except BaseException:
         session.rollback()
