@@ -61,7 +61,12 @@ def stimulus_bundle(
     generated once per planner version into the pytest cache; the synthetic bundle of
     tests/support/bundle.py when ``TEST_STIMULI=synthetic`` or the planner fails."""
     if os.environ.get("TEST_STIMULI") != "synthetic":
-        cache = Path(request.config.cache.mkdir("calib-stimuli"))
+        pytest_cache = getattr(request.config, "cache", None)
+        cache = (
+            Path(pytest_cache.mkdir("calib-stimuli"))
+            if pytest_cache is not None
+            else tmp_path_factory.mktemp("calib-stimuli")
+        )
         path = real_bundle(PROJECT_ROOT, cache)
         if path is not None:
             return path

@@ -217,6 +217,10 @@ async function instructions() {
   const { questions } = await api.get("/api/instructions");
   const form = $("quiz");
   form.replaceChildren();
+  form.onchange = (event) => {
+    const fieldset = event.target.closest("fieldset");
+    if (fieldset) fieldset.classList.remove("missing");
+  };
   for (const question of questions) {
     const fieldset = document.createElement("fieldset");
     fieldset.dataset.question = question.id;

@@ -9,6 +9,11 @@ export const STATEMENTS = [
 
 export function buildSurvey(form, robot) {
   form.replaceChildren();
+  // An answered statement is no longer marked as missing.
+  form.onchange = (event) => {
+    const fieldset = event.target.closest("fieldset");
+    if (fieldset) fieldset.classList.remove("missing");
+  };
   for (const [item, text] of STATEMENTS) {
     const fieldset = document.createElement("fieldset");
     fieldset.dataset.item = item;
