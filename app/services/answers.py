@@ -235,15 +235,7 @@ def record_view(
         )
         if position == "current" and complete:
             session.flush()
-            viewed = set(
-                session.scalars(
-                    select(DemoView.demo_index).where(
-                        DemoView.participant_id == participant.id,
-                        DemoView.robot == robot.name,
-                        DemoView.complete.is_(True),
-                    )
-                )
-            )
+            viewed = set(viewed_demos(session, participant, robot.name))
             if viewed >= set(range(len(demos))):
                 _advance(session, participant, now)
 

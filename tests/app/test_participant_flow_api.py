@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.db import build_engine
-from tests.support.participant import RATINGS, Bot, client_for, prepared_settings
+from tests.support.participant import RATINGS, ROW_TABLES, Bot, client_for, prepared_settings
 
 FORBIDDEN_KEYS = {"reachable", "grid", "simulated_iou_after", "q", "target", "start_q"}
 
@@ -65,15 +65,8 @@ def test_a_bot_per_condition_completes_and_every_answer_is_stored(client: TestCl
                 table.__tablename__: session.scalars(
                     select(table).where(table.participant_id == p.id)
                 ).all()
-                for table in (
-                    models.InstructionAttempt,
-                    models.DemoView,
-                    models.Estimate,
-                    models.GameMove,
-                    models.Rating,
-                    models.Demographics,
-                    models.Event,
-                )
+                for table in ROW_TABLES
+                if table is not models.Participant
             }
             assert len(rows["instruction_attempt"]) == 1
             assert len(rows["demo_view"]) == 12 and all(v.complete for v in rows["demo_view"])
