@@ -166,6 +166,12 @@ def fill(database_url: str, bundle_path: Path, n: int, seed: int = 0) -> dict[st
     return counts
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (Linux /proc), in seconds."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def measure(n: int, repeat: int, bundle: Path | None) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix=f"calib-bench-analysis-{n}-"))
     bundle_path = bundle or write_synthetic_bundle(work / "stimuli.json")
@@ -187,11 +193,15 @@ def measure(n: int, repeat: int, bundle: Path | None) -> dict[str, Any]:
         headers = {"Authorization": f"Bearer {TOKEN}"}
         url = f"{server.base_url}/api/admin/analysis"
         with httpx.Client(timeout=120) as client:
+            pid = server.process.pid if server.process else 0
+            cpu: list[float] = []
 
             def timed() -> float:
+                c0 = cpu_seconds(pid)
                 t0 = time.perf_counter()
                 response = client.get(url, headers=headers)
                 elapsed = time.perf_counter() - t0
+                cpu.append(cpu_seconds(pid) - c0)
                 response.raise_for_status()
                 return elapsed
 
@@ -223,6 +233,10 @@ def measure(n: int, repeat: int, bundle: Path | None) -> dict[str, Any]:
         "after_change_median_s": round(statistics.median(changed), 3),
         "after_change_max_s": round(max(changed), 3),
         "unchanged_median_s": round(statistics.median(unchanged), 3),
+        # The server's own CPU time per request: what the wall times would be on an idle
+        # machine (the 2 cores are often shared with other work).
+        "cold_cpu_s": round(cpu[0], 3),
+        "after_change_cpu_median_s": round(statistics.median(cpu[1::2]), 3),
         "iou_kruskal_H": body["tests"]["iou"]["kruskal"]["H"],
     }
 
@@ -246,7 +260,9 @@ def main() -> None:
             f"change median {result['after_change_median_s']:.3f} s, max "
             f"{result['after_change_max_s']:.3f} s over {args.repeat}; unchanged data "
             f"median {result['unchanged_median_s']:.3f} s (SQLite, 1 worker; filling "
-            f"took {result['fill_s']} s)",
+            f"took {result['fill_s']} s); server CPU per request: cold "
+            f"{result['cold_cpu_s']:.3f} s, after a change "
+            f"{result['after_change_cpu_median_s']:.3f} s",
             flush=True,
         )
         print(f"  load average after: {os.getloadavg()[0]:.2f}", flush=True)

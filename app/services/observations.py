@@ -179,7 +179,7 @@ class RobotAnswers(NamedTuple):
     n_selected: int | None  # None: no estimate stored
     n_hit: int | None
     moves: tuple[tuple[str, str | None], ...]
-    ratings: tuple[tuple[str, int], ...]
+    ratings: tuple[int | None, ...]  # in LIKERT_ITEMS' order
 
 
 # A completed participant's answers never change (a changed answer is refused), so they
@@ -188,6 +188,7 @@ _answers_cache: dict[str, dict[str, RobotAnswers]] = {}
 _answers_lock = threading.Lock()
 ANSWERS_CACHE_MAX = 500_000
 IN_CHUNK = 500
+NO_RATINGS: tuple[int | None, ...] = (None,) * len(LIKERT_ITEMS)
 
 
 def _load_answers(
@@ -247,16 +248,14 @@ def _load_answers(
         moves[(pid, robot)].append((human, robot_object))
 
     # One row per participant and robot: the items pivoted in SQL (4x fewer rows).
-    ratings: dict[tuple[int, str], tuple[tuple[str, int], ...]] = {}
+    ratings: dict[tuple[int, str], tuple[int | None, ...]] = {}
     rating_query = select(
         Rating.participant_id,
         Rating.robot,
         *(func.max(case((Rating.item == item, Rating.value))) for item in LIKERT_ITEMS),
     ).group_by(Rating.participant_id, Rating.robot)
     for pid, robot, *values in run(rating_query, Rating):
-        ratings[(pid, robot)] = tuple(
-            (item, int(v)) for item, v in zip(LIKERT_ITEMS, values, strict=True) if v is not None
-        )
+        ratings[(pid, robot)] = tuple(None if v is None else int(v) for v in values)
 
     out: dict[int, dict[str, RobotAnswers]] = {}
     for p in people:
@@ -268,7 +267,7 @@ def _load_answers(
                 n_selected=n_selected,
                 n_hit=n_hit,
                 moves=tuple(moves.get(key, ())),
-                ratings=ratings.get(key, ()),
+                ratings=ratings.get(key, NO_RATINGS),
             )
         out[p.id] = per_robot
     return out
@@ -309,7 +308,7 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
             score = n_correct = n_selected = None
             reward = None
             rounds = None
-            rated: dict[str, int] = {}
+            rated = NO_RATINGS
             if a is not None and known is not None:
                 if a.n_selected is not None and a.n_hit is not None:
                     n_selected, n_correct = a.n_selected, a.n_hit
@@ -321,7 +320,7 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
                         rewards[key] = game_reward(known.objects, a.moves)
                     reward = rewards[key]
                     rounds = len(a.moves)
-                rated = dict(a.ratings)
+                rated = a.ratings
             rows.append(
                 {
                     "participant_id": p.public_id,
@@ -336,7 +335,7 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
                     "n_correct": n_correct,
                     "reward": reward,
                     "rounds": rounds,
-                    **{item: rated.get(item) for item in LIKERT_ITEMS},
+                    **dict(zip(LIKERT_ITEMS, rated, strict=True)),
                 }
             )
     return rows
