@@ -20,6 +20,7 @@ the grid, the objective and the base config.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 import json
 import sys
@@ -45,33 +46,56 @@ __all__ = [
     "add_parser",
 ]
 
-# section.field -> candidate values. lambda is a single value on purpose: REMP's
-# objective alpha * C + (1 / lambda) * S has the argmin of (alpha * lambda) * C + S,
-# so the grid over alpha covers alpha * lambda; a grid over both would repeat points.
-DEFAULT_GRID: dict[str, list[Any]] = {
-    "remp.alpha": [0.3, 1.0, 3.0, 10.0],
-    "remp.beta": [2.0, 5.0, 10.0],
-    "remp.lam": [1.0],
-    "remp.n_waypoints": [12, 20],
-    "taskplan.a1": [0.15, 0.4],
-    "taskplan.a2": [0.15, 0.3],
-}
+# Stages of section.field -> candidate values; the grid is the union of the stages'
+# products (duplicates once). lambda is a single value on purpose: REMP's objective
+# alpha * C + (1 / lambda) * S has the argmin of (alpha * lambda) * C + S, so the grid
+# over alpha covers alpha * lambda; a grid over both would repeat points. The ranges
+# come from a coarser first search (docs/simulation.md): N = 20 beat 12, a2 = 0.15 beat
+# 0.3 and a1 = 0.4 beat 0.15 there, so this grid refines around them.
+GridSpec = Mapping[str, Sequence[Any]] | Sequence[Mapping[str, Sequence[Any]]]
 
-TUNED_PARAMS = tuple(DEFAULT_GRID)
+DEFAULT_GRID: list[dict[str, list[Any]]] = [
+    {
+        "remp.alpha": [0.3, 1.0, 3.0, 10.0],
+        "remp.beta": [2.0, 5.0],
+        "remp.lam": [1.0],
+        "remp.n_waypoints": [20],
+        "taskplan.a1": [0.4, 0.6],
+        "taskplan.a2": [0.1, 0.15],
+    },
+]
+
+TUNED_PARAMS = tuple(DEFAULT_GRID[0])
 
 T_OBJECTIVE = 4
 
 
-def grid_points(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
-    """Every combination, in a fixed order (the keys' order, last key fastest)."""
-    keys = list(grid)
-    for key in keys:
-        section, _, name = key.partition(".")
-        if not name or section not in ("remp", "taskplan"):
-            raise PlannerError(f"grid key {key!r}: expected remp.FIELD or taskplan.FIELD")
-        if not grid[key]:
-            raise PlannerError(f"grid key {key!r}: no values")
-    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*grid.values())]
+def grid_points(grid: GridSpec) -> list[dict[str, Any]]:
+    """Every combination, in a fixed order: stage by stage, each stage's keys in order
+    (last key fastest); a point already listed by an earlier stage is not repeated."""
+    stages = [grid] if isinstance(grid, Mapping) else list(grid)
+    points: list[dict[str, Any]] = []
+    seen: set[str] = set()
+    for stage in stages:
+        keys = list(stage)
+        for key in keys:
+            section, _, name = key.partition(".")
+            if not name or section not in ("remp", "taskplan"):
+                raise PlannerError(f"grid key {key!r}: expected remp.FIELD or taskplan.FIELD")
+            if not stage[key]:
+                raise PlannerError(f"grid key {key!r}: no values")
+        for combo in itertools.product(*stage.values()):
+            point = dict(zip(keys, combo, strict=True))
+            if point_key(point) not in seen:
+                seen.add(point_key(point))
+                points.append(point)
+    return points
+
+
+def _grid_json(grid: GridSpec) -> Any:
+    if isinstance(grid, Mapping):
+        return {k: list(v) for k, v in grid.items()}
+    return [_grid_json(stage) for stage in grid]
 
 
 def point_key(point: Mapping[str, Any]) -> str:
@@ -112,7 +136,7 @@ def evaluate_point(
     return {
         "point": dict(point),
         "key": point_key(point),
-        "base_hash": base.hash(),
+        "base_hash": search_hash(base),
         "iou": iou,
         "objective": objective,
         "errors": errors,
@@ -123,6 +147,22 @@ def evaluate_point(
 
 def _evaluate_star(args: tuple) -> dict[str, Any]:
     return evaluate_point(*args)
+
+
+def planner_fingerprint() -> str:
+    """sha256 of the planner's code and robot files: results of another planner never mix."""
+    here = Path(__file__).parent
+    h = hashlib.sha256()
+    skip = {"tune.py", "plots.py", "cli.py", "__main__.py"}
+    for path in sorted([*here.glob("*.py"), *(here / "robots").glob("*.json")]):
+        if path.name not in skip:
+            h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def search_hash(base: Config) -> str:
+    """What a finished point's result depends on: the base config and the planner's code."""
+    return hashlib.sha256(f"{base.hash()}:{planner_fingerprint()}".encode()).hexdigest()
 
 
 def load_done(path: Path, base_hash: str) -> dict[str, dict[str, Any]]:
@@ -155,7 +195,7 @@ def best_point(records: Sequence[Mapping[str, Any]]) -> Mapping[str, Any]:
 
 def tune(
     base: Config,
-    grid: Mapping[str, Sequence[Any]],
+    grid: GridSpec,
     results_dir: Path,
     robots: Sequence[str] | None = None,
     workers: int = 2,
@@ -167,10 +207,13 @@ def tune(
     results_dir.mkdir(parents=True, exist_ok=True)
     write_atomic(
         results_dir / "grid.json",
-        json.dumps({"grid": grid, "robots": robots, "base_hash": base.hash()}, indent=1) + "\n",
+        json.dumps(
+            {"grid": _grid_json(grid), "robots": robots, "base_hash": search_hash(base)}, indent=1
+        )
+        + "\n",
     )
     log_path = results_dir / "points.jsonl"
-    done = load_done(log_path, base.hash())
+    done = load_done(log_path, search_hash(base))
     todo = [p for p in points if point_key(p) not in done]
     if progress:
         progress(
@@ -201,7 +244,7 @@ def tune(
 
     jobs = [(p, base, robots) for p in todo]
     run_tasks(jobs, workers, _evaluate_star, on_done)
-    done = load_done(log_path, base.hash())
+    done = load_done(log_path, search_hash(base))
     records = [done[point_key(p)] for p in points]
     return best_point(records), records
 
@@ -213,7 +256,7 @@ def _short(point: Mapping[str, Any]) -> str:
 def tuned_config(
     base: Config,
     winner: Mapping[str, Any],
-    grid: Mapping[str, Sequence[Any]],
+    grid: GridSpec,
     version: str,
     robots: Sequence[str],
     n_points: int,
@@ -225,13 +268,14 @@ def tuned_config(
     raw["tuned_from"] = {
         "base_version": base.version,
         "base_hash": base.hash(),
+        "planner_fingerprint": planner_fingerprint(),
         "objective": f"belief's simulated IoU over the grid after {T_OBJECTIVE} demos, "
         f"mean over {', '.join(robots)}",
         "human_model_fixed": {
             "belief": dataclass_dict(base.belief),
             "human": dataclass_dict(base.human),
         },
-        "grid": {k: list(v) for k, v in grid.items()},
+        "grid": _grid_json(grid),
         "n_points": n_points,
         "winner": dict(winner["point"]),
         "winner_objective": winner["objective"],
@@ -272,7 +316,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--grid",
         type=Path,
         default=None,
-        help='JSON {"remp.alpha": [...], ...} (default: the built-in grid)',
+        help='JSON {"remp.alpha": [...], ...} or a list of such stages (default: built in)',
     )
     p.add_argument(
         "--results",

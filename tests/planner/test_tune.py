@@ -36,7 +36,18 @@ def test_grid_points_in_a_fixed_order() -> None:
     assert len(pts) == 6
     assert pts[0] == {"remp.alpha": 1, "taskplan.a2": 0.1}
     assert pts[1] == {"remp.alpha": 1, "taskplan.a2": 0.2}
-    assert len(grid_points(DEFAULT_GRID)) == 96
+    assert len(grid_points(DEFAULT_GRID)) == 32
+
+
+def test_grid_stages_are_joined_without_repeats() -> None:
+    stages = [{"remp.alpha": [1, 2]}, {"remp.alpha": [2, 3]}]
+    assert grid_points(stages) == [{"remp.alpha": 1}, {"remp.alpha": 2}, {"remp.alpha": 3}]
+
+
+def test_results_of_another_planner_are_not_reused() -> None:
+    base = load_config()
+    assert tune_mod.search_hash(base) != base.hash()
+    assert len(tune_mod.planner_fingerprint()) == 64
 
 
 def test_grid_keys_are_checked() -> None:
@@ -111,4 +122,4 @@ def test_cli_dry_run(capsys: pytest.CaptureFixture[str]) -> None:
     from planner.cli import main
 
     assert main(["tune", "--dry-run"]) == 0
-    assert json.loads(capsys.readouterr().out)["n_points"] == 96
+    assert json.loads(capsys.readouterr().out)["n_points"] == 32
