@@ -132,3 +132,23 @@ class DemographicsAnswer(Body):
             return None
         value = storable(value).strip()
         return value or None
+
+
+class ClientEvent(Body):
+    kind: Literal["page_hidden", "page_visible", "window_resized", "error_shown"]
+    # Small facts only (a window size, a message); the page sends nothing else.
+    data: dict[
+        Annotated[str, Field(max_length=32)],
+        Annotated[str, Field(max_length=300)] | StrictInt | float | bool | None,
+    ] = Field(default_factory=dict, max_length=8)
+
+    @field_validator("data")
+    @classmethod
+    def _storable_text(cls, value: dict[str, object]) -> dict[str, object]:
+        for key, item in value.items():
+            storable(key)
+            if isinstance(item, str):
+                storable(item)
+            elif isinstance(item, float) and not math.isfinite(item):
+                raise ValueError(f"{key} must be a finite number")
+        return value

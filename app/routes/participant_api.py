@@ -21,6 +21,7 @@ from app.participant_deps import (
     StudyConfigDep,
 )
 from app.participant_schemas import (
+    ClientEvent,
     DemographicsAnswer,
     EstimateAnswer,
     InstructionsAnswer,
@@ -199,6 +200,13 @@ def post_demographics(
         session, participant, config, body.age, body.gender, body.feedback, _now()
     )
     return {"step": _step(participant)}
+
+
+@router.post("/events", status_code=204)
+def post_event(body: ClientEvent, participant: CurrentParticipant, session: SessionDep) -> Response:
+    """What the page observed (tab hidden or shown, window resized, an error shown)."""
+    answers.record_client_event(session, participant, body.kind, body.data, _now())
+    return Response(status_code=204)
 
 
 @router.post("/complete")

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.models import (
@@ -458,3 +458,36 @@ def completion(participant: Participant, config: StudyConfig) -> dict[str, Any]:
     code = participant.completion_code or ""
     url = config.prolific_url(code) if participant.source == "prolific" else None
     return {"completion_code": code, "completion_url": url}
+
+
+# -- what the page reports ------------------------------------------------------------------
+
+CLIENT_EVENT_KINDS = ("page_hidden", "page_visible", "window_resized", "error_shown")
+MAX_CLIENT_EVENTS = 500
+
+
+def record_client_event(
+    session: Session, participant: Participant, kind: str, data: Mapping[str, Any], now: datetime
+) -> bool:
+    """Store an event the page observed (the tab hidden during a demo, say), tagged with
+    the step it happened in. At most :data:`MAX_CLIENT_EVENTS` per participant are kept;
+    returns whether this one was."""
+    step = current_step(participant)
+    with _answering(session, participant, now):
+        stored = session.scalar(
+            select(func.count())
+            .select_from(Event)
+            .where(Event.participant_id == participant.id, Event.kind.in_(CLIENT_EVENT_KINDS))
+        )
+        if (stored or 0) >= MAX_CLIENT_EVENTS:
+            return False
+        session.add(
+            Event(
+                participant_id=participant.id,
+                kind=kind,
+                robot=step.robot,
+                data={"step": step.index, **dict(data)},
+                created_at=now,
+            )
+        )
+    return True

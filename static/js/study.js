@@ -61,7 +61,14 @@ function hideError() {
   $("error").hidden = true;
 }
 
+// What the page observes goes to the server as events (best effort, never in the way).
+function report(kind, data = {}) {
+  if (!api.token) return;
+  api.post("/api/events", { kind, data }).catch(() => {});
+}
+
 function showError(message, retry) {
+  report("error_shown", { message: String(message).slice(0, 300) });
   $("error-text").textContent = message;
   $("error").hidden = false;
   $("error-retry").hidden = !retry;
@@ -531,7 +538,16 @@ async function main() {
 window.addEventListener("popstate", () => {
   if (session) guard(resync);
 });
+let resized = null;
 window.addEventListener("resize", () => {
   if (active && active.resize) active.resize();
+  clearTimeout(resized);
+  resized = setTimeout(
+    () => report("window_resized", { width: window.innerWidth, height: window.innerHeight }),
+    1000,
+  );
+});
+document.addEventListener("visibilitychange", () => {
+  report(document.hidden ? "page_hidden" : "page_visible");
 });
 guard(main);

@@ -289,3 +289,40 @@ def test_text_no_database_can_store_is_422(client: TestClient) -> None:
         detail = _refused(client, "POST", "/api/demographics", 422, headers, content=raw)
         assert detail[0]["loc"][:2] == ["body", field], detail
     bot.call("POST", "/api/demographics", json={"feedback": "fine ✓ 🤖"})
+
+
+def test_page_events_are_stored_with_their_step_and_capped(client: TestClient) -> None:
+    from app.services import answers
+
+    bot = Bot(client, "EV")
+    bot.start()
+    bot.call("POST", "/api/events", expect=204, json={"kind": "page_hidden"})
+    bot.call(
+        "POST",
+        "/api/events",
+        expect=204,
+        json={"kind": "window_resized", "data": {"width": 1200, "height": 800}},
+    )
+    for body in (
+        {"kind": "anything"},
+        {"kind": "page_hidden", "data": {"x": [1, 2]}},
+        {"kind": "page_hidden", "data": {str(i): i for i in range(9)}},
+    ):
+        _refused(client, "POST", "/api/events", 422, bot.headers, json=body)
+    engine = build_engine(client.database_url)  # type: ignore[attr-defined]
+    with Session(engine) as session:
+        events = [
+            (e.kind, e.data)
+            for e in session.query(models.Event).filter(models.Event.kind.like("%_%ed"))
+        ]
+        assert ("window_resized", {"step": 0, "width": 1200, "height": 800}) in events
+        assert session.query(models.Event).filter_by(kind="page_hidden").count() == 1
+    engine.dispose()
+    original = answers.MAX_CLIENT_EVENTS
+    answers.MAX_CLIENT_EVENTS = 2
+    try:
+        before = snapshot(client.database_url)  # type: ignore[attr-defined]
+        bot.call("POST", "/api/events", expect=204, json={"kind": "page_visible"})
+        assert snapshot(client.database_url)["event"] == before["event"]  # type: ignore[attr-defined]
+    finally:
+        answers.MAX_CLIENT_EVENTS = original

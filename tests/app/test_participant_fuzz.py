@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from app.main import create_app
 from tests.support.participant import CORRECT_ANSWERS, Bot, client_for, prepared_settings
 
-PARTICIPANT_PATHS = "^/api/(sessions?|instructions|robots|demographics|complete)"
+PARTICIPANT_PATHS = "^/api/(sessions?|instructions|robots|demographics|complete|events)"
 
 
 def test_no_input_yields_a_server_error(
