@@ -164,4 +164,7 @@ def real_bundle(root: Path, cache_dir: Path, timeout_s: float = 900.0) -> Path |
     if result.returncode != 0 or not partial.exists():
         return None
     partial.replace(path)
+    for old in cache_dir.glob("stimuli-*.json"):
+        if old != path:
+            old.unlink(missing_ok=True)  # bundles of earlier planner versions
     return path
