@@ -3,10 +3,11 @@ dashboard's session (with its CSRF header for changes)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, Field, StringConstraints
 
 from app.deps import AdminUser, SessionDep, SettingsDep, require_admin_api
@@ -171,8 +172,8 @@ def figure(
 
 @router.get("/export")
 def export(
+    request: Request,
     _admin: AdminUser,
-    session: SessionDep,
     settings: SettingsDep,
     table: Literal[
         "participants",
@@ -187,15 +188,21 @@ def export(
     format: Literal["csv", "json"] = "csv",
     identify: bool = False,
     mode: Literal["live", "sandbox", "debug", "all"] = "live",
-) -> Response:
+) -> StreamingResponse:
     options = exports.ExportOptions(
         secret_key=settings.secret_key, identify=identify, mode=None if mode == "all" else mode
     )
-    rows = exports.table_rows(session, table, options)
-    body = exports.render(table, format, rows)
+    maker = request.app.state.sessionmaker
+
+    def body() -> Iterator[bytes]:
+        # Streamed from a session of its own: the table may be a million rows.
+        with maker() as session:
+            for piece in exports.chunks(table, format, exports.iter_rows(session, table, options)):
+                yield piece.encode()
+
     media = "text/csv; charset=utf-8" if format == "csv" else "application/json"
-    return Response(
-        body,
+    return StreamingResponse(
+        body(),
         media_type=media,
         headers={"Content-Disposition": f'attachment; filename="{table}-{mode}.{format}"'},
     )
@@ -208,12 +215,19 @@ def export_archive(
     settings: SettingsDep,
     identify: bool = False,
     mode: Literal["live", "sandbox", "debug", "all"] = "live",
-) -> Response:
+) -> StreamingResponse:
     options = exports.ExportOptions(
         secret_key=settings.secret_key, identify=identify, mode=None if mode == "all" else mode
     )
-    return Response(
-        exports.archive(session, options),
+    spool = exports.archive_file(session, options)
+
+    def body() -> Iterator[bytes]:
+        with spool:
+            while piece := spool.read(2**20):
+                yield piece
+
+    return StreamingResponse(
+        body(),
         media_type="application/zip",
         headers={"Content-Disposition": f'attachment; filename="calib-{mode}.zip"'},
     )

@@ -16,11 +16,12 @@ import hashlib
 import hmac
 import io
 import json
+import tempfile
 import zipfile
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any
+from typing import IO, Any
 
 from sqlalchemy import and_, select
 from sqlalchemy.orm import Session
@@ -266,7 +267,10 @@ def _observations(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
     return rows
 
 
-def _estimates(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+def _estimates(session: Session, o: ExportOptions) -> Iterator[dict[str, Any]]:
+    """Streamed: at 10,000 participants this is about a million rows."""
+    set_ids = session.scalars(select(Participant.stimulus_set_id).where(_where(o)).distinct()).all()
+    points = _query_points(session, set_ids)
     query = (
         select(
             Participant.public_id,
@@ -280,26 +284,22 @@ def _estimates(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
         .where(_where(o))
         .order_by(Estimate.participant_id, Estimate.robot, Estimate.query_index)
     )
-    result = list(session.execute(query))
-    points = _query_points(session, {r.stimulus_set_id for r in result})
-    rows = []
-    for r in result:
-        point = points.get((r.stimulus_set_id, r.robot, r.query_index), {})
+    for public_id, set_id, robot, index, selected, created_at in session.execute(
+        query, execution_options={"yield_per": 10_000}
+    ):
+        point = points.get((set_id, robot, index), {})
         reachable = point.get("reachable")
-        rows.append(
-            {
-                "participant_id": r.public_id,
-                "robot": r.robot,
-                "query_index": r.query_index,
-                "x": point.get("x"),
-                "y": point.get("y"),
-                "selected": bool(r.selected),
-                "reachable": None if reachable is None else bool(reachable),
-                "correct": None if reachable is None else bool(r.selected) == bool(reachable),
-                "created_at": _iso(r.created_at),
-            }
-        )
-    return rows
+        yield {
+            "participant_id": public_id,
+            "robot": robot,
+            "query_index": index,
+            "x": point.get("x"),
+            "y": point.get("y"),
+            "selected": bool(selected),
+            "reachable": None if reachable is None else bool(reachable),
+            "correct": None if reachable is None else bool(selected) == bool(reachable),
+            "created_at": _iso(created_at),
+        }
 
 
 def _query_points(session: Session, set_ids: Iterable[int]) -> dict[tuple[int, str, int], Any]:
@@ -394,7 +394,7 @@ def _events(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
     ]
 
 
-BUILDERS: dict[str, Callable[[Session, ExportOptions], list[dict[str, Any]]]] = {
+BUILDERS: dict[str, Callable[[Session, ExportOptions], Iterable[dict[str, Any]]]] = {
     "participants": _participants,
     "observations": _observations,
     "estimates": _estimates,
@@ -416,10 +416,14 @@ BUILDERS: dict[str, Callable[[Session, ExportOptions], list[dict[str, Any]]]] = 
 }
 
 
-def table_rows(session: Session, table: str, options: ExportOptions) -> list[dict[str, Any]]:
+def iter_rows(session: Session, table: str, options: ExportOptions) -> Iterator[dict[str, Any]]:
     if table not in BUILDERS:
         raise KeyError(table)
-    return BUILDERS[table](session, options)
+    return iter(BUILDERS[table](session, options))
+
+
+def table_rows(session: Session, table: str, options: ExportOptions) -> list[dict[str, Any]]:
+    return list(iter_rows(session, table, options))
 
 
 def columns_of(table: str) -> list[str]:
@@ -436,23 +440,54 @@ def _csv_cell(value: Any) -> str:
     return str(value)
 
 
-def to_csv(table: str, rows: Iterable[Mapping[str, Any]]) -> str:
+def csv_chunks(table: str, rows: Iterable[Mapping[str, Any]], batch: int = 5_000) -> Iterator[str]:
+    """The CSV text in pieces of ``batch`` rows (header first), for streaming."""
     names = columns_of(table)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(names)
+    pending = 0
     for row in rows:
         writer.writerow([_csv_cell(row.get(name)) for name in names])
-    return out.getvalue()
+        pending += 1
+        if pending >= batch:
+            yield out.getvalue()
+            out.seek(0)
+            out.truncate()
+            pending = 0
+    yield out.getvalue()
+
+
+def json_chunks(table: str, rows: Iterable[Mapping[str, Any]], batch: int = 5_000) -> Iterator[str]:
+    """A JSON list of records in pieces, for streaming."""
+    names = columns_of(table)
+    yield "["
+    first = True
+    buffer: list[str] = []
+    for row in rows:
+        record = json.dumps({n: row.get(n) for n in names}, allow_nan=False)
+        buffer.append(record if first else "," + record)
+        first = False
+        if len(buffer) >= batch:
+            yield "".join(buffer)
+            buffer = []
+    yield "".join(buffer) + "]"
+
+
+def to_csv(table: str, rows: Iterable[Mapping[str, Any]]) -> str:
+    return "".join(csv_chunks(table, rows))
 
 
 def to_json(table: str, rows: Iterable[Mapping[str, Any]]) -> str:
-    names = columns_of(table)
-    return json.dumps([{n: row.get(n) for n in names} for row in rows], allow_nan=False)
+    return "".join(json_chunks(table, rows))
 
 
-def render(table: str, fmt: str, rows: list[dict[str, Any]]) -> str:
-    return to_csv(table, rows) if fmt == "csv" else to_json(table, rows)
+def chunks(table: str, fmt: str, rows: Iterable[Mapping[str, Any]]) -> Iterator[str]:
+    return csv_chunks(table, rows) if fmt == "csv" else json_chunks(table, rows)
+
+
+def render(table: str, fmt: str, rows: Iterable[Mapping[str, Any]]) -> str:
+    return "".join(chunks(table, fmt, rows))
 
 
 def dictionary_json() -> dict[str, Any]:
@@ -494,14 +529,17 @@ def dictionary_markdown() -> str:
     return "\n".join(lines)
 
 
-def archive(session: Session, options: ExportOptions) -> bytes:
-    """A zip of every table in both formats, the data dictionary (JSON and Markdown)."""
-    buffer = io.BytesIO()
-    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
+def archive_file(session: Session, options: ExportOptions) -> IO[bytes]:
+    """A zip of every table in both formats and the data dictionary (JSON and Markdown),
+    written table by table into a temporary file (memory stays small at any size);
+    returned rewound."""
+    spool: IO[bytes] = tempfile.SpooledTemporaryFile(max_size=16 * 2**20)  # noqa: SIM115
+    with zipfile.ZipFile(spool, "w", zipfile.ZIP_DEFLATED) as zf:
         for table in TABLES:
-            rows = table_rows(session, table, options)
-            zf.writestr(f"{table}.csv", to_csv(table, rows))
-            zf.writestr(f"{table}.json", to_json(table, rows))
+            for fmt in FORMATS:
+                with zf.open(f"{table}.{fmt}", "w") as entry:
+                    for piece in chunks(table, fmt, iter_rows(session, table, options)):
+                        entry.write(piece.encode())
         zf.writestr("data_dictionary.json", json.dumps(dictionary_json(), indent=2))
         zf.writestr("README.md", dictionary_markdown())
         zf.writestr(
@@ -514,4 +552,10 @@ def archive(session: Session, options: ExportOptions) -> bytes:
                 }
             ),
         )
-    return buffer.getvalue()
+    spool.seek(0)
+    return spool
+
+
+def archive(session: Session, options: ExportOptions) -> bytes:
+    with archive_file(session, options) as spool:
+        return spool.read()
