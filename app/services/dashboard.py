@@ -60,8 +60,11 @@ def category(p: Participant, abandon_after_minutes: float, now: datetime) -> str
     return effective_status(p.status, p.last_seen_at, abandon_after_minutes, now)
 
 
-def get_study(session: Session) -> Study:
-    study = session.get(Study, STUDY_ID)
+def get_study(session: Session, for_update: bool = False) -> Study:
+    """The study row (created if missing); ``for_update`` re-reads and locks it, for changes."""
+    study = session.get(
+        Study, STUDY_ID, populate_existing=for_update, with_for_update=for_update or None
+    )
     if study is None:
         study = Study(id=STUDY_ID, recruitment_open=True)
         session.add(study)
@@ -105,8 +108,15 @@ def recruitment(session: Session) -> dict[str, Any]:
 
 def close_if_targets_reached(session: Session) -> bool:
     """Close recruitment once every condition reached its target; True if it closed now."""
+    # Read first: the write lock is taken only when there is something to close (the
+    # overview asks every few seconds).
+    study = session.get(Study, STUDY_ID)
+    if study is None or not study.recruitment_open or study.target_per_condition is None:
+        return False
+    if not targets_reached(study.target_per_condition, completed_per_condition(session)):
+        return False
     with write_transaction(session):
-        study = get_study(session)
+        study = get_study(session, for_update=True)
         counts = completed_per_condition(session)
         if study.recruitment_open and targets_reached(study.target_per_condition, counts):
             study.recruitment_open = False
@@ -125,7 +135,7 @@ def set_recruitment(
     session: Session, open_: bool, target_per_condition: int | None, *, set_target: bool = True
 ) -> dict[str, Any]:
     with write_transaction(session):
-        study = get_study(session)
+        study = get_study(session, for_update=True)
         study.recruitment_open = open_
         if set_target:
             study.target_per_condition = target_per_condition
