@@ -21,6 +21,7 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from app.db import write_transaction
 from app.models import (
     Demographics,
     DemoView,
@@ -35,7 +36,6 @@ from app.services.assignment import close_if_targets_met
 from app.services.flow import Step, index_of, step_at
 from app.services.stimuli import RobotView
 from app.services.study_config import StudyConfig
-from app.services.writes import serialized_write
 from planner.game import GameError, GameState, play_round, replay
 
 LIKERT_ITEMS = ("reachability", "predictability", "reliability", "trust")
@@ -87,7 +87,7 @@ def touch(session: Session, participant: Participant, now: datetime, every: time
     """Record that the participant is still here; written at most once per ``every``."""
     if participant.status != "abandoned" and now - aware(participant.last_seen_at) < every:
         return
-    with serialized_write(session):
+    with write_transaction(session):
         session.refresh(participant, with_for_update=True)
         if participant.status != "completed":
             _touch(session, participant, now)
@@ -95,7 +95,7 @@ def touch(session: Session, participant: Participant, now: datetime, every: time
 
 @contextmanager
 def _answering(session: Session, participant: Participant, now: datetime) -> Iterator[None]:
-    with serialized_write(session):
+    with write_transaction(session):
         session.refresh(participant, with_for_update=True)
         if participant.status != "completed":
             _touch(session, participant, now)

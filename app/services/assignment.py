@@ -21,10 +21,10 @@ from sqlalchemy import ColumnElement, and_, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app.db import write_transaction
 from app.models import Event, Participant, Study
 from app.services.stimuli import CONDITIONS, STUDY_ID, get_view
 from app.services.tokens import derive_token, hash_token
-from app.services.writes import serialized_write
 
 _random = secrets.SystemRandom()
 
@@ -166,7 +166,7 @@ class AbandonmentSweep:
 
     def run_if_due(self, session: Session, now: datetime, after: timedelta) -> None:
         if self.due(session):
-            with serialized_write(session):
+            with write_transaction(session):
                 mark_abandoned(session, now, after)
 
 
@@ -190,7 +190,7 @@ def _resume(
     token_hash = hash_token(derive_token(secret_key, existing.public_id))
     if existing.token_hash != token_hash:
         # The secret key was changed: the participant's token follows it.
-        with serialized_write(session):
+        with write_transaction(session):
             session.refresh(existing, with_for_update=True)
             existing.token_hash = token_hash
             session.add(Event(participant_id=existing.id, kind="token_renewed"))
@@ -212,7 +212,7 @@ def arrive(
     if existing is not None:
         return _resume(session, existing, arrival, secret_key), False
     try:
-        with serialized_write(session):
+        with write_transaction(session):
             participant = _insert(
                 session,
                 arrival,
