@@ -51,7 +51,7 @@ def _planner(name: str, config: Config) -> Planner:
     if key not in _PLANNERS:
         _PLANNERS[key] = build_planner(load_robot(name), config)
     planner = _PLANNERS[key]
-    planner.failures.clear()
+    planner.begin()
     return planner
 
 

@@ -7,6 +7,8 @@ simulated human's belief b sampled on a coarse belief grid (parameter):
                 + (1 / lambda) * sum_{i=1..N-1} ||xi_{i+1} - xi_i||^2
     subject to  ee(xi_N) = x_r                        (terminal equality)
                 lo <= xi_i <= hi                       (joint limits, bounds)
+                ee(xi_i) inside the workspace rectangle, i = 2..N
+                ||ee(xi_{i+1}) - ee(xi_i)|| <= max_path_length * width / (N - 1)
                 g(xi_i) within bounds, i = 2..N        (planner.constraints: PR2 tool
                                                         plane, approach, table, body)
 
@@ -35,6 +37,7 @@ from planner.constraints import configuration_constraints, constraint_violation
 from planner.robot import Robot
 
 TERMINAL_TOLERANCE = 1e-3  # m; a trajectory ending farther from its target is a failure
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 CONSTRAINT_TOLERANCE = 1e-5  # violation of joint limits / configuration constraints
 
 
@@ -52,6 +55,9 @@ class RempParams:
     alpha: float = 1.0
     beta: float = 5.0
     lam: float = 1.0
+    # Longest end-effector path, in workspace widths, shared evenly by the N - 1 steps:
+    # consecutive waypoints are at most max_path_length / (N - 1) widths apart.
+    max_path_length: float = 2.0
     belief_grid: int = 15  # belief-grid nodes along the workspace's x; y spaced alike
     tol: float = 1e-6
     max_iter: int = 300
@@ -155,13 +161,41 @@ class Remp:
         # -- constraints ---------------------------------------------------------
         g_parts = [ee_list[-1] - target]
         lbg, ubg = [np.zeros(2)], [np.zeros(2)]
+        path_rows = [np.zeros(2, dtype=bool)]
+        # waypoints evenly enough spaced that the polyline the belief model sees is the
+        # path the animation shows, and the cost samples all of it
+        ee_start = robot.ee_ca(start)
+        step = params.max_path_length / (big_n - 1) * robot.workspace_scale
+        max_sq = step**2
+        previous = ee_start
+        for ee in ee_list:
+            g_parts.append(ca.sumsqr(ee - previous))
+            lbg.append(np.zeros(1))
+            ubg.append(np.array([max_sq]))
+            path_rows.append(np.ones(1, dtype=bool))
+            previous = ee
+        (x0, x1), (y0, y1) = robot.workspace["x"], robot.workspace["y"]
+        self._box_lo, self._box_hi = np.array([x0, y0]), np.array([x1, y1])
         for i in range(1, big_n):
+            # the end effector stays inside the workspace rectangle participants see
+            g_parts.append(ee_list[i - 1])
+            lbg.append(self._box_lo)
+            ubg.append(self._box_hi)
+            path_rows.append(np.ones(2, dtype=bool))
             cons = configuration_constraints(robot, waypoints[:, i])
             if cons.size:
                 g_parts.append(cons.g)
                 lbg.append(cons.lbg)
                 ubg.append(cons.ubg)
+                path_rows.append(np.zeros(cons.size, dtype=bool))
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
+        # The path rows (step length, workspace box) only bind when the belief pulls the
+        # path about; with a constant belief they are lifted (infinite bounds: Ipopt
+        # drops them) and the solution is checked against them instead.
+        rows = np.concatenate(path_rows)
+        self._lbg_free = np.where(rows, -np.inf, self._lbg)
+        self._ubg_free = np.where(rows, np.inf, self._ubg)
+        self._max_step_sq = max_sq
         lo, hi = robot.limit_arrays()
         self._lbx = np.tile(lo, big_n - 1)
         self._ubx = np.tile(hi, big_n - 1)
@@ -254,8 +288,11 @@ class Remp:
         :attr:`belief_shape`); pass a constant b0 for the static cost. Without
         ``warm_start`` or ``init`` the initial guess is the joint-space line to
         each IK solution at the target (``goals``, each of shape (n_q,), or
-        computed here), and the best solve is kept. ``init`` (N, n_q) gives
-        one initial guess instead. ``check``
+        computed here, nearest to the start first); the first that succeeds is
+        kept. ``init`` (N, n_q) gives one initial guess instead. With a
+        constant belief the step and workspace-box rows are lifted and the
+        solution is checked against them (re-solved with them if needed).
+        ``check``
         raises :class:`RempError` on failure; otherwise the result says so.
         """
         start_q, target, belief = self._check_inputs(start_q, target, belief)
@@ -274,6 +311,7 @@ class Remp:
             big_n = self.params.n_waypoints
             s = np.linspace(0.0, 1.0, big_n)[:, None]
             guesses = [start_q[None] + s * (np.asarray(g) - start_q)[None] for g in goals]
+        constant = bool(np.ptp(belief) == 0.0)
         best: RempResult | None = None
         spent = 0.0
         for guess in guesses:
@@ -282,10 +320,18 @@ class Remp:
                     f"init: expected shape ({self.params.n_waypoints}, {self.robot.n_q}), "
                     f"got {guess.shape}"
                 )
-            res = self._run(self._cold, p, guess[1:].ravel(), start_q, target, False)
+            res = self._run(self._cold, p, guess[1:].ravel(), start_q, target, False,
+                            free=constant)
+            if constant and not res.success and res.status in CONVERGED:
+                # converged outside the box or with a long step: solve with them bound
+                res2 = self._run(self._cold, p, res._x, start_q, target, False)
+                res2.seconds += res.seconds
+                res = res2
             spent += res.seconds
             if best is None or (res.success, -res.objective) > (best.success, -best.objective):
                 best = res
+            if res.success:
+                break  # goals come nearest first: the nearest one that works
         assert best is not None
         best.seconds = spent
         return best.raise_for_status() if check else best
@@ -294,10 +340,11 @@ class Remp:
         q = np.repeat(start_q[None], self.params.n_waypoints, axis=0)
         return RempResult(False, status, message, 0, 0.0, float("inf"), q, self.robot.ee_np(q))
 
-    def _run(self, solver, p, x0, start_q, target, check, lam_x=None, lam_g=None) -> RempResult:
+    def _run(self, solver, p, x0, start_q, target, check, lam_x=None, lam_g=None,
+             free: bool = False) -> RempResult:
         kwargs: dict[str, Any] = dict(
             x0=np.clip(x0, self._lbx, self._ubx), p=p, lbx=self._lbx, ubx=self._ubx,
-            lbg=self._lbg, ubg=self._ubg,
+            lbg=self._lbg_free if free else self._lbg, ubg=self._ubg_free if free else self._ubg,
         )
         if lam_x is not None and lam_g is not None:
             kwargs.update(lam_x0=lam_x, lam_g0=lam_g)
@@ -311,7 +358,10 @@ class Remp:
         ee = self.robot.ee_np(q)
         err = float(np.linalg.norm(ee[-1] - target))
         worst = float(constraint_violation(self.robot, q[1:]).max())
-        converged = bool(stats["success"]) or status == "Solved_To_Acceptable_Level"
+        outside = np.maximum(self._box_lo - ee[1:], ee[1:] - self._box_hi).max()
+        step = float(np.max(np.sum(np.diff(ee, axis=0) ** 2, axis=1))) - self._max_step_sq
+        worst = max(worst, float(outside), step)
+        converged = bool(stats["success"]) or status in CONVERGED
         success = converged and err <= TERMINAL_TOLERANCE and worst <= CONSTRAINT_TOLERANCE
         if success:
             message = "solved"

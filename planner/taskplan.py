@@ -117,7 +117,13 @@ class Planner:
     target_q: np.ndarray  # IK solution per target, (n_g, n_q)
     failures: list[str] = field(default_factory=list)
     _static: dict[Pair, RempResult] = field(default_factory=dict)
+    _belief_previous: dict[Pair, RempResult] = field(default_factory=dict)
     solves: int = 0
+
+    def begin(self) -> None:
+        """Forget warm starts and failures: each selection starts from the same state."""
+        self._belief_previous.clear()
+        self.failures.clear()
 
     @property
     def pairs(self) -> list[Pair]:
@@ -150,22 +156,37 @@ class Planner:
         return self._static[pair]
 
     def trajectory(self, pair: Pair, paths: Sequence[np.ndarray], cost: str) -> RempResult:
-        """REMP for ``pair`` after ``paths``; ``cost`` is ``"belief"`` or ``"static"``."""
-        static = self.static_for(pair)
-        if cost == "static" or not static.success:
-            return static
-        if cost != "belief":
+        """REMP for ``pair`` after ``paths``; ``cost`` is ``"belief"`` or ``"static"``.
+
+        A belief solve is warm-started from this pair's previous belief solution
+        (the previous step of the selection, under a belief one demonstration
+        older), else initialised with the static solution, else with the joint-space
+        line; the first that succeeds is kept. Before any demonstration the belief
+        is b0 everywhere, the belief cost is the static one, and so is the solution.
+        """
+        if cost not in ("belief", "static"):
             raise ValueError(f"cost: expected 'belief' or 'static', got {cost!r}")
+        static = self.static_for(pair)
+        if cost == "static" or not static.success or not paths:
+            return static
         s, g = pair
         belief = bm.belief_after(
             self.model, self.remp.belief_points, paths, self.robot.workspace_scale
         ).reshape(self.remp.belief_shape)
-        self.solves += 1
-        res = self.remp.solve(self.starts[s], self.targets[g], belief, init=static.q, check=False)
-        if not res.success:  # retry from the straight line before giving the pair up
+        start, target = self.starts[s], self.targets[g]
+        attempts: list[dict] = []
+        previous = self._belief_previous.get(pair)
+        if previous is not None:
+            attempts.append({"warm_start": previous})
+        attempts.append({"init": static.q})
+        attempts.append({"goals": self.goals_for(self.target_q[g]) or None})
+        res = static
+        for kwargs in attempts:
             self.solves += 1
-            res = self.remp.solve(self.starts[s], self.targets[g], belief,
-                                  goals=self.goals_for(self.target_q[g]) or None, check=False)
+            res = self.remp.solve(start, target, belief, check=False, **kwargs)
+            if res.success:
+                self._belief_previous[pair] = res
+                break
         return res
 
     def demo(self, pair: Pair, paths: Sequence[np.ndarray], cost: str) -> Demo | None:
@@ -179,6 +200,7 @@ class Planner:
 
 def remp_t(planner: Planner, pairs: Sequence[Pair], cost: str) -> list[Demo]:
     """Algorithm 1: REMP for each pair in order, updating the belief in between."""
+    planner.begin()
     demos: list[Demo] = []
     for pair in pairs:
         demo = planner.demo(pair, [d.path for d in demos], cost)
@@ -190,6 +212,7 @@ def remp_t(planner: Planner, pairs: Sequence[Pair], cost: str) -> list[Demo]:
 
 def greedy(planner: Planner, n_demos: int, cost: str) -> list[Demo]:
     """At each t the unused pair whose trajectory leaves the lowest sigma (ties: first)."""
+    planner.begin()
     demos: list[Demo] = []
     used: set[Pair] = set()
     for t in range(n_demos):
@@ -240,6 +263,8 @@ def fixed_t(planner: Planner, n_demos: int, cost: str, budget: int,
     demos and their sigma.
     """
     _check_budget(planner, n_demos, budget, "Algorithm 3")
+    if _cache is None:
+        planner.begin()
     cache: dict[tuple[Pair, ...], Demo | None] = {} if _cache is None else _cache
     best: tuple[float, list[Demo]] | None = None
 
@@ -268,6 +293,7 @@ def fixed_t(planner: Planner, n_demos: int, cost: str, budget: int,
 
 def incremental(planner: Planner, cost: str, params: TaskPlanParams) -> list[Demo]:
     """Algorithm 2: Algorithm 3 for T = 1, 2, ... until sigma stops falling by epsilon."""
+    planner.begin()
     cache: dict = {}  # prefixes are shared between T and T + 1
     previous = planner.sigma([])
     best: list[Demo] = []

@@ -74,8 +74,8 @@ def test_belief_and_static_share_the_first_demo_then_differ(planner_a):
     np.testing.assert_allclose(belief[0].result.q, static[0].result.q, atol=1e-6)
     for b, s in zip(belief[1:], static[1:], strict=True):
         assert b.pair != s.pair or np.abs(b.result.ee - s.result.ee).max() > 1e-3
-    # the expressive demos calibrate better (lower sigma) than the functional ones
-    assert p.sigma([d.path for d in belief]) < p.sigma([d.path for d in static])
+    # the expressive demos leave a better simulated estimate than the functional ones
+    assert iou_curve(p, belief)[-1] > iou_curve(p, static)[-1]
 
 
 def test_algorithm_3_is_the_best_ordered_sequence(small_a):
