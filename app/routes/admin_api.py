@@ -254,8 +254,12 @@ class PilotIn(BaseModel):
 
 
 @router.post("/pilot", status_code=202)
-def start_pilot(body: PilotIn, request: Request, _admin: AdminUser) -> dict[str, Any]:
-    started = pilot.RUNS.start(str(request.base_url).rstrip("/"), body.n, body.seed)
+def start_pilot(
+    body: PilotIn, request: Request, _admin: AdminUser, session: SessionDep
+) -> dict[str, Any]:
+    stimulus_set = dashboard.current_stimulus_set(session)
+    model = pilot.model_from_bundle(stimulus_set.bundle if stimulus_set else None)
+    started = pilot.RUNS.start(str(request.base_url).rstrip("/"), body.n, body.seed, model)
     return {"started": started, **pilot.RUNS.status()}
 
 

@@ -171,13 +171,15 @@ def recruitment(
 def start_pilot(
     request: Request,
     admin: AdminPage,
-    settings: SettingsDep,
+    session: SessionDep,
     csrf: Annotated[str, Form()] = "",
     n: Annotated[int, Form(ge=1, le=300)] = 30,
 ) -> Response:
     _check_csrf(admin, csrf)
     base_url = str(request.base_url).rstrip("/")
-    pilot.RUNS.start(base_url, n, seed=None)
+    stimulus_set = dashboard.current_stimulus_set(session)
+    model = pilot.model_from_bundle(stimulus_set.bundle if stimulus_set else None)
+    pilot.RUNS.start(base_url, n, None, model)
     return RedirectResponse("/admin", status_code=303)
 
 

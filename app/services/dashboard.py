@@ -484,7 +484,11 @@ def current_stimulus_set(session: Session) -> StimulusSet | None:
 def stimuli_overview(bundle: dict[str, Any], model: BeliefModel | None = None) -> dict[str, Any]:
     """Per robot x condition: the demos, the true reachable grid and the simulated belief on
     that grid after each demo (planner.belief, the project's one belief model)."""
-    model = model or BeliefModel()
+    if model is None:
+        belief = (bundle.get("hyperparameters", {}) or {}).get("belief", {}) or {}
+        model = BeliefModel(
+            **{k: float(belief[k]) for k in ("gamma", "d0", "weight", "prior") if k in belief}
+        )
     robots: dict[str, Any] = {}
     for name, robot in bundle.get("robots", {}).items():
         grid = robot.get("grid", {})

@@ -65,6 +65,18 @@ class PilotModel:
     noise_sd: float = 0.9
 
 
+def model_from_bundle(bundle: Mapping[str, Any] | None) -> PilotModel:
+    """The pilot model with the belief and human parameters the bundle was planned with
+    (``hyperparameters.belief``, ``hyperparameters.human.temperature``), else the defaults."""
+    if not bundle:
+        return PilotModel()
+    hyper = bundle.get("hyperparameters", {}) or {}
+    belief = hyper.get("belief", {}) or {}
+    fields = {k: float(belief[k]) for k in ("gamma", "d0", "weight", "prior") if k in belief}
+    temperature = (hyper.get("human", {}) or {}).get("temperature", DEFAULT_TEMPERATURE)
+    return PilotModel(belief=BeliefModel(**fields), temperature=float(temperature))
+
+
 @dataclass(frozen=True)
 class SimulatedPerson:
     gamma: float
@@ -183,7 +195,7 @@ def simulate_observations(
 
     Scores use the bundle's ground truth exactly as the server's observation table does.
     """
-    model = model or PilotModel()
+    model = model or model_from_bundle(bundle)
     robots = bundle["robots"]
     prepared = {}
     for name, robot in robots.items():
@@ -470,7 +482,9 @@ class PilotRuns:
         with self._lock:
             return dict(self._state)
 
-    def start(self, base_url: str, n: int, seed: int | None) -> bool:
+    def start(
+        self, base_url: str, n: int, seed: int | None, model: PilotModel | None = None
+    ) -> bool:
         with self._lock:
             if self._state.get("running"):
                 return False
@@ -482,7 +496,7 @@ class PilotRuns:
 
         def work() -> None:
             try:
-                result = run_http_pilot(base_url, n, seed, progress=progress)
+                result = run_http_pilot(base_url, n, seed, model=model, progress=progress)
             except Exception as exc:  # the thread must report, never die silently
                 result = {"requested": n, "completed": 0, "errors": [repr(exc)], "n_errors": 1}
             with self._lock:
@@ -526,22 +540,29 @@ def add_commands(sub: Any) -> None:
 def _cmd_pilot(args: Any) -> int:
     import json
 
+    from app.__main__ import _load_settings
+    from app.services.stimuli import StimulusError, load_bundle
+
+    settings = _load_settings()
+    try:  # the belief and human parameters the stimuli were planned with, if at hand
+        model = model_from_bundle(load_bundle(settings.resolved_stimuli))
+    except StimulusError:
+        model = PilotModel()
     if args.base_url:
-        result = run_http_pilot(args.base_url, args.n, args.seed)
+        result = run_http_pilot(args.base_url, args.n, args.seed, model=model)
     else:
         from fastapi.testclient import TestClient
 
-        from app.__main__ import _load_settings, _prepare_study
+        from app.__main__ import _prepare_study
         from app.config import ensure_development_secrets
         from app.main import create_app
         from app.migrate import upgrade
 
-        settings = _load_settings()
         ensure_development_secrets(settings)
         upgrade(settings.resolved_database_url)
         _prepare_study(settings)
         with TestClient(create_app(settings)) as client:
-            result = run_http_pilot("", args.n, args.seed, client=client)
+            result = run_http_pilot("", args.n, args.seed, model=model, client=client)
     print(json.dumps(result, indent=2))
     return 0 if result["n_errors"] == 0 else 1
 

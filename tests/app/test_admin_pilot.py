@@ -89,3 +89,16 @@ def test_power_endpoint(database_url: str, tmp_path: Path) -> None:
         out = client.get("/api/admin/power?n_per_condition=5&runs=2", headers=auth)
         assert out.status_code == 200
         assert out.json()["runs"] == 2
+
+
+def test_pilot_model_follows_the_bundle() -> None:
+    from app.services.pilot import PilotModel, model_from_bundle
+
+    bundle = synthetic_bundle()
+    assert model_from_bundle(bundle) == PilotModel()
+    bundle["hyperparameters"] = {
+        "belief": {"gamma": 120.0, "d0": 0.02, "weight": 0.8, "prior": 0.5},
+        "human": {"temperature": 0.25},
+    }
+    model = model_from_bundle(bundle)
+    assert (model.belief.gamma, model.belief.weight, model.temperature) == (120.0, 0.8, 0.25)
