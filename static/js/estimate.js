@@ -1,6 +1,15 @@
 // The reachability estimate: the query points on the table, toggled by clicks.
 
-import { drawArm, drawTable, makeView, pointerPosition, publishTargets, setupCanvas } from "./scene.js";
+import {
+  drawArm,
+  drawFocus,
+  drawTable,
+  makeView,
+  nextTarget,
+  pointerPosition,
+  publishTargets,
+  setupCanvas,
+} from "./scene.js";
 
 const RADIUS = 10;
 
@@ -13,16 +22,50 @@ export class EstimateBoard {
     this.onChange = onChange;
     this.selected = new Set();
     this.hover = null;
+    this.focused = null;
     this.onClick = (event) => this.click(event);
     this.onMove = (event) => this.move(event);
+    this.onKey = (event) => this.key(event);
+    this.onBlur = () => this.draw();
     canvas.addEventListener("click", this.onClick);
     canvas.addEventListener("mousemove", this.onMove);
+    canvas.addEventListener("keydown", this.onKey);
+    canvas.addEventListener("blur", this.onBlur);
     this.resize();
   }
 
   destroy() {
     this.canvas.removeEventListener("click", this.onClick);
     this.canvas.removeEventListener("mousemove", this.onMove);
+    this.canvas.removeEventListener("keydown", this.onKey);
+    this.canvas.removeEventListener("blur", this.onBlur);
+  }
+
+  // Arrow keys move among the points, Space or Enter toggles one.
+  key(event) {
+    if (event.key === " " || event.key === "Enter") {
+      if (this.focused === null) return;
+      event.preventDefault();
+      this.toggle(this.focused);
+      return;
+    }
+    const targets = this.points.map((point) => {
+      const [px, py] = this.view.toPx([point.x, point.y]);
+      return { key: point.index, px, py };
+    });
+    const next = nextTarget(targets, this.focused, event.key);
+    if (next !== this.focused) {
+      event.preventDefault();
+      this.focused = next;
+      this.draw();
+    }
+  }
+
+  toggle(index) {
+    if (this.selected.has(index)) this.selected.delete(index);
+    else this.selected.add(index);
+    this.draw();
+    this.onChange(this.selection());
   }
 
   resize() {
@@ -50,10 +93,7 @@ export class EstimateBoard {
   click(event) {
     const index = this.hit(event);
     if (index === null) return;
-    if (this.selected.has(index)) this.selected.delete(index);
-    else this.selected.add(index);
-    this.draw();
-    this.onChange(this.selection());
+    this.toggle(index);
   }
 
   move(event) {
@@ -92,6 +132,9 @@ export class EstimateBoard {
         ctx.lineTo(px - 1, py + 3.5);
         ctx.lineTo(px + 4.5, py - 3.5);
         ctx.stroke();
+      }
+      if (point.index === this.focused && document.activeElement === this.canvas) {
+        drawFocus(ctx, px, py, RADIUS + 6);
       }
       targets.push({ index: point.index, px, py, selected: on });
     }

@@ -1,7 +1,16 @@
 // The collaboration game: the objects on the table; the participant clicks one, the
 // server answers with the robot's pick, and both picks are animated.
 
-import { drawArm, drawTable, makeView, pointerPosition, publishTargets, setupCanvas } from "./scene.js";
+import {
+  drawArm,
+  drawFocus,
+  drawTable,
+  makeView,
+  nextTarget,
+  pointerPosition,
+  publishTargets,
+  setupCanvas,
+} from "./scene.js";
 
 const SIZE = 26;
 const PICK_MS = 700;
@@ -20,11 +29,40 @@ export class GameBoard {
     this.onPick = onPick;
     this.active = !game.done;
     this.moving = null;
+    this.focused = null;
     this.onClick = (event) => this.click(event);
     this.onMove = (event) => this.move(event);
+    this.onKey = (event) => this.key(event);
+    this.onBlur = () => this.draw();
     canvas.addEventListener("click", this.onClick);
     canvas.addEventListener("mousemove", this.onMove);
+    canvas.addEventListener("keydown", this.onKey);
+    canvas.addEventListener("blur", this.onBlur);
     this.resize();
+  }
+
+  // Arrow keys move among the objects left on the table, Space or Enter takes one.
+  key(event) {
+    if (!this.enabled) return;
+    if (event.key === " " || event.key === "Enter") {
+      if (this.focused === null || !this.remaining.has(this.focused)) return;
+      event.preventDefault();
+      this.onPick(this.focused);
+      return;
+    }
+    const targets = this.objects
+      .filter((obj) => this.remaining.has(obj.id))
+      .map((obj) => {
+        const [px, py] = this.view.toPx([obj.x, obj.y]);
+        return { key: obj.id, px, py };
+      });
+    const current = this.remaining.has(this.focused) ? this.focused : null;
+    const next = nextTarget(targets, current, event.key);
+    if (next !== this.focused) {
+      event.preventDefault();
+      this.focused = next;
+      this.draw();
+    }
   }
 
   get enabled() {
@@ -40,6 +78,8 @@ export class GameBoard {
   destroy() {
     this.canvas.removeEventListener("click", this.onClick);
     this.canvas.removeEventListener("mousemove", this.onMove);
+    this.canvas.removeEventListener("keydown", this.onKey);
+    this.canvas.removeEventListener("blur", this.onBlur);
   }
 
   resize() {
@@ -92,6 +132,9 @@ export class GameBoard {
       if (!this.remaining.has(obj.id)) continue;
       const at = view.toPx([obj.x, obj.y]);
       this.drawObject(obj, at);
+      if (obj.id === this.focused && this.active && document.activeElement === this.canvas) {
+        drawFocus(ctx, at[0], at[1], SIZE * 0.85);
+      }
       targets.push({ id: obj.id, px: at[0], py: at[1] });
     }
     if (this.moving) {

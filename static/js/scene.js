@@ -121,3 +121,40 @@ export function publishTargets(canvas, targets) {
     targets.map((t) => ({ ...t, px: Math.round(t.px * 10) / 10, py: Math.round(t.py * 10) / 10 })),
   );
 }
+
+// Keyboard navigation among targets drawn on a canvas: the nearest target in the
+// direction of the arrow key, from the current one (in CSS pixels).
+const DIRECTIONS = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, -1], ArrowDown: [0, 1] };
+
+export function nextTarget(targets, current, key) {
+  const direction = DIRECTIONS[key];
+  if (!direction || !targets.length) return current;
+  const from = targets.find((t) => t.key === current);
+  if (!from) return targets[0].key;
+  let best = current;
+  let bestScore = Infinity;
+  for (const t of targets) {
+    const dx = t.px - from.px;
+    const dy = t.py - from.py;
+    const along = dx * direction[0] + dy * direction[1];
+    if (along <= 0.5) continue;
+    const across = Math.abs(dx * direction[1] - dy * direction[0]);
+    const score = along + 2 * across;
+    if (score < bestScore) {
+      bestScore = score;
+      best = t.key;
+    }
+  }
+  return best;
+}
+
+export function drawFocus(ctx, px, py, radius) {
+  ctx.save();
+  ctx.strokeStyle = "#f0a500";
+  ctx.lineWidth = 3;
+  ctx.setLineDash([4, 3]);
+  ctx.beginPath();
+  ctx.arc(px, py, radius, 0, 2 * Math.PI);
+  ctx.stroke();
+  ctx.restore();
+}

@@ -96,6 +96,14 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
         wait_step(page, "estimate")
         points = targets(page, "#estimate-canvas")
         assert len(points) in (25, 36)
+        if round_number == 0:
+            # The keyboard works too: arrows move between points, Space toggles.
+            page.locator("#estimate-canvas").focus()
+            page.keyboard.press("ArrowRight")
+            page.keyboard.press("Space")
+            assert sum(p["selected"] for p in targets(page, "#estimate-canvas")) == 1
+            page.keyboard.press("Space")
+            assert sum(p["selected"] for p in targets(page, "#estimate-canvas")) == 0
         for point in points[::4]:
             page.locator("#estimate-canvas").click(position={"x": point["px"], "y": point["py"]})
         # Clicking twice unselects.
