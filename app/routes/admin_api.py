@@ -170,6 +170,15 @@ def figure(
     )
 
 
+ExportMode = Literal["live", "sandbox", "debug", "all"]
+
+
+def _export_options(secret_key: str, identify: bool, mode: ExportMode) -> exports.ExportOptions:
+    return exports.ExportOptions(
+        secret_key=secret_key, identify=identify, mode=None if mode == "all" else mode
+    )
+
+
 @router.get("/export")
 def export(
     request: Request,
@@ -187,11 +196,9 @@ def export(
     ],
     format: Literal["csv", "json"] = "csv",
     identify: bool = False,
-    mode: Literal["live", "sandbox", "debug", "all"] = "live",
+    mode: ExportMode = "live",
 ) -> StreamingResponse:
-    options = exports.ExportOptions(
-        secret_key=settings.secret_key, identify=identify, mode=None if mode == "all" else mode
-    )
+    options = _export_options(settings.secret_key, identify, mode)
     maker = request.app.state.sessionmaker
 
     def body() -> Iterator[bytes]:
@@ -214,11 +221,9 @@ def export_archive(
     session: SessionDep,
     settings: SettingsDep,
     identify: bool = False,
-    mode: Literal["live", "sandbox", "debug", "all"] = "live",
+    mode: ExportMode = "live",
 ) -> StreamingResponse:
-    options = exports.ExportOptions(
-        secret_key=settings.secret_key, identify=identify, mode=None if mode == "all" else mode
-    )
+    options = _export_options(settings.secret_key, identify, mode)
     spool = exports.archive_file(session, options)
 
     def body() -> Iterator[bytes]:

@@ -28,6 +28,7 @@ from app.models import (
     Study,
 )
 from app.services.analysis import CONDITIONS, LIKERT_ITEMS
+from app.services.assignment import close_if_targets_met, completed_counts
 from app.services.observations import MODES, effective_status, game_state, ground_truth, iou
 from planner.belief import BeliefModel
 from planner.belief import prior as belief_prior
@@ -76,19 +77,9 @@ def get_study(session: Session, for_update: bool = False) -> Study:
 
 
 def completed_per_condition(session: Session) -> dict[str, int]:
-    """Completed, live, non-excluded participants per condition: what targets count."""
-    rows = session.execute(
-        select(Participant.condition, func.count())
-        .where(
-            Participant.mode == "live",
-            Participant.status == "completed",
-            Participant.excluded.is_(False),
-        )
-        .group_by(Participant.condition)
-    ).all()
-    counts = {c: 0 for c in CONDITIONS}
-    counts.update({str(c): int(n) for c, n in rows})
-    return counts
+    """Completed, live, non-excluded participants per condition: what targets count (the
+    participant side's own count, so both sides close recruitment on the same numbers)."""
+    return completed_counts(session)
 
 
 def targets_reached(target: int | None, counts: dict[str, int]) -> bool:
@@ -116,19 +107,8 @@ def close_if_targets_reached(session: Session) -> bool:
     if not targets_reached(study.target_per_condition, completed_per_condition(session)):
         return False
     with write_transaction(session):
-        study = get_study(session, for_update=True)
-        counts = completed_per_condition(session)
-        if study.recruitment_open and targets_reached(study.target_per_condition, counts):
-            study.recruitment_open = False
-            session.add(
-                Event(
-                    participant_id=None,
-                    kind="recruitment_closed",
-                    data={"reason": "every condition reached its target", "counts": counts},
-                )
-            )
-            return True
-    return False
+        get_study(session, for_update=True)  # re-read and lock the row, then decide
+        return close_if_targets_met(session)
 
 
 def set_recruitment(
