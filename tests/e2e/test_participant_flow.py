@@ -131,8 +131,14 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
             objects = targets(page, "#game-canvas")
             assert objects, "no object to click"
             before = page.locator("#game-status").inner_text()
-            last = objects[-1]
-            page.locator("#game-canvas").click(position={"x": last["px"], "y": last["py"]})
+            if round_number == 1 and len(objects) == 4:
+                # The first pick with the second robot by keyboard.
+                page.locator("#game-canvas").focus()
+                page.keyboard.press("ArrowLeft")
+                page.keyboard.press("Enter")
+            else:
+                last = objects[-1]
+                page.locator("#game-canvas").click(position={"x": last["px"], "y": last["py"]})
             page.wait_for_function(
                 "before => document.querySelector('#study').dataset.gameDone === '1' || ("
                 "/^Round/.test(document.querySelector('#game-status').textContent) && "
