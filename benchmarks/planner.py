@@ -2,11 +2,11 @@
 
     python benchmarks/planner.py [--quick] [--skip-generate] [--skip-cold]
 
-Prints, per robot, the median and p95 of REMP solves as the task planning
-issues them (static: cold start from the joint-space line to an IK solution;
-belief: after one demonstration, initialised from the static solution), the
-median warm-started re-solve (target moved 5 mm, warm start from the previous
-solution's primal and dual values), then the wall time and peak memory (sum
+Prints, per robot, the median and p95 of the REMP solves ``generate`` issues
+(the greedy belief and static selections and 20 traversal draws; "static"
+are the constant-belief solves, "belief" the others), the median warm-started
+re-solve (target moved 5 mm, warm start from the previous solution's primal
+and dual values), then the wall time and peak memory (sum
 of the resident sets of the generate process and its workers) of a full
 default ``python -m planner generate`` with the ground-truth cache warm, and
 the cold ground-truth time. The machine's load average is printed beside the
@@ -30,11 +30,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from planner import belief as bm  # noqa: E402
 from planner.bundle import build_planner  # noqa: E402
 from planner.config import load_config  # noqa: E402
 from planner.reachability import compute_ground_truth, ground_truth  # noqa: E402
 from planner.robot import load_robot  # noqa: E402
+from planner.taskplan import greedy  # noqa: E402
+from planner.traversal import traversal_demos  # noqa: E402
 
 
 def tree_rss(pid: int) -> int:
@@ -83,34 +84,45 @@ def run_measured(cmd: list[str], env: dict[str, str]) -> tuple[float, int, int]:
     return time.perf_counter() - t0, peak, code
 
 
-def solve_times(name: str, n_pairs: int) -> dict[str, list[float]]:
+def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
+    """Every REMP solve of one robot's greedy belief and static selections and of
+    ``n_seeds`` traversal draws (the solves ``generate`` issues), plus warm re-solves."""
     config = load_config().for_robot(name)
     planner = build_planner(load_robot(name), config)
-    model, remp = planner.model, planner.remp
-    b0 = np.full(remp.belief_shape, model.prior)
-    pairs = planner.pairs[:n_pairs]
-    out: dict[str, list[float]] = {"static": [], "belief": [], "warm": [], "iter": [],
-                                   "cpu": []}
-    first = planner.static_for(pairs[0]).raise_for_status()
-    belief = bm.belief_after(model, remp.belief_points, [first.ee],
-                             planner.robot.workspace_scale).reshape(remp.belief_shape)
-    for s, g in pairs:
-        start, target = planner.starts[s], planner.targets[g]
-        goals = planner.goals_for(planner.target_q[g]) or None
+    remp = planner.remp
+    out: dict[str, list[float]] = {k: [] for k in ("static", "belief", "cpu", "warm", "iter")}
+    solve = remp.solve
+
+    def timed(start_q, target, belief, **kwargs):
         t0, c0 = time.perf_counter(), time.process_time()
-        static = remp.solve(start, target, b0, goals=goals)
-        out["static"].append(time.perf_counter() - t0)
+        res = solve(start_q, target, belief, **kwargs)
+        out["static" if np.ptp(belief) == 0 else "belief"].append(time.perf_counter() - t0)
         out["cpu"].append(time.process_time() - c0)
-        t0, c0 = time.perf_counter(), time.process_time()
-        remp.solve(start, target, belief, init=static.q)
-        out["belief"].append(time.perf_counter() - t0)
-        out["cpu"].append(time.process_time() - c0)
+        return res
+
+    remp.solve = timed  # type: ignore[method-assign]
+    greedy(planner, config.demos_per_robot, "belief")
+    greedy(planner, config.demos_per_robot, "static")
+    for seed in range(n_seeds):
+        traversal_demos(planner, config.demos_per_robot, seed, config.traversal,
+                        config.taskplan.target_margin)
+    remp.solve = solve  # type: ignore[method-assign]
+    b0 = np.full(remp.belief_shape, model_prior(planner))
+    for pair in planner.pairs:
+        static = planner.static_for(pair)
+        if not static.success:
+            continue
+        target = planner.targets[pair[1]]
         nudged = target + np.array([0.005, 0.0]) * (1 if target[0] < 0 else -1)
         t0 = time.perf_counter()
-        warm = remp.solve(start, nudged, b0, warm_start=static, check=False)
+        warm = remp.solve(planner.starts[pair[0]], nudged, b0, warm_start=static, check=False)
         out["warm"].append(time.perf_counter() - t0)
         out["iter"].append(warm.iterations)
     return out
+
+
+def model_prior(planner) -> float:
+    return float(planner.model.prior)
 
 
 def ms(values: list[float], q: float) -> str:
@@ -132,16 +144,16 @@ def main() -> int:
         ground_truth(load_robot(name), config.ground_truth.resolution[name],
                      workers=config.workers)
 
-    n_pairs = 8 if args.quick else 24
+    n_seeds = 3 if args.quick else 20
     print("\nREMP solve times (ms, wall; 'cpu med': this process's CPU time per solve,"
           " static and belief together):")
-    print(f"{'robot':6} {'n':>3} {'static med':>10} {'p95':>7} {'belief med':>10} {'p95':>7} "
+    print(f"{'robot':6} {'n':>4} {'static med':>10} {'p95':>7} {'belief med':>10} {'p95':>7} "
           f"{'all med':>8} {'p95':>7} {'cpu med':>8} {'warm med':>9} {'p95':>7} "
           f"{'warm iters':>10}")
     for name in config.robots:
-        t = solve_times(name, n_pairs)
+        t = solve_times(name, n_seeds)
         both = t["static"] + t["belief"]
-        print(f"{name:6} {len(t['static']):3d} {ms(t['static'], 50):>10} {ms(t['static'], 95):>7} "
+        print(f"{name:6} {len(both):4d} {ms(t['static'], 50):>10} {ms(t['static'], 95):>7} "
               f"{ms(t['belief'], 50):>10} {ms(t['belief'], 95):>7} {ms(both, 50):>8} "
               f"{ms(both, 95):>7} {ms(t['cpu'], 50):>8} {ms(t['warm'], 50):>9} "
               f"{ms(t['warm'], 95):>7} "

@@ -38,7 +38,7 @@ class GroundTruth:
     ys: np.ndarray  # of shape (ny,)
     reachable: np.ndarray  # bool, of shape (nx, ny)
     q_ik: np.ndarray  # of shape (nx, ny, n_q); NaN where unreachable
-    seconds: float  # time the computation took (0 when loaded from the cache... see cached)
+    seconds: float  # how long the computation took (stored with the cache entry)
     cached: bool
 
     @property
