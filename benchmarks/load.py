@@ -269,13 +269,31 @@ def check_database(database_url: str, prefix: str, full_study: bool) -> list[str
     return problems
 
 
-class MemoryWatch:
-    """The largest resident set size of each server process, sampled every 0.5 s."""
+class ProcessWatch:
+    """The server's processes: the largest resident set size of each, sampled every 0.5 s,
+    and the CPU time they used (what the load cost the server, whatever else runs)."""
 
     def __init__(self, pid: int) -> None:
         self.group = os.getpgid(pid)
         self.peak_kib: dict[int, int] = {}
+        self.cpu_start = self.cpu_seconds()
+        self.cpu_used = 0.0
         self._task: asyncio.Task[None] | None = None
+
+    def cpu_seconds(self) -> float:
+        ticks = os.sysconf("SC_CLK_TCK")
+        total = 0.0
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                if os.getpgid(int(entry.name)) != self.group:
+                    continue
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, ProcessLookupError):
+                continue
+            total += (int(fields[11]) + int(fields[12])) / ticks
+        return total
 
     def sample(self) -> None:
         for entry in Path("/proc").iterdir():
@@ -376,8 +394,8 @@ def main() -> int:
     )
     prefix = f"load-{args.load}-{int(time.time())}-"
 
-    async def drive() -> tuple[Stats, float, MemoryWatch | None]:
-        watch = MemoryWatch(server.process.pid) if server and server.process else None
+    async def drive() -> tuple[Stats, float, ProcessWatch | None]:
+        watch = ProcessWatch(server.process.pid) if server and server.process else None
         if watch:
             watch.start()
         try:
@@ -389,6 +407,7 @@ def main() -> int:
         finally:
             if watch:
                 watch.stop()
+                watch.cpu_used = watch.cpu_seconds() - watch.cpu_start
         return stats, seconds, watch
 
     try:
@@ -397,6 +416,12 @@ def main() -> int:
         if watch and watch.peak_kib:
             peaks = sorted(watch.peak_kib.values(), reverse=True)
             print(f"  server peak RSS per process (MiB): {[round(k / 1024) for k in peaks]}")
+            requests = sum(len(v) for v in stats.latencies.values())
+            print(
+                f"  server CPU: {watch.cpu_used:.1f} s in all, "
+                f"{1000 * watch.cpu_used / max(requests, 1):.2f} ms per request, "
+                f"{watch.cpu_used / max(stats.completed, 1):.3f} s per participant"
+            )
         problems: list[str] = []
         if database_url:
             print("database check:")
