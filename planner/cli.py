@@ -30,7 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                               description="Plan all robots x conditions and write the bundle.")
     p.add_argument("--out", required=True, type=Path, help="bundle JSON file to write")
     p.add_argument("--config", type=Path, default=None,
-                   help="config JSON (default: planner/configs/default.json)")
+                   help="config JSON (default: planner/configs/tuned-v1.json)")
     p.add_argument("--workers", type=int, default=None,
                    help="processes to use (default: the config's 'workers')")
     p.add_argument("--quiet", action="store_true", help="no progress display")

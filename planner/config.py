@@ -1,6 +1,7 @@
 """Planner configuration: one dataclass tree, loaded from a versioned JSON file.
 
-``planner/configs/default.json`` is the default; ``generate --config FILE``
+``planner/configs/tuned-v1.json`` (written by ``python -m planner tune`` from the
+untuned base ``default.json``) is the default; ``generate --config FILE``
 replaces it. ``overrides`` holds per-robot replacements of any section, e.g.
 ``{"C": {"remp": {"alpha": 2.0}}}``; :meth:`Config.for_robot` applies them.
 """
@@ -19,7 +20,7 @@ from planner import PlannerError
 from planner.belief import BeliefModel
 from planner.remp import RempParams
 
-DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.json"
+DEFAULT_CONFIG = Path(__file__).parent / "configs" / "tuned-v1.json"  # the grid search's winner
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
 
 
 def load_config(path: str | Path | None = None) -> Config:
-    """Load a config file (default: ``planner/configs/default.json``)."""
+    """Load a config file (default: :data:`DEFAULT_CONFIG`, the tuned config)."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
     try:
         raw = json.loads(path.read_text())

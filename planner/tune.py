@@ -29,7 +29,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from planner import PlannerError
+from planner import PlannerError, simulation
 from planner.config import Config, canonical_json, from_dict, load_config
 from planner.simulation import SimTask, run_sim_task, run_tasks, write_atomic
 
@@ -114,9 +114,16 @@ def apply_point(config: Config, point: Mapping[str, Any]) -> Config:
 
 
 def evaluate_point(
-    point: Mapping[str, Any], base: Config, robots: Sequence[str], n_demos: int = T_OBJECTIVE
+    point: Mapping[str, Any],
+    base: Config,
+    robots: Sequence[str],
+    n_demos: int = T_OBJECTIVE,
+    base_hash: str | None = None,
 ) -> dict[str, Any]:
-    """Belief's simulated IoU after ``n_demos`` demos for each robot at one grid point."""
+    """Belief's simulated IoU after ``n_demos`` demos for each robot at one grid point.
+
+    ``base_hash`` is the record's key (default: :func:`search_hash` of ``base`` now).
+    """
     t0 = time.perf_counter()
     config = apply_point(base, point)
     iou: dict[str, float | None] = {}
@@ -131,12 +138,14 @@ def evaluate_point(
             continue
         iou[name] = float(out["series"][0]["iou"][n_demos - 1])
         failures += len(out["failures"])
+    # a grid point is never seen twice: drop its planners (CasADi solvers) to bound memory
+    simulation._CONTEXT.clear()
     values = [v for v in iou.values() if v is not None]
     objective = sum(values) / len(robots) if len(values) == len(robots) else None
     return {
         "point": dict(point),
         "key": point_key(point),
-        "base_hash": search_hash(base),
+        "base_hash": search_hash(base) if base_hash is None else base_hash,
         "iou": iou,
         "objective": objective,
         "errors": errors,
@@ -205,15 +214,13 @@ def tune(
     robots = list(base.robots if robots is None else robots)
     points = grid_points(grid)
     results_dir.mkdir(parents=True, exist_ok=True)
+    key = search_hash(base)  # once: the planner's files may change while the search runs
     write_atomic(
         results_dir / "grid.json",
-        json.dumps(
-            {"grid": _grid_json(grid), "robots": robots, "base_hash": search_hash(base)}, indent=1
-        )
-        + "\n",
+        json.dumps({"grid": _grid_json(grid), "robots": robots, "base_hash": key}, indent=1) + "\n",
     )
     log_path = results_dir / "points.jsonl"
-    done = load_done(log_path, search_hash(base))
+    done = load_done(log_path, key)
     todo = [p for p in points if point_key(p) not in done]
     if progress:
         progress(
@@ -242,9 +249,9 @@ def tune(
                 f"{rec['seconds']:.0f} s) best {best[0]:.4f}, ETA {eta / 60:.1f} min"
             )
 
-    jobs = [(p, base, robots) for p in todo]
+    jobs = [(p, base, robots, T_OBJECTIVE, key) for p in todo]
     run_tasks(jobs, workers, _evaluate_star, on_done)
-    done = load_done(log_path, search_hash(base))
+    done = load_done(log_path, key)
     records = [done[point_key(p)] for p in points]
     return best_point(records), records
 
