@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shlex
 import subprocess
 import sys
@@ -62,8 +63,14 @@ def tree_rss(pid: int) -> int:
     return total
 
 
-def run_measured(cmd: list[str], env: dict[str, str]) -> tuple[float, int, int]:
-    """Wall seconds, peak tree RSS and return code of a command."""
+def children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_measured(cmd: list[str], env: dict[str, str]) -> tuple[float, int, int, float]:
+    """Wall seconds, peak tree RSS, return code and CPU seconds (process tree) of a command."""
+    cpu0 = children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -81,7 +88,7 @@ def run_measured(cmd: list[str], env: dict[str, str]) -> tuple[float, int, int]:
     code = proc.wait()
     done.set()
     thread.join()
-    return time.perf_counter() - t0, peak, code
+    return time.perf_counter() - t0, peak, code, children_cpu() - cpu0
 
 
 def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
@@ -132,6 +139,7 @@ def ms(values: list[float], q: float) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer solves per robot")
+    parser.add_argument("--skip-solves", action="store_true")
     parser.add_argument("--skip-generate", action="store_true")
     parser.add_argument("--skip-cold", action="store_true")
     args = parser.parse_args()
@@ -145,36 +153,38 @@ def main() -> int:
                      workers=config.workers)
 
     n_seeds = 3 if args.quick else 20
-    print("\nREMP solve times (ms, wall; 'cpu med': this process's CPU time per solve,"
-          " static and belief together):")
-    print(f"{'robot':6} {'n':>4} {'static med':>10} {'p95':>7} {'belief med':>10} {'p95':>7} "
-          f"{'all med':>8} {'p95':>7} {'cpu med':>8} {'warm med':>9} {'p95':>7} "
-          f"{'warm iters':>10}")
-    for name in config.robots:
+    if not args.skip_solves:
+        print("\nREMP solve times (ms, wall; 'cpu med': this process's CPU time per solve,"
+              " static and belief together):")
+        print(f"{'robot':6} {'n':>4} {'static med':>10} {'p95':>7} {'belief med':>10} "
+              f"{'p95':>7} {'all med':>8} {'p95':>7} {'cpu med':>8} {'warm med':>9} "
+              f"{'p95':>7} {'warm iters':>10}")
+    for name in [] if args.skip_solves else config.robots:
         t = solve_times(name, n_seeds)
         both = t["static"] + t["belief"]
         print(f"{name:6} {len(both):4d} {ms(t['static'], 50):>10} {ms(t['static'], 95):>7} "
               f"{ms(t['belief'], 50):>10} {ms(t['belief'], 95):>7} {ms(both, 50):>8} "
               f"{ms(both, 95):>7} {ms(t['cpu'], 50):>8} {ms(t['warm'], 50):>9} "
-              f"{ms(t['warm'], 95):>7} "
-              f"{float(np.median(t['iter'])):>10.0f}")
+              f"{ms(t['warm'], 95):>7} {float(np.median(t['iter'])):>10.0f}")
 
     if not args.skip_generate:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "stimuli.json"
             cmd = [sys.executable, "-m", "planner", "generate", "--out", str(out), "--quiet"]
-            wall, peak, code = run_measured(cmd, dict(os.environ))
+            wall, peak, code, cpu = run_measured(cmd, dict(os.environ))
             print(f"\nfull default generate (ground-truth cache warm): {wall:.1f} s wall, "
-                  f"peak memory {peak / 2**20:.0f} MiB (process tree), exit {code}")
+                  f"{cpu:.1f} s CPU (process tree), peak memory {peak / 2**20:.0f} MiB "
+                  f"(process tree), exit {code}")
             print(f"  command: python -m planner generate --out {out.name} --quiet")
     if not args.skip_cold:
         print("\ncold ground truth (no cache):")
         for name in config.robots:
-            t0 = time.perf_counter()
+            t0, c0, k0 = time.perf_counter(), time.process_time(), children_cpu()
             gt = compute_ground_truth(load_robot(name), config.ground_truth.resolution[name],
                                       workers=config.workers)
-            print(f"  {name}: {time.perf_counter() - t0:.1f} s for {gt.reachable.size} nodes "
-                  f"at {config.ground_truth.resolution[name]} m")
+            cpu = time.process_time() - c0 + children_cpu() - k0
+            print(f"  {name}: {time.perf_counter() - t0:.1f} s wall, {cpu:.1f} s CPU, for "
+                  f"{gt.reachable.size} nodes at {config.ground_truth.resolution[name]} m")
     print(f"\nload average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     return 0
 

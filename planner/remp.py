@@ -230,7 +230,6 @@ class Remp:
         }
         self._cold = ca.nlpsol("remp", "ipopt", nlp, opts)
         self._warm = ca.nlpsol("remp_warm", "ipopt", nlp, warm)
-        self._objective = ca.Function("objective", [nlp["x"], nlp["p"]], [objective])
         self.build_seconds = time.perf_counter() - t0
         self._ik: Any = None
 
