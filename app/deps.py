@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
@@ -12,12 +12,18 @@ from app.config import Settings
 from app.services import auth
 
 
-def get_app_settings(request: Request) -> Settings:
+# Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency in
+# its thread pool, and each such hop costs more than the work of most of them.
+
+
+async def get_app_settings(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
 
 
-def get_session(request: Request) -> Iterator[Session]:
+async def get_session(request: Request) -> AsyncIterator[Session]:
+    # Creating a Session opens nothing; its connection is taken on first use, in the
+    # route's own thread.
     with request.app.state.sessionmaker() as session:
         yield session
 
@@ -41,7 +47,7 @@ def _admin_session(request: Request, settings: Settings) -> auth.AdminSession | 
     return auth.read_session(settings.secret_key, request.cookies.get(auth.SESSION_COOKIE))
 
 
-def require_admin_api(request: Request, settings: SettingsDep) -> str:
+async def require_admin_api(request: Request, settings: SettingsDep) -> str:
     """``/api/admin/*``: the Bearer token, or the dashboard's session (with its CSRF header
     on anything but GET/HEAD). Returns how the researcher authenticated."""
     token = auth.bearer_token(request.headers.get("Authorization"))
@@ -59,7 +65,7 @@ def require_admin_api(request: Request, settings: SettingsDep) -> str:
     return "session"
 
 
-def require_admin_page(request: Request, settings: SettingsDep) -> auth.AdminSession:
+async def require_admin_page(request: Request, settings: SettingsDep) -> auth.AdminSession:
     """Dashboard pages: a valid session cookie, else a redirect to the login page."""
     session = _admin_session(request, settings)
     if session is None:

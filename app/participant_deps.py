@@ -68,14 +68,14 @@ def get_robot(robot: str, participant: CurrentParticipant, session: SessionDep) 
 RobotParam = Annotated[RobotView, Depends(get_robot)]
 
 
-def get_study_config(settings: SettingsDep) -> StudyConfig:
+async def get_study_config(settings: SettingsDep) -> StudyConfig:
     return load_study_config(settings.study_config)
 
 
 StudyConfigDep = Annotated[StudyConfig, Depends(get_study_config)]
 
 
-def limit_session_creation(request: Request, settings: SettingsDep) -> None:
+async def limit_session_creation(request: Request, settings: SettingsDep) -> None:
     """``CALIB_SESSION_RATE_LIMIT`` new sessions a minute per client address (off at 0)."""
     limiter = getattr(request.app.state, "session_limiter", None)
     if limiter is None:
