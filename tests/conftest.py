@@ -4,15 +4,14 @@ and headless Chromium through Playwright."""
 from __future__ import annotations
 
 import os
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from tests.support.bundle import real_bundle, write_synthetic_bundle
+from tests.support.bundle import PlannerFailed, real_bundle, write_synthetic_bundle
 from tests.support.postgres import PostgresServer, start_server
-from tests.support.requirements import unavailable
+from tests.support.requirements import in_ci, unavailable
 from tests.support.server import PROJECT_ROOT, LiveServer
 
 CHROMIUM = "/usr/bin/chromium"
@@ -58,21 +57,15 @@ def stimulus_bundle(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Path:
     """One stimulus bundle for the whole session: the real ``planner generate`` output,
-    generated once per planner version into the pytest cache; the synthetic bundle of
-    tests/support/bundle.py when ``TEST_STIMULI=synthetic`` or the planner fails."""
-    if os.environ.get("TEST_STIMULI") != "synthetic":
-        pytest_cache = getattr(request.config, "cache", None)
-        cache = (
-            Path(pytest_cache.mkdir("calib-stimuli"))
-            if pytest_cache is not None
-            else tmp_path_factory.mktemp("calib-stimuli")
-        )
-        path = real_bundle(PROJECT_ROOT, cache)
-        if path is not None:
-            return path
-        warnings.warn(
-            "planner generate failed; the server tests use the synthetic bundle", stacklevel=2
-        )
+    generated once per planner version into the pytest cache. ``TEST_STIMULI=synthetic``
+    (never in CI) uses the small synthetic bundle of tests/support/bundle.py instead, for
+    quick runs of the server's tests while the planner changes."""
+    if os.environ.get("TEST_STIMULI") != "synthetic" or in_ci():
+        cache = Path(request.config.cache.mkdir("calib-stimuli"))
+        try:
+            return real_bundle(PROJECT_ROOT, cache)
+        except PlannerFailed as exc:
+            pytest.fail(f"the server's tests need the planner's bundle: {exc}", pytrace=False)
     return write_synthetic_bundle(tmp_path_factory.mktemp("stimuli") / "stimuli.json")
 
 

@@ -140,9 +140,14 @@ def planner_fingerprint(root: Path) -> str:
     return digest.hexdigest()
 
 
-def real_bundle(root: Path, cache_dir: Path, timeout_s: float = 900.0) -> Path | None:
+class PlannerFailed(RuntimeError):
+    pass
+
+
+def real_bundle(root: Path, cache_dir: Path, timeout_s: float = 900.0) -> Path:
     """The bundle of ``python -m planner generate`` with the default config, generated once
-    per planner version into ``cache_dir``; ``None`` when the planner cannot make one."""
+    per planner version into ``cache_dir``; raises :class:`PlannerFailed` saying why when
+    the planner cannot make one."""
     import subprocess
     import sys
 
@@ -159,10 +164,12 @@ def real_bundle(root: Path, cache_dir: Path, timeout_s: float = 900.0) -> Path |
             text=True,
             timeout=timeout_s,
         )
-    except subprocess.TimeoutExpired:
-        return None
+    except subprocess.TimeoutExpired as exc:
+        raise PlannerFailed(f"planner generate took longer than {timeout_s:.0f} s") from exc
     if result.returncode != 0 or not partial.exists():
-        return None
+        raise PlannerFailed(
+            f"planner generate exited with {result.returncode}:\n{result.stderr[-3000:]}"
+        )
     partial.replace(path)
     for old in cache_dir.glob("stimuli-*.json"):
         if old != path:
