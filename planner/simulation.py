@@ -120,7 +120,9 @@ def measures_after_each(
         est = belief_model.estimate(b)
         out["iou"].append(iou(est[:grid_n], scene.grid_truth))
         out["iou_queries"].append(iou(est[grid_n : grid_n + query_n], scene.query_truth))
-        out["reward"].append(expected_reward(scene.objects, b[grid_n + query_n :], temperature))
+        out["reward"].append(
+            expected_reward(scene.objects, b[grid_n + query_n :].tolist(), temperature)
+        )
     return out
 
 
