@@ -37,8 +37,10 @@ lint: $(STAMP)
 test-deps:
 	@bash scripts/test-deps.sh
 
+# Every test, then the ones that drive the real server again on PostgreSQL with 4 workers.
 pytest: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
+	TEST_LIVE_DATABASE=postgresql $(PY) -m pytest -m live $(PYTEST_ARGS)
 
 test: $(STAMP) test-deps lint pytest
 

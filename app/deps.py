@@ -11,7 +11,6 @@ from sqlalchemy.orm import Session
 from app.config import Settings
 from app.services import auth
 
-
 # Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency in
 # its thread pool, and each such hop costs more than the work of most of them.
 

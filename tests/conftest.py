@@ -71,15 +71,33 @@ def stimulus_bundle(
 
 @pytest.fixture(scope="session")
 def live_server(
-    tmp_path_factory: pytest.TempPathFactory, stimulus_bundle: Path
+    request: pytest.FixtureRequest,
+    tmp_path_factory: pytest.TempPathFactory,
+    stimulus_bundle: Path,
 ) -> Iterator[LiveServer]:
-    """``python -m app serve`` on SQLite, in development mode, on a free port."""
-    server = LiveServer(
-        var_dir=tmp_path_factory.mktemp("live-var"), env={"CALIB_STIMULI": str(stimulus_bundle)}
-    )
+    """``python -m app serve`` in development mode on a free port: on SQLite with one
+    worker, or with ``TEST_LIVE_DATABASE=postgresql`` on the throwaway PostgreSQL server
+    with ``TEST_LIVE_WORKERS`` (default 4) workers."""
+    env = {"CALIB_STIMULI": str(stimulus_bundle)}
+    workers = 1
+    database = None
+    if os.environ.get("TEST_LIVE_DATABASE") == "postgresql":
+        postgres: PostgresServer = request.getfixturevalue("postgres_server")
+        database = postgres.create_database()
+        env["CALIB_DATABASE_URL"] = database
+        workers = int(os.environ.get("TEST_LIVE_WORKERS", "4"))
+    server = LiveServer(var_dir=tmp_path_factory.mktemp("live-var"), env=env, workers=workers)
     server.start()
     yield server
     server.stop()
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    # `-m live` selects the tests that drive the real server, to run them again on
+    # PostgreSQL with several workers (see the Makefile's test target).
+    for item in items:
+        if "live_server" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.live)
 
 
 @pytest.fixture(scope="session")

@@ -264,13 +264,15 @@ def start_pilot(
 ) -> dict[str, Any]:
     stimulus_set = dashboard.current_stimulus_set(session)
     model = pilot.model_from_bundle(stimulus_set.bundle if stimulus_set else None)
-    started = pilot.RUNS.start(str(request.base_url).rstrip("/"), body.n, body.seed, model)
-    return {"started": started, **pilot.RUNS.status()}
+    started = pilot.RUNS.start(
+        request.app.state.sessionmaker, str(request.base_url).rstrip("/"), body.n, body.seed, model
+    )
+    return {"started": started, **pilot.RUNS.status(session)}
 
 
 @router.get("/pilot")
-def pilot_status(_admin: AdminUser) -> dict[str, Any]:
-    return pilot.RUNS.status()
+def pilot_status(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
+    return pilot.RUNS.status(session)
 
 
 @router.get("/power")

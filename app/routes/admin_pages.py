@@ -141,7 +141,7 @@ def overview(
         title="Overview",
         data=data,
         pilot=pilot_data,
-        pilot_run=pilot.RUNS.status(),
+        pilot_run=pilot.RUNS.status(session),
         categories=dashboard.CATEGORIES,
     )
 
@@ -179,7 +179,7 @@ def start_pilot(
     base_url = str(request.base_url).rstrip("/")
     stimulus_set = dashboard.current_stimulus_set(session)
     model = pilot.model_from_bundle(stimulus_set.bundle if stimulus_set else None)
-    pilot.RUNS.start(base_url, n, None, model)
+    pilot.RUNS.start(request.app.state.sessionmaker, base_url, n, None, model)
     return RedirectResponse("/admin", status_code=303)
 
 

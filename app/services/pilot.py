@@ -34,7 +34,11 @@ from typing import Any
 
 import httpx
 import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
 
+from app.db import write_transaction
+from app.models import Event
 from app.services.analysis import CONDITIONS, LIKERT_ITEMS
 from planner.belief import BeliefModel, belief_after, squared_distance_to_path
 from planner.game import (
@@ -472,35 +476,76 @@ def run_http_pilot(
 
 
 class PilotRuns:
-    """At most one pilot at a time in a background thread, started from the dashboard."""
+    """At most one pilot at a time, run in a background thread of the worker that was asked.
 
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._state: dict[str, Any] = {"running": False}
+    Its state is a row of the ``event`` table (kind ``pilot_run``, no participant), so any
+    worker, and any replica, answers the dashboard's status requests alike. A run whose
+    worker died stops counting as running once it has made no progress for
+    ``STALE_AFTER_S``.
+    """
 
-    def status(self) -> dict[str, Any]:
-        with self._lock:
-            return dict(self._state)
+    KIND = "pilot_run"
+    STALE_AFTER_S = 300.0
+
+    def status(self, session: Session) -> dict[str, Any]:
+        row = self._latest(session)
+        session.commit()
+        if row is None:
+            return {"running": False}
+        state = dict(row.data)
+        if state.get("running") and time.time() - state.get("updated_at", 0) > self.STALE_AFTER_S:
+            return {"running": False, "last": {**state, "stale": True}}
+        return state
+
+    def _latest(self, session: Session) -> Event | None:
+        return session.scalars(
+            select(Event)
+            .where(Event.kind == self.KIND, Event.participant_id.is_(None))
+            .order_by(Event.id.desc())
+            .limit(1)
+        ).first()
 
     def start(
-        self, base_url: str, n: int, seed: int | None, model: PilotModel | None = None
+        self,
+        sessionmaker: Callable[[], Session],
+        base_url: str,
+        n: int,
+        seed: int | None,
+        model: PilotModel | None = None,
     ) -> bool:
-        with self._lock:
-            if self._state.get("running"):
+        now = time.time()
+        with sessionmaker() as session:
+            if self.status(session).get("running"):
                 return False
-            self._state = {"running": True, "done": 0, "requested": n, "started_at": time.time()}
+            with write_transaction(session):
+                # Checked again under the write lock: two clicks start one run.
+                latest = self._latest(session)
+                if (
+                    latest is not None
+                    and latest.data.get("running")
+                    and now - latest.data.get("updated_at", 0) <= self.STALE_AFTER_S
+                ):
+                    return False
+                state = {"running": True, "done": 0, "requested": n, "started_at": now}
+                event = Event(kind=self.KIND, data={**state, "updated_at": now})
+                session.add(event)
+            run_id = event.id
+
+        def save(data: dict[str, Any]) -> None:
+            with sessionmaker() as session, write_transaction(session):
+                row = session.get(Event, run_id)
+                if row is not None:
+                    row.data = {**data, "updated_at": time.time()}
 
         def progress(i: int, total: int) -> None:
-            with self._lock:
-                self._state["done"] = i
+            save({**state, "done": i})
 
         def work() -> None:
             try:
                 result = run_http_pilot(base_url, n, seed, model=model, progress=progress)
             except Exception as exc:  # the thread must report, never die silently
                 result = {"requested": n, "completed": 0, "errors": [repr(exc)], "n_errors": 1}
-            with self._lock:
-                self._state = {"running": False, "last": result}
+            save({"running": False, "last": result})
 
         threading.Thread(target=work, name="calib-pilot", daemon=True).start()
         return True

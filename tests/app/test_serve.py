@@ -11,7 +11,8 @@ def test_serve_prints_links_and_answers(live_server: LiveServer) -> None:
     log = live_server.log()
     assert f"participant link: {live_server.base_url}/study" in log
     assert f"admin dashboard:  {live_server.base_url}/admin" in log
-    assert (live_server.var_dir / "calib.sqlite3").exists()
+    if "CALIB_DATABASE_URL" not in live_server.env:
+        assert (live_server.var_dir / "calib.sqlite3").exists()
     assert (live_server.var_dir / "secrets.json").exists()
 
     health = httpx.get(f"{live_server.base_url}/healthz")
