@@ -72,8 +72,9 @@ def run_measured(cmd: list[str], env: dict[str, str]) -> tuple[float, int, int, 
     """Wall seconds, peak tree RSS, return code and CPU seconds (process tree) of a command."""
     cpu0 = children_cpu()
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     peak = 0
     done = threading.Event()
 
@@ -111,8 +112,9 @@ def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
     greedy(planner, config.demos_per_robot, "belief")
     greedy(planner, config.demos_per_robot, "static")
     for seed in range(n_seeds):
-        traversal_demos(planner, config.demos_per_robot, seed, config.traversal,
-                        config.taskplan.target_margin)
+        traversal_demos(
+            planner, config.demos_per_robot, seed, config.traversal, config.taskplan.target_margin
+        )
     remp.solve = solve  # type: ignore[method-assign]
     b0 = np.full(remp.belief_shape, model_prior(planner))
     for pair in planner.pairs:
@@ -145,46 +147,58 @@ def main() -> int:
     args = parser.parse_args()
     command = "python benchmarks/planner.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     print(f"command: {command.strip()}")
-    print(f"machine: {os.cpu_count()} cores, load average before: "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(
+        f"machine: {os.cpu_count()} cores, load average before: "
+        f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}"
+    )
     config = load_config()
     for name in config.robots:  # make sure the cache is warm for the solve benchmark
-        ground_truth(load_robot(name), config.ground_truth.resolution[name],
-                     workers=config.workers)
+        ground_truth(load_robot(name), config.ground_truth.resolution[name], workers=config.workers)
 
     n_seeds = 3 if args.quick else 20
     if not args.skip_solves:
-        print("\nREMP solve times (ms, wall; 'cpu med': this process's CPU time per solve,"
-              " static and belief together):")
-        print(f"{'robot':6} {'n':>4} {'static med':>10} {'p95':>7} {'belief med':>10} "
-              f"{'p95':>7} {'all med':>8} {'p95':>7} {'cpu med':>8} {'warm med':>9} "
-              f"{'p95':>7} {'warm iters':>10}")
+        print(
+            "\nREMP solve times (ms, wall; 'cpu med': this process's CPU time per solve,"
+            " static and belief together):"
+        )
+        print(
+            f"{'robot':6} {'n':>4} {'static med':>10} {'p95':>7} {'belief med':>10} "
+            f"{'p95':>7} {'all med':>8} {'p95':>7} {'cpu med':>8} {'warm med':>9} "
+            f"{'p95':>7} {'warm iters':>10}"
+        )
     for name in [] if args.skip_solves else config.robots:
         t = solve_times(name, n_seeds)
         both = t["static"] + t["belief"]
-        print(f"{name:6} {len(both):4d} {ms(t['static'], 50):>10} {ms(t['static'], 95):>7} "
-              f"{ms(t['belief'], 50):>10} {ms(t['belief'], 95):>7} {ms(both, 50):>8} "
-              f"{ms(both, 95):>7} {ms(t['cpu'], 50):>8} {ms(t['warm'], 50):>9} "
-              f"{ms(t['warm'], 95):>7} {float(np.median(t['iter'])):>10.0f}")
+        print(
+            f"{name:6} {len(both):4d} {ms(t['static'], 50):>10} {ms(t['static'], 95):>7} "
+            f"{ms(t['belief'], 50):>10} {ms(t['belief'], 95):>7} {ms(both, 50):>8} "
+            f"{ms(both, 95):>7} {ms(t['cpu'], 50):>8} {ms(t['warm'], 50):>9} "
+            f"{ms(t['warm'], 95):>7} {float(np.median(t['iter'])):>10.0f}"
+        )
 
     if not args.skip_generate:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "stimuli.json"
             cmd = [sys.executable, "-m", "planner", "generate", "--out", str(out), "--quiet"]
             wall, peak, code, cpu = run_measured(cmd, dict(os.environ))
-            print(f"\nfull default generate (ground-truth cache warm): {wall:.1f} s wall, "
-                  f"{cpu:.1f} s CPU (process tree), peak memory {peak / 2**20:.0f} MiB "
-                  f"(process tree), exit {code}")
+            print(
+                f"\nfull default generate (ground-truth cache warm): {wall:.1f} s wall, "
+                f"{cpu:.1f} s CPU (process tree), peak memory {peak / 2**20:.0f} MiB "
+                f"(process tree), exit {code}"
+            )
             print(f"  command: python -m planner generate --out {out.name} --quiet")
     if not args.skip_cold:
         print("\ncold ground truth (no cache):")
         for name in config.robots:
             t0, c0, k0 = time.perf_counter(), time.process_time(), children_cpu()
-            gt = compute_ground_truth(load_robot(name), config.ground_truth.resolution[name],
-                                      workers=config.workers)
+            gt = compute_ground_truth(
+                load_robot(name), config.ground_truth.resolution[name], workers=config.workers
+            )
             cpu = time.process_time() - c0 + children_cpu() - k0
-            print(f"  {name}: {time.perf_counter() - t0:.1f} s wall, {cpu:.1f} s CPU, for "
-                  f"{gt.reachable.size} nodes at {config.ground_truth.resolution[name]} m")
+            print(
+                f"  {name}: {time.perf_counter() - t0:.1f} s wall, {cpu:.1f} s CPU, for "
+                f"{gt.reachable.size} nodes at {config.ground_truth.resolution[name]} m"
+            )
     print(f"\nload average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     return 0
 

@@ -55,6 +55,8 @@ def animate(robot: Robot, q: np.ndarray, params: AnimationParams) -> Animation:
         frames_q = np.repeat(qk, n_frames + 1, axis=0)
     frames_q[-1] = q[-1]
     return Animation(
-        q=frames_q, frames=robot.display_np(frames_q), fps=params.fps,
+        q=frames_q,
+        frames=robot.display_np(frames_q),
+        fps=params.fps,
         duration_s=n_frames / params.fps,
     )

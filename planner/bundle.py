@@ -57,8 +57,11 @@ def _planner(name: str, config: Config) -> Planner:
 
 def _demo_record(demo: Demo) -> dict[str, Any]:
     return {
-        "start_q": demo.start_q, "target": demo.target, "q": demo.result.q,
-        "ee": demo.result.ee, "solver": demo.result.solver_stats(),
+        "start_q": demo.start_q,
+        "target": demo.target,
+        "q": demo.result.q,
+        "ee": demo.result.ee,
+        "solver": demo.result.solver_stats(),
     }
 
 
@@ -135,8 +138,9 @@ class Progress:
             filled = int(width * self.done / max(self.total, 1))
             bar = "#" * filled + "." * (width - filled)
             end = "\n" if self.done == self.total else ""
-            self.stream.write(f"\r\033[K[{bar}] {self.done}/{self.total} {label} "
-                              f"({elapsed:.1f} s){end}")
+            self.stream.write(
+                f"\r\033[K[{bar}] {self.done}/{self.total} {label} ({elapsed:.1f} s){end}"
+            )
         else:
             self.stream.write(f"[{self.done}/{self.total}] {label} ({elapsed:.1f} s)\n")
         self.stream.flush()
@@ -164,8 +168,11 @@ def rounded(value: Any) -> Any:
 
 def _without_seconds(value: Any) -> Any:
     if isinstance(value, dict):
-        return {k: _without_seconds(v) for k, v in value.items()
-                if not (k == "seconds" and "iterations" in value)}
+        return {
+            k: _without_seconds(v)
+            for k, v in value.items()
+            if not (k == "seconds" and "iterations" in value)
+        }
     if isinstance(value, list):
         return [_without_seconds(v) for v in value]
     return value
@@ -179,18 +186,25 @@ def content_hash(bundle: dict[str, Any]) -> str:
 
 def config_hash(config: Config) -> str:
     robots = {name: load_robot(name).sha256 for name in config.robots}
-    text = canonical_json({"config": config.to_dict(), "robots": robots,
-                           "planner_version": __version__})
+    text = canonical_json(
+        {"config": config.to_dict(), "robots": robots, "planner_version": __version__}
+    )
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _demo_json(robot: Robot, record: dict[str, Any], iou_after: float,
-               config: Config) -> dict[str, Any]:
+def _demo_json(
+    robot: Robot, record: dict[str, Any], iou_after: float, config: Config
+) -> dict[str, Any]:
     anim = animate(robot, record["q"], config.animation)
     return {
-        "start_q": record["start_q"], "target": record["target"], "q": record["q"],
-        "ee": record["ee"], "frames": anim.frames, "fps": anim.fps,
-        "duration_s": anim.duration_s, "solver": record["solver"],
+        "start_q": record["start_q"],
+        "target": record["target"],
+        "q": record["q"],
+        "ee": record["ee"],
+        "frames": anim.frames,
+        "fps": anim.fps,
+        "duration_s": anim.duration_s,
+        "solver": record["solver"],
         "simulated_iou_after": iou_after,
     }
 
@@ -233,7 +247,7 @@ def make_tasks(config: Config) -> list[Task]:
                 tasks.append(Task(name, kind))
                 continue
             seeds = list(range(config.for_robot(name).traversal.n_seeds))
-            chunks = [tuple(seeds[i:i + SEED_CHUNK]) for i in range(0, len(seeds), SEED_CHUNK)]
+            chunks = [tuple(seeds[i : i + SEED_CHUNK]) for i in range(0, len(seeds), SEED_CHUNK)]
             for k, chunk in enumerate(chunks or [()]):
                 tasks.append(Task(name, "traversal", chunk, draw=(k == 0)))
     return tasks
@@ -287,8 +301,9 @@ def generate_bundle(
         for kind in config.conditions:
             mine = [t for t in tasks if t.robot == name and t.kind == kind]
             main = results[next(t for t in mine if t.kind != "traversal" or t.draw)]
-            demos = [_demo_json(robot, rec, main["iou"][i], rcfg)
-                     for i, rec in enumerate(main["demos"])]
+            demos = [
+                _demo_json(robot, rec, main["iou"][i], rcfg) for i, rec in enumerate(main["demos"])
+            ]
             cond: dict[str, Any] = {"demos": demos}
             if kind == "traversal":
                 curves = np.array([c for t in mine for c in results[t]["curves"]])

@@ -26,13 +26,24 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """The ``generate`` subcommand."""
-    p = subparsers.add_parser("generate", help=SUBCOMMANDS["generate"][1],
-                              description="Plan all robots x conditions and write the bundle.")
+    p = subparsers.add_parser(
+        "generate",
+        help=SUBCOMMANDS["generate"][1],
+        description="Plan all robots x conditions and write the bundle.",
+    )
     p.add_argument("--out", required=True, type=Path, help="bundle JSON file to write")
-    p.add_argument("--config", type=Path, default=None,
-                   help="config JSON (default: planner/configs/tuned-v1.json)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="processes to use (default: the config's 'workers')")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="config JSON (default: planner/configs/tuned-v1.json)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes to use (default: the config's 'workers')",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run_generate)
 
@@ -52,8 +63,12 @@ def run_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _placeholder(name: str, help_text: str, subparsers: argparse._SubParsersAction,
-                 reason: str = "not available yet") -> None:
+def _placeholder(
+    name: str,
+    help_text: str,
+    subparsers: argparse._SubParsersAction,
+    reason: str = "not available yet",
+) -> None:
     p = subparsers.add_parser(name, help=f"{help_text} ({reason})")
     p.add_argument("rest", nargs=argparse.REMAINDER)
 
@@ -74,16 +89,20 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers.required = True
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         try:
-            module = sys.modules[__name__] if module_name == __name__ else \
-                importlib.import_module(module_name)
+            module = (
+                sys.modules[__name__]
+                if module_name == __name__
+                else importlib.import_module(module_name)
+            )
         except ModuleNotFoundError as exc:
             if exc.name != module_name:
                 raise
             _placeholder(name, help_text, subparsers)
             continue
         except Exception as exc:  # a broken sibling command must not take the others down
-            _placeholder(name, help_text, subparsers,
-                         f"unavailable: {module_name} failed to import: {exc!r}")
+            _placeholder(
+                name, help_text, subparsers, f"unavailable: {module_name} failed to import: {exc!r}"
+            )
             continue
         if not hasattr(module, "add_parser"):  # the module exists but has no command yet
             _placeholder(name, help_text, subparsers)

@@ -65,8 +65,9 @@ def _raw_constraints(robot: Robot, points: list[Any], rot: list[list[Any]]) -> l
     ]
     for p, r, label in _sample_points(robot, points):
         rows.append((p[2] - (top + r), 0.0, np.inf, f"table:{label}"))
-        rows.append(((p[0] - cx) ** 2 + (p[1] - cy) ** 2 - (radius + r) ** 2, 0.0, np.inf,
-                     f"body:{label}"))
+        rows.append(
+            ((p[0] - cx) ** 2 + (p[1] - cy) ** 2 - (radius + r) ** 2, 0.0, np.inf, f"body:{label}")
+        )
     return rows
 
 

@@ -79,8 +79,12 @@ class IkSolver:
         seed = np.asarray(seed, dtype=float).reshape(self.robot.n_q)
         x0 = np.clip(seed, self._lbx + 1e-6, self._ubx - 1e-6)
         sol = self._solver(
-            x0=x0, p=np.concatenate([target, seed]), lbx=self._lbx, ubx=self._ubx,
-            lbg=self._lbg, ubg=self._ubg,
+            x0=x0,
+            p=np.concatenate([target, seed]),
+            lbx=self._lbx,
+            ubx=self._ubx,
+            lbg=self._lbg,
+            ubg=self._ubg,
         )
         q = np.asarray(sol["x"]).ravel()
         status = self._solver.stats()["return_status"]

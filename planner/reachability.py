@@ -98,8 +98,13 @@ def _planar_branches(robot: Robot, points: np.ndarray):
         q1 = np.arctan2(y, x) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
         for k in (-1, 0, 1):
             a = q1 + 2 * np.pi * k
-            ok = (inside & (a >= lo1 - LIMIT_SLACK) & (a <= hi1 + LIMIT_SLACK)
-                  & (q2 >= lo2 - LIMIT_SLACK) & (q2 <= hi2 + LIMIT_SLACK))
+            ok = (
+                inside
+                & (a >= lo1 - LIMIT_SLACK)
+                & (a <= hi1 + LIMIT_SLACK)
+                & (q2 >= lo2 - LIMIT_SLACK)
+                & (q2 <= hi2 + LIMIT_SLACK)
+            )
             yield ok, np.stack([np.clip(a, lo1, hi1), np.clip(q2, lo2, hi2)], axis=1)
 
 
@@ -229,8 +234,12 @@ def ground_truth(
     if path.is_file():
         with np.load(path) as data:
             return GroundTruth(
-                data["xs"], data["ys"], data["reachable"].astype(bool), data["q_ik"],
-                float(data["seconds"]), cached=True,
+                data["xs"],
+                data["ys"],
+                data["reachable"].astype(bool),
+                data["q_ik"],
+                float(data["seconds"]),
+                cached=True,
             )
     gt = compute_ground_truth(robot, resolution, workers)
     directory.mkdir(parents=True, exist_ok=True)

@@ -297,8 +297,16 @@ class Remp:
         start_q, target, belief = self._check_inputs(start_q, target, belief)
         p = np.concatenate([start_q, target, belief.ravel(order="F")])
         if warm_start is not None:
-            return self._run(self._warm, p, warm_start._x, start_q, target, check,
-                             warm_start._lam_x, warm_start._lam_g)
+            return self._run(
+                self._warm,
+                p,
+                warm_start._x,
+                start_q,
+                target,
+                check,
+                warm_start._lam_x,
+                warm_start._lam_g,
+            )
         if init is not None:
             guesses = [np.asarray(init, dtype=float)]
         else:
@@ -319,8 +327,7 @@ class Remp:
                     f"init: expected shape ({self.params.n_waypoints}, {self.robot.n_q}), "
                     f"got {guess.shape}"
                 )
-            res = self._run(self._cold, p, guess[1:].ravel(), start_q, target, False,
-                            free=constant)
+            res = self._run(self._cold, p, guess[1:].ravel(), start_q, target, False, free=constant)
             if constant and not res.success and res.status in CONVERGED:
                 # converged outside the box or with a long step: solve with them bound
                 res2 = self._run(self._cold, p, res._x, start_q, target, False)
@@ -339,11 +346,16 @@ class Remp:
         q = np.repeat(start_q[None], self.params.n_waypoints, axis=0)
         return RempResult(False, status, message, 0, 0.0, float("inf"), q, self.robot.ee_np(q))
 
-    def _run(self, solver, p, x0, start_q, target, check, lam_x=None, lam_g=None,
-             free: bool = False) -> RempResult:
+    def _run(
+        self, solver, p, x0, start_q, target, check, lam_x=None, lam_g=None, free: bool = False
+    ) -> RempResult:
         kwargs: dict[str, Any] = dict(
-            x0=np.clip(x0, self._lbx, self._ubx), p=p, lbx=self._lbx, ubx=self._ubx,
-            lbg=self._lbg_free if free else self._lbg, ubg=self._ubg_free if free else self._ubg,
+            x0=np.clip(x0, self._lbx, self._ubx),
+            p=p,
+            lbx=self._lbx,
+            ubx=self._ubx,
+            lbg=self._lbg_free if free else self._lbg,
+            ubg=self._ubg_free if free else self._ubg,
         )
         if lam_x is not None and lam_g is not None:
             kwargs.update(lam_x0=lam_x, lam_g0=lam_g)
@@ -367,13 +379,21 @@ class Remp:
         elif not converged:
             message = f"Ipopt did not converge to a solution from this start to {target.tolist()}"
         else:
-            message = (f"solution rejected: terminal error {err:.2e} m, "
-                       f"constraint violation {worst:.2e}")
+            message = (
+                f"solution rejected: terminal error {err:.2e} m, constraint violation {worst:.2e}"
+            )
         result = RempResult(
-            success=success, status=status, message=message,
-            iterations=int(stats.get("iter_count", 0)), seconds=seconds,
-            objective=float(sol["f"]), q=q, ee=ee, _x=xv,
-            _lam_x=np.asarray(sol["lam_x"]).ravel(), _lam_g=np.asarray(sol["lam_g"]).ravel(),
+            success=success,
+            status=status,
+            message=message,
+            iterations=int(stats.get("iter_count", 0)),
+            seconds=seconds,
+            objective=float(sol["f"]),
+            q=q,
+            ee=ee,
+            _x=xv,
+            _lam_x=np.asarray(sol["lam_x"]).ravel(),
+            _lam_g=np.asarray(sol["lam_g"]).ravel(),
         )
         return result.raise_for_status() if check else result
 

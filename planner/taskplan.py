@@ -140,8 +140,9 @@ class Planner:
             return []  # the solver's closed form gives both elbow branches
         return [target_q]
 
-    def solve_static(self, start_q: np.ndarray, target: np.ndarray, target_q: np.ndarray,
-                     check: bool = True) -> RempResult:
+    def solve_static(
+        self, start_q: np.ndarray, target: np.ndarray, target_q: np.ndarray, check: bool = True
+    ) -> RempResult:
         b0 = np.full(self.remp.belief_shape, self.model.prior)
         self.solves += 1
         goals = self.goals_for(target_q) or None
@@ -255,8 +256,9 @@ def _check_budget(planner: Planner, n_demos: int, budget: int, what: str) -> int
     return size
 
 
-def fixed_t(planner: Planner, n_demos: int, cost: str, budget: int,
-            _cache: dict | None = None) -> tuple[list[Demo], float]:
+def fixed_t(
+    planner: Planner, n_demos: int, cost: str, budget: int, _cache: dict | None = None
+) -> tuple[list[Demo], float]:
     """Algorithm 3: the ordered sequence of ``n_demos`` distinct pairs with the lowest sigma.
 
     Depth-first over the search tree, each prefix planned once. Returns the

@@ -44,9 +44,7 @@ def traversal_demos(
     for t in range(n_demos):
         fresh = pool
         if demos:
-            d = np.min(
-                [bm.squared_distance_to_path(pts[pool], dm.path) for dm in demos], axis=0
-            )
+            d = np.min([bm.squared_distance_to_path(pts[pool], dm.path) for dm in demos], axis=0)
             fresh = pool[d > (params.reached_radius * scale) ** 2]
             if len(fresh) == 0:
                 fresh = pool

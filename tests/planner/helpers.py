@@ -8,8 +8,9 @@ from planner.constraints import constraint_violation
 from planner.robot import Robot
 
 
-def assert_valid_trajectory(robot: Robot, q: np.ndarray, target: np.ndarray,
-                            ee: np.ndarray | None = None) -> None:
+def assert_valid_trajectory(
+    robot: Robot, q: np.ndarray, target: np.ndarray, ee: np.ndarray | None = None
+) -> None:
     """Ends on the target (1 mm), within joint limits and the workspace, constraints hold,
     ee is FK of q."""
     q = np.asarray(q, dtype=float)

@@ -20,8 +20,9 @@ def test_minimum_jerk_profile_endpoints():
 def test_frames_at_fixed_rate_from_first_to_last_waypoint():
     robot = load_robot("C")
     lo, hi = robot.limit_arrays()
-    q = np.linspace(robot.neutral_q, robot.neutral_q + np.array([0.5, 0.2, 0.3, -0.3, 0, 0.2, 0]),
-                    20)
+    q = np.linspace(
+        robot.neutral_q, robot.neutral_q + np.array([0.5, 0.2, 0.3, -0.3, 0, 0.2, 0]), 20
+    )
     params = AnimationParams()
     anim = animate(robot, q, params)
     assert anim.fps == params.fps

@@ -55,8 +55,9 @@ def test_weight_one_is_the_bernoulli_normalisation_of_the_paper_update():
 
 def test_a_later_path_recovers_a_point_the_first_path_missed():
     pts = np.array([[0.9, 0.9]])
-    b = bm.belief_after(MODEL, pts, [np.array([[0.0, 0.0], [0.1, 0.0]]),
-                                     np.array([[0.9, 0.85], [0.9, 0.95]])], 1.0)
+    b = bm.belief_after(
+        MODEL, pts, [np.array([[0.0, 0.0], [0.1, 0.0]]), np.array([[0.9, 0.85], [0.9, 0.95]])], 1.0
+    )
     assert b[0] > 0.5
 
 

@@ -18,12 +18,37 @@ from planner.config import from_dict, load_config
 from planner.robot import load_robot
 
 ROOT = Path(__file__).resolve().parents[2]
-TOP_KEYS = {"schema", "config_hash", "content_hash", "planner_version", "hyperparameters",
-            "demos_per_robot", "robots"}
-ROBOT_KEYS = {"kind", "joint_names", "joint_limits", "links", "workspace", "grid",
-              "query_points", "objects", "conditions"}
-DEMO_KEYS = {"start_q", "target", "q", "ee", "frames", "fps", "duration_s", "solver",
-             "simulated_iou_after"}
+TOP_KEYS = {
+    "schema",
+    "config_hash",
+    "content_hash",
+    "planner_version",
+    "hyperparameters",
+    "demos_per_robot",
+    "robots",
+}
+ROBOT_KEYS = {
+    "kind",
+    "joint_names",
+    "joint_limits",
+    "links",
+    "workspace",
+    "grid",
+    "query_points",
+    "objects",
+    "conditions",
+}
+DEMO_KEYS = {
+    "start_q",
+    "target",
+    "q",
+    "ee",
+    "frames",
+    "fps",
+    "duration_s",
+    "solver",
+    "simulated_iou_after",
+}
 
 
 def reduced_raw() -> dict:
@@ -145,7 +170,11 @@ def test_cli_generate_writes_the_same_bundle(bundles, tmp_path, planner_cache_di
     env = {**os.environ, "CALIB_CACHE_DIR": str(planner_cache_dir)}
     proc = subprocess.run(
         [sys.executable, "-m", "planner", "generate", "--out", str(out), "--config", str(cfg)],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=600,
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
     written = json.loads(out.read_text())
@@ -156,8 +185,13 @@ def test_cli_generate_writes_the_same_bundle(bundles, tmp_path, planner_cache_di
 
 
 def test_cli_help_lists_the_commands():
-    proc = subprocess.run([sys.executable, "-m", "planner", "--help"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "planner", "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0
     for command in ("generate", "simulate", "tune"):
         assert command in proc.stdout
@@ -167,8 +201,20 @@ def test_cli_reports_a_bad_config_without_a_traceback(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"version": "x", "remp": {"alpah": 1}}))
     proc = subprocess.run(
-        [sys.executable, "-m", "planner", "generate", "--out", str(tmp_path / "o.json"),
-         "--config", str(bad)], cwd=ROOT, capture_output=True, text=True, timeout=60,
+        [
+            sys.executable,
+            "-m",
+            "planner",
+            "generate",
+            "--out",
+            str(tmp_path / "o.json"),
+            "--config",
+            str(bad),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert proc.returncode == 1
     assert "unknown field" in proc.stderr and "Traceback" not in proc.stderr

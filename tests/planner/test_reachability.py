@@ -61,8 +61,9 @@ def test_a_and_b_look_different():
     assert (a & b).sum() / (a | b).sum() < 0.5
 
 
-@pytest.mark.parametrize("name, coarse, fine", [("A", 0.005, 0.0025), ("B", 0.005, 0.0025),
-                                                ("C", 0.05, 0.025)])
+@pytest.mark.parametrize(
+    "name, coarse, fine", [("A", 0.005, 0.0025), ("B", 0.005, 0.0025), ("C", 0.05, 0.025)]
+)
 def test_query_points_do_not_flip_when_the_grid_is_refined(name, coarse, fine):
     robot = load_robot(name)
     qp = query_points(robot)

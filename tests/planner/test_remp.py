@@ -48,8 +48,10 @@ def test_static_and_belief_solutions_are_valid_and_differ(name):
         assert_valid_trajectory(robot, res.q, targets[1], res.ee)
     assert np.abs(expressive.ee - static.ee).max() > 0.01 * robot.workspace_scale
     # the belief trajectory keeps lower belief along its path than the static one
-    along = [bm.belief_after(CFG.belief, r.ee, [first.ee], robot.workspace_scale).mean()
-             for r in (static, expressive)]
+    along = [
+        bm.belief_after(CFG.belief, r.ee, [first.ee], robot.workspace_scale).mean()
+        for r in (static, expressive)
+    ]
     assert along[1] < along[0]
 
 
@@ -80,8 +82,7 @@ def test_no_ik_solution_is_reported_not_planned():
 
 def test_pr2_trajectory_keeps_the_tool_on_its_plane_and_the_arm_off_table_and_body():
     robot, remp, starts, targets, target_q = setup("C")
-    res = remp.solve(starts[0], targets[3], np.full(remp.belief_shape, 0.5),
-                     goals=[target_q[3]])
+    res = remp.solve(starts[0], targets[3], np.full(remp.belief_shape, 0.5), goals=[target_q[3]])
     pts = robot.points_np(res.q)
     np.testing.assert_allclose(pts[:, -1, 2], robot.tool_plane_z, atol=1e-6)
     top = robot.data["collision"]["table"]["top_z"]
@@ -113,8 +114,9 @@ def test_smooth_belief_interpolant_follows_the_grid():
     # the NLP's CasADi interpolant is the same function
     probe = np.random.default_rng(1).uniform([-0.2, 0.0], [0.2, 0.2], size=(20, 2))
     ours = [float(remp.belief_at(p, grid.ravel(order="F"))) for p in probe]
-    np.testing.assert_allclose(ours, smooth_belief_np(remp.belief_xs, remp.belief_ys, grid, probe),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        ours, smooth_belief_np(remp.belief_xs, remp.belief_ys, grid, probe), atol=1e-12
+    )
 
 
 def test_shape_errors_name_the_expected_shape():

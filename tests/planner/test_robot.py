@@ -48,8 +48,12 @@ def test_pr2_fk_matches_urdf_transform_chain():
     robot = load_robot("C")
     torso = 0.1
     joints = [  # from robots/pr2-right-arm.md
-        ((0, -0.188, 0), (0, 0, 1)), ((0.1, 0, 0), (0, 1, 0)), ((0, 0, 0), (1, 0, 0)),
-        ((0.4, 0, 0), (0, 1, 0)), ((0, 0, 0), (1, 0, 0)), ((0.321, 0, 0), (0, 1, 0)),
+        ((0, -0.188, 0), (0, 0, 1)),
+        ((0.1, 0, 0), (0, 1, 0)),
+        ((0, 0, 0), (1, 0, 0)),
+        ((0.4, 0, 0), (0, 1, 0)),
+        ((0, 0, 0), (1, 0, 0)),
+        ((0.321, 0, 0), (0, 1, 0)),
         ((0, 0, 0), (1, 0, 0)),
     ]
     for q in random_q(robot, 20):
@@ -87,8 +91,11 @@ def test_casadi_jacobian_matches_finite_differences(name):
     h = 1e-6
     for q0 in random_q(robot, 5):
         fd = np.stack(
-            [(robot.ee_np(q0 + h * e) - robot.ee_np(q0 - h * e)) / (2 * h)
-             for e in np.eye(robot.n_q)], axis=1,
+            [
+                (robot.ee_np(q0 + h * e) - robot.ee_np(q0 - h * e)) / (2 * h)
+                for e in np.eye(robot.n_q)
+            ],
+            axis=1,
         )
         np.testing.assert_allclose(np.asarray(jac(q0)), fd, atol=1e-7)
 
