@@ -32,8 +32,10 @@ def build_engine(url: str) -> Engine:
         engine = create_engine(
             url,
             connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000, "check_same_thread": False},
-            pool_size=20,
-            max_overflow=20,
+            # More connections than the thread pool has threads (40), so that a request
+            # in a thread never waits for a connection another request holds.
+            pool_size=50,
+            max_overflow=10,
         )
 
         @event.listens_for(engine, "connect")
@@ -65,6 +67,18 @@ def get_engine(url: str) -> Engine:
 @lru_cache
 def get_sessionmaker(url: str) -> sessionmaker[Session]:
     return sessionmaker(bind=get_engine(url), expire_on_commit=False)
+
+
+def release(session: Session) -> None:
+    """End the session's read transaction, so its connection goes back to the pool.
+
+    A dependency that reads calls this before it returns: FastAPI runs the route in
+    another thread-pool turn, and a connection held across that wait lets many waiting
+    requests exhaust the pool while the threads that would free it wait for one.
+    Loaded objects stay usable (the sessionmaker does not expire them on commit).
+    """
+    if session.in_transaction():
+        session.commit()
 
 
 @contextmanager

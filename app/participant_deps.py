@@ -12,6 +12,7 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
 
+from app.db import release
 from app.deps import SessionDep, SettingsDep
 from app.models import Participant
 from app.ratelimit import RateLimiter
@@ -51,6 +52,7 @@ def get_current_participant(
     now = datetime.now(UTC)
     touch(session, participant, now, TOUCH_EVERY)
     abandonment_sweep.run_if_due(session, now, timedelta(minutes=settings.abandon_after_minutes))
+    release(session)
     return participant
 
 
@@ -60,6 +62,7 @@ CurrentParticipant = Annotated[Participant, Depends(get_current_participant)]
 def get_robot(robot: str, participant: CurrentParticipant, session: SessionDep) -> RobotView:
     """The robot of the path, from the participant's own stimulus set, or 404."""
     robots = get_view(session, participant.stimulus_set_id).robots
+    release(session)
     if robot not in robots:
         raise HTTPException(404, f"Unknown robot {robot!r}; the robots are {sorted(robots)}.")
     return robots[robot]
