@@ -79,6 +79,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         log_level=settings.log_level,
         proxy_headers=True,
         timeout_graceful_shutdown=10,
+        # Longer than clients' and proxies' idle keep-alive, so that the server is never
+        # the side that closes a connection a client is about to reuse.
+        timeout_keep_alive=75,
     )
     return 0
 
