@@ -82,6 +82,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         # Longer than clients' and proxies' idle keep-alive, so that the server is never
         # the side that closes a connection a client is about to reuse.
         timeout_keep_alive=75,
+        # The standard asyncio loop, not uvloop: under saturation uvloop kept serving the
+        # connections it was already busy with and left new ones (each participant's
+        # first request) waiting 13 s at p95; asyncio is fair to them and no slower here.
+        loop="asyncio",
     )
     return 0
 

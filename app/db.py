@@ -53,7 +53,8 @@ def build_engine(url: str) -> Engine:
         @event.listens_for(engine, "begin")
         def _sqlite_begin(connection):
             mode = connection.get_execution_options().get("sqlite_begin", "DEFERRED")
-            connection.exec_driver_sql(f"BEGIN {mode}")
+            # Straight to the driver: BEGIN has no result, and this runs on every request.
+            connection.connection.driver_connection.execute(f"BEGIN {mode}")
 
         return engine
     return create_engine(url, pool_size=10, max_overflow=20, pool_pre_ping=True)
@@ -67,18 +68,6 @@ def get_engine(url: str) -> Engine:
 @lru_cache
 def get_sessionmaker(url: str) -> sessionmaker[Session]:
     return sessionmaker(bind=get_engine(url), expire_on_commit=False)
-
-
-def release(session: Session) -> None:
-    """End the session's read transaction, so its connection goes back to the pool.
-
-    A dependency that reads calls this before it returns: FastAPI runs the route in
-    another thread-pool turn, and a connection held across that wait lets many waiting
-    requests exhaust the pool while the threads that would free it wait for one.
-    Loaded objects stay usable (the sessionmaker does not expire them on commit).
-    """
-    if session.in_transaction():
-        session.commit()
 
 
 @contextmanager

@@ -12,7 +12,6 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
 
-from app.db import release
 from app.deps import SessionDep, SettingsDep
 from app.models import Participant
 from app.ratelimit import RateLimiter
@@ -31,7 +30,7 @@ def _unauthorized(message: str) -> HTTPException:
     return HTTPException(401, message, headers={"WWW-Authenticate": "Bearer"})
 
 
-def get_current_participant(
+async def get_current_participant(
     request: Request, session: SessionDep, settings: SettingsDep
 ) -> Participant:
     """The participant of the session token: the Bearer header wins over the cookie."""
@@ -52,17 +51,18 @@ def get_current_participant(
     now = datetime.now(UTC)
     touch(session, participant, now, TOUCH_EVERY)
     abandonment_sweep.run_if_due(session, now, timedelta(minutes=settings.abandon_after_minutes))
-    release(session)
+    # No release(): the routes run on the event loop right after their dependencies, so
+    # the read transaction is not held across a wait; a GET goes on reading in it and an
+    # answer commits it before taking the write lock.
     return participant
 
 
 CurrentParticipant = Annotated[Participant, Depends(get_current_participant)]
 
 
-def get_robot(robot: str, participant: CurrentParticipant, session: SessionDep) -> RobotView:
+async def get_robot(robot: str, participant: CurrentParticipant, session: SessionDep) -> RobotView:
     """The robot of the path, from the participant's own stimulus set, or 404."""
     robots = get_view(session, participant.stimulus_set_id).robots
-    release(session)
     if robot not in robots:
         raise HTTPException(404, f"Unknown robot {robot!r}; the robots are {sorted(robots)}.")
     return robots[robot]

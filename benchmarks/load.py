@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import httpx
+import aiohttp
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,7 +57,7 @@ class Stats:
 
 @dataclass
 class Bot:
-    client: httpx.AsyncClient
+    client: aiohttp.ClientSession
     stats: Stats
     pause: tuple[float, float] | None
     rng: random.Random
@@ -70,17 +70,18 @@ class Bot:
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
         started = time.perf_counter()
         try:
-            response = await self.client.request(method, path, json=body, headers=headers)
-        except httpx.HTTPError as exc:
+            async with self.client.request(method, path, json=body, headers=headers) as response:
+                content = await response.read()
+        except (aiohttp.ClientError, TimeoutError) as exc:
             self.stats.errors[name] += 1
             self._sample(f"{name}: {type(exc).__name__} {exc}")
             raise BotError(name) from exc
         self.stats.latencies[name].append(time.perf_counter() - started)
-        if response.status_code >= 400:
+        if response.status >= 400:
             self.stats.errors[name] += 1
-            self._sample(f"{name}: {response.status_code} {response.text[:200]}")
+            self._sample(f"{name}: {response.status} {content[:200]!r}")
             raise BotError(name)
-        return response.json() if response.content else None
+        return json.loads(content) if content else None
 
     def _sample(self, message: str) -> None:
         if len(self.stats.error_samples) < 10:
@@ -144,6 +145,20 @@ class Bot:
         self.stats.completed += 1
 
 
+def bot_client(base_url: str) -> aiohttp.ClientSession:
+    """A participant's browser: one keep-alive connection of its own.
+
+    aiohttp rather than httpx: the bots share the server's 2 cores, and httpx costs
+    about 1 ms of CPU a request (aiohttp 0.25 ms), so with httpx a saturated run
+    measured the bots more than the server.
+    """
+    return aiohttp.ClientSession(
+        base_url,
+        connector=aiohttp.TCPConnector(limit=1),
+        timeout=aiohttp.ClientTimeout(total=60),
+    )
+
+
 def comprehension_answers() -> dict[str, str]:
     from app.services.study_config import load_study_config
 
@@ -156,30 +171,28 @@ async def run_bots(
 ) -> tuple[Stats, float]:
     stats = Stats()
     answers = comprehension_answers()
-    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
     semaphore = asyncio.Semaphore(concurrency)
-    async with httpx.AsyncClient(base_url=base_url, limits=limits, timeout=60) as client:
 
-        async def one(i: int) -> None:
-            async with semaphore:
-                bot = Bot(client, stats, pause, random.Random(i), answers)
-                try:
-                    await bot.run(f"{prefix}{i:05d}")
-                except BotError:
-                    stats.failed_bots += 1
+    async def one(i: int) -> None:
+        async with semaphore, bot_client(base_url) as client:
+            bot = Bot(client, stats, pause, random.Random(i), answers)
+            try:
+                await bot.run(f"{prefix}{i:05d}")
+            except BotError:
+                stats.failed_bots += 1
 
-        started = time.perf_counter()
-        await asyncio.gather(*(one(i) for i in range(n)))
-        return stats, time.perf_counter() - started
+    started = time.perf_counter()
+    await asyncio.gather(*(one(i) for i in range(n)))
+    return stats, time.perf_counter() - started
 
 
 async def run_burst(base_url: str, prefix: str, n: int) -> tuple[Stats, float]:
+    """``n`` arrivals at once, each from a browser (a client and connection) of its own."""
     stats = Stats()
-    limits = httpx.Limits(max_connections=n, max_keepalive_connections=n)
-    async with httpx.AsyncClient(base_url=base_url, limits=limits, timeout=60) as client:
-        gate = asyncio.Event()
+    gate = asyncio.Event()
 
-        async def one(i: int) -> None:
+    async def one(i: int) -> None:
+        async with bot_client(base_url) as client:
             bot = Bot(client, stats, None, random.Random(i), {})
             await gate.wait()
             try:
@@ -188,12 +201,12 @@ async def run_burst(base_url: str, prefix: str, n: int) -> tuple[Stats, float]:
             except BotError:
                 stats.failed_bots += 1
 
-        tasks = [asyncio.create_task(one(i)) for i in range(n)]
-        await asyncio.sleep(0.5)
-        started = time.perf_counter()
-        gate.set()
-        await asyncio.gather(*tasks)
-        return stats, time.perf_counter() - started
+    tasks = [asyncio.create_task(one(i)) for i in range(n)]
+    await asyncio.sleep(0.5)
+    started = time.perf_counter()
+    gate.set()
+    await asyncio.gather(*tasks)
+    return stats, time.perf_counter() - started
 
 
 def check_database(database_url: str, prefix: str, full_study: bool) -> list[str]:
@@ -411,12 +424,18 @@ def main() -> int:
         return stats, seconds, watch
 
     try:
+        bots_cpu = time.process_time()
         stats, seconds, watch = asyncio.run(drive())
+        bots_cpu = time.process_time() - bots_cpu
         report(stats, seconds, args.load)
+        requests = sum(len(v) for v in stats.latencies.values())
+        print(
+            f"  bots' CPU (this process): {bots_cpu:.1f} s, "
+            f"{1000 * bots_cpu / max(requests, 1):.2f} ms per request"
+        )
         if watch and watch.peak_kib:
             peaks = sorted(watch.peak_kib.values(), reverse=True)
             print(f"  server peak RSS per process (MiB): {[round(k / 1024) for k in peaks]}")
-            requests = sum(len(v) for v in stats.latencies.values())
             print(
                 f"  server CPU: {watch.cpu_used:.1f} s in all, "
                 f"{1000 * watch.cpu_used / max(requests, 1):.2f} ms per request, "

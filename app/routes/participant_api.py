@@ -1,4 +1,13 @@
-"""The participant API (STUDY.md section 3). Thin: each route hands over to a service."""
+"""The participant API (STUDY.md section 3). Thin: each route hands over to a service.
+
+The routes are ``async def`` and do their database work on the event loop itself. Each
+takes a millisecond or two of CPU and a few short queries; in FastAPI's thread pool the
+hops between loop and threads, and dozens of threads taking turns at the GIL, cost more
+than the work (and a writer holding SQLite's lock waited for the GIL behind readers).
+Run inline, a worker answers participants one after another at the speed of its core.
+Long work (exports, analysis, the dashboard) stays in the thread pool: admin routes are
+plain ``def``.
+"""
 
 from __future__ import annotations
 
@@ -53,7 +62,7 @@ def _step(participant: Participant) -> dict[str, Any]:
 
 
 @router.post("/sessions", status_code=201, dependencies=[SessionRateLimit])
-def create_session(
+async def create_session(
     body: SessionCreate,
     request: Request,
     response: Response,
@@ -103,7 +112,7 @@ def create_session(
 
 
 @router.get("/session")
-def get_session(participant: CurrentParticipant) -> dict[str, Any]:
+async def get_session(participant: CurrentParticipant) -> dict[str, Any]:
     step = current_step(participant)
     return {
         "participant_id": participant.public_id,
@@ -116,12 +125,14 @@ def get_session(participant: CurrentParticipant) -> dict[str, Any]:
 
 
 @router.get("/instructions")
-def get_instructions(participant: CurrentParticipant, config: StudyConfigDep) -> dict[str, Any]:
+async def get_instructions(
+    participant: CurrentParticipant, config: StudyConfigDep
+) -> dict[str, Any]:
     return {"questions": config.questions}
 
 
 @router.post("/instructions")
-def post_instructions(
+async def post_instructions(
     body: InstructionsAnswer,
     participant: CurrentParticipant,
     session: SessionDep,
@@ -132,7 +143,7 @@ def post_instructions(
 
 
 @router.get("/robots/{robot}/demonstrations")
-def get_demonstrations(
+async def get_demonstrations(
     robot: RobotParam, participant: CurrentParticipant, session: SessionDep
 ) -> dict[str, Any]:
     answers.require_unlocked(participant, robot.name)
@@ -144,7 +155,7 @@ def get_demonstrations(
 
 
 @router.post("/robots/{robot}/views", status_code=204)
-def post_view(
+async def post_view(
     body: ViewReport, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
 ) -> Response:
     answers.record_view(session, participant, robot, body.demo_index, body.duration_ms, _now())
@@ -152,13 +163,13 @@ def post_view(
 
 
 @router.get("/robots/{robot}/queries")
-def get_queries(robot: RobotParam, participant: CurrentParticipant) -> dict[str, Any]:
+async def get_queries(robot: RobotParam, participant: CurrentParticipant) -> dict[str, Any]:
     answers.require_unlocked(participant, robot.name)
     return {"points": robot.queries}
 
 
 @router.post("/robots/{robot}/estimate")
-def post_estimate(
+async def post_estimate(
     body: EstimateAnswer, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
 ) -> dict[str, Any]:
     answers.submit_estimate(session, participant, robot, body.selected, _now())
@@ -166,7 +177,7 @@ def post_estimate(
 
 
 @router.get("/robots/{robot}/game")
-def get_game(
+async def get_game(
     robot: RobotParam, participant: CurrentParticipant, session: SessionDep
 ) -> dict[str, Any]:
     answers.require_unlocked(participant, robot.name)
@@ -174,7 +185,7 @@ def get_game(
 
 
 @router.post("/robots/{robot}/game/moves")
-def post_move(
+async def post_move(
     body: MoveRequest, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
 ) -> dict[str, Any]:
     answer = answers.play_move(session, participant, robot, body.object_id, _now())
@@ -182,7 +193,7 @@ def post_move(
 
 
 @router.post("/robots/{robot}/survey")
-def post_survey(
+async def post_survey(
     body: SurveyAnswer, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
 ) -> dict[str, Any]:
     answers.submit_survey(session, participant, robot, body.ratings.model_dump(), _now())
@@ -190,7 +201,7 @@ def post_survey(
 
 
 @router.post("/demographics")
-def post_demographics(
+async def post_demographics(
     body: DemographicsAnswer,
     participant: CurrentParticipant,
     session: SessionDep,
@@ -203,14 +214,16 @@ def post_demographics(
 
 
 @router.post("/events", status_code=204)
-def post_event(body: ClientEvent, participant: CurrentParticipant, session: SessionDep) -> Response:
+async def post_event(
+    body: ClientEvent, participant: CurrentParticipant, session: SessionDep
+) -> Response:
     """What the page observed (tab hidden or shown, window resized, an error shown)."""
     answers.record_client_event(session, participant, body.kind, body.data, _now())
     return Response(status_code=204)
 
 
 @router.post("/complete")
-def post_complete(participant: CurrentParticipant, config: StudyConfigDep) -> dict[str, Any]:
+async def post_complete(participant: CurrentParticipant, config: StudyConfigDep) -> dict[str, Any]:
     return {**answers.completion(participant, config), "step": _step(participant)}
 
 

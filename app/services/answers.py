@@ -18,11 +18,12 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import bindparam, func, insert, select
 from sqlalchemy.orm import Session
 
 from app.db import write_transaction
 from app.models import (
+    Base,
     Demographics,
     DemoView,
     Estimate,
@@ -76,11 +77,17 @@ def _describe(step: Step) -> str:
     return step.kind if step.robot is None else f"{step.kind} of robot {step.robot}"
 
 
+def _insert(session: Session, model: type[Base], *rows: dict[str, Any]) -> None:
+    """Write rows at once, in the open transaction, past the unit of work: the answers'
+    rows are never read back as objects, and the bookkeeping cost more than the insert."""
+    session.execute(insert(model), list(rows))
+
+
 def _touch(session: Session, participant: Participant, now: datetime) -> None:
     participant.last_seen_at = now
     if participant.status == "abandoned":
         participant.status = "active"
-        session.add(Event(participant_id=participant.id, kind="resumed", created_at=now))
+        _insert(session, Event, dict(participant_id=participant.id, kind="resumed", created_at=now))
 
 
 def touch(session: Session, participant: Participant, now: datetime, every: timedelta) -> None:
@@ -127,14 +134,16 @@ def _advance(
     before = current_step(participant)
     participant.step_index += 1
     after = current_step(participant)
-    session.add(
-        Event(
+    _insert(
+        session,
+        Event,
+        dict(
             participant_id=participant.id,
             kind="step",
             robot=before.robot,
             data={"completed": before.to_dict(), "next": after.to_dict()},
             created_at=now,
-        )
+        ),
     )
     if after.kind == "done":
         assert config is not None
@@ -145,7 +154,9 @@ def _advance(
             if participant.source == "prolific"
             else f"CAL-{secrets.token_hex(5).upper()}"
         )
-        session.add(Event(participant_id=participant.id, kind="completed", created_at=now))
+        _insert(
+            session, Event, dict(participant_id=participant.id, kind="completed", created_at=now)
+        )
         close_if_targets_met(session)
 
 
@@ -176,14 +187,16 @@ def submit_instructions(
             if wrong:
                 raise AnswerConflict("The comprehension check was already passed.")
             return True, []
-        session.add(
-            InstructionAttempt(
+        _insert(
+            session,
+            InstructionAttempt,
+            dict(
                 participant_id=participant.id,
                 answers=dict(answers),
                 passed=not wrong,
                 wrong=wrong,
                 created_at=now,
-            )
+            ),
         )
         if not wrong:
             _advance(session, participant, now)
@@ -223,35 +236,42 @@ def record_view(
     )
     with _answering(session, participant, now):
         position = _position(participant, "calibration", robot.name)
-        session.add(
-            DemoView(
+        _insert(
+            session,
+            DemoView,
+            dict(
                 participant_id=participant.id,
                 robot=robot.name,
                 demo_index=demo_index,
                 duration_ms=float(duration_ms),
                 complete=complete,
                 created_at=now,
-            )
+            ),
         )
         if position == "current" and complete:
-            session.flush()
             viewed = set(viewed_demos(session, participant, robot.name))
             if viewed >= set(range(len(demos))):
                 _advance(session, participant, now)
 
 
-def viewed_demos(session: Session, participant: Participant, robot: str) -> list[int]:
-    return sorted(
-        set(
-            session.scalars(
-                select(DemoView.demo_index).where(
-                    DemoView.participant_id == participant.id,
-                    DemoView.robot == robot,
-                    DemoView.complete.is_(True),
-                )
-            )
-        )
+# The statements of every request are built once (see assignment._BY_TOKEN_HASH).
+_VIEWED = select(DemoView.demo_index).where(
+    DemoView.participant_id == bindparam("participant_id"),
+    DemoView.robot == bindparam("robot"),
+    DemoView.complete.is_(True),
+)
+_MOVES = (
+    select(GameMove.human_object)
+    .where(
+        GameMove.participant_id == bindparam("participant_id"), GameMove.robot == bindparam("robot")
     )
+    .order_by(GameMove.round)
+)
+
+
+def viewed_demos(session: Session, participant: Participant, robot: str) -> list[int]:
+    rows = session.scalars(_VIEWED, {"participant_id": participant.id, "robot": robot})
+    return sorted(set(rows))
 
 
 # -- estimate ---------------------------------------------------------------------------
@@ -289,16 +309,20 @@ def submit_estimate(
                     "and cannot be changed."
                 )
             return
-        for query in robot.queries:
-            session.add(
-                Estimate(
+        _insert(
+            session,
+            Estimate,
+            *(
+                dict(
                     participant_id=participant.id,
                     robot=robot.name,
                     query_index=query["index"],
                     selected=query["index"] in chosen,
                     created_at=now,
                 )
-            )
+                for query in robot.queries
+            ),
+        )
         _advance(session, participant, now)
 
 
@@ -311,11 +335,7 @@ def game_seed(participant: Participant, robot: str) -> list[int]:
 
 
 def game_state(session: Session, participant: Participant, robot: RobotView) -> GameState:
-    moves = session.scalars(
-        select(GameMove.human_object)
-        .where(GameMove.participant_id == participant.id, GameMove.robot == robot.name)
-        .order_by(GameMove.round)
-    ).all()
+    moves = session.scalars(_MOVES, {"participant_id": participant.id, "robot": robot.name}).all()
     return replay(robot.game_objects, list(moves), game_seed(participant, robot.name))
 
 
@@ -349,25 +369,29 @@ def play_move(
             state, pick = play_round(state, object_id, game_seed(participant, robot.name))
         except GameError as exc:
             raise AnswerConflict(f"Object {object_id!r} is not on the table.") from exc
-        session.add(
-            GameMove(
+        _insert(
+            session,
+            GameMove,
+            dict(
                 participant_id=participant.id,
                 robot=robot.name,
                 round=state.round,
                 human_object=object_id,
                 robot_object=pick,
                 created_at=now,
-            )
+            ),
         )
         if state.done:
-            session.add(
-                Event(
+            _insert(
+                session,
+                Event,
+                dict(
                     participant_id=participant.id,
                     kind="game_over",
                     robot=robot.name,
                     data={"rounds": state.round, "reward": state.reward},
                     created_at=now,
-                )
+                ),
             )
             _advance(session, participant, now)
         return _move_answer(state)
@@ -399,16 +423,20 @@ def submit_survey(
                     "and cannot be changed."
                 )
             return
-        for item in LIKERT_ITEMS:
-            session.add(
-                Rating(
+        _insert(
+            session,
+            Rating,
+            *(
+                dict(
                     participant_id=participant.id,
                     robot=robot.name,
                     item=item,
                     value=int(ratings[item]),
                     created_at=now,
                 )
-            )
+                for item in LIKERT_ITEMS
+            ),
+        )
         _advance(session, participant, now)
 
 
@@ -436,14 +464,16 @@ def submit_demographics(
             ):
                 raise AnswerConflict("The demographics were already submitted.")
             return
-        session.add(
-            Demographics(
+        _insert(
+            session,
+            Demographics,
+            dict(
                 participant_id=participant.id,
                 age=age,
                 gender=gender,
                 feedback=feedback,
                 created_at=now,
-            )
+            ),
         )
         _advance(session, participant, now, config)
 
@@ -481,13 +511,15 @@ def record_client_event(
         )
         if (stored or 0) >= MAX_CLIENT_EVENTS:
             return False
-        session.add(
-            Event(
+        _insert(
+            session,
+            Event,
+            dict(
                 participant_id=participant.id,
                 kind=kind,
                 robot=step.robot,
                 data={"step": step.index, **dict(data)},
                 created_at=now,
-            )
+            ),
         )
     return True
