@@ -54,6 +54,8 @@ class Settings(BaseSettings):
     active_cutoff_minutes: float = 30.0
     # Session creations per minute per client address; 0 turns the limit off.
     session_rate_limit: int = 0
+    # Largest request body accepted, in bytes; a larger one is refused with 413 unread.
+    max_body_bytes: int = Field(default=64 * 1024, ge=1024)
     # Extra origins allowed to frame the participant pages (MTurk's are always in).
     frame_ancestors: str = "https://www.mturk.com https://workersandbox.mturk.com"
     log_level: str = "info"

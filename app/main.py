@@ -9,7 +9,7 @@ from app import __version__
 from app.config import PROJECT_ROOT, Settings, get_settings
 from app.db import get_sessionmaker
 from app.routes import admin_api, admin_pages, health, pages, participant_api
-from app.security import SecurityHeadersMiddleware
+from app.security import BodyLimit, SecurityHeadersMiddleware
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -17,6 +17,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="calib study server", version=__version__)
     app.state.settings = settings
     app.state.sessionmaker = get_sessionmaker(settings.resolved_database_url)
+    # The largest real body (an estimate, a page event, the demographics' feedback) is a
+    # few KiB; anything far beyond is refused with 413 before it is read into memory.
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(SecurityHeadersMiddleware, frame_ancestors=settings.frame_ancestors)
     app.mount("/static", StaticFiles(directory=PROJECT_ROOT / "static"), name="static")
     app.include_router(health.router)

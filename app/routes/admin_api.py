@@ -32,6 +32,11 @@ class ReasonIn(BaseModel):
     reason: Reason
 
 
+def _content(status: int, *media_types: str) -> dict[int | str, dict[str, Any]]:
+    """The OpenAPI description of a response that is not JSON."""
+    return {status: {"content": {media: {} for media in media_types}}}
+
+
 @router.get("/overview")
 def overview(
     _admin: AdminUser, session: SessionDep, settings: SettingsDep, mode: Mode = "live"
@@ -122,9 +127,11 @@ def post_recruitment(body: RecruitmentIn, _admin: AdminUser, session: SessionDep
     )
 
 
-def _selection(include: str | None, mode: Mode | None) -> Selection:
-    if include not in (None, "", "partial"):
-        raise HTTPException(422, "include must be 'partial'")
+# ``?include=partial`` also counts incomplete participants; an empty value is the default.
+Include = Literal["", "partial"]
+
+
+def _selection(include: Include | None, mode: Mode | None) -> Selection:
     return Selection(mode=mode or "live", include_partial=include == "partial")
 
 
@@ -142,20 +149,20 @@ def _analysis(session: SessionDep, selection: Selection) -> dict[str, Any]:
 def analysis(
     _admin: AdminUser,
     session: SessionDep,
-    include: str | None = None,
+    include: Include | None = None,
     mode: Mode | None = None,
 ) -> JSONResponse:
     result = _analysis(session, _selection(include, mode))
     return JSONResponse(result)
 
 
-@router.get("/analysis/figures/{name}.{fmt}")
+@router.get("/analysis/figures/{name}.{fmt}", responses=_content(200, "image/png", "image/svg+xml"))
 def figure(
     name: str,
     fmt: str,
     _admin: AdminUser,
     session: SessionDep,
-    include: str | None = None,
+    include: Include | None = None,
     mode: Mode | None = None,
 ) -> Response:
     if name not in figures.FIGURES or fmt not in figures.FORMATS:
@@ -179,7 +186,7 @@ def _export_options(secret_key: str, identify: bool, mode: ExportMode) -> export
     )
 
 
-@router.get("/export")
+@router.get("/export", responses=_content(200, "text/csv", "application/json"))
 def export(
     request: Request,
     _admin: AdminUser,
@@ -215,7 +222,7 @@ def export(
     )
 
 
-@router.get("/export/archive")
+@router.get("/export/archive", responses=_content(200, "application/zip"))
 def export_archive(
     _admin: AdminUser,
     session: SessionDep,
@@ -255,7 +262,7 @@ def stimuli(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
 
 class PilotIn(BaseModel):
     n: int = Field(default=30, ge=1, le=300)
-    seed: int | None = None
+    seed: int | None = Field(default=None, ge=0, lt=2**32)
 
 
 @router.post("/pilot", status_code=202)
@@ -275,19 +282,41 @@ def pilot_status(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     return pilot.RUNS.status(session)
 
 
+# What one request may simulate, in runs x (N per condition + 150): a run costs about
+# 0.25 s plus 1.6 ms per participant per condition here, so this keeps a request under
+# about 10 s. Longer estimates belong to ``python -m app power``.
+POWER_BUDGET = 6000
+
+
+def _query_error(name: str, message: str, kind: str = "value_error") -> HTTPException:
+    """FastAPI's shape of a 422, naming the query parameter."""
+    return HTTPException(422, [{"loc": ["query", name], "msg": message, "type": kind}])
+
+
 @router.get("/power")
 def power(
     _admin: AdminUser,
     session: SessionDep,
     n_per_condition: Annotated[int | None, Query(ge=2, le=2000)] = None,
-    runs: Annotated[int, Query(ge=1, le=100)] = 20,
-    seed: int = 0,
+    runs: Annotated[int | None, Query(ge=1, le=100)] = None,
+    seed: Annotated[int, Query(ge=0, lt=2**32)] = 0,
 ) -> dict[str, Any]:
-    """Power by simulation at N per condition (default: the study's target); for more runs,
-    ``python -m app power``."""
+    """Power by simulation at N per condition (default: the study's target), with 20 runs
+    or as many as fit in a request; for more runs, ``python -m app power``."""
     n = n_per_condition or dashboard.get_study(session).target_per_condition
     if n is None:
-        raise HTTPException(422, "no target N per condition is set; pass n_per_condition")
+        raise _query_error(
+            "n_per_condition", "no target N per condition is set; pass n_per_condition", "missing"
+        )
+    fit = max(1, POWER_BUDGET // (n + 150))
+    if runs is None:
+        runs = min(20, fit)
+    elif runs > fit:
+        raise _query_error(
+            "runs",
+            f"at most {fit} runs fit in a request at N = {n} per condition; "
+            f"use `python -m app power --n-per-condition {n} --runs {runs}` for more",
+        )
     stimulus_set = dashboard.current_stimulus_set(session)
     if stimulus_set is None:
         raise HTTPException(404, "no stimulus set is stored yet")

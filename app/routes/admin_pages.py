@@ -11,6 +11,7 @@ from fastapi import APIRouter, FastAPI, Form, HTTPException, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
 from app.deps import AdminLoginRequired, AdminPage, SessionDep, SettingsDep
+from app.routes.admin_api import POWER_BUDGET
 from app.services import analysis as analysis_service
 from app.services import auth, dashboard, exports, observations, pilot
 from app.services import power as power_service
@@ -357,6 +358,11 @@ def power_page(
             error = "No stimulus set is stored yet."
         elif not (2 <= n <= 2000 and 1 <= runs <= 100):
             error = "N must be 2-2000 per condition and runs 1-100."
+        elif runs > (fit := max(1, POWER_BUDGET // (n + 150))):
+            error = (
+                f"At most {fit} runs fit in a page at N = {n}; for more, run "
+                f"python -m app power --n-per-condition {n} --runs {runs}"
+            )
         else:
             result = power_service.estimate_power(stimulus_set.bundle, n, runs=runs)
     return _page(

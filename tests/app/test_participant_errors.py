@@ -326,3 +326,23 @@ def test_page_events_are_stored_with_their_step_and_capped(client: TestClient) -
         assert snapshot(client.database_url)["event"] == before["event"]  # type: ignore[attr-defined]
     finally:
         answers.MAX_CLIENT_EVENTS = original
+
+
+def test_oversize_bodies_are_413_and_change_nothing(client: TestClient) -> None:
+    bot, robot = _at_estimate(client, "BIG")
+    url = f"/api/robots/{robot}/estimate"
+    padded = {"selected": [0, 1], "padding": "x" * 70_000}
+    detail = _refused(client, "POST", url, 413, headers=bot.headers, json=padded)
+    assert detail == "The request body is over 65536 bytes."
+
+    def chunked() -> Iterator[bytes]:  # no Content-Length: the limit applies while reading
+        yield b'{"selected": [0, 1], "padding": "'
+        for _ in range(20):
+            yield b"x" * 4096
+        yield b'"}'
+
+    _refused(client, "POST", url, 413, headers=bot.headers, content=chunked())
+    _refused(client, "POST", "/api/sessions", 413, json={"worker_id": "w" * 70_000})
+    # The same answer at its real size is taken afterwards.
+    answer = bot.call("POST", url, json={"selected": [0, 1]})
+    assert answer["step"]["kind"] == "collaboration"
