@@ -46,6 +46,7 @@ def _prepare_study(settings: Settings) -> str:
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from app.logs import uvicorn_log_config
     from app.migrate import upgrade
 
     settings = _load_settings()
@@ -77,6 +78,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         port=args.port,
         workers=args.workers,
         log_level=settings.log_level,
+        log_config=uvicorn_log_config(),
         proxy_headers=True,
         timeout_graceful_shutdown=10,
         # Longer than clients' and proxies' idle keep-alive, so that the server is never

@@ -407,10 +407,13 @@ def main() -> int:
     )
     prefix = f"load-{args.load}-{int(time.time())}-"
 
-    async def drive() -> tuple[Stats, float, ProcessWatch | None]:
+    async def drive() -> tuple[Stats, float, ProcessWatch | None, ProcessWatch | None]:
         watch = ProcessWatch(server.process.pid) if server and server.process else None
-        if watch:
-            watch.start()
+        # The PostgreSQL server's processes (postmaster and backends share a group).
+        db_watch = ProcessWatch(postgres.postmaster_pid()) if postgres else None
+        for w in (watch, db_watch):
+            if w:
+                w.start()
         try:
             if args.load == "burst":
                 stats, seconds = await run_burst(base_url, prefix, n)
@@ -418,14 +421,15 @@ def main() -> int:
                 pause = (0.5, 1.5) if args.load == "paced" else None
                 stats, seconds = await run_bots(base_url, prefix, n, args.concurrency, pause)
         finally:
-            if watch:
-                watch.stop()
-                watch.cpu_used = watch.cpu_seconds() - watch.cpu_start
-        return stats, seconds, watch
+            for w in (watch, db_watch):
+                if w:
+                    w.stop()
+                    w.cpu_used = w.cpu_seconds() - w.cpu_start
+        return stats, seconds, watch, db_watch
 
     try:
         bots_cpu = time.process_time()
-        stats, seconds, watch = asyncio.run(drive())
+        stats, seconds, watch, db_watch = asyncio.run(drive())
         bots_cpu = time.process_time() - bots_cpu
         report(stats, seconds, args.load)
         requests = sum(len(v) for v in stats.latencies.values())
@@ -436,10 +440,18 @@ def main() -> int:
         if watch and watch.peak_kib:
             peaks = sorted(watch.peak_kib.values(), reverse=True)
             print(f"  server peak RSS per process (MiB): {[round(k / 1024) for k in peaks]}")
+            busy = watch.cpu_used / seconds
             print(
                 f"  server CPU: {watch.cpu_used:.1f} s in all, "
                 f"{1000 * watch.cpu_used / max(requests, 1):.2f} ms per request, "
-                f"{watch.cpu_used / max(stats.completed, 1):.3f} s per participant"
+                f"{watch.cpu_used / max(stats.completed, 1):.3f} s per participant; "
+                f"{busy:.2f} cores busy on average, "
+                f"{stats.completed / seconds / max(busy, 1e-9):.2f} completed/s per busy core"
+            )
+        if db_watch:
+            print(
+                f"  database CPU (PostgreSQL): {db_watch.cpu_used:.1f} s in all, "
+                f"{db_watch.cpu_used / seconds:.2f} cores busy on average"
             )
         problems: list[str] = []
         if database_url:

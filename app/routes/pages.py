@@ -14,7 +14,7 @@ router = APIRouter(include_in_schema=False)
 
 
 @router.get("/")
-def root() -> RedirectResponse:
+async def root() -> RedirectResponse:
     return RedirectResponse("/study")
 
 
@@ -56,9 +56,12 @@ def _entry(request: Request, debug_allowed: bool) -> dict[str, Any]:
 
 
 @router.get("/study", response_class=HTMLResponse)
-def study(request: Request, settings: SettingsDep, config: StudyConfigDep) -> HTMLResponse:
+async def study(request: Request, settings: SettingsDep, config: StudyConfigDep) -> HTMLResponse:
     """The participant's page. A HIT preview shows the description only and stores nothing;
-    everything else happens in the page's scripts, through the participant API."""
+    everything else happens in the page's scripts, through the participant API.
+
+    On the event loop like the participant API (a template render, no I/O): in the
+    thread pool, a page asked for while the loop is busy waits for the GIL."""
     entry = _entry(request, debug_allowed=not settings.is_production)
     return templates.TemplateResponse(
         request,
@@ -73,5 +76,5 @@ def study(request: Request, settings: SettingsDep, config: StudyConfigDep) -> HT
 
 
 @router.get("/favicon.ico")
-def favicon() -> RedirectResponse:
+async def favicon() -> RedirectResponse:
     return RedirectResponse("/static/favicon.svg", status_code=301)

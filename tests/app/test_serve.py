@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import httpx
 
 from tests.support.server import LiveServer
@@ -23,3 +26,34 @@ def test_serve_prints_links_and_answers(live_server: LiveServer) -> None:
     assert "script-src 'self'" in csp and "frame-ancestors 'self' https://www.mturk.com" in csp
     css = httpx.get(f"{live_server.base_url}/static/css/study.css")
     assert css.status_code == 200 and "text/css" in css.headers["content-type"]
+
+
+def test_the_access_log_holds_no_worker_id(tmp_path: Path, stimulus_bundle: Path) -> None:
+    server = LiveServer(
+        var_dir=tmp_path / "var",
+        env={"CALIB_LOG_LEVEL": "info", "CALIB_STIMULI": str(stimulus_bundle)},
+    )
+    server.start()
+    try:
+        query = "workerId=AWORKER7731&assignmentId=ASSIGN5522&hitId=HIT9&turkSubmitTo=x"
+        assert httpx.get(f"{server.base_url}/study?{query}").status_code == 200
+        prolific = "PROLIFIC_PID=PPID4410&STUDY_ID=S1&SESSION_ID=SESS8"
+        assert httpx.get(f"{server.base_url}/study?{prolific}").status_code == 200
+        body = {
+            "worker_id": "AWORKER7731",
+            "assignment_id": "ASSIGN5522",
+            "source": "mturk",
+            "mode": "live",
+            "consent": True,
+        }
+        assert httpx.post(f"{server.base_url}/api/sessions", json=body).status_code == 201
+    finally:
+        server.stop()
+    log = server.log()
+    # The requests were logged, without the values of their queries.
+    assert '"GET /study?workerId=-&assignmentId=-&hitId=-&turkSubmitTo=- HTTP/1.1" 200' in log
+    assert "POST /api/sessions" in log
+    for value in ("AWORKER7731", "ASSIGN5522", "PPID4410", "SESS8"):
+        assert value not in log
+    secrets = json.loads((server.var_dir / "secrets.json").read_text())
+    assert secrets["secret_key"] not in log

@@ -100,6 +100,9 @@ class PostgresServer:
             "start",
         )
 
+    def postmaster_pid(self) -> int:
+        return int((self.datadir / "postmaster.pid").read_text().split()[0])
+
     def stop(self) -> None:
         try:
             self._run(
