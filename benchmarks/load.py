@@ -286,37 +286,44 @@ class ProcessWatch:
     """The server's processes: the largest resident set size of each, sampled every 0.5 s,
     and the CPU time they used (what the load cost the server, whatever else runs)."""
 
-    def __init__(self, pid: int) -> None:
+    def __init__(self, pid: int, children: bool = False) -> None:
+        """``pid``'s process group, or with ``children`` the process and its children
+        (PostgreSQL's backends, which do not share the postmaster's group)."""
+        self.pid = pid
+        self.children = children
         self.group = os.getpgid(pid)
         self.peak_kib: dict[int, int] = {}
         self.cpu_start = self.cpu_seconds()
         self.cpu_used = 0.0
         self._task: asyncio.Task[None] | None = None
 
+    def _stat(self, entry: Path) -> list[str] | None:
+        """The process's /proc stat fields after its name, if it is one of the watched."""
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            if self.children:
+                mine = int(entry.name) == self.pid or int(fields[1]) == self.pid
+            else:
+                mine = os.getpgid(int(entry.name)) == self.group
+        except (OSError, ProcessLookupError):
+            return None
+        return fields if mine else None
+
     def cpu_seconds(self) -> float:
         ticks = os.sysconf("SC_CLK_TCK")
         total = 0.0
         for entry in Path("/proc").iterdir():
-            if not entry.name.isdigit():
-                continue
-            try:
-                if os.getpgid(int(entry.name)) != self.group:
-                    continue
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except (OSError, ProcessLookupError):
-                continue
-            total += (int(fields[11]) + int(fields[12])) / ticks
+            if entry.name.isdigit() and (fields := self._stat(entry)) is not None:
+                total += (int(fields[11]) + int(fields[12])) / ticks
         return total
 
     def sample(self) -> None:
         for entry in Path("/proc").iterdir():
-            if not entry.name.isdigit():
+            if not entry.name.isdigit() or self._stat(entry) is None:
                 continue
             try:
-                if os.getpgid(int(entry.name)) != self.group:
-                    continue
                 status = (entry / "status").read_text()
-            except (OSError, ProcessLookupError):
+            except OSError:
                 continue
             for line in status.splitlines():
                 if line.startswith("VmRSS:"):
@@ -409,8 +416,8 @@ def main() -> int:
 
     async def drive() -> tuple[Stats, float, ProcessWatch | None, ProcessWatch | None]:
         watch = ProcessWatch(server.process.pid) if server and server.process else None
-        # The PostgreSQL server's processes (postmaster and backends share a group).
-        db_watch = ProcessWatch(postgres.postmaster_pid()) if postgres else None
+        # The PostgreSQL server: the postmaster and its backends.
+        db_watch = ProcessWatch(postgres.postmaster_pid(), children=True) if postgres else None
         for w in (watch, db_watch):
             if w:
                 w.start()

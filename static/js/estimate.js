@@ -4,6 +4,7 @@ import {
   drawArm,
   drawFocus,
   drawTable,
+  listen,
   makeView,
   nextTarget,
   pointerPosition,
@@ -23,22 +24,12 @@ export class EstimateBoard {
     this.selected = new Set();
     this.hover = null;
     this.focused = null;
-    this.onClick = (event) => this.click(event);
-    this.onMove = (event) => this.move(event);
-    this.onKey = (event) => this.key(event);
-    this.onBlur = () => this.draw();
-    canvas.addEventListener("click", this.onClick);
-    canvas.addEventListener("mousemove", this.onMove);
-    canvas.addEventListener("keydown", this.onKey);
-    canvas.addEventListener("blur", this.onBlur);
+    this.unlisten = listen(canvas, this);
     this.resize();
   }
 
   destroy() {
-    this.canvas.removeEventListener("click", this.onClick);
-    this.canvas.removeEventListener("mousemove", this.onMove);
-    this.canvas.removeEventListener("keydown", this.onKey);
-    this.canvas.removeEventListener("blur", this.onBlur);
+    this.unlisten();
   }
 
   // Arrow keys move among the points, Space or Enter toggles one.

@@ -5,6 +5,7 @@ import {
   drawArm,
   drawFocus,
   drawTable,
+  listen,
   makeView,
   nextTarget,
   pointerPosition,
@@ -30,14 +31,7 @@ export class GameBoard {
     this.active = !game.done;
     this.moving = null;
     this.focused = null;
-    this.onClick = (event) => this.click(event);
-    this.onMove = (event) => this.move(event);
-    this.onKey = (event) => this.key(event);
-    this.onBlur = () => this.draw();
-    canvas.addEventListener("click", this.onClick);
-    canvas.addEventListener("mousemove", this.onMove);
-    canvas.addEventListener("keydown", this.onKey);
-    canvas.addEventListener("blur", this.onBlur);
+    this.unlisten = listen(canvas, this);
     this.resize();
   }
 
@@ -76,10 +70,7 @@ export class GameBoard {
   }
 
   destroy() {
-    this.canvas.removeEventListener("click", this.onClick);
-    this.canvas.removeEventListener("mousemove", this.onMove);
-    this.canvas.removeEventListener("keydown", this.onKey);
-    this.canvas.removeEventListener("blur", this.onBlur);
+    this.unlisten();
   }
 
   resize() {

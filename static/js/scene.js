@@ -158,3 +158,22 @@ export function drawFocus(ctx, px, py, radius) {
   ctx.stroke();
   ctx.restore();
 }
+
+// A board's canvas handlers: a click, a pointer move and a key go to the board's
+// click(), move() and key(), and losing focus redraws it. Returns what removes them.
+export function listen(canvas, board) {
+  const handlers = {
+    click: (event) => board.click(event),
+    mousemove: (event) => board.move(event),
+    keydown: (event) => board.key(event),
+    blur: () => board.draw(),
+  };
+  for (const [type, handler] of Object.entries(handlers)) {
+    canvas.addEventListener(type, handler);
+  }
+  return () => {
+    for (const [type, handler] of Object.entries(handlers)) {
+      canvas.removeEventListener(type, handler);
+    }
+  };
+}
