@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Makes sure the programs the tests drive are on this machine: Debian's chromium for the
-# browser tests and PostgreSQL's server binaries for the database tests. As root it installs
+# browser tests, PostgreSQL's server binaries for the database tests and R (Rscript) for
+# the test that reads the exports in R. As root it installs
 # what is missing with apt-get; otherwise it says what to install. In CI (CI=true) anything
 # still missing afterwards is an error, since no test may be skipped there.
 set -euo pipefail
@@ -10,6 +11,7 @@ missing=()
 if ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 && ! command -v initdb >/dev/null 2>&1; then
   missing+=(postgresql)
 fi
+command -v Rscript >/dev/null 2>&1 || missing+=(r-base-core)
 # runuser runs PostgreSQL as an unprivileged user when the tests run as root.
 command -v runuser >/dev/null 2>&1 || missing+=(util-linux)
 
@@ -23,7 +25,7 @@ if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
   apt-get update -qq
   apt-get install -y -qq --no-install-recommends "${missing[@]}" fonts-dejavu-core >/dev/null
 else
-  echo "the browser and database tests need: ${missing[*]} (Debian: sudo apt-get install ${missing[*]})" >&2
+  echo "the browser, database and R tests need: ${missing[*]} (Debian: sudo apt-get install ${missing[*]})" >&2
   if [ "${CI:-}" = "true" ]; then
     exit 1
   fi

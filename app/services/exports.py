@@ -4,7 +4,7 @@ of everything with a data dictionary.
 Worker and assignment IDs are pseudonymised (HMAC-SHA256 under ``CALIB_SECRET_KEY``,
 truncated to 16 hex digits: stable across exports, not reversible without the key)
 unless the researcher asks for ``identify``. CSV: a header row, empty cells for
-missing values, ``true``/``false`` booleans, ISO 8601 UTC times, nested data as a
+missing values, ``TRUE``/``FALSE`` booleans, ISO 8601 UTC times, nested data as a
 JSON string; pandas' ``read_csv`` and R's ``read.csv`` read it as is. JSON: a list of
 records (``pandas.read_json(..., orient="records")``).
 """
@@ -434,7 +434,9 @@ def _csv_cell(value: Any) -> str:
     if value is None:
         return ""
     if isinstance(value, bool):
-        return "true" if value else "false"
+        # Upper case: R's read.csv takes TRUE/FALSE as logical (true/false stay text);
+        # pandas reads either as bool.
+        return "TRUE" if value else "FALSE"
     if isinstance(value, dict | list):
         return json.dumps(value, sort_keys=True)
     return str(value)
@@ -521,7 +523,7 @@ def dictionary_markdown() -> str:
         lines += [f"| `{c.name}` | {c.type} | {c.description} |" for c in cols]
         lines.append("")
     lines += [
-        "Files: `<table>.csv` (empty cell = missing, booleans true/false, times ISO 8601 UTC) and",
+        "Files: `<table>.csv` (empty cell = missing, booleans TRUE/FALSE, times ISO 8601 UTC) and",
         "`<table>.json` (a list of records). Worker and assignment ids are HMAC-SHA256 pseudonyms",
         "under the server's secret key unless the archive was made with identify=true.",
         "",

@@ -1,10 +1,13 @@
-"""Exports round-trip through pandas: every table in CSV and JSON, the archive with its data
-dictionary, pseudonymised worker ids unless asked otherwise."""
+"""Exports round-trip through pandas (every table in CSV and JSON) and through R's
+read.csv; the archive with its data dictionary; pseudonymised worker ids unless asked
+otherwise."""
 
 from __future__ import annotations
 
 import io
 import json
+import shutil
+import subprocess
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,6 +32,7 @@ from tests.app.admin_factory import (
     settings_for,
     store_bundle,
 )
+from tests.support.requirements import unavailable
 
 
 @pytest.fixture
@@ -158,3 +162,49 @@ def test_archive_has_every_table_and_the_dictionary(
         assert all(c["description"] for c in dictionary[table]["columns"])
     assert "WORKER0" not in archive.read("participants.csv").decode()
     assert "# Data dictionary" in archive.read("README.md").decode()
+
+
+# What R makes of a CSV export: its rows, and each column's name and class.
+R_READ = """
+d <- read.csv(commandArgs(trailingOnly = TRUE)[1], stringsAsFactors = FALSE)
+cat(nrow(d), "\\n")
+for (n in names(d)) cat(n, class(d[[n]]), "\\n")
+"""
+
+
+def test_each_csv_table_reads_in_r(
+    client: tuple[TestClient, dict[str, Any]], tmp_path: Path
+) -> None:
+    rscript = shutil.which("Rscript")
+    if rscript is None:
+        unavailable("Rscript (Debian: r-base-core) to read the exports in R")
+    assert rscript is not None
+    test_client, _ = client
+    classes: dict[str, dict[str, str]] = {}
+    for table in TABLES:
+        response = test_client.get(f"/api/admin/export?table={table}&format=csv", headers=AUTH)
+        assert response.status_code == 200
+        path = tmp_path / f"{table}.csv"
+        path.write_bytes(response.content)
+        out = subprocess.run(
+            [rscript, "--vanilla", "-e", R_READ, str(path)],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=60,
+        ).stdout.split("\n")
+        rows = int(out[0])
+        assert rows == len(pd.read_csv(path)), table
+        if table in EXPECTED_ROWS:
+            assert rows == EXPECTED_ROWS[table], table
+        columns = dict(line.split() for line in out[1:] if line.strip())
+        # R keeps the documented column names as they are.
+        assert list(columns) == [c.name for c in DICTIONARY[table][1]], table
+        classes[table] = columns
+    # The types a researcher computes with arrive as such.
+    assert classes["observations"]["iou"] == "numeric"
+    assert classes["observations"]["excluded"] == "logical"
+    assert classes["estimates"]["selected"] == "logical"
+    assert classes["estimates"]["reachable"] == "logical"
+    assert classes["ratings"]["value"] == "integer"
+    assert classes["participants"]["duration_minutes"] == "numeric"
