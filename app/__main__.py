@@ -36,7 +36,11 @@ def _prepare_study(settings: Settings) -> str:
     try:
         config = load_study_config(settings.study_config)
         stimulus_set = prepare(
-            settings.resolved_database_url, settings.resolved_stimuli, config.data, config.hash
+            settings.resolved_database_url,
+            settings.resolved_stimuli,
+            config.data,
+            config.hash,
+            cache_dir=settings.var_dir / "cache" / "planner",
         )
     except (StimulusError, StudyConfigError) as exc:
         sys.exit(f"calib: {exc}")

@@ -247,17 +247,23 @@ def get_view(session: Session, stimulus_set_id: int) -> StimuliView:
 # -- preparation at start ----------------------------------------------------------------
 
 
-def generate_bundle(path: Path) -> None:
+def generate_bundle(path: Path, cache_dir: Path | None = None) -> None:
     """Run ``python -m planner generate --out PATH`` in a process of its own.
 
     Its progress goes to the terminal. The bundle is written to a temporary name and
     moved into place, so an interrupted generation never leaves a half file behind.
+    The planner's ground-truth cache goes to ``cache_dir`` unless ``CALIB_CACHE_DIR``
+    names one: the planner's own default is relative to the working directory, which a
+    server (say, the Docker image's non-root user) may not be allowed to write.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial")
     command = [sys.executable, "-m", "planner", "generate", "--out", str(partial)]
     print(f"calib: {path} is missing; generating it: {' '.join(command)}", flush=True)
-    result = subprocess.run(command, check=False)
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env.setdefault("CALIB_CACHE_DIR", str(cache_dir))
+    result = subprocess.run(command, check=False, env=env)
     if result.returncode != 0 or not partial.exists():
         partial.unlink(missing_ok=True)
         raise StimulusError(
@@ -272,10 +278,11 @@ def prepare(
     bundle_path: Path,
     study_config: Mapping[str, Any],
     study_config_hash: str,
+    cache_dir: Path | None = None,
 ) -> StimulusSet:
     """Load (generating it first if missing) and store the bundle; make it the active set."""
     if not bundle_path.exists():
-        generate_bundle(bundle_path)
+        generate_bundle(bundle_path, cache_dir)
     bundle = load_bundle(bundle_path)
     engine = build_engine(database_url)
     try:
