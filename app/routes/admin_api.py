@@ -8,9 +8,10 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
-from pydantic import BaseModel, Field, StringConstraints
+from pydantic import AfterValidator, BaseModel, Field, StringConstraints
 
 from app.deps import AdminUser, SessionDep, SettingsDep, require_admin_api
+from app.participant_schemas import storable
 from app.services import dashboard, exports, figures, observations, pilot
 from app.services import power as power_service
 from app.services.observations import Selection
@@ -20,7 +21,11 @@ router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(re
 Status = Literal["active", "completed", "abandoned", "excluded"]
 Condition = Literal["belief", "static", "traversal"]
 Mode = Literal["live", "sandbox", "debug"]
-Reason = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)]
+Reason = Annotated[
+    str,
+    StringConstraints(strip_whitespace=True, min_length=1, max_length=2000),
+    AfterValidator(storable),
+]
 
 
 class RecruitmentIn(BaseModel):
@@ -282,12 +287,6 @@ def pilot_status(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     return pilot.RUNS.status(session)
 
 
-# What one request may simulate, in runs x (N per condition + 150): a run costs about
-# 0.25 s plus 1.6 ms per participant per condition here, so this keeps a request under
-# about 10 s. Longer estimates belong to ``python -m app power``.
-POWER_BUDGET = 6000
-
-
 def _query_error(name: str, message: str, kind: str = "value_error") -> HTTPException:
     """FastAPI's shape of a 422, naming the query parameter."""
     return HTTPException(422, [{"loc": ["query", name], "msg": message, "type": kind}])
@@ -297,7 +296,9 @@ def _query_error(name: str, message: str, kind: str = "value_error") -> HTTPExce
 def power(
     _admin: AdminUser,
     session: SessionDep,
-    n_per_condition: Annotated[int | None, Query(ge=2, le=2000)] = None,
+    n_per_condition: Annotated[
+        int | None, Query(ge=2, le=power_service.MAX_N_PER_CONDITION)
+    ] = None,
     runs: Annotated[int | None, Query(ge=1, le=100)] = None,
     seed: Annotated[int, Query(ge=0, lt=2**32)] = 0,
 ) -> dict[str, Any]:
@@ -308,7 +309,14 @@ def power(
         raise _query_error(
             "n_per_condition", "no target N per condition is set; pass n_per_condition", "missing"
         )
-    fit = max(1, POWER_BUDGET // (n + 150))
+    if n > power_service.MAX_N_PER_CONDITION:
+        raise _query_error(
+            "n_per_condition",
+            f"the study's target N = {n} per condition is above "
+            f"{power_service.MAX_N_PER_CONDITION}; pass n_per_condition, "
+            "or use `python -m app power`",
+        )
+    fit = power_service.runs_that_fit(n)
     if runs is None:
         runs = min(20, fit)
     elif runs > fit:

@@ -11,7 +11,7 @@ from fastapi import APIRouter, FastAPI, Form, HTTPException, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
 from app.deps import AdminLoginRequired, AdminPage, SessionDep, SettingsDep
-from app.routes.admin_api import POWER_BUDGET
+from app.participant_schemas import storable
 from app.services import analysis as analysis_service
 from app.services import auth, dashboard, exports, observations, pilot
 from app.services import power as power_service
@@ -274,6 +274,10 @@ def exclusion(
     if not reason:
         raise HTTPException(422, "a reason is required")
     try:
+        storable(reason)
+    except ValueError as exc:
+        raise HTTPException(422, f"the reason {exc}") from None
+    try:
         dashboard.set_excluded(session, participant_id, action == "exclude", reason[:2000])
     except dashboard.NotFound:
         raise HTTPException(404, "unknown participant") from None
@@ -356,9 +360,9 @@ def power_page(
         stimulus_set = dashboard.current_stimulus_set(session)
         if stimulus_set is None:
             error = "No stimulus set is stored yet."
-        elif not (2 <= n <= 2000 and 1 <= runs <= 100):
-            error = "N must be 2-2000 per condition and runs 1-100."
-        elif runs > (fit := max(1, POWER_BUDGET // (n + 150))):
+        elif not (2 <= n <= power_service.MAX_N_PER_CONDITION and 1 <= runs <= 100):
+            error = f"N must be 2-{power_service.MAX_N_PER_CONDITION} per condition and runs 1-100."
+        elif runs > (fit := power_service.runs_that_fit(n)):
             error = (
                 f"At most {fit} runs fit in a page at N = {n}; for more, run "
                 f"python -m app power --n-per-condition {n} --runs {runs}"

@@ -11,7 +11,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import and_, func, or_, select
+from sqlalchemy import and_, false, func, or_, select
 from sqlalchemy.orm import Session
 
 from app.db import write_transaction
@@ -233,7 +233,10 @@ def list_participants(
         clauses.append(Participant.condition == condition)
     if mode:
         clauses.append(Participant.mode == mode)
-    if search:
+    if search and "\x00" in search:
+        # No stored id holds a NUL (the API refuses them), and PostgreSQL cannot compare one.
+        clauses.append(false())
+    elif search:
         like = f"%{search.strip()}%"
         clauses.append(or_(Participant.public_id.like(like), Participant.worker_id.like(like)))
     where = and_(*clauses) if clauses else and_(True)

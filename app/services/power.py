@@ -15,6 +15,19 @@ import numpy as np
 from app.services.analysis import CORRELATIONS, MEASURES, PAIRS, analyse
 from app.services.pilot import PilotModel, simulate_observations
 
+# What one request may simulate, in runs x (N per condition + 150): a run costs about
+# 0.25 s plus 1.6 ms per participant per condition on the 2-core benchmark machine, so a
+# request takes at most about 10 s (measured: 2.8 s at N = 2, 11 s at 200, 9 s at 2000).
+# Longer estimates belong to ``python -m app power``.
+REQUEST_BUDGET = 6000
+# The largest N per condition a request may simulate (one run of it takes about 3.5 s).
+MAX_N_PER_CONDITION = 2000
+
+
+def runs_that_fit(n_per_condition: int) -> int:
+    """How many runs at ``n_per_condition`` one request (API or dashboard) may simulate."""
+    return max(1, REQUEST_BUDGET // (n_per_condition + 150))
+
 
 def _significant(result: Mapping[str, Any], alpha: float) -> dict[str, bool]:
     out: dict[str, bool] = {}

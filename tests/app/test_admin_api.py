@@ -234,6 +234,9 @@ def test_exclusion_flow_keeps_the_history(world: dict[str, Any]) -> None:
         assert client.get("/api/admin/analysis", headers=AUTH).json()["n_participants"] == 10
         assert client.post(f"{url}/exclude", json={"reason": "  "}, headers=AUTH).status_code == 422
         assert client.post(f"{url}/exclude", json={}, headers=AUTH).status_code == 422
+        # Text PostgreSQL cannot store is refused, not a 500.
+        nul = client.post(f"{url}/exclude", json={"reason": "bot\u0000"}, headers=AUTH)
+        assert nul.status_code == 422 and nul.json()["detail"][0]["loc"] == ["body", "reason"]
         assert (
             client.post(
                 "/api/admin/participants/nobody/exclude", json={"reason": "x"}, headers=AUTH
@@ -286,6 +289,7 @@ def test_participant_list_filters_and_pages(world: dict[str, Any]) -> None:
         assert abandoned["total"] == 1 and abandoned["items"][0]["status"] == "abandoned"
         assert get("mode=debug")["items"][0]["worker_id"] == "PILOT1"
         assert get("q=WS1")["total"] == 1
+        assert get("q=%00")["total"] == 0  # no stored id holds a NUL; PostgreSQL cannot compare one
         assert client.get("/api/admin/participants?status=nope", headers=AUTH).status_code == 422
         assert client.get("/api/admin/participants?per_page=0", headers=AUTH).status_code == 422
         assert client.get("/api/admin/participants/unknown", headers=AUTH).status_code == 404

@@ -11,7 +11,7 @@ import pytest
 
 from app.services.analysis import MEASURES, analyse
 from app.services.pilot import run_http_pilot, simulate_observations
-from app.services.power import estimate_power
+from app.services.power import REQUEST_BUDGET, estimate_power, runs_that_fit
 from tests.support.bundle import synthetic_bundle, write_synthetic_bundle
 from tests.support.participant import client_for, prepared_settings
 
@@ -89,6 +89,28 @@ def test_power_endpoint(database_url: str, tmp_path: Path) -> None:
         out = client.get("/api/admin/power?n_per_condition=5&runs=2", headers=auth)
         assert out.status_code == 200
         assert out.json()["runs"] == 2
+        # More runs than fit in a request: a 422 naming the parameter and the command.
+        fit = runs_that_fit(2000)
+        refused = client.get(f"/api/admin/power?n_per_condition=2000&runs={fit + 1}", headers=auth)
+        assert refused.status_code == 422
+        [error] = refused.json()["detail"]
+        assert error["loc"] == ["query", "runs"] and "python -m app power" in error["msg"]
+        # Without runs: 20, or as many as fit.
+        default = client.get("/api/admin/power?n_per_condition=5", headers=auth).json()
+        assert default["runs"] == min(20, runs_that_fit(5))
+        # A target above what a request may simulate is refused, naming the parameter.
+        body = {"open": True, "target_per_condition": 100_000}
+        assert client.post("/api/admin/recruitment", json=body, headers=auth).status_code == 200
+        too_big = client.get("/api/admin/power", headers=auth)
+        assert too_big.status_code == 422
+        assert too_big.json()["detail"][0]["loc"] == ["query", "n_per_condition"]
+
+
+def test_runs_that_fit_bound_the_work_of_a_request() -> None:
+    assert runs_that_fit(5) == 38  # 6000 // 155
+    assert runs_that_fit(2000) == 2
+    assert all(runs_that_fit(n) * (n + 150) <= REQUEST_BUDGET for n in range(2, 2001))
+    assert runs_that_fit(10**6) == 1  # always at least one run
 
 
 def test_pilot_model_follows_the_bundle() -> None:

@@ -22,7 +22,7 @@ from schemathesis.specs.openapi.checks import (
 
 from app.db import get_sessionmaker
 from app.main import create_app
-from app.routes import admin_api
+from app.services import power
 from app.services.dashboard import current_stimulus_set
 from tests.app.admin_factory import RobotAnswers, add_participant
 from tests.support.participant import CORRECT_ANSWERS, Bot, client_for, prepared_settings
@@ -104,9 +104,9 @@ def test_no_participant_input_yields_a_server_error(
 def test_no_admin_input_yields_a_server_error(
     database_url: str, tmp_path: Path, stimulus_bundle: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # The fuzz is about input, not the simulation's speed: a small power budget keeps each
-    # generated power request to a second, and the over-budget refusal is reached too.
-    monkeypatch.setattr(admin_api, "POWER_BUDGET", 600)
+    # The fuzz is about input, not the simulation's speed: a small budget keeps each
+    # generated power request to about a second.
+    monkeypatch.setattr(power, "REQUEST_BUDGET", 600)
     app_settings = prepared_settings(database_url, tmp_path / "var", stimulus_bundle)
     with get_sessionmaker(database_url)() as session:
         stimulus_set = current_stimulus_set(session)
