@@ -12,10 +12,11 @@ import os
 import secrets
 from enum import StrEnum
 from functools import lru_cache
+from ipaddress import IPv4Network, IPv6Network, ip_network
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -25,6 +26,14 @@ WEAK_SECRETS = frozenset(
     {"", "changeme", "change-me", "secret", "password", "admin", "test", "development", "dev"}
 )
 MIN_SECRET_LENGTH = {"admin_token": 32, "admin_password": 12, "secret_key": 32}
+# Where MTurk shows a HIT's page in a frame: live workers, the sandbox, and the
+# requester's own preview.
+MTURK_FRAME_ANCESTORS = (
+    "https://worker.mturk.com",
+    "https://workersandbox.mturk.com",
+    "https://www.mturk.com",
+)
+DEFAULT_PRODUCTION_RATE_LIMIT = 20
 
 
 class Environment(StrEnum):
@@ -52,12 +61,21 @@ class Settings(BaseSettings):
     abandon_after_minutes: float = 30.0
     # Minutes within which an active participant still counts for assignment.
     active_cutoff_minutes: float = 30.0
-    # Session creations per minute per client address; 0 turns the limit off.
-    session_rate_limit: int = 0
+    # Minutes an arrival holds a condition slot before its first answer after consent.
+    reservation_minutes: float = Field(default=5.0, gt=0)
+    # Session creations per minute per client address; 0 turns the limit off. Unset, it
+    # is 20 in production and off in development (see ``resolved_session_rate_limit``).
+    session_rate_limit: int | None = Field(default=None, ge=0)
+    # Addresses (or CIDR networks) of the reverse proxies whose X-Forwarded-For is
+    # believed; from anyone else the header is ignored. Comma- or space-separated.
+    trusted_proxies: str = ""
+    # The server holds demo views to its own clock (``off`` only for load benchmarks).
+    view_clock: bool = True
     # Largest request body accepted, in bytes; a larger one is refused with 413 unread.
     max_body_bytes: int = Field(default=64 * 1024, ge=1024)
-    # Extra origins allowed to frame the participant pages (MTurk's are always in).
-    frame_ancestors: str = "https://www.mturk.com https://workersandbox.mturk.com"
+    # Extra origins allowed to frame the participant pages, space-separated (MTurk's
+    # worker sites are always in; see ``MTURK_FRAME_ANCESTORS``).
+    frame_ancestors: str = ""
     log_level: str = "info"
 
     @property
@@ -74,6 +92,36 @@ class Settings(BaseSettings):
     def resolved_stimuli(self) -> Path:
         return self.stimuli or self.var_dir / "stimuli.json"
 
+    @property
+    def resolved_frame_ancestors(self) -> str:
+        """Every origin that may frame the participant pages, for the CSP."""
+        extra = [origin for origin in self.frame_ancestors.split() if origin]
+        return " ".join(dict.fromkeys([*MTURK_FRAME_ANCESTORS, *extra]))
+
+    @property
+    def resolved_session_rate_limit(self) -> int:
+        if self.session_rate_limit is not None:
+            return self.session_rate_limit
+        return DEFAULT_PRODUCTION_RATE_LIMIT if self.is_production else 0
+
+    @property
+    def trusted_proxy_networks(self) -> list[IPv4Network | IPv6Network]:
+        return parse_networks(self.trusted_proxies)
+
+    @field_validator("trusted_proxies")
+    @classmethod
+    def _check_proxies(cls, value: str) -> str:
+        parse_networks(value)
+        return value
+
+    @field_validator("frame_ancestors")
+    @classmethod
+    def _check_frame_ancestors(cls, value: str) -> str:
+        for origin in value.split():
+            if not origin.startswith(("https://", "http://")) or any(c in origin for c in ";,'"):
+                raise ValueError(f"CALIB_FRAME_ANCESTORS: {origin!r} is not an origin")
+        return value
+
     @model_validator(mode="after")
     def _check_secrets(self) -> Settings:
         if self.is_production:
@@ -82,9 +130,35 @@ class Settings(BaseSettings):
                 for name in ("admin_token", "admin_password", "secret_key")
                 if (problem := _weakness(name, getattr(self, name)))
             ]
+            if not problems:
+                problems = _reused_secrets(self)
             if problems:
                 raise SettingsError("refusing to start in production: " + "; ".join(problems))
         return self
+
+
+def _reused_secrets(settings: Settings) -> list[str]:
+    """Each secret guards something else; one value for two of them makes one leak two."""
+    names = ("admin_token", "admin_password", "secret_key")
+    return [
+        f"CALIB_{a.upper()} and CALIB_{b.upper()} must differ"
+        for i, a in enumerate(names)
+        for b in names[i + 1 :]
+        if getattr(settings, a) == getattr(settings, b)
+    ]
+
+
+def parse_networks(text: str) -> list[IPv4Network | IPv6Network]:
+    """``"10.0.0.1, 192.168.0.0/16"`` as networks; a bad entry raises ``ValueError`` naming it."""
+    networks = []
+    for item in text.replace(",", " ").split():
+        try:
+            networks.append(ip_network(item, strict=False))
+        except ValueError:
+            raise ValueError(
+                f"CALIB_TRUSTED_PROXIES: {item!r} is not an IP address or network"
+            ) from None
+    return networks
 
 
 def _weakness(name: str, value: str) -> str | None:

@@ -20,7 +20,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # The largest real body (an estimate, a page event, the demographics' feedback) is a
     # few KiB; anything far beyond is refused with 413 before it is read into memory.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    app.add_middleware(SecurityHeadersMiddleware, frame_ancestors=settings.frame_ancestors)
+    app.add_middleware(SecurityHeadersMiddleware, frame_ancestors=settings.resolved_frame_ancestors)
     app.mount("/static", StaticFiles(directory=PROJECT_ROOT / "static"), name="static")
     app.include_router(health.router)
     app.include_router(pages.router)

@@ -80,8 +80,9 @@ class Study(Base):
 class Participant(Base):
     __tablename__ = "participant"
     __table_args__ = (
-        # One run per worker in each mode (live, sandbox, debug).
+        # One run per worker in each mode (live, sandbox, debug), whatever the ID's case.
         UniqueConstraint("mode", "worker_id"),
+        UniqueConstraint("mode", "worker_key"),
         Index("ix_participant_assignment", "mode", "condition", "status"),
     )
 
@@ -91,6 +92,8 @@ class Participant(Base):
     # sha256 of the session token; the token itself is never stored.
     token_hash: Mapped[str] = mapped_column(String(64), unique=True)
     worker_id: Mapped[str] = mapped_column(String(200))
+    # The worker ID casefolded: ``W-alice`` and ``w-alice`` are one worker.
+    worker_key: Mapped[str] = mapped_column(String(200))
     assignment_id: Mapped[str] = mapped_column(String(200), default="")
     hit_id: Mapped[str] = mapped_column(String(200), default="")
     source: Mapped[str] = mapped_column(String(16))  # mturk | prolific | direct
@@ -112,6 +115,14 @@ class Participant(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     last_seen_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     completed_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    # When the current step began, on the server's clock (the view clock counts from it).
+    step_started_at: Mapped[datetime | None] = mapped_column(
+        DateTime(timezone=True), nullable=True
+    )
+    # The first answer after consent; until then the arrival only holds a reservation.
+    first_answer_at: Mapped[datetime | None] = mapped_column(
+        DateTime(timezone=True), nullable=True
+    )
 
     stimulus_set: Mapped[StimulusSet] = relationship()
 
@@ -208,3 +219,16 @@ class Event(Base):
     robot: Mapped[str | None] = mapped_column(String(8), nullable=True)
     data: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class AdminSession(Base):
+    """A researcher's dashboard login; the signed cookie names it, and logging out ends it."""
+
+    __tablename__ = "admin_session"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    sid: Mapped[str] = mapped_column(String(64), unique=True)
+    client: Mapped[str] = mapped_column(String(64), default="")
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    expires_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    ended_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)

@@ -88,6 +88,7 @@ async def create_session(
         abandon_after=timedelta(minutes=settings.abandon_after_minutes),
         secret_key=settings.secret_key,
         study_config_hash=config.hash,
+        reservation=timedelta(minutes=settings.reservation_minutes),
     )
     token = derive_token(settings.secret_key, participant.public_id)
     if not created:

@@ -54,23 +54,44 @@ class Arrival:
     condition: str | None = None
 
 
-def counted(now: datetime, active_cutoff: timedelta) -> ColumnElement[bool]:
-    """The participants who count for assignment (within one mode)."""
+DEFAULT_RESERVATION = timedelta(minutes=5)
+
+
+def counted(
+    now: datetime, active_cutoff: timedelta, reservation: timedelta = DEFAULT_RESERVATION
+) -> ColumnElement[bool]:
+    """The participants who count for assignment (within one mode): the completed, and
+    the active seen within the cutoff; an arrival that has not answered anything since
+    consent holds its slot only for ``reservation`` after it arrived, so arrivals that
+    never answer (a bot, a worker who closes the tab) cannot fill a condition."""
     return and_(
         Participant.excluded.is_(False),
         or_(
             Participant.status == "completed",
-            and_(Participant.status == "active", Participant.last_seen_at >= now - active_cutoff),
+            and_(
+                Participant.status == "active",
+                Participant.first_answer_at.is_not(None),
+                Participant.last_seen_at >= now - active_cutoff,
+            ),
+            and_(
+                Participant.status == "active",
+                Participant.first_answer_at.is_(None),
+                Participant.created_at >= now - min(reservation, active_cutoff),
+            ),
         ),
     )
 
 
 def condition_counts(
-    session: Session, now: datetime, active_cutoff: timedelta, mode: str = "live"
+    session: Session,
+    now: datetime,
+    active_cutoff: timedelta,
+    mode: str = "live",
+    reservation: timedelta = DEFAULT_RESERVATION,
 ) -> dict[str, int]:
     rows = session.execute(
         select(Participant.condition, func.count())
-        .where(Participant.mode == mode, counted(now, active_cutoff))
+        .where(Participant.mode == mode, counted(now, active_cutoff, reservation))
         .group_by(Participant.condition)
     ).all()
     counts = dict.fromkeys(CONDITIONS, 0)
@@ -173,9 +194,16 @@ class AbandonmentSweep:
 abandonment_sweep = AbandonmentSweep()
 
 
+def worker_key(worker_id: str) -> str:
+    """The form in which two worker IDs are compared: ``W-alice`` is ``w-alice``."""
+    return worker_id.casefold()
+
+
 def find_participant(session: Session, mode: str, worker_id: str) -> Participant | None:
     return session.scalars(
-        select(Participant).where(Participant.mode == mode, Participant.worker_id == worker_id)
+        select(Participant).where(
+            Participant.mode == mode, Participant.worker_key == worker_key(worker_id)
+        )
     ).first()
 
 
@@ -206,6 +234,7 @@ def arrive(
     abandon_after: timedelta,
     secret_key: str,
     study_config_hash: str,
+    reservation: timedelta = DEFAULT_RESERVATION,
 ) -> tuple[Participant, bool]:
     """Create the participant, or return the existing one; ``(participant, created)``."""
     existing = find_participant(session, arrival.mode, arrival.worker_id)
@@ -221,6 +250,7 @@ def arrive(
                 abandon_after=abandon_after,
                 secret_key=secret_key,
                 study_config_hash=study_config_hash,
+                reservation=reservation,
             )
     except IntegrityError:
         # The same worker arrived twice at once and the other request won the insert.
@@ -243,6 +273,7 @@ def _insert(
     abandon_after: timedelta,
     secret_key: str,
     study_config_hash: str,
+    reservation: timedelta,
 ) -> Participant | None:
     """The new participant, or ``None`` when another request created this worker's run."""
     study = session.scalars(select(Study).where(Study.id == STUDY_ID).with_for_update()).first()
@@ -254,7 +285,7 @@ def _insert(
         return None
     if arrival.mode != "debug" and not study.recruitment_open:
         raise RecruitmentClosed()
-    counts = condition_counts(session, now, active_cutoff, arrival.mode)
+    counts = condition_counts(session, now, active_cutoff, arrival.mode, reservation)
     target = study.target_per_condition
     if arrival.mode == "live" and target is not None and min(counts.values()) >= target:
         raise RecruitmentClosed()
@@ -270,6 +301,7 @@ def _insert(
         public_id=public_id,
         token_hash=hash_token(derive_token(secret_key, public_id)),
         worker_id=arrival.worker_id,
+        worker_key=worker_key(arrival.worker_id),
         assignment_id=arrival.assignment_id,
         hit_id=arrival.hit_id,
         source=arrival.source,
@@ -286,6 +318,7 @@ def _insert(
         consent_at=now,
         created_at=now,
         last_seen_at=now,
+        step_started_at=now,
     )
     session.add(participant)
     session.flush()

@@ -88,6 +88,7 @@ def add_participant(
         public_id=str(uuid.uuid4()),
         token_hash=hashlib.sha256(uuid.uuid4().bytes).hexdigest(),
         worker_id=worker,
+        worker_key=worker.casefold(),
         assignment_id=f"ASSIGN-{worker}",
         hit_id="HIT1",
         source="mturk",
