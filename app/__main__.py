@@ -83,7 +83,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         workers=args.workers,
         log_level=settings.log_level,
         log_config=uvicorn_log_config(),
-        proxy_headers=True,
+        # X-Forwarded-For and -Proto are believed only from the listed proxies (uvicorn's
+        # own check); from anyone else a client could claim any address or scheme.
+        proxy_headers=bool(settings.trusted_proxy_networks),
+        forwarded_allow_ips=",".join(str(n) for n in settings.trusted_proxy_networks) or None,
         timeout_graceful_shutdown=10,
         # Longer than clients' and proxies' idle keep-alive, so that the server is never
         # the side that closes a connection a client is about to reuse.

@@ -82,7 +82,8 @@ async def limit_session_creation(request: Request, settings: SettingsDep) -> Non
     """``CALIB_SESSION_RATE_LIMIT`` new sessions a minute per client address (off at 0)."""
     limiter = getattr(request.app.state, "session_limiter", None)
     if limiter is None:
-        limiter = request.app.state.session_limiter = RateLimiter(settings.resolved_session_rate_limit)
+        limiter = RateLimiter(settings.resolved_session_rate_limit)
+        request.app.state.session_limiter = limiter
     if not limiter.enabled:
         return
     allowed, wait_s = limiter.allow(request.client.host if request.client else "unknown")

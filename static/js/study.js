@@ -167,6 +167,7 @@ function consent() {
 async function startSession() {
   const body = { ...identity(), source: entry.source, mode: entry.mode, consent: true };
   if (entry.turkSubmitTo) body.turk_submit_to = entry.turkSubmitTo;
+  if (entry.mode === "debug" && entry.debugLink) body.debug_link = entry.debugLink;
   let created;
   try {
     created = await api.post("/api/sessions", body);
