@@ -3,13 +3,26 @@
 from __future__ import annotations
 
 import math
+import re
 from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
-from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictInt,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 PREVIEW_ASSIGNMENT = "ASSIGNMENT_ID_NOT_AVAILABLE"
 MTURK_SUBMIT_HOSTS = frozenset({"www.mturk.com", "workersandbox.mturk.com"})
+MTURK_SANDBOX_SUBMIT = "https://workersandbox.mturk.com"
+# MTurk's and Prolific's IDs are letters and digits (Prolific's hex, MTurk's upper case);
+# the page's own IDs for direct participants add "-".
+PLATFORM_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 class Body(BaseModel):
@@ -28,36 +41,35 @@ def storable(value: str) -> str:
 
 
 class SessionCreate(Body):
-    worker_id: str = Field(min_length=1, max_length=200)
+    worker_id: str = Field(max_length=200)
     assignment_id: str = Field(default="", max_length=200)
     hit_id: str = Field(default="", max_length=200)
     source: Literal["mturk", "prolific", "direct"]
     mode: Literal["live", "sandbox", "debug"]
     consent: Literal[True]
     turk_submit_to: str | None = Field(default=None, max_length=500)
+    # The signed debug link (``/study?debug=TOKEN``) that allows mode debug in production.
+    debug_link: str | None = Field(default=None, max_length=500)
     # Pilots (mode debug) may choose their condition; everyone else is assigned one.
     condition: Literal["belief", "static", "traversal"] | None = None
-
-    @field_validator("worker_id", "assignment_id", "hit_id")
-    @classmethod
-    def _printable(cls, value: str) -> str:
-        value = value.strip()
-        if not value.isprintable():
-            raise ValueError("must be printable text")
-        return value
-
-    @field_validator("worker_id")
-    @classmethod
-    def _not_blank(cls, value: str) -> str:
-        if not value:
-            raise ValueError("must not be blank")
-        return value
 
     @field_validator("assignment_id")
     @classmethod
     def _not_preview(cls, value: str) -> str:
-        if value == PREVIEW_ASSIGNMENT:
+        if value.strip() == PREVIEW_ASSIGNMENT:
             raise ValueError("a HIT preview cannot start the study; accept the HIT first")
+        return value
+
+    @field_validator("worker_id", "assignment_id", "hit_id")
+    @classmethod
+    def _platform_id(cls, value: str, info: ValidationInfo) -> str:
+        value = value.strip()
+        if info.field_name != "worker_id" and value == "":
+            return value  # a direct participant has no assignment or HIT
+        if not PLATFORM_ID.fullmatch(value):
+            raise ValueError(
+                "must be 1 to 64 letters, digits, '_' or '-' (as MTurk's and Prolific's IDs are)"
+            )
         return value
 
     @field_validator("turk_submit_to")

@@ -404,7 +404,12 @@ def main() -> int:
         server = LiveServer(
             var_dir=var_dir,
             workers=args.workers,
-            env={"CALIB_DATABASE_URL": database_url, "CALIB_STIMULI": str(args.stimuli)},
+            env={
+                "CALIB_DATABASE_URL": database_url,
+                "CALIB_STIMULI": str(args.stimuli),
+                # Bots report each demo at once; the view clock is for real participants.
+                "CALIB_VIEW_CLOCK": "off",
+            },
         )
         server.start(timeout=300)
         base_url = server.base_url

@@ -1,13 +1,16 @@
 from __future__ import annotations
 
 from typing import Any
+from urllib.parse import urlsplit
 
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, RedirectResponse
 
+from app.config import Settings
 from app.deps import SettingsDep
 from app.participant_deps import StudyConfigDep
 from app.participant_schemas import PREVIEW_ASSIGNMENT
+from app.services.debug_links import debug_token_expiry
 from app.templating import templates
 
 router = APIRouter(include_in_schema=False)
@@ -18,10 +21,15 @@ async def root() -> RedirectResponse:
     return RedirectResponse("/study")
 
 
-def _entry(request: Request, debug_allowed: bool) -> dict[str, Any]:
-    """The recruiter's parameters: who the participant is and in which mode they run."""
+def _entry(request: Request, settings: Settings) -> dict[str, Any]:
+    """The recruiter's parameters: who the participant is and in which mode they run.
+
+    The mode is only what the page will ask for; the API decides what it grants
+    (``assignment.mode_allowed``)."""
     q = request.query_params
     turk_submit_to = q.get("turkSubmitTo", "")
+    debug = q.get("debug", "")
+    debug_link = debug if debug_token_expiry(settings.secret_key, debug) is not None else ""
     if q.get("PROLIFIC_PID"):
         source, worker, assignment, hit = (
             "prolific",
@@ -38,9 +46,9 @@ def _entry(request: Request, debug_allowed: bool) -> dict[str, Any]:
         )
     else:
         source, worker, assignment, hit = "direct", "", "", ""
-    if debug_allowed and q.get("debug") == "1":
+    if debug_link or (debug == "1" and not settings.is_production):
         mode = "debug"
-    elif "sandbox" in turk_submit_to:
+    elif source == "mturk" and urlsplit(turk_submit_to).hostname == "workersandbox.mturk.com":
         mode = "sandbox"
     else:
         mode = "live"
@@ -51,6 +59,7 @@ def _entry(request: Request, debug_allowed: bool) -> dict[str, Any]:
         "hit_id": hit[:200],
         "turk_submit_to": turk_submit_to[:500] if source == "mturk" else "",
         "mode": mode,
+        "debug_link": debug_link,
         "preview": assignment == PREVIEW_ASSIGNMENT,
     }
 
@@ -62,7 +71,7 @@ async def study(request: Request, settings: SettingsDep, config: StudyConfigDep)
 
     On the event loop like the participant API (a template render, no I/O): in the
     thread pool, a page asked for while the loop is busy waits for the GIL."""
-    entry = _entry(request, debug_allowed=not settings.is_production)
+    entry = _entry(request, settings)
     return templates.TemplateResponse(
         request,
         "study.html",

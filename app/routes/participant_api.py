@@ -40,13 +40,22 @@ from app.participant_schemas import (
     ViewReport,
 )
 from app.services import answers
-from app.services.answers import AnswerConflict, InvalidAnswer, StepConflict, current_step
+from app.services.answers import (
+    AnswerConflict,
+    InvalidAnswer,
+    StepConflict,
+    TooManyAnswers,
+    TooSoon,
+    current_step,
+)
 from app.services.assignment import (
     Arrival,
+    ModeNotAllowed,
     RecruitmentClosed,
     RepeatWorker,
     StudyNotReady,
     arrive,
+    mode_allowed,
 )
 from app.services.tokens import derive_token
 
@@ -70,6 +79,14 @@ async def create_session(
     settings: SettingsDep,
     config: StudyConfigDep,
 ) -> dict[str, Any]:
+    if not mode_allowed(
+        body.mode,
+        turk_submit_to=body.turk_submit_to,
+        debug_link=body.debug_link,
+        secret_key=settings.secret_key,
+        production=settings.is_production,
+    ):
+        raise ModeNotAllowed()
     arrival = Arrival(
         worker_id=body.worker_id,
         assignment_id=body.assignment_id,
@@ -157,9 +174,21 @@ async def get_demonstrations(
 
 @router.post("/robots/{robot}/views", status_code=204)
 async def post_view(
-    body: ViewReport, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
+    body: ViewReport,
+    robot: RobotParam,
+    participant: CurrentParticipant,
+    session: SessionDep,
+    settings: SettingsDep,
 ) -> Response:
-    answers.record_view(session, participant, robot, body.demo_index, body.duration_ms, _now())
+    answers.record_view(
+        session,
+        participant,
+        robot,
+        body.demo_index,
+        body.duration_ms,
+        _now(),
+        clock=settings.view_clock,
+    )
     return Response(status_code=204)
 
 
@@ -240,9 +269,18 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StepConflict)
     async def _step_conflict(_request: Request, exc: StepConflict) -> JSONResponse:
-        return JSONResponse(
-            {"detail": {"message": exc.message, "expected": exc.expected.to_dict()}}, 409
-        )
+        detail: dict[str, Any] = {"message": exc.message, "expected": exc.expected.to_dict()}
+        if isinstance(exc, TooSoon):
+            detail["retry_after_ms"] = exc.retry_after_ms
+        return JSONResponse({"detail": detail}, 409)
+
+    @app.exception_handler(TooManyAnswers)
+    async def _too_many(_request: Request, exc: TooManyAnswers) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, 429)
+
+    @app.exception_handler(ModeNotAllowed)
+    async def _mode(_request: Request, _exc: ModeNotAllowed) -> JSONResponse:
+        return JSONResponse({"detail": "mode_not_allowed"}, 403)
 
     @app.exception_handler(AnswerConflict)
     async def _answer_conflict(_request: Request, exc: AnswerConflict) -> JSONResponse:

@@ -10,6 +10,7 @@ the transaction back: nothing stored changes.
 
 from __future__ import annotations
 
+import math
 import secrets
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
@@ -49,6 +50,18 @@ class StepConflict(Exception):
         super().__init__(message)
         self.message = message
         self.expected = expected
+
+
+class TooSoon(StepConflict):
+    """A demo view reported before the server's clock allows (409 with ``retry_after_ms``)."""
+
+    def __init__(self, expected: Step, retry_after_ms: int) -> None:
+        super().__init__("too_soon", expected)
+        self.retry_after_ms = retry_after_ms
+
+
+class TooManyAnswers(Exception):
+    """A participant's rows of one kind reached their cap (429): a script, not a person."""
 
 
 class AnswerConflict(Exception):
@@ -101,11 +114,18 @@ def touch(session: Session, participant: Participant, now: datetime, every: time
 
 
 @contextmanager
-def _answering(session: Session, participant: Participant, now: datetime) -> Iterator[None]:
+def _answering(
+    session: Session, participant: Participant, now: datetime, answer: bool = True
+) -> Iterator[None]:
+    """The write transaction of an answer (``answer=False``: of something the page saw)."""
     with write_transaction(session):
         session.refresh(participant, with_for_update=True)
         if participant.status != "completed":
             _touch(session, participant, now)
+        if answer and participant.first_answer_at is None:
+            # From now on the arrival's slot is held by the active cutoff, not the
+            # reservation (see assignment.counted).
+            participant.first_answer_at = now
         yield
 
 
@@ -133,6 +153,7 @@ def _advance(
 ) -> None:
     before = current_step(participant)
     participant.step_index += 1
+    participant.step_started_at = now
     after = current_step(participant)
     _insert(
         session,
@@ -149,15 +170,21 @@ def _advance(
         assert config is not None
         participant.status = "completed"
         participant.completed_at = now
-        participant.completion_code = (
-            config.prolific_code
-            if participant.source == "prolific"
-            else f"CAL-{secrets.token_hex(5).upper()}"
-        )
+        participant.completion_code = completion_code(participant, config)
         _insert(
             session, Event, dict(participant_id=participant.id, kind="completed", created_at=now)
         )
         close_if_targets_met(session)
+
+
+def completion_code(participant: Participant, config: StudyConfig) -> str:
+    """Sandbox and debug runs get a ``TEST-`` code of their own, never the study's
+    Prolific code (which would pay whoever presents it)."""
+    if participant.mode != "live":
+        return f"TEST-{secrets.token_hex(5).upper()}"
+    if participant.source == "prolific":
+        return config.prolific_code
+    return f"CAL-{secrets.token_hex(5).upper()}"
 
 
 # -- instructions ---------------------------------------------------------------------------
@@ -187,6 +214,12 @@ def submit_instructions(
             if wrong:
                 raise AnswerConflict("The comprehension check was already passed.")
             return True, []
+        attempts = session.scalar(_ATTEMPTS, {"participant_id": participant.id}) or 0
+        if attempts >= MAX_INSTRUCTION_ATTEMPTS:
+            raise TooManyAnswers(
+                f"The comprehension check was tried {attempts} times, the most this study "
+                "accepts. Please return the task."
+            )
         _insert(
             session,
             InstructionAttempt,
@@ -203,6 +236,17 @@ def submit_instructions(
     return not wrong, wrong
 
 
+# A person needs a handful of attempts and views; rows beyond these caps would only be a
+# script filling the database.
+MAX_INSTRUCTION_ATTEMPTS = 20
+MAX_VIEWS_PER_ROBOT = 60
+_ATTEMPTS = (
+    select(func.count())
+    .select_from(InstructionAttempt)
+    .where(InstructionAttempt.participant_id == bindparam("participant_id"))
+)
+
+
 # -- calibration ------------------------------------------------------------------------
 
 
@@ -217,6 +261,17 @@ class ViewRule:
         return duration_ms >= 1000.0 * (self.duration_s - 1.0 / self.fps)
 
 
+    @property
+    def least_s(self) -> float:
+        """The shortest real time in which the demo can have been watched."""
+        return max(0.0, self.duration_s - 1.0 / self.fps)
+
+
+def _rule(demos: Sequence[Mapping[str, Any]], index: int) -> ViewRule:
+    demo = demos[index]
+    return ViewRule(index, float(demo["duration_s"]), float(demo["fps"]))
+
+
 def record_view(
     session: Session,
     participant: Participant,
@@ -224,18 +279,36 @@ def record_view(
     demo_index: int,
     duration_ms: float,
     now: datetime,
+    clock: bool = True,
 ) -> None:
+    """Store a view report. With ``clock`` (the default; debug runs skip it), a report that
+    would count a demo as viewed is refused with :class:`TooSoon` while the server's
+    own clock shows less time since the calibration step began than the counted demos
+    last; nothing is stored then, and the page sends it again after the delay."""
     demos = robot.demos[participant.condition]
     if not 0 <= demo_index < len(demos):
         raise InvalidAnswer(
             ("body", "demo_index"), f"robot {robot.name} has demos 0..{len(demos) - 1}"
         )
-    demo = demos[demo_index]
-    complete = ViewRule(demo_index, float(demo["duration_s"]), float(demo["fps"])).complete(
-        duration_ms
-    )
+    complete = _rule(demos, demo_index).complete(duration_ms)
     with _answering(session, participant, now):
         position = _position(participant, "calibration", robot.name)
+        reports = session.execute(
+            _VIEWS, {"participant_id": participant.id, "robot": robot.name}
+        ).all()
+        if len(reports) >= MAX_VIEWS_PER_ROBOT:
+            raise TooManyAnswers(
+                f"Robot {robot.name}'s demonstrations were reported {len(reports)} times, "
+                "the most this study accepts."
+            )
+        viewed = {index for index, was_complete in reports if was_complete}
+        if position == "current" and complete and clock and participant.mode != "debug":
+            counted = viewed | {demo_index}
+            least_s = sum(_rule(demos, i).least_s for i in counted)
+            started = aware(participant.step_started_at or participant.consent_at)
+            early_s = least_s - (now - started).total_seconds()
+            if early_s > 0:
+                raise TooSoon(current_step(participant), max(1, math.ceil(1000 * early_s)))
         _insert(
             session,
             DemoView,
@@ -248,10 +321,9 @@ def record_view(
                 created_at=now,
             ),
         )
-        if position == "current" and complete:
-            viewed = set(viewed_demos(session, participant, robot.name))
-            if viewed >= set(range(len(demos))):
-                _advance(session, participant, now)
+        all_viewed = viewed | {demo_index} >= set(range(len(demos)))
+        if position == "current" and complete and all_viewed:
+            _advance(session, participant, now)
 
 
 # The statements of every request are built once (see assignment._BY_TOKEN_HASH).
@@ -259,6 +331,9 @@ _VIEWED = select(DemoView.demo_index).where(
     DemoView.participant_id == bindparam("participant_id"),
     DemoView.robot == bindparam("robot"),
     DemoView.complete.is_(True),
+)
+_VIEWS = select(DemoView.demo_index, DemoView.complete).where(
+    DemoView.participant_id == bindparam("participant_id"), DemoView.robot == bindparam("robot")
 )
 _MOVES = (
     select(GameMove.human_object)
@@ -486,7 +561,8 @@ def completion(participant: Participant, config: StudyConfig) -> dict[str, Any]:
             step,
         )
     code = participant.completion_code or ""
-    url = config.prolific_url(code) if participant.source == "prolific" else None
+    live_prolific = participant.source == "prolific" and participant.mode == "live"
+    url = config.prolific_url(code) if live_prolific else None
     return {"completion_code": code, "completion_url": url}
 
 
@@ -502,8 +578,8 @@ def record_client_event(
     """Store an event the page observed (the tab hidden during a demo, say), tagged with
     the step it happened in. At most :data:`MAX_CLIENT_EVENTS` per participant are kept;
     returns whether this one was."""
-    step = current_step(participant)
-    with _answering(session, participant, now):
+    with _answering(session, participant, now, answer=False):
+        step = current_step(participant)
         stored = session.scalar(
             select(func.count())
             .select_from(Event)
@@ -518,7 +594,8 @@ def record_client_event(
                 participant_id=participant.id,
                 kind=kind,
                 robot=step.robot,
-                data={"step": step.index, **dict(data)},
+                # The server's step tag last: the page cannot rewrite where it was.
+                data={**dict(data), "step": step.index},
                 created_at=now,
             ),
         )

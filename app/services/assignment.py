@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session
 
 from app.db import write_transaction
 from app.models import Event, Participant, Study
+from app.services.debug_links import debug_token_expiry
 from app.services.stimuli import CONDITIONS, STUDY_ID, get_view
 from app.services.tokens import derive_token, hash_token
 
@@ -35,6 +36,10 @@ class RecruitmentClosed(Exception):
 
 class RepeatWorker(Exception):
     """The worker already has a run under another assignment (in this mode)."""
+
+
+class ModeNotAllowed(Exception):
+    """A mode the server does not grant this arrival (403 ``mode_not_allowed``)."""
 
 
 class StudyNotReady(Exception):
@@ -55,6 +60,29 @@ class Arrival:
 
 
 DEFAULT_RESERVATION = timedelta(minutes=5)
+
+
+SANDBOX_SUBMIT_TO = "https://workersandbox.mturk.com"
+
+
+def mode_allowed(
+    mode: str,
+    *,
+    turk_submit_to: str | None,
+    debug_link: str | None,
+    secret_key: str,
+    production: bool,
+) -> bool:
+    """Whether an arrival may run in ``mode``. Development allows every mode (the page's
+    ``?debug=1``); production allows ``live``, ``sandbox`` only from MTurk's sandbox
+    (its ``turkSubmitTo``) and ``debug`` only with a genuine, unexpired debug link."""
+    if mode == "live" or not production:
+        return True
+    if mode == "sandbox":
+        return turk_submit_to == SANDBOX_SUBMIT_TO
+    if mode == "debug":
+        return debug_token_expiry(secret_key, debug_link) is not None
+    return False
 
 
 def counted(

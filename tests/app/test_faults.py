@@ -133,7 +133,12 @@ def test_sigkill_mid_study_loses_no_acknowledged_answer(
     server = LiveServer(
         var_dir=tmp_path / "var",
         workers=1,
-        env={"CALIB_DATABASE_URL": database_url, "CALIB_STIMULI": str(stimulus_bundle)},
+        env={
+            "CALIB_DATABASE_URL": database_url,
+            "CALIB_STIMULI": str(stimulus_bundle),
+            # The bots report each demo as soon as it is shown.
+            "CALIB_VIEW_CLOCK": "off",
+        },
     )
     server.start()
     counter, lock = [0], threading.Lock()

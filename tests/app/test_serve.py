@@ -23,7 +23,16 @@ def test_serve_prints_links_and_answers(live_server: LiveServer) -> None:
     study = httpx.get(f"{live_server.base_url}/study")
     assert study.status_code == 200
     csp = study.headers["content-security-policy"]
-    assert "script-src 'self'" in csp and "frame-ancestors 'self' https://www.mturk.com" in csp
+    assert "script-src 'self'" in csp
+    # Live workers see HITs in a frame of worker.mturk.com; the sandbox and the
+    # requester's preview frame it from their own sites; nothing else may.
+    ancestors = csp.split("frame-ancestors", 1)[1].split(";")[0].split()
+    assert ancestors == [
+        "'self'",
+        "https://worker.mturk.com",
+        "https://workersandbox.mturk.com",
+        "https://www.mturk.com",
+    ]
     css = httpx.get(f"{live_server.base_url}/static/css/study.css")
     assert css.status_code == 200 and "text/css" in css.headers["content-type"]
 

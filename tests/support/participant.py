@@ -32,7 +32,12 @@ ROW_TABLES = (
 )
 
 
-def prepared_settings(database_url: str, var_dir: Path, bundle: Path) -> Settings:
+def prepared_settings(
+    database_url: str, var_dir: Path, bundle: Path, **overrides: Any
+) -> Settings:
+    """Settings of an app on a migrated database holding the bundle. The bots here report
+    each demo as soon as it is shown, so the view clock is off unless a test turns it on
+    (``view_clock=True``) to test the clock itself."""
     upgrade(database_url)
     config = load_study_config(None)
     prepare(database_url, bundle, config.data, config.hash)
@@ -43,6 +48,7 @@ def prepared_settings(database_url: str, var_dir: Path, bundle: Path) -> Setting
         secret_key=SECRET,
         admin_token="admin-token-0123456789-abcdefghijklmnop",
         admin_password="admin-password-xyz",
+        **{"view_clock": False, **overrides},
     )
 
 
