@@ -260,7 +260,6 @@ class ViewRule:
         # One frame of slack for the player's clock (STUDY.md section 3).
         return duration_ms >= 1000.0 * (self.duration_s - 1.0 / self.fps)
 
-
     @property
     def least_s(self) -> float:
         """The shortest real time in which the demo can have been watched."""

@@ -32,9 +32,7 @@ ROW_TABLES = (
 )
 
 
-def prepared_settings(
-    database_url: str, var_dir: Path, bundle: Path, **overrides: Any
-) -> Settings:
+def prepared_settings(database_url: str, var_dir: Path, bundle: Path, **overrides: Any) -> Settings:
     """Settings of an app on a migrated database holding the bundle. The bots here report
     each demo as soon as it is shown, so the view clock is off unless a test turns it on
     (``view_clock=True``) to test the clock itself."""
