@@ -321,8 +321,10 @@ def run_participant(
     rng: np.random.Generator,
     model: PilotModel,
     label: str = "pilot",
+    debug_link: str | None = None,
 ) -> dict[str, Any]:
-    """One simulated participant through the participant API in mode debug."""
+    """One simulated participant through the participant API in mode debug (a production
+    server grants that mode only with a signed ``debug_link``)."""
     person = draw_person(model, rng)
     worker = f"{label}-{uuid.uuid4().hex[:12]}"
     session = _check(
@@ -335,6 +337,7 @@ def run_participant(
                 "source": "direct",
                 "mode": "debug",
                 "consent": True,
+                **({"debug_link": debug_link} if debug_link else {}),
             },
         ),
         "POST /api/sessions",
@@ -445,6 +448,7 @@ def run_http_pilot(
     model: PilotModel | None = None,
     progress: Callable[[int, int], None] | None = None,
     client: httpx.Client | None = None,
+    debug_link: str | None = None,
 ) -> dict[str, Any]:
     """``n`` simulated participants through the HTTP API at ``base_url``, in mode debug."""
     model = model or PilotModel()
@@ -457,7 +461,7 @@ def run_http_pilot(
     try:
         for i in range(n):
             try:
-                done.append(run_participant(http, rng, model))
+                done.append(run_participant(http, rng, model, debug_link=debug_link))
             except (PilotError, httpx.HTTPError, KeyError, ValueError) as exc:
                 errors.append(str(exc))
             if progress:
@@ -512,6 +516,7 @@ class PilotRuns:
         n: int,
         seed: int | None,
         model: PilotModel | None = None,
+        debug_link: str | None = None,
     ) -> bool:
         now = time.time()
         with sessionmaker() as session:
@@ -542,7 +547,9 @@ class PilotRuns:
 
         def work() -> None:
             try:
-                result = run_http_pilot(base_url, n, seed, model=model, progress=progress)
+                result = run_http_pilot(
+                    base_url, n, seed, model=model, progress=progress, debug_link=debug_link
+                )
             except Exception as exc:  # the thread must report, never die silently
                 result = {"requested": n, "completed": 0, "errors": [repr(exc)], "n_errors": 1}
             save({"running": False, "last": result})
@@ -593,8 +600,13 @@ def _cmd_pilot(args: Any) -> int:
         model = model_from_bundle(load_bundle(settings.resolved_stimuli))
     except StimulusError:
         model = PilotModel()
+    from app.services.debug_links import make_debug_token
+
     if args.base_url:
-        result = run_http_pilot(args.base_url, args.n, args.seed, model=model)
+        # The server's own secret key signs the pilot's debug link, so a pilot against a
+        # production server needs the same CALIB_SECRET_KEY as the server.
+        link = make_debug_token(settings.secret_key, 24) if settings.secret_key else None
+        result = run_http_pilot(args.base_url, args.n, args.seed, model=model, debug_link=link)
     else:
         from fastapi.testclient import TestClient
 
@@ -607,7 +619,10 @@ def _cmd_pilot(args: Any) -> int:
         upgrade(settings.resolved_database_url)
         _prepare_study(settings)
         with TestClient(create_app(settings)) as client:
-            result = run_http_pilot("", args.n, args.seed, model=model, client=client)
+            link = make_debug_token(settings.secret_key, 24)
+            result = run_http_pilot(
+                "", args.n, args.seed, model=model, client=client, debug_link=link
+            )
     print(json.dumps(result, indent=2))
     return 0 if result["n_errors"] == 0 else 1
 

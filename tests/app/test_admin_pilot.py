@@ -16,6 +16,21 @@ from tests.support.bundle import synthetic_bundle, write_synthetic_bundle
 from tests.support.participant import client_for, prepared_settings
 
 
+def test_a_pilot_on_a_production_server_needs_its_signed_link(
+    database_url: str, tmp_path: Path
+) -> None:
+    from app.services.debug_links import make_debug_token
+
+    bundle = write_synthetic_bundle(tmp_path / "stimuli.json")
+    settings = prepared_settings(database_url, tmp_path, bundle, env="production")
+    with client_for(settings) as client:
+        refused = run_http_pilot("", 2, seed=1, client=client)
+        assert refused["completed"] == 0 and "mode_not_allowed" in refused["errors"][0]
+        link = make_debug_token(settings.secret_key, 1)
+        result = run_http_pilot("", 2, seed=1, client=client, debug_link=link)
+        assert result["completed"] == 2, result["errors"]
+
+
 def test_http_pilot_fills_debug_mode_only(database_url: str, tmp_path: Path) -> None:
     bundle = write_synthetic_bundle(tmp_path / "stimuli.json")
     settings = prepared_settings(database_url, tmp_path, bundle)
