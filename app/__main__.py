@@ -64,6 +64,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     print(f"  participant link: {base}/study")
     if not settings.is_production:
         print(f"  try it yourself:  {base}/study?debug=1  (debug mode: never counted)")
+    else:
+        from app.services.debug_links import make_debug_token
+
+        link = make_debug_token(settings.secret_key, 24)
+        print(f"  try it yourself:  {base}/study?debug={link}  (debug mode, valid 24 h)")
     print(f"  admin dashboard:  {base}/admin")
     print(f"  stimuli: {prepared}")
     if generated:
