@@ -15,6 +15,7 @@ distance rather than as an unreliable infeasibility verdict.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,6 +38,22 @@ class IkResult:
     @property
     def reached(self) -> bool:
         return self.feasible and self.distance < REACH_TOLERANCE
+
+    @property
+    def success(self) -> bool:
+        """The target is reached by a configuration that satisfies every constraint."""
+        return self.reached
+
+    @property
+    def message(self) -> str:
+        if self.reached:
+            return f"reached within {self.distance:.2e} m ({self.status})"
+        if not self.feasible:
+            return f"no configuration within the constraints ({self.status})"
+        return (
+            f"closest approach {self.distance:.4f} m, above the {REACH_TOLERANCE:g} m "
+            f"tolerance ({self.status})"
+        )
 
 
 class IkSolver:
@@ -108,3 +125,20 @@ class IkSolver:
                 best = res
         assert best is not None
         return best
+
+
+_SOLVERS: dict[tuple[str, str], IkSolver] = {}
+_SOLVERS_LOCK = threading.Lock()
+
+
+def ik_solver(robot: Robot) -> IkSolver:
+    """The robot's solver, built once per process (building it costs far more than a solve).
+
+    Keyed by the robot's name and file hash, so a changed robot file gets a new one.
+    """
+    key = (robot.name, robot.sha256)
+    with _SOLVERS_LOCK:
+        solver = _SOLVERS.get(key)
+        if solver is None:
+            solver = _SOLVERS[key] = IkSolver(robot)
+    return solver

@@ -151,10 +151,10 @@ def pan_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
 
 def _pr2_columns(args: tuple[str, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     robot_path, xs, ys = args
-    from planner.ik import IkSolver
+    from planner.ik import ik_solver
 
     robot = load_robot(robot_path)
-    ik = IkSolver(robot)
+    ik = ik_solver(robot)
     reach = np.zeros((len(xs), len(ys)), dtype=bool)
     q_ik = np.full((len(xs), len(ys), robot.n_q), np.nan)
     previous: np.ndarray | None = None
@@ -177,9 +177,9 @@ def classify_points(robot: Robot, points: np.ndarray) -> np.ndarray:
     points = np.atleast_2d(np.asarray(points, dtype=float))
     if robot.kind == "planar":
         return planar_ik(robot, points)[0]
-    from planner.ik import IkSolver
+    from planner.ik import ik_solver
 
-    ik = IkSolver(robot)
+    ik = ik_solver(robot)
     out = np.zeros(len(points), dtype=bool)
     for k, p in enumerate(points):
         seeds = pan_seeds(robot, p) + [robot.neutral_q]

@@ -252,9 +252,9 @@ class Remp:
             out = planar_ik_all(self.robot, target)
             return sorted(out, key=lambda g: float(np.linalg.norm(g - start_q)))
         if self._ik is None:
-            from planner.ik import IkSolver
+            from planner.ik import ik_solver
 
-            self._ik = IkSolver(self.robot)
+            self._ik = ik_solver(self.robot)
         res = self._ik.solve_multi(target, [start_q] + pan_seeds(self.robot, target))
         return [res.q] if res.reached else []
 

@@ -40,9 +40,9 @@ def start_set(robot: Robot, params: TaskPlanParams, seed: int) -> np.ndarray:
     out = [robot.neutral_q.copy()]
     ik = None
     if robot.kind == "pr2":
-        from planner.ik import IkSolver
+        from planner.ik import ik_solver
 
-        ik = IkSolver(robot)
+        ik = ik_solver(robot)
     tries = 0
     while len(out) < params.n_starts:
         tries += 1
