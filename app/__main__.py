@@ -119,6 +119,70 @@ def cmd_backup(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_pilot(args: argparse.Namespace) -> int:
+    import json
+
+    from app.services.pilot import run_http_pilot
+    from app.services.simulated import PilotModel, model_from_bundle
+    from app.services.stimuli import StimulusError, load_bundle
+
+    settings = _load_settings()
+    try:  # the belief and human parameters the stimuli were planned with, if at hand
+        model = model_from_bundle(load_bundle(settings.resolved_stimuli))
+    except StimulusError:
+        model = PilotModel()
+    from app.services.debug_links import make_debug_token
+
+    if args.base_url:
+        # The server's own secret key signs the pilot's debug link, so a pilot against a
+        # production server needs the same CALIB_SECRET_KEY as the server.
+        link = make_debug_token(settings.secret_key, 24) if settings.secret_key else None
+        result = run_http_pilot(args.base_url, args.n, args.seed, model=model, debug_link=link)
+    else:
+        from fastapi.testclient import TestClient
+
+        from app.config import ensure_development_secrets
+        from app.main import create_app
+        from app.migrate import upgrade
+
+        ensure_development_secrets(settings)
+        upgrade(settings.resolved_database_url)
+        _prepare_study(settings)
+        with TestClient(create_app(settings)) as client:
+            link = make_debug_token(settings.secret_key, 24)
+            result = run_http_pilot(
+                "", args.n, args.seed, model=model, client=client, debug_link=link
+            )
+    print(json.dumps(result, indent=2))
+    return 0 if result["n_errors"] == 0 else 1
+
+
+def cmd_power(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from sqlalchemy.orm import Session
+
+    from app.db import build_engine
+    from app.services.dashboard import get_study
+    from app.services.power import estimate_power
+    from app.services.stimuli import load_bundle
+
+    settings = _load_settings()
+    bundle = load_bundle(Path(args.bundle) if args.bundle else settings.resolved_stimuli)
+    n = args.n_per_condition
+    if n is None:
+        engine = build_engine(settings.resolved_database_url)
+        with Session(engine) as session:
+            n = get_study(session).target_per_condition
+        engine.dispose()
+        if n is None:
+            raise SystemExit("calib: no target N per condition is set; pass --n-per-condition")
+    result = estimate_power(bundle, n, runs=args.runs, alpha=args.alpha, seed=args.seed)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -136,9 +200,25 @@ def main(argv: list[str] | None = None) -> int:
     backup.add_argument("--out", help="file to write (default var/backups/calib-TIME.sqlite3)")
     backup.set_defaults(func=cmd_backup)
 
-    from app.services.pilot import add_commands
+    pilot = sub.add_parser(
+        "pilot", help="run N simulated participants through the HTTP API in mode debug"
+    )
+    pilot.add_argument("--n", type=int, default=30, help="simulated participants (default 30)")
+    pilot.add_argument("--seed", type=int, default=None)
+    pilot.add_argument(
+        "--base-url",
+        default=None,
+        help="a running server (default: the app in process, on the configured database)",
+    )
+    pilot.set_defaults(func=cmd_pilot)
 
-    add_commands(sub)
+    power = sub.add_parser("power", help="power of each test at N per condition, by simulation")
+    power.add_argument("--n-per-condition", type=int, default=None, help="default: the target")
+    power.add_argument("--runs", type=int, default=200)
+    power.add_argument("--alpha", type=float, default=0.05)
+    power.add_argument("--seed", type=int, default=0)
+    power.add_argument("--bundle", default=os.environ.get("CALIB_STIMULI"), help="bundle JSON")
+    power.set_defaults(func=cmd_power)
 
     args = parser.parse_args(argv)
     result: int = args.func(args)

@@ -17,6 +17,8 @@ from pydantic import (
     model_validator,
 )
 
+from app.vocabulary import Condition, Mode, Source
+
 PREVIEW_ASSIGNMENT = "ASSIGNMENT_ID_NOT_AVAILABLE"
 MTURK_SUBMIT_HOSTS = frozenset({"www.mturk.com", "workersandbox.mturk.com"})
 MTURK_SANDBOX_SUBMIT = "https://workersandbox.mturk.com"
@@ -44,14 +46,14 @@ class SessionCreate(Body):
     worker_id: str = Field(max_length=200)
     assignment_id: str = Field(default="", max_length=200)
     hit_id: str = Field(default="", max_length=200)
-    source: Literal["mturk", "prolific", "direct"]
-    mode: Literal["live", "sandbox", "debug"]
+    source: Source
+    mode: Mode
     consent: Literal[True]
     turk_submit_to: str | None = Field(default=None, max_length=500)
     # The signed debug link (``/study?debug=TOKEN``) that allows mode debug in production.
     debug_link: str | None = Field(default=None, max_length=500)
     # Pilots (mode debug) may choose their condition; everyone else is assigned one.
-    condition: Literal["belief", "static", "traversal"] | None = None
+    condition: Condition | None = None
 
     @field_validator("assignment_id")
     @classmethod

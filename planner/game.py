@@ -231,6 +231,24 @@ def apply_human_move(
     return new_state, pick
 
 
+def with_move(state: GameState, human: str, robot: str | None) -> GameState:
+    """The state after a round as it was recorded (the human's and the robot's picks)."""
+    remaining = tuple(i for i in state.remaining if i not in (human, robot))
+    move = Move(round=state.round + 1, human=human, robot=robot)
+    return GameState(state.objects, remaining, (*state.moves, move))
+
+
+def from_moves(
+    objects: Iterable[GameObject], moves: Iterable[tuple[str, str | None]]
+) -> GameState:
+    """The game after recorded rounds ``(human, robot)``, in round order."""
+    table = tuple(objects)
+    state = GameState(objects=table, remaining=tuple(o.id for o in table))
+    for human, robot in moves:
+        state = with_move(state, human, robot)
+    return state
+
+
 def play_round(
     state: GameState, object_id: str, seed: int | Sequence[int]
 ) -> tuple[GameState, str | None]:

@@ -24,11 +24,10 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-CONDITIONS = ("belief", "static", "traversal")
-ROBOTS = ("A", "B", "C")
-LIKERT_ITEMS = ("reachability", "predictability", "reliability", "trust")
+from app.vocabulary import CONDITION_PAIRS as PAIRS
+from app.vocabulary import CONDITIONS, LIKERT_ITEMS, ROBOTS
+
 MEASURES = ("iou", "reward", *LIKERT_ITEMS)
-PAIRS = (("belief", "static"), ("belief", "traversal"), ("static", "traversal"))
 CORRELATIONS = {
     "iou_reward": ("iou", "reward"),
     "reachability_iou": ("reachability", "iou"),

@@ -15,7 +15,6 @@ import secrets
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -38,9 +37,8 @@ from app.services.assignment import close_if_targets_met
 from app.services.flow import Step, index_of, step_at
 from app.services.stimuli import RobotView
 from app.services.study_config import StudyConfig
+from app.vocabulary import LIKERT_ITEMS
 from planner.game import GameError, GameState, play_round, replay
-
-LIKERT_ITEMS = ("reachability", "predictability", "reliability", "trust")
 
 
 class StepConflict(Exception):
@@ -250,27 +248,6 @@ _ATTEMPTS = (
 # -- calibration ------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class ViewRule:
-    demo_index: int
-    duration_s: float
-    fps: float
-
-    def complete(self, duration_ms: float) -> bool:
-        # One frame of slack for the player's clock (STUDY.md section 3).
-        return duration_ms >= 1000.0 * (self.duration_s - 1.0 / self.fps)
-
-    @property
-    def least_s(self) -> float:
-        """The shortest real time in which the demo can have been watched."""
-        return max(0.0, self.duration_s - 1.0 / self.fps)
-
-
-def _rule(demos: Sequence[Mapping[str, Any]], index: int) -> ViewRule:
-    demo = demos[index]
-    return ViewRule(index, float(demo["duration_s"]), float(demo["fps"]))
-
-
 def record_view(
     session: Session,
     participant: Participant,
@@ -284,12 +261,12 @@ def record_view(
     would count a demo as viewed is refused with :class:`TooSoon` while the server's
     own clock shows less time since the calibration step began than the counted demos
     last; nothing is stored then, and the page sends it again after the delay."""
-    demos = robot.demos[participant.condition]
+    demos = robot.stimuli.demos(participant.condition)
     if not 0 <= demo_index < len(demos):
         raise InvalidAnswer(
             ("body", "demo_index"), f"robot {robot.name} has demos 0..{len(demos) - 1}"
         )
-    complete = _rule(demos, demo_index).complete(duration_ms)
+    complete = demos[demo_index].counts_as_viewed(duration_ms)
     with _answering(session, participant, now):
         position = _position(participant, "calibration", robot.name)
         reports = session.execute(
@@ -303,7 +280,7 @@ def record_view(
         viewed = {index for index, was_complete in reports if was_complete}
         if position == "current" and complete and clock and participant.mode != "debug":
             counted = viewed | {demo_index}
-            least_s = sum(_rule(demos, i).least_s for i in counted)
+            least_s = sum(demos[i].least_view_s for i in counted)
             started = aware(participant.step_started_at or participant.consent_at)
             early_s = least_s - (now - started).total_seconds()
             if early_s > 0:

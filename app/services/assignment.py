@@ -24,8 +24,9 @@ from sqlalchemy.orm import Session
 from app.db import write_transaction
 from app.models import Event, Participant, Study
 from app.services.debug_links import debug_token_expiry
-from app.services.stimuli import CONDITIONS, STUDY_ID, get_view
+from app.services.stimuli import get_view
 from app.services.tokens import derive_token, hash_token
+from app.vocabulary import CONDITIONS, STUDY_ID
 
 _random = secrets.SystemRandom()
 
@@ -122,7 +123,7 @@ def condition_counts(
         .where(Participant.mode == mode, counted(now, active_cutoff, reservation))
         .group_by(Participant.condition)
     ).all()
-    counts = dict.fromkeys(CONDITIONS, 0)
+    counts: dict[str, int] = dict.fromkeys(CONDITIONS, 0)
     for condition, n in rows:
         if condition in counts:
             counts[condition] = int(n)
@@ -139,7 +140,7 @@ def completed_counts(session: Session) -> dict[str, int]:
         )
         .group_by(Participant.condition)
     ).all()
-    counts = dict.fromkeys(CONDITIONS, 0)
+    counts: dict[str, int] = dict.fromkeys(CONDITIONS, 0)
     for condition, n in rows:
         if condition in counts:
             counts[condition] = int(n)

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-ROBOT_KINDS = ("calibration", "estimate", "collaboration", "survey")
+from app.vocabulary import ROBOT_STEP_KINDS as ROBOT_KINDS
 
 
 @dataclass(frozen=True)

@@ -20,88 +20,28 @@ from sqlalchemy import Select, and_, case, func, literal, or_, select
 from sqlalchemy.orm import Session
 
 from app.models import Demographics, Estimate, Event, GameMove, Participant, Rating, StimulusSet
-from app.services.analysis import LIKERT_ITEMS
-from planner.game import GameObject, GameState, Move, objects_from_dicts
-
-MODES = ("live", "sandbox", "debug")
-STATUSES = ("active", "completed", "abandoned")
-
-
-@dataclass(frozen=True)
-class RobotTruth:
-    """What scoring needs from a stimulus set about one robot."""
-
-    reachable_queries: frozenset[int]
-    n_queries: int
-    objects: tuple[GameObject, ...]
-
-
-_truth_cache: dict[str, dict[str, RobotTruth]] = {}
-_truth_lock = threading.Lock()
-
-
-def truth_from_bundle(bundle: Mapping[str, Any]) -> dict[str, RobotTruth]:
-    out = {}
-    for name, robot in bundle.get("robots", {}).items():
-        points = robot.get("query_points", [])
-        out[str(name)] = RobotTruth(
-            reachable_queries=frozenset(int(p["index"]) for p in points if p.get("reachable")),
-            n_queries=len(points),
-            objects=objects_from_dicts(robot.get("objects", [])),
-        )
-    return out
+from app.services.stimuli import get_bundle
+from app.vocabulary import LIKERT_ITEMS
+from planner.game import GameObject, from_moves
+from planner.metrics import iou_from_counts
+from planner.stimuli import RobotStimuli
 
 
 def ground_truth(
     session: Session, stimulus_set_ids: Iterable[int]
-) -> dict[int, dict[str, RobotTruth]]:
-    """Ground truth per stimulus set id, cached by content hash (a bundle never changes)."""
-    ids = sorted(set(stimulus_set_ids))
-    if not ids:
-        return {}
-    rows = session.execute(
-        select(StimulusSet.id, StimulusSet.content_hash).where(StimulusSet.id.in_(ids))
-    ).all()
-    out: dict[int, dict[str, RobotTruth]] = {}
-    for set_id, content_hash in rows:
-        with _truth_lock:
-            cached = _truth_cache.get(content_hash)
-        if cached is None:
-            bundle = session.execute(
-                select(StimulusSet.bundle).where(StimulusSet.id == set_id)
-            ).scalar_one()
-            cached = truth_from_bundle(bundle)
-            with _truth_lock:
-                _truth_cache[content_hash] = cached
-        out[set_id] = cached
-    return out
-
-
-def iou(selected: Iterable[int], reachable: Iterable[int]) -> float:
-    """|S n R| / |S u R| over the query points; an empty selection scores 0."""
-    s, r = set(selected), set(reachable)
-    if not s:
-        return 0.0
-    return len(s & r) / len(s | r)
-
-
-def game_state(objects: Sequence[GameObject], moves: Iterable[tuple[str, str | None]]) -> GameState:
-    """The game after the stored moves (human, robot) in round order."""
-    remaining = [o.id for o in objects]
-    played: list[Move] = []
-    for number, (human, robot) in enumerate(moves, start=1):
-        played.append(Move(round=number, human=human, robot=robot))
-        for taken in (human, robot):
-            if taken in remaining:
-                remaining.remove(taken)
-    return GameState(objects=tuple(objects), remaining=tuple(remaining), moves=tuple(played))
+) -> dict[int, dict[str, RobotStimuli]]:
+    """Each stimulus set's robots (their ground truth included), per set id; each stored
+    bundle is parsed once per process (:func:`app.services.stimuli.get_bundle`)."""
+    return {
+        set_id: get_bundle(session, set_id).robots for set_id in sorted(set(stimulus_set_ids))
+    }
 
 
 def game_reward(
     objects: Sequence[GameObject], moves: Iterable[tuple[str, str | None]]
 ) -> float | None:
     """The team's reward once the stored moves clear the table (planner.game's rule), else None."""
-    return game_state(objects, moves).reward
+    return from_moves(objects, moves).reward
 
 
 # -- which participants ----------------------------------------------------------------------
@@ -194,7 +134,7 @@ NO_RATINGS: tuple[int | None, ...] = (None,) * len(LIKERT_ITEMS)
 def _load_answers(
     session: Session,
     people: Sequence[Any],
-    truth: Mapping[int, Mapping[str, RobotTruth]],
+    truth: Mapping[int, Mapping[str, RobotStimuli]],
     total_participants: int,
 ) -> dict[int, dict[str, RobotAnswers]]:
     """Answers of ``people`` (rows of :func:`_participants`) per participant id and robot."""
@@ -312,8 +252,7 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
             if a is not None and known is not None:
                 if a.n_selected is not None and a.n_hit is not None:
                     n_selected, n_correct = a.n_selected, a.n_hit
-                    union = n_selected + len(known.reachable_queries) - n_correct
-                    score = 0.0 if n_selected == 0 else n_correct / union
+                    score = iou_from_counts(n_correct, n_selected, len(known.reachable_queries))
                 if a.moves:
                     key = (id(known), a.moves)
                     if key not in rewards:
@@ -321,23 +260,22 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
                     reward = rewards[key]
                     rounds = len(a.moves)
                 rated = a.ratings
-            rows.append(
-                {
-                    "participant_id": p.public_id,
-                    "robot": robot,
-                    "robot_position": position + 1,
-                    "condition": p.condition,
-                    "mode": p.mode,
-                    "status": p.status,
-                    "excluded": bool(p.excluded),
-                    "iou": score,
-                    "n_selected": n_selected,
-                    "n_correct": n_correct,
-                    "reward": reward,
-                    "rounds": rounds,
-                    **dict(zip(LIKERT_ITEMS, rated, strict=True)),
-                }
-            )
+            row: dict[str, Any] = {
+                "participant_id": p.public_id,
+                "robot": robot,
+                "robot_position": position + 1,
+                "condition": p.condition,
+                "mode": p.mode,
+                "status": p.status,
+                "excluded": bool(p.excluded),
+                "iou": score,
+                "n_selected": n_selected,
+                "n_correct": n_correct,
+                "reward": reward,
+                "rounds": rounds,
+                **dict(zip(LIKERT_ITEMS, rated, strict=True)),
+            }
+            rows.append(row)
     return rows
 
 

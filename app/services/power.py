@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from app.services.analysis import CORRELATIONS, MEASURES, PAIRS, analyse
-from app.services.pilot import PilotModel, simulate_observations
+from app.services.simulated import PilotModel, simulate_observations
+from planner.stimuli import Bundle
 
 # What one request may simulate, in runs x (N per condition + 150): a run costs about
 # 0.25 s plus 1.6 ms per participant per condition on the 2-core benchmark machine, so a
@@ -46,7 +47,7 @@ def _significant(result: Mapping[str, Any], alpha: float) -> dict[str, bool]:
 
 
 def estimate_power(
-    bundle: Mapping[str, Any],
+    bundle: Bundle,
     n_per_condition: int,
     runs: int = 100,
     alpha: float = 0.05,

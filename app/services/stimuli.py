@@ -1,7 +1,8 @@
 """Stimulus bundles: load and verify the planner's JSON, store it keyed by content hash,
 and give the participant-safe view of each robot (no ground truth).
 
-The bundle format is STUDY.md section 4. Ground truth (``grid``, every ``reachable``
+The bundle's format and its types are :mod:`planner.stimuli`'s; this module reads the
+stored JSON only through them. Ground truth (``grid``, every ``reachable``
 flag) stays in the stored bundle for the researchers; :class:`StimuliView` is the only
 thing the participant API serves, and it never holds a reachable flag except inside
 the game objects the server itself plays with (:attr:`RobotView.game_objects`).
@@ -10,7 +11,6 @@ the game objects the server itself plays with (:attr:`RobotView.game_objects`).
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -25,91 +25,42 @@ from sqlalchemy.orm import Session
 
 from app.db import build_engine
 from app.models import StimulusSet, Study
-from planner.game import GameObject, objects_from_dicts
-
-SCHEMA = "calib.stimuli/1"
-CONDITIONS = ("belief", "static", "traversal")
-STUDY_ID = 1
+from app.vocabulary import CONDITIONS, STUDY_ID
+from planner.game import GameObject
+from planner.stimuli import Bundle, BundleError, Demo, RobotStimuli
 
 
 class StimulusError(ValueError):
     """A bundle that the study cannot run on; the message says where and why."""
 
 
-def load_bundle(path: Path) -> dict[str, Any]:
+def load_bundle(path: Path) -> Bundle:
     """Read and verify a bundle file; raises :class:`StimulusError`."""
     try:
-        bundle = json.loads(Path(path).read_text())
+        data = json.loads(Path(path).read_text())
     except OSError as exc:
         raise StimulusError(f"cannot read the stimulus bundle {path}: {exc}") from exc
     except json.JSONDecodeError as exc:
         raise StimulusError(f"{path} is not JSON: {exc}") from exc
-    verify_bundle(bundle)
-    return dict(bundle)
+    try:
+        return Bundle.from_json(data)
+    except BundleError as exc:
+        raise StimulusError(f"{path}: {exc}") from exc
 
 
-def _require(condition: bool, where: str, message: str) -> None:
-    if not condition:
-        raise StimulusError(f"stimulus bundle, {where}: {message}")
-
-
-def verify_bundle(bundle: Any) -> None:
-    """Check the parts of the bundle the server relies on (shape, not the planner's maths)."""
-    _require(isinstance(bundle, dict), "top level", "expected an object")
-    _require(bundle.get("schema") == SCHEMA, "schema", f"expected {SCHEMA!r}")
-    for key in ("content_hash", "config_hash", "planner_version"):
-        _require(isinstance(bundle.get(key), str) and bundle[key] != "", key, "missing")
-    demos_per_robot = bundle.get("demos_per_robot")
-    _require(
-        isinstance(demos_per_robot, int) and demos_per_robot > 0,
-        "demos_per_robot",
-        "expected a positive integer",
-    )
-    robots = bundle.get("robots")
-    _require(isinstance(robots, dict) and len(robots) > 0, "robots", "expected robots")
-    for name, robot in robots.items():
-        where = f"robot {name}"
-        _require(isinstance(robot, dict), where, "expected an object")
-        for key in ("workspace", "links", "query_points", "objects", "conditions"):
-            _require(key in robot, where, f"missing {key!r}")
-        _require(len(robot["query_points"]) > 0, where, "no query points")
-        indices = [p["index"] for p in robot["query_points"]]
-        _require(indices == list(range(len(indices))), where, "query point indices must be 0..n-1")
-        ids = [str(o["id"]) for o in robot["objects"]]
-        _require(len(ids) > 0 and len(set(ids)) == len(ids), where, "object ids must be unique")
-        for condition in CONDITIONS:
-            demos = robot["conditions"].get(condition, {}).get("demos")
-            _require(
-                isinstance(demos, list) and len(demos) == demos_per_robot,
-                f"{where}, condition {condition}",
-                f"expected {demos_per_robot} demos",
-            )
-            for i, demo in enumerate(demos):
-                dwhere = f"{where}, condition {condition}, demo {i}"
-                frames = demo.get("frames")
-                _require(isinstance(frames, list) and len(frames) >= 2, dwhere, "too few frames")
-                fps = demo.get("fps")
-                _require(isinstance(fps, int | float) and fps > 0, dwhere, "fps must be > 0")
-                _require(
-                    math.isclose(float(demo["duration_s"]), (len(frames) - 1) / fps, rel_tol=1e-6),
-                    dwhere,
-                    "duration_s must be (len(frames) - 1) / fps",
-                )
-
-
-def store_bundle(session: Session, bundle: Mapping[str, Any], source: str = "") -> StimulusSet:
+def store_bundle(session: Session, bundle: Bundle, source: str = "") -> StimulusSet:
     """Insert the bundle unless a set with its content hash is stored; return the stored set."""
     existing = session.scalars(
-        select(StimulusSet).where(StimulusSet.content_hash == bundle["content_hash"])
+        select(StimulusSet).where(StimulusSet.content_hash == bundle.content_hash)
     ).first()
     if existing is not None:
         return existing
     stimulus_set = StimulusSet(
-        content_hash=bundle["content_hash"],
-        config_hash=bundle["config_hash"],
-        planner_version=bundle["planner_version"],
-        schema=bundle["schema"],
-        bundle=dict(bundle),
+        content_hash=bundle.content_hash,
+        config_hash=bundle.config_hash,
+        planner_version=bundle.planner_version,
+        schema=bundle.schema,
+        bundle=bundle.to_json(),
         source=source[:500],
     )
     session.add(stimulus_set)
@@ -128,7 +79,7 @@ def ensure_study(session: Session) -> Study:
 
 def activate(
     session: Session,
-    bundle: Mapping[str, Any],
+    bundle: Bundle,
     *,
     source: str,
     study_config: Mapping[str, Any],
@@ -144,11 +95,45 @@ def activate(
     return stimulus_set
 
 
+# -- stored bundles, parsed once -----------------------------------------------------------
+
+_bundles: dict[str, Bundle] = {}
+_hashes: dict[tuple[str, int], str] = {}
+_bundles_lock = threading.Lock()
+
+
+def get_bundle(session: Session, stimulus_set_id: int) -> Bundle:
+    """The stored set's bundle, parsed once per content hash per process (a stored set
+    never changes, so its id's content hash is remembered per database too)."""
+    key = (str(session.get_bind().engine.url), stimulus_set_id)
+    content_hash = _hashes.get(key)
+    if content_hash is None:
+        content_hash = session.scalar(
+            select(StimulusSet.content_hash).where(StimulusSet.id == stimulus_set_id)
+        )
+        if content_hash is None:
+            raise StimulusError(f"stimulus set {stimulus_set_id} is not stored")
+        _hashes[key] = content_hash
+    bundle = _bundles.get(content_hash)
+    if bundle is None:
+        data = session.scalar(select(StimulusSet.bundle).where(StimulusSet.id == stimulus_set_id))
+        try:
+            bundle = Bundle.from_json(data)
+        except BundleError as exc:
+            raise StimulusError(f"stored stimulus set {stimulus_set_id}: {exc}") from exc
+        with _bundles_lock:
+            _bundles[content_hash] = bundle
+    return bundle
+
+
 # -- the participant-safe view -----------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class RobotView:
+    """What the participant API serves of one robot, built once per bundle: no ground
+    truth but inside the game objects the server itself plays with."""
+
     name: str
     geometry: dict[str, Any]
     # condition -> demos as the participant API serves them
@@ -157,10 +142,14 @@ class RobotView:
     # Served without their reachable flags (see :meth:`public_objects`); the server's
     # game needs the flags to decide the robot's move.
     game_objects: tuple[GameObject, ...]
+    stimuli: RobotStimuli
 
     @property
     def n_queries(self) -> int:
         return len(self.queries)
+
+    def demo(self, condition: str, index: int) -> Demo:
+        return self.stimuli.demos(condition)[index]
 
     def public_objects(self) -> list[dict[str, Any]]:
         return [{"id": o.id, "x": o.x, "y": o.y, "color": o.color} for o in self.game_objects]
@@ -173,74 +162,40 @@ class StimuliView:
     robots: dict[str, RobotView]
 
 
-def _robot_view(name: str, robot: Mapping[str, Any]) -> RobotView:
-    geometry = {
-        "name": name,
-        "kind": robot.get("kind", "planar"),
-        "joint_names": list(robot.get("joint_names", [])),
-        "links": [{"name": link["name"], "length": link["length"]} for link in robot["links"]],
-        "workspace": {"x": list(robot["workspace"]["x"]), "y": list(robot["workspace"]["y"])},
-    }
-    demos = {
-        condition: [
-            {
-                "index": i,
-                "frames": demo["frames"],
-                "ee": demo["ee"],
-                "fps": demo["fps"],
-                "duration_s": demo["duration_s"],
-            }
-            for i, demo in enumerate(robot["conditions"][condition]["demos"])
-        ]
-        for condition in CONDITIONS
-    }
-    queries = [
-        {"index": int(p["index"]), "x": float(p["x"]), "y": float(p["y"])}
-        for p in robot["query_points"]
-    ]
+def _robot_view(robot: RobotStimuli) -> RobotView:
     return RobotView(
-        name=name,
-        geometry=geometry,
-        demos=demos,
-        queries=queries,
-        game_objects=objects_from_dicts(robot["objects"]),
+        name=robot.name,
+        geometry=robot.geometry(),
+        demos={
+            condition: [demo.public(i) for i, demo in enumerate(robot.demos(condition))]
+            for condition in CONDITIONS
+        },
+        queries=[p.public() for p in robot.query_points],
+        game_objects=robot.objects,
+        stimuli=robot,
     )
 
 
-def build_view(bundle: Mapping[str, Any]) -> StimuliView:
+def build_view(bundle: Bundle) -> StimuliView:
     return StimuliView(
-        content_hash=bundle["content_hash"],
-        demos_per_robot=int(bundle["demos_per_robot"]),
-        robots={name: _robot_view(name, robot) for name, robot in bundle["robots"].items()},
+        content_hash=bundle.content_hash,
+        demos_per_robot=bundle.demos_per_robot,
+        robots={name: _robot_view(robot) for name, robot in bundle.robots.items()},
     )
 
 
 _views: dict[str, StimuliView] = {}
-_hashes: dict[tuple[str, int], str] = {}
 _views_lock = threading.Lock()
 
 
 def get_view(session: Session, stimulus_set_id: int) -> StimuliView:
-    """The participant-safe view of a stored set; parsed once per content hash per process.
-
-    A stored set never changes, so its id's content hash is remembered per database too.
-    """
-    key = (str(session.get_bind().engine.url), stimulus_set_id)
-    content_hash = _hashes.get(key)
-    if content_hash is None:
-        content_hash = session.scalar(
-            select(StimulusSet.content_hash).where(StimulusSet.id == stimulus_set_id)
-        )
-        if content_hash is None:
-            raise StimulusError(f"stimulus set {stimulus_set_id} is not stored")
-        _hashes[key] = content_hash
-    view = _views.get(content_hash)
+    """The participant-safe view of a stored set; built once per content hash per process."""
+    bundle = get_bundle(session, stimulus_set_id)
+    view = _views.get(bundle.content_hash)
     if view is None:
-        stimulus_set = session.get(StimulusSet, stimulus_set_id)
-        assert stimulus_set is not None
-        view = build_view(stimulus_set.bundle)
+        view = build_view(bundle)
         with _views_lock:
-            _views[content_hash] = view
+            _views[bundle.content_hash] = view
     return view
 
 

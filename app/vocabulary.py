@@ -1,0 +1,60 @@
+"""The study's vocabulary, defined once: conditions, robots, Likert items, modes, sources,
+statuses, step kinds and the study's id, each with its ``Literal`` type.
+
+Every module that names one of them imports it from here (the conditions come from the
+stimulus bundle's contract, whose planner writes them).
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+from typing import Literal, get_args
+
+from planner.stimuli import CONDITIONS, Condition
+
+__all__ = [
+    "CONDITIONS",
+    "CONDITION_PAIRS",
+    "LIKERT_ITEMS",
+    "MODES",
+    "ROBOTS",
+    "ROBOT_STEP_KINDS",
+    "SOURCES",
+    "STATUSES",
+    "STUDY_ID",
+    "Condition",
+    "LikertItem",
+    "Mode",
+    "Robot",
+    "RobotStepKind",
+    "Source",
+    "Status",
+    "StepKind",
+]
+
+Robot = Literal["A", "B", "C"]
+ROBOTS: tuple[Robot, ...] = get_args(Robot)
+
+# The four statements each participant rates about each robot, 1-7.
+LikertItem = Literal["reachability", "predictability", "reliability", "trust"]
+LIKERT_ITEMS: tuple[LikertItem, ...] = get_args(LikertItem)
+
+# live: counts; sandbox: MTurk's sandbox; debug: a researcher's or the pilot's run.
+Mode = Literal["live", "sandbox", "debug"]
+MODES: tuple[Mode, ...] = get_args(Mode)
+
+Source = Literal["mturk", "prolific", "direct"]
+SOURCES: tuple[Source, ...] = get_args(Source)
+
+Status = Literal["active", "completed", "abandoned"]
+STATUSES: tuple[Status, ...] = get_args(Status)
+
+RobotStepKind = Literal["calibration", "estimate", "collaboration", "survey"]
+ROBOT_STEP_KINDS: tuple[RobotStepKind, ...] = get_args(RobotStepKind)
+StepKind = Literal["instructions", RobotStepKind, "demographics", "done"]
+
+# The pairwise comparisons of the analysis, in the order of the paper's tables.
+CONDITION_PAIRS: tuple[tuple[Condition, Condition], ...] = tuple(combinations(CONDITIONS, 2))
+
+# The study's single row of state (recruitment, the active stimulus set).
+STUDY_ID = 1
