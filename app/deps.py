@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from app.config import Settings
 from app.services import auth
@@ -42,8 +43,20 @@ class AdminLoginRequired(Exception):
         self.next_path = next_path
 
 
-def _admin_session(request: Request, settings: Settings) -> auth.AdminSession | None:
-    return auth.read_session(settings.secret_key, request.cookies.get(auth.SESSION_COOKIE))
+async def _admin_session(request: Request, settings: Settings) -> auth.AdminSession | None:
+    """The session of the request's cookie if it is genuine, unexpired, and its stored row
+    says it is still live (not logged out); else ``None``."""
+    session = auth.read_session(settings.secret_key, request.cookies.get(auth.SESSION_COOKIE))
+    if session is None:
+        return None
+    live = await run_in_threadpool(_stored_session_is_live, request, session.sid)
+    return session if live else None
+
+
+def _stored_session_is_live(request: Request, sid: str) -> bool:
+    # A session of its own, closed at once: no transaction stays open while the route waits.
+    with request.app.state.sessionmaker() as db:
+        return auth.session_is_live(db, sid)
 
 
 async def require_admin_api(request: Request, settings: SettingsDep) -> str:
@@ -54,7 +67,7 @@ async def require_admin_api(request: Request, settings: SettingsDep) -> str:
         if auth.same_secret(token, settings.admin_token):
             return "token"
         raise HTTPException(401, "invalid admin token", {"WWW-Authenticate": "Bearer"})
-    session = _admin_session(request, settings)
+    session = await _admin_session(request, settings)
     if session is None:
         raise HTTPException(401, "admin credentials required", {"WWW-Authenticate": "Bearer"})
     if request.method not in ("GET", "HEAD") and not auth.same_secret(
@@ -66,7 +79,7 @@ async def require_admin_api(request: Request, settings: SettingsDep) -> str:
 
 async def require_admin_page(request: Request, settings: SettingsDep) -> auth.AdminSession:
     """Dashboard pages: a valid session cookie, else a redirect to the login page."""
-    session = _admin_session(request, settings)
+    session = await _admin_session(request, settings)
     if session is None:
         target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
         raise AdminLoginRequired(target)

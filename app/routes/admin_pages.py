@@ -10,6 +10,7 @@ from urllib.parse import quote
 from fastapi import APIRouter, FastAPI, Form, HTTPException, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
+from app.config import Settings
 from app.deps import AdminLoginRequired, AdminPage, SessionDep, SettingsDep
 from app.participant_schemas import storable
 from app.services import analysis as analysis_service
@@ -34,7 +35,10 @@ def _page(
 
 
 def _secure(request: Request) -> bool:
-    return request.url.scheme == "https"
+    """Whether the admin cookies carry ``Secure``: always in production (TLS usually ends at
+    a proxy, so the scheme the server sees says nothing), and over HTTPS."""
+    settings: Settings = request.app.state.settings
+    return settings.is_production or request.url.scheme == "https"
 
 
 def _check_csrf(session: auth.AdminSession, token: str) -> None:
@@ -80,6 +84,7 @@ def login_form(request: Request, next: str | None = None) -> Response:
 def login(
     request: Request,
     settings: SettingsDep,
+    session: SessionDep,
     password: Annotated[str, Form()] = "",
     csrf: Annotated[str, Form()] = "",
     next: Annotated[str, Form()] = "/admin",
@@ -99,7 +104,7 @@ def login(
         auth.LOGIN_THROTTLE.failed(client)
         return _login_page(request, target, "Wrong password.", 401)
     auth.LOGIN_THROTTLE.succeeded(client)
-    _session, cookie = auth.new_session(settings.secret_key)
+    _session, cookie = auth.start_session(session, settings.secret_key, client)
     response = RedirectResponse(target, status_code=303)
     response.set_cookie(
         auth.SESSION_COOKIE,
@@ -110,15 +115,23 @@ def login(
         secure=_secure(request),
         path="/",
     )
-    response.delete_cookie(auth.LOGIN_CSRF_COOKIE, path="/admin")
+    response.delete_cookie(
+        auth.LOGIN_CSRF_COOKIE, path="/admin", secure=_secure(request), httponly=True
+    )
     return response
 
 
 @router.post("/logout")
-def logout(admin: AdminPage, csrf: Annotated[str, Form()] = "") -> Response:
+def logout(
+    request: Request, admin: AdminPage, session: SessionDep, csrf: Annotated[str, Form()] = ""
+) -> Response:
     _check_csrf(admin, csrf)
+    # Ended on the server: the cookie, wherever a copy of it is, no longer counts.
+    auth.end_session(session, admin.sid)
     response = RedirectResponse("/admin/login", status_code=303)
-    response.delete_cookie(auth.SESSION_COOKIE, path="/")
+    response.delete_cookie(
+        auth.SESSION_COOKIE, path="/", secure=_secure(request), httponly=True, samesite="lax"
+    )
     return response
 
 

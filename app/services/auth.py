@@ -1,12 +1,14 @@
 """Researcher authentication: the API's Bearer token, the dashboard's password, its signed
-session cookie and CSRF tokens. Pure functions over the settings; no FastAPI here.
+session cookie and CSRF tokens. Functions over the settings and the database; no FastAPI here.
 
 The session cookie holds ``{"sid", "csrf"}`` signed (and timestamped) with
-``CALIB_SECRET_KEY`` by itsdangerous; it expires after ``SESSION_MAX_AGE_S``. The
-CSRF token of a session is its ``csrf`` value: forms carry it in a hidden field and
-the dashboard's scripts in the ``X-CSRF-Token`` header. Before login, the login form
-is protected by a double-submit cookie (a random value both in a cookie and in the
-form).
+``CALIB_SECRET_KEY`` by itsdangerous; it expires after ``SESSION_MAX_AGE_S``. Each
+login also stores an ``admin_session`` row under the cookie's ``sid``: a cookie counts
+only while its row exists, has not ended (logging out ends it) and has not expired, so
+a copied cookie stops working at logout. The CSRF token of a session is its ``csrf``
+value: forms carry it in a hidden field and the dashboard's scripts in the
+``X-CSRF-Token`` header. Before login, the login form is protected by a double-submit
+cookie (a random value both in a cookie and in the form).
 """
 
 from __future__ import annotations
@@ -16,8 +18,14 @@ import secrets
 import threading
 import time
 from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
 
 from itsdangerous import BadSignature, URLSafeTimedSerializer
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from app.db import write_transaction
+from app.models import AdminSession as AdminSessionRow
 
 SESSION_COOKIE = "calib_admin"
 LOGIN_CSRF_COOKIE = "calib_admin_login"
@@ -80,6 +88,51 @@ def read_session(
 
 def new_login_csrf() -> str:
     return secrets.token_urlsafe(24)
+
+
+# -- sessions stored in the database ---------------------------------------------------------
+
+
+def start_session(
+    db: Session, secret_key: str, client: str, now: datetime | None = None
+) -> tuple[AdminSession, str]:
+    """Log in: a fresh session, stored (expiring with its cookie), and its signed cookie."""
+    now = now or datetime.now(UTC)
+    session, cookie = new_session(secret_key)
+    with write_transaction(db):
+        db.add(
+            AdminSessionRow(
+                sid=session.sid,
+                client=client[:64],
+                created_at=now,
+                expires_at=now + timedelta(seconds=SESSION_MAX_AGE_S),
+            )
+        )
+    return session, cookie
+
+
+def session_is_live(db: Session, sid: str, now: datetime | None = None) -> bool:
+    """The stored session exists, has not ended and has not expired."""
+    now = now or datetime.now(UTC)
+    found = db.execute(
+        select(AdminSessionRow.id).where(
+            AdminSessionRow.sid == sid,
+            AdminSessionRow.ended_at.is_(None),
+            AdminSessionRow.expires_at > now,
+        )
+    ).first()
+    return found is not None
+
+
+def end_session(db: Session, sid: str, now: datetime | None = None) -> None:
+    """Log out: the session's cookie no longer counts anywhere, even if copied."""
+    now = now or datetime.now(UTC)
+    with write_transaction(db):
+        db.execute(
+            update(AdminSessionRow)
+            .where(AdminSessionRow.sid == sid, AdminSessionRow.ended_at.is_(None))
+            .values(ended_at=now)
+        )
 
 
 class LoginThrottle:

@@ -1,16 +1,29 @@
-"""Dashboard login: CSRF on the form, constant-time password, signed expiring session,
-logout, the throttle on wrong passwords, and no open redirect."""
+"""Dashboard login: CSRF on the form, constant-time password, signed expiring session
+stored on the server (logout ends it), Secure cookies, the throttle on wrong passwords,
+and no open redirect."""
 
 from __future__ import annotations
 
 import re
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from httpx import Response
+from sqlalchemy import Select, select, update
 
+from app.config import Settings
 from app.main import create_app
+from app.migrate import upgrade
+from app.models import AdminSession as AdminSessionRow
 from app.services import auth
-from tests.app.admin_factory import STRONG, settings_for
+from tests.app.admin_factory import AUTH, STRONG, session_for, settings_for
+
+
+def aware(value: datetime) -> datetime:
+    """SQLite gives back naive UTC times, PostgreSQL aware ones."""
+    return value if value.tzinfo else value.replace(tzinfo=UTC)
 
 
 def login_token(client: TestClient, path: str = "/admin/login") -> str:
@@ -83,3 +96,149 @@ def test_wrong_passwords_are_throttled(tmp_path: Path) -> None:
         )
         assert blocked.status_code == 429 and "Retry-After" in blocked.headers
     auth.LOGIN_THROTTLE.succeeded("testclient")
+
+
+def log_in(client: TestClient) -> str:
+    """Log in through the form; returns the session cookie's value."""
+    token = login_token(client)
+    out = client.post(
+        "/admin/login",
+        data={"password": STRONG["admin_password"], "csrf": token},
+        follow_redirects=False,
+    )
+    assert out.status_code == 303, out.text
+    cookie = client.cookies.get(auth.SESSION_COOKIE)
+    assert cookie
+    return cookie
+
+
+def replay(app: FastAPI, cookie: str, path: str) -> Response:
+    """``path`` asked for by someone else holding a copy of the cookie."""
+    with TestClient(app) as other:
+        return other.get(
+            path, headers={"Cookie": f"{auth.SESSION_COOKIE}={cookie}"}, follow_redirects=False
+        )
+
+
+def test_logout_ends_the_session_on_the_server(database_url: str, tmp_path: Path) -> None:
+    settings = settings_for(database_url, tmp_path)
+    app = create_app(settings)
+    with TestClient(app) as client:
+        before = datetime.now(UTC)
+        cookie = log_in(client)
+        session = auth.read_session(settings.secret_key, cookie)
+        assert session is not None
+        with session_for(settings) as db:
+            row = db.scalars(stored(session.sid)).one()
+            assert row.client == "testclient" and row.ended_at is None
+            lifetime = aware(row.expires_at) - aware(row.created_at)
+            assert lifetime == timedelta(seconds=auth.SESSION_MAX_AGE_S)
+            assert aware(row.created_at) >= before - timedelta(seconds=1)
+        assert replay(app, cookie, "/api/admin/overview").status_code == 200
+        assert replay(app, cookie, "/admin/participants").status_code == 200
+        page = client.get("/admin")
+        csrf = page.text.split('data-csrf="')[1].split('"')[0]
+        out = client.post("/admin/logout", data={"csrf": csrf}, follow_redirects=False)
+        assert out.status_code == 303
+        with session_for(settings) as db:
+            row = db.scalars(stored(session.sid)).one()
+            assert row.ended_at is not None
+    # The old cookie, replayed after logout, is refused everywhere.
+    api = replay(app, cookie, "/api/admin/overview")
+    assert api.status_code == 401 and api.headers["www-authenticate"] == "Bearer"
+    for path in ("/admin", "/admin/participants", "/admin/exports"):
+        page = replay(app, cookie, path)
+        assert page.status_code == 303, path
+        assert page.headers["location"].startswith("/admin/login"), path
+    with TestClient(app) as other:
+        changed = other.post(
+            "/api/admin/recruitment",
+            json={"open": False},
+            headers={"Cookie": f"{auth.SESSION_COOKIE}={cookie}", auth.CSRF_HEADER: session.csrf},
+        )
+        assert changed.status_code == 401
+        # The Bearer token is unchanged.
+        assert other.get("/api/admin/overview", headers=AUTH).status_code == 200
+
+
+def test_only_stored_live_sessions_count(database_url: str, tmp_path: Path) -> None:
+    settings = settings_for(database_url, tmp_path)
+    app = create_app(settings)
+    # Correctly signed, but never stored by a login: refused.
+    _unstored, forged = auth.new_session(settings.secret_key)
+    assert replay(app, forged, "/api/admin/overview").status_code == 401
+    assert replay(app, forged, "/admin").status_code == 303
+    with TestClient(app) as client:
+        cookie = log_in(client)
+    session = auth.read_session(settings.secret_key, cookie)
+    assert session is not None
+    assert replay(app, cookie, "/api/admin/overview").status_code == 200
+    # Expired on the server (the row's expiry passed), though the signature is still young.
+    with session_for(settings) as db:
+        db.execute(
+            update(AdminSessionRow)
+            .where(AdminSessionRow.sid == session.sid)
+            .values(expires_at=datetime.now(UTC) - timedelta(seconds=1))
+        )
+        db.commit()
+    assert replay(app, cookie, "/api/admin/overview").status_code == 401
+    assert replay(app, cookie, "/admin").status_code == 303
+
+
+def stored(sid: str) -> Select[tuple[AdminSessionRow]]:
+    return select(AdminSessionRow).where(AdminSessionRow.sid == sid)
+
+
+def set_cookie(response: Response, name: str) -> str:
+    found = [c for c in response.headers.get_list("set-cookie") if c.startswith(f"{name}=")]
+    assert len(found) == 1, response.headers.get_list("set-cookie")
+    return found[0]
+
+
+def test_admin_cookies_are_secure_in_production_even_over_http(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'db.sqlite3'}"
+    upgrade(url)
+    settings = Settings(env="production", database_url=url, var_dir=tmp_path, **STRONG)
+    # TLS ends at the proxy: the server sees plain http.
+    with TestClient(create_app(settings), base_url="http://testserver") as client:
+        form = client.get("/admin/login")
+        login_cookie = set_cookie(form, auth.LOGIN_CSRF_COOKIE)
+        assert "Secure" in login_cookie and "HttpOnly" in login_cookie
+        token = login_cookie.split(";")[0].split("=", 1)[1]
+        # The client keeps a Secure cookie to itself over http: send it by hand.
+        out = client.post(
+            "/admin/login",
+            data={"password": STRONG["admin_password"], "csrf": token},
+            headers={"Cookie": f"{auth.LOGIN_CSRF_COOKIE}={token}"},
+            follow_redirects=False,
+        )
+        assert out.status_code == 303, out.text
+        session_cookie = set_cookie(out, auth.SESSION_COOKIE)
+        assert "Secure" in session_cookie and "HttpOnly" in session_cookie
+        assert "Secure" in set_cookie(out, auth.LOGIN_CSRF_COOKIE)
+        cookie = session_cookie.split(";")[0].split("=", 1)[1]
+        page = client.get("/admin", headers={"Cookie": f"{auth.SESSION_COOKIE}={cookie}"})
+        csrf = page.text.split('data-csrf="')[1].split('"')[0]
+        gone = client.post(
+            "/admin/logout",
+            data={"csrf": csrf},
+            headers={"Cookie": f"{auth.SESSION_COOKIE}={cookie}"},
+            follow_redirects=False,
+        )
+        assert gone.status_code == 303
+        assert "Secure" in set_cookie(gone, auth.SESSION_COOKIE)
+
+
+def test_admin_cookies_are_secure_over_https_in_development(tmp_path: Path) -> None:
+    settings = settings_for(f"sqlite:///{tmp_path / 'db.sqlite3'}", tmp_path)
+    with TestClient(create_app(settings), base_url="https://testserver") as client:
+        assert "Secure" in set_cookie(client.get("/admin/login"), auth.LOGIN_CSRF_COOKIE)
+        token = login_token(client)
+        out = client.post(
+            "/admin/login",
+            data={"password": STRONG["admin_password"], "csrf": token},
+            follow_redirects=False,
+        )
+        assert "Secure" in set_cookie(out, auth.SESSION_COOKIE)
+    with TestClient(create_app(settings), base_url="http://testserver") as client:
+        assert "Secure" not in set_cookie(client.get("/admin/login"), auth.LOGIN_CSRF_COOKIE)
