@@ -17,6 +17,7 @@ import hmac
 import secrets
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
@@ -135,15 +136,30 @@ def end_session(db: Session, sid: str, now: datetime | None = None) -> None:
         )
 
 
+# -- the login throttle ------------------------------------------------------------------------
+
+
 class LoginThrottle:
     """At most ``max_failures`` wrong passwords per client address in ``window_s`` (per
-    process): a guessing script is slowed to a crawl, a researcher's typo is not."""
+    process): a guessing script is slowed to a crawl, a researcher's typo is not.
 
-    def __init__(self, max_failures: int = 10, window_s: float = 900.0) -> None:
+    At most ``max_clients`` addresses are remembered. Past that, the addresses without a
+    failure in the window go first, then those that are not blocked, least recently failed
+    first, and blocked addresses only last: cycling through fresh addresses never
+    unblocks one."""
+
+    def __init__(
+        self, max_failures: int = 10, window_s: float = 900.0, max_clients: int = 10_000
+    ) -> None:
         self.max_failures = max_failures
         self.window_s = window_s
-        self._failures: dict[str, list[float]] = {}
+        self.max_clients = max_clients
+        # Least recently failed first.
+        self._failures: OrderedDict[str, list[float]] = OrderedDict()
         self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._failures)
 
     def _recent(self, client: str, now: float) -> list[float]:
         kept = [t for t in self._failures.get(client, []) if now - t < self.window_s]
@@ -165,10 +181,27 @@ class LoginThrottle:
     def failed(self, client: str, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
         with self._lock:
-            self._recent(client, now)
-            self._failures.setdefault(client, []).append(now)
-            if len(self._failures) > 10_000:  # never grow without bound
-                self._failures.clear()
+            recent = self._recent(client, now)
+            recent.append(now)
+            self._failures[client] = recent
+            self._failures.move_to_end(client)
+            if len(self._failures) > self.max_clients:
+                self._evict(now)
+
+    def _evict(self, now: float) -> None:
+        """Down to 90 % of ``max_clients`` (so that eviction runs once per many failures):
+        idle entries, then unblocked ones, then (only if every entry is blocked) the
+        least recently failed."""
+        goal = int(self.max_clients * 0.9)
+        for name in list(self._failures):
+            self._recent(name, now)  # drops the entry if it is idle
+        for name in list(self._failures):
+            if len(self._failures) <= goal:
+                return
+            if len(self._failures[name]) < self.max_failures:
+                del self._failures[name]
+        while len(self._failures) > goal:
+            self._failures.popitem(last=False)
 
     def succeeded(self, client: str) -> None:
         with self._lock:

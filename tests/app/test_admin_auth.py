@@ -242,3 +242,63 @@ def test_admin_cookies_are_secure_over_https_in_development(tmp_path: Path) -> N
         assert "Secure" in set_cookie(out, auth.SESSION_COOKIE)
     with TestClient(create_app(settings), base_url="http://testserver") as client:
         assert "Secure" not in set_cookie(client.get("/admin/login"), auth.LOGIN_CSRF_COOKIE)
+
+
+def test_cycling_addresses_never_unblocks_one() -> None:
+    throttle = auth.LoginThrottle(max_failures=3, window_s=900)
+    for t in range(3):
+        throttle.failed("203.0.113.9", now=t)
+    assert throttle.retry_after("203.0.113.9", now=3) is not None
+    # An attacker (or a crowd) fails once from each of 10,001 other addresses.
+    for k in range(10_001):
+        throttle.failed(f"10.{k // 65536}.{k // 256 % 256}.{k % 256}", now=4)
+    assert len(throttle) <= throttle.max_clients
+    assert throttle.retry_after("203.0.113.9", now=5) is not None
+    assert throttle.retry_after("198.51.100.1", now=5) is None
+
+
+def test_idle_addresses_are_forgotten_first() -> None:
+    throttle = auth.LoginThrottle(max_failures=3, window_s=900)
+    for k in range(9_999):
+        throttle.failed(f"crowd-{k}", now=0)
+    throttle.failed("203.0.113.9", now=800)
+    throttle.failed("203.0.113.9", now=801)
+    # The crowd's failures are out of the window now: those entries go, not the recent two.
+    throttle.failed("newcomer-1", now=1000)
+    throttle.failed("newcomer-2", now=1000)
+    assert len(throttle) == 3
+    throttle.failed("203.0.113.9", now=1001)
+    assert throttle.retry_after("203.0.113.9", now=1002) is not None
+    assert throttle.retry_after("newcomer-1", now=1002) is None
+
+
+def test_a_blocked_address_stays_blocked_over_http(tmp_path: Path) -> None:
+    settings = settings_for(f"sqlite:///{tmp_path / 'db.sqlite3'}", tmp_path)
+    attacker, other = ("203.0.113.7", 40000), ("198.51.100.20", 40001)
+    for who in (attacker, other):
+        auth.LOGIN_THROTTLE.succeeded(who[0])
+    try:
+        with TestClient(create_app(settings), client=attacker) as client:
+            for _ in range(auth.LOGIN_THROTTLE.max_failures):
+                token = login_token(client)
+                wrong = client.post("/admin/login", data={"password": "guess", "csrf": token})
+                assert wrong.status_code == 401
+            # 10,001 other addresses fail once each (what a botnet's login attempts leave).
+            for k in range(10_001):
+                auth.LOGIN_THROTTLE.failed(f"192.0.{k // 256}.{k % 256}#{k}")
+            token = login_token(client)
+            blocked = client.post(
+                "/admin/login", data={"password": STRONG["admin_password"], "csrf": token}
+            )
+            assert blocked.status_code == 429 and int(blocked.headers["Retry-After"]) > 0
+        with TestClient(create_app(settings), client=other) as client:
+            token = login_token(client)
+            fine = client.post(
+                "/admin/login",
+                data={"password": STRONG["admin_password"], "csrf": token},
+                follow_redirects=False,
+            )
+            assert fine.status_code == 303
+    finally:
+        for who in (attacker, other):
+            auth.LOGIN_THROTTLE.succeeded(who[0])
