@@ -3,18 +3,36 @@
 A pure ASGI middleware only rewrites the ``http.response.start`` message; Starlette's
 BaseHTTPMiddleware would instead run every request through an extra task and a
 streamed copy of the body, which costs more than most of our handlers themselves.
+
+The middleware also answers an unhandled exception itself (a JSON 500, logged with its
+traceback): Starlette's own 500 comes from a middleware outside this one, so it would
+go out without the headers.
 """
 
 from __future__ import annotations
+
+import logging
 
 from starlette.datastructures import MutableHeaders
 from starlette.exceptions import HTTPException
 from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+# uvicorn's error log: configured (format, level) wherever the server runs.
+logger = logging.getLogger("uvicorn.error")
+
+# The researcher's side: pages and API answers hold participant data (identified exports
+# among them), which no browser or proxy cache may keep.
+NO_STORE_PREFIXES = ("/admin", "/api/admin")
+
+
+def is_admin_path(path: str) -> bool:
+    return any(path == prefix or path.startswith(prefix + "/") for prefix in NO_STORE_PREFIXES)
+
 
 class SecurityHeadersMiddleware:
-    """CSP without inline scripts; participant pages may be framed by MTurk, nothing else."""
+    """CSP without inline scripts; participant pages may be framed by MTurk, nothing else;
+    ``Cache-Control: no-store`` on the researcher's side; on every response, errors too."""
 
     def __init__(self, app: ASGIApp, frame_ancestors: str) -> None:
         self.app = app
@@ -25,17 +43,34 @@ class SecurityHeadersMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        extra = self.framed if scope["path"].startswith("/study") else self.unframed
+        path = scope["path"]
+        extra = self.framed if path.startswith("/study") else self.unframed
+        no_store = is_admin_path(path)
+        started = False
 
         async def send_with_headers(message: Message) -> None:
+            nonlocal started
             if message["type"] == "http.response.start":
+                started = True
                 headers = MutableHeaders(scope=message)
                 for name, value in extra:
                     if name not in headers:
                         headers.append(name, value)
+                if no_store:
+                    headers["cache-control"] = "no-store"
             await send(message)
 
-        await self.app(scope, receive, send_with_headers)
+        try:
+            await self.app(scope, receive, send_with_headers)
+        except Exception:
+            if started:
+                # Part of the answer is out (a streamed export): nothing to replace it
+                # with; the server closes the connection and logs the error.
+                raise
+            # The path only: a query may hold worker IDs.
+            logger.exception("Unhandled error answering %s %s", scope.get("method"), path)
+            error = JSONResponse({"detail": "Internal server error"}, status_code=500)
+            await error(scope, receive, send_with_headers)
 
 
 def _headers(csp: str, framable: bool) -> list[tuple[str, str]]:
