@@ -62,7 +62,7 @@ def participants(
     condition: Condition | None = None,
     mode: Mode | None = None,
     q: Annotated[str | None, Query(max_length=200)] = None,
-    page: Annotated[int, Query(ge=1, le=1_000_000)] = 1,
+    page: Annotated[int, Query(ge=1, le=dashboard.MAX_PAGE)] = 1,
     per_page: Annotated[int, Query(ge=1, le=dashboard.MAX_PER_PAGE)] = 50,
 ) -> dict[str, Any]:
     return dashboard.list_participants(

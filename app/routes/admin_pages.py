@@ -226,7 +226,8 @@ def participants(
         condition=filters["condition"],
         mode=filters["mode"],
         search=filters["q"],
-        page=max(1, page),
+        # A page number edited into the URL is clamped, never handed to the database as is.
+        page=max(1, min(page, dashboard.MAX_PAGE)),
         per_page=max(1, min(per_page, dashboard.MAX_PER_PAGE)),
     )
     query = {k: v for k, v in filters.items() if v}

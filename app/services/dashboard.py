@@ -37,6 +37,9 @@ from planner.belief import update as belief_update
 STUDY_ID = 1
 CATEGORIES = ("active", "completed", "abandoned", "excluded")
 MAX_PER_PAGE = 200
+# Far past any study (200 a page), and small enough that the offset fits every database's
+# integer: a page number from a URL is clamped to it, never sent to the database as is.
+MAX_PAGE = 1_000_000
 
 
 class NotFound(LookupError):
@@ -225,7 +228,7 @@ def list_participants(
 ) -> dict[str, Any]:
     now = now or datetime.now(UTC)
     per_page = max(1, min(per_page, MAX_PER_PAGE))
-    page = max(1, page)
+    page = max(1, min(page, MAX_PAGE))
     clauses: list[Any] = []
     if status:
         clauses.append(_status_clause(status, abandon_after_minutes, now))

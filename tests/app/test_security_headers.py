@@ -1,5 +1,5 @@
 """The server's edges: security headers on every response (errors and unhandled exceptions
-included), ``Cache-Control: no-store`` on the researcher's side."""
+included), ``Cache-Control: no-store`` on the researcher's side, bounded paging."""
 
 from __future__ import annotations
 
@@ -23,6 +23,8 @@ from tests.app.admin_factory import (
     store_bundle,
 )
 from tests.app.test_admin_auth import log_in
+
+HUGE = "4611686018427387904"  # 2**62: an SQLite or PostgreSQL offset of it overflows
 
 
 def assert_security_headers(response: Response, framable: bool = False) -> None:
@@ -153,3 +155,27 @@ def test_the_researcher_side_is_never_cached(settings: Any) -> None:
         # The participant's side and the static files keep their own caching.
         assert "cache-control" not in client.get("/healthz").headers
         assert client.get("/static/css/admin.css").headers.get("cache-control") != "no-store"
+
+
+def test_paging_is_bounded(database_url: str, tmp_path: Path) -> None:
+    settings = settings_for(database_url, tmp_path)
+    session = session_for(settings)
+    stimulus_set = store_bundle(session)
+    for k in range(3):
+        add_participant(session, stimulus_set, worker_id=f"WPAGE{k}")
+    session.close()
+    with TestClient(create_app(settings)) as client:
+        for name in ("page", "per_page"):
+            for value in (HUGE, "-" + HUGE, "0"):
+                refused = client.get(f"/api/admin/participants?{name}={value}", headers=AUTH)
+                assert refused.status_code == 422, (name, value)
+                assert refused.json()["detail"][0]["loc"] == ["query", name]
+        log_in(client)
+        # The dashboard's page clamps what a researcher edits into its URL.
+        far = client.get(f"/admin/participants?page={HUGE}")
+        assert far.status_code == 200
+        assert "3 participants; page 1000000 of 1." in far.text
+        low = client.get(f"/admin/participants?page=-{HUGE}&per_page={HUGE}")
+        assert low.status_code == 200 and "page 1 of 1." in low.text
+        assert low.text.count("WPAGE") == 3
+        assert client.get("/admin/participants?page=abc").status_code == 422
