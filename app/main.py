@@ -14,7 +14,16 @@ from app.security import BodyLimit, SecurityHeadersMiddleware
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
-    app = FastAPI(title="calib study server", version=__version__)
+    # The interactive docs and the schema map every route for whoever asks: in production
+    # they are not served (404); in development they are, at /docs, /redoc, /openapi.json.
+    public_docs = not settings.is_production
+    app = FastAPI(
+        title="calib study server",
+        version=__version__,
+        docs_url="/docs" if public_docs else None,
+        redoc_url="/redoc" if public_docs else None,
+        openapi_url="/openapi.json" if public_docs else None,
+    )
     app.state.settings = settings
     app.state.sessionmaker = get_sessionmaker(settings.resolved_database_url)
     # The largest real body (an estimate, a page event, the demographics' feedback) is a

@@ -119,3 +119,17 @@ def test_development_secrets_are_generated_once_and_shared(tmp_path: Path) -> No
     configured = Settings(var_dir=tmp_path, admin_password="my-own-password-1")
     ensure_development_secrets(configured)
     assert configured.admin_password == "my-own-password-1"
+
+
+def test_api_docs_are_served_in_development_only(tmp_path: Path) -> None:
+    url = f"sqlite:///{(tmp_path / 'db.sqlite3').as_posix()}"
+    upgrade(url)
+    paths = ("/docs", "/redoc", "/openapi.json", "/docs/oauth2-redirect")
+    development = Settings(database_url=url, var_dir=tmp_path, **STRONG)
+    with TestClient(create_app(development)) as client:
+        assert [client.get(path).status_code for path in paths] == [200, 200, 200, 200]
+        assert "/api/admin/overview" in client.get("/openapi.json").json()["paths"]
+    production = Settings(env="production", database_url=url, var_dir=tmp_path, **STRONG)
+    with TestClient(create_app(production)) as client:
+        assert [client.get(path).status_code for path in paths] == [404, 404, 404, 404]
+        assert client.get("/healthz").status_code == 200
