@@ -3,6 +3,8 @@
 SQLite's online backup API copies the database page by page and restarts when a
 writer changes a page it already copied, so the copy is one committed state even
 while participants keep answering. WAL content that is committed is included.
+
+A copy holds what the database holds: it is written 0600, in a folder created 0700.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from sqlalchemy.engine import make_url
+
+from app.db import private_dir, private_file
 
 
 class BackupError(RuntimeError):
@@ -36,9 +40,10 @@ def backup_sqlite(database_url: str, destination: Path) -> dict[str, int | str]:
         raise BackupError(f"no SQLite database at {source_path}")
     if destination.exists():
         raise BackupError(f"{destination} exists already; choose a new file")
-    destination.parent.mkdir(parents=True, exist_ok=True)
+    private_dir(destination.parent)
     partial = destination.with_name(destination.name + ".partial")
     partial.unlink(missing_ok=True)
+    private_file(partial)  # 0600 before the first page is copied; its journal follows
     source = sqlite3.connect(f"file:{source_path}?mode=ro", uri=True, timeout=30)
     target = sqlite3.connect(partial)
     try:

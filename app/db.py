@@ -1,9 +1,17 @@
-"""Engine and sessions. SQLite runs in WAL mode with a busy timeout; PostgreSQL via psycopg 3."""
+"""Engine and sessions. SQLite runs in WAL mode with a busy timeout; PostgreSQL via psycopg 3.
+
+The SQLite database holds every participant's answers and worker ID: a folder the server
+creates for it is readable by the server's user only (0700), the file itself (and its
+-wal and -shm companions) 0600; a database file the server owns that is looser (from
+before) is tightened.
+"""
 
 from __future__ import annotations
 
+import os
+import stat
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from functools import lru_cache
 from pathlib import Path
 from threading import RLock
@@ -20,15 +28,61 @@ SQLITE_BUSY_TIMEOUT_MS = 30_000
 _SQLITE_WRITE_LOCK = RLock()
 
 
+PRIVATE_DIR_MODE = 0o700
+PRIVATE_FILE_MODE = 0o600
+SQLITE_COMPANIONS = ("-wal", "-shm", "-journal")
+
+
 def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
+def private_dir(path: Path) -> None:
+    """``path`` and any missing parents created 0700 (mkdir's mode is masked by the umask
+    and not given to parents, hence the chmod); an existing folder is left as it is."""
+    missing = [p for p in (path, *path.parents) if not p.exists()]
+    path.mkdir(parents=True, exist_ok=True)
+    for created in missing:
+        created.chmod(PRIVATE_DIR_MODE)
+
+
+def private_file(path: Path) -> None:
+    """Create ``path`` empty with mode 0600 unless it exists (then tighten it): created so
+    from the start, it is never readable by others, not even for a moment."""
+    try:
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, PRIVATE_FILE_MODE))
+    except FileExistsError:
+        make_private(path, PRIVATE_FILE_MODE)
+
+
+def make_private(path: Path, mode: int) -> None:
+    """Take away group and other permissions from a file (``mode`` 0600) or folder (0700)
+    the server owns; anything else, or something that has gone, is left as it is."""
+    try:
+        info = path.stat()
+    except OSError:
+        return
+    kind = stat.S_ISDIR if mode == PRIVATE_DIR_MODE else stat.S_ISREG
+    current = stat.S_IMODE(info.st_mode)
+    if kind(info.st_mode) and info.st_uid == os.getuid() and current & 0o077:
+        with suppress(OSError):
+            path.chmod(current & mode)
+
+
+def _sqlite_file(url: str) -> Path | None:
+    database = make_url(url).database
+    if not database or database == ":memory:" or database.startswith("file:"):
+        return None
+    return Path(database)
+
+
 def build_engine(url: str) -> Engine:
     if is_sqlite(url):
-        database = make_url(url).database
-        if database and database != ":memory:":
-            Path(database).parent.mkdir(parents=True, exist_ok=True)
+        database = _sqlite_file(url)
+        if database is not None:
+            private_dir(database.parent)
+            # SQLite gives its -wal and -shm files the database file's mode.
+            private_file(database)
         engine = create_engine(
             url,
             connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000, "check_same_thread": False},
@@ -43,6 +97,10 @@ def build_engine(url: str) -> Engine:
             # pysqlite's own transaction handling would delay BEGIN; we issue it ourselves
             # so that a write transaction can take the lock up front (BEGIN IMMEDIATE).
             dbapi_connection.isolation_level = None
+            if database is not None:
+                # A file from before (or one SQLite made while it was looser) is tightened.
+                for suffix in ("", *SQLITE_COMPANIONS):
+                    make_private(database.with_name(database.name + suffix), PRIVATE_FILE_MODE)
             cursor = dbapi_connection.cursor()
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")

@@ -7,7 +7,7 @@ from fastapi.staticfiles import StaticFiles
 
 from app import __version__
 from app.config import PROJECT_ROOT, Settings, get_settings
-from app.db import get_sessionmaker
+from app.db import PRIVATE_DIR_MODE, get_sessionmaker, make_private
 from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import BodyLimit, SecurityHeadersMiddleware
 
@@ -25,6 +25,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         openapi_url="/openapi.json" if public_docs else None,
     )
     app.state.settings = settings
+    # The var folder holds the secrets, the SQLite database and its backups: the server's
+    # user's alone (0700), even where it was created with the umask's mode.
+    make_private(settings.var_dir, PRIVATE_DIR_MODE)
     app.state.sessionmaker = get_sessionmaker(settings.resolved_database_url)
     # The largest real body (an estimate, a page event, the demographics' feedback) is a
     # few KiB; anything far beyond is refused with 413 before it is read into memory.
