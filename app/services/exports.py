@@ -5,8 +5,11 @@ Worker and assignment IDs are pseudonymised (HMAC-SHA256 under ``CALIB_SECRET_KE
 truncated to 16 hex digits: stable across exports, not reversible without the key)
 unless the researcher asks for ``identify``. CSV: a header row, empty cells for
 missing values, ``TRUE``/``FALSE`` booleans, ISO 8601 UTC times, nested data as a
-JSON string; pandas' ``read_csv`` and R's ``read.csv`` read it as is. JSON: a list of
-records (``pandas.read_json(..., orient="records")``).
+JSON string; pandas' ``read_csv`` and R's ``read.csv`` read it as is. A text cell that
+starts with ``=``, ``+``, ``-``, ``@``, a tab or a carriage return gets a leading ``'``
+(a spreadsheet would run it as a formula: participants type some of these texts);
+numbers are written as they are. JSON: a list of records
+(``pandas.read_json(..., orient="records")``), the text exactly as stored.
 """
 
 from __future__ import annotations
@@ -430,6 +433,15 @@ def columns_of(table: str) -> list[str]:
     return [c.name for c in DICTIONARY[table][1]]
 
 
+# What Excel, LibreOffice and Google Sheets take as the start of a formula.
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_text(text: str) -> str:
+    """A text cell that a spreadsheet cannot run: ``'`` before a formula's first character."""
+    return "'" + text if text.startswith(FORMULA_STARTS) else text
+
+
 def _csv_cell(value: Any) -> str:
     if value is None:
         return ""
@@ -439,6 +451,9 @@ def _csv_cell(value: Any) -> str:
         return "TRUE" if value else "FALSE"
     if isinstance(value, dict | list):
         return json.dumps(value, sort_keys=True)
+    if isinstance(value, str):
+        return csv_text(value)
+    # Numbers as they are: a negative one stays a number for pandas and R.
     return str(value)
 
 
@@ -447,10 +462,15 @@ def csv_chunks(table: str, rows: Iterable[Mapping[str, Any]], batch: int = 5_000
     names = columns_of(table)
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
+    # The csv module quotes a cell holding the line terminator ("\n") but not a lone
+    # carriage return, which pandas and R then take for the end of the line: a row with
+    # one (a participant's text) has every cell quoted.
+    quoted = csv.writer(out, lineterminator="\n", quoting=csv.QUOTE_ALL)
     writer.writerow(names)
     pending = 0
     for row in rows:
-        writer.writerow([_csv_cell(row.get(name)) for name in names])
+        cells = [_csv_cell(row.get(name)) for name in names]
+        (quoted if any("\r" in cell for cell in cells) else writer).writerow(cells)
         pending += 1
         if pending >= batch:
             yield out.getvalue()
@@ -526,6 +546,12 @@ def dictionary_markdown() -> str:
         "Files: `<table>.csv` (empty cell = missing, booleans TRUE/FALSE, times ISO 8601 UTC) and",
         "`<table>.json` (a list of records). Worker and assignment ids are HMAC-SHA256 pseudonyms",
         "under the server's secret key unless the archive was made with identify=true.",
+        "",
+        "In the CSV files, a text cell that starts with `=`, `+`, `-`, `@`, a tab or a carriage",
+        "return has a `'` put before it, so that a spreadsheet shows it instead of running it",
+        "as a formula (free text such as feedback and gender is typed by participants): a text",
+        "cell starting with `'` and one of those characters had the `'` added. The JSON files",
+        "hold every text unchanged. Numbers are never altered: a negative number stays a number.",
         "",
     ]
     return "\n".join(lines)

@@ -1,11 +1,13 @@
 """Exports round-trip through pandas (every table in CSV and JSON) and through R's
 read.csv; the archive with its data dictionary; pseudonymised worker ids unless asked
-otherwise."""
+otherwise; no CSV cell a spreadsheet would run as a formula."""
 
 from __future__ import annotations
 
+import csv
 import io
 import json
+import re
 import shutil
 import subprocess
 import zipfile
@@ -16,9 +18,11 @@ from typing import Any
 import pandas as pd
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
 from app.main import create_app
-from app.services.exports import DICTIONARY, TABLES, pseudonym
+from app.models import Demographics, DemoView
+from app.services.exports import DICTIONARY, FORMULA_STARTS, TABLES, pseudonym
 from tests.app.admin_factory import (
     AUTH,
     BEST_GAME,
@@ -208,3 +212,116 @@ def test_each_csv_table_reads_in_r(
     assert classes["estimates"]["reachable"] == "logical"
     assert classes["ratings"]["value"] == "integer"
     assert classes["participants"]["duration_minutes"] == "numeric"
+
+
+# Texts a spreadsheet would run as formulas, each as a participant or a recruiter could send it.
+FORMULAS = {
+    "hit_id": '=HYPERLINK("http://evil.example/?"&A1,"click")',
+    "worker": "+WORKER-FORMULA",
+    "exclusion_reason": "@SUM(1+1)*cmd|' /C calc'!A0",
+    "gender": "-2+3",
+    "feedback": "\t=1+1",
+}
+
+
+@pytest.fixture
+def formulas(database_url: str, tmp_path: Path) -> Iterator[tuple[TestClient, dict[str, Any]]]:
+    """A participant whose texts start formulas, one with a carriage return, a negative
+    number."""
+    settings = settings_for(database_url, tmp_path)
+    session = session_for(settings)
+    stimulus_set = store_bundle(session)
+    p = add_participant(
+        session, stimulus_set, worker_id=FORMULAS["worker"], gender=FORMULAS["gender"]
+    )
+    p.hit_id = FORMULAS["hit_id"]
+    p.excluded = True
+    p.exclusion_reason = FORMULAS["exclusion_reason"]
+    demographics = session.scalars(
+        select(Demographics).where(Demographics.participant_id == p.id)
+    ).one()
+    demographics.feedback = FORMULAS["feedback"]
+    other = add_participant(session, stimulus_set, worker_id="WPLAIN", gender="\rnote")
+    session.add(
+        DemoView(participant_id=p.id, robot="A", demo_index=0, duration_ms=-5.5, complete=False)
+    )
+    session.commit()
+    with TestClient(create_app(settings)) as test_client:
+        yield test_client, {"p": p.public_id, "other": other.public_id}
+    session.close()
+
+
+def test_csv_cells_never_start_a_formula(formulas: tuple[TestClient, dict[str, Any]]) -> None:
+    client, ids = formulas
+    people = read(client, "participants", "csv", "&identify=true").set_index("worker")
+    assert list(people.index) == [f"'{FORMULAS['worker']}", "WPLAIN"]
+    row = people.loc[f"'{FORMULAS['worker']}"]
+    assert row["hit_id"] == "'" + FORMULAS["hit_id"]
+    assert row["exclusion_reason"] == "'" + FORMULAS["exclusion_reason"]
+    assert people.loc["WPLAIN", "hit_id"] == "HIT1"  # text without a formula is as stored
+    answers = read(client, "demographics", "csv").set_index("participant_id")
+    assert answers.loc[ids["p"], "gender"] == "'-2+3"
+    assert answers.loc[ids["p"], "feedback"] == "'\t=1+1"
+    # A carriage return inside a text is quoted: the row stays one row.
+    assert answers.loc[ids["other"], "gender"] == "'\rnote"
+    assert answers["age"].dtype.kind == "i"
+    # A negative number stays a number.
+    views = read(client, "views", "csv")
+    assert views["duration_ms"].dtype == float and views["duration_ms"].min() == -5.5
+    # Every CSV cell, of every table and in the archive: none starts a formula.
+    archive = zipfile.ZipFile(
+        io.BytesIO(client.get("/api/admin/export/archive?identify=true", headers=AUTH).content)
+    )
+    for table in TABLES:
+        text = archive.read(f"{table}.csv").decode()
+        for record in csv.reader(io.StringIO(text)):
+            for cell in record:
+                if cell.startswith(FORMULA_STARTS):
+                    assert re.fullmatch(r"-\d+(\.\d+)?", cell), (table, cell)
+    assert "has a `'` put before it" in archive.read("README.md").decode()
+    # JSON keeps the texts as given.
+    records = read(client, "participants", "json", "&identify=true")
+    assert FORMULAS["worker"] in set(records["worker"])
+    assert FORMULAS["hit_id"] in set(records["hit_id"])
+    assert FORMULAS["exclusion_reason"] in set(records["exclusion_reason"])
+    given = json.loads(
+        client.get("/api/admin/export?table=demographics&format=json", headers=AUTH).text
+    )
+    assert {r["feedback"] for r in given} >= {FORMULAS["feedback"]}
+    assert {r["gender"] for r in given} == {FORMULAS["gender"], "\rnote"}
+
+
+def test_r_reads_the_formula_guarded_cells(
+    formulas: tuple[TestClient, dict[str, Any]], tmp_path: Path
+) -> None:
+    rscript = shutil.which("Rscript")
+    if rscript is None:
+        unavailable("Rscript (Debian: r-base-core) to read the exports in R")
+    assert rscript is not None
+    client, _ids = formulas
+    script = """
+    args <- commandArgs(trailingOnly = TRUE)
+    p <- read.csv(args[1], stringsAsFactors = FALSE)
+    v <- read.csv(args[2], stringsAsFactors = FALSE)
+    d <- read.csv(args[3], stringsAsFactors = FALSE)
+    cat(nrow(p), nrow(d), class(v$duration_ms), min(v$duration_ms), class(d$age), sep = "\n")
+    cat(sort(p$worker), gsub("[\r\n]", "<CR>", sort(d$gender)), sep = "\n")
+    """
+    paths = []
+    for table, extra in (("participants", "&identify=true"), ("views", ""), ("demographics", "")):
+        response = client.get(f"/api/admin/export?table={table}{extra}", headers=AUTH)
+        assert response.status_code == 200
+        path = tmp_path / f"{table}.csv"
+        path.write_bytes(response.content)
+        paths.append(str(path))
+    out = subprocess.run(
+        [rscript, "--vanilla", "-e", script, *paths],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    ).stdout.split("\n")
+    assert out[:5] == ["2", "2", "numeric", "-5.5", "integer"]
+    assert sorted(out[5:7]) == sorted([f"'{FORMULAS['worker']}", "WPLAIN"])
+    # (R reads the quoted carriage return as a line feed.)
+    assert sorted(out[7:9]) == sorted(["'-2+3", "'<CR>note"])
