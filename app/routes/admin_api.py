@@ -4,6 +4,7 @@ dashboard's session (with its CSRF header for changes)."""
 from __future__ import annotations
 
 from collections.abc import Iterator
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
@@ -12,7 +13,7 @@ from pydantic import AfterValidator, BaseModel, Field, StringConstraints
 
 from app.deps import AdminUser, SessionDep, SettingsDep, require_admin_api
 from app.participant_schemas import storable
-from app.services import dashboard, exports, figures, observations, pilot
+from app.services import dashboard, debug_links, exports, figures, observations, pilot
 from app.services import power as power_service
 from app.services.observations import Selection
 
@@ -285,6 +286,31 @@ def start_pilot(
 @router.get("/pilot")
 def pilot_status(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     return pilot.RUNS.status(session)
+
+
+class DebugLinkIn(BaseModel):
+    # A JSON number (strict: not "24", not true), more than 0 and at most a week.
+    hours: Annotated[
+        float, Field(strict=True, gt=0, le=debug_links.MAX_LINK_HOURS, allow_inf_nan=False)
+    ]
+
+
+class DebugLinkOut(BaseModel):
+    url: str
+    expires_at: datetime
+
+
+@router.post("/debug-links")
+async def make_debug_link(
+    body: DebugLinkIn, _admin: AdminUser, settings: SettingsDep
+) -> DebugLinkOut:
+    """A signed link that opens the study in mode ``debug`` (kept apart from live data)
+    until it expires; whoever holds it may use it until then."""
+    token = debug_links.make_debug_token(settings.secret_key, body.hours)
+    # The expiry as the token carries it (``now=0``: read it, whatever the time).
+    expiry = debug_links.debug_token_expiry(settings.secret_key, token, now=0)
+    assert expiry is not None
+    return DebugLinkOut(url=f"/study?debug={token}", expires_at=datetime.fromtimestamp(expiry, UTC))
 
 
 def _query_error(name: str, message: str, kind: str = "value_error") -> HTTPException:
