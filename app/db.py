@@ -53,6 +53,10 @@ def private_file(path: Path) -> None:
         os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, PRIVATE_FILE_MODE))
     except FileExistsError:
         make_private(path, PRIVATE_FILE_MODE)
+    except OSError:
+        # Not creatable here (a read-only folder, say): SQLite says so when it connects,
+        # where the health check reports it, as it did before.
+        pass
 
 
 def make_private(path: Path, mode: int) -> None:
