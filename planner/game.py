@@ -238,9 +238,7 @@ def with_move(state: GameState, human: str, robot: str | None) -> GameState:
     return GameState(state.objects, remaining, (*state.moves, move))
 
 
-def from_moves(
-    objects: Iterable[GameObject], moves: Iterable[tuple[str, str | None]]
-) -> GameState:
+def from_moves(objects: Iterable[GameObject], moves: Iterable[tuple[str, str | None]]) -> GameState:
     """The game after recorded rounds ``(human, robot)``, in round order."""
     table = tuple(objects)
     state = GameState(objects=table, remaining=tuple(o.id for o in table))

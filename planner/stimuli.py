@@ -355,4 +355,3 @@ class Bundle:
         """One section of the planner config the bundle was planned with (``{}`` if none)."""
         value = self.hyperparameters.get(section)
         return dict(value) if isinstance(value, Mapping) else {}
-

@@ -16,6 +16,7 @@ from app.participant_schemas import storable
 from app.services import dashboard, debug_links, exports, figures, observations, pilot
 from app.services import power as power_service
 from app.services.observations import Selection
+from app.services.stimuli import get_bundle
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
 
@@ -261,7 +262,7 @@ def stimuli(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     stimulus_set = dashboard.current_stimulus_set(session)
     if stimulus_set is None:
         raise HTTPException(404, "no stimulus set is stored yet")
-    result = dashboard.stimuli_overview(stimulus_set.bundle)
+    result = dashboard.stimuli_overview(get_bundle(session, stimulus_set.id))
     result["stimulus_set_id"] = stimulus_set.id
     return result
 
@@ -276,7 +277,7 @@ def start_pilot(
     body: PilotIn, request: Request, _admin: AdminUser, session: SessionDep
 ) -> dict[str, Any]:
     stimulus_set = dashboard.current_stimulus_set(session)
-    model = pilot.model_from_bundle(stimulus_set.bundle if stimulus_set else None)
+    model = pilot.model_from_bundle(get_bundle(session, stimulus_set.id) if stimulus_set else None)
     started = pilot.RUNS.start(
         request.app.state.sessionmaker, str(request.base_url).rstrip("/"), body.n, body.seed, model
     )
@@ -354,4 +355,5 @@ def power(
     stimulus_set = dashboard.current_stimulus_set(session)
     if stimulus_set is None:
         raise HTTPException(404, "no stimulus set is stored yet")
-    return power_service.estimate_power(stimulus_set.bundle, n, runs=runs, seed=seed)
+    bundle = get_bundle(session, stimulus_set.id)
+    return power_service.estimate_power(bundle, n, runs=runs, seed=seed)

@@ -17,7 +17,9 @@ from app.services import analysis as analysis_service
 from app.services import auth, dashboard, exports, observations, pilot
 from app.services import power as power_service
 from app.services.observations import Selection
+from app.services.stimuli import get_bundle
 from app.templating import templates
+from app.vocabulary import MODES
 
 router = APIRouter(prefix="/admin", include_in_schema=False)
 
@@ -192,7 +194,7 @@ def start_pilot(
     _check_csrf(admin, csrf)
     base_url = str(request.base_url).rstrip("/")
     stimulus_set = dashboard.current_stimulus_set(session)
-    model = pilot.model_from_bundle(stimulus_set.bundle if stimulus_set else None)
+    model = pilot.model_from_bundle(get_bundle(session, stimulus_set.id) if stimulus_set else None)
     pilot.RUNS.start(request.app.state.sessionmaker, base_url, n, None, model)
     return RedirectResponse("/admin", status_code=303)
 
@@ -216,7 +218,7 @@ def participants(
     filters = {
         "status": status if status in dashboard.CATEGORIES else None,
         "condition": condition if condition in analysis_service.CONDITIONS else None,
-        "mode": mode if mode in observations.MODES else None,
+        "mode": mode if mode in MODES else None,
         "q": (q or "").strip()[:200] or None,
     }
     data = dashboard.list_participants(
@@ -241,7 +243,7 @@ def participants(
         query=query,
         categories=dashboard.CATEGORIES,
         conditions=analysis_service.CONDITIONS,
-        modes=observations.MODES,
+        modes=MODES,
     )
 
 
@@ -310,7 +312,7 @@ def analysis(
     mode: str | None = None,
 ) -> HTMLResponse:
     selection = Selection(
-        mode=mode if mode in observations.MODES else "live",
+        mode=mode if mode in MODES else "live",
         include_partial=include == "partial",
     )
     result = observations.analysis(session, selection)
@@ -382,7 +384,8 @@ def power_page(
                 f"python -m app power --n-per-condition {n} --runs {runs}"
             )
         else:
-            result = power_service.estimate_power(stimulus_set.bundle, n, runs=runs)
+            bundle = get_bundle(session, stimulus_set.id)
+            result = power_service.estimate_power(bundle, n, runs=runs)
     return _page(
         request,
         "power.html",

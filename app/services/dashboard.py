@@ -27,14 +27,17 @@ from app.models import (
     StimulusSet,
     Study,
 )
-from app.services.analysis import CONDITIONS, LIKERT_ITEMS
 from app.services.assignment import close_if_targets_met, completed_counts
-from app.services.observations import MODES, effective_status, game_state, ground_truth, iou
+from app.services.observations import effective_status, ground_truth
+from app.services.simulated import model_from_bundle
+from app.vocabulary import CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
 from planner.belief import BeliefModel
 from planner.belief import prior as belief_prior
 from planner.belief import update as belief_update
+from planner.game import from_moves
+from planner.metrics import iou, iou_of_indices
+from planner.stimuli import Bundle
 
-STUDY_ID = 1
 CATEGORIES = ("active", "completed", "abandoned", "excluded")
 MAX_PER_PAGE = 200
 # Far past any study (200 a page), and small enough that the offset fits every database's
@@ -155,7 +158,7 @@ def overview(
             Participant.completed_at,
         ).where(Participant.mode == mode)
     ).all()
-    table = {c: dict.fromkeys(CATEGORIES, 0) for c in CONDITIONS}
+    table: dict[str, dict[str, int]] = {c: dict.fromkeys(CATEGORIES, 0) for c in CONDITIONS}
     totals = dict.fromkeys(CATEGORIES, 0)
     live_now = 0
     durations: list[float] = []
@@ -381,15 +384,15 @@ def participant_detail(
         robot_estimates = [e for e in estimates if e.robot == robot]
         selected = sorted(e.query_index for e in robot_estimates if e.selected)
         played = [(m.human_object, m.robot_object) for m in moves if m.robot == robot]
-        state = game_state(known.objects, played) if known is not None else None
+        state = from_moves(known.objects, played) if known is not None else None
         robots.append(
             {
                 "robot": robot,
                 "position": position + 1,
                 "selected": selected,
                 "reachable_queries": sorted(known.reachable_queries) if known else None,
-                "n_queries": known.n_queries if known else None,
-                "iou": iou(selected, known.reachable_queries)
+                "n_queries": len(known.query_points) if known else None,
+                "iou": iou_of_indices(selected, known.reachable_queries)
                 if (known is not None and robot_estimates)
                 else None,
                 "reward": state.reward if (state is not None and played) else None,
@@ -467,68 +470,56 @@ def current_stimulus_set(session: Session) -> StimulusSet | None:
     return session.scalars(select(StimulusSet).order_by(StimulusSet.id.desc())).first()
 
 
-def stimuli_overview(bundle: dict[str, Any], model: BeliefModel | None = None) -> dict[str, Any]:
+def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[str, Any]:
     """Per robot x condition: the demos, the true reachable grid and the simulated belief on
     that grid after each demo (planner.belief, the project's one belief model)."""
     if model is None:
-        belief = (bundle.get("hyperparameters", {}) or {}).get("belief", {}) or {}
-        model = BeliefModel(
-            **{k: float(belief[k]) for k in ("gamma", "d0", "weight", "prior") if k in belief}
-        )
+        model = model_from_bundle(bundle).belief
     robots: dict[str, Any] = {}
-    for name, robot in bundle.get("robots", {}).items():
-        grid = robot.get("grid", {})
-        gx = np.asarray(grid.get("x", []), dtype=float)
-        gy = np.asarray(grid.get("y", []), dtype=float)
-        reach = np.asarray(grid.get("reachable", []), dtype=float).reshape(gx.size, gy.size)
+    for name, robot in bundle.robots.items():
+        grid = robot.grid
+        gx = np.asarray(grid.x if grid else [], dtype=float)
+        gy = np.asarray(grid.y if grid else [], dtype=float)
+        reach = np.asarray(grid.reachable if grid else [], dtype=float).reshape(gx.size, gy.size)
         sx = max(1, math.ceil(gx.size / MAX_GRID_AXIS))
         sy = max(1, math.ceil(gy.size / MAX_GRID_AXIS))
         gx, gy, reach = gx[::sx], gy[::sy], reach[::sx, ::sy]
         xx, yy = np.meshgrid(gx, gy, indexing="ij")
         points = np.column_stack([xx.ravel(), yy.ravel()])
-        lo, hi = robot["workspace"]["x"]
-        width = float(hi) - float(lo)
+        width = robot.workspace_width
         truth = reach.ravel() > 0.5
         conditions = {}
         for condition in CONDITIONS:
-            entry = robot["conditions"].get(condition, {})
-            demos = entry.get("demos", [])
+            stimuli = robot.conditions[condition]
             belief = belief_prior(model, len(points))
             beliefs, ious = [], []
-            for demo in demos:
-                path = np.asarray(demo["ee"], dtype=float).reshape(-1, 2)
-                belief = belief_update(model, belief, points, path, width)
+            for demo in stimuli.demos:
+                belief = belief_update(model, belief, points, demo.path, width)
                 beliefs.append(np.round(belief, 3).reshape(gx.size, gy.size).tolist())
-                estimate = belief > 0.5
-                union = int(np.sum(estimate | truth))
-                ious.append(float(np.sum(estimate & truth) / union) if union else 0.0)
+                ious.append(iou(belief > 0.5, truth))
             conditions[condition] = {
                 "demos": [
                     {
-                        "index": i,
-                        "frames": d["frames"],
-                        "ee": d["ee"],
-                        "fps": d["fps"],
-                        "duration_s": d["duration_s"],
-                        "target": d.get("target"),
-                        "simulated_iou_after": d.get("simulated_iou_after"),
+                        **demo.public(i),
+                        "target": demo.target,
+                        "simulated_iou_after": demo.simulated_iou_after,
                     }
-                    for i, d in enumerate(demos)
+                    for i, demo in enumerate(stimuli.demos)
                 ],
                 "beliefs": beliefs,
                 "grid_iou_after": ious,
-                "seed": entry.get("seed"),
+                "seed": stimuli.statistics.get("seed"),
             }
         robots[name] = {
-            "kind": robot.get("kind"),
-            "workspace": robot["workspace"],
+            "kind": robot.kind,
+            "workspace": robot.workspace,
             "grid": {"x": gx.tolist(), "y": gy.tolist(), "reachable": reach.astype(int).tolist()},
-            "query_points": robot.get("query_points", []),
-            "objects": robot.get("objects", []),
+            "query_points": [p.to_json() for p in robot.query_points],
+            "objects": [o.to_dict() for o in robot.objects],
             "conditions": conditions,
         }
     return {
-        "content_hash": bundle.get("content_hash"),
+        "content_hash": bundle.content_hash,
         "belief_model": {
             "gamma": model.gamma,
             "d0": model.d0,

@@ -32,9 +32,7 @@ def ground_truth(
 ) -> dict[int, dict[str, RobotStimuli]]:
     """Each stimulus set's robots (their ground truth included), per set id; each stored
     bundle is parsed once per process (:func:`app.services.stimuli.get_bundle`)."""
-    return {
-        set_id: get_bundle(session, set_id).robots for set_id in sorted(set(stimulus_set_ids))
-    }
+    return {set_id: get_bundle(session, set_id).robots for set_id in sorted(set(stimulus_set_ids))}
 
 
 def game_reward(

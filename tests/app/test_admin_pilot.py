@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from app.services.analysis import MEASURES, analyse
-from app.services.pilot import run_http_pilot, simulate_observations
+from app.services.pilot import run_http_pilot
+from app.services.simulated import simulate_observations
+from planner.stimuli import Bundle
 from app.services.power import REQUEST_BUDGET, estimate_power, runs_that_fit
 from tests.support.bundle import synthetic_bundle, write_synthetic_bundle
 from tests.support.participant import client_for, prepared_settings
@@ -59,7 +61,7 @@ def test_http_pilot_fills_debug_mode_only(database_url: str, tmp_path: Path) -> 
 
 
 def test_simulated_observations_use_ground_truth() -> None:
-    bundle = synthetic_bundle()
+    bundle = Bundle.from_json(synthetic_bundle())
     rows, people = simulate_observations(bundle, 5, np.random.default_rng(1))
     assert len(rows) == 5 * 3 * 3 and len(people) == 15
     assert all(0.0 <= r["iou"] <= 1.0 for r in rows)
@@ -71,7 +73,7 @@ def test_simulated_observations_use_ground_truth() -> None:
 
 
 def test_power_is_a_share_of_runs() -> None:
-    bundle = synthetic_bundle()
+    bundle = Bundle.from_json(synthetic_bundle())
     result = estimate_power(bundle, 6, runs=4, seed=2)
     assert result["runs"] == 4
     assert set(result["power"]) >= {"iou.kruskal", "iou.belief_vs_static", "correlation.iou_reward"}
@@ -81,7 +83,7 @@ def test_power_is_a_share_of_runs() -> None:
 
 
 def test_fast_belief_equals_the_planner_model() -> None:
-    from app.services.pilot import PilotModel, belief_at, belief_from_distances, draw_person
+    from app.services.simulated import PilotModel, belief_at, belief_from_distances, draw_person
     from planner.belief import squared_distance_to_path
 
     rng = np.random.default_rng(4)
@@ -129,13 +131,13 @@ def test_runs_that_fit_bound_the_work_of_a_request() -> None:
 
 
 def test_pilot_model_follows_the_bundle() -> None:
-    from app.services.pilot import PilotModel, model_from_bundle
+    from app.services.simulated import PilotModel, model_from_bundle
 
-    bundle = synthetic_bundle()
-    assert model_from_bundle(bundle) == PilotModel()
-    bundle["hyperparameters"] = {
+    data = synthetic_bundle()
+    assert model_from_bundle(Bundle.from_json(data)) == PilotModel()
+    data["hyperparameters"] = {
         "belief": {"gamma": 120.0, "d0": 0.02, "weight": 0.8, "prior": 0.5},
         "human": {"temperature": 0.25},
     }
-    model = model_from_bundle(bundle)
+    model = model_from_bundle(Bundle.from_json(data))
     assert (model.belief.gamma, model.belief.weight, model.temperature) == (120.0, 0.8, 0.25)
