@@ -125,7 +125,8 @@ Script = Generator[Call | float, Any, Walk]
 
 
 def take_study(identity: Identity, policy: Policy, until: str = "done") -> Script:
-    """The whole study, step by step as the server reports it, from consent to the code.
+    """The whole study, step by step as the server reports it, from consent to the code,
+    with the requests the participant's page makes at each step.
 
     Yields a :class:`Call` to send (and receives its JSON), or a number of seconds to
     wait (the view clock's ``retry_after_ms``). ``until`` stops before that step kind
@@ -180,15 +181,15 @@ def take_study(identity: Identity, policy: Policy, until: str = "done") -> Scrip
                     yield detail["retry_after_ms"] / 1000.0
             step = (yield call("GET", "/api/session", "GET /api/session"))["step"]
         elif kind == "estimate":
-            if not robot.demos:
-                data = yield call("GET", f"{base}/demonstrations", "GET demonstrations")
-                robot.geometry, robot.demos = data["robot"], data["demos"]
+            # As the page does: the board draws the arm, so the demos come again.
+            data = yield call("GET", f"{base}/demonstrations", "GET demonstrations")
+            robot.geometry, robot.demos = data["robot"], data["demos"]
             robot.points = (yield call("GET", f"{base}/queries", "GET queries"))["points"]
-            game = yield call("GET", f"{base}/game", "GET game")
-            robot.objects = game["objects"]
             selected = {"selected": policy.estimate(robot)}
             step = (yield call("POST", f"{base}/estimate", "POST estimate", selected))["step"]
         elif kind == "collaboration":
+            data = yield call("GET", f"{base}/demonstrations", "GET demonstrations")
+            robot.geometry, robot.demos = data["robot"], data["demos"]
             game = yield call("GET", f"{base}/game", "GET game")
             robot.objects = game["objects"]
             robot.moves = [(m["human"], m["robot"]) for m in game["moves"]]

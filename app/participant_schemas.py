@@ -43,11 +43,12 @@ def storable(value: str) -> str:
 
 
 class SessionCreate(Body):
-    worker_id: str = Field(max_length=200)
-    assignment_id: str = Field(default="", max_length=200)
-    hit_id: str = Field(default="", max_length=200)
+    # The source first: the IDs' checks depend on it.
     source: Source
     mode: Mode
+    worker_id: str = Field(max_length=200)
+    assignment_id: str = Field(default="", max_length=200, validate_default=True)
+    hit_id: str = Field(default="", max_length=200, validate_default=True)
     consent: Literal[True]
     turk_submit_to: str | None = Field(default=None, max_length=500)
     # The signed debug link (``/study?debug=TOKEN``) that allows mode debug in production.
@@ -67,7 +68,12 @@ class SessionCreate(Body):
     def _platform_id(cls, value: str, info: ValidationInfo) -> str:
         value = value.strip()
         if info.field_name != "worker_id" and value == "":
-            return value  # a direct participant has no assignment or HIT
+            # A direct participant has no assignment or HIT; MTurk and Prolific always
+            # give one (Prolific's SESSION_ID and STUDY_ID).
+            source = info.data.get("source")
+            if source in ("mturk", "prolific"):
+                raise ValueError(f"is required for {source} participants")
+            return value
         if not PLATFORM_ID.fullmatch(value):
             raise ValueError(
                 "must be 1 to 64 letters, digits, '_' or '-' (as MTurk's and Prolific's IDs are)"

@@ -36,10 +36,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from app.participant_client import (  # noqa: E402
+    Answer,
+    Call,
+    Identity,
+    RobotContext,
+    drive_async,
+    take_study,
+)
+from app.vocabulary import LIKERT_ITEMS  # noqa: E402
 from tests.support.postgres import PostgresServer, start_server  # noqa: E402
 from tests.support.server import LiveServer  # noqa: E402
-
-LIKERT_ITEMS = ("reachability", "predictability", "reliability", "trust")
 
 
 class BotError(RuntimeError):
@@ -55,92 +62,77 @@ class Stats:
     failed_bots: int = 0
 
 
+class RandomPolicy:
+    """A bot's choices: right answers, whole views, random points, picks and ratings."""
+
+    def __init__(self, rng: random.Random, answers: dict[str, str]) -> None:
+        self.rng = rng
+        self.right = answers
+
+    def answers(self, questions: Any, wrong: Any) -> dict[str, str]:
+        return dict(self.right)
+
+    def view_ms(self, demo: Any) -> float:
+        return float(demo["duration_s"]) * 1000
+
+    def estimate(self, robot: RobotContext) -> list[int]:
+        return [p["index"] for p in robot.points if self.rng.random() < 0.5]
+
+    def pick(self, robot: RobotContext, remaining: Any) -> str:
+        return str(self.rng.choice(list(remaining)))
+
+    def ratings(self, robot: RobotContext) -> dict[str, int]:
+        return {item: self.rng.randint(1, 7) for item in LIKERT_ITEMS}
+
+    def demographics(self) -> dict[str, Any]:
+        return {"age": self.rng.randint(18, 70), "gender": "female", "feedback": None}
+
+
 @dataclass
 class Bot:
+    """One participant's browser; the walk through the API is the shared client's."""
+
     client: aiohttp.ClientSession
     stats: Stats
     pause: tuple[float, float] | None
     rng: random.Random
     answers: dict[str, str]
-    token: str = ""
 
-    async def call(self, method: str, path: str, name: str, body: Any = None) -> Any:
+    async def send(self, call: Call) -> Answer:
         if self.pause:
             await asyncio.sleep(self.rng.uniform(*self.pause))
-        headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
         started = time.perf_counter()
         try:
-            async with self.client.request(method, path, json=body, headers=headers) as response:
+            async with self.client.request(
+                call.method, call.path, json=call.body, headers=call.headers()
+            ) as response:
                 content = await response.read()
         except (aiohttp.ClientError, TimeoutError) as exc:
-            self.stats.errors[name] += 1
-            self._sample(f"{name}: {type(exc).__name__} {exc}")
-            raise BotError(name) from exc
-        self.stats.latencies[name].append(time.perf_counter() - started)
-        if response.status >= 400:
-            self.stats.errors[name] += 1
-            self._sample(f"{name}: {response.status} {content[:200]!r}")
-            raise BotError(name)
-        return json.loads(content) if content else None
+            self.stats.errors[call.name] += 1
+            self._sample(f"{call.name}: {type(exc).__name__} {exc}")
+            raise BotError(call.name) from exc
+        self.stats.latencies[call.name].append(time.perf_counter() - started)
+        if response.status >= 400 and response.status not in call.accept:
+            self.stats.errors[call.name] += 1
+            self._sample(f"{call.name}: {response.status} {content[:200]!r}")
+            raise BotError(call.name)
+        return Answer(response.status, json.loads(content) if content else None)
 
     def _sample(self, message: str) -> None:
         if len(self.stats.error_samples) < 10:
             self.stats.error_samples.append(message)
 
+    def identity(self, worker_id: str) -> Identity:
+        return Identity(worker_id=worker_id, assignment_id=f"{worker_id}-A", hit_id="LOADTEST")
+
     async def create_session(self, worker_id: str) -> dict[str, Any]:
-        body = {
-            "worker_id": worker_id,
-            "assignment_id": f"{worker_id}-A",
-            "hit_id": "LOADTEST",
-            "source": "mturk",
-            "mode": "live",
-            "consent": True,
-        }
-        session = await self.call("POST", "/api/sessions", "POST /api/sessions", body)
-        self.token = session["token"]
-        return dict(session)
+        call = Call("POST", "/api/sessions", "POST /api/sessions", self.identity(worker_id).body())
+        return dict((await self.send(call)).data)
 
     async def run(self, worker_id: str) -> None:
-        session = await self.create_session(worker_id)
-        await self.call("GET", "/api/instructions", "GET /api/instructions")
-        await self.call(
-            "POST", "/api/instructions", "POST /api/instructions", {"answers": self.answers}
-        )
-        for robot in session["robot_order"]:
-            base = f"/api/robots/{robot}"
-            demos = await self.call("GET", f"{base}/demonstrations", "GET demonstrations")
-            for demo in demos["demos"]:
-                await self.call(
-                    "POST",
-                    f"{base}/views",
-                    "POST views",
-                    {"demo_index": demo["index"], "duration_ms": demo["duration_s"] * 1000},
-                )
-            queries = await self.call("GET", f"{base}/queries", "GET queries")
-            selected = [p["index"] for p in queries["points"] if self.rng.random() < 0.5]
-            await self.call("POST", f"{base}/estimate", "POST estimate", {"selected": selected})
-            game = await self.call("GET", f"{base}/game", "GET game")
-            remaining = list(game["remaining"])
-            while remaining:
-                move = await self.call(
-                    "POST",
-                    f"{base}/game/moves",
-                    "POST game/moves",
-                    {"object_id": self.rng.choice(remaining)},
-                )
-                remaining = list(move["remaining"])
-                if move["done"]:
-                    break
-            ratings = {item: self.rng.randint(1, 7) for item in LIKERT_ITEMS}
-            await self.call("POST", f"{base}/survey", "POST survey", {"ratings": ratings})
-        await self.call(
-            "POST",
-            "/api/demographics",
-            "POST demographics",
-            {"age": self.rng.randint(18, 70), "gender": "female", "feedback": None},
-        )
-        done = await self.call("POST", "/api/complete", "POST complete")
-        if not done.get("completion_code"):
+        script = take_study(self.identity(worker_id), RandomPolicy(self.rng, self.answers))
+        walk = await drive_async(script, self.send, asyncio.sleep)
+        if not (walk.completion or {}).get("completion_code"):
             raise BotError("no completion code")
         self.stats.completed += 1
 

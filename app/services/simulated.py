@@ -299,8 +299,8 @@ class PilotPolicy:
         self.rng = rng
         self.person = draw_person(model, rng)
         self._choice: dict[str, int] = {}
-        self._beliefs: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        self._humans: dict[str, BoltzmannHuman] = {}
+        # the belief at each robot's query points
+        self._beliefs: dict[str, np.ndarray] = {}
 
     def answers(
         self, questions: Sequence[Mapping[str, Any]], wrong: Sequence[str] | None
@@ -316,26 +316,27 @@ class PilotPolicy:
     def view_ms(self, demo: Mapping[str, Any]) -> float:
         return 1000.0 * float(demo["duration_s"]) + 50.0
 
-    def _belief(self, robot: RobotContext) -> tuple[np.ndarray, np.ndarray]:
+    def _belief_at(self, robot: RobotContext, items: Sequence[Mapping[str, Any]]) -> np.ndarray:
+        return belief_at(
+            self.model,
+            self.person,
+            _points(items),
+            _paths(robot.demos),
+            _width(robot.geometry["workspace"]),
+        )
+
+    def _at_queries(self, robot: RobotContext) -> np.ndarray:
         if robot.name not in self._beliefs:
-            points, objects = _points(robot.points), _points(robot.objects)
-            belief = belief_at(
-                self.model,
-                self.person,
-                np.vstack([points, objects]),
-                _paths(robot.demos),
-                _width(robot.geometry["workspace"]),
-            )
-            self._beliefs[robot.name] = (belief[: len(points)], belief[len(points) :])
+            self._beliefs[robot.name] = self._belief_at(robot, robot.points)
         return self._beliefs[robot.name]
 
     def estimate(self, robot: RobotContext) -> list[int]:
-        at_queries, _ = self._belief(robot)
+        at_queries = self._at_queries(robot)
         chosen = choose_estimate(self.person, at_queries, self.rng)
         return [int(robot.points[i]["index"]) for i in chosen]
 
     def pick(self, robot: RobotContext, remaining: Sequence[str]) -> str:
-        _, at_objects = self._belief(robot)
+        at_objects = self._belief_at(robot, robot.objects)
         # The human only knows the positions; "reachable" here is a placeholder the belief
         # ignores.
         objects = tuple(
@@ -353,7 +354,7 @@ class PilotPolicy:
         return human.choose(state, self.rng)
 
     def ratings(self, robot: RobotContext) -> dict[str, int]:
-        at_queries, _ = self._belief(robot)
+        at_queries = self._at_queries(robot)
         return choose_ratings(self.model, self.person, at_queries, robot.reward, self.rng)
 
     def demographics(self) -> dict[str, Any]:

@@ -11,9 +11,9 @@ import pytest
 
 from app.services.analysis import MEASURES, analyse
 from app.services.pilot import run_http_pilot
+from app.services.power import REQUEST_BUDGET, estimate_power, runs_that_fit
 from app.services.simulated import simulate_observations
 from planner.stimuli import Bundle
-from app.services.power import REQUEST_BUDGET, estimate_power, runs_that_fit
 from tests.support.bundle import synthetic_bundle, write_synthetic_bundle
 from tests.support.participant import client_for, prepared_settings
 

@@ -136,6 +136,9 @@ def test_session_creation_refuses_bad_input(client: TestClient) -> None:
         "consent": True,
     }
     for change, field in [
+        ({"hit_id": ""}, "hit_id"),
+        ({"assignment_id": " "}, "assignment_id"),
+        ({"source": "prolific", "hit_id": ""}, "hit_id"),
         ({"consent": False}, "consent"),
         ({"worker_id": "   "}, "worker_id"),
         ({"assignment_id": "ASSIGNMENT_ID_NOT_AVAILABLE"}, "assignment_id"),
@@ -231,6 +234,7 @@ def test_recruitment_closed_is_403(client: TestClient) -> None:
     body = {
         "worker_id": "C1",
         "assignment_id": "A",
+        "hit_id": "H",
         "source": "mturk",
         "mode": "live",
         "consent": True,

@@ -51,6 +51,7 @@ def test_the_access_log_holds_no_worker_id(tmp_path: Path, stimulus_bundle: Path
         body = {
             "worker_id": "AWORKER7731",
             "assignment_id": "ASSIGN5522",
+            "hit_id": "HIT9",
             "source": "mturk",
             "mode": "live",
             "consent": True,

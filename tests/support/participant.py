@@ -16,6 +16,7 @@ from app.config import Settings
 from app.db import build_engine
 from app.main import create_app
 from app.migrate import upgrade
+from app.participant_client import Identity, RobotContext, Walk, drive, take_study
 from app.services.stimuli import prepare
 from app.services.study_config import load_study_config
 
@@ -95,8 +96,35 @@ CORRECT_ANSWERS = {q["id"]: q["answer"] for q in load_study_config(None).data["c
 RATINGS = {"reachability": 5, "predictability": 4, "reliability": 6, "trust": 3}
 
 
+class BotPolicy:
+    """The tests' participant: right answers, whole views, every third point, fixed picks."""
+
+    def __init__(self, picks: str = "unreachable-first") -> None:
+        self.picks = picks
+
+    def answers(self, questions: Any, wrong: Any) -> dict[str, str]:
+        return dict(CORRECT_ANSWERS)
+
+    def view_ms(self, demo: Any) -> float:
+        return float(demo["duration_s"]) * 1000
+
+    def estimate(self, robot: RobotContext) -> list[int]:
+        return [p["index"] for p in robot.points if p["index"] % 3 == 0]
+
+    def pick(self, robot: RobotContext, remaining: Any) -> str:
+        return str(remaining[-1] if self.picks == "unreachable-first" else remaining[0])
+
+    def ratings(self, robot: RobotContext) -> dict[str, int]:
+        return dict(RATINGS)
+
+    def demographics(self) -> dict[str, Any]:
+        return {"age": 33, "gender": "female", "feedback": "fine"}
+
+
 class Bot:
-    """Takes one participant through the whole study over HTTP, as the page would."""
+    """Takes one participant through the study over HTTP, as the page would: the walk is
+    the shared participant-API client's (:mod:`app.participant_client`); :meth:`call`
+    sends one request of a test's own."""
 
     def __init__(self, client: Any, worker_id: str, mode: str = "live", **extra: Any) -> None:
         self.client = client
@@ -104,83 +132,58 @@ class Bot:
         self.mode = mode
         self.extra = extra
         self.headers: dict[str, str] = {}
-        self.responses: list[Any] = []
         self.session: dict[str, Any] = {}
+        # Every JSON answer the bot received, for tests that inspect them all.
+        self.responses: list[Any] = []
+
+    def _record(self, _call: Any, response: Any) -> None:
+        if response.content:
+            self.responses.append(response.json())
 
     def call(self, method: str, url: str, expect: int = 200, **kwargs: Any) -> Any:
         response = self.client.request(method, url, headers=self.headers, **kwargs)
         assert response.status_code == expect, (method, url, response.status_code, response.text)
-        if response.content:
-            self.responses.append(response.json())
-            return response.json()
-        return None
+        self._record(None, response)
+        return response.json() if response.content else None
+
+    def identity(self) -> Identity:
+        extra = dict(self.extra)
+        return Identity(
+            worker_id=self.worker_id,
+            assignment_id=f"A-{self.worker_id}",
+            hit_id="H1",
+            source=extra.pop("source", "mturk"),
+            mode=self.mode,
+            extra=extra,
+        )
 
     def start(self, expect: int = 201) -> dict[str, Any]:
-        body = {
-            "worker_id": self.worker_id,
-            "assignment_id": f"A-{self.worker_id}",
-            "hit_id": "H1",
-            "source": "mturk",
-            "mode": self.mode,
-            "consent": True,
-            **self.extra,
-        }
-        answer = self.call("POST", "/api/sessions", expect=expect, json=body)
+        answer = self.call("POST", "/api/sessions", expect=expect, json=self.identity().body())
         if expect >= 400:
             return dict(answer)
-        self.session = answer
-        self.headers = {"Authorization": f"Bearer {self.session['token']}"}
+        self._adopt(answer)
+        return self.session
+
+    def _adopt(self, session: dict[str, Any]) -> None:
+        self.session = session
+        self.headers = {"Authorization": f"Bearer {session['token']}"}
         # As in MTurk's frame: the page relies on the header, not on the cookie.
         self.client.cookies.clear()
-        return self.session
+
+    def walk(self, picks: str = "unreachable-first", until: str = "done") -> Walk:
+        script = take_study(self.identity(), BotPolicy(picks), until)
+        walk = drive(script, self.client, on_answer=self._record)
+        self._adopt(walk.session)
+        return walk
 
     def run(self, picks: str = "unreachable-first") -> dict[str, Any]:
         """The whole study; returns the completion answer."""
-        step = self.run_until_demographics(picks)
-        assert step["kind"] == "demographics", step
-        step = self.call(
-            "POST",
-            "/api/demographics",
-            json={"age": 33, "gender": "female", "feedback": "fine"},
-        )["step"]
-        assert step["kind"] == "done" and step["index"] == 14
-        return dict(self.call("POST", "/api/complete"))
+        walk = self.walk(picks)
+        assert walk.session["step"]["kind"] == "done" and walk.completion is not None
+        return walk.completion
 
     def run_until_demographics(self, picks: str = "unreachable-first") -> dict[str, Any]:
         """Every step up to the demographics; returns the step then."""
-        if not self.session:
-            self.start()
-        self.call("GET", "/api/instructions")
-        step = self.call("POST", "/api/instructions", json={"answers": CORRECT_ANSWERS})["step"]
-        for robot in self.session["robot_order"]:
-            assert step == {**step, "kind": "calibration", "robot": robot}
-            demos = self.call("GET", f"/api/robots/{robot}/demonstrations")["demos"]
-            for demo in demos:
-                self.call(
-                    "POST",
-                    f"/api/robots/{robot}/views",
-                    expect=204,
-                    json={"demo_index": demo["index"], "duration_ms": demo["duration_s"] * 1000},
-                )
-            step = self.call("GET", "/api/session")["step"]
-            assert step["kind"] == "estimate", step
-            points = self.call("GET", f"/api/robots/{robot}/queries")["points"]
-            chosen = [p["index"] for p in points if p["index"] % 3 == 0]
-            step = self.call("POST", f"/api/robots/{robot}/estimate", json={"selected": chosen})[
-                "step"
-            ]
-            assert step["kind"] == "collaboration", step
-            game = self.call("GET", f"/api/robots/{robot}/game")
-            while not game["done"]:
-                obj = (
-                    game["remaining"][-1] if picks == "unreachable-first" else game["remaining"][0]
-                )
-                answer = self.call(
-                    "POST", f"/api/robots/{robot}/game/moves", json={"object_id": obj}
-                )
-                game = self.call("GET", f"/api/robots/{robot}/game")
-                assert game["remaining"] == answer["remaining"]
-            step = self.call("POST", f"/api/robots/{robot}/survey", json={"ratings": RATINGS})[
-                "step"
-            ]
+        step = self.walk(picks, until="demographics").session["step"]
+        assert step["kind"] == "demographics", step
         return dict(step)
