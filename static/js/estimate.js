@@ -1,8 +1,8 @@
 // The reachability estimate: the query points on the table, toggled by clicks.
 
 import {
-  drawArm,
   drawFocus,
+  drawRobot,
   drawTable,
   listen,
   makeView,
@@ -103,7 +103,7 @@ export class EstimateBoard {
   draw() {
     const { ctx, view } = this;
     drawTable(ctx, view, this.geometry);
-    drawArm(ctx, view, this.demos[0].frames[0], { faded: true });
+    drawRobot(ctx, view, this.demos[0].frames[0], { faded: true });
     const targets = [];
     for (const point of this.points) {
       const [px, py] = view.toPx([point.x, point.y]);

@@ -1,9 +1,12 @@
 // The collaboration game: the objects on the table; the participant clicks one, the
-// server answers with the robot's pick, and both picks are animated.
+// server answers with the robot's pick, and both picks are animated: the participant's
+// object leaves the table at the bottom edge, the robot's arm reaches for its object and
+// brings it back to its base.
 
+import { reachPath } from "./reach.js";
 import {
-  drawArm,
   drawFocus,
+  drawRobot,
   drawTable,
   listen,
   makeView,
@@ -15,6 +18,7 @@ import {
 
 const SIZE = 26;
 const PICK_MS = 700;
+const REACH_MS = 900;
 
 function ease(s) {
   return s < 0.5 ? 2 * s * s : 1 - (-2 * s + 2) ** 2 / 2;
@@ -30,6 +34,8 @@ export class GameBoard {
     this.onPick = onPick;
     this.active = !game.done;
     this.moving = null;
+    this.rest = demos[0].frames[0];
+    this.pose = this.rest;
     this.focused = null;
     this.unlisten = listen(canvas, this);
     this.resize();
@@ -117,7 +123,6 @@ export class GameBoard {
   draw() {
     const { ctx, view } = this;
     drawTable(ctx, view, this.geometry);
-    drawArm(ctx, view, this.demos[0].frames[0]);
     const targets = [];
     for (const obj of this.objects) {
       if (!this.remaining.has(obj.id)) continue;
@@ -128,37 +133,63 @@ export class GameBoard {
       }
       targets.push({ id: obj.id, px: at[0], py: at[1] });
     }
-    if (this.moving) {
-      for (const { obj, at, alpha } of this.moving) this.drawObject(obj, at, alpha);
-    }
+    drawRobot(ctx, view, this.pose);
+    if (this.moving) this.drawObject(this.moving.obj, this.moving.at(), this.moving.alpha);
     publishTargets(this.canvas, this.enabled ? targets : []);
   }
 
-  // Takes an object off the table: to the participant (bottom edge) or to the robot's base.
-  animatePick(id, who) {
-    const obj = this.objects.find((o) => o.id === id);
-    this.remaining.delete(id);
-    if (!obj) return Promise.resolve();
-    const from = this.view.toPx([obj.x, obj.y]);
-    const to = who === "human" ? [from[0], this.view.height + SIZE] : this.view.toPx([0, 0]);
+  // Runs frame(e) on every animation frame for ms milliseconds, e eased from 0 to 1.
+  animate(ms, frame) {
     return new Promise((resolve) => {
       let start = null;
       const step = (timestamp) => {
         if (start === null) start = timestamp;
-        const s = Math.min((timestamp - start) / PICK_MS, 1);
-        const e = ease(s);
-        const at = [from[0] + (to[0] - from[0]) * e, from[1] + (to[1] - from[1]) * e];
-        this.moving = [{ obj, at, alpha: 1 - 0.7 * e }];
+        const s = Math.min((timestamp - start) / ms, 1);
+        frame(ease(s));
         this.draw();
-        if (s < 1) {
-          requestAnimationFrame(step);
-        } else {
-          this.moving = null;
-          this.draw();
-          resolve();
-        }
+        if (s < 1) requestAnimationFrame(step);
+        else resolve();
       };
       requestAnimationFrame(step);
     });
+  }
+
+  // Takes an object off the table: the participant's leaves at the bottom edge; the robot
+  // reaches for its object with its hand and carries it back to its rest pose.
+  async animatePick(id, who) {
+    const obj = this.objects.find((o) => o.id === id);
+    this.remaining.delete(id);
+    if (!obj) return;
+    const place = [obj.x, obj.y];
+    if (who === "human") {
+      let e = 0;
+      this.moving = {
+        obj,
+        at: () => {
+          const [x, y] = this.view.toPx(place);
+          return [x, y + (this.view.height + SIZE - y) * e];
+        },
+        alpha: 1,
+      };
+      await this.animate(PICK_MS, (eased) => {
+        e = eased;
+        this.moving.alpha = 1 - 0.7 * e;
+      });
+    } else {
+      const path = reachPath(this.geometry, this.demos, this.rest, place);
+      const hand = () => this.view.toPx(this.pose[this.pose.length - 1]);
+      this.moving = { obj, at: () => this.view.toPx(place), alpha: 1 };
+      await this.animate(REACH_MS, (e) => {
+        this.pose = path(e);
+      });
+      this.moving.at = hand;
+      await this.animate(REACH_MS, (e) => {
+        this.pose = path(1 - e);
+        this.moving.alpha = 1 - 0.8 * e;
+      });
+      this.pose = this.rest;
+    }
+    this.moving = null;
+    this.draw();
   }
 }

@@ -1,7 +1,7 @@
 // The demonstrations as canvas animations. Time comes from the requestAnimationFrame
 // timestamp, never from counting frames, so every screen plays at the same speed.
 
-import { drawArm, drawTable, drawTrace, makeView, setupCanvas } from "./scene.js";
+import { drawRobot, drawTable, drawTrace, makeView, setupCanvas } from "./scene.js";
 
 function lerpPose(a, b, s) {
   return a.map(([x, y], i) => [x + (b[i][0] - x) * s, y + (b[i][1] - y) * s]);
@@ -38,13 +38,13 @@ export class DemoPlayer {
     drawTable(this.ctx, this.view, this.geometry);
     const { pose, trail } = this.pose(demo, t);
     drawTrace(this.ctx, this.view, trail);
-    drawArm(this.ctx, this.view, pose);
+    drawRobot(this.ctx, this.view, pose);
   }
 
   still(index = null) {
     if (index === null) {
       drawTable(this.ctx, this.view, this.geometry);
-      drawArm(this.ctx, this.view, this.demos[0].frames[0]);
+      drawRobot(this.ctx, this.view, this.demos[0].frames[0]);
     } else {
       const demo = this.demos[index];
       this.draw(demo, demo.duration_s);

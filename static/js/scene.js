@@ -17,12 +17,28 @@ export function setupCanvas(canvas) {
   return { ctx, width, height };
 }
 
-// The world-to-pixel map: the workspace rectangle, the base and every demonstrated pose
-// fit, with a margin, so the same robot is drawn at the same place on every step.
+// The robot's body seen from above, from what the demonstrations show: the base sits at
+// the origin and the arm's first display point (the same in every frame) is where the arm
+// is mounted. A planar arm is mounted on its base. An arm mounted away from the origin
+// (the PR2's right shoulder) hangs on a torso centred between the shoulders, on a base
+// whose front edge is the near edge of the table (the base stands at the table).
+export function robotBody(geometry, demos) {
+  const [mx, my] = demos[0].frames[0][0];
+  if (Math.hypot(mx, my) < 1e-6) return { mount: [mx, my], torso: null, base: null };
+  const half = Math.max(geometry.workspace.y[0], Math.abs(mx), Math.abs(my));
+  return {
+    mount: [mx, my],
+    torso: { center: [0, my], radius: Math.abs(mx) },
+    base: { x: [-half, half], y: [-half, half] },
+  };
+}
+
+// The world-to-pixel map: the workspace rectangle, the robot's body and every demonstrated
+// pose fit, with a margin, so the same robot is drawn at the same place on every step.
 export function makeView(geometry, demos, width, height) {
   const xs = [...geometry.workspace.x, 0];
   const ys = [...geometry.workspace.y, 0];
-  for (const demo of demos || []) {
+  for (const demo of demos) {
     for (const frame of demo.frames) {
       for (const [x, y] of frame) {
         xs.push(x);
@@ -30,11 +46,16 @@ export function makeView(geometry, demos, width, height) {
       }
     }
   }
+  const body = robotBody(geometry, demos);
+  if (body.base) {
+    xs.push(...body.base.x);
+    ys.push(...body.base.y);
+  }
   let x0 = Math.min(...xs);
   let x1 = Math.max(...xs);
   let y0 = Math.min(...ys);
   let y1 = Math.max(...ys);
-  const pad = 0.08 * Math.max(x1 - x0, y1 - y0);
+  const pad = 0.06 * Math.max(x1 - x0, y1 - y0);
   x0 -= pad;
   x1 += pad;
   y0 -= pad;
@@ -46,6 +67,7 @@ export function makeView(geometry, demos, width, height) {
     scale,
     width,
     height,
+    body,
     toPx: ([x, y]) => [ox + (x - x0) * scale, oy + (y1 - y) * scale],
   };
 }
@@ -61,21 +83,46 @@ export function drawTable(ctx, view, geometry) {
   ctx.lineWidth = 2;
   ctx.fillRect(ax, ay, bx - ax, by - ay);
   ctx.strokeRect(ax, ay, bx - ax, by - ay);
-  const [cx, cy] = view.toPx([0, 0]);
-  ctx.fillStyle = "#5b6575";
-  ctx.beginPath();
-  ctx.arc(cx, cy, Math.max(8, 0.012 * view.scale), 0, 2 * Math.PI);
-  ctx.fill();
 }
 
-export function drawArm(ctx, view, points, { faded = false } = {}) {
-  const px = points.map((p) => view.toPx(p));
+const BODY = "#5b6575";
+const LINK = "#39465a";
+const HAND = "#2f6fdb";
+const LINK_PX = 9;
+
+// The robot in one pose (its display points, mount to hand): body, links, joints, hand.
+export function drawRobot(ctx, view, pose, { faded = false } = {}) {
+  const { body } = view;
+  const px = pose.map((p) => view.toPx(p));
   ctx.save();
   ctx.globalAlpha = faded ? 0.35 : 1;
+  if (body.base) {
+    const [ax, ay] = view.toPx([body.base.x[0], body.base.y[1]]);
+    const [bx, by] = view.toPx([body.base.x[1], body.base.y[0]]);
+    ctx.fillStyle = "#aab3c0";
+    ctx.strokeStyle = BODY;
+    ctx.lineWidth = 2;
+    ctx.beginPath();
+    ctx.roundRect(ax, ay, bx - ax, by - ay, 0.12 * (bx - ax));
+    ctx.fill();
+    ctx.stroke();
+  }
+  if (body.torso) {
+    const [tx, ty] = view.toPx(body.torso.center);
+    ctx.fillStyle = BODY;
+    ctx.beginPath();
+    ctx.arc(tx, ty, body.torso.radius * view.scale, 0, 2 * Math.PI);
+    ctx.fill();
+  }
+  const [mx, my] = px[0];
+  ctx.fillStyle = BODY;
+  ctx.beginPath();
+  ctx.arc(mx, my, body.torso ? LINK_PX : 2 * LINK_PX, 0, 2 * Math.PI);
+  ctx.fill();
   ctx.lineCap = "round";
   ctx.lineJoin = "round";
-  ctx.strokeStyle = "#39465a";
-  ctx.lineWidth = 9;
+  ctx.strokeStyle = LINK;
+  ctx.lineWidth = LINK_PX;
   ctx.beginPath();
   px.forEach(([x, y], i) => (i === 0 ? ctx.moveTo(x, y) : ctx.lineTo(x, y)));
   ctx.stroke();
@@ -86,7 +133,7 @@ export function drawArm(ctx, view, points, { faded = false } = {}) {
     ctx.fill();
   }
   const [hx, hy] = px[px.length - 1];
-  ctx.fillStyle = "#2f6fdb";
+  ctx.fillStyle = HAND;
   ctx.beginPath();
   ctx.arc(hx, hy, 7, 0, 2 * Math.PI);
   ctx.fill();
