@@ -4,7 +4,7 @@ and headless Chromium through Playwright."""
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -12,7 +12,7 @@ import pytest
 from tests.support.bundle import PlannerFailed, real_bundle, write_synthetic_bundle
 from tests.support.postgres import PostgresServer, start_server
 from tests.support.requirements import in_ci, unavailable
-from tests.support.server import PROJECT_ROOT, LiveServer
+from tests.support.server import PROJECT_ROOT, LiveServer, ParentPage
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -90,6 +90,44 @@ def live_server(
     server.start()
     yield server
     server.stop()
+
+
+@pytest.fixture
+def start_live_server(
+    tmp_path_factory: pytest.TempPathFactory, stimulus_bundle: Path
+) -> Iterator[Callable[..., LiveServer]]:
+    """Starts servers of the test's own, like ``live_server`` on SQLite with one worker,
+    with extra settings (``env``): ``start_live_server(env={...})``, or the successor of a
+    stopped one (``start_live_server(successor_of=server)``). Every one is stopped at the
+    end of the test."""
+    servers: list[LiveServer] = []
+
+    def start(
+        env: dict[str, str] | None = None, successor_of: LiveServer | None = None
+    ) -> LiveServer:
+        if successor_of is not None:
+            server = successor_of.successor()
+        else:
+            server = LiveServer(
+                var_dir=tmp_path_factory.mktemp("own-var"),
+                env={"CALIB_STIMULI": str(stimulus_bundle), **(env or {})},
+            )
+        servers.append(server)
+        server.start()
+        return server
+
+    yield start
+    for server in servers:
+        server.stop()
+
+
+@pytest.fixture(scope="session")
+def parent_page() -> Iterator[ParentPage]:
+    """A page of a second local origin that frames the study (see ParentPage)."""
+    page = ParentPage()
+    page.start()
+    yield page
+    page.stop()
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -9,7 +9,27 @@ export class ApiError extends Error {
   }
 }
 
+// Times a request the server answers with 429 is sent again, after its Retry-After, before
+// the 429 is the caller's error.
+const RATE_LIMIT_TRIES = 3;
+const MAX_WAIT_MS = 60_000;
+
+// Retry-After as seconds or as an HTTP date, in milliseconds from now.
+function retryAfterMs(response) {
+  const value = response.headers.get("Retry-After");
+  if (!value) return 1000;
+  const seconds = Number(value);
+  const ms = Number.isFinite(seconds) ? seconds * 1000 : Date.parse(value) - Date.now();
+  return Math.min(Math.max(Number.isFinite(ms) ? ms : 1000, 0), MAX_WAIT_MS);
+}
+
 function describe(status, detail) {
+  if (detail && detail.message === "too_soon") {
+    return "The study server has not counted this demonstration as watched yet.";
+  }
+  if (status === 429 && typeof detail === "string") {
+    return `The study server is busy (${detail}). Please try again in a moment.`;
+  }
   if (typeof detail === "string") return detail;
   if (detail && typeof detail.message === "string") return detail.message;
   if (Array.isArray(detail) && detail.length) {
@@ -24,6 +44,14 @@ export class Api {
   }
 
   async request(method, path, body) {
+    for (let attempt = 1; ; attempt += 1) {
+      const response = await this.send(method, path, body);
+      if (response.status !== 429 || attempt >= RATE_LIMIT_TRIES) return this.read(response);
+      await new Promise((resolve) => setTimeout(resolve, retryAfterMs(response)));
+    }
+  }
+
+  async send(method, path, body) {
     const headers = { Accept: "application/json" };
     if (body !== undefined) headers["Content-Type"] = "application/json";
     if (this.token) headers.Authorization = `Bearer ${this.token}`;
@@ -39,6 +67,10 @@ export class Api {
     } catch {
       throw new ApiError(0, null, "The connection to the study server failed. Please check your connection.");
     }
+    return response;
+  }
+
+  async read(response) {
     if (response.status === 204) return null;
     let data = null;
     try {

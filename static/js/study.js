@@ -6,6 +6,7 @@ import { Api } from "./api.js";
 import { EstimateBoard } from "./estimate.js";
 import { GameBoard } from "./game.js";
 import { DemoPlayer } from "./player.js";
+import { browserStorage, tabStorage } from "./storage.js";
 import { buildSurvey, readSurvey } from "./survey.js";
 
 const root = document.getElementById("study");
@@ -23,8 +24,16 @@ const LABELS = {
   done: "Finished",
 };
 
+const BOARD_STEPS = new Set(["calibration", "estimate", "collaboration", "survey"]);
+// How often a view report the server calls too soon is sent again before it is an error.
+const TOO_SOON_TRIES = 8;
+
 let session = null;
 let active = null;
+// Each render starts a new generation; what an earlier one still awaits is then dropped.
+let generation = 0;
+
+const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 
 function randomId() {
   const bytes = new Uint8Array(16);
@@ -36,10 +45,10 @@ function randomId() {
 function identity() {
   if (entry.source === "direct") {
     const key = `calib:direct-worker:${entry.mode}`;
-    let id = localStorage.getItem(key);
+    let id = browserStorage.get(key);
     if (!id) {
       id = `direct-${randomId()}`;
-      localStorage.setItem(key, id);
+      browserStorage.set(key, id);
     }
     return { worker_id: id, assignment_id: id, hit_id: "" };
   }
@@ -51,14 +60,32 @@ function storageKey() {
   return `calib:${entry.mode}:${entry.source}:${id.worker_id}:${id.assignment_id}`;
 }
 
+function visibleScreen() {
+  return root.querySelector("[data-screen]:not([hidden])");
+}
+
 function show(name) {
   for (const section of root.querySelectorAll("[data-screen]")) {
     section.hidden = section.dataset.screen !== name;
   }
+  document.body.dataset.layout = BOARD_STEPS.has(name) ? "board" : "text";
+}
+
+// Keyboard focus never rests on a hidden control or on the page's body: it goes to the
+// heading of the screen on view (screen readers read from there).
+function settleFocus() {
+  const screen = visibleScreen();
+  const focused = document.activeElement;
+  if (!screen || (focused && focused !== document.body && screen.contains(focused))) return;
+  const heading = screen.querySelector("h2");
+  if (heading) heading.focus({ preventScroll: true });
 }
 
 function hideError() {
-  $("error").hidden = true;
+  const box = $("error");
+  const hadFocus = box.contains(document.activeElement);
+  box.hidden = true;
+  if (hadFocus) settleFocus();
 }
 
 // What the page observes goes to the server as events (best effort, never in the way).
@@ -67,15 +94,38 @@ function report(kind, data = {}) {
   api.post("/api/events", { kind, data }).catch(() => {});
 }
 
-function showError(message, retry) {
-  report("error_shown", { message: String(message).slice(0, 300) });
-  $("error-text").textContent = message;
-  $("error").hidden = false;
-  $("error-retry").hidden = !retry;
-  $("error-retry").onclick = () => {
-    hideError();
-    retry();
+// A button press, once: the second click of a double click (detail 2) is not a new press.
+function onPress(button, handler) {
+  button.onclick = (event) => {
+    if (event.detail > 1) return;
+    handler(event);
   };
+}
+
+// The message of a failure appears next to the button of the screen on view, in sight and
+// focused, with one button that always leads somewhere.
+function showError(message, label, retry) {
+  report("error_shown", { message: String(message).slice(0, 300) });
+  const box = $("error");
+  const screen = visibleScreen();
+  const slot = (screen && (screen.querySelector(".actions") || screen)) || root;
+  const button = [...slot.children].find((el) => el.tagName === "BUTTON");
+  slot.insertBefore(box, button || null);
+  $("error-text").textContent = message;
+  const retryButton = $("error-retry");
+  retryButton.hidden = !retry;
+  retryButton.textContent = label || "Try again";
+  box.hidden = false;
+  if (retry) {
+    onPress(retryButton, () => {
+      hideError();
+      guard(retry, { button: retryButton });
+    });
+    retryButton.focus();
+  } else {
+    box.focus();
+  }
+  box.scrollIntoView({ block: "nearest" });
 }
 
 async function resync() {
@@ -83,28 +133,60 @@ async function resync() {
   render(session.step);
 }
 
-// Runs an action; a failure shows its message with a way on (retry, or the stored step).
-async function guard(action, button = null) {
-  if (button) button.disabled = true;
+// Try again after a failure the server did not refuse (no connection, 5xx): the stored
+// step decides. Still the step on screen: the same request again (every answer is
+// replay-safe, and what the participant entered is still there); another step: that one.
+function retryOnStep(action, index) {
+  return async () => {
+    const current = await api.get("/api/session");
+    session = current;
+    if (current.step.index !== index) render(current.step);
+    else await action();
+  };
+}
+
+function failed(error, action, retry) {
+  if (error.status === 401) {
+    tabStorage.remove(storageKey());
+    api.token = null;
+    showError(
+      "Your session was not found. Press the button to continue where you were.",
+      "Continue",
+      () => location.reload(),
+    );
+  } else if (!session) {
+    showError(error.message, "Try again", action);
+  } else if (error.status >= 400 && error.status < 500 && error.status !== 429) {
+    // Refused (a step conflict from a stale tab, an object no longer on the table, ...):
+    // sending it again would be refused again, so the way on is the server's step.
+    showError(
+      `${error.message} Press the button to go to your current step.`,
+      "Go to my current step",
+      resync,
+    );
+  } else {
+    showError(error.message, "Try again", retry || retryOnStep(action, session.step.index));
+  }
+}
+
+// Runs an action; a failure shows its message with a way on. A button passed in takes no
+// second press while its action runs (it stays focusable: aria-disabled, not disabled).
+async function guard(action, { button = null, gen = generation, retry = null } = {}) {
+  if (button) {
+    if (button.dataset.busy) return;
+    button.dataset.busy = "1";
+    button.setAttribute("aria-disabled", "true");
+  }
   hideError();
   try {
     await action();
   } catch (error) {
-    if (error.status === 401) {
-      sessionStorage.removeItem(storageKey());
-      api.token = null;
-      showError("Your session was not found. Press the button to continue where you were.", () =>
-        location.reload(),
-      );
-    } else if (error.status === 409 && error.detail && error.detail.expected) {
-      showError(`${error.message} Press the button to go to your current step.`, () =>
-        guard(resync),
-      );
-    } else {
-      showError(error.message, () => guard(action, button));
-    }
+    if (gen === generation) failed(error, action, retry);
   } finally {
-    if (button) button.disabled = false;
+    if (button) {
+      delete button.dataset.busy;
+      button.removeAttribute("aria-disabled");
+    }
   }
 }
 
@@ -112,45 +194,61 @@ function blocked(title, text) {
   $("blocked-title").textContent = title;
   $("blocked-text").textContent = text;
   show("blocked");
+  settleFocus();
 }
 
+// {device, text}: what keeps this browser from taking part (null when nothing does). The
+// window is measured where the page is: inside MTurk's frame, the frame's own size.
 function browserProblems() {
-  const problems = [];
-  const mobile = navigator.userAgentData
-    ? navigator.userAgentData.mobile
-    : /Mobi|Android|iPhone|iPad|iPod/i.test(navigator.userAgent);
-  if (mobile || !window.matchMedia("(any-pointer: fine)").matches) {
-    problems.push("This study needs a desktop or laptop computer with a mouse or touchpad.");
-  }
+  const mobile =
+    Boolean(navigator.userAgentData && navigator.userAgentData.mobile) ||
+    /Mobi|Android|iPhone|iPad|iPod/i.test(navigator.userAgent);
+  const device = mobile || !window.matchMedia("(any-pointer: fine)").matches;
   const width = Number(entry.minWidth);
   const height = Number(entry.minHeight);
-  if (window.innerWidth < width || window.innerHeight < height) {
-    problems.push(
-      `Your browser window is ${window.innerWidth} × ${window.innerHeight} pixels; please make it at ` +
-        `least ${width} × ${height} (maximise the window or zoom out), then press "Check again".`,
-    );
+  const small = window.innerWidth < width || window.innerHeight < height;
+  if (!device && !small) return null;
+  if (device) {
+    return {
+      device,
+      text:
+        "This study cannot be done on a phone or a tablet: it needs a desktop or laptop " +
+        "computer with a mouse or touchpad.",
+    };
   }
-  return problems;
+  return {
+    device,
+    text:
+      `Your browser window is ${window.innerWidth} × ${window.innerHeight} pixels, and the study ` +
+      `needs at least ${width} × ${height}. Please maximise the window or zoom out (Ctrl and −); ` +
+      "the study starts as soon as the window is large enough.",
+  };
 }
 
 // Nothing is stored before the check passes: a worker sent to another device has not started.
 function browserCheck(next) {
-  const problems = browserProblems();
-  if (!problems.length) {
+  if (!browserProblems()) {
     next();
     return;
   }
-  $("check-text").textContent = problems.join(" ");
-  show("check");
-  const again = () => {
-    if (browserProblems().length) {
-      $("check-text").textContent = browserProblems().join(" ");
-      return;
+  const describe = () => {
+    const problem = browserProblems();
+    if (problem) {
+      $("check-text").textContent = problem.text;
+      // A phone does not become a computer: no "Check again" there.
+      $("check-again").hidden = problem.device;
     }
+    return problem;
+  };
+  describe();
+  show("check");
+  settleFocus();
+  const again = () => {
+    if (describe()) return;
     window.removeEventListener("resize", again);
     next();
   };
-  $("check-again").onclick = again;
+  onPress($("check-again"), again);
   window.addEventListener("resize", again);
 }
 
@@ -161,7 +259,7 @@ function consent() {
   box.onchange = () => {
     button.disabled = !box.checked;
   };
-  button.onclick = () => guard(startSession, button);
+  onPress(button, () => guard(startSession, { button }));
 }
 
 async function startSession() {
@@ -186,8 +284,8 @@ async function startSession() {
     throw error;
   }
   api.token = created.token;
-  sessionStorage.setItem(storageKey(), created.token);
-  localStorage.setItem(`${storageKey()}:consented`, "1");
+  tabStorage.set(storageKey(), created.token);
+  browserStorage.set(`${storageKey()}:consented`, "1");
   await resync();
 }
 
@@ -199,6 +297,8 @@ function progress(step) {
 }
 
 function render(step) {
+  generation += 1;
+  const gen = generation;
   if (active && active.destroy) active.destroy();
   active = null;
   session.step = step;
@@ -207,22 +307,30 @@ function render(step) {
     history.pushState({ index: step.index }, "");
   }
   for (const el of root.querySelectorAll("[data-robot-name]")) el.textContent = step.robot || "";
+  hideError();
   show(step.kind);
   window.scrollTo(0, 0);
+  settleFocus();
   const key = `${step.index}:${step.kind}`;
   root.dataset.step = key;
   delete root.dataset.ready;
-  guard(async () => {
-    await SCREENS[step.kind](step);
-    // The screen is drawn and listening (tests and assistive tools wait for this).
-    if (root.dataset.step === key) root.dataset.ready = key;
-  });
+  guard(
+    async () => {
+      await SCREENS[step.kind](step, () => gen !== generation);
+      // The screen is drawn and listening (tests and assistive tools wait for this).
+      if (gen === generation) root.dataset.ready = key;
+    },
+    { gen, retry: resync },
+  );
 }
 
 // -- the steps ------------------------------------------------------------------------
+// Each takes the step and stale(), true once another render has begun: after each await a
+// step checks it before it touches the page.
 
-async function instructions() {
+async function instructions(step, stale) {
   const { questions } = await api.get("/api/instructions");
+  if (stale()) return;
   const form = $("quiz");
   form.replaceChildren();
   form.onchange = (event) => {
@@ -249,107 +357,182 @@ async function instructions() {
   }
   $("quiz-feedback").textContent = "";
   const button = $("quiz-submit");
-  button.onclick = () =>
-    guard(async () => {
-      const answers = {};
-      for (const question of questions) {
-        const chosen = form.querySelector(`input[name="${CSS.escape(question.id)}"]:checked`);
-        if (chosen) answers[question.id] = chosen.value;
-      }
-      if (Object.keys(answers).length < questions.length) {
-        $("quiz-feedback").textContent = "Please answer every question.";
-        return;
-      }
-      const result = await api.post("/api/instructions", { answers });
-      if (result.passed) {
-        render(result.step);
-        return;
-      }
-      for (const fieldset of form.querySelectorAll("fieldset")) {
-        fieldset.classList.toggle("missing", result.wrong.includes(fieldset.dataset.question));
-      }
-      $("quiz-feedback").textContent =
-        "Some answers (marked) are not right. Please read the instructions again and correct them.";
-    }, button);
+  onPress(button, () =>
+    guard(
+      async () => {
+        const answers = {};
+        for (const question of questions) {
+          const chosen = form.querySelector(`input[name="${CSS.escape(question.id)}"]:checked`);
+          if (chosen) answers[question.id] = chosen.value;
+        }
+        if (Object.keys(answers).length < questions.length) {
+          $("quiz-feedback").textContent = "Please answer every question.";
+          return;
+        }
+        const result = await api.post("/api/instructions", { answers });
+        if (result.passed) {
+          render(result.step);
+          return;
+        }
+        for (const fieldset of form.querySelectorAll("fieldset")) {
+          fieldset.classList.toggle("missing", result.wrong.includes(fieldset.dataset.question));
+        }
+        $("quiz-feedback").textContent =
+          "Some answers (marked) are not right. Please read the instructions again and correct them.";
+      },
+      { button },
+    ),
+  );
 }
 
-async function calibration(step) {
-  const robot = step.robot;
-  const data = await api.get(`/api/robots/${robot}/demonstrations`);
-  const player = new DemoPlayer($("demo-canvas"), data.robot, data.demos);
-  const played = new Set(data.viewed);
-  const buttons = $("demo-buttons");
-  const next = $("calibration-next");
-  const status = $("demo-status");
-  let playing = false;
-  next.hidden = true;
-  active = { destroy: () => player.stop(), resize: () => player.resize() };
-
-  const refresh = () => {
-    buttons.replaceChildren();
-    data.demos.forEach((demo, i) => {
-      const button = document.createElement("button");
-      button.type = "button";
-      button.className = "demo-button";
-      button.dataset.demo = String(i);
-      const seen = played.has(i);
-      button.textContent = `${seen ? "↻ Replay" : "▶ Play"} demonstration ${i + 1}`;
-      button.disabled = playing || !(i === 0 || played.has(i - 1));
-      if (seen) button.classList.add("seen");
-      button.onclick = () => play(i);
-      buttons.append(button);
-    });
-  };
-
-  const report = (result) =>
-    guard(async () => {
-      await api.post(`/api/robots/${robot}/views`, {
-        demo_index: result.index,
-        duration_ms: result.duration_ms,
-      });
-      if (played.size === data.demos.length) {
-        const current = await api.get("/api/session");
-        session = current;
-        if (current.step.index > step.index) {
-          status.textContent = "You have watched every demonstration.";
-          next.hidden = false;
-          next.onclick = () => render(current.step);
-        }
-      }
-    });
-
-  const play = async (i) => {
-    playing = true;
-    refresh();
-    status.textContent = `Playing demonstration ${i + 1} of ${data.demos.length}…`;
-    const result = await player.play(i);
-    playing = false;
-    if (result.complete) played.add(i);
-    const left = data.demos.length - played.size;
-    status.textContent = left
-      ? `Demonstration ${i + 1} finished. ${left} to go.`
-      : "Saving…";
-    refresh();
-    root.dataset.demoPlayed = String(played.size);
-    await report(result);
-  };
-
-  refresh();
-  if (played.size < data.demos.length) {
-    status.textContent = "Press a button to play a demonstration.";
+// A view report, sent again (silently) while the server answers that the demonstration
+// cannot have been watched yet by its own clock.
+async function sendView(robot, view) {
+  for (let attempt = 1; ; attempt += 1) {
+    try {
+      await api.post(`/api/robots/${robot}/views`, view);
+      return;
+    } catch (error) {
+      const detail = error.detail;
+      const tooSoon = error.status === 409 && detail && detail.message === "too_soon";
+      if (!tooSoon || attempt >= TOO_SOON_TRIES) throw error;
+      await sleep(Math.min(Math.max(Number(detail.retry_after_ms) || 0, 100), 30_000));
+    }
   }
 }
 
-async function estimate(step) {
+async function calibration(step, stale) {
+  const robot = step.robot;
+  const data = await api.get(`/api/robots/${robot}/demonstrations`);
+  if (stale()) return;
+  const canvas = $("demo-canvas");
+  const player = new DemoPlayer(canvas, data.robot, data.demos);
+  const total = data.demos.length;
+  // Played to its end in this page (or counted by the server before it was loaded).
+  const watched = new Set(data.viewed);
+  // Views not yet acknowledged by the server, oldest first.
+  const unsent = [];
+  let playing = null;
+  let sending = false;
+  let last = null;
+  const next = $("calibration-next");
+  const status = $("demo-status");
+  next.hidden = true;
+  active = { canvas, destroy: () => player.stop(), resize: () => player.resize() };
+
+  // The buttons are made once and updated in place, so focus stays on the one pressed.
+  const container = $("demo-buttons");
+  const buttons = data.demos.map((demo, i) => {
+    const button = document.createElement("button");
+    button.type = "button";
+    button.className = "demo-button";
+    button.dataset.demo = String(i);
+    onPress(button, () => play(i));
+    return button;
+  });
+  container.replaceChildren(...buttons);
+  const refresh = () => {
+    buttons.forEach((button, i) => {
+      const seen = watched.has(i);
+      button.textContent = `${seen ? "↻ Replay" : "▶ Play"} demonstration ${i + 1}`;
+      button.disabled = !(i === 0 || watched.has(i - 1));
+      button.classList.toggle("seen", seen);
+      button.classList.toggle("playing", playing === i);
+      if (playing === null) button.removeAttribute("aria-disabled");
+      else button.setAttribute("aria-disabled", "true");
+    });
+  };
+  const describe = () => {
+    const left = total - watched.size;
+    const saving = unsent.length ? " Saving…" : "";
+    if (playing !== null) {
+      status.textContent = `Playing demonstration ${playing + 1} of ${total}…`;
+    } else if (!left) {
+      status.textContent = saving ? "Saving…" : "Checking…";
+    } else if (last === null) {
+      status.textContent = `Press a button to play a demonstration.${saving}`;
+    } else {
+      status.textContent = `Demonstration ${last + 1} finished. ${left} to go.${saving}`;
+    }
+  };
+
+  // Once every view is acknowledged, the server's step says whether the robot is done.
+  const settle = async () => {
+    if (watched.size < total || unsent.length) return;
+    const current = await api.get("/api/session");
+    if (stale()) return;
+    session = current;
+    if (current.step.index > step.index) {
+      status.textContent = "You have watched every demonstration.";
+      next.hidden = false;
+      onPress(next, () => render(current.step));
+      return;
+    }
+    // A view the server did not count (cut short): those demonstrations play again.
+    const again = await api.get(`/api/robots/${robot}/demonstrations`);
+    if (stale()) return;
+    watched.clear();
+    for (const i of again.viewed) watched.add(i);
+    refresh();
+    status.textContent = "A demonstration was not seen to its end. Please play it again.";
+  };
+
+  const flush = async () => {
+    if (sending) return;
+    sending = true;
+    try {
+      while (unsent.length) {
+        await sendView(robot, unsent[0]);
+        unsent.shift();
+        if (!stale()) describe();
+      }
+    } catch (error) {
+      if (!stale()) status.textContent = "Not saved yet.";
+      throw error;
+    } finally {
+      sending = false;
+    }
+    if (!stale()) await settle();
+  };
+
+  const play = async (i) => {
+    if (playing !== null) return;
+    playing = i;
+    refresh();
+    describe();
+    const result = await player.play(i);
+    playing = null;
+    // An interrupted play (the page moved on) is reported too, with its shorter duration.
+    unsent.push({ demo_index: i, duration_ms: result.duration_ms });
+    if (stale()) {
+      flush().catch(() => {});
+      return;
+    }
+    if (result.complete) watched.add(i);
+    last = i;
+    refresh();
+    describe();
+    root.dataset.demoPlayed = String(watched.size);
+    guard(flush);
+  };
+
+  refresh();
+  describe();
+  if (watched.size === total) await settle();
+}
+
+async function estimate(step, stale) {
   const robot = step.robot;
   const [demos, queries] = await Promise.all([
     api.get(`/api/robots/${robot}/demonstrations`),
     api.get(`/api/robots/${robot}/queries`),
   ]);
+  if (stale()) return;
   const count = $("estimate-count");
   const describe = (selection) => {
     count.textContent = `${selection.length} of ${queries.points.length} points selected.`;
   };
+  let confirmEmpty = false;
   const board = new EstimateBoard(
     $("estimate-canvas"),
     demos.robot,
@@ -362,36 +545,52 @@ async function estimate(step) {
   );
   active = board;
   describe([]);
-  let confirmEmpty = false;
   const button = $("estimate-submit");
-  button.onclick = () =>
-    guard(async () => {
-      const selected = board.selection();
-      if (!selected.length && !confirmEmpty) {
-        confirmEmpty = true;
-        count.textContent =
-          "You have not selected any point. Press the button again to submit an empty estimate.";
-        return;
-      }
-      const result = await api.post(`/api/robots/${robot}/estimate`, { selected });
-      render(result.step);
-    }, button);
+  onPress(button, () =>
+    guard(
+      async () => {
+        const selected = board.selection();
+        if (!selected.length && !confirmEmpty) {
+          confirmEmpty = true;
+          count.textContent =
+            "You have not selected any point. Press the button again to submit an empty estimate.";
+          return;
+        }
+        const result = await api.post(`/api/robots/${robot}/estimate`, { selected });
+        render(result.step);
+      },
+      { button },
+    ),
+  );
 }
 
-async function collaboration(step) {
+const OBJECT_POINTS = 1.5;
+const ROUND_POINTS = -2;
+
+async function collaboration(step, stale) {
   const robot = step.robot;
   const [demos, game] = await Promise.all([
     api.get(`/api/robots/${robot}/demonstrations`),
     api.get(`/api/robots/${robot}/game`),
   ]);
+  if (stale()) return;
   const status = $("game-status");
   const next = $("game-next");
+  const total = game.objects.length;
   next.hidden = true;
+  // The team's running score, as the server's reward counts it at the end.
+  const score = (remaining, rounds) => {
+    const cleared = total - remaining;
+    const points = OBJECT_POINTS * cleared + ROUND_POINTS * rounds;
+    $("game-score").textContent =
+      `Team score: ${points} (${cleared} object${cleared === 1 ? "" : "s"} × 1.5, ` +
+      `${rounds} round${rounds === 1 ? "" : "s"} × −2)`;
+  };
   const finished = (rounds, reward) => {
     status.textContent = `The table is clear after ${rounds} round${rounds === 1 ? "" : "s"}. Team reward: ${reward} points.`;
     next.hidden = false;
     root.dataset.gameDone = "1";
-    next.onclick = () => guard(resync, next);
+    onPress(next, () => guard(resync, { button: next }));
   };
   const prompt = (round) => {
     status.textContent = `Round ${round}: click the object you want to take.`;
@@ -401,14 +600,17 @@ async function collaboration(step) {
     guard(async () => {
       try {
         const answer = await api.post(`/api/robots/${robot}/game/moves`, { object_id: objectId });
+        if (stale()) return;
         status.textContent = "You take your object…";
         await board.animatePick(answer.human, "human");
         if (answer.robot) {
-          status.textContent = "The robot takes an object it can reach…";
+          status.textContent = "The robot reaches for an object it can reach…";
           await board.animatePick(answer.robot, "robot");
         } else {
           status.textContent = "The robot cannot reach any object that is left; it waits.";
         }
+        if (stale()) return;
+        score(answer.remaining.length, answer.round);
         if (answer.done) {
           finished(answer.round, answer.reward);
         } else {
@@ -424,6 +626,7 @@ async function collaboration(step) {
   const board = new GameBoard($("game-canvas"), demos.robot, demos.demos, game, pick);
   active = board;
   delete root.dataset.gameDone;
+  score(game.remaining.length, game.round);
   if (game.done) finished(game.round, game.reward);
   else prompt(game.round + 1);
 }
@@ -434,16 +637,20 @@ async function survey(step) {
   buildSurvey(form, robot);
   $("survey-feedback").textContent = "";
   const button = $("survey-submit");
-  button.onclick = () =>
-    guard(async () => {
-      const { ratings, missing } = readSurvey(form);
-      if (missing.length) {
-        $("survey-feedback").textContent = "Please rate every statement (marked).";
-        return;
-      }
-      const result = await api.post(`/api/robots/${robot}/survey`, { ratings });
-      render(result.step);
-    }, button);
+  onPress(button, () =>
+    guard(
+      async () => {
+        const { ratings, missing } = readSurvey(form);
+        if (missing.length) {
+          $("survey-feedback").textContent = "Please rate every statement (marked).";
+          return;
+        }
+        const result = await api.post(`/api/robots/${robot}/survey`, { ratings });
+        render(result.step);
+      },
+      { button },
+    ),
+  );
 }
 
 async function demographics() {
@@ -452,20 +659,24 @@ async function demographics() {
     $("gender-self-label").hidden = gender.value !== "self-described";
   };
   const button = $("demographics-submit");
-  button.onclick = () =>
-    guard(async () => {
-      const ageText = $("age").value.trim();
-      const age = ageText === "" ? null : Number(ageText);
-      if (age !== null && (!Number.isInteger(age) || age < 0 || age > 130)) {
-        showError("Please enter your age as a whole number, or leave it empty.", null);
-        return;
-      }
-      let genderValue = gender.value || null;
-      if (genderValue === "self-described") genderValue = $("gender-self").value.trim() || null;
-      const feedback = $("feedback").value.trim() || null;
-      const result = await api.post("/api/demographics", { age, gender: genderValue, feedback });
-      render(result.step);
-    }, button);
+  onPress(button, () =>
+    guard(
+      async () => {
+        const ageText = $("age").value.trim();
+        const age = ageText === "" ? null : Number(ageText);
+        if (age !== null && (!Number.isInteger(age) || age < 0 || age > 130)) {
+          showError("Please enter your age as a whole number, or leave it empty.", null, null);
+          return;
+        }
+        let genderValue = gender.value || null;
+        if (genderValue === "self-described") genderValue = $("gender-self").value.trim() || null;
+        const feedback = $("feedback").value.trim() || null;
+        const result = await api.post("/api/demographics", { age, gender: genderValue, feedback });
+        render(result.step);
+      },
+      { button },
+    ),
+  );
 }
 
 function turkSubmitUrl() {
@@ -519,7 +730,7 @@ async function main() {
     return;
   }
   const key = storageKey();
-  api.token = sessionStorage.getItem(key);
+  api.token = tabStorage.get(key);
   if (api.token) {
     try {
       await resync();
@@ -527,11 +738,11 @@ async function main() {
     } catch (error) {
       if (error.status !== 401) throw error;
       api.token = null;
-      sessionStorage.removeItem(key);
+      tabStorage.remove(key);
     }
   }
   browserCheck(() => {
-    if (localStorage.getItem(`${key}:consented`)) guard(startSession);
+    if (browserStorage.get(`${key}:consented`)) guard(startSession);
     else consent();
   });
 }
@@ -539,9 +750,13 @@ async function main() {
 window.addEventListener("popstate", () => {
   if (session) guard(resync);
 });
+// A board draws itself again whenever its canvas changes size (the window, the frame).
+const boards = new ResizeObserver((entries) => {
+  if (active && active.resize && entries.some((e) => e.target === active.canvas)) active.resize();
+});
+for (const canvas of root.querySelectorAll("canvas.stage")) boards.observe(canvas);
 let resized = null;
 window.addEventListener("resize", () => {
-  if (active && active.resize) active.resize();
   clearTimeout(resized);
   resized = setTimeout(
     () => report("window_resized", { width: window.innerWidth, height: window.innerHeight }),

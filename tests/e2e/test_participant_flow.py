@@ -3,7 +3,6 @@ screenshot of every step in test-artifacts/participant-flow/."""
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ import httpx
 import pytest
 
 from tests.conftest import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS
+from tests.e2e.walk import COMPLETION_CODE, step_of, targets, wait_step
 from tests.support.participant import CORRECT_ANSWERS
 from tests.support.server import LiveServer
 
@@ -31,23 +31,6 @@ class Shots:
     def __call__(self, name: str) -> None:
         self.n += 1
         self.page.screenshot(path=str(self.folder / f"{self.n:02d}-{name}.png"), full_page=True)
-
-
-def step_of(page: Any) -> str:
-    return str(page.locator("#study").get_attribute("data-step") or "")
-
-
-def wait_step(page: Any, kind: str, timeout: float = 15_000) -> str:
-    page.wait_for_function(
-        "kind => (document.querySelector('#study').dataset.ready || '').endsWith(':' + kind)",
-        arg=kind,
-        timeout=timeout,
-    )
-    return step_of(page)
-
-
-def targets(page: Any, canvas: str) -> list[dict[str, Any]]:
-    return list(json.loads(page.locator(canvas).get_attribute("data-targets") or "[]"))
 
 
 def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
@@ -169,7 +152,7 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
     wait_step(page, "done")
     page.wait_for_selector("#code-line:not([hidden])")
     code = page.locator("#completion-code").inner_text()
-    assert code.startswith("CAL-")
+    assert COMPLETION_CODE.fullmatch(code), code
     shot("done")
     assert page.js_errors == []
 

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import html
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import httpx
 
@@ -74,6 +78,11 @@ class LiveServer:
         self.stop()
         raise RuntimeError(f"server did not answer /healthz within {timeout} s:\n{self.log()}")
 
+    def successor(self) -> LiveServer:
+        """A server for after this one has stopped: the same port, var dir, database and
+        settings, not started yet (a restart, as after a crash or a deploy)."""
+        return replace(self, process=None)
+
     def log(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
@@ -90,3 +99,55 @@ class LiveServer:
                 self.process.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 self.kill()
+
+
+class ParentPage:
+    """A page of another origin that frames a URL, as MTurk frames a HIT's ExternalQuestion:
+    ``/frame?src=URL&width=W&height=H`` answers a page with a header bar and the iframe
+    ``#study-frame``. Serves on 127.0.0.1, so ``http://localhost:PORT`` and
+    ``http://127.0.0.1:PORT`` are two origins of it."""
+
+    def __init__(self, header_px: int = 110) -> None:
+        self.header_px = header_px
+        self.port = free_port()
+        self.server = ThreadingHTTPServer(("127.0.0.1", self.port), self._handler())
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    def _handler(self) -> type[BaseHTTPRequestHandler]:
+        header_px = self.header_px
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_GET(self) -> None:  # noqa: N802 (the http.server name)
+                query = parse_qs(urlsplit(self.path).query)
+                src = html.escape(query.get("src", ["about:blank"])[0])
+                width = int(query.get("width", ["1366"])[0])
+                height = int(query.get("height", ["547"])[0])
+                body = (
+                    "<!doctype html><html><head><meta charset='utf-8'><title>HIT</title>"
+                    "<style>body{margin:0;font-family:sans-serif}"
+                    f"header{{height:{header_px}px;background:#232f3e;color:#fff}}"
+                    "iframe{display:block;border:0}</style></head><body>"
+                    "<header>Requester's HIT</header>"
+                    f"<iframe id='study-frame' name='study' src='{src}' "
+                    f"width='{width}' height='{height}'></iframe></body></html>"
+                ).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "text/html; charset=utf-8")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def log_message(self, format: str, *args: object) -> None:  # noqa: A002
+                pass
+
+        return Handler
+
+    def origin(self, host: str = "localhost") -> str:
+        return f"http://{host}:{self.port}"
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
