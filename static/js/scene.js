@@ -22,7 +22,7 @@ export function setupCanvas(canvas) {
 // is mounted. A planar arm is mounted on its base. An arm mounted away from the origin
 // (the PR2's right shoulder) hangs on a torso centred between the shoulders, on a base
 // whose front edge is the near edge of the table (the base stands at the table).
-export function robotBody(geometry, demos) {
+function robotBody(geometry, demos) {
   const [mx, my] = demos[0].frames[0][0];
   if (Math.hypot(mx, my) < 1e-6) return { mount: [mx, my], torso: null, base: null };
   const half = Math.max(geometry.workspace.y[0], Math.abs(mx), Math.abs(my));

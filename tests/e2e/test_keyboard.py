@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from tests.e2e.walk import consent, pass_instructions, wait_step
+from tests.e2e.walk import consent, pass_instructions, wait_round, wait_step
 from tests.support.server import LiveServer
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -63,12 +63,6 @@ def test_focus_stays_on_the_control_used(live_server: LiveServer, browser: Any) 
         before = page.locator("#game-status").inner_text()
         page.keyboard.press("ArrowRight")
         page.keyboard.press("Enter")
-        page.wait_for_function(
-            "before => document.querySelector('#study').dataset.gameDone === '1' || ("
-            "/^Round/.test(document.querySelector('#game-status').textContent) && "
-            "document.querySelector('#game-status').textContent !== before)",
-            arg=before,
-            timeout=15_000,
-        )
+        wait_round(page, before)
         assert focused(page) == "game-canvas"
     context.close()

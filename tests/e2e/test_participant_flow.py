@@ -11,7 +11,7 @@ import httpx
 import pytest
 
 from tests.conftest import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS
-from tests.e2e.walk import COMPLETION_CODE, step_of, targets, wait_step
+from tests.e2e.walk import COMPLETION_CODE, step_of, targets, wait_round, wait_step
 from tests.support.participant import CORRECT_ANSWERS
 from tests.support.server import LiveServer
 
@@ -122,13 +122,7 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
             else:
                 last = objects[-1]
                 page.locator("#game-canvas").click(position={"x": last["px"], "y": last["py"]})
-            page.wait_for_function(
-                "before => document.querySelector('#study').dataset.gameDone === '1' || ("
-                "/^Round/.test(document.querySelector('#game-status').textContent) && "
-                "document.querySelector('#game-status').textContent !== before)",
-                arg=before,
-                timeout=10_000,
-            )
+            wait_round(page, before)
         assert re.search(r"Team reward: -?\d", page.locator("#game-status").inner_text())
         shot(f"robot-{robot}-collaboration-done")
         page.click("#game-next")

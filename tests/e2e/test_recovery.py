@@ -19,6 +19,7 @@ from tests.e2e.walk import (
     play_demo,
     step_of,
     targets,
+    wait_round,
     wait_step,
     watch_demos,
 )
@@ -188,13 +189,7 @@ def test_a_double_click_presses_once(live_server: LiveServer, browser: Any) -> N
         page.locator("#game-canvas").dblclick(
             position={"x": objects[0]["px"], "y": objects[0]["py"]}
         )
-        page.wait_for_function(
-            "before => document.querySelector('#study').dataset.gameDone === '1' || ("
-            "/^Round/.test(document.querySelector('#game-status').textContent) && "
-            "document.querySelector('#game-status').textContent !== before)",
-            arg=before,
-            timeout=15_000,
-        )
+        wait_round(page, before)
         assert len(moves) == rounds + 1
     page.dblclick("#game-next")
     wait_step(page, "survey")

@@ -109,6 +109,18 @@ def mark_points(scope: Any, every: int = 4) -> list[int]:
     return [p["index"] for p in points[::every]]
 
 
+def wait_round(scope: Any, before: str) -> None:
+    """Until the round begun with the status line ``before`` is over: the next round's
+    prompt, or the end of the game."""
+    scope.wait_for_function(
+        "before => document.querySelector('#study').dataset.gameDone === '1' || ("
+        "/^Round/.test(document.querySelector('#game-status').textContent) && "
+        "document.querySelector('#game-status').textContent !== before)",
+        arg=before,
+        timeout=15_000,
+    )
+
+
 def play_game(scope: Any) -> None:
     wait_step(scope, "collaboration")
     while scope.locator("#study").get_attribute("data-game-done") is None:
@@ -117,13 +129,7 @@ def play_game(scope: Any) -> None:
         before = scope.locator("#game-status").inner_text()
         last = objects[-1]
         scope.locator("#game-canvas").click(position={"x": last["px"], "y": last["py"]})
-        scope.wait_for_function(
-            "before => document.querySelector('#study').dataset.gameDone === '1' || ("
-            "/^Round/.test(document.querySelector('#game-status').textContent) && "
-            "document.querySelector('#game-status').textContent !== before)",
-            arg=before,
-            timeout=15_000,
-        )
+        wait_round(scope, before)
 
 
 def rate(scope: Any) -> None:
