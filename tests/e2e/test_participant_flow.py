@@ -3,7 +3,6 @@ screenshot of every step in test-artifacts/participant-flow/."""
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ import httpx
 import pytest
 
 from tests.conftest import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS
+from tests.e2e.walk import COMPLETION_CODE, step_of, targets, wait_round, wait_step
 from tests.support.participant import CORRECT_ANSWERS
 from tests.support.server import LiveServer
 
@@ -31,23 +31,6 @@ class Shots:
     def __call__(self, name: str) -> None:
         self.n += 1
         self.page.screenshot(path=str(self.folder / f"{self.n:02d}-{name}.png"), full_page=True)
-
-
-def step_of(page: Any) -> str:
-    return str(page.locator("#study").get_attribute("data-step") or "")
-
-
-def wait_step(page: Any, kind: str, timeout: float = 15_000) -> str:
-    page.wait_for_function(
-        "kind => (document.querySelector('#study').dataset.ready || '').endsWith(':' + kind)",
-        arg=kind,
-        timeout=timeout,
-    )
-    return step_of(page)
-
-
-def targets(page: Any, canvas: str) -> list[dict[str, Any]]:
-    return list(json.loads(page.locator(canvas).get_attribute("data-targets") or "[]"))
 
 
 def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
@@ -139,13 +122,7 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
             else:
                 last = objects[-1]
                 page.locator("#game-canvas").click(position={"x": last["px"], "y": last["py"]})
-            page.wait_for_function(
-                "before => document.querySelector('#study').dataset.gameDone === '1' || ("
-                "/^Round/.test(document.querySelector('#game-status').textContent) && "
-                "document.querySelector('#game-status').textContent !== before)",
-                arg=before,
-                timeout=10_000,
-            )
+            wait_round(page, before)
         assert re.search(r"Team reward: -?\d", page.locator("#game-status").inner_text())
         shot(f"robot-{robot}-collaboration-done")
         page.click("#game-next")
@@ -169,7 +146,7 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
     wait_step(page, "done")
     page.wait_for_selector("#code-line:not([hidden])")
     code = page.locator("#completion-code").inner_text()
-    assert code.startswith("CAL-")
+    assert COMPLETION_CODE.fullmatch(code), code
     shot("done")
     assert page.js_errors == []
 
