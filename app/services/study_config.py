@@ -52,7 +52,7 @@ class StudyConfig:
     @property
     def min_window(self) -> dict[str, int]:
         window = self.data.get("min_window") or {}
-        return {"width": int(window.get("width", 1000)), "height": int(window.get("height", 650))}
+        return {"width": int(window.get("width", 960)), "height": int(window.get("height", 480))}
 
 
 def canonical_hash(data: Mapping[str, Any]) -> str:
