@@ -1,6 +1,6 @@
 """FastAPI dependencies of the participant API, as Annotated aliases.
 
-Checks run in the order of STUDY.md section 3: the session token (401), then the robot
+Checks run in the order of docs/protocol.md, section 3: the session token (401), then the robot
 of the path (404); the body (422) and the step (409) come after, in the route.
 """
 

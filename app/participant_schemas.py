@@ -1,4 +1,4 @@
-"""Request bodies of the participant API (STUDY.md section 3). Unknown keys are refused."""
+"""Request bodies of the participant API (docs/protocol.md, section 3). Unknown keys are refused."""
 
 from __future__ import annotations
 

@@ -2,8 +2,9 @@
 
 The count is kept per worker process, in a sliding window: a cap on abuse, not a
 measure anything depends on, so losing it at a restart is harmless. With N workers
-a client can reach at most N times the limit; set it with that in mind. Off (0) by
-default, since a lab or a household behind one address would otherwise be refused.
+a client can reach at most N times the limit; set it with that in mind. 20 a minute in
+production and off in development unless set (``Settings.resolved_session_rate_limit``);
+a lab or a household behind one address may need it higher.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The researchers' REST API (STUDY.md section 3): ``/api/admin/*``, Bearer token or the
+"""The researchers' REST API (docs/protocol.md, section 3): ``/api/admin/*``, Bearer token or the
 dashboard's session (with its CSRF header for changes)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The participant API (STUDY.md section 3). Thin: each route hands over to a service.
+"""The participant API (docs/protocol.md, section 3). Thin: each route hands over to a service.
 
 The routes are ``async def`` and do their database work on the event loop itself. Each
 takes a millisecond or two of CPU and a few short queries; in FastAPI's thread pool the
@@ -258,7 +258,7 @@ async def post_complete(participant: CurrentParticipant, config: StudyConfigDep)
 
 
 def install_error_handlers(app: FastAPI) -> None:
-    """Map the services' refusals onto the error shapes of STUDY.md section 3."""
+    """Map the services' refusals onto the error shapes of docs/protocol.md, section 3."""
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_request: Request, exc: RequestValidationError) -> Response:

@@ -1,4 +1,4 @@
-"""The user study's analysis (STUDY.md section 1 "Measures", section 3 ``GET /api/admin/analysis``).
+"""The user study's analysis (docs/protocol.md, section 1 "Measures", section 3 ``GET /api/admin/analysis``).
 
 A pure function over observations (one per participant x robot) and demographics
 (one per participant): no database, no FastAPI. Every statistic is what SciPy
@@ -94,7 +94,7 @@ def analyse(
     observations: Iterable[Mapping[str, Any]],
     demographics: Iterable[Mapping[str, Any]] = (),
 ) -> dict[str, Any]:
-    """The analysis JSON of STUDY.md section 3 from observations and demographics.
+    """The analysis JSON of docs/protocol.md, section 3 from observations and demographics.
 
     ``observations``: mappings with ``participant_id``, ``robot``, ``condition``,
     ``iou``, ``reward`` and the four Likert items (``None`` where missing).

@@ -1,6 +1,6 @@
 """Arrivals: a new participant is assigned a condition and a robot order, or resumes.
 
-The rule (STUDY.md, Study design): the condition with the fewest live participants,
+The rule (docs/protocol.md, section 1, study design): the condition with the fewest live participants,
 counting the completed and the active ones seen within the cutoff (not excluded;
 sandbox and debug never count), random among ties. The choice and the insert happen
 in one write transaction (SQLite: ``BEGIN IMMEDIATE``; PostgreSQL: the study row is

@@ -1,4 +1,4 @@
-"""Bad and out-of-order requests: clear 4xx answers in the shapes of STUDY.md section 3,
+"""Bad and out-of-order requests: clear 4xx answers in the shapes of docs/protocol.md, section 3,
 and nothing stored changes."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""A small stimulus bundle in the format of STUDY.md section 4, for the server's tests.
+"""A small stimulus bundle in the format of docs/protocol.md, section 4, for the server's tests.
 
 The server only reads the bundle's shape, so its tests do not wait for the planner:
 this builds the same structure from plain two-link kinematics (for the PR2 a planar
