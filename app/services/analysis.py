@@ -1,4 +1,5 @@
-"""The user study's analysis (docs/protocol.md, section 1 "Measures", section 3 ``GET /api/admin/analysis``).
+"""The user study's analysis (docs/protocol.md: section 1, "Measures"; section 3,
+``GET /api/admin/analysis``).
 
 A pure function over observations (one per participant x robot) and demographics
 (one per participant): no database, no FastAPI. Every statistic is what SciPy

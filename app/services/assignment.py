@@ -1,7 +1,7 @@
 """Arrivals: a new participant is assigned a condition and a robot order, or resumes.
 
-The rule (docs/protocol.md, section 1, study design): the condition with the fewest live participants,
-counting the completed and the active ones seen within the cutoff (not excluded;
+The rule (docs/protocol.md, section 1, study design): the condition with the fewest
+live participants, counting the completed and the active ones seen within the cutoff (not excluded;
 sandbox and debug never count), random among ties. The choice and the insert happen
 in one write transaction (SQLite: ``BEGIN IMMEDIATE``; PostgreSQL: the study row is
 locked ``FOR UPDATE``), so simultaneous arrivals are serialised and no two can both

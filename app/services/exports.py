@@ -425,10 +425,6 @@ def iter_rows(session: Session, table: str, options: ExportOptions) -> Iterator[
     return iter(BUILDERS[table](session, options))
 
 
-def table_rows(session: Session, table: str, options: ExportOptions) -> list[dict[str, Any]]:
-    return list(iter_rows(session, table, options))
-
-
 def columns_of(table: str) -> list[str]:
     return [c.name for c in DICTIONARY[table][1]]
 
@@ -496,20 +492,8 @@ def json_chunks(table: str, rows: Iterable[Mapping[str, Any]], batch: int = 5_00
     yield "".join(buffer) + "]"
 
 
-def to_csv(table: str, rows: Iterable[Mapping[str, Any]]) -> str:
-    return "".join(csv_chunks(table, rows))
-
-
-def to_json(table: str, rows: Iterable[Mapping[str, Any]]) -> str:
-    return "".join(json_chunks(table, rows))
-
-
 def chunks(table: str, fmt: str, rows: Iterable[Mapping[str, Any]]) -> Iterator[str]:
     return csv_chunks(table, rows) if fmt == "csv" else json_chunks(table, rows)
-
-
-def render(table: str, fmt: str, rows: Iterable[Mapping[str, Any]]) -> str:
-    return "".join(chunks(table, fmt, rows))
 
 
 def dictionary_json() -> dict[str, Any]:
@@ -582,8 +566,3 @@ def archive_file(session: Session, options: ExportOptions) -> IO[bytes]:
         )
     spool.seek(0)
     return spool
-
-
-def archive(session: Session, options: ExportOptions) -> bytes:
-    with archive_file(session, options) as spool:
-        return spool.read()
