@@ -15,7 +15,7 @@ import secrets
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from typing import Any
 
 from sqlalchemy import bindparam, func, insert, select
@@ -75,11 +75,6 @@ class InvalidAnswer(Exception):
         self.message = message
 
 
-def aware(moment: datetime) -> datetime:
-    """SQLite returns naive datetimes; every stored time is UTC."""
-    return moment if moment.tzinfo is not None else moment.replace(tzinfo=UTC)
-
-
 def current_step(participant: Participant) -> Step:
     return step_at(participant.robot_order, participant.step_index)
 
@@ -103,7 +98,7 @@ def _touch(session: Session, participant: Participant, now: datetime) -> None:
 
 def touch(session: Session, participant: Participant, now: datetime, every: timedelta) -> None:
     """Record that the participant is still here; written at most once per ``every``."""
-    if participant.status != "abandoned" and now - aware(participant.last_seen_at) < every:
+    if participant.status != "abandoned" and now - participant.last_seen_at < every:
         return
     with write_transaction(session):
         session.refresh(participant, with_for_update=True)
@@ -281,7 +276,7 @@ def record_view(
         if position == "current" and complete and clock and participant.mode != "debug":
             counted = viewed | {demo_index}
             least_s = sum(demos[i].least_view_s for i in counted)
-            started = aware(participant.step_started_at or participant.consent_at)
+            started = participant.step_started_at or participant.consent_at
             early_s = least_s - (now - started).total_seconds()
             if early_s > 0:
                 raise TooSoon(current_step(participant), max(1, math.ceil(1000 * early_s)))

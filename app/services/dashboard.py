@@ -49,15 +49,8 @@ class NotFound(LookupError):
     """No participant with that id."""
 
 
-def _aware(value: datetime | None) -> datetime | None:
-    if value is None:
-        return None
-    return value if value.tzinfo else value.replace(tzinfo=UTC)
-
-
 def _iso(value: datetime | None) -> str | None:
-    aware = _aware(value)
-    return aware.isoformat() if aware else None
+    return value.isoformat() if value else None
 
 
 def category(p: Participant, abandon_after_minutes: float, now: datetime) -> str:
@@ -169,7 +162,7 @@ def overview(
             cat = effective_status(status, last_seen, abandon_after_minutes, now)
         table.setdefault(condition, dict.fromkeys(CATEGORIES, 0))[cat] += 1
         totals[cat] += 1
-        seen = _aware(last_seen)
+        seen = last_seen
         if (
             cat == "active"
             and seen is not None
@@ -177,7 +170,7 @@ def overview(
         ):
             live_now += 1
         if status == "completed" and completed_at is not None and consent_at is not None:
-            end, start = _aware(completed_at), _aware(consent_at)
+            end, start = completed_at, consent_at
             assert end is not None and start is not None
             durations.append((end - start).total_seconds() / 60.0)
     started = totals["completed"] + totals["abandoned"]
@@ -266,7 +259,7 @@ def list_participants(
 
 
 def summary(p: Participant, abandon_after_minutes: float, now: datetime) -> dict[str, Any]:
-    started, ended = _aware(p.consent_at), _aware(p.completed_at)
+    started, ended = p.consent_at, p.completed_at
     return {
         "id": p.public_id,
         "worker_id": p.worker_id,
@@ -359,7 +352,7 @@ def participant_detail(
     ]
     estimate_times: dict[str, datetime] = {}
     for e in estimates:
-        t = _aware(e.created_at)
+        t = e.created_at
         if t is not None and (e.robot not in estimate_times or t > estimate_times[e.robot]):
             estimate_times[e.robot] = t
     for robot, t in estimate_times.items():

@@ -209,7 +209,7 @@ def pseudonym(secret_key: str, value: str) -> str:
 def _iso(value: datetime | None) -> str | None:
     if value is None:
         return None
-    return (value if value.tzinfo else value.replace(tzinfo=UTC)).isoformat()
+    return value.isoformat()
 
 
 @dataclass(frozen=True)
@@ -229,9 +229,6 @@ def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
     rows = []
     for p in session.scalars(select(Participant).where(_where(o)).order_by(Participant.id)):
         start, end = p.consent_at, p.completed_at
-        if start is not None and end is not None:
-            start = start if start.tzinfo else start.replace(tzinfo=UTC)
-            end = end if end.tzinfo else end.replace(tzinfo=UTC)
         rows.append(
             {
                 "participant_id": p.public_id,

@@ -72,8 +72,7 @@ def effective_status(
     if participant_status != "active" or last_seen_at is None:
         return participant_status
     now = now or datetime.now(UTC)
-    seen = last_seen_at if last_seen_at.tzinfo else last_seen_at.replace(tzinfo=UTC)
-    if now - seen > timedelta(minutes=abandon_after_minutes):
+    if now - last_seen_at > timedelta(minutes=abandon_after_minutes):
         return "abandoned"
     return "active"
 
