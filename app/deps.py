@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
+from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
@@ -10,7 +11,9 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from app.config import Settings
-from app.services import auth
+from app.services import auth, dashboard
+from app.services.stimuli import get_bundle
+from planner.stimuli import Bundle
 
 # Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency in
 # its thread pool, and each such hop costs more than the work of most of them.
@@ -88,3 +91,32 @@ async def require_admin_page(request: Request, settings: SettingsDep) -> auth.Ad
 
 AdminUser = Annotated[str, Depends(require_admin_api)]
 AdminPage = Annotated[auth.AdminSession, Depends(require_admin_page)]
+
+
+# -- what admin routes load, or 404 ----------------------------------------------------------
+# Plain ``def``: they query the database, and the admin routes run in the thread pool.
+
+
+def known_participant(participant_id: str, session: SessionDep) -> str:
+    """The public id of the path, if such a participant exists; else 404."""
+    if not dashboard.participant_exists(session, participant_id):
+        raise HTTPException(404, "unknown participant")
+    return participant_id
+
+
+@dataclass(frozen=True)
+class StoredBundle:
+    stimulus_set_id: int
+    bundle: Bundle
+
+
+def current_bundle(session: SessionDep) -> StoredBundle:
+    """The stimulus set new participants get (or the latest stored), parsed; else 404."""
+    stimulus_set = dashboard.current_stimulus_set(session)
+    if stimulus_set is None:
+        raise HTTPException(404, "no stimulus set is stored yet")
+    return StoredBundle(stimulus_set.id, get_bundle(session, stimulus_set.id))
+
+
+KnownParticipant = Annotated[str, Depends(known_participant)]
+CurrentBundle = Annotated[StoredBundle, Depends(current_bundle)]

@@ -9,34 +9,30 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
-from pydantic import AfterValidator, BaseModel, Field, StringConstraints
 
-from app.deps import AdminUser, SessionDep, SettingsDep, require_admin_api
-from app.participant_schemas import storable
+from app.admin_schemas import (
+    AnalysisQuery,
+    Category,
+    DebugLinkIn,
+    DebugLinkOut,
+    PilotIn,
+    ReasonIn,
+    RecruitmentIn,
+)
+from app.deps import (
+    AdminUser,
+    CurrentBundle,
+    KnownParticipant,
+    SessionDep,
+    SettingsDep,
+    current_bundle,
+    require_admin_api,
+)
 from app.services import dashboard, debug_links, exports, figures, observations, pilot
 from app.services import power as power_service
-from app.services.observations import Selection
-from app.services.stimuli import get_bundle
+from app.vocabulary import Condition, Mode
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
-
-Status = Literal["active", "completed", "abandoned", "excluded"]
-Condition = Literal["belief", "static", "traversal"]
-Mode = Literal["live", "sandbox", "debug"]
-Reason = Annotated[
-    str,
-    StringConstraints(strip_whitespace=True, min_length=1, max_length=2000),
-    AfterValidator(storable),
-]
-
-
-class RecruitmentIn(BaseModel):
-    open: bool
-    target_per_condition: int | None = Field(default=None, ge=1, le=100_000)
-
-
-class ReasonIn(BaseModel):
-    reason: Reason
 
 
 def _content(status: int, *media_types: str) -> dict[int | str, dict[str, Any]]:
@@ -60,7 +56,7 @@ def participants(
     _admin: AdminUser,
     session: SessionDep,
     settings: SettingsDep,
-    status: Status | None = None,
+    status: Category | None = None,
     condition: Condition | None = None,
     mode: Mode | None = None,
     q: Annotated[str | None, Query(max_length=200)] = None,
@@ -81,14 +77,9 @@ def participants(
 
 @router.get("/participants/{participant_id}")
 def participant(
-    participant_id: str, _admin: AdminUser, session: SessionDep, settings: SettingsDep
+    participant_id: KnownParticipant, _admin: AdminUser, session: SessionDep, settings: SettingsDep
 ) -> dict[str, Any]:
-    try:
-        detail = dashboard.participant_detail(
-            session, participant_id, settings.abandon_after_minutes
-        )
-    except dashboard.NotFound:
-        raise HTTPException(404, "unknown participant") from None
+    detail = dashboard.participant_detail(session, participant_id, settings.abandon_after_minutes)
     detail["exclusions"] = dashboard.exclusion_history(session, participant_id)
     return detail
 
@@ -96,24 +87,21 @@ def participant(
 def _set_excluded(
     session: SessionDep, participant_id: str, excluded: bool, reason: str, by: str
 ) -> dict[str, Any]:
-    try:
-        result = dashboard.set_excluded(session, participant_id, excluded, reason, by=by)
-    except dashboard.NotFound:
-        raise HTTPException(404, "unknown participant") from None
+    result = dashboard.set_excluded(session, participant_id, excluded, reason, by=by)
     result["history"] = dashboard.exclusion_history(session, participant_id)
     return result
 
 
 @router.post("/participants/{participant_id}/exclude")
 def exclude(
-    participant_id: str, body: ReasonIn, admin: AdminUser, session: SessionDep
+    participant_id: KnownParticipant, body: ReasonIn, admin: AdminUser, session: SessionDep
 ) -> dict[str, Any]:
     return _set_excluded(session, participant_id, True, body.reason, admin)
 
 
 @router.post("/participants/{participant_id}/include")
 def include(
-    participant_id: str, body: ReasonIn, admin: AdminUser, session: SessionDep
+    participant_id: KnownParticipant, body: ReasonIn, admin: AdminUser, session: SessionDep
 ) -> dict[str, Any]:
     return _set_excluded(session, participant_id, False, body.reason, admin)
 
@@ -134,33 +122,11 @@ def post_recruitment(body: RecruitmentIn, _admin: AdminUser, session: SessionDep
     )
 
 
-# ``?include=partial`` also counts incomplete participants; an empty value is the default.
-Include = Literal["", "partial"]
-
-
-def _selection(include: Include | None, mode: Mode | None) -> Selection:
-    return Selection(mode=mode or "live", include_partial=include == "partial")
-
-
-def _analysis(session: SessionDep, selection: Selection) -> dict[str, Any]:
-    result = dict(observations.analysis(session, selection))
-    result["selection"] = {
-        "mode": selection.mode,
-        "include_partial": selection.include_partial,
-        "excluded": "left out",
-    }
-    return result
-
-
 @router.get("/analysis")
 def analysis(
-    _admin: AdminUser,
-    session: SessionDep,
-    include: Include | None = None,
-    mode: Mode | None = None,
+    _admin: AdminUser, session: SessionDep, query: Annotated[AnalysisQuery, Query()]
 ) -> JSONResponse:
-    result = _analysis(session, _selection(include, mode))
-    return JSONResponse(result)
+    return JSONResponse(observations.analysis_report(session, query.selection()))
 
 
 @router.get("/analysis/figures/{name}.{fmt}", responses=_content(200, "image/png", "image/svg+xml"))
@@ -169,12 +135,11 @@ def figure(
     fmt: str,
     _admin: AdminUser,
     session: SessionDep,
-    include: Include | None = None,
-    mode: Mode | None = None,
+    query: Annotated[AnalysisQuery, Query()],
 ) -> Response:
     if name not in figures.FIGURES or fmt not in figures.FORMATS:
         raise HTTPException(404, "unknown figure")
-    result = _analysis(session, _selection(include, mode))
+    result = observations.analysis_report(session, query.selection())
     body = figures.render(result, name, fmt)
     media = "image/png" if fmt == "png" else "image/svg+xml"
     return Response(
@@ -258,28 +223,28 @@ def export_dictionary(_admin: AdminUser) -> dict[str, Any]:
 
 
 @router.get("/stimuli")
-def stimuli(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
-    stimulus_set = dashboard.current_stimulus_set(session)
-    if stimulus_set is None:
-        raise HTTPException(404, "no stimulus set is stored yet")
-    result = dashboard.stimuli_overview(get_bundle(session, stimulus_set.id))
-    result["stimulus_set_id"] = stimulus_set.id
+def stimuli(_admin: AdminUser, current: CurrentBundle) -> dict[str, Any]:
+    result = dashboard.stimuli_overview(current.bundle)
+    result["stimulus_set_id"] = current.stimulus_set_id
     return result
-
-
-class PilotIn(BaseModel):
-    n: int = Field(default=30, ge=1, le=300)
-    seed: int | None = Field(default=None, ge=0, lt=2**32)
 
 
 @router.post("/pilot", status_code=202)
 def start_pilot(
-    body: PilotIn, request: Request, _admin: AdminUser, session: SessionDep
+    body: PilotIn,
+    request: Request,
+    _admin: AdminUser,
+    session: SessionDep,
+    settings: SettingsDep,
+    current: CurrentBundle,
 ) -> dict[str, Any]:
-    stimulus_set = dashboard.current_stimulus_set(session)
-    model = pilot.model_from_bundle(get_bundle(session, stimulus_set.id) if stimulus_set else None)
-    started = pilot.RUNS.start(
-        request.app.state.sessionmaker, str(request.base_url).rstrip("/"), body.n, body.seed, model
+    started = pilot.start_pilot(
+        request.app.state.sessionmaker,
+        str(request.base_url).rstrip("/"),
+        current.bundle,
+        body.n,
+        body.seed,
+        settings.secret_key,
     )
     return {"started": started, **pilot.RUNS.status(session)}
 
@@ -287,18 +252,6 @@ def start_pilot(
 @router.get("/pilot")
 def pilot_status(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     return pilot.RUNS.status(session)
-
-
-class DebugLinkIn(BaseModel):
-    # A JSON number (strict: not "24", not true), more than 0 and at most a week.
-    hours: Annotated[
-        float, Field(strict=True, gt=0, le=debug_links.MAX_LINK_HOURS, allow_inf_nan=False)
-    ]
-
-
-class DebugLinkOut(BaseModel):
-    url: str
-    expires_at: datetime
 
 
 @router.post("/debug-links")
@@ -314,11 +267,6 @@ async def make_debug_link(
     return DebugLinkOut(url=f"/study?debug={token}", expires_at=datetime.fromtimestamp(expiry, UTC))
 
 
-def _query_error(name: str, message: str, kind: str = "value_error") -> HTTPException:
-    """FastAPI's shape of a 422, naming the query parameter."""
-    return HTTPException(422, [{"loc": ["query", name], "msg": message, "type": kind}])
-
-
 @router.get("/power")
 def power(
     _admin: AdminUser,
@@ -331,29 +279,12 @@ def power(
 ) -> dict[str, Any]:
     """Power by simulation at N per condition (default: the study's target), with 20 runs
     or as many as fit in a request; for more runs, ``python -m app power``."""
-    n = n_per_condition or dashboard.get_study(session).target_per_condition
-    if n is None:
-        raise _query_error(
-            "n_per_condition", "no target N per condition is set; pass n_per_condition", "missing"
-        )
-    if n > power_service.MAX_N_PER_CONDITION:
-        raise _query_error(
-            "n_per_condition",
-            f"the study's target N = {n} per condition is above "
-            f"{power_service.MAX_N_PER_CONDITION}; pass n_per_condition, "
-            "or use `python -m app power`",
-        )
-    fit = power_service.runs_that_fit(n)
-    if runs is None:
-        runs = min(20, fit)
-    elif runs > fit:
-        raise _query_error(
-            "runs",
-            f"at most {fit} runs fit in a request at N = {n} per condition; "
-            f"use `python -m app power --n-per-condition {n} --runs {runs}` for more",
-        )
-    stimulus_set = dashboard.current_stimulus_set(session)
-    if stimulus_set is None:
-        raise HTTPException(404, "no stimulus set is stored yet")
-    bundle = get_bundle(session, stimulus_set.id)
-    return power_service.estimate_power(bundle, n, runs=runs, seed=seed)
+    target = dashboard.get_study(session).target_per_condition
+    try:
+        n, planned_runs = power_service.plan_request(n_per_condition, runs, target)
+    except power_service.PowerRequestError as exc:
+        raise HTTPException(
+            422, [{"loc": ["query", exc.field], "msg": exc.message, "type": exc.kind}]
+        ) from None
+    current = current_bundle(session)
+    return power_service.estimate_power(current.bundle, n, runs=planned_runs, seed=seed)

@@ -9,14 +9,21 @@ from urllib.parse import quote
 
 from fastapi import APIRouter, FastAPI, Form, HTTPException, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from pydantic import ValidationError
 
+from app.admin_schemas import AnalysisQuery, PilotIn, ReasonIn, RecruitmentIn
 from app.config import Settings
-from app.deps import AdminLoginRequired, AdminPage, SessionDep, SettingsDep
-from app.participant_schemas import storable
+from app.deps import (
+    AdminLoginRequired,
+    AdminPage,
+    CurrentBundle,
+    KnownParticipant,
+    SessionDep,
+    SettingsDep,
+)
 from app.services import analysis as analysis_service
 from app.services import auth, dashboard, exports, observations, pilot
 from app.services import power as power_service
-from app.services.observations import Selection
 from app.services.stimuli import get_bundle
 from app.templating import templates
 from app.vocabulary import MODES
@@ -46,6 +53,13 @@ def _secure(request: Request) -> bool:
 def _check_csrf(session: auth.AdminSession, token: str) -> None:
     if not auth.same_secret(token, session.csrf):
         raise HTTPException(403, "missing or invalid CSRF token")
+
+
+def _form_error(exc: ValidationError, fields: dict[str, str] | None = None) -> str:
+    """A form's refusal in words: the field (by its form name) and what is wrong."""
+    error = exc.errors()[0]
+    name = str(error["loc"][0]) if error["loc"] else "form"
+    return f"{(fields or {}).get(name, name)}: {error['msg']}"
 
 
 def _safe_next(target: str | None) -> str:
@@ -171,15 +185,13 @@ def recruitment(
     target: Annotated[str, Form()] = "",
 ) -> Response:
     _check_csrf(admin, csrf)
-    target_value: int | None = None
-    if target.strip():
-        try:
-            target_value = int(target)
-        except ValueError:
-            raise HTTPException(422, "the target must be a whole number") from None
-        if not 1 <= target_value <= 100_000:
-            raise HTTPException(422, "the target must be between 1 and 100000")
-    dashboard.set_recruitment(session, open == "on", target_value)
+    try:
+        body = RecruitmentIn.model_validate(
+            {"open": open == "on", "target_per_condition": target.strip() or None}
+        )
+    except ValidationError as exc:
+        raise HTTPException(422, _form_error(exc, {"target_per_condition": "target"})) from None
+    dashboard.set_recruitment(session, body.open, body.target_per_condition)
     return RedirectResponse("/admin", status_code=303)
 
 
@@ -187,15 +199,24 @@ def recruitment(
 def start_pilot(
     request: Request,
     admin: AdminPage,
-    session: SessionDep,
+    settings: SettingsDep,
+    current: CurrentBundle,
     csrf: Annotated[str, Form()] = "",
-    n: Annotated[int, Form(ge=1, le=300)] = 30,
+    n: Annotated[str, Form()] = "30",
 ) -> Response:
     _check_csrf(admin, csrf)
-    base_url = str(request.base_url).rstrip("/")
-    stimulus_set = dashboard.current_stimulus_set(session)
-    model = pilot.model_from_bundle(get_bundle(session, stimulus_set.id) if stimulus_set else None)
-    pilot.RUNS.start(request.app.state.sessionmaker, base_url, n, None, model)
+    try:
+        body = PilotIn.model_validate({"n": n})
+    except ValidationError as exc:
+        raise HTTPException(422, _form_error(exc)) from None
+    pilot.start_pilot(
+        request.app.state.sessionmaker,
+        str(request.base_url).rstrip("/"),
+        current.bundle,
+        body.n,
+        None,
+        settings.secret_key,
+    )
     return RedirectResponse("/admin", status_code=303)
 
 
@@ -249,18 +270,14 @@ def participants(
 
 @router.get("/participants/{participant_id}")
 def participant(
-    participant_id: str,
-    request: Request,
+    # The login first: an unknown id must not answer before the credentials are checked.
     admin: AdminPage,
+    participant_id: KnownParticipant,
+    request: Request,
     session: SessionDep,
     settings: SettingsDep,
 ) -> HTMLResponse:
-    try:
-        detail = dashboard.participant_detail(
-            session, participant_id, settings.abandon_after_minutes
-        )
-    except dashboard.NotFound:
-        raise HTTPException(404, "unknown participant") from None
+    detail = dashboard.participant_detail(session, participant_id, settings.abandon_after_minutes)
     history = dashboard.exclusion_history(session, participant_id)
     replay = {r["robot"]: r["game"] for r in detail["robots"]}
     return _page(
@@ -276,9 +293,9 @@ def participant(
 
 @router.post("/participants/{participant_id}/{action}")
 def exclusion(
-    participant_id: str,
-    action: str,
     admin: AdminPage,
+    participant_id: KnownParticipant,
+    action: str,
     session: SessionDep,
     csrf: Annotated[str, Form()] = "",
     reason: Annotated[str, Form()] = "",
@@ -286,17 +303,11 @@ def exclusion(
     _check_csrf(admin, csrf)
     if action not in ("exclude", "include"):
         raise HTTPException(404, "unknown action")
-    reason = reason.strip()
-    if not reason:
-        raise HTTPException(422, "a reason is required")
     try:
-        storable(reason)
-    except ValueError as exc:
-        raise HTTPException(422, f"the reason {exc}") from None
-    try:
-        dashboard.set_excluded(session, participant_id, action == "exclude", reason[:2000])
-    except dashboard.NotFound:
-        raise HTTPException(404, "unknown participant") from None
+        body = ReasonIn(reason=reason)
+    except ValidationError as exc:
+        raise HTTPException(422, _form_error(exc)) from None
+    dashboard.set_excluded(session, participant_id, action == "exclude", body.reason)
     return RedirectResponse(f"/admin/participants/{participant_id}", status_code=303)
 
 
@@ -311,11 +322,12 @@ def analysis(
     include: str | None = None,
     mode: str | None = None,
 ) -> HTMLResponse:
-    selection = Selection(
-        mode=mode if mode in MODES else "live",
-        include_partial=include == "partial",
-    )
-    result = observations.analysis(session, selection)
+    try:
+        query_in = AnalysisQuery.model_validate({"include": include, "mode": mode})
+    except ValidationError:
+        query_in = AnalysisQuery()  # a value edited into the URL: the default selection
+    selection = query_in.selection()
+    result = observations.analysis_report(session, selection)
     query = "&".join(
         part
         for part in (
@@ -374,18 +386,16 @@ def power_page(
     error = None
     if n is not None:
         stimulus_set = dashboard.current_stimulus_set(session)
-        if stimulus_set is None:
-            error = "No stimulus set is stored yet."
-        elif not (2 <= n <= power_service.MAX_N_PER_CONDITION and 1 <= runs <= 100):
-            error = f"N must be 2-{power_service.MAX_N_PER_CONDITION} per condition and runs 1-100."
-        elif runs > (fit := power_service.runs_that_fit(n)):
-            error = (
-                f"At most {fit} runs fit in a page at N = {n}; for more, run "
-                f"python -m app power --n-per-condition {n} --runs {runs}"
-            )
+        try:
+            planned_n, planned_runs = power_service.plan_request(n, runs, target)
+        except power_service.PowerRequestError as exc:
+            error = exc.message[0].upper() + exc.message[1:] + "."
         else:
-            bundle = get_bundle(session, stimulus_set.id)
-            result = power_service.estimate_power(bundle, n, runs=runs)
+            if stimulus_set is None:
+                error = "No stimulus set is stored yet."
+            else:
+                bundle = get_bundle(session, stimulus_set.id)
+                result = power_service.estimate_power(bundle, planned_n, runs=planned_runs)
     return _page(
         request,
         "power.html",

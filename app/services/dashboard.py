@@ -281,6 +281,11 @@ def summary(p: Participant, abandon_after_minutes: float, now: datetime) -> dict
     }
 
 
+def participant_exists(session: Session, public_id: str) -> bool:
+    found = session.scalar(select(Participant.id).where(Participant.public_id == public_id))
+    return found is not None
+
+
 def _by_public_id(session: Session, public_id: str) -> Participant:
     participant = session.scalars(
         select(Participant).where(Participant.public_id == public_id)

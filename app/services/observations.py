@@ -313,6 +313,18 @@ def data_fingerprint(session: Session) -> tuple[Any, ...]:
     return (*people, *ids)
 
 
+def analysis_report(session: Session, selection: Selection) -> dict[str, Any]:
+    """The analysis of the selection with the selection it covers, as the researcher's
+    API and the analysis page both answer it."""
+    result = dict(analysis(session, selection))
+    result["selection"] = {
+        "mode": selection.mode,
+        "include_partial": selection.include_partial,
+        "excluded": "left out",
+    }
+    return result
+
+
 def analysis(session: Session, selection: Selection) -> dict[str, Any]:
     """:func:`app.services.analysis.analyse` of the selection, recomputed only when the data
     changed (the analysis page asks for it once, then once per figure)."""

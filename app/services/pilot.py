@@ -24,9 +24,18 @@ from sqlalchemy.orm import Session
 from app.db import write_transaction
 from app.models import Event
 from app.participant_client import ApiError, Identity, drive, take_study
+from app.services.debug_links import make_debug_token
 from app.services.simulated import PilotModel, PilotPolicy, model_from_bundle
+from planner.stimuli import Bundle
 
-__all__ = ["RUNS", "PilotModel", "PilotRuns", "model_from_bundle", "run_http_pilot"]
+__all__ = [
+    "RUNS",
+    "PilotModel",
+    "PilotRuns",
+    "model_from_bundle",
+    "run_http_pilot",
+    "start_pilot",
+]
 
 
 def run_participant(
@@ -173,3 +182,18 @@ class PilotRuns:
 
 
 RUNS = PilotRuns()
+
+
+def start_pilot(
+    sessionmaker: Callable[[], Session],
+    base_url: str,
+    bundle: Bundle | None,
+    n: int,
+    seed: int | None,
+    secret_key: str,
+) -> bool:
+    """Start a pilot of ``n`` simulated participants against the server at ``base_url``,
+    planned for the humans the bundle was planned for, with a debug link signed by the
+    server's own key (so it runs on a production server too). False if one is running."""
+    link = make_debug_token(secret_key, 24)
+    return RUNS.start(sessionmaker, base_url, n, seed, model_from_bundle(bundle), debug_link=link)

@@ -30,6 +30,47 @@ def runs_that_fit(n_per_condition: int) -> int:
     return max(1, REQUEST_BUDGET // (n_per_condition + 150))
 
 
+class PowerRequestError(ValueError):
+    """A power request the server will not simulate; ``field`` names the parameter."""
+
+    def __init__(self, field: str, message: str, kind: str = "value_error") -> None:
+        super().__init__(message)
+        self.field = field
+        self.message = message
+        self.kind = kind
+
+
+def plan_request(
+    n_per_condition: int | None, runs: int | None, target: int | None
+) -> tuple[int, int]:
+    """The ``(n, runs)`` one request (API or dashboard) simulates: N per condition defaults
+    to the study's target, runs to 20 or as many as fit in a request; a request that asks
+    for more than fits is refused, pointing to ``python -m app power``."""
+    n = n_per_condition or target
+    if n is None:
+        raise PowerRequestError(
+            "n_per_condition", "no target N per condition is set; pass n_per_condition", "missing"
+        )
+    if not 2 <= n <= MAX_N_PER_CONDITION:
+        raise PowerRequestError(
+            "n_per_condition",
+            f"N = {n} per condition is outside 2..{MAX_N_PER_CONDITION}; "
+            "for other sizes use `python -m app power`",
+        )
+    fit = runs_that_fit(n)
+    if runs is None:
+        return n, min(20, fit)
+    if not 1 <= runs <= 100:
+        raise PowerRequestError("runs", "runs must be between 1 and 100")
+    if runs > fit:
+        raise PowerRequestError(
+            "runs",
+            f"at most {fit} runs fit in a request at N = {n} per condition; "
+            f"use `python -m app power --n-per-condition {n} --runs {runs}` for more",
+        )
+    return n, runs
+
+
 def _significant(result: Mapping[str, Any], alpha: float) -> dict[str, bool]:
     out: dict[str, bool] = {}
     for measure in MEASURES:
