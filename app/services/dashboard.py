@@ -399,6 +399,11 @@ def participant_detail(
                     "moves": [m.to_dict() for m in state.moves] if state else [],
                     "remaining": list(state.remaining) if state else [],
                     "done": bool(state and state.done and played),
+                    # What the participant's board drew: the robot and its demonstrations.
+                    "geometry": known.geometry() if known else None,
+                    "demos": [d.public(i) for i, d in enumerate(known.demos(p.condition))]
+                    if known
+                    else [],
                 },
                 "ratings": {
                     r.item: r.value for r in ratings if r.robot == robot and r.item in LIKERT_ITEMS

@@ -1,52 +1,40 @@
-// The participant page's game replay: the table's objects (filled when the robot can
-// reach them) and, round by round, who took what. Data from the page's data-replay.
-import { setupCanvas, workspaceTransform } from "./admin-canvas.js";
+// The participant page's game replay, drawn as the participant's board drew it (the same
+// table, robot and objects, from scene.js and game.js), round by round; objects the robot
+// can reach carry a ring. Data from the page's data-replay.
+import { drawGameObject } from "./game.js";
+import { drawRobot, drawTable, makeView, setupCanvas } from "./scene.js";
 
 const STEP_MS = 900;
 
-function bounds(objects) {
-  const xs = objects.map((o) => o.x);
-  const ys = objects.map((o) => o.y);
-  const pad = 0.05;
-  return { x: [Math.min(...xs) - pad, Math.max(...xs) + pad], y: [Math.min(0, ...ys) - pad, Math.max(...ys) + pad] };
-}
-
 function draw(canvas, game, roundsShown) {
-  const width = 480;
-  const height = 320;
-  const ctx = setupCanvas(canvas, width, height);
+  const { ctx, width, height } = setupCanvas(canvas);
   ctx.clearRect(0, 0, width, height);
-  if (!game || !game.objects.length) {
+  if (!game || !game.objects.length || !game.geometry || !game.demos.length) {
     ctx.fillStyle = "#5b6673";
     ctx.fillText("No game data for this robot.", 16, 24);
     return "";
   }
-  const t = workspaceTransform(bounds(game.objects), width, height, 36);
-  const [bx, by] = t.toPx(0, 0);
-  ctx.fillStyle = "#1d232b";
-  ctx.fillRect(bx - 10, by - 4, 20, 8);
+  const view = makeView(game.geometry, game.demos, width, height);
+  drawTable(ctx, view, game.geometry);
+  drawRobot(ctx, view, game.demos[0].frames[0]);
   const taken = new Map();
   game.moves.slice(0, roundsShown).forEach((m) => {
-    taken.set(m.human, `H${m.round}`);
-    if (m.robot) taken.set(m.robot, `R${m.round}`);
+    taken.set(m.human, `you, round ${m.round}`);
+    if (m.robot) taken.set(m.robot, `robot, round ${m.round}`);
   });
   for (const o of game.objects) {
-    const [px, py] = t.toPx(o.x, o.y);
-    ctx.beginPath();
-    ctx.arc(px, py, 13, 0, 2 * Math.PI);
-    ctx.globalAlpha = taken.has(o.id) ? 0.3 : 1;
+    const at = view.toPx([o.x, o.y]);
+    drawGameObject(ctx, o, at, taken.has(o.id) ? 0.25 : 1);
     if (o.reachable) {
-      ctx.fillStyle = o.color || "#1b6ca8";
-      ctx.fill();
-    } else {
-      ctx.lineWidth = 3;
-      ctx.strokeStyle = o.color || "#1b6ca8";
+      ctx.strokeStyle = "#2f7d32";
+      ctx.lineWidth = 2;
+      ctx.beginPath();
+      ctx.arc(at[0], at[1], 19, 0, 2 * Math.PI);
       ctx.stroke();
     }
-    ctx.globalAlpha = 1;
     ctx.fillStyle = "#1d232b";
     ctx.font = "12px system-ui, sans-serif";
-    ctx.fillText(`${o.id}${taken.has(o.id) ? ` · ${taken.get(o.id)}` : ""}`, px + 16, py + 4);
+    ctx.fillText(`${o.id}${taken.has(o.id) ? ` · ${taken.get(o.id)}` : ""}`, at[0] + 22, at[1] + 4);
   }
   const move = game.moves[roundsShown - 1];
   if (!move) return `${game.moves.length} round(s) played`;

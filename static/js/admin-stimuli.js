@@ -1,8 +1,8 @@
-// The stimuli page: per robot x condition, each demonstration animated (driven by the rAF
+// The stimuli page: per robot x condition, each demonstration animated as the participant's
+// player shows it (the same drawing and the same pose at each moment, timed by the rAF
 // timestamp) over the true reachable workspace, and the simulated belief after it.
-import { drawArm, drawGrid, drawPath, setupCanvas, workspaceTransform } from "./admin-canvas.js";
-
-const SIZE = [300, 220];
+import { poseAt } from "./player.js";
+import { drawGrid, drawRobot, drawTable, drawTrace, makeView, setupCanvas } from "./scene.js";
 
 function beliefColor(b) {
   const alpha = Math.min(1, Math.abs(b - 0.5) * 2);
@@ -20,23 +20,22 @@ function panel(container, title) {
   return { canvas, caption };
 }
 
-function drawScene(canvas, robot, options) {
-  const [w, h] = SIZE;
-  const ctx = setupCanvas(canvas, w, h);
-  ctx.clearRect(0, 0, w, h);
-  const t = workspaceTransform(robot.workspace, w, h, 10);
-  drawGrid(ctx, robot.grid, t, (i, j) => (robot.grid.reachable[i][j] ? "#e3e6ea" : null));
+function drawScene(canvas, robot, demos, options) {
+  const { ctx, width, height } = setupCanvas(canvas);
+  const view = makeView(robot, demos, width, height);
+  drawTable(ctx, view, robot);
+  drawGrid(ctx, view, robot.grid, (i, j) => (robot.grid.reachable[i][j] ? "rgba(90, 100, 115, 0.22)" : null));
   if (options.belief) {
-    drawGrid(ctx, robot.grid, t, (i, j) => beliefColor(options.belief[i][j]));
+    drawGrid(ctx, view, robot.grid, (i, j) => beliefColor(options.belief[i][j]));
   }
   for (const q of robot.query_points) {
-    const [px, py] = t.toPx(q.x, q.y);
+    const [px, py] = view.toPx([q.x, q.y]);
     ctx.strokeStyle = q.reachable ? "#2f7d32" : "#b3261e";
     ctx.lineWidth = 1.5;
     ctx.strokeRect(px - 3, py - 3, 6, 6);
   }
-  for (const path of options.paths || []) drawPath(ctx, path, t, "#e07b39", 2);
-  if (options.frame) drawArm(ctx, options.frame, t);
+  for (const path of options.paths || []) drawTrace(ctx, view, path, { color: "#e07b39", dash: [] });
+  if (options.pose) drawRobot(ctx, view, options.pose);
 }
 
 let animation = null;
@@ -50,10 +49,10 @@ function render(data, robotName, condition) {
   const panels = entry.demos.map((demo, k) => {
     const iou = entry.grid_iou_after[k];
     const p = panel(container, `after demo ${k + 1}: simulated IoU ${iou.toFixed(2)} (grid)`);
-    drawScene(p.canvas, robot, {
+    drawScene(p.canvas, robot, entry.demos, {
       belief: entry.beliefs[k],
       paths: entry.demos.slice(0, k + 1).map((d) => d.ee),
-      frame: demo.frames[demo.frames.length - 1],
+      pose: demo.frames[demo.frames.length - 1],
     });
     return p;
   });
@@ -73,19 +72,18 @@ function play(state) {
     const demo = entry.demos[k];
     if (started === null) started = now;
     const elapsed = (now - started) / 1000;
-    const index = Math.min(demo.frames.length - 1, Math.floor(elapsed * demo.fps));
-    const ee = demo.ee.slice(0, Math.max(1, Math.ceil((index / Math.max(1, demo.frames.length - 1)) * demo.ee.length)));
-    drawScene(panels[k].canvas, robot, {
+    const { pose, trail } = poseAt(demo, Math.min(elapsed, demo.duration_s));
+    drawScene(panels[k].canvas, robot, entry.demos, {
       belief: k > 0 ? entry.beliefs[k - 1] : null,
-      paths: [...entry.demos.slice(0, k).map((d) => d.ee), ee],
-      frame: demo.frames[index],
+      paths: [...entry.demos.slice(0, k).map((d) => d.ee), trail],
+      pose,
     });
     caption.textContent = `demo ${k + 1} of ${entry.demos.length}`;
     if (elapsed >= demo.duration_s) {
-      drawScene(panels[k].canvas, robot, {
+      drawScene(panels[k].canvas, robot, entry.demos, {
         belief: entry.beliefs[k],
         paths: entry.demos.slice(0, k + 1).map((d) => d.ee),
-        frame: demo.frames[demo.frames.length - 1],
+        pose: demo.frames[demo.frames.length - 1],
       });
       k += 1;
       started = null;

@@ -24,6 +24,20 @@ function ease(s) {
   return s < 0.5 ? 2 * s * s : 1 - (-2 * s + 2) ** 2 / 2;
 }
 
+// One object on the table, as the participant sees it (also the researcher's replay).
+export function drawGameObject(ctx, obj, [px, py], alpha = 1) {
+  ctx.save();
+  ctx.globalAlpha = alpha;
+  ctx.fillStyle = obj.color || "#888888";
+  ctx.strokeStyle = "#1d2430";
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  ctx.roundRect(px - SIZE / 2, py - SIZE / 2, SIZE, SIZE, 5);
+  ctx.fill();
+  ctx.stroke();
+  ctx.restore();
+}
+
 export class GameBoard {
   constructor(canvas, geometry, demos, game, onPick) {
     this.canvas = canvas;
@@ -106,18 +120,8 @@ export class GameBoard {
     this.canvas.classList.toggle("pointing", this.enabled && this.hit(event) !== null);
   }
 
-  drawObject(obj, [px, py], alpha = 1) {
-    const { ctx } = this;
-    ctx.save();
-    ctx.globalAlpha = alpha;
-    ctx.fillStyle = obj.color || "#888888";
-    ctx.strokeStyle = "#1d2430";
-    ctx.lineWidth = 2;
-    ctx.beginPath();
-    ctx.roundRect(px - SIZE / 2, py - SIZE / 2, SIZE, SIZE, 5);
-    ctx.fill();
-    ctx.stroke();
-    ctx.restore();
+  drawObject(obj, at, alpha = 1) {
+    drawGameObject(this.ctx, obj, at, alpha);
   }
 
   draw() {

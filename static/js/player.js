@@ -7,6 +7,18 @@ function lerpPose(a, b, s) {
   return a.map(([x, y], i) => [x + (b[i][0] - x) * s, y + (b[i][1] - y) * s]);
 }
 
+// A demo's pose at time t (s), interpolated between its frames, and the hand's trail
+// so far: the one definition of what a demo shows at a moment, for every player.
+export function poseAt(demo, t) {
+  const last = demo.frames.length - 1;
+  const f = Math.min(Math.max(t * demo.fps, 0), last);
+  const i = Math.min(Math.floor(f), last - 1);
+  const pose = lerpPose(demo.frames[i], demo.frames[i + 1], f - i);
+  const trail = demo.frames.slice(0, i + 1).map((frame) => frame[frame.length - 1]);
+  trail.push(pose[pose.length - 1]);
+  return { pose, trail };
+}
+
 export class DemoPlayer {
   constructor(canvas, geometry, demos) {
     this.canvas = canvas;
@@ -23,15 +35,8 @@ export class DemoPlayer {
     this.still();
   }
 
-  // A demo's pose at time t (s), interpolated between its frames, and the hand's trail.
   pose(demo, t) {
-    const last = demo.frames.length - 1;
-    const f = Math.min(Math.max(t * demo.fps, 0), last);
-    const i = Math.min(Math.floor(f), last - 1);
-    const pose = lerpPose(demo.frames[i], demo.frames[i + 1], f - i);
-    const trail = demo.frames.slice(0, i + 1).map((frame) => frame[frame.length - 1]);
-    trail.push(pose[pose.length - 1]);
-    return { pose, trail };
+    return poseAt(demo, t);
   }
 
   draw(demo, t) {

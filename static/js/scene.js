@@ -140,12 +140,12 @@ export function drawRobot(ctx, view, pose, { faded = false } = {}) {
   ctx.restore();
 }
 
-export function drawTrace(ctx, view, points) {
+export function drawTrace(ctx, view, points, { color = "rgba(47, 111, 219, 0.75)", dash = [6, 5] } = {}) {
   if (points.length < 2) return;
   ctx.save();
-  ctx.strokeStyle = "rgba(47, 111, 219, 0.75)";
+  ctx.strokeStyle = color;
   ctx.lineWidth = 3;
-  ctx.setLineDash([6, 5]);
+  ctx.setLineDash(dash);
   ctx.beginPath();
   points.forEach((p, i) => {
     const [x, y] = view.toPx(p);
@@ -154,6 +154,27 @@ export function drawTrace(ctx, view, points) {
   });
   ctx.stroke();
   ctx.restore();
+}
+
+// A grid over the table (the researcher's views: ground truth, a belief): each cell
+// (x[i], y[j]) filled with colorOf(i, j), or left empty when that gives null.
+export function drawGrid(ctx, view, grid, colorOf) {
+  const nx = grid.x.length;
+  const ny = grid.y.length;
+  if (!nx || !ny) return;
+  const dx = nx > 1 ? grid.x[1] - grid.x[0] : 0.01;
+  const dy = ny > 1 ? grid.y[1] - grid.y[0] : 0.01;
+  const w = Math.abs(dx * view.scale) + 0.5;
+  const h = Math.abs(dy * view.scale) + 0.5;
+  for (let i = 0; i < nx; i += 1) {
+    for (let j = 0; j < ny; j += 1) {
+      const color = colorOf(i, j);
+      if (!color) continue;
+      const [px, py] = view.toPx([grid.x[i] - dx / 2, grid.y[j] + dy / 2]);
+      ctx.fillStyle = color;
+      ctx.fillRect(px, py, w, h);
+    }
+  }
 }
 
 // Where the pointer is, in CSS pixels of the canvas.
