@@ -13,10 +13,10 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request
 
 from app.deps import SessionDep, SettingsDep
-from app.models import Participant
 from app.ratelimit import RateLimiter
 from app.services.answers import touch
-from app.services.assignment import abandonment_sweep, find_by_token_hash
+from app.services.assignment import abandonment_sweep
+from app.services.participant_state import ParticipantState, by_token_hash
 from app.services.stimuli import RobotView, get_view
 from app.services.study_config import StudyConfig, load_study_config
 from app.services.tokens import hash_token
@@ -32,7 +32,7 @@ def _unauthorized(message: str) -> HTTPException:
 
 async def get_current_participant(
     request: Request, session: SessionDep, settings: SettingsDep
-) -> Participant:
+) -> ParticipantState:
     """The participant of the session token: the Bearer header wins over the cookie."""
     token = None
     header = request.headers.get("authorization")
@@ -45,7 +45,7 @@ async def get_current_participant(
         token = request.cookies.get(SESSION_COOKIE)
     if not token:
         raise _unauthorized("No session: please open the study from its link again.")
-    participant = find_by_token_hash(session, hash_token(token))
+    participant = by_token_hash(session, hash_token(token))
     if participant is None:
         raise _unauthorized("Unknown session: please open the study from its link again.")
     now = datetime.now(UTC)
@@ -57,7 +57,7 @@ async def get_current_participant(
     return participant
 
 
-CurrentParticipant = Annotated[Participant, Depends(get_current_participant)]
+CurrentParticipant = Annotated[ParticipantState, Depends(get_current_participant)]
 
 
 async def get_robot(robot: str, participant: CurrentParticipant, session: SessionDep) -> RobotView:

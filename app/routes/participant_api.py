@@ -21,7 +21,6 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from app.deps import SessionDep, SettingsDep
-from app.models import Participant
 from app.participant_deps import (
     SESSION_COOKIE,
     CurrentParticipant,
@@ -42,6 +41,7 @@ from app.participant_schemas import (
 from app.services import answers
 from app.services.answers import (
     AnswerConflict,
+    HasStep,
     InvalidAnswer,
     StepConflict,
     TooManyAnswers,
@@ -66,7 +66,7 @@ def _now() -> datetime:
     return datetime.now(UTC)
 
 
-def _step(participant: Participant) -> dict[str, Any]:
+def _step(participant: HasStep) -> dict[str, Any]:
     return current_step(participant).to_dict()
 
 

@@ -16,9 +16,9 @@ import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, Protocol
 
-from sqlalchemy import bindparam, func, insert, select
+from sqlalchemy import Table, bindparam, func, insert, select
 from sqlalchemy.orm import Session
 
 from app.db import write_transaction
@@ -30,11 +30,11 @@ from app.models import (
     Event,
     GameMove,
     InstructionAttempt,
-    Participant,
     Rating,
 )
 from app.services.assignment import close_if_targets_met
 from app.services.flow import Step, index_of, step_at
+from app.services.participant_state import ParticipantState, lock, save
 from app.services.stimuli import RobotView
 from app.services.study_config import StudyConfig
 from app.vocabulary import LIKERT_ITEMS
@@ -75,7 +75,12 @@ class InvalidAnswer(Exception):
         self.message = message
 
 
-def current_step(participant: Participant) -> Step:
+class HasStep(Protocol):
+    robot_order: list[Any]
+    step_index: int
+
+
+def current_step(participant: HasStep) -> Step:
     return step_at(participant.robot_order, participant.step_index)
 
 
@@ -84,35 +89,41 @@ def _describe(step: Step) -> str:
 
 
 def _insert(session: Session, model: type[Base], *rows: dict[str, Any]) -> None:
-    """Write rows at once, in the open transaction, past the unit of work: the answers'
-    rows are never read back as objects, and the bookkeeping cost more than the insert."""
-    session.execute(insert(model), list(rows))
+    """Write rows at once, in the open transaction, as Core statements on the table: the
+    answers' rows are never read back as objects, and the ORM's bulk path cost more than
+    the insert."""
+    table: Table = model.__table__  # type: ignore[assignment]
+    session.execute(insert(table), list(rows))
 
 
-def _touch(session: Session, participant: Participant, now: datetime) -> None:
+def _touch(session: Session, participant: ParticipantState, now: datetime) -> None:
     participant.last_seen_at = now
     if participant.status == "abandoned":
         participant.status = "active"
         _insert(session, Event, dict(participant_id=participant.id, kind="resumed", created_at=now))
 
 
-def touch(session: Session, participant: Participant, now: datetime, every: timedelta) -> None:
+def touch(
+    session: Session, participant: ParticipantState, now: datetime, every: timedelta
+) -> None:
     """Record that the participant is still here; written at most once per ``every``."""
     if participant.status != "abandoned" and now - participant.last_seen_at < every:
         return
     with write_transaction(session):
-        session.refresh(participant, with_for_update=True)
+        lock(session, participant)
         if participant.status != "completed":
             _touch(session, participant, now)
+        save(session, participant)
 
 
 @contextmanager
 def _answering(
-    session: Session, participant: Participant, now: datetime, answer: bool = True
+    session: Session, participant: ParticipantState, now: datetime, answer: bool = True
 ) -> Iterator[None]:
-    """The write transaction of an answer (``answer=False``: of something the page saw)."""
+    """The write transaction of an answer (``answer=False``: of something the page saw):
+    the participant re-read under the lock, and its changed fields written at the end."""
     with write_transaction(session):
-        session.refresh(participant, with_for_update=True)
+        lock(session, participant)
         if participant.status != "completed":
             _touch(session, participant, now)
         if answer and participant.first_answer_at is None:
@@ -120,9 +131,10 @@ def _answering(
             # reservation (see assignment.counted).
             participant.first_answer_at = now
         yield
+        save(session, participant)
 
 
-def _position(participant: Participant, kind: str, robot: str | None = None) -> str:
+def _position(participant: ParticipantState, kind: str, robot: str | None = None) -> str:
     """``"current"``, ``"past"``, or a :class:`StepConflict` when the step is still ahead."""
     wanted = index_of(participant.robot_order, kind, robot)
     if participant.step_index < wanted:
@@ -136,13 +148,16 @@ def _position(participant: Participant, kind: str, robot: str | None = None) -> 
     return "current" if participant.step_index == wanted else "past"
 
 
-def require_unlocked(participant: Participant, robot: str) -> None:
+def require_unlocked(participant: ParticipantState, robot: str) -> None:
     """A robot's stimuli are served from its calibration step on."""
     _position(participant, "calibration", robot)
 
 
 def _advance(
-    session: Session, participant: Participant, now: datetime, config: StudyConfig | None = None
+    session: Session,
+    participant: ParticipantState,
+    now: datetime,
+    config: StudyConfig | None = None,
 ) -> None:
     before = current_step(participant)
     participant.step_index += 1
@@ -167,10 +182,11 @@ def _advance(
         _insert(
             session, Event, dict(participant_id=participant.id, kind="completed", created_at=now)
         )
+        save(session, participant)  # counted as completed by the check below
         close_if_targets_met(session)
 
 
-def completion_code(participant: Participant, config: StudyConfig) -> str:
+def completion_code(participant: ParticipantState, config: StudyConfig) -> str:
     """Sandbox and debug runs get a ``TEST-`` code of their own, never the study's
     Prolific code (which would pay whoever presents it)."""
     if participant.mode != "live":
@@ -185,7 +201,7 @@ def completion_code(participant: Participant, config: StudyConfig) -> str:
 
 def submit_instructions(
     session: Session,
-    participant: Participant,
+    participant: ParticipantState,
     config: StudyConfig,
     answers: Mapping[str, str],
     now: datetime,
@@ -245,7 +261,7 @@ _ATTEMPTS = (
 
 def record_view(
     session: Session,
-    participant: Participant,
+    participant: ParticipantState,
     robot: RobotView,
     demo_index: int,
     duration_ms: float,
@@ -297,7 +313,7 @@ def record_view(
             _advance(session, participant, now)
 
 
-# The statements of every request are built once (see assignment._BY_TOKEN_HASH).
+# The statements of every request are built once: a statement object keeps its cache key.
 _VIEWED = select(DemoView.demo_index).where(
     DemoView.participant_id == bindparam("participant_id"),
     DemoView.robot == bindparam("robot"),
@@ -315,7 +331,7 @@ _MOVES = (
 )
 
 
-def viewed_demos(session: Session, participant: Participant, robot: str) -> list[int]:
+def viewed_demos(session: Session, participant: ParticipantState, robot: str) -> list[int]:
     rows = session.scalars(_VIEWED, {"participant_id": participant.id, "robot": robot})
     return sorted(set(rows))
 
@@ -325,7 +341,7 @@ def viewed_demos(session: Session, participant: Participant, robot: str) -> list
 
 def submit_estimate(
     session: Session,
-    participant: Participant,
+    participant: ParticipantState,
     robot: RobotView,
     selected: Sequence[int],
     now: datetime,
@@ -375,12 +391,12 @@ def submit_estimate(
 # -- collaboration game -----------------------------------------------------------------
 
 
-def game_seed(participant: Participant, robot: str) -> list[int]:
+def game_seed(participant: ParticipantState, robot: str) -> list[int]:
     """The robot's moves are seeded per participant and robot (see planner.game)."""
     return [int(participant.game_seed), zlib.crc32(robot.encode())]
 
 
-def game_state(session: Session, participant: Participant, robot: RobotView) -> GameState:
+def game_state(session: Session, participant: ParticipantState, robot: RobotView) -> GameState:
     moves = session.scalars(_MOVES, {"participant_id": participant.id, "robot": robot.name}).all()
     return replay(robot.game_objects, list(moves), game_seed(participant, robot.name))
 
@@ -399,7 +415,7 @@ def _move_answer(state: GameState) -> dict[str, Any]:
 
 def play_move(
     session: Session,
-    participant: Participant,
+    participant: ParticipantState,
     robot: RobotView,
     object_id: str,
     now: datetime,
@@ -448,7 +464,7 @@ def play_move(
 
 def submit_survey(
     session: Session,
-    participant: Participant,
+    participant: ParticipantState,
     robot: RobotView,
     ratings: Mapping[str, int],
     now: datetime,
@@ -491,7 +507,7 @@ def submit_survey(
 
 def submit_demographics(
     session: Session,
-    participant: Participant,
+    participant: ParticipantState,
     config: StudyConfig,
     age: int | None,
     gender: str | None,
@@ -524,7 +540,7 @@ def submit_demographics(
         _advance(session, participant, now, config)
 
 
-def completion(participant: Participant, config: StudyConfig) -> dict[str, Any]:
+def completion(participant: ParticipantState, config: StudyConfig) -> dict[str, Any]:
     step = current_step(participant)
     if step.kind != "done":
         raise StepConflict(
@@ -544,7 +560,11 @@ MAX_CLIENT_EVENTS = 500
 
 
 def record_client_event(
-    session: Session, participant: Participant, kind: str, data: Mapping[str, Any], now: datetime
+    session: Session,
+    participant: ParticipantState,
+    kind: str,
+    data: Mapping[str, Any],
+    now: datetime,
 ) -> bool:
     """Store an event the page observed (the tab hidden during a demo, say), tagged with
     the step it happened in. At most :data:`MAX_CLIENT_EVENTS` per participant are kept;

@@ -17,7 +17,7 @@ import uuid
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
-from sqlalchemy import ColumnElement, and_, bindparam, func, or_, select, update
+from sqlalchemy import ColumnElement, and_, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -360,12 +360,3 @@ def _insert(
         )
     )
     return participant
-
-
-# Built once: a statement object keeps its cache key, which select() built anew per
-# request would compute again (this lookup runs on every participant request).
-_BY_TOKEN_HASH = select(Participant).where(Participant.token_hash == bindparam("token_hash"))
-
-
-def find_by_token_hash(session: Session, token_hash: str) -> Participant | None:
-    return session.scalars(_BY_TOKEN_HASH, {"token_hash": token_hash}).first()

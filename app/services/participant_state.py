@@ -1,0 +1,92 @@
+"""A participant as the participant API sees it: a plain value read and written with Core
+statements, not an ORM object.
+
+Every participant request loads one (by its token's hash) and answers change a few of its
+fields under the write lock; the unit of work's bookkeeping for that one row cost more
+than the request's own work. :func:`lock` re-reads the row inside the write transaction
+(``SELECT ... FOR UPDATE`` on PostgreSQL; SQLite's ``BEGIN IMMEDIATE`` already holds the
+lock), and :func:`save` writes back exactly the fields that changed, in one UPDATE.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import Table, bindparam, select, update
+from sqlalchemy.orm import Session
+
+from app.models import Participant
+
+_TABLE: Table = Participant.__table__  # type: ignore[assignment]
+
+
+@dataclass
+class ParticipantState:
+    id: int
+    public_id: str
+    worker_id: str
+    assignment_id: str
+    source: str
+    mode: str
+    condition: str
+    robot_order: list[str]
+    step_index: int
+    status: str
+    excluded: bool
+    stimulus_set_id: int
+    game_seed: int
+    completion_code: str | None
+    consent_at: datetime
+    last_seen_at: datetime
+    completed_at: datetime | None
+    step_started_at: datetime | None
+    first_answer_at: datetime | None
+    # The values as last read from or written to the database.
+    _stored: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def from_row(cls, row: Any) -> ParticipantState:
+        values = {name: getattr(row, name) for name in COLUMNS}
+        state = cls(**values)
+        state._stored = dict(values)
+        return state
+
+    def reload(self, row: Any) -> None:
+        for name in COLUMNS:
+            setattr(self, name, getattr(row, name))
+        self._stored = {name: getattr(self, name) for name in COLUMNS}
+
+    def changes(self) -> dict[str, Any]:
+        changed = {}
+        for name in COLUMNS:
+            value = getattr(self, name)
+            if value != self._stored.get(name):
+                changed[name] = list(value) if isinstance(value, list) else value
+        return changed
+
+
+COLUMNS = tuple(f.name for f in fields(ParticipantState) if not f.name.startswith("_"))
+_SELECT = select(*(_TABLE.c[name] for name in COLUMNS))
+# Built once: a statement object keeps its cache key (these run on every request).
+_BY_TOKEN_HASH = _SELECT.where(_TABLE.c.token_hash == bindparam("token_hash"))
+_LOCKED = _SELECT.where(_TABLE.c.id == bindparam("participant_id")).with_for_update()
+
+
+def by_token_hash(session: Session, token_hash: str) -> ParticipantState | None:
+    row = session.execute(_BY_TOKEN_HASH, {"token_hash": token_hash}).first()
+    return None if row is None else ParticipantState.from_row(row)
+
+
+def lock(session: Session, state: ParticipantState) -> None:
+    """Re-read the participant inside the open write transaction (the row locked)."""
+    state.reload(session.execute(_LOCKED, {"participant_id": state.id}).one())
+
+
+def save(session: Session, state: ParticipantState) -> None:
+    """Write the fields that changed since the last read or save (nothing if none did)."""
+    changed = state.changes()
+    if changed:
+        session.execute(update(_TABLE).where(_TABLE.c.id == state.id).values(**changed))
+        state._stored.update(changed)
