@@ -93,7 +93,7 @@ def _insert(session: Session, model: type[Base], *rows: dict[str, Any]) -> None:
     answers' rows are never read back as objects, and the ORM's bulk path cost more than
     the insert."""
     table: Table = model.__table__  # type: ignore[assignment]
-    session.execute(insert(table), list(rows))
+    session.connection().execute(insert(table), list(rows))
 
 
 def _touch(session: Session, participant: ParticipantState, now: datetime) -> None:
@@ -103,9 +103,7 @@ def _touch(session: Session, participant: ParticipantState, now: datetime) -> No
         _insert(session, Event, dict(participant_id=participant.id, kind="resumed", created_at=now))
 
 
-def touch(
-    session: Session, participant: ParticipantState, now: datetime, every: timedelta
-) -> None:
+def touch(session: Session, participant: ParticipantState, now: datetime, every: timedelta) -> None:
     """Record that the participant is still here; written at most once per ``every``."""
     if participant.status != "abandoned" and now - participant.last_seen_at < every:
         return
@@ -223,7 +221,7 @@ def submit_instructions(
             if wrong:
                 raise AnswerConflict("The comprehension check was already passed.")
             return True, []
-        attempts = session.scalar(_ATTEMPTS, {"participant_id": participant.id}) or 0
+        attempts = session.connection().scalar(_ATTEMPTS, {"participant_id": participant.id}) or 0
         if attempts >= MAX_INSTRUCTION_ATTEMPTS:
             raise TooManyAnswers(
                 f"The comprehension check was tried {attempts} times, the most this study "
@@ -280,9 +278,11 @@ def record_view(
     complete = demos[demo_index].counts_as_viewed(duration_ms)
     with _answering(session, participant, now):
         position = _position(participant, "calibration", robot.name)
-        reports = session.execute(
-            _VIEWS, {"participant_id": participant.id, "robot": robot.name}
-        ).all()
+        reports = (
+            session.connection()
+            .execute(_VIEWS, {"participant_id": participant.id, "robot": robot.name})
+            .all()
+        )
         if len(reports) >= MAX_VIEWS_PER_ROBOT:
             raise TooManyAnswers(
                 f"Robot {robot.name}'s demonstrations were reported {len(reports)} times, "
@@ -332,7 +332,7 @@ _MOVES = (
 
 
 def viewed_demos(session: Session, participant: ParticipantState, robot: str) -> list[int]:
-    rows = session.scalars(_VIEWED, {"participant_id": participant.id, "robot": robot})
+    rows = session.connection().scalars(_VIEWED, {"participant_id": participant.id, "robot": robot})
     return sorted(set(rows))
 
 
@@ -357,7 +357,7 @@ def submit_estimate(
     with _answering(session, participant, now):
         if _position(participant, "estimate", robot.name) == "past":
             stored = set(
-                session.scalars(
+                session.connection().scalars(
                     select(Estimate.query_index).where(
                         Estimate.participant_id == participant.id,
                         Estimate.robot == robot.name,
@@ -397,7 +397,11 @@ def game_seed(participant: ParticipantState, robot: str) -> list[int]:
 
 
 def game_state(session: Session, participant: ParticipantState, robot: RobotView) -> GameState:
-    moves = session.scalars(_MOVES, {"participant_id": participant.id, "robot": robot.name}).all()
+    moves = (
+        session.connection()
+        .scalars(_MOVES, {"participant_id": participant.id, "robot": robot.name})
+        .all()
+    )
     return replay(robot.game_objects, list(moves), game_seed(participant, robot.name))
 
 
@@ -472,9 +476,9 @@ def submit_survey(
     with _answering(session, participant, now):
         if _position(participant, "survey", robot.name) == "past":
             stored = {
-                r.item: r.value
-                for r in session.scalars(
-                    select(Rating).where(
+                item: value
+                for item, value in session.connection().execute(
+                    select(Rating.item, Rating.value).where(
                         Rating.participant_id == participant.id, Rating.robot == robot.name
                     )
                 )
@@ -516,9 +520,15 @@ def submit_demographics(
 ) -> None:
     with _answering(session, participant, now):
         if _position(participant, "demographics") == "past":
-            stored = session.scalars(
-                select(Demographics).where(Demographics.participant_id == participant.id)
-            ).first()
+            stored = (
+                session.connection()
+                .execute(
+                    select(Demographics.age, Demographics.gender, Demographics.feedback).where(
+                        Demographics.participant_id == participant.id
+                    )
+                )
+                .first()
+            )
             if stored is None or (stored.age, stored.gender, stored.feedback) != (
                 age,
                 gender,
@@ -571,7 +581,7 @@ def record_client_event(
     returns whether this one was."""
     with _answering(session, participant, now, answer=False):
         step = current_step(participant)
-        stored = session.scalar(
+        stored = session.connection().scalar(
             select(func.count())
             .select_from(Event)
             .where(Event.participant_id == participant.id, Event.kind.in_(CLIENT_EVENT_KINDS))

@@ -75,18 +75,20 @@ _LOCKED = _SELECT.where(_TABLE.c.id == bindparam("participant_id")).with_for_upd
 
 
 def by_token_hash(session: Session, token_hash: str) -> ParticipantState | None:
-    row = session.execute(_BY_TOKEN_HASH, {"token_hash": token_hash}).first()
+    row = session.connection().execute(_BY_TOKEN_HASH, {"token_hash": token_hash}).first()
     return None if row is None else ParticipantState.from_row(row)
 
 
 def lock(session: Session, state: ParticipantState) -> None:
     """Re-read the participant inside the open write transaction (the row locked)."""
-    state.reload(session.execute(_LOCKED, {"participant_id": state.id}).one())
+    state.reload(session.connection().execute(_LOCKED, {"participant_id": state.id}).one())
 
 
 def save(session: Session, state: ParticipantState) -> None:
     """Write the fields that changed since the last read or save (nothing if none did)."""
     changed = state.changes()
     if changed:
-        session.execute(update(_TABLE).where(_TABLE.c.id == state.id).values(**changed))
+        session.connection().execute(
+            update(_TABLE).where(_TABLE.c.id == state.id).values(**changed)
+        )
         state._stored.update(changed)
