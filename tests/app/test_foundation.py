@@ -79,6 +79,14 @@ def test_production_refuses_weak_secrets(overrides: dict[str, str], message: str
         Settings(env="production", **{**STRONG, **overrides})
 
 
+def test_production_refuses_one_value_for_two_secrets() -> None:
+    # The token and the session-signing key guard different things: one leaked value
+    # must not open both.
+    same = {**STRONG, "secret_key": STRONG["admin_token"]}
+    with pytest.raises(SettingsError, match="CALIB_ADMIN_TOKEN and CALIB_SECRET_KEY must differ"):
+        Settings(env="production", **same)
+
+
 def test_production_accepts_strong_secrets(tmp_path: Path) -> None:
     settings = Settings(env="production", var_dir=tmp_path, **STRONG)
     assert settings.is_production
