@@ -19,15 +19,30 @@ a 1.6 m workspace shown on the same screen). Hence
 
 With w = 1 this is the paper's b' ~ b exp(-gamma d) with a Bernoulli
 normalisation; w < 1 keeps a point far from one path recoverable by a later
-path (see the docs).
+path (see the docs). This is the mixture, :class:`BeliefModel` (config ``belief.kind`` absent or
+``"mixture"``), the default.
+
+:class:`NoisyOrModel` (config ``belief.kind = "noisy_or"``) is an alternative for
+the sensitivity runs: each path i alone would convince the human with
+probability k(d_i) = exp(-gamma * d_i) (the same kernel and the same normalised
+distance), and the paths act as independent causes,
+
+    b(x) = 1 - prod_i (1 - k(d_i(x))),   i.e.  b' = b + (1 - b) * k(d),
+
+starting from b = 0 before any path. It never lowers a belief (no forgetting),
+has no d0 and no w, and a single path's {b > 0.5} is d < ln 2 / gamma. ``prior``
+(b0) is still the uniform belief the static cost assumes.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
+
+KINDS = ("mixture", "noisy_or")
 
 
 @dataclass(frozen=True)
@@ -37,6 +52,8 @@ class BeliefModel:
     weight: float = 0.5  # w: how much a path is taken to speak about nearby points
     prior: float = 0.5  # b0, uniform; {b > 0.5} starts empty
 
+    KIND: ClassVar[str] = "mixture"
+
     def __post_init__(self) -> None:
         if not 0.0 < self.weight <= 1.0:
             raise ValueError(f"weight: expected in (0, 1], got {self.weight}")
@@ -44,6 +61,23 @@ class BeliefModel:
             raise ValueError(f"prior: expected in (0, 1), got {self.prior}")
         if self.gamma <= 0 or self.d0 <= 0:
             raise ValueError("gamma and d0 must be positive")
+
+
+@dataclass(frozen=True)
+class NoisyOrModel(BeliefModel):
+    """The noisy-OR over paths (module docstring); ``d0`` and ``weight`` are unused."""
+
+    KIND: ClassVar[str] = "noisy_or"
+
+
+MODELS: dict[str, type[BeliefModel]] = {"mixture": BeliefModel, "noisy_or": NoisyOrModel}
+
+
+def make_model(kind: str = "mixture", **fields: float) -> BeliefModel:
+    """The belief model of ``kind`` (:data:`KINDS`) with ``fields``."""
+    if kind not in MODELS:
+        raise ValueError(f"kind: expected one of {list(KINDS)}, got {kind!r}")
+    return MODELS[kind](**fields)
 
 
 def squared_distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -69,8 +103,13 @@ def squared_distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray
 
 
 def prior(model: BeliefModel, n_points: int) -> np.ndarray:
-    """Uniform prior b0 of shape (n_points,)."""
-    return np.full(n_points, model.prior)
+    """The belief before any path, of shape (n_points,): b0 (mixture), 0 (noisy-OR)."""
+    return np.full(n_points, model.prior if model.KIND == "mixture" else 0.0)
+
+
+def kernel(model: BeliefModel, d: np.ndarray) -> np.ndarray:
+    """k(d) = exp(-gamma * d) of a normalised squared distance ``d``."""
+    return np.exp(-model.gamma * np.asarray(d, dtype=float))
 
 
 def update(
@@ -79,12 +118,15 @@ def update(
     """Belief after watching one end-effector ``path`` (K, 2).
 
     ``belief`` of shape (M,) at ``points`` (M, 2); ``scale`` is the workspace
-    width in metres. Returns the new belief of shape (M,), in (0, 1).
+    width in metres. Returns the new belief of shape (M,), in (0, 1) for the
+    mixture, in [0, 1] for the noisy-OR.
     """
     belief = np.asarray(belief, dtype=float)
     if belief.shape != (len(points),):
         raise ValueError(f"belief: expected shape ({len(points)},), got {belief.shape}")
     d = squared_distance_to_path(points, path) / scale**2
+    if model.KIND == "noisy_or":
+        return belief + (1.0 - belief) * kernel(model, d)
     # L = w exp(-gamma (d - d0)) + 1 - w, evaluated without overflow at d ~ 0
     ratio = model.weight * np.exp(-model.gamma * (d - model.d0)) + (1.0 - model.weight)
     num = belief * ratio

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from planner import PlannerError
-from planner.belief import BeliefModel
+from planner.belief import BeliefModel, make_model
 from planner.remp import RempParams
 
 DEFAULT_CONFIG = Path(__file__).parent / "configs" / "tuned-v1.json"  # the grid search's winner
@@ -97,6 +97,8 @@ class Config:
         out = dataclasses.asdict(self)
         out["robots"] = list(self.robots)
         out["conditions"] = list(self.conditions)
+        if self.belief.KIND != "mixture":  # the default kind is left out (hashes unchanged)
+            out["belief"]["kind"] = self.belief.KIND
         return copy.deepcopy(out)
 
     def canonical_json(self) -> str:
@@ -117,12 +119,16 @@ SECTIONS = {
 }
 
 
-def _build(cls: type, values: dict[str, Any], where: str) -> Any:
+def _checked(cls: type, values: dict[str, Any], where: str) -> dict[str, Any]:
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = set(values) - known
     if unknown:
         raise PlannerError(f"config {where}: unknown field(s) {sorted(unknown)}")
-    return cls(**values)
+    return values
+
+
+def _build(cls: type, values: dict[str, Any], where: str) -> Any:
+    return cls(**_checked(cls, values, where))
 
 
 def from_dict(raw: dict[str, Any]) -> Config:
@@ -130,7 +136,14 @@ def from_dict(raw: dict[str, Any]) -> Config:
     raw = copy.deepcopy(raw)
     kwargs: dict[str, Any] = {}
     for key, value in raw.items():
-        if key in SECTIONS:
+        if key == "belief":
+            values = dict(value)
+            kind = str(values.pop("kind", "mixture"))
+            try:
+                kwargs[key] = make_model(kind, **_checked(BeliefModel, values, key))
+            except ValueError as exc:
+                raise PlannerError(f"config belief: {exc}") from None
+        elif key in SECTIONS:
             kwargs[key] = _build(SECTIONS[key], value, key)
         elif key in ("robots", "conditions"):
             kwargs[key] = tuple(value)
