@@ -3,7 +3,7 @@
     python benchmarks/planner.py [--quick] [--skip-generate] [--skip-cold]
 
 Prints, per robot, the median and p95 of the REMP solves ``generate`` issues
-(the greedy belief and static selections and 20 traversal draws; "static"
+(the greedy belief selection, static on its pairs and 20 traversal draws; "static"
 are the constant-belief solves, "belief" the others), the median warm-started
 re-solve (target moved 5 mm, warm start from the previous solution's primal
 and dual values), then the wall time and peak memory (sum
@@ -35,7 +35,7 @@ from planner.bundle import build_planner  # noqa: E402
 from planner.config import load_config  # noqa: E402
 from planner.reachability import compute_ground_truth, ground_truth  # noqa: E402
 from planner.robot import load_robot  # noqa: E402
-from planner.taskplan import greedy  # noqa: E402
+from planner.taskplan import greedy, on_pairs  # noqa: E402
 from planner.traversal import traversal_demos  # noqa: E402
 
 
@@ -93,7 +93,7 @@ def run_measured(cmd: list[str], env: dict[str, str]) -> tuple[float, int, int, 
 
 
 def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
-    """Every REMP solve of one robot's greedy belief and static selections and of
+    """Every REMP solve of one robot's greedy belief selection, static on its pairs, and of
     ``n_seeds`` traversal draws (the solves ``generate`` issues), plus warm re-solves."""
     config = load_config().for_robot(name)
     planner = build_planner(load_robot(name), config)
@@ -109,8 +109,8 @@ def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
         return res
 
     remp.solve = timed  # type: ignore[method-assign]
-    greedy(planner, config.demos_per_robot, "belief")
-    greedy(planner, config.demos_per_robot, "static")
+    belief = greedy(planner, config.demos_per_robot, "belief")
+    on_pairs(planner, belief, "static")  # static shows belief's pairs (static cost)
     for seed in range(n_seeds):
         traversal_demos(
             planner, config.demos_per_robot, seed, config.traversal, config.taskplan.target_margin

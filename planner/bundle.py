@@ -1,7 +1,8 @@
 """The stimulus bundle of STUDY.md section 4, generated from one config.
 
 ``generate_bundle(config)`` plans every robot x condition and returns the
-bundle as a plain dict. Work is split into tasks (one per robot x condition,
+bundle as a plain dict. Work is split into tasks (one per robot for belief and
+static together, since static demonstrates belief's pairs with the static cost;
 traversal statistics split in chunks of seeds) run on a process pool; every
 task is a pure function of its inputs, so the result does not depend on the
 number of processes or on their scheduling. Floats are rounded to 6 decimals
@@ -25,7 +26,7 @@ from planner.config import Config, canonical_json
 from planner.reachability import classify_points, ground_truth, query_points
 from planner.remp import build_remp
 from planner.robot import Robot, load_robot
-from planner.taskplan import Demo, Planner, select, start_set, target_set
+from planner.taskplan import Demo, Planner, on_pairs, select, start_set, target_set
 from planner.traversal import iou_curve, traversal_demos
 
 SCHEMA = "calib.stimuli/1"
@@ -67,15 +68,18 @@ def _demo_record(demo: Demo) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Task:
+    """One unit of work. ``kinds``: the planned conditions a belief/static task yields."""
+
     robot: str
     kind: str  # "belief" | "static" | "traversal"
     seeds: tuple[int, ...] = ()  # traversal statistics
     draw: bool = False  # traversal: also plan the participants' draw
+    kinds: tuple[str, ...] = ()  # belief/static task: the conditions it plans
 
     @property
     def label(self) -> str:
         if self.kind != "traversal":
-            return f"{self.robot} {self.kind}"
+            return f"{self.robot} {'+'.join(self.kinds or (self.kind,))}"
         part = f"seeds {self.seeds[0]}-{self.seeds[-1]}" if self.seeds else "draw"
         return f"{self.robot} traversal {part}"
 
@@ -87,9 +91,16 @@ def run_task(task: Task, config: Config) -> dict[str, Any]:
     out: dict[str, Any] = {"task": task}
     n = config.demos_per_robot
     if task.kind in ("belief", "static"):
-        demos = select(planner, n, task.kind, config.taskplan)
-        out["demos"] = [_demo_record(d) for d in demos]
-        out["iou"] = iou_curve(planner, demos)
+        # static shows belief's (start, target) pairs in belief's order, static cost
+        belief = select(planner, n, "belief", config.taskplan)
+        plans = {"belief": belief}
+        if "static" in (task.kinds or (task.kind,)):
+            plans["static"] = on_pairs(planner, belief, "static")
+        out["plans"] = {
+            kind: {"demos": [_demo_record(d) for d in demos], "iou": iou_curve(planner, demos)}
+            for kind, demos in plans.items()
+            if kind in (task.kinds or (task.kind,))
+        }
     else:
         margin = config.taskplan.target_margin
         out["curves"] = [
@@ -241,10 +252,12 @@ def _robot_static(robot: Robot, config: Config) -> dict[str, Any]:
 def make_tasks(config: Config) -> list[Task]:
     tasks: list[Task] = []
     # the PR2 first: its tasks are the longest, so the pool finishes together
+    planned = tuple(k for k in ("belief", "static") if k in config.conditions)
     for name in sorted(config.robots, key=lambda n: (load_robot(n).kind != "pr2", n)):
         for kind in config.conditions:
             if kind != "traversal":
-                tasks.append(Task(name, kind))
+                if kind == planned[0]:  # one task plans belief and static together
+                    tasks.append(Task(name, kind, kinds=planned))
                 continue
             seeds = list(range(config.for_robot(name).traversal.n_seeds))
             chunks = [tuple(seeds[i : i + SEED_CHUNK]) for i in range(0, len(seeds), SEED_CHUNK)]
@@ -299,8 +312,12 @@ def generate_bundle(
         entry = _robot_static(robot, rcfg)
         conditions: dict[str, Any] = {}
         for kind in config.conditions:
-            mine = [t for t in tasks if t.robot == name and t.kind == kind]
-            main = results[next(t for t in mine if t.kind != "traversal" or t.draw)]
+            if kind == "traversal":
+                mine = [t for t in tasks if t.robot == name and t.kind == kind]
+                main = results[next(t for t in mine if t.draw)]
+            else:
+                task = next(t for t in tasks if t.robot == name and kind in t.kinds)
+                main = results[task]["plans"][kind]
             demos = [
                 _demo_json(robot, rec, main["iou"][i], rcfg) for i, rec in enumerate(main["demos"])
             ]

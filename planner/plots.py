@@ -23,12 +23,19 @@ METHOD_STYLE: dict[str, dict[str, Any]] = {
     "belief": {"color": "#1f77b4", "marker": "o", "label": "belief"},
     "static": {"color": "#ff7f0e", "marker": "s", "label": "static"},
     "traversal": {"color": "#2ca02c", "marker": "^", "label": "traversal"},
+    "static_own": {
+        "color": "#ff7f0e",
+        "marker": "x",
+        "linestyle": "--",
+        "label": "static (own selection)",
+    },
 }
 
 _MEASURES = {
     "iou": ("IoU (workspace grid)", "iou_se"),
     "iou_queries": ("IoU (query points)", "iou_queries_se"),
     "reward": ("Mean collaboration reward", "reward_se"),
+    "reward_layouts": ("Mean reward over object layouts", "reward_layouts_se"),
 }
 
 _ROBOT_TITLES = {"A": "Robot A", "B": "Robot B", "C": "Robot C (PR2)"}

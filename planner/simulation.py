@@ -1,17 +1,21 @@
 """The paper's simulation study: IoU and collaboration reward against the number of demos.
 
 For each robot and method the planner produces ``max_demos`` demonstrations
-(belief and static: the greedy REMP-T task planning, whose selection is
-incremental, so its first ``t`` demos are the ``t``-demo plan; traversal: one
-draw per seed). After each demonstration ``t`` the simulated human's belief
-(:mod:`planner.belief`) gives
+(belief: the greedy REMP-T task planning, whose selection is incremental, so its
+first ``t`` demos are the ``t``-demo plan; static: belief's (start, target) pairs
+in belief's order with the static cost; ``static_own``, a sensitivity variant:
+static's own greedy selection; traversal: one draw per seed). After each
+demonstration ``t`` the simulated human's belief (:mod:`planner.belief`) gives
 
 - ``iou``: IoU of ``{b > 0.5}`` against the ground truth over the workspace grid
   (the paper's figure);
 - ``iou_queries``: the same over the query points (what participants are scored on);
 - ``reward``: the *exact* expected team reward of the Boltzmann human
   (:mod:`planner.human`) holding that belief, against the robot's uniform policy
-  and the true reachability of the objects (no game sampling).
+  and the true reachability of the objects (no game sampling);
+- with ``layouts`` > 0, ``reward_layouts``: that reward averaged over seeded object
+  layouts (:mod:`planner.layouts`; 2 reachable and 2 unreachable objects away
+  from the boundary), with ``reward_layouts_se`` its standard error over layouts.
 
 Traversal is random: its figures are the mean over ``n_seeds`` seeds (seeds
 ``0 .. n_seeds - 1`` of the traversal generator), with the standard error
@@ -23,6 +27,7 @@ number of workers.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -41,14 +46,17 @@ from planner.bundle import build_planner
 from planner.config import Config
 from planner.game import GameObject, objects_from_dicts
 from planner.human import expected_reward
+from planner.layouts import sample_layouts
 from planner.metrics import iou
 from planner.reachability import classify_points, ground_truth, query_points
 from planner.robot import Robot, load_robot
-from planner.taskplan import Planner, select
+from planner.taskplan import Planner, on_pairs, select
 from planner.traversal import traversal_demos
 
 __all__ = [
+    "ALL_METHODS",
     "METHODS",
+    "LayoutSpec",
     "Scene",
     "SimTask",
     "add_parser",
@@ -62,6 +70,8 @@ __all__ = [
 ]
 
 METHODS = ("belief", "static", "traversal")
+EXTRA_METHODS = ("static_own",)  # sensitivity variant: static's own greedy selection
+ALL_METHODS = METHODS + EXTRA_METHODS
 
 
 @dataclass(frozen=True)
@@ -70,7 +80,8 @@ class Scene:
 
     ``grid_points`` (M, 2) with ``grid_truth`` bool (M,); ``query_points`` (Q, 2)
     with ``query_truth`` bool (Q,); the game's ``objects`` (their ``reachable``
-    flags are the ground truth); ``scale`` the workspace width (m) for the belief.
+    flags are the ground truth); ``scale`` the workspace width (m) for the belief;
+    ``layouts``: extra object layouts whose reward is reported as ``reward_layouts``.
     """
 
     name: str
@@ -80,6 +91,7 @@ class Scene:
     query_truth: np.ndarray
     objects: tuple[GameObject, ...]
     scale: float
+    layouts: tuple[tuple[GameObject, ...], ...] = ()
 
     def __post_init__(self) -> None:
         m = len(self.grid_points)
@@ -100,6 +112,12 @@ class Scene:
         """Object positions, shape (n_objects, 2)."""
         return np.array([[o.x, o.y] for o in self.objects], dtype=float).reshape(-1, 2)
 
+    @property
+    def layout_points(self) -> np.ndarray:
+        """Every layout's object positions, concatenated, shape (sum of sizes, 2)."""
+        pts = [[o.x, o.y] for layout in self.layouts for o in layout]
+        return np.array(pts, dtype=float).reshape(-1, 2)
+
 
 def measures_after_each(
     scene: Scene,
@@ -110,19 +128,33 @@ def measures_after_each(
     """``iou``, ``iou_queries`` and ``reward`` after each of ``paths`` (end-effector (K, 2)).
 
     Each list has ``len(paths)`` entries: entry ``t - 1`` is after the first ``t`` demos.
+    With layouts, ``reward_by_layout[t - 1]`` lists the reward of each layout.
     """
     grid_n, query_n = len(scene.grid_points), len(scene.query_points)
-    points = np.concatenate([scene.grid_points, scene.query_points, scene.object_points])
+    obj_n = len(scene.objects)
+    points = np.concatenate(
+        [scene.grid_points, scene.query_points, scene.object_points, scene.layout_points]
+    )
     b = belief_model.prior(model, len(points))
-    out: dict[str, list[float]] = {"iou": [], "iou_queries": [], "reward": []}
+    out: dict[str, list] = {"iou": [], "iou_queries": [], "reward": []}
+    if scene.layouts:
+        out["reward_by_layout"] = []
     for path in paths:
         b = belief_model.update(model, b, points, np.asarray(path, dtype=float), scene.scale)
         est = belief_model.estimate(b)
         out["iou"].append(iou(est[:grid_n], scene.grid_truth))
         out["iou_queries"].append(iou(est[grid_n : grid_n + query_n], scene.query_truth))
+        start = grid_n + query_n
         out["reward"].append(
-            expected_reward(scene.objects, b[grid_n + query_n :].tolist(), temperature)
+            expected_reward(scene.objects, b[start : start + obj_n].tolist(), temperature)
         )
+        if scene.layouts:
+            k = start + obj_n
+            row = []
+            for layout in scene.layouts:
+                row.append(expected_reward(layout, b[k : k + len(layout)].tolist(), temperature))
+                k += len(layout)
+            out["reward_by_layout"].append(row)
     return out
 
 
@@ -140,8 +172,31 @@ def mean_and_se(samples: Sequence[Sequence[float]]) -> tuple[list[float], list[f
 TRAVERSAL_CHUNK = 10  # seeds per pool task
 
 
-def build_scene(robot: Robot, config: Config) -> Scene:
-    """Ground truth on the grid and at the query points, and the game's objects."""
+@dataclass(frozen=True)
+class LayoutSpec:
+    """Seeded object layouts (:func:`planner.layouts.sample_layouts`); ``n`` = 0: none."""
+
+    n: int = 0
+    seed: int = 0
+    min_distance: float = 0.05  # m from the reachability boundary
+
+
+Layouts = tuple[tuple[GameObject, ...], ...]
+
+
+def resolve_layouts(robot: Robot, config: Config, spec: LayoutSpec | None) -> Layouts:
+    """The layouts of ``spec`` for ``robot`` (empty when ``spec`` is None or n = 0)."""
+    if spec is None or spec.n <= 0:
+        return ()
+    gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
+    return tuple(sample_layouts(robot, gt, spec.n, spec.seed, spec.min_distance))
+
+
+def build_scene(robot: Robot, config: Config, layouts: LayoutSpec | Layouts | None = None) -> Scene:
+    """Ground truth on the grid and at the query points, the game's objects and layouts.
+
+    ``layouts``: a :class:`LayoutSpec` to draw, or layouts already drawn.
+    """
     gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
     qp = query_points(robot)
     raw = robot.objects
@@ -150,6 +205,10 @@ def build_scene(robot: Robot, config: Config) -> Scene:
     objects = objects_from_dicts(
         {**o, "reachable": bool(r)} for o, r in zip(raw, o_reach, strict=True)
     )
+    if isinstance(layouts, LayoutSpec) or layouts is None:
+        extra = resolve_layouts(robot, config, layouts)
+    else:
+        extra = tuple(tuple(layout) for layout in layouts)
     return Scene(
         name=robot.name,
         grid_points=gt.points,
@@ -158,49 +217,85 @@ def build_scene(robot: Robot, config: Config) -> Scene:
         query_truth=np.asarray(classify_points(robot, qp), dtype=bool),
         objects=objects,
         scale=robot.workspace_scale,
+        layouts=extra,
     )
 
 
 @dataclass(frozen=True)
 class SimTask:
-    """One unit of work: a robot's belief or static plan, or a chunk of traversal seeds."""
+    """One unit of work: a robot's planned method(s), or a chunk of traversal seeds.
+
+    A belief or static task plans belief's selection and measures every method of
+    ``with_methods`` (default: ``method`` alone) on it: static demonstrates
+    belief's pairs, so the two are planned together.
+    """
 
     robot: str
     method: str
     seeds: tuple[int, ...] = ()
+    with_methods: tuple[str, ...] = ()
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        return self.with_methods or (self.method,)
 
 
 # per process: planners and scenes keyed by robot and config hash
 _CONTEXT: dict[str, tuple[Planner, Scene]] = {}
 
 
-def _context(name: str, config: Config) -> tuple[Planner, Scene]:
-    key = f"{name}:{config.hash()}"
+def _context(name: str, config: Config, layouts: Layouts = ()) -> tuple[Planner, Scene]:
+    key = f"{name}:{config.hash()}:{hash(layouts)}"
     if key not in _CONTEXT:
         robot = load_robot(name)
-        _CONTEXT[key] = (build_planner(robot, config), build_scene(robot, config))
+        _CONTEXT[key] = (build_planner(robot, config), build_scene(robot, config, layouts))
     planner, scene = _CONTEXT[key]
     planner.failures.clear()
     return planner, scene
 
 
-def planned_paths(planner: Planner, method: str, max_demos: int, config: Config) -> list[list]:
+def planned_paths(
+    planner: Planner, method: str | Sequence[str], max_demos: int, config: Config
+) -> dict[str, list[list]]:
     """End-effector paths after each t = 1..max_demos, as ``paths[t - 1]`` = the t-demo plan.
 
-    The greedy selector is incremental (the t-demo plan is the first t demos of the
-    ``max_demos`` plan), so it plans once; the other selectors plan each t anew.
+    ``method``: ``"belief"``, ``"static_own"`` (static's own selection), or ``"static"``
+    or a tuple of both (belief's selection, then static on belief's pairs); returns
+    ``{method: plans}``. The greedy selector is incremental (the t-demo plan is the
+    first t demos of the ``max_demos`` plan), so it plans once; the other selectors
+    plan each t anew.
     """
     params = config.taskplan
+    methods = (method,) if isinstance(method, str) else tuple(method)
+    if methods == ("static_own",):
+        cost_plans = _plans(planner, max_demos, params, "static")
+        return {"static_own": [[d.path for d in p] for p in cost_plans]}
+    if set(methods) - {"belief", "static"}:
+        raise PlannerError(f"planned_paths: unknown method(s) {methods}")
+    belief = _plans(planner, max_demos, params, "belief")
+    out: dict[str, list[list]] = {}
+    if "belief" in methods:
+        out["belief"] = [[d.path for d in p] for p in belief]
+    if "static" in methods:
+        if params.selector == "greedy":  # one REMP-T over the longest plan's pairs
+            static = [d.path for d in on_pairs(planner, belief[-1], "static")]
+            out["static"] = [static[:t] for t in range(1, max_demos + 1)]
+        else:
+            out["static"] = [[d.path for d in on_pairs(planner, p, "static")] for p in belief]
+    return out
+
+
+def _plans(planner: Planner, max_demos: int, params: Any, cost: str) -> list[list]:
+    """Demos of the t-demo plan for t = 1..max_demos (one plan when greedy)."""
     if params.selector == "greedy":
-        demos = select(planner, max_demos, method, params)
-        paths = [d.path for d in demos]
-        return [paths[:t] for t in range(1, max_demos + 1)]
-    return [[d.path for d in select(planner, t, method, params)] for t in range(1, max_demos + 1)]
+        demos = select(planner, max_demos, cost, params)
+        return [demos[:t] for t in range(1, max_demos + 1)]
+    return [select(planner, t, cost, params) for t in range(1, max_demos + 1)]
 
 
 def _measures_of_plans(
     scene: Scene, model: belief_model.BeliefModel, plans: list[list], temperature: float
-) -> dict[str, list[float]]:
+) -> dict[str, list]:
     # plans[t - 1] holds t paths; when each is a prefix of the next, one pass suffices
     last = plans[-1]
     nested = all(
@@ -209,41 +304,51 @@ def _measures_of_plans(
     )
     if nested:
         return measures_after_each(scene, model, last, temperature)
-    out: dict[str, list[float]] = {"iou": [], "iou_queries": [], "reward": []}
+    out: dict[str, list] = {}
     for paths in plans:
         m = measures_after_each(scene, model, paths, temperature)
-        for key in out:
-            out[key].append(m[key][-1])
+        for key, values in m.items():
+            out.setdefault(key, []).append(values[-1])
     return out
 
 
 def run_sim_task(
-    task: SimTask, config: Config, max_demos: int, human: belief_model.BeliefModel | None
+    task: SimTask,
+    config: Config,
+    max_demos: int,
+    human: belief_model.BeliefModel | None,
+    layouts: Layouts = (),
 ) -> dict[str, Any]:
     """Plan one task with ``config`` and measure it with the human model ``human``.
 
     ``human`` is the simulated participant's belief model (default: the planner's own,
-    ``config.belief``). Returns ``{"task", "series": [per seed or one {iou, ...}],
+    ``config.belief``). Returns ``{"task", "series": [per seed or one {iou, ...}] of
+    ``task.method``, "by_method": {method: series} for every method of the task,
     "seconds", "failures"}``.
     """
     t0 = time.perf_counter()
-    planner, scene = _context(task.robot, config)
+    planner, scene = _context(task.robot, config, layouts)
     model = config.belief if human is None else human
     temperature = config.human.temperature
-    series = []
-    if task.method in ("belief", "static"):
-        plans = planned_paths(planner, task.method, max_demos, config)
-        series.append(_measures_of_plans(scene, model, plans, temperature))
+    by_method: dict[str, list] = {}
+    if task.method in ("belief", "static", "static_own"):
+        for method, plans in planned_paths(planner, task.methods, max_demos, config).items():
+            by_method[method] = [_measures_of_plans(scene, model, plans, temperature)]
     elif task.method == "traversal":
         margin = config.taskplan.target_margin
+        series = []
         for seed in task.seeds:
             demos = traversal_demos(planner, max_demos, seed, config.traversal, margin)
             series.append(measures_after_each(scene, model, [d.path for d in demos], temperature))
+        by_method["traversal"] = series
     else:
-        raise PlannerError(f"unknown method {task.method!r}; expected belief|static|traversal")
+        raise PlannerError(
+            f"unknown method {task.method!r}; expected one of {'|'.join(ALL_METHODS)}"
+        )
     return {
         "task": task,
-        "series": series,
+        "series": by_method[task.method],
+        "by_method": by_method,
         "seconds": time.perf_counter() - t0,
         "failures": list(planner.failures),
     }
@@ -254,13 +359,18 @@ def _run_star(args: tuple) -> dict[str, Any]:
 
 
 def make_sim_tasks(robots: Sequence[str], methods: Sequence[str], n_seeds: int) -> list[SimTask]:
+    """Tasks per robot: belief and static in one task, static_own, traversal chunks."""
     tasks = []
+    planned = tuple(m for m in ("belief", "static") if m in methods)
     for robot in robots:
         for method in methods:
             if method == "traversal":
                 for i in range(0, n_seeds, TRAVERSAL_CHUNK):
                     seeds = tuple(range(i, min(i + TRAVERSAL_CHUNK, n_seeds)))
                     tasks.append(SimTask(robot, method, seeds))
+            elif method in planned:
+                if method == planned[0]:
+                    tasks.append(SimTask(robot, method, with_methods=planned))
             else:
                 tasks.append(SimTask(robot, method))
     return tasks
@@ -300,17 +410,21 @@ def simulate(
     workers: int | None = None,
     human_gamma: float | None = None,
     progress: Callable[[str], None] | None = None,
+    layouts: LayoutSpec | None = None,
+    human: belief_model.BeliefModel | None = None,
 ) -> dict[str, Any]:
     """The simulation results in STUDY.md section 2's shape, plus a ``"meta"`` entry.
 
     ``human_gamma`` changes the simulated participant's gamma only; the planner
     keeps ``config.belief`` (the sensitivity runs at gamma / 2 and 2 gamma).
+    ``human`` replaces the simulated participant's whole belief model (the planner
+    keeps ``config.belief``); ``layouts`` adds ``reward_layouts``.
     """
     robots = list(config.robots if robots is None else robots)
     methods = list(methods)
-    bad = set(methods) - set(METHODS)
+    bad = set(methods) - set(ALL_METHODS)
     if bad:
-        raise PlannerError(f"unknown method(s) {sorted(bad)}; expected {list(METHODS)}")
+        raise PlannerError(f"unknown method(s) {sorted(bad)}; expected {list(ALL_METHODS)}")
     if max_demos < 1:
         raise PlannerError(f"max_demos: expected >= 1, got {max_demos}")
     workers = config.workers if workers is None else workers
@@ -320,21 +434,25 @@ def simulate(
         name: configs[name].traversal.n_seeds if n_seeds is None else n_seeds for name in robots
     }
     tasks = [t for name in robots for t in make_sim_tasks([name], methods, seeds[name])]
-    # ground truth first, in this process (cached on disk for the workers)
+    # ground truth first, in this process (cached on disk for the workers); layouts too
+    drawn: dict[str, Layouts] = {}
     for name in robots:
         ground_truth(load_robot(name), configs[name].ground_truth.resolution[name], workers)
+        drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts)
     jobs = []
     for task in tasks:
         cfg = configs[task.robot]
-        human = None if human_gamma is None else replace(cfg.belief, gamma=float(human_gamma))
-        jobs.append((task, cfg, max_demos, human))
+        model = human
+        if human_gamma is not None:
+            model = replace(human or cfg.belief, gamma=float(human_gamma))
+        jobs.append((task, cfg, max_demos, model, drawn[task.robot]))
     done = [0]
 
     def on_done(out: dict[str, Any]) -> None:
         done[0] += 1
         if progress:
             task = out["task"]
-            what = f"{task.robot} {task.method}"
+            what = f"{task.robot} {'+'.join(task.methods)}"
             if task.seeds:
                 what += f" seeds {task.seeds[0]}-{task.seeds[-1]}"
             failed = f", {len(out['failures'])} failed solve(s) skipped" if out["failures"] else ""
@@ -346,15 +464,23 @@ def simulate(
     for name in robots:
         entry: dict[str, Any] = {}
         for method in methods:
-            mine = [r for r in results if r["task"].robot == name and r["task"].method == method]
-            series = [s for r in mine for s in r["series"]]
+            mine = [r for r in results if r["task"].robot == name and method in r["by_method"]]
+            series = [s for r in mine for s in r["by_method"][method]]
             if method != "traversal":
                 entry[method] = {k: series[0][k] for k in ("iou", "iou_queries", "reward")}
+                if "reward_by_layout" in series[0]:
+                    mean, se = mean_and_se(np.asarray(series[0]["reward_by_layout"]).T.tolist())
+                    entry[method]["reward_layouts"] = mean
+                    entry[method]["reward_layouts_se"] = se
                 continue
             rec: dict[str, Any] = {}
             for key in ("iou", "iou_queries", "reward"):
                 mean, se = mean_and_se([s[key] for s in series])
                 rec[key], rec[f"{key}_se"] = mean, se
+            if "reward_by_layout" in series[0]:
+                # per layout, the mean over seeds; then mean and SE over layouts
+                per_layout = np.mean([s["reward_by_layout"] for s in series], axis=0)  # (T, L)
+                rec["reward_layouts"], rec["reward_layouts_se"] = mean_and_se(per_layout.T.tolist())
             rec["n_seeds"] = len(series)
             entry[method] = rec
         out["robots"][name] = entry
@@ -366,8 +492,24 @@ def simulate(
         "temperature": {n: configs[n].human.temperature for n in robots},
         "planner_gamma": {n: configs[n].belief.gamma for n in robots},
         "human_gamma": {
-            n: configs[n].belief.gamma if human_gamma is None else float(human_gamma)
+            n: (human or configs[n].belief).gamma if human_gamma is None else float(human_gamma)
             for n in robots
+        },
+        "human_belief": {
+            n: dataclasses.asdict(human or configs[n].belief)
+            | {"kind": (human or configs[n].belief).KIND}
+            | ({} if human_gamma is None else {"gamma": float(human_gamma)})
+            for n in robots
+        },
+        "methods": methods,
+        "layouts": None
+        if layouts is None or layouts.n == 0
+        else {
+            "n": layouts.n,
+            "seed": layouts.seed,
+            "min_distance_m": layouts.min_distance,
+            "objects": "2 reachable + 2 unreachable, grid nodes, >= 0.03 m apart",
+            "drawn": {n: [[o.to_dict() for o in layout] for layout in drawn[n]] for n in robots},
         },
         "reward": "exact expectation over the Boltzmann human's and the robot's choices",
         "seconds": round(time.perf_counter() - t0, 1),
@@ -389,7 +531,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--methods",
         default=",".join(METHODS),
-        help="comma-separated subset of belief,static,traversal",
+        help="comma-separated subset of belief,static,traversal,static_own (static: "
+        "belief's pairs with the static cost; static_own: static's own greedy selection)",
     )
     p.add_argument("--max-demos", type=int, default=10, help="demonstrations (default 10)")
     p.add_argument("--json", type=Path, default=None, help="results JSON file to write")
@@ -421,6 +564,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="the simulated human's gamma (the planner keeps the config's)",
     )
+    p.add_argument(
+        "--layouts",
+        type=int,
+        default=0,
+        help="also report the reward over this many seeded object layouts (reward_layouts)",
+    )
+    p.add_argument("--layout-seed", type=int, default=0, help="seed of the layouts (default 0)")
+    p.add_argument(
+        "--layout-distance",
+        type=float,
+        default=0.05,
+        help="objects at least this far (m) from the reachability boundary (default 0.05)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run_simulate)
 
@@ -445,6 +601,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         workers=args.workers,
         human_gamma=args.human_gamma,
         progress=log,
+        layouts=LayoutSpec(args.layouts, args.layout_seed, args.layout_distance),
     )
     text = json.dumps(results, indent=1) + "\n"
     if args.json is not None:
@@ -456,7 +613,10 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from planner.plots import plot_simulation
 
-        for path in plot_simulation(results, args.plot):
+        measures = ["iou", "reward", "iou_queries"]
+        if args.layouts > 0:
+            measures.append("reward_layouts")
+        for path in plot_simulation(results, args.plot, measures=measures):
             if log:
                 log(f"wrote {path}")
     return 0

@@ -8,11 +8,14 @@
   (Algorithm 3, exhaustive over ordered sequences of distinct pairs, refused
   beyond a budget) and :func:`incremental` (Algorithm 2).
 
-Belief and static run the same selection; they differ only in the trajectory
-cost (``cost="belief"`` uses the simulated human's current belief,
-``cost="static"`` the uniform prior b0). Each selection scores a candidate by
-sigma after the candidate's own trajectory, with the belief of its own
-condition's previous demonstrations.
+Conditions (:func:`plan_condition`): *belief* runs the configured selection with
+the belief cost (``cost="belief"``: the simulated human's current belief); *static*
+demonstrates belief's own (start, target) pairs, in belief's order, with the static
+cost (``cost="static"``: the uniform prior b0), so the two differ only in the
+trajectory: a functional robot has no model of the human to choose its tasks with.
+*static_own* (a sensitivity variant, never in the bundle) runs the selection itself
+with the static cost, each candidate scored by sigma after its own trajectory under
+the belief of static's previous demonstrations.
 """
 
 from __future__ import annotations
@@ -309,6 +312,49 @@ def incremental(planner: Planner, cost: str, params: TaskPlanParams) -> list[Dem
             break
         previous = sigma
     return best
+
+
+def on_pairs(planner: Planner, demos: Sequence[Demo], cost: str) -> list[Demo]:
+    """REMP-T (Algorithm 1) with ``cost`` over the pairs of ``demos``, in their order.
+
+    The planner's earlier failures are kept (REMP-T itself starts afresh).
+    """
+    failures = list(planner.failures)
+    pairs = []
+    for d in demos:
+        if d.pair is None:
+            raise PlannerError("on_pairs: a demonstration without a (start, target) pair")
+        pairs.append(d.pair)
+    out = remp_t(planner, pairs, cost)
+    planner.failures[:0] = failures
+    return out
+
+
+CONDITIONS = ("belief", "static", "static_own")
+
+
+def plan_condition(
+    planner: Planner,
+    kind: str,
+    n_demos: int,
+    params: TaskPlanParams,
+    belief_demos: Sequence[Demo] | None = None,
+) -> list[Demo]:
+    """The demonstrations of condition ``kind`` (one of :data:`CONDITIONS`).
+
+    ``belief``: the configured selection with the belief cost. ``static``: belief's
+    pairs in belief's order with the static cost (``belief_demos`` if given, else
+    belief's selection is run first). ``static_own``: the selection with the static cost.
+    """
+    if kind == "belief":
+        return select(planner, n_demos, "belief", params)
+    if kind == "static":
+        if belief_demos is None:
+            belief_demos = select(planner, n_demos, "belief", params)
+        return on_pairs(planner, belief_demos, "static")
+    if kind == "static_own":
+        return select(planner, n_demos, "static", params)
+    raise PlannerError(f"unknown condition {kind!r}; expected one of {list(CONDITIONS)}")
 
 
 def select(planner: Planner, n_demos: int, cost: str, params: TaskPlanParams) -> list[Demo]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.config import Config, from_dict, load_config
 from planner.constraints import constraint_violation
 from planner.robot import Robot
 
@@ -24,3 +25,12 @@ def assert_valid_trajectory(
     assert np.all(ee_q[1:, 1] >= ws["y"][0] - 1e-6) and np.all(ee_q[1:, 1] <= ws["y"][1] + 1e-6)
     if ee is not None:
         np.testing.assert_allclose(np.asarray(ee), robot.ee_np(q), atol=2e-6)
+
+
+def small_config(**taskplan: float) -> Config:
+    """The tuned config, reduced: coarse grids, 12 waypoints, |S| x |G| = 2 x 4."""
+    raw = load_config().to_dict()
+    raw["taskplan"].update({"n_starts": 2, "n_targets": 4, **taskplan})
+    raw["remp"].update(n_waypoints=12)
+    raw["ground_truth"]["resolution"] = {"A": 0.01, "B": 0.01, "C": 0.05}
+    return from_dict(raw)
