@@ -1,4 +1,4 @@
-"""Command line: ``python -m planner {generate,simulate,tune} ...``.
+"""Command line: ``python -m planner {generate,simulate,tune,exact,sensitivity} ...``.
 
 Subcommands are registered from :data:`SUBCOMMANDS`: each entry names a module
 exposing ``add_parser(subparsers)``, which adds its parser and sets
@@ -21,6 +21,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("planner.cli", "write the stimulus bundle (STUDY.md section 4)"),
     "simulate": ("planner.simulation", "simulate the calibration and the game; write results"),
     "tune": ("planner.tune", "grid search of the planner's hyper-parameters"),
+    "exact": ("planner.exact", "Algorithm 3 (exact search) against greedy on a reduced S x G"),
+    "sensitivity": ("planner.sensitivity", "belief-model sensitivity of the simulated ordering"),
 }
 
 
