@@ -105,7 +105,7 @@ def _traversal_job(args: tuple[str, Config, int, tuple[int, ...]]) -> dict[str, 
 
 
 def _measure(scene: Any, model: bm.BeliefModel, paths: Sequence, temperature: float) -> dict:
-    m = measures_after_each(scene, model, paths, temperature)
+    m = measures_after_each(scene, model, paths, temperature, last_only=True)
     out = {"iou": m["iou"][-1], "reward": m["reward"][-1]}
     if "reward_by_layout" in m:
         out["reward_layouts"] = float(np.mean(m["reward_by_layout"][-1]))

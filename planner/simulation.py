@@ -124,11 +124,13 @@ def measures_after_each(
     model: belief_model.BeliefModel,
     paths: Sequence[np.ndarray],
     temperature: float,
+    last_only: bool = False,
 ) -> dict[str, list[float]]:
     """``iou``, ``iou_queries`` and ``reward`` after each of ``paths`` (end-effector (K, 2)).
 
     Each list has ``len(paths)`` entries: entry ``t - 1`` is after the first ``t`` demos.
     With layouts, ``reward_by_layout[t - 1]`` lists the reward of each layout.
+    ``last_only``: one entry, after all of ``paths``.
     """
     grid_n, query_n = len(scene.grid_points), len(scene.query_points)
     obj_n = len(scene.objects)
@@ -139,8 +141,10 @@ def measures_after_each(
     out: dict[str, list] = {"iou": [], "iou_queries": [], "reward": []}
     if scene.layouts:
         out["reward_by_layout"] = []
-    for path in paths:
+    for i, path in enumerate(paths):
         b = belief_model.update(model, b, points, np.asarray(path, dtype=float), scene.scale)
+        if last_only and i < len(paths) - 1:
+            continue
         est = belief_model.estimate(b)
         out["iou"].append(iou(est[:grid_n], scene.grid_truth))
         out["iou_queries"].append(iou(est[grid_n : grid_n + query_n], scene.query_truth))
