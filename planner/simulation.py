@@ -548,6 +548,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="write the figures (PNG and SVG) into DIR",
     )
     p.add_argument(
+        "--plot-stem",
+        default="simulation",
+        help="figure file names: STEM_iou.png etc. (default simulation)",
+    )
+    p.add_argument(
         "--config",
         type=Path,
         default=None,
@@ -620,7 +625,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         measures = ["iou", "reward", "iou_queries"]
         if args.layouts > 0:
             measures.append("reward_layouts")
-        for path in plot_simulation(results, args.plot, measures=measures):
+        for path in plot_simulation(results, args.plot, measures=measures, stem=args.plot_stem):
             if log:
                 log(f"wrote {path}")
     return 0
