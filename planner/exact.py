@@ -1,7 +1,7 @@
 """Algorithm 3 (the exact search over ordered pair sequences) against the greedy selection.
 
 The default S x G (3 x 8 = 24 pairs) puts Algorithm 3 over its budget at T = 4
-(about 2.6e5 REMP solves), so the planner runs the greedy selection. This module
+(267,744 REMP solves), so the planner runs the greedy selection. This module
 runs both on a reduced S x G (default 2 starts x 5 targets: 10 pairs, 5,860 solves
 for T = 1..4) with the belief cost and reports, for each T, the objective sigma
 (the calibration error over the workspace grid, lower is better) and the
