@@ -1,4 +1,4 @@
-"""The stimulus bundle of STUDY.md section 4, generated from one config.
+"""The stimulus bundle of docs/protocol.md, section 4, generated from one config.
 
 ``generate_bundle(config)`` plans every robot x condition and returns the
 bundle as a plain dict. Work is split into tasks (one per robot for belief and
@@ -277,7 +277,7 @@ def generate_bundle(
     workers: int | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """Plan every robot x condition of ``config``; the STUDY.md section 4 bundle."""
+    """Plan every robot x condition of ``config``; the docs/protocol.md, section 4 bundle."""
     workers = config.workers if workers is None else workers
     t0 = time.perf_counter()
     robots = {name: load_robot(name) for name in config.robots}

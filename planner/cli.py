@@ -1,36 +1,25 @@
 """Command line: ``python -m planner {generate,simulate,tune,exact,sensitivity} ...``.
 
-Subcommands are registered from :data:`SUBCOMMANDS`: each entry names a module
-exposing ``add_parser(subparsers)``, which adds its parser and sets
-``func`` (called with the parsed arguments, returning an exit code). A module
-that is not there yet still shows in ``--help`` with a placeholder.
+Each command's module exposes ``add_parser(subparsers)``, which adds its parser and sets
+``func`` (called with the parsed arguments, returning an exit code). A module that fails
+to import fails the command line, with its own traceback: nothing is hidden.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 from pathlib import Path
 
 from planner import PlannerError, __version__
 
-# name -> (module providing add_parser, one-line help used by the placeholder)
-SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "generate": ("planner.cli", "write the stimulus bundle (STUDY.md section 4)"),
-    "simulate": ("planner.simulation", "simulate the calibration and the game; write results"),
-    "tune": ("planner.tune", "grid search of the planner's hyper-parameters"),
-    "exact": ("planner.exact", "Algorithm 3 (exact search) against greedy on a reduced S x G"),
-    "sensitivity": ("planner.sensitivity", "belief-model sensitivity of the simulated ordering"),
-}
-
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """The ``generate`` subcommand."""
     p = subparsers.add_parser(
         "generate",
-        help=SUBCOMMANDS["generate"][1],
+        help="write the stimulus bundle (docs/protocol.md, section 4)",
         description="Plan all robots x conditions and write the bundle.",
     )
     p.add_argument("--out", required=True, type=Path, help="bundle JSON file to write")
@@ -65,22 +54,6 @@ def run_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _placeholder(
-    name: str,
-    help_text: str,
-    subparsers: argparse._SubParsersAction,
-    reason: str = "not available yet",
-) -> None:
-    p = subparsers.add_parser(name, help=f"{help_text} ({reason})")
-    p.add_argument("rest", nargs=argparse.REMAINDER)
-
-    def run(_args: argparse.Namespace) -> int:
-        print(f"planner {name}: {reason}", file=sys.stderr)
-        return 2
-
-    p.set_defaults(func=run)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m planner",
@@ -89,26 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"planner {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
-    for name, (module_name, help_text) in SUBCOMMANDS.items():
-        try:
-            module = (
-                sys.modules[__name__]
-                if module_name == __name__
-                else importlib.import_module(module_name)
-            )
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            _placeholder(name, help_text, subparsers)
-            continue
-        except Exception as exc:  # a broken sibling command must not take the others down
-            _placeholder(
-                name, help_text, subparsers, f"unavailable: {module_name} failed to import: {exc!r}"
-            )
-            continue
-        if not hasattr(module, "add_parser"):  # the module exists but has no command yet
-            _placeholder(name, help_text, subparsers)
-            continue
+    from planner import exact, sensitivity, simulation, tune
+
+    add_parser(subparsers)
+    for module in (simulation, tune, exact, sensitivity):
         module.add_parser(subparsers)
     return parser
 

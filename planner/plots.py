@@ -1,6 +1,6 @@
 """The paper's simulation figures: IoU and reward against the number of demonstrations.
 
-Input is the JSON of ``python -m planner simulate`` (STUDY.md section 2); output is
+Input is the JSON of ``python -m planner simulate`` (docs/protocol.md, section 2); output is
 one figure per measure, one panel per robot, the three methods as lines and
 traversal's standard error over its seeds as a band, written as PNG and SVG.
 """
@@ -89,22 +89,3 @@ def plot_simulation(
             written.append(path)
         plt.close(fig)
     return written
-
-
-def markdown_table(results: Mapping[str, Any], measure: str, decimals: int = 3) -> str:
-    """Markdown table of one measure: a row per robot x method, a column per T (mean ± SE)."""
-    robots = results["robots"]
-    n = max(len(s[measure]) for m in robots.values() for s in m.values())
-    head = "| robot | method | " + " | ".join(f"T={t}" for t in range(1, n + 1)) + " |"
-    rule = "|---|---|" + "---:|" * n
-    rows = [head, rule]
-    for robot, methods in robots.items():
-        for method, series in methods.items():
-            values = series[measure]
-            se = series.get(f"{measure}_se")
-            cells = [
-                f"{v:.{decimals}f}" + (f" ± {se[i]:.{decimals}f}" if se else "")
-                for i, v in enumerate(values)
-            ]
-            rows.append(f"| {robot} | {method} | " + " | ".join(cells) + " |")
-    return "\n".join(rows)

@@ -417,7 +417,7 @@ def simulate(
     layouts: LayoutSpec | None = None,
     human: belief_model.BeliefModel | None = None,
 ) -> dict[str, Any]:
-    """The simulation results in STUDY.md section 2's shape, plus a ``"meta"`` entry.
+    """The simulation results in docs/protocol.md, section 2's shape, plus a ``"meta"`` entry.
 
     ``human_gamma`` changes the simulated participant's gamma only; the planner
     keeps ``config.belief`` (the sensitivity runs at gamma / 2 and 2 gamma).

@@ -1,4 +1,4 @@
-"""The simulation study: measures, the JSON of STUDY.md section 2, and the paper's ordering."""
+"""The simulation study: measures, the JSON of docs/protocol.md, section 2, and the paper's ordering."""
 
 from __future__ import annotations
 
