@@ -26,10 +26,10 @@ from planner.config import Config, canonical_json
 from planner.reachability import classify_points, ground_truth, query_points
 from planner.remp import build_remp
 from planner.robot import Robot, load_robot
+from planner.stimuli import SCHEMA, Bundle
 from planner.taskplan import Demo, Planner, on_pairs, select, start_set, target_set
 from planner.traversal import iou_curve, traversal_demos
 
-SCHEMA = "calib.stimuli/1"
 DECIMALS = 6
 SEED_CHUNK = 50
 
@@ -345,6 +345,8 @@ def generate_bundle(
     }
     bundle = rounded(bundle)
     bundle["content_hash"] = content_hash(bundle)
+    # Never write a bundle that the study's own contract would refuse to read.
+    Bundle.from_json(bundle)
     progress.message(
         f"bundle {bundle['content_hash'][:12]} in {time.perf_counter() - t0:.1f} s "
         f"(ground truth computed: {sum(gt_seconds.values()):.1f} s)"

@@ -19,6 +19,7 @@ from typing import Any
 from planner import PlannerError
 from planner.belief import BeliefModel, make_model
 from planner.remp import RempParams
+from planner.stimuli import CONDITIONS
 
 DEFAULT_CONFIG = Path(__file__).parent / "configs" / "tuned-v1.json"  # the grid search's winner
 
@@ -69,7 +70,7 @@ class GroundTruthParams:
 class Config:
     version: str = "0"
     robots: tuple[str, ...] = ("A", "B", "C")
-    conditions: tuple[str, ...] = ("belief", "static", "traversal")
+    conditions: tuple[str, ...] = CONDITIONS
     demos_per_robot: int = 4
     seed: int = 0
     workers: int = 2
@@ -150,7 +151,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
         else:
             kwargs[key] = value
     cfg = _build(Config, kwargs, "top level")
-    bad = set(cfg.conditions) - {"belief", "static", "traversal"}
+    bad = set(cfg.conditions) - set(CONDITIONS)
     if bad:
         raise PlannerError(f"config conditions: unknown {sorted(bad)}")
     if cfg.taskplan.selector not in ("greedy", "fixed_t", "incremental"):

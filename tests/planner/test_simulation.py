@@ -1,4 +1,4 @@
-"""The simulation study: measures, the JSON of docs/protocol.md, section 2, and the paper's ordering."""
+"""The simulation study: its measures, its JSON (docs/protocol.md, section 2), its ordering."""
 
 from __future__ import annotations
 

@@ -14,7 +14,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-CONDITIONS = ("belief", "static", "traversal")
+from planner.stimuli import CONDITIONS, SCHEMA
+
 FPS = 30.0
 DEMO_FRAMES = 46  # 1.5 s per demonstration
 
@@ -107,7 +108,7 @@ def _robot(name: str, kind: str, links: list[float], n_query: int, display: int)
 
 def synthetic_bundle() -> dict[str, Any]:
     bundle: dict[str, Any] = {
-        "schema": "calib.stimuli/1",
+        "schema": SCHEMA,
         "config_hash": hashlib.sha256(b"synthetic test bundle").hexdigest(),
         "planner_version": "test",
         "hyperparameters": {},
