@@ -12,10 +12,18 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 from app.participant_schemas import storable
 from app.services import debug_links
 from app.services.observations import Selection
-from app.vocabulary import Mode
+from app.vocabulary import Category, Mode
 
-# The participants list's categories: a status, or excluded (whatever the status).
-Category = Literal["active", "completed", "abandoned", "excluded"]
+__all__ = [
+    "AnalysisQuery",
+    "Category",
+    "DebugLinkIn",
+    "DebugLinkOut",
+    "PilotIn",
+    "ReasonIn",
+    "RecruitmentIn",
+]
+
 MAX_TARGET = 100_000
 
 Reason = Annotated[

@@ -13,6 +13,7 @@ from typing import Literal, get_args
 from planner.stimuli import CONDITIONS, Condition
 
 __all__ = [
+    "CATEGORIES",
     "CONDITIONS",
     "CONDITION_PAIRS",
     "LIKERT_ITEMS",
@@ -22,6 +23,7 @@ __all__ = [
     "SOURCES",
     "STATUSES",
     "STUDY_ID",
+    "Category",
     "Condition",
     "LikertItem",
     "Mode",
@@ -48,6 +50,10 @@ SOURCES: tuple[Source, ...] = get_args(Source)
 
 Status = Literal["active", "completed", "abandoned"]
 STATUSES: tuple[Status, ...] = get_args(Status)
+
+# The participants list's categories: a status, or excluded (whatever the status).
+Category = Literal[Status, "excluded"]
+CATEGORIES: tuple[Category, ...] = get_args(Category)
 
 RobotStepKind = Literal["calibration", "estimate", "collaboration", "survey"]
 ROBOT_STEP_KINDS: tuple[RobotStepKind, ...] = get_args(RobotStepKind)

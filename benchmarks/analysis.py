@@ -52,11 +52,11 @@ from app.models import (  # noqa: E402
 )
 from app.services.stimuli import prepare  # noqa: E402
 from app.services.study_config import load_study_config  # noqa: E402
+from app.vocabulary import CONDITIONS, LIKERT_ITEMS  # noqa: E402
 from tests.support.bundle import write_synthetic_bundle  # noqa: E402
 from tests.support.server import LiveServer  # noqa: E402
 
-CONDITIONS = ("belief", "static", "traversal")
-ITEMS = ("reachability", "predictability", "reliability", "trust")
+ITEMS = LIKERT_ITEMS
 TOKEN = "bench-token-" + "3f9a1c7e5b2d4f60a8c1e3b5d7f9a2c4"
 
 
@@ -78,6 +78,7 @@ def fill(database_url: str, bundle_path: Path, n: int, seed: int = 0) -> dict[st
                     "public_id": str(uuid.uuid4()),
                     "token_hash": hashlib.sha256(f"bench{i}".encode()).hexdigest(),
                     "worker_id": f"BENCH{i:06d}",
+                    "worker_key": f"bench{i:06d}",
                     "assignment_id": f"A{i}",
                     "hit_id": "BENCH",
                     "source": "mturk",

@@ -69,7 +69,7 @@ class GroundTruthParams:
 @dataclass(frozen=True)
 class Config:
     version: str = "0"
-    robots: tuple[str, ...] = ("A", "B", "C")
+    robots: tuple[str, ...] = ("A", "B", "C")  # the robot files planned (robots/*.json)
     conditions: tuple[str, ...] = CONDITIONS
     demos_per_robot: int = 4
     seed: int = 0

@@ -30,7 +30,7 @@ from app.models import (
 from app.services.assignment import close_if_targets_met, completed_counts
 from app.services.observations import effective_status, ground_truth
 from app.services.simulated import model_from_bundle
-from app.vocabulary import CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
+from app.vocabulary import CATEGORIES, CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
 from planner.belief import BeliefModel
 from planner.belief import prior as belief_prior
 from planner.belief import update as belief_update
@@ -38,7 +38,6 @@ from planner.game import from_moves
 from planner.metrics import iou, iou_of_indices
 from planner.stimuli import Bundle
 
-CATEGORIES = ("active", "completed", "abandoned", "excluded")
 MAX_PER_PAGE = 200
 # Far past any study (200 a page), and small enough that the offset fits every database's
 # integer: a page number from a URL is clamped to it, never sent to the database as is.
@@ -152,7 +151,7 @@ def overview(
         ).where(Participant.mode == mode)
     ).all()
     table: dict[str, dict[str, int]] = {c: dict.fromkeys(CATEGORIES, 0) for c in CONDITIONS}
-    totals = dict.fromkeys(CATEGORIES, 0)
+    totals: dict[str, int] = dict.fromkeys(CATEGORIES, 0)
     live_now = 0
     durations: list[float] = []
     for status, excluded, condition, last_seen, consent_at, completed_at in people:
