@@ -16,6 +16,9 @@ from app.vocabulary import Mode
 
 # The participants list's categories: a status, or excluded (whatever the status).
 Category = Literal["active", "completed", "abandoned", "excluded"]
+# How the participants list is ordered: by arrival, or by a computed measure.
+ParticipantSort = Literal["created", "minutes", "iou", "reward"]
+SortOrder = Literal["asc", "desc"]
 MAX_TARGET = 100_000
 
 Reason = Annotated[

@@ -15,9 +15,11 @@ from app.admin_schemas import (
     Category,
     DebugLinkIn,
     DebugLinkOut,
+    ParticipantSort,
     PilotIn,
     ReasonIn,
     RecruitmentIn,
+    SortOrder,
 )
 from app.deps import (
     AdminUser,
@@ -60,6 +62,9 @@ def participants(
     condition: Condition | None = None,
     mode: Mode | None = None,
     q: Annotated[str | None, Query(max_length=200)] = None,
+    flagged: bool | None = None,
+    sort: ParticipantSort = "created",
+    order: SortOrder = "desc",
     page: Annotated[int, Query(ge=1, le=dashboard.MAX_PAGE)] = 1,
     per_page: Annotated[int, Query(ge=1, le=dashboard.MAX_PER_PAGE)] = 50,
 ) -> dict[str, Any]:
@@ -70,6 +75,9 @@ def participants(
         condition=condition,
         mode=mode,
         search=q,
+        flagged=flagged,
+        sort=sort,
+        order=order,
         page=page,
         per_page=per_page,
     )
@@ -172,6 +180,7 @@ def export(
         "views",
         "events",
         "demographics",
+        "steps",
     ],
     format: Literal["csv", "json"] = "csv",
     identify: bool = False,

@@ -22,7 +22,7 @@ from app.deps import (
     SettingsDep,
 )
 from app.services import analysis as analysis_service
-from app.services import auth, dashboard, exports, observations, pilot
+from app.services import auth, dashboard, exports, observations, pilot, quality
 from app.services import power as power_service
 from app.services.stimuli import get_bundle
 from app.templating import templates
@@ -233,6 +233,9 @@ def participants(
     condition: str | None = None,
     mode: str | None = None,
     q: str | None = None,
+    flagged: str | None = None,
+    sort: str | None = None,
+    order: str | None = None,
     page: int = 1,
     per_page: int = 50,
 ) -> HTMLResponse:
@@ -241,7 +244,11 @@ def participants(
         "condition": condition if condition in analysis_service.CONDITIONS else None,
         "mode": mode if mode in MODES else None,
         "q": (q or "").strip()[:200] or None,
+        "flagged": flagged if flagged in ("true", "false") else None,
     }
+    # A value edited into the URL falls back to the default order.
+    sort = sort if sort in dashboard.SORTS else "created"
+    order = order if order in ("asc", "desc") else "desc"
     data = dashboard.list_participants(
         session,
         abandon_after_minutes=settings.abandon_after_minutes,
@@ -249,6 +256,9 @@ def participants(
         condition=filters["condition"],
         mode=filters["mode"],
         search=filters["q"],
+        flagged=None if filters["flagged"] is None else filters["flagged"] == "true",
+        sort=sort,
+        order=order,
         # A page number edited into the URL is clamped, never handed to the database as is.
         page=max(1, min(page, dashboard.MAX_PAGE)),
         per_page=max(1, min(per_page, dashboard.MAX_PER_PAGE)),
@@ -262,6 +272,9 @@ def participants(
         data=data,
         filters=filters,
         query=query,
+        sort=sort,
+        order=order,
+        sorts=dashboard.SORTS,
         categories=dashboard.CATEGORIES,
         conditions=analysis_service.CONDITIONS,
         modes=MODES,
@@ -288,6 +301,8 @@ def participant(
         detail=detail,
         history=history,
         replay_json=json.dumps(replay),
+        flag_meanings=quality.FLAGS,
+        longest_step=max((s["seconds"] or 0.0 for s in detail["steps"]), default=0.0),
     )
 
 

@@ -27,6 +27,7 @@ from app.models import (
     StimulusSet,
     Study,
 )
+from app.services import quality
 from app.services.assignment import close_if_targets_met, completed_counts
 from app.services.observations import effective_status, ground_truth
 from app.services.simulated import model_from_bundle
@@ -210,6 +211,15 @@ def _status_clause(status: str, abandon_after_minutes: float, now: datetime) -> 
     return and_(not_excluded, Participant.status == status)
 
 
+SORTS = ("created", "minutes", "iou", "reward")
+
+
+def study_min_minutes(session: Session) -> float:
+    """The speeder threshold of the stored study config (``quality.min_minutes``)."""
+    study = session.get(Study, STUDY_ID)
+    return quality.min_minutes(study.config if study is not None else None)
+
+
 def list_participants(
     session: Session,
     *,
@@ -218,13 +228,22 @@ def list_participants(
     condition: str | None = None,
     mode: str | None = None,
     search: str | None = None,
+    flagged: bool | None = None,
+    sort: str = "created",
+    order: str = "desc",
     page: int = 1,
     per_page: int = 50,
     now: datetime | None = None,
 ) -> dict[str, Any]:
+    """A page of participants, each with its quality flags, minutes, mean IoU and total
+    reward. ``flagged`` keeps the flagged (``True``) or unflagged (``False``) ones; ``sort``
+    orders by arrival (the default, in SQL) or by minutes, IoU or reward (computed for
+    every matching participant first; missing values last in either order)."""
     now = now or datetime.now(UTC)
     per_page = max(1, min(per_page, MAX_PER_PAGE))
     page = max(1, min(page, MAX_PAGE))
+    sort = sort if sort in SORTS else "created"
+    descending = order != "asc"
     clauses: list[Any] = []
     if status:
         clauses.append(_status_clause(status, abandon_after_minutes, now))
@@ -239,22 +258,85 @@ def list_participants(
         like = f"%{search.strip()}%"
         clauses.append(or_(Participant.public_id.like(like), Participant.worker_id.like(like)))
     where = and_(*clauses) if clauses else and_(True)
-    total = int(
-        session.execute(select(func.count()).select_from(Participant).where(where)).scalar_one()
+    threshold = study_min_minutes(session)
+    by_arrival = (
+        (Participant.created_at.desc(), Participant.id.desc())
+        if descending
+        else (Participant.created_at.asc(), Participant.id.asc())
     )
-    rows = session.scalars(
-        select(Participant)
-        .where(where)
-        .order_by(Participant.created_at.desc(), Participant.id.desc())
-        .offset((page - 1) * per_page)
-        .limit(per_page)
-    ).all()
+    offset = (page - 1) * per_page
+    assessed: dict[int, quality.Quality] = {}
+    if flagged is None and sort == "created":
+        total = int(
+            session.execute(select(func.count()).select_from(Participant).where(where)).scalar_one()
+        )
+        rows = list(
+            session.scalars(
+                select(Participant)
+                .where(where)
+                .order_by(*by_arrival)
+                .offset(offset)
+                .limit(per_page)
+            ).all()
+        )
+    else:
+        # Flags and scores are computed, not stored: every matching participant is assessed
+        # (a fixed number of queries for all of them), then the page is cut.
+        light = session.execute(
+            select(
+                Participant.id,
+                Participant.public_id,
+                Participant.status,
+                Participant.stimulus_set_id,
+                Participant.robot_order,
+                Participant.consent_at,
+                Participant.completed_at,
+                Participant.last_seen_at,
+            )
+            .where(where)
+            .order_by(*by_arrival)
+        ).all()
+        if flagged is not None or sort in ("iou", "reward"):
+            assessed = quality.assess(session, light, threshold)
+        if flagged is not None:
+            light = [r for r in light if bool(assessed[r.id].flags) == flagged]
+
+        def value(r: Any) -> float | None:
+            if sort == "minutes":
+                return quality.minutes_of(r)
+            if sort in ("iou", "reward"):
+                return getattr(assessed[r.id], sort)
+            return None
+
+        if sort != "created":
+            known = [r for r in light if value(r) is not None]
+            missing = [r for r in light if value(r) is None]
+            # Stable: equal values keep the arrival order.
+            known.sort(key=lambda r: value(r) or 0.0, reverse=descending)
+            light = known + missing
+        total = len(light)
+        wanted = [r.id for r in light[offset : offset + per_page]]
+        loaded = {
+            p.id: p for p in session.scalars(select(Participant).where(Participant.id.in_(wanted)))
+        }
+        rows = [loaded[i] for i in wanted]
+    missing_quality = [p for p in rows if p.id not in assessed]
+    assessed.update(quality.assess(session, missing_quality, threshold))
+    items = []
+    for p in rows:
+        item = summary(p, abandon_after_minutes, now)
+        q = assessed[p.id]
+        item.update(flags=q.names, minutes=q.minutes, iou=q.iou, reward=q.reward)
+        items.append(item)
     return {
-        "items": [summary(p, abandon_after_minutes, now) for p in rows],
+        "items": items,
         "total": total,
         "page": page,
         "per_page": per_page,
         "pages": max(1, math.ceil(total / per_page)),
+        "sort": sort,
+        "order": "desc" if descending else "asc",
+        "flagged": flagged,
     }
 
 
@@ -411,8 +493,16 @@ def participant_detail(
                 "views": sum(1 for v in views if v.robot == robot),
             }
         )
+    step_events = sorted((e for e in events if e.kind == "step"), key=lambda e: e.id)
+    steps = quality.step_times(p.consent_at, ((e.data or {}, e.created_at) for e in step_events))
+    assessed = quality.assess(session, [p], study_min_minutes(session))[p.id]
     return {
         "participant": summary(p, abandon_after_minutes, now),
+        "flags": [f.to_dict() for f in assessed.flags],
+        "minutes": assessed.minutes,
+        "iou": assessed.iou,
+        "reward": assessed.reward,
+        "steps": [s.to_dict() for s in steps],
         "completion_code": p.completion_code,
         "user_agent": p.user_agent,
         "stimulus_set_id": p.stimulus_set_id,

@@ -24,6 +24,7 @@ import zipfile
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from itertools import groupby
 from typing import IO, Any
 
 from sqlalchemy import and_, select
@@ -38,8 +39,11 @@ from app.models import (
     Participant,
     Rating,
     StimulusSet,
+    Study,
 )
 from app.services.observations import Selection, ground_truth, observations
+from app.services.quality import FLAGS, assess, min_minutes, step_times
+from app.vocabulary import STUDY_ID
 
 PSEUDONYM_HEX = 16
 
@@ -83,6 +87,24 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             _c("last_seen_at", "datetime", "time of the last request (UTC)"),
             _c("completed_at", "datetime", "completion time (UTC), empty if not completed"),
             _c("duration_minutes", "number", "completed_at - consent_at in minutes"),
+            _c(
+                "minutes",
+                "number",
+                "consent to completion, or to the last request if not completed, in minutes",
+            ),
+            _c(
+                "flags",
+                "string",
+                "quality flags that fired, separated by ';' (empty: none); they inform, nothing "
+                "is excluded by them: "
+                + "; ".join(f"{name}: {meaning}" for name, meaning in FLAGS.items()),
+            ),
+            _c(
+                "completion_code",
+                "string",
+                "the code the participant was given at the end (TEST-... for sandbox and debug "
+                "runs), empty if not completed",
+            ),
         ),
     ),
     "observations": (
@@ -182,6 +204,24 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             _c("created_at", "datetime", "when (UTC)"),
         ),
     ),
+    "steps": (
+        "one row per participant x step reached, timed on the server's clock: the "
+        "instructions begin at consent, each step ends when its answer is accepted and the "
+        "next begins then",
+        (
+            PID,
+            _c("index", "integer", "the step, 0 (instructions) to 14 (done)"),
+            _c(
+                "kind",
+                "string",
+                "instructions, calibration, estimate, collaboration, survey, demographics or done",
+            ),
+            _c("robot", "string", "the robot of a robot's step, empty otherwise"),
+            _c("started_at", "datetime", "when the step began (UTC)"),
+            _c("finished_at", "datetime", "when it ended (UTC); empty for the current step"),
+            _c("seconds", "number", "finished_at - started_at; empty for the current step"),
+        ),
+    ),
     "demographics": (
         "one row per participant who answered the demographics step",
         (
@@ -227,8 +267,12 @@ def _where(options: ExportOptions) -> Any:
 
 def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
     rows = []
-    for p in session.scalars(select(Participant).where(_where(o)).order_by(Participant.id)):
+    people = session.scalars(select(Participant).where(_where(o)).order_by(Participant.id)).all()
+    study = session.get(Study, STUDY_ID)
+    assessed = assess(session, people, min_minutes(study.config if study else None))
+    for p in people:
         start, end = p.consent_at, p.completed_at
+        q = assessed[p.id]
         rows.append(
             {
                 "participant_id": p.public_id,
@@ -252,6 +296,9 @@ def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
                 "duration_minutes": (end - start).total_seconds() / 60.0
                 if start is not None and end is not None
                 else None,
+                "minutes": q.minutes,
+                "flags": ";".join(q.names),
+                "completion_code": p.completion_code,
             }
         )
     return rows
@@ -394,6 +441,29 @@ def _events(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
     ]
 
 
+def _steps(session: Session, o: ExportOptions) -> Iterator[dict[str, Any]]:
+    """Streamed: one pass over the participants and their ``step`` events, in order."""
+    query = (
+        select(
+            Participant.id,
+            Participant.public_id,
+            Participant.consent_at,
+            Event.data,
+            Event.created_at,
+        )
+        .outerjoin(Event, and_(Event.participant_id == Participant.id, Event.kind == "step"))
+        .where(_where(o))
+        .order_by(Participant.id, Event.id)
+    )
+    rows = session.execute(query, execution_options={"yield_per": 10_000})
+    for _pid, group in groupby(rows, key=lambda r: r[0]):
+        events = list(group)
+        public_id, consent_at = events[0][1], events[0][2]
+        changes = [(data or {}, at) for _i, _p, _c, data, at in events if at is not None]
+        for step in step_times(consent_at, changes):
+            yield {"participant_id": public_id, **step.to_dict()}
+
+
 BUILDERS: dict[str, Callable[[Session, ExportOptions], Iterable[dict[str, Any]]]] = {
     "participants": _participants,
     "observations": _observations,
@@ -410,6 +480,7 @@ BUILDERS: dict[str, Callable[[Session, ExportOptions], Iterable[dict[str, Any]]]
         (DemoView.participant_id, DemoView.id),
     ),
     "events": _events,
+    "steps": _steps,
     "demographics": _simple(
         Demographics, ("age", "gender", "feedback", "created_at"), (Demographics.participant_id,)
     ),

@@ -210,13 +210,12 @@ def _load_answers(
     return out
 
 
-def observations(session: Session, selection: Selection | None = None) -> list[dict[str, Any]]:
-    """One dict per participant x robot of the selection (keys: OBSERVATION_COLUMNS)."""
-    selection = selection or Selection()
-    people = _participants(session, selection)
-    if not people:
-        return []
-    truth = ground_truth(session, {p.stimulus_set_id for p in people})
+def answers_of(
+    session: Session, people: Sequence[Any], truth: Mapping[int, Mapping[str, RobotStimuli]]
+) -> dict[int, dict[str, RobotAnswers]]:
+    """The stored answers of ``people`` (rows with ``id``, ``public_id``, ``status``,
+    ``stimulus_set_id`` and ``robot_order``) per participant id and robot: a few queries
+    for all of them, and a completed participant's read once per process."""
     with _answers_lock:
         cached = {
             p.id: _answers_cache[p.public_id] for p in people if p.public_id in _answers_cache
@@ -233,6 +232,17 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
             for p in missing:
                 if p.status == "completed":
                     _answers_cache[p.public_id] = loaded[p.id]
+    return answers
+
+
+def observations(session: Session, selection: Selection | None = None) -> list[dict[str, Any]]:
+    """One dict per participant x robot of the selection (keys: OBSERVATION_COLUMNS)."""
+    selection = selection or Selection()
+    people = _participants(session, selection)
+    if not people:
+        return []
+    truth = ground_truth(session, {p.stimulus_set_id for p in people})
+    answers = answers_of(session, people, truth)
 
     rewards: dict[tuple[Any, ...], float | None] = {}
     rows = []

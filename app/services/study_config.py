@@ -81,6 +81,12 @@ def _verify(data: Any, path: Path) -> None:
     for key in ("completion_code", "completion_url"):
         if not data["prolific"].get(key):
             fail(f"prolific.{key} is missing")
+    quality = data.get("quality", {})
+    if not isinstance(quality, dict):
+        fail("quality must be an object")
+    minutes = quality.get("min_minutes", 5)
+    if isinstance(minutes, bool) or not isinstance(minutes, int | float) or not minutes > 0:
+        fail("quality.min_minutes must be a number of minutes above 0")
 
 
 @lru_cache(maxsize=8)
