@@ -31,6 +31,7 @@ from app.deps import (
     require_admin_api,
 )
 from app.services import dashboard, debug_links, exports, figures, observations, pilot
+from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.vocabulary import Condition, Mode
 
@@ -81,6 +82,13 @@ def participants(
         page=page,
         per_page=per_page,
     )
+
+
+@router.get("/monitor")
+def monitor(_admin: AdminUser, session: SessionDep, settings: SettingsDep) -> dict[str, Any]:
+    """The active participants, their step and time on it; ``stalled`` after 10 minutes
+    without a request."""
+    return monitor_service.monitor(session, settings.abandon_after_minutes)
 
 
 @router.get("/participants/{participant_id}")

@@ -23,6 +23,7 @@ from app.deps import (
 )
 from app.services import analysis as analysis_service
 from app.services import auth, dashboard, exports, observations, pilot, quality
+from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.services.stimuli import get_bundle
 from app.templating import templates
@@ -172,6 +173,8 @@ def overview(
         data=data,
         pilot=pilot_data,
         pilot_run=pilot.RUNS.status(session),
+        monitor=monitor_service.monitor(session, settings.abandon_after_minutes),
+        stalled_after=monitor_service.STALLED_AFTER_MINUTES,
         categories=dashboard.CATEGORIES,
     )
 
