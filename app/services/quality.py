@@ -76,7 +76,8 @@ def step_times(
                 at,
             )
         )
-        index, kind, robot, started = int(nxt["index"]), str(nxt["kind"]), nxt.get("robot"), at
+        index = int(nxt.get("index", out[-1].index + 1))
+        kind, robot, started = str(nxt.get("kind", "")), nxt.get("robot"), at
     out.append(StepTime(index, kind, robot, started, None))
     return out
 

@@ -20,6 +20,7 @@ from app import models
 from app.db import build_engine
 from app.main import create_app
 from app.participant_client import RobotContext, Walk, drive, take_study
+from app.services.quality import hidden_seconds, step_times
 from app.services.study_config import load_study_config
 from tests.app.admin_factory import AUTH as FACTORY_AUTH
 from tests.app.admin_factory import (
@@ -467,3 +468,32 @@ def test_a_page_of_participants_costs_the_same_queries_for_10_or_60(
     many = queries_for_a_page()
     assert many == few, (few, many)
     assert many <= 20
+
+
+def test_hidden_time_counts_in_calibration_steps_and_until_the_last_request() -> None:
+    t0 = datetime(2026, 1, 1, tzinfo=UTC)
+
+    def at(seconds: float) -> datetime:
+        return t0 + timedelta(seconds=seconds)
+
+    order = ["A", "B", "C"]
+    events = [
+        ("page_hidden", 0, at(0)),  # the instructions: not a demonstration
+        ("page_visible", 0, at(100)),
+        ("page_hidden", 1, at(110)),  # robot A's calibration: 4 s
+        ("page_hidden", 1, at(112)),  # hidden again while hidden: the first one counts
+        ("page_visible", 1, at(114)),
+        ("page_visible", 2, at(120)),  # visible without a hide: nothing
+        ("page_hidden", 5, at(200)),  # robot B's calibration, never visible again
+    ]
+    assert hidden_seconds(order, events, at(207)) == 11.0
+    assert hidden_seconds(order, events[:-1], at(207)) == 4.0
+    assert hidden_seconds(order, [("page_hidden", 2, at(0))], at(50)) == 0.0  # an estimate
+
+
+def test_a_participant_without_step_changes_is_at_the_instructions_since_consent() -> None:
+    consent = datetime(2026, 1, 1, tzinfo=UTC)
+    (only,) = step_times(consent, [])
+    assert (only.index, only.kind, only.robot) == (0, "instructions", None)
+    assert only.started_at == consent
+    assert only.finished_at is None and only.seconds is None
