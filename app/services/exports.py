@@ -595,6 +595,18 @@ def dictionary_markdown() -> str:
         lines += [f"| `{c.name}` | {c.type} | {c.description} |" for c in cols]
         lines.append("")
     lines += [
+        "## Quality flags",
+        "",
+        "The participants table's `flags` column names the flags that fired, separated by",
+        "`;`. They are computed on the server from the stored times and answers and only",
+        "inform: nothing excludes a participant automatically.",
+        "",
+        "| flag | fires when |",
+        "|---|---|",
+    ]
+    lines += [f"| `{name}` | {meaning} |" for name, meaning in FLAGS.items()]
+    lines.append("")
+    lines += [
         "Files: `<table>.csv` (empty cell = missing, booleans TRUE/FALSE, times ISO 8601 UTC) and",
         "`<table>.json` (a list of records). Worker and assignment ids are HMAC-SHA256 pseudonyms",
         "under the server's secret key unless the archive was made with identify=true.",

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import io
+import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -370,6 +371,13 @@ def test_the_steps_export_times_every_step_reached(client: TestClient) -> None:
     for name in ("speeder", "quiz_retries", "hidden_during_demos", "all_or_none"):
         assert name in flags_doc
     assert "straightline" in flags_doc and "fast_game" in flags_doc
+    archive = zipfile.ZipFile(
+        io.BytesIO(client.get("/api/admin/export/archive", headers=AUTH).content)
+    )
+    readme = archive.read("README.md").decode()
+    assert "## steps" in readme and "## Quality flags" in readme and "| `fast_game` |" in readme
+    archived = list(csv.DictReader(io.StringIO(archive.read("steps.csv").decode())))
+    assert archived == rows
 
 
 # -- the list: filters, sorting, queries ----------------------------------------------------
