@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -14,8 +15,9 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.db import build_engine
-from tests.app.test_quality import AUTH, walk
-from tests.support.participant import client_for, prepared_settings
+from app.participant_client import drive, take_study
+from tests.app.test_quality import AUTH, Policy, walk
+from tests.support.participant import Bot, client_for, prepared_settings
 
 
 @pytest.fixture
@@ -77,3 +79,32 @@ def test_the_monitor_lists_active_participants_with_their_step(client: TestClien
     assert rows[quiet.session["participant_id"]]["stalled"] is True
     assert rows[quiet.session["participant_id"]]["step"]["kind"] == "survey"
     assert client.get("/api/admin/monitor").status_code == 401
+
+
+def test_the_monitor_follows_a_participant_step_by_step(client: TestClient) -> None:
+    """Checked after every answer of a running bot: the monitor's step is the server's."""
+    waiting = walk(client, "M-waiting", until="estimate")  # another one, paused mid-study
+    seen: list[int] = []
+
+    def check(_call: Any, response: Any) -> None:
+        body = response.json() if response.content else None
+        if not isinstance(body, dict) or "step" not in body:
+            return
+        rows = {
+            r["participant_id"]: r
+            for r in client.get("/api/admin/monitor", headers=AUTH).json()["participants"]
+        }
+        pid = body.get("participant_id") or own["id"]
+        own["id"] = pid
+        if body["step"]["kind"] == "done":
+            assert pid not in rows  # completed: no longer taking the study
+        else:
+            assert rows[pid]["step"] == body["step"]
+            assert rows[pid]["seconds_on_step"] < 60 and rows[pid]["stalled"] is False
+        assert rows[waiting.session["participant_id"]]["step"]["kind"] == "estimate"
+        seen.append(body["step"]["index"])
+
+    own: dict[str, Any] = {"id": None}
+    bot = Bot(client, "M-running")
+    drive(take_study(bot.identity(), Policy()), client, on_answer=check)
+    assert sorted(set(seen)) == list(range(15))
