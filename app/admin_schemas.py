@@ -19,11 +19,16 @@ __all__ = [
     "Category",
     "DebugLinkIn",
     "DebugLinkOut",
+    "ParticipantSort",
     "PilotIn",
     "ReasonIn",
     "RecruitmentIn",
+    "SortOrder",
 ]
 
+# How the participants list is ordered: by arrival, or by a computed measure.
+ParticipantSort = Literal["created", "minutes", "iou", "reward"]
+SortOrder = Literal["asc", "desc"]
 MAX_TARGET = 100_000
 
 Reason = Annotated[

@@ -15,9 +15,11 @@ from app.admin_schemas import (
     Category,
     DebugLinkIn,
     DebugLinkOut,
+    ParticipantSort,
     PilotIn,
     ReasonIn,
     RecruitmentIn,
+    SortOrder,
 )
 from app.deps import (
     AdminUser,
@@ -29,6 +31,7 @@ from app.deps import (
     require_admin_api,
 )
 from app.services import dashboard, debug_links, exports, figures, observations, pilot
+from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.vocabulary import Condition, Mode
 
@@ -60,6 +63,9 @@ def participants(
     condition: Condition | None = None,
     mode: Mode | None = None,
     q: Annotated[str | None, Query(max_length=200)] = None,
+    flagged: bool | None = None,
+    sort: ParticipantSort = "created",
+    order: SortOrder = "desc",
     page: Annotated[int, Query(ge=1, le=dashboard.MAX_PAGE)] = 1,
     per_page: Annotated[int, Query(ge=1, le=dashboard.MAX_PER_PAGE)] = 50,
 ) -> dict[str, Any]:
@@ -70,9 +76,19 @@ def participants(
         condition=condition,
         mode=mode,
         search=q,
+        flagged=flagged,
+        sort=sort,
+        order=order,
         page=page,
         per_page=per_page,
     )
+
+
+@router.get("/monitor")
+def monitor(_admin: AdminUser, session: SessionDep, settings: SettingsDep) -> dict[str, Any]:
+    """The active participants, their step and time on it; ``stalled`` after 10 minutes
+    without a request."""
+    return monitor_service.monitor(session, settings.abandon_after_minutes)
 
 
 @router.get("/participants/{participant_id}")
@@ -172,6 +188,7 @@ def export(
         "views",
         "events",
         "demographics",
+        "steps",
     ],
     format: Literal["csv", "json"] = "csv",
     identify: bool = False,

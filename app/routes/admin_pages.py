@@ -22,11 +22,12 @@ from app.deps import (
     SettingsDep,
 )
 from app.services import analysis as analysis_service
-from app.services import auth, dashboard, exports, observations, pilot
+from app.services import auth, dashboard, exports, observations, pilot, quality
+from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.services.stimuli import get_bundle
 from app.templating import templates
-from app.vocabulary import MODES
+from app.vocabulary import CATEGORIES, MODES
 
 router = APIRouter(prefix="/admin", include_in_schema=False)
 
@@ -172,7 +173,9 @@ def overview(
         data=data,
         pilot=pilot_data,
         pilot_run=pilot.RUNS.status(session),
-        categories=dashboard.CATEGORIES,
+        monitor=monitor_service.monitor(session, settings.abandon_after_minutes),
+        stalled_after=monitor_service.STALLED_AFTER_MINUTES,
+        categories=CATEGORIES,
     )
 
 
@@ -233,15 +236,22 @@ def participants(
     condition: str | None = None,
     mode: str | None = None,
     q: str | None = None,
+    flagged: str | None = None,
+    sort: str | None = None,
+    order: str | None = None,
     page: int = 1,
     per_page: int = 50,
 ) -> HTMLResponse:
     filters = {
-        "status": status if status in dashboard.CATEGORIES else None,
+        "status": status if status in CATEGORIES else None,
         "condition": condition if condition in analysis_service.CONDITIONS else None,
         "mode": mode if mode in MODES else None,
         "q": (q or "").strip()[:200] or None,
+        "flagged": flagged if flagged in ("true", "false") else None,
     }
+    # A value edited into the URL falls back to the default order.
+    sort = sort if sort in dashboard.SORTS else "created"
+    order = order if order in ("asc", "desc") else "desc"
     data = dashboard.list_participants(
         session,
         abandon_after_minutes=settings.abandon_after_minutes,
@@ -249,6 +259,9 @@ def participants(
         condition=filters["condition"],
         mode=filters["mode"],
         search=filters["q"],
+        flagged=None if filters["flagged"] is None else filters["flagged"] == "true",
+        sort=sort,
+        order=order,
         # A page number edited into the URL is clamped, never handed to the database as is.
         page=max(1, min(page, dashboard.MAX_PAGE)),
         per_page=max(1, min(per_page, dashboard.MAX_PER_PAGE)),
@@ -262,7 +275,10 @@ def participants(
         data=data,
         filters=filters,
         query=query,
-        categories=dashboard.CATEGORIES,
+        sort=sort,
+        order=order,
+        sorts=dashboard.SORTS,
+        categories=CATEGORIES,
         conditions=analysis_service.CONDITIONS,
         modes=MODES,
     )
@@ -288,6 +304,8 @@ def participant(
         detail=detail,
         history=history,
         replay_json=json.dumps(replay),
+        flag_meanings=quality.FLAGS,
+        longest_step=max((s["seconds"] or 0.0 for s in detail["steps"]), default=0.0),
     )
 
 
