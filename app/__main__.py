@@ -35,6 +35,14 @@ def _prepare_study(settings: Settings) -> str:
 
     try:
         config = load_study_config(settings.study_config)
+        if settings.is_production and config.has_example_prolific_code:
+            sys.exit(
+                "calib: refusing to start in production: the study config's Prolific "
+                f"completion code is the shipped example ({config.prolific_code}), which "
+                "anyone can read; set your Prolific study's own code in a study config "
+                "named by CALIB_STUDY_CONFIG (a study that does not recruit on Prolific "
+                "needs an unguessable value there too)"
+            )
         stimulus_set = prepare(
             settings.resolved_database_url,
             settings.resolved_stimuli,

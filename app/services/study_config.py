@@ -46,6 +46,12 @@ class StudyConfig:
     def prolific_code(self) -> str:
         return str(self.data["prolific"]["completion_code"])
 
+    @property
+    def has_example_prolific_code(self) -> bool:
+        """Whether the Prolific completion code is still the shipped config's example: a
+        code anyone can read here, which Prolific would accept as proof of completion."""
+        return self.prolific_code == load_study_config(None).prolific_code
+
     def prolific_url(self, code: str) -> str:
         return str(self.data["prolific"]["completion_url"]).replace("{code}", code)
 

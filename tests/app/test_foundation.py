@@ -141,3 +141,26 @@ def test_api_docs_are_served_in_development_only(tmp_path: Path) -> None:
     with TestClient(create_app(production)) as client:
         assert [client.get(path).status_code for path in paths] == [404, 404, 404, 404]
         assert client.get("/healthz").status_code == 200
+
+
+def test_production_refuses_the_example_prolific_code(tmp_path: Path) -> None:
+    from app.__main__ import _prepare_study
+    from app.services.study_config import DEFAULT_STUDY_CONFIG
+    from tests.support.bundle import write_synthetic_bundle
+
+    bundle = write_synthetic_bundle(tmp_path / "stimuli.json")
+    database = f"sqlite:///{(tmp_path / 'calib.sqlite3').as_posix()}"
+    upgrade(database)
+    settings = Settings(
+        env="production", var_dir=tmp_path, database_url=database, stimuli=bundle, **STRONG
+    )
+    with pytest.raises(SystemExit) as refused:
+        _prepare_study(settings)
+    assert "Prolific completion code is the shipped example" in str(refused.value)
+    # The researcher's own config, with the study's own code, starts.
+    own = json.loads(DEFAULT_STUDY_CONFIG.read_text())
+    own["prolific"]["completion_code"] = "C7Q2XK9M"
+    path = tmp_path / "study.json"
+    path.write_text(json.dumps(own))
+    settings.study_config = path
+    assert "content hash" in _prepare_study(settings)
