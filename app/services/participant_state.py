@@ -26,15 +26,12 @@ _TABLE: Table = Participant.__table__  # type: ignore[assignment]
 class ParticipantState:
     id: int
     public_id: str
-    worker_id: str
-    assignment_id: str
     source: str
     mode: str
     condition: str
     robot_order: list[str]
     step_index: int
     status: str
-    excluded: bool
     stimulus_set_id: int
     game_seed: int
     completion_code: str | None

@@ -4,8 +4,6 @@ exclusion flow, recruitment, the analysis computed from stored answers, figures.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -22,9 +20,6 @@ from tests.app.admin_factory import (
     RobotAnswers,
     add_participant,
     reachable_queries,
-    session_for,
-    settings_for,
-    store_bundle,
 )
 
 
@@ -56,15 +51,6 @@ def all_routes(app: Any) -> list[tuple[str, str]]:
 
     walk(app.routes, "")
     return found
-
-
-@pytest.fixture
-def world(database_url: str, tmp_path: Path) -> Iterator[dict[str, Any]]:
-    settings = settings_for(database_url, tmp_path)
-    session = session_for(settings)
-    stimulus_set = store_bundle(session)
-    yield {"settings": settings, "session": session, "set": stimulus_set}
-    session.close()
 
 
 def client_for(world: dict[str, Any]) -> TestClient:

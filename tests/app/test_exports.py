@@ -176,13 +176,19 @@ for (n in names(d)) cat(n, class(d[[n]]), "\\n")
 """
 
 
-def test_each_csv_table_reads_in_r(
-    client: tuple[TestClient, dict[str, Any]], tmp_path: Path
-) -> None:
-    rscript = shutil.which("Rscript")
-    if rscript is None:
+@pytest.fixture
+def rscript() -> str:
+    """R's command-line front end; in CI its absence fails the test (no skip)."""
+    found = shutil.which("Rscript")
+    if found is None:
         unavailable("Rscript (Debian: r-base-core) to read the exports in R")
-    assert rscript is not None
+    assert found is not None
+    return found
+
+
+def test_each_csv_table_reads_in_r(
+    client: tuple[TestClient, dict[str, Any]], tmp_path: Path, rscript: str
+) -> None:
     test_client, _ = client
     classes: dict[str, dict[str, str]] = {}
     for table in TABLES:
@@ -292,12 +298,8 @@ def test_csv_cells_never_start_a_formula(formulas: tuple[TestClient, dict[str, A
 
 
 def test_r_reads_the_formula_guarded_cells(
-    formulas: tuple[TestClient, dict[str, Any]], tmp_path: Path
+    formulas: tuple[TestClient, dict[str, Any]], tmp_path: Path, rscript: str
 ) -> None:
-    rscript = shutil.which("Rscript")
-    if rscript is None:
-        unavailable("Rscript (Debian: r-base-core) to read the exports in R")
-    assert rscript is not None
     client, _ids = formulas
     script = """
     args <- commandArgs(trailingOnly = TRUE)

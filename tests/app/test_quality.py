@@ -31,9 +31,6 @@ from tests.app.admin_factory import (
     RobotAnswers,
     add_participant,
     reachable_queries,
-    session_for,
-    settings_for,
-    store_bundle,
 )
 from tests.support.participant import (
     CORRECT_ANSWERS,
@@ -381,15 +378,6 @@ def test_the_steps_export_times_every_step_reached(client: TestClient) -> None:
 
 
 # -- the list: filters, sorting, queries ----------------------------------------------------
-
-
-@pytest.fixture
-def world(database_url: str, tmp_path: Path) -> Iterator[dict[str, Any]]:
-    settings = settings_for(database_url, tmp_path)
-    session = session_for(settings)
-    stimulus_set = store_bundle(session)
-    yield {"settings": settings, "session": session, "set": stimulus_set}
-    session.close()
 
 
 def test_the_list_sorts_by_minutes_iou_and_reward(world: dict[str, Any]) -> None:
