@@ -15,8 +15,9 @@ from contextlib import contextmanager, suppress
 from functools import lru_cache
 from pathlib import Path
 from threading import RLock
+from weakref import WeakKeyDictionary
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -114,7 +115,11 @@ def build_engine(url: str) -> Engine:
 
         @event.listens_for(engine, "begin")
         def _sqlite_begin(connection):
-            mode = connection.get_execution_options().get("sqlite_begin", "DEFERRED")
+            # A Connection's write transaction asks for IMMEDIATE through its info (one
+            # dict lookup); a Session's through its execution options.
+            mode = connection.info.pop(_BEGIN_MODE, None) or connection.get_execution_options().get(
+                "sqlite_begin", "DEFERRED"
+            )
             # Straight to the driver: BEGIN has no result, and this runs on every request.
             connection.connection.driver_connection.execute(f"BEGIN {mode}")
 
@@ -130,6 +135,21 @@ def get_engine(url: str) -> Engine:
 @lru_cache
 def get_sessionmaker(url: str) -> sessionmaker[Session]:
     return sessionmaker(bind=get_engine(url), expire_on_commit=False)
+
+
+_BEGIN_MODE = "calib_sqlite_begin"
+_database_keys: WeakKeyDictionary[Engine, str] = WeakKeyDictionary()
+
+
+def database_key(db: Session | Connection) -> str:
+    """The database a session or connection works on, as a string to key caches by
+    (rendering an engine's URL costs more than a dictionary lookup, and this runs on
+    every participant request)."""
+    engine = db.engine if isinstance(db, Connection) else db.get_bind().engine
+    key = _database_keys.get(engine)
+    if key is None:
+        key = _database_keys[engine] = str(engine.url)
+    return key
 
 
 @contextmanager
@@ -162,3 +182,23 @@ def _committed(session: Session) -> Iterator[None]:
     except BaseException:
         session.rollback()
         raise
+
+
+@contextmanager
+def connection_write_transaction(conn: Connection) -> Iterator[Connection]:
+    """:func:`write_transaction` for a Core connection (the participant API's requests):
+    the same lock up front, without the ORM session's unit of work around it."""
+    if conn.in_transaction():
+        conn.commit()
+    if conn.dialect.name != "sqlite":
+        with conn.begin():
+            yield conn
+        return
+    with _SQLITE_WRITE_LOCK:
+        conn.info[_BEGIN_MODE] = "IMMEDIATE"
+        try:
+            transaction = conn.begin()
+        finally:
+            conn.info.pop(_BEGIN_MODE, None)
+        with transaction:
+            yield conn

@@ -7,7 +7,7 @@ from fastapi.staticfiles import StaticFiles
 
 from app import __version__
 from app.config import PROJECT_ROOT, Settings, get_settings
-from app.db import PRIVATE_DIR_MODE, get_sessionmaker, make_private
+from app.db import PRIVATE_DIR_MODE, get_engine, get_sessionmaker, make_private
 from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import BodyLimit, SecurityHeadersMiddleware
 
@@ -29,15 +29,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # user's alone (0700), even where it was created with the umask's mode.
     make_private(settings.var_dir, PRIVATE_DIR_MODE)
     app.state.sessionmaker = get_sessionmaker(settings.resolved_database_url)
+    # The participant API works on Core connections of the same engine (no ORM session).
+    app.state.engine = get_engine(settings.resolved_database_url)
     # The largest real body (an estimate, a page event, the demographics' feedback) is a
     # few KiB; anything far beyond is refused with 413 before it is read into memory.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     app.add_middleware(SecurityHeadersMiddleware, frame_ancestors=settings.resolved_frame_ancestors)
+    # Routes are matched in order: the participant API, which takes nearly every
+    # request, comes first.
+    app.include_router(participant_api.router)
+    participant_api.install_error_handlers(app)
     app.mount("/static", StaticFiles(directory=PROJECT_ROOT / "static"), name="static")
     app.include_router(health.router)
     app.include_router(pages.router)
-    app.include_router(participant_api.router)
-    participant_api.install_error_handlers(app)
     app.include_router(admin_api.router)
     app.include_router(admin_pages.router)
     admin_pages.install_error_handlers(app)

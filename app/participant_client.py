@@ -181,15 +181,18 @@ def take_study(identity: Identity, policy: Policy, until: str = "done") -> Scrip
                     yield detail["retry_after_ms"] / 1000.0
             step = (yield call("GET", "/api/session", "GET /api/session"))["step"]
         elif kind == "estimate":
-            # As the page does: the board draws the arm, so the demos come again.
-            data = yield call("GET", f"{base}/demonstrations", "GET demonstrations")
-            robot.geometry, robot.demos = data["robot"], data["demos"]
+            # As the page does: the board draws the arm from the demos, fetched again
+            # only by a walk that did not see this robot's calibration (a resumed one).
+            if not robot.demos:
+                data = yield call("GET", f"{base}/demonstrations", "GET demonstrations")
+                robot.geometry, robot.demos = data["robot"], data["demos"]
             robot.points = (yield call("GET", f"{base}/queries", "GET queries"))["points"]
             selected = {"selected": policy.estimate(robot)}
             step = (yield call("POST", f"{base}/estimate", "POST estimate", selected))["step"]
         elif kind == "collaboration":
-            data = yield call("GET", f"{base}/demonstrations", "GET demonstrations")
-            robot.geometry, robot.demos = data["robot"], data["demos"]
+            if not robot.demos:
+                data = yield call("GET", f"{base}/demonstrations", "GET demonstrations")
+                robot.geometry, robot.demos = data["robot"], data["demos"]
             game = yield call("GET", f"{base}/game", "GET game")
             robot.objects = game["objects"]
             robot.moves = [(m["human"], m["robot"]) for m in game["moves"]]

@@ -1,18 +1,27 @@
-"""FastAPI dependencies of the participant API, as Annotated aliases.
+"""What a participant API request needs, resolved once per request.
 
-Checks run in the order of docs/protocol.md, section 3: the session token (401), then the robot
-of the path (404); the body (422) and the step (409) come after, in the route.
+FastAPI solves each dependency of a route as its own step, with its own bookkeeping; for
+a request whose own work is a millisecond, a tree of small dependencies (settings, a
+session, the participant, the robot, the study config) cost a third of the server's
+CPU. A participant route therefore takes a single dependency, :data:`CurrentParticipant`,
+which holds all of them.
+
+Checks run in the order of docs/protocol.md, section 3: the session token (401), then the
+robot of the path (404); the body (422) and the step (409) come after, in the route.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
+from sqlalchemy import Connection, Engine
 
-from app.deps import SessionDep, SettingsDep
+from app.config import Settings
 from app.ratelimit import RateLimiter
 from app.services.answers import touch
 from app.services.assignment import abandonment_sweep
@@ -30,59 +39,82 @@ def _unauthorized(message: str) -> HTTPException:
     return HTTPException(401, message, headers={"WWW-Authenticate": "Bearer"})
 
 
-async def get_current_participant(
-    request: Request, session: SessionDep, settings: SettingsDep
-) -> ParticipantState:
-    """The participant of the session token: the Bearer header wins over the cookie."""
-    token = None
+def _token(request: Request) -> str:
+    """The session token: the Bearer header wins over the cookie."""
     header = request.headers.get("authorization")
     if header:
         scheme, _, value = header.partition(" ")
         if scheme.lower() != "bearer" or not value.strip():
             raise _unauthorized("The Authorization header must be 'Bearer TOKEN'.")
-        token = value.strip()
-    else:
-        token = request.cookies.get(SESSION_COOKIE)
+        return value.strip()
+    token = request.cookies.get(SESSION_COOKIE)
     if not token:
         raise _unauthorized("No session: please open the study from its link again.")
-    participant = by_token_hash(session, hash_token(token))
-    if participant is None:
-        raise _unauthorized("Unknown session: please open the study from its link again.")
-    now = datetime.now(UTC)
-    touch(session, participant, now, TOUCH_EVERY)
-    abandonment_sweep.run_if_due(session, now, timedelta(minutes=settings.abandon_after_minutes))
-    # No release(): the routes run on the event loop right after their dependencies, so
-    # the read transaction is not held across a wait; a GET goes on reading in it and an
-    # answer commits it before taking the write lock.
-    return participant
+    return token
 
 
-CurrentParticipant = Annotated[ParticipantState, Depends(get_current_participant)]
+@dataclass
+class ParticipantRequest:
+    """A participant's request: its database connection (Core, no ORM session), the
+    participant of its token, the robot of its path (if it has one) and the settings."""
+
+    db: Connection
+    participant: ParticipantState
+    settings: Settings
+    _robot: RobotView | None = None
+
+    @property
+    def robot(self) -> RobotView:
+        assert self._robot is not None, "a route without {robot} in its path"
+        return self._robot
+
+    @property
+    def study_config(self) -> StudyConfig:
+        return load_study_config(self.settings.study_config)
 
 
-async def get_robot(robot: str, participant: CurrentParticipant, session: SessionDep) -> RobotView:
-    """The robot of the path, from the participant's own stimulus set, or 404."""
-    robots = get_view(session, participant.stimulus_set_id).robots
-    if robot not in robots:
-        raise HTTPException(404, f"Unknown robot {robot!r}; the robots are {sorted(robots)}.")
-    return robots[robot]
+async def participant_request(request: Request) -> AsyncIterator[ParticipantRequest]:
+    settings: Settings = request.app.state.settings
+    token = _token(request)
+    engine: Engine = request.app.state.engine
+    # Taken from the pool here and given back when the route has answered. The routes
+    # run on the event loop right after this, so no transaction is held across a wait:
+    # a GET goes on reading in this one, and an answer commits it before taking the
+    # write lock.
+    with engine.connect() as db:
+        participant = by_token_hash(db, hash_token(token))
+        if participant is None:
+            raise _unauthorized("Unknown session: please open the study from its link again.")
+        robot = None
+        name = request.path_params.get("robot")
+        if name is not None:
+            robots = get_view(db, participant.stimulus_set_id).robots
+            if name not in robots:
+                raise HTTPException(
+                    404, f"Unknown robot {name!r}; the robots are {sorted(robots)}."
+                )
+            robot = robots[name]
+        now = datetime.now(UTC)
+        touch(db, participant, now, TOUCH_EVERY)
+        abandonment_sweep.run_if_due(db, now, timedelta(minutes=settings.abandon_after_minutes))
+        yield ParticipantRequest(db, participant, settings, robot)
 
 
-RobotParam = Annotated[RobotView, Depends(get_robot)]
+CurrentParticipant = Annotated[ParticipantRequest, Depends(participant_request)]
 
 
-async def get_study_config(settings: SettingsDep) -> StudyConfig:
-    return load_study_config(settings.study_config)
+async def get_study_config(request: Request) -> StudyConfig:
+    return load_study_config(request.app.state.settings.study_config)
 
 
 StudyConfigDep = Annotated[StudyConfig, Depends(get_study_config)]
 
 
-async def limit_session_creation(request: Request, settings: SettingsDep) -> None:
+async def limit_session_creation(request: Request) -> None:
     """``CALIB_SESSION_RATE_LIMIT`` new sessions a minute per client address (off at 0)."""
     limiter = getattr(request.app.state, "session_limiter", None)
     if limiter is None:
-        limiter = RateLimiter(settings.resolved_session_rate_limit)
+        limiter = RateLimiter(request.app.state.settings.resolved_session_rate_limit)
         request.app.state.session_limiter = limiter
     if not limiter.enabled:
         return

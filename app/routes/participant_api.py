@@ -24,7 +24,6 @@ from app.deps import SessionDep, SettingsDep
 from app.participant_deps import (
     SESSION_COOKIE,
     CurrentParticipant,
-    RobotParam,
     SessionRateLimit,
     StudyConfigDep,
 )
@@ -130,7 +129,8 @@ async def create_session(
 
 
 @router.get("/session")
-async def get_session(participant: CurrentParticipant) -> dict[str, Any]:
+async def get_session(call: CurrentParticipant) -> dict[str, Any]:
+    participant = call.participant
     step = current_step(participant)
     return {
         "participant_id": participant.public_id,
@@ -143,118 +143,101 @@ async def get_session(participant: CurrentParticipant) -> dict[str, Any]:
 
 
 @router.get("/instructions")
-async def get_instructions(
-    participant: CurrentParticipant, config: StudyConfigDep
-) -> dict[str, Any]:
-    return {"questions": config.questions}
+async def get_instructions(call: CurrentParticipant) -> dict[str, Any]:
+    return {"questions": call.study_config.questions}
 
 
 @router.post("/instructions")
-async def post_instructions(
-    body: InstructionsAnswer,
-    participant: CurrentParticipant,
-    session: SessionDep,
-    config: StudyConfigDep,
-) -> dict[str, Any]:
-    passed, wrong = answers.submit_instructions(session, participant, config, body.answers, _now())
-    return {"passed": passed, "wrong": wrong, "step": _step(participant)}
+async def post_instructions(body: InstructionsAnswer, call: CurrentParticipant) -> dict[str, Any]:
+    passed, wrong = answers.submit_instructions(
+        call.db, call.participant, call.study_config, body.answers, _now()
+    )
+    return {"passed": passed, "wrong": wrong, "step": _step(call.participant)}
 
 
 @router.get("/robots/{robot}/demonstrations")
-async def get_demonstrations(
-    robot: RobotParam, participant: CurrentParticipant, session: SessionDep
-) -> dict[str, Any]:
-    answers.require_unlocked(participant, robot.name)
+async def get_demonstrations(robot: str, call: CurrentParticipant) -> dict[str, Any]:
+    participant = call.participant
+    answers.require_unlocked(participant, robot)
     return {
-        "robot": robot.geometry,
-        "demos": robot.demos[participant.condition],
-        "viewed": answers.viewed_demos(session, participant, robot.name),
+        "robot": call.robot.geometry,
+        "demos": call.robot.demos[participant.condition],
+        "viewed": answers.viewed_demos(call.db, participant, robot),
     }
 
 
 @router.post("/robots/{robot}/views", status_code=204)
-async def post_view(
-    body: ViewReport,
-    robot: RobotParam,
-    participant: CurrentParticipant,
-    session: SessionDep,
-    settings: SettingsDep,
-) -> Response:
+async def post_view(robot: str, body: ViewReport, call: CurrentParticipant) -> Response:
     answers.record_view(
-        session,
-        participant,
-        robot,
+        call.db,
+        call.participant,
+        call.robot,
         body.demo_index,
         body.duration_ms,
         _now(),
-        clock=settings.view_clock,
+        clock=call.settings.view_clock,
     )
     return Response(status_code=204)
 
 
 @router.get("/robots/{robot}/queries")
-async def get_queries(robot: RobotParam, participant: CurrentParticipant) -> dict[str, Any]:
-    answers.require_unlocked(participant, robot.name)
-    return {"points": robot.queries}
+async def get_queries(robot: str, call: CurrentParticipant) -> dict[str, Any]:
+    answers.require_unlocked(call.participant, robot)
+    return {"points": call.robot.queries}
 
 
 @router.post("/robots/{robot}/estimate")
 async def post_estimate(
-    body: EstimateAnswer, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
+    robot: str, body: EstimateAnswer, call: CurrentParticipant
 ) -> dict[str, Any]:
-    answers.submit_estimate(session, participant, robot, body.selected, _now())
-    return {"step": _step(participant)}
+    answers.submit_estimate(call.db, call.participant, call.robot, body.selected, _now())
+    return {"step": _step(call.participant)}
 
 
 @router.get("/robots/{robot}/game")
-async def get_game(
-    robot: RobotParam, participant: CurrentParticipant, session: SessionDep
-) -> dict[str, Any]:
-    answers.require_unlocked(participant, robot.name)
-    return answers.game_state(session, participant, robot).to_dict()
+async def get_game(robot: str, call: CurrentParticipant) -> dict[str, Any]:
+    answers.require_unlocked(call.participant, robot)
+    return answers.game_state(call.db, call.participant, call.robot).to_dict()
 
 
 @router.post("/robots/{robot}/game/moves")
-async def post_move(
-    body: MoveRequest, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
-) -> dict[str, Any]:
-    answer = answers.play_move(session, participant, robot, body.object_id, _now())
-    return {**answer, "step": _step(participant)}
+async def post_move(robot: str, body: MoveRequest, call: CurrentParticipant) -> dict[str, Any]:
+    answer = answers.play_move(call.db, call.participant, call.robot, body.object_id, _now())
+    return {**answer, "step": _step(call.participant)}
 
 
 @router.post("/robots/{robot}/survey")
-async def post_survey(
-    body: SurveyAnswer, robot: RobotParam, participant: CurrentParticipant, session: SessionDep
-) -> dict[str, Any]:
-    answers.submit_survey(session, participant, robot, body.ratings.model_dump(), _now())
-    return {"step": _step(participant)}
+async def post_survey(robot: str, body: SurveyAnswer, call: CurrentParticipant) -> dict[str, Any]:
+    ratings = body.ratings.model_dump()
+    answers.submit_survey(call.db, call.participant, call.robot, ratings, _now())
+    return {"step": _step(call.participant)}
 
 
 @router.post("/demographics")
-async def post_demographics(
-    body: DemographicsAnswer,
-    participant: CurrentParticipant,
-    session: SessionDep,
-    config: StudyConfigDep,
-) -> dict[str, Any]:
+async def post_demographics(body: DemographicsAnswer, call: CurrentParticipant) -> dict[str, Any]:
     answers.submit_demographics(
-        session, participant, config, body.age, body.gender, body.feedback, _now()
+        call.db,
+        call.participant,
+        call.study_config,
+        body.age,
+        body.gender,
+        body.feedback,
+        _now(),
     )
-    return {"step": _step(participant)}
+    return {"step": _step(call.participant)}
 
 
 @router.post("/events", status_code=204)
-async def post_event(
-    body: ClientEvent, participant: CurrentParticipant, session: SessionDep
-) -> Response:
+async def post_event(body: ClientEvent, call: CurrentParticipant) -> Response:
     """What the page observed (tab hidden or shown, window resized, an error shown)."""
-    answers.record_client_event(session, participant, body.kind, body.data, _now())
+    answers.record_client_event(call.db, call.participant, body.kind, body.data, _now())
     return Response(status_code=204)
 
 
 @router.post("/complete")
-async def post_complete(participant: CurrentParticipant, config: StudyConfigDep) -> dict[str, Any]:
-    return {**answers.completion(participant, config), "step": _step(participant)}
+async def post_complete(call: CurrentParticipant) -> dict[str, Any]:
+    completion = answers.completion(call.participant, call.study_config)
+    return {**completion, "step": _step(call.participant)}
 
 
 def install_error_handlers(app: FastAPI) -> None:

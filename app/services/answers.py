@@ -18,10 +18,9 @@ from contextlib import contextmanager
 from datetime import datetime, timedelta
 from typing import Any, Protocol
 
-from sqlalchemy import Table, bindparam, func, insert, select
-from sqlalchemy.orm import Session
+from sqlalchemy import Connection, Table, bindparam, func, insert, select
 
-from app.db import write_transaction
+from app.db import connection_write_transaction
 from app.models import (
     Base,
     Demographics,
@@ -88,48 +87,60 @@ def _describe(step: Step) -> str:
     return step.kind if step.robot is None else f"{step.kind} of robot {step.robot}"
 
 
-def _insert(session: Session, model: type[Base], *rows: dict[str, Any]) -> None:
+def _insert(db: Connection, model: type[Base], *rows: dict[str, Any]) -> None:
     """Write rows at once, in the open transaction, as Core statements on the table: the
     answers' rows are never read back as objects, and the ORM's bulk path cost more than
     the insert."""
-    table: Table = model.__table__  # type: ignore[assignment]
-    session.connection().execute(insert(table), list(rows))
+    db.execute(_INSERTS[model], list(rows))
 
 
-def _touch(session: Session, participant: ParticipantState, now: datetime) -> None:
+class _Inserts(dict[type[Base], Any]):
+    """One INSERT statement per table, built on first use: building a statement costs
+    more than executing a cached one."""
+
+    def __missing__(self, model: type[Base]) -> Any:
+        table: Table = model.__table__  # type: ignore[assignment]
+        statement = self[model] = insert(table)
+        return statement
+
+
+_INSERTS = _Inserts()
+
+
+def _touch(db: Connection, participant: ParticipantState, now: datetime) -> None:
     participant.last_seen_at = now
     if participant.status == "abandoned":
         participant.status = "active"
-        _insert(session, Event, dict(participant_id=participant.id, kind="resumed", created_at=now))
+        _insert(db, Event, dict(participant_id=participant.id, kind="resumed", created_at=now))
 
 
-def touch(session: Session, participant: ParticipantState, now: datetime, every: timedelta) -> None:
+def touch(db: Connection, participant: ParticipantState, now: datetime, every: timedelta) -> None:
     """Record that the participant is still here; written at most once per ``every``."""
     if participant.status != "abandoned" and now - participant.last_seen_at < every:
         return
-    with write_transaction(session):
-        lock(session, participant)
+    with connection_write_transaction(db):
+        lock(db, participant)
         if participant.status != "completed":
-            _touch(session, participant, now)
-        save(session, participant)
+            _touch(db, participant, now)
+        save(db, participant)
 
 
 @contextmanager
 def _answering(
-    session: Session, participant: ParticipantState, now: datetime, answer: bool = True
+    db: Connection, participant: ParticipantState, now: datetime, answer: bool = True
 ) -> Iterator[None]:
     """The write transaction of an answer (``answer=False``: of something the page saw):
     the participant re-read under the lock, and its changed fields written at the end."""
-    with write_transaction(session):
-        lock(session, participant)
+    with connection_write_transaction(db):
+        lock(db, participant)
         if participant.status != "completed":
-            _touch(session, participant, now)
+            _touch(db, participant, now)
         if answer and participant.first_answer_at is None:
             # From now on the arrival's slot is held by the active cutoff, not the
             # reservation (see assignment.counted).
             participant.first_answer_at = now
         yield
-        save(session, participant)
+        save(db, participant)
 
 
 def _position(participant: ParticipantState, kind: str, robot: str | None = None) -> str:
@@ -152,7 +163,7 @@ def require_unlocked(participant: ParticipantState, robot: str) -> None:
 
 
 def _advance(
-    session: Session,
+    db: Connection,
     participant: ParticipantState,
     now: datetime,
     config: StudyConfig | None = None,
@@ -162,7 +173,7 @@ def _advance(
     participant.step_started_at = now
     after = current_step(participant)
     _insert(
-        session,
+        db,
         Event,
         dict(
             participant_id=participant.id,
@@ -177,11 +188,9 @@ def _advance(
         participant.status = "completed"
         participant.completed_at = now
         participant.completion_code = completion_code(participant, config)
-        _insert(
-            session, Event, dict(participant_id=participant.id, kind="completed", created_at=now)
-        )
-        save(session, participant)  # counted as completed by the check below
-        close_if_targets_met(session)
+        _insert(db, Event, dict(participant_id=participant.id, kind="completed", created_at=now))
+        save(db, participant)  # counted as completed by the check below
+        close_if_targets_met(db)
 
 
 def completion_code(participant: ParticipantState, config: StudyConfig) -> str:
@@ -198,7 +207,7 @@ def completion_code(participant: ParticipantState, config: StudyConfig) -> str:
 
 
 def submit_instructions(
-    session: Session,
+    db: Connection,
     participant: ParticipantState,
     config: StudyConfig,
     answers: Mapping[str, str],
@@ -216,19 +225,19 @@ def submit_instructions(
     if missing:
         raise InvalidAnswer(("body", "answers"), f"every question needs an answer: {missing}")
     wrong = config.wrong_answers(answers)
-    with _answering(session, participant, now):
+    with _answering(db, participant, now):
         if _position(participant, "instructions") == "past":
             if wrong:
                 raise AnswerConflict("The comprehension check was already passed.")
             return True, []
-        attempts = session.connection().scalar(_ATTEMPTS, {"participant_id": participant.id}) or 0
+        attempts = db.scalar(_ATTEMPTS, {"participant_id": participant.id}) or 0
         if attempts >= MAX_INSTRUCTION_ATTEMPTS:
             raise TooManyAnswers(
                 f"The comprehension check was tried {attempts} times, the most this study "
                 "accepts. Please return the task."
             )
         _insert(
-            session,
+            db,
             InstructionAttempt,
             dict(
                 participant_id=participant.id,
@@ -239,7 +248,7 @@ def submit_instructions(
             ),
         )
         if not wrong:
-            _advance(session, participant, now)
+            _advance(db, participant, now)
     return not wrong, wrong
 
 
@@ -258,7 +267,7 @@ _ATTEMPTS = (
 
 
 def record_view(
-    session: Session,
+    db: Connection,
     participant: ParticipantState,
     robot: RobotView,
     demo_index: int,
@@ -276,13 +285,9 @@ def record_view(
             ("body", "demo_index"), f"robot {robot.name} has demos 0..{len(demos) - 1}"
         )
     complete = demos[demo_index].counts_as_viewed(duration_ms)
-    with _answering(session, participant, now):
+    with _answering(db, participant, now):
         position = _position(participant, "calibration", robot.name)
-        reports = (
-            session.connection()
-            .execute(_VIEWS, {"participant_id": participant.id, "robot": robot.name})
-            .all()
-        )
+        reports = db.execute(_VIEWS, {"participant_id": participant.id, "robot": robot.name}).all()
         if len(reports) >= MAX_VIEWS_PER_ROBOT:
             raise TooManyAnswers(
                 f"Robot {robot.name}'s demonstrations were reported {len(reports)} times, "
@@ -297,7 +302,7 @@ def record_view(
             if early_s > 0:
                 raise TooSoon(current_step(participant), max(1, math.ceil(1000 * early_s)))
         _insert(
-            session,
+            db,
             DemoView,
             dict(
                 participant_id=participant.id,
@@ -310,7 +315,7 @@ def record_view(
         )
         all_viewed = viewed | {demo_index} >= set(range(len(demos)))
         if position == "current" and complete and all_viewed:
-            _advance(session, participant, now)
+            _advance(db, participant, now)
 
 
 # The statements of every request are built once: a statement object keeps its cache key.
@@ -331,8 +336,8 @@ _MOVES = (
 )
 
 
-def viewed_demos(session: Session, participant: ParticipantState, robot: str) -> list[int]:
-    rows = session.connection().scalars(_VIEWED, {"participant_id": participant.id, "robot": robot})
+def viewed_demos(db: Connection, participant: ParticipantState, robot: str) -> list[int]:
+    rows = db.scalars(_VIEWED, {"participant_id": participant.id, "robot": robot})
     return sorted(set(rows))
 
 
@@ -340,7 +345,7 @@ def viewed_demos(session: Session, participant: ParticipantState, robot: str) ->
 
 
 def submit_estimate(
-    session: Session,
+    db: Connection,
     participant: ParticipantState,
     robot: RobotView,
     selected: Sequence[int],
@@ -354,10 +359,10 @@ def submit_estimate(
     if len(set(selected)) != len(selected):
         raise InvalidAnswer(("body", "selected"), "each query point may be selected once")
     chosen = set(selected)
-    with _answering(session, participant, now):
+    with _answering(db, participant, now):
         if _position(participant, "estimate", robot.name) == "past":
             stored = set(
-                session.connection().scalars(
+                db.scalars(
                     select(Estimate.query_index).where(
                         Estimate.participant_id == participant.id,
                         Estimate.robot == robot.name,
@@ -372,7 +377,7 @@ def submit_estimate(
                 )
             return
         _insert(
-            session,
+            db,
             Estimate,
             *(
                 dict(
@@ -385,7 +390,7 @@ def submit_estimate(
                 for query in robot.queries
             ),
         )
-        _advance(session, participant, now)
+        _advance(db, participant, now)
 
 
 # -- collaboration game -----------------------------------------------------------------
@@ -396,12 +401,8 @@ def game_seed(participant: ParticipantState, robot: str) -> list[int]:
     return [int(participant.game_seed), zlib.crc32(robot.encode())]
 
 
-def game_state(session: Session, participant: ParticipantState, robot: RobotView) -> GameState:
-    moves = (
-        session.connection()
-        .scalars(_MOVES, {"participant_id": participant.id, "robot": robot.name})
-        .all()
-    )
+def game_state(db: Connection, participant: ParticipantState, robot: RobotView) -> GameState:
+    moves = db.scalars(_MOVES, {"participant_id": participant.id, "robot": robot.name}).all()
     return replay(robot.game_objects, list(moves), game_seed(participant, robot.name))
 
 
@@ -418,15 +419,15 @@ def _move_answer(state: GameState) -> dict[str, Any]:
 
 
 def play_move(
-    session: Session,
+    db: Connection,
     participant: ParticipantState,
     robot: RobotView,
     object_id: str,
     now: datetime,
 ) -> dict[str, Any]:
-    with _answering(session, participant, now):
+    with _answering(db, participant, now):
         position = _position(participant, "collaboration", robot.name)
-        state = game_state(session, participant, robot)
+        state = game_state(db, participant, robot)
         if state.moves and state.moves[-1].human == object_id:
             return _move_answer(state)  # a replay of the last accepted round
         if position == "past":
@@ -436,7 +437,7 @@ def play_move(
         except GameError as exc:
             raise AnswerConflict(f"Object {object_id!r} is not on the table.") from exc
         _insert(
-            session,
+            db,
             GameMove,
             dict(
                 participant_id=participant.id,
@@ -449,7 +450,7 @@ def play_move(
         )
         if state.done:
             _insert(
-                session,
+                db,
                 Event,
                 dict(
                     participant_id=participant.id,
@@ -459,7 +460,7 @@ def play_move(
                     created_at=now,
                 ),
             )
-            _advance(session, participant, now)
+            _advance(db, participant, now)
         return _move_answer(state)
 
 
@@ -467,17 +468,17 @@ def play_move(
 
 
 def submit_survey(
-    session: Session,
+    db: Connection,
     participant: ParticipantState,
     robot: RobotView,
     ratings: Mapping[str, int],
     now: datetime,
 ) -> None:
-    with _answering(session, participant, now):
+    with _answering(db, participant, now):
         if _position(participant, "survey", robot.name) == "past":
             stored = {
                 item: value
-                for item, value in session.connection().execute(
+                for item, value in db.execute(
                     select(Rating.item, Rating.value).where(
                         Rating.participant_id == participant.id, Rating.robot == robot.name
                     )
@@ -490,7 +491,7 @@ def submit_survey(
                 )
             return
         _insert(
-            session,
+            db,
             Rating,
             *(
                 dict(
@@ -503,14 +504,14 @@ def submit_survey(
                 for item in LIKERT_ITEMS
             ),
         )
-        _advance(session, participant, now)
+        _advance(db, participant, now)
 
 
 # -- demographics and completion --------------------------------------------------------
 
 
 def submit_demographics(
-    session: Session,
+    db: Connection,
     participant: ParticipantState,
     config: StudyConfig,
     age: int | None,
@@ -518,17 +519,13 @@ def submit_demographics(
     feedback: str | None,
     now: datetime,
 ) -> None:
-    with _answering(session, participant, now):
+    with _answering(db, participant, now):
         if _position(participant, "demographics") == "past":
-            stored = (
-                session.connection()
-                .execute(
-                    select(Demographics.age, Demographics.gender, Demographics.feedback).where(
-                        Demographics.participant_id == participant.id
-                    )
+            stored = db.execute(
+                select(Demographics.age, Demographics.gender, Demographics.feedback).where(
+                    Demographics.participant_id == participant.id
                 )
-                .first()
-            )
+            ).first()
             if stored is None or (stored.age, stored.gender, stored.feedback) != (
                 age,
                 gender,
@@ -537,7 +534,7 @@ def submit_demographics(
                 raise AnswerConflict("The demographics were already submitted.")
             return
         _insert(
-            session,
+            db,
             Demographics,
             dict(
                 participant_id=participant.id,
@@ -547,7 +544,7 @@ def submit_demographics(
                 created_at=now,
             ),
         )
-        _advance(session, participant, now, config)
+        _advance(db, participant, now, config)
 
 
 def completion(participant: ParticipantState, config: StudyConfig) -> dict[str, Any]:
@@ -570,7 +567,7 @@ MAX_CLIENT_EVENTS = 500
 
 
 def record_client_event(
-    session: Session,
+    db: Connection,
     participant: ParticipantState,
     kind: str,
     data: Mapping[str, Any],
@@ -579,9 +576,9 @@ def record_client_event(
     """Store an event the page observed (the tab hidden during a demo, say), tagged with
     the step it happened in. At most :data:`MAX_CLIENT_EVENTS` per participant are kept;
     returns whether this one was."""
-    with _answering(session, participant, now, answer=False):
+    with _answering(db, participant, now, answer=False):
         step = current_step(participant)
-        stored = session.connection().scalar(
+        stored = db.scalar(
             select(func.count())
             .select_from(Event)
             .where(Event.participant_id == participant.id, Event.kind.in_(CLIENT_EVENT_KINDS))
@@ -589,7 +586,7 @@ def record_client_event(
         if (stored or 0) >= MAX_CLIENT_EVENTS:
             return False
         _insert(
-            session,
+            db,
             Event,
             dict(
                 participant_id=participant.id,

@@ -17,11 +17,11 @@ import uuid
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
-from sqlalchemy import ColumnElement, and_, func, or_, select, update
+from sqlalchemy import ColumnElement, Connection, and_, func, insert, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.db import write_transaction
+from app.db import connection_write_transaction, database_key, write_transaction
 from app.models import Event, Participant, Study
 from app.services.debug_links import debug_token_expiry
 from app.services.stimuli import get_view
@@ -130,8 +130,8 @@ def condition_counts(
     return counts
 
 
-def completed_counts(session: Session) -> dict[str, int]:
-    rows = session.execute(
+def completed_counts(db: Session | Connection) -> dict[str, int]:
+    rows = db.execute(
         select(Participant.condition, func.count())
         .where(
             Participant.mode == "live",
@@ -147,19 +147,29 @@ def completed_counts(session: Session) -> dict[str, int]:
     return counts
 
 
-def close_if_targets_met(session: Session) -> bool:
-    """Close recruitment once every condition has its target of completed participants."""
-    study = session.get(Study, STUDY_ID)
+def close_if_targets_met(db: Session | Connection) -> bool:
+    """Close recruitment once every condition has its target of completed participants.
+
+    Core statements, in the caller's open write transaction: a participant's last answer
+    runs this on the participant API's connection."""
+    study = db.execute(_STUDY_TARGET).first()
     if study is None or not study.recruitment_open or study.target_per_condition is None:
         return False
-    if min(completed_counts(session).values()) < study.target_per_condition:
+    if min(completed_counts(db).values()) < study.target_per_condition:
         return False
-    study.recruitment_open = False
-    session.add(Event(kind="recruitment_closed", data={"reason": "targets met"}))
+    db.execute(update(Study).where(Study.id == STUDY_ID).values(recruitment_open=False))
+    db.execute(insert(Event), [{"kind": "recruitment_closed", "data": {"reason": "targets met"}}])
+    if isinstance(db, Session):
+        db.expire_all()  # a Study loaded in the session reads the closed row again
     return True
 
 
-def mark_abandoned(session: Session, now: datetime, after: timedelta) -> list[int]:
+_STUDY_TARGET = select(Study.recruitment_open, Study.target_per_condition).where(
+    Study.id == STUDY_ID
+)
+
+
+def mark_abandoned(db: Session | Connection, now: datetime, after: timedelta) -> list[int]:
     """Mark active participants silent for longer than ``after`` as abandoned.
 
     Idempotent and safe with several workers: the UPDATE only touches rows that are
@@ -170,7 +180,7 @@ def mark_abandoned(session: Session, now: datetime, after: timedelta) -> list[in
         Participant.last_seen_at < now - after,
     )
     ids = list(
-        session.scalars(
+        db.scalars(
             update(Participant)
             .where(*stale)
             .values(status="abandoned")
@@ -178,13 +188,11 @@ def mark_abandoned(session: Session, now: datetime, after: timedelta) -> list[in
             .execution_options(synchronize_session=False)
         )
     )
-    for participant_id in ids:
-        session.add(
-            Event(
-                participant_id=participant_id,
-                kind="abandoned",
-                data={"after_s": after.total_seconds()},
-            )
+    if ids:
+        data = {"after_s": after.total_seconds()}
+        db.execute(
+            insert(Event),
+            [{"participant_id": i, "kind": "abandoned", "data": data} for i in ids],
         )
     return ids
 
@@ -202,8 +210,8 @@ class AbandonmentSweep:
         self._next: dict[str, float] = {}
         self._lock = threading.Lock()
 
-    def due(self, session: Session) -> bool:
-        key = str(session.get_bind().engine.url)
+    def due(self, db: Session | Connection) -> bool:
+        key = database_key(db)
         with self._lock:
             if time.monotonic() < self._next.get(key, 0.0):
                 return False
@@ -214,10 +222,10 @@ class AbandonmentSweep:
         with self._lock:
             self._next.clear()
 
-    def run_if_due(self, session: Session, now: datetime, after: timedelta) -> None:
-        if self.due(session):
-            with write_transaction(session):
-                mark_abandoned(session, now, after)
+    def run_if_due(self, db: Connection, now: datetime, after: timedelta) -> None:
+        if self.due(db):
+            with connection_write_transaction(db):
+                mark_abandoned(db, now, after)
 
 
 abandonment_sweep = AbandonmentSweep()

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from datetime import datetime
+from functools import lru_cache
 from typing import Any
 
-from sqlalchemy import Table, bindparam, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy import Connection, Table, bindparam, select, update
 
 from app.models import Participant
 
@@ -71,21 +71,30 @@ _BY_TOKEN_HASH = _SELECT.where(_TABLE.c.token_hash == bindparam("token_hash"))
 _LOCKED = _SELECT.where(_TABLE.c.id == bindparam("participant_id")).with_for_update()
 
 
-def by_token_hash(session: Session, token_hash: str) -> ParticipantState | None:
-    row = session.connection().execute(_BY_TOKEN_HASH, {"token_hash": token_hash}).first()
+def by_token_hash(db: Connection, token_hash: str) -> ParticipantState | None:
+    row = db.execute(_BY_TOKEN_HASH, {"token_hash": token_hash}).first()
     return None if row is None else ParticipantState.from_row(row)
 
 
-def lock(session: Session, state: ParticipantState) -> None:
+def lock(db: Connection, state: ParticipantState) -> None:
     """Re-read the participant inside the open write transaction (the row locked)."""
-    state.reload(session.connection().execute(_LOCKED, {"participant_id": state.id}).one())
+    state.reload(db.execute(_LOCKED, {"participant_id": state.id}).one())
 
 
-def save(session: Session, state: ParticipantState) -> None:
+def save(db: Connection, state: ParticipantState) -> None:
     """Write the fields that changed since the last read or save (nothing if none did)."""
     changed = state.changes()
     if changed:
-        session.connection().execute(
-            update(_TABLE).where(_TABLE.c.id == state.id).values(**changed)
-        )
+        db.execute(_update(frozenset(changed)), {"participant_id": state.id, **changed})
         state._stored.update(changed)
+
+
+@lru_cache(maxsize=256)
+def _update(columns: frozenset[str]) -> Any:
+    """The UPDATE of these columns, built once per set of columns (an answer changes one
+    of a handful of sets) so that its compiled form is reused."""
+    return (
+        update(_TABLE)
+        .where(_TABLE.c.id == bindparam("participant_id"))
+        .values({name: bindparam(name) for name in sorted(columns)})
+    )

@@ -20,10 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import Connection, select
 from sqlalchemy.orm import Session
 
-from app.db import build_engine
+from app.db import build_engine, database_key
 from app.models import StimulusSet, Study
 from app.vocabulary import CONDITIONS, STUDY_ID
 from planner.game import GameObject
@@ -102,10 +102,10 @@ _hashes: dict[tuple[str, int], str] = {}
 _bundles_lock = threading.Lock()
 
 
-def get_bundle(session: Session, stimulus_set_id: int) -> Bundle:
+def get_bundle(session: Session | Connection, stimulus_set_id: int) -> Bundle:
     """The stored set's bundle, parsed once per content hash per process (a stored set
     never changes, so its id's content hash is remembered per database too)."""
-    key = (str(session.get_bind().engine.url), stimulus_set_id)
+    key = (database_key(session), stimulus_set_id)
     content_hash = _hashes.get(key)
     if content_hash is None:
         content_hash = session.scalar(
@@ -188,7 +188,7 @@ _views: dict[str, StimuliView] = {}
 _views_lock = threading.Lock()
 
 
-def get_view(session: Session, stimulus_set_id: int) -> StimuliView:
+def get_view(session: Session | Connection, stimulus_set_id: int) -> StimuliView:
     """The participant-safe view of a stored set; built once per content hash per process."""
     bundle = get_bundle(session, stimulus_set_id)
     view = _views.get(bundle.content_hash)

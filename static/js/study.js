@@ -401,9 +401,19 @@ async function sendView(robot, view) {
   }
 }
 
+// A robot's demonstrations do not change once its calibration is over: the ones fetched
+// there also draw the estimate's and the game's boards (a page loaded later fetches them).
+const demoCache = new Map();
+async function demonstrations(robot, fresh = false) {
+  if (!fresh && demoCache.has(robot)) return demoCache.get(robot);
+  const data = await api.get(`/api/robots/${robot}/demonstrations`);
+  demoCache.set(robot, data);
+  return data;
+}
+
 async function calibration(step, stale) {
   const robot = step.robot;
-  const data = await api.get(`/api/robots/${robot}/demonstrations`);
+  const data = await demonstrations(robot, true);
   if (stale()) return;
   const canvas = $("demo-canvas");
   const player = new DemoPlayer(canvas, data.robot, data.demos);
@@ -469,7 +479,7 @@ async function calibration(step, stale) {
       return;
     }
     // A view the server did not count (cut short): those demonstrations play again.
-    const again = await api.get(`/api/robots/${robot}/demonstrations`);
+    const again = await demonstrations(robot, true);
     if (stale()) return;
     watched.clear();
     for (const i of again.viewed) watched.add(i);
@@ -524,7 +534,7 @@ async function calibration(step, stale) {
 async function estimate(step, stale) {
   const robot = step.robot;
   const [demos, queries] = await Promise.all([
-    api.get(`/api/robots/${robot}/demonstrations`),
+    demonstrations(robot),
     api.get(`/api/robots/${robot}/queries`),
   ]);
   if (stale()) return;
@@ -570,7 +580,7 @@ const ROUND_POINTS = -2;
 async function collaboration(step, stale) {
   const robot = step.robot;
   const [demos, game] = await Promise.all([
-    api.get(`/api/robots/${robot}/demonstrations`),
+    demonstrations(robot),
     api.get(`/api/robots/${robot}/game`),
   ]);
   if (stale()) return;

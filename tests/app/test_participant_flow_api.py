@@ -91,7 +91,7 @@ def test_no_ground_truth_in_any_participant_response(client: TestClient) -> None
         bot.call("GET", f"/api/robots/{robot}/demonstrations")
         bot.call("GET", f"/api/robots/{robot}/queries")
         bot.call("GET", f"/api/robots/{robot}/game")
-    assert len(bot.responses) > 40
+    assert len(bot.responses) > 30  # the whole walk, then every robot's stimuli again
     for response in bot.responses:
         leaked = FORBIDDEN_KEYS & set(walk_keys(response))
         assert not leaked, (leaked, str(response)[:200])
