@@ -3,8 +3,8 @@
 FastAPI solves each dependency of a route as its own step, with its own bookkeeping; for
 a request whose own work is a millisecond, a tree of small dependencies (settings, a
 session, the participant, the robot, the study config) cost a third of the server's
-CPU. A participant route therefore takes a single dependency, :data:`CurrentParticipant`,
-which holds all of them.
+CPU. A participant route is therefore a :class:`ParticipantRoute`, which resolves all of
+them at once, before FastAPI's own handling, and hands them to the route as one value.
 
 Checks run in the order of docs/protocol.md, section 3: the session token (401), then the
 robot of the path (404); the body (422) and the step (409) come after, in the route.
@@ -13,12 +13,14 @@ robot of the path (404); the body (422) and the step (409) come after, in the ro
 from __future__ import annotations
 
 import math
-from collections.abc import AsyncIterator
+from collections.abc import Callable, Coroutine, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Request, Response
+from fastapi.routing import APIRoute
 from sqlalchemy import Connection, Engine
 
 from app.config import Settings
@@ -73,14 +75,15 @@ class ParticipantRequest:
         return load_study_config(self.settings.study_config)
 
 
-async def participant_request(request: Request) -> AsyncIterator[ParticipantRequest]:
+@contextmanager
+def participant_request(request: Request) -> Iterator[ParticipantRequest]:
     settings: Settings = request.app.state.settings
     token = _token(request)
     engine: Engine = request.app.state.engine
-    # Taken from the pool here and given back when the route has answered. The routes
-    # run on the event loop right after this, so no transaction is held across a wait:
-    # a GET goes on reading in this one, and an answer commits it before taking the
-    # write lock.
+    # Taken from the pool here and given back as soon as the route has returned its
+    # answer. The route runs on the event loop right after this, so no transaction is
+    # held across a wait: a GET goes on reading in this one, and an answer commits it
+    # before taking the write lock.
     with engine.connect() as db:
         participant = by_token_hash(db, hash_token(token))
         if participant is None:
@@ -100,7 +103,29 @@ async def participant_request(request: Request) -> AsyncIterator[ParticipantRequ
         yield ParticipantRequest(db, participant, settings, robot)
 
 
-CurrentParticipant = Annotated[ParticipantRequest, Depends(participant_request)]
+_SCOPE_KEY = "calib.participant_request"
+
+
+class ParticipantRoute(APIRoute):
+    """A route of a participant's session: the participant is resolved before FastAPI
+    reads the body (so 401 and 404 come before 422), outside its dependency machinery,
+    and the route reads it with :func:`current`."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+
+        async def with_participant(request: Request) -> Response:
+            with participant_request(request) as call:
+                request.scope[_SCOPE_KEY] = call
+                return await handler(request)
+
+        return with_participant
+
+
+def current(request: Request) -> ParticipantRequest:
+    """The participant request of a :class:`ParticipantRoute`."""
+    call: ParticipantRequest = request.scope[_SCOPE_KEY]
+    return call
 
 
 async def get_study_config(request: Request) -> StudyConfig:

@@ -23,9 +23,10 @@ from fastapi.responses import JSONResponse
 from app.deps import SessionDep, SettingsDep
 from app.participant_deps import (
     SESSION_COOKIE,
-    CurrentParticipant,
+    ParticipantRoute,
     SessionRateLimit,
     StudyConfigDep,
+    current,
 )
 from app.participant_schemas import (
     ClientEvent,
@@ -59,6 +60,8 @@ from app.services.assignment import (
 from app.services.tokens import derive_token
 
 router = APIRouter(prefix="/api", tags=["participant"])
+# The routes of a participant's session: each gets its participant from ParticipantRoute.
+session_router = APIRouter(route_class=ParticipantRoute)
 
 
 def _now() -> datetime:
@@ -128,8 +131,9 @@ async def create_session(
     }
 
 
-@router.get("/session")
-async def get_session(call: CurrentParticipant) -> dict[str, Any]:
+@session_router.get("/session")
+async def get_session(request: Request) -> dict[str, Any]:
+    call = current(request)
     participant = call.participant
     step = current_step(participant)
     return {
@@ -142,21 +146,24 @@ async def get_session(call: CurrentParticipant) -> dict[str, Any]:
     }
 
 
-@router.get("/instructions")
-async def get_instructions(call: CurrentParticipant) -> dict[str, Any]:
+@session_router.get("/instructions")
+async def get_instructions(request: Request) -> dict[str, Any]:
+    call = current(request)
     return {"questions": call.study_config.questions}
 
 
-@router.post("/instructions")
-async def post_instructions(body: InstructionsAnswer, call: CurrentParticipant) -> dict[str, Any]:
+@session_router.post("/instructions")
+async def post_instructions(body: InstructionsAnswer, request: Request) -> dict[str, Any]:
+    call = current(request)
     passed, wrong = answers.submit_instructions(
         call.db, call.participant, call.study_config, body.answers, _now()
     )
     return {"passed": passed, "wrong": wrong, "step": _step(call.participant)}
 
 
-@router.get("/robots/{robot}/demonstrations")
-async def get_demonstrations(robot: str, call: CurrentParticipant) -> dict[str, Any]:
+@session_router.get("/robots/{robot}/demonstrations")
+async def get_demonstrations(robot: str, request: Request) -> dict[str, Any]:
+    call = current(request)
     participant = call.participant
     answers.require_unlocked(participant, robot)
     return {
@@ -166,8 +173,9 @@ async def get_demonstrations(robot: str, call: CurrentParticipant) -> dict[str, 
     }
 
 
-@router.post("/robots/{robot}/views", status_code=204)
-async def post_view(robot: str, body: ViewReport, call: CurrentParticipant) -> Response:
+@session_router.post("/robots/{robot}/views", status_code=204)
+async def post_view(robot: str, body: ViewReport, request: Request) -> Response:
+    call = current(request)
     answers.record_view(
         call.db,
         call.participant,
@@ -180,41 +188,45 @@ async def post_view(robot: str, body: ViewReport, call: CurrentParticipant) -> R
     return Response(status_code=204)
 
 
-@router.get("/robots/{robot}/queries")
-async def get_queries(robot: str, call: CurrentParticipant) -> dict[str, Any]:
+@session_router.get("/robots/{robot}/queries")
+async def get_queries(robot: str, request: Request) -> dict[str, Any]:
+    call = current(request)
     answers.require_unlocked(call.participant, robot)
     return {"points": call.robot.queries}
 
 
-@router.post("/robots/{robot}/estimate")
-async def post_estimate(
-    robot: str, body: EstimateAnswer, call: CurrentParticipant
-) -> dict[str, Any]:
+@session_router.post("/robots/{robot}/estimate")
+async def post_estimate(robot: str, body: EstimateAnswer, request: Request) -> dict[str, Any]:
+    call = current(request)
     answers.submit_estimate(call.db, call.participant, call.robot, body.selected, _now())
     return {"step": _step(call.participant)}
 
 
-@router.get("/robots/{robot}/game")
-async def get_game(robot: str, call: CurrentParticipant) -> dict[str, Any]:
+@session_router.get("/robots/{robot}/game")
+async def get_game(robot: str, request: Request) -> dict[str, Any]:
+    call = current(request)
     answers.require_unlocked(call.participant, robot)
     return answers.game_state(call.db, call.participant, call.robot).to_dict()
 
 
-@router.post("/robots/{robot}/game/moves")
-async def post_move(robot: str, body: MoveRequest, call: CurrentParticipant) -> dict[str, Any]:
+@session_router.post("/robots/{robot}/game/moves")
+async def post_move(robot: str, body: MoveRequest, request: Request) -> dict[str, Any]:
+    call = current(request)
     answer = answers.play_move(call.db, call.participant, call.robot, body.object_id, _now())
     return {**answer, "step": _step(call.participant)}
 
 
-@router.post("/robots/{robot}/survey")
-async def post_survey(robot: str, body: SurveyAnswer, call: CurrentParticipant) -> dict[str, Any]:
+@session_router.post("/robots/{robot}/survey")
+async def post_survey(robot: str, body: SurveyAnswer, request: Request) -> dict[str, Any]:
+    call = current(request)
     ratings = body.ratings.model_dump()
     answers.submit_survey(call.db, call.participant, call.robot, ratings, _now())
     return {"step": _step(call.participant)}
 
 
-@router.post("/demographics")
-async def post_demographics(body: DemographicsAnswer, call: CurrentParticipant) -> dict[str, Any]:
+@session_router.post("/demographics")
+async def post_demographics(body: DemographicsAnswer, request: Request) -> dict[str, Any]:
+    call = current(request)
     answers.submit_demographics(
         call.db,
         call.participant,
@@ -227,17 +239,22 @@ async def post_demographics(body: DemographicsAnswer, call: CurrentParticipant) 
     return {"step": _step(call.participant)}
 
 
-@router.post("/events", status_code=204)
-async def post_event(body: ClientEvent, call: CurrentParticipant) -> Response:
+@session_router.post("/events", status_code=204)
+async def post_event(body: ClientEvent, request: Request) -> Response:
     """What the page observed (tab hidden or shown, window resized, an error shown)."""
+    call = current(request)
     answers.record_client_event(call.db, call.participant, body.kind, body.data, _now())
     return Response(status_code=204)
 
 
-@router.post("/complete")
-async def post_complete(call: CurrentParticipant) -> dict[str, Any]:
+@session_router.post("/complete")
+async def post_complete(request: Request) -> dict[str, Any]:
+    call = current(request)
     completion = answers.completion(call.participant, call.study_config)
     return {**completion, "step": _step(call.participant)}
+
+
+router.include_router(session_router)
 
 
 def install_error_handlers(app: FastAPI) -> None:
