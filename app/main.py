@@ -38,6 +38,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # Routes are matched in order: the participant API, which takes nearly every
     # request, comes first.
     app.include_router(participant_api.router)
+    app.include_router(participant_api.arrivals)
     participant_api.install_error_handlers(app)
     app.mount("/static", StaticFiles(directory=PROJECT_ROOT / "static"), name="static")
     app.include_router(health.router)

@@ -285,8 +285,10 @@ class ProcessWatch:
         self.children = children
         self.group = os.getpgid(pid)
         self.peak_kib: dict[int, int] = {}
-        self.cpu_start = self.cpu_seconds()
+        self.split_start = self.cpu_split()
+        self.cpu_start = sum(self.split_start)
         self.cpu_used = 0.0
+        self.split_used = (0.0, 0.0)
         self._task: asyncio.Task[None] | None = None
 
     def _stat(self, entry: Path) -> list[str] | None:
@@ -301,13 +303,18 @@ class ProcessWatch:
             return None
         return fields if mine else None
 
-    def cpu_seconds(self) -> float:
+    def cpu_split(self) -> tuple[float, float]:
+        """User and system CPU seconds so far (the system part is mostly the sockets)."""
         ticks = os.sysconf("SC_CLK_TCK")
-        total = 0.0
+        user = system = 0.0
         for entry in Path("/proc").iterdir():
             if entry.name.isdigit() and (fields := self._stat(entry)) is not None:
-                total += (int(fields[11]) + int(fields[12])) / ticks
-        return total
+                user += int(fields[11]) / ticks
+                system += int(fields[12]) / ticks
+        return user, system
+
+    def cpu_seconds(self) -> float:
+        return sum(self.cpu_split())
 
     def sample(self) -> None:
         for entry in Path("/proc").iterdir():
@@ -428,7 +435,9 @@ def main() -> int:
             for w in (watch, db_watch):
                 if w:
                     w.stop()
-                    w.cpu_used = w.cpu_seconds() - w.cpu_start
+                    user, system = w.cpu_split()
+                    w.split_used = (user - w.split_start[0], system - w.split_start[1])
+                    w.cpu_used = sum(w.split_used)
         return stats, seconds, watch, db_watch
 
     try:
@@ -451,6 +460,13 @@ def main() -> int:
                 f"{watch.cpu_used / max(stats.completed, 1):.3f} s per participant; "
                 f"{busy:.2f} cores busy on average, "
                 f"{stats.completed / seconds / max(busy, 1e-9):.2f} completed/s per busy core"
+            )
+            completed = max(stats.completed, 1)
+            print(
+                f"  server CPU per participant: {1000 * watch.cpu_used / completed:.1f} ms "
+                f"({1000 * watch.split_used[0] / completed:.1f} ms user, "
+                f"{1000 * watch.split_used[1] / completed:.1f} ms system); "
+                f"{requests / completed:.1f} requests a participant"
             )
         if db_watch:
             print(

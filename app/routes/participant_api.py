@@ -59,9 +59,12 @@ from app.services.assignment import (
 )
 from app.services.tokens import derive_token
 
-router = APIRouter(prefix="/api", tags=["participant"])
+# Arrivals: a new session (or the resumed one of a returning worker).
+arrivals = APIRouter(prefix="/api", tags=["participant"])
 # The routes of a participant's session: each gets its participant from ParticipantRoute.
-session_router = APIRouter(route_class=ParticipantRoute)
+# (Two routers side by side, not one inside the other: every level of nesting is matched
+# again on every request.)
+router = APIRouter(prefix="/api", tags=["participant"], route_class=ParticipantRoute)
 
 
 def _now() -> datetime:
@@ -72,7 +75,7 @@ def _step(participant: HasStep) -> dict[str, Any]:
     return current_step(participant).to_dict()
 
 
-@router.post("/sessions", status_code=201, dependencies=[SessionRateLimit])
+@arrivals.post("/sessions", status_code=201, dependencies=[SessionRateLimit])
 async def create_session(
     body: SessionCreate,
     request: Request,
@@ -131,7 +134,7 @@ async def create_session(
     }
 
 
-@session_router.get("/session")
+@router.get("/session")
 async def get_session(request: Request) -> dict[str, Any]:
     call = current(request)
     participant = call.participant
@@ -146,13 +149,13 @@ async def get_session(request: Request) -> dict[str, Any]:
     }
 
 
-@session_router.get("/instructions")
+@router.get("/instructions")
 async def get_instructions(request: Request) -> dict[str, Any]:
     call = current(request)
     return {"questions": call.study_config.questions}
 
 
-@session_router.post("/instructions")
+@router.post("/instructions")
 async def post_instructions(body: InstructionsAnswer, request: Request) -> dict[str, Any]:
     call = current(request)
     passed, wrong = answers.submit_instructions(
@@ -161,7 +164,7 @@ async def post_instructions(body: InstructionsAnswer, request: Request) -> dict[
     return {"passed": passed, "wrong": wrong, "step": _step(call.participant)}
 
 
-@session_router.get("/robots/{robot}/demonstrations")
+@router.get("/robots/{robot}/demonstrations")
 async def get_demonstrations(robot: str, request: Request) -> dict[str, Any]:
     call = current(request)
     participant = call.participant
@@ -173,7 +176,7 @@ async def get_demonstrations(robot: str, request: Request) -> dict[str, Any]:
     }
 
 
-@session_router.post("/robots/{robot}/views", status_code=204)
+@router.post("/robots/{robot}/views", status_code=204)
 async def post_view(robot: str, body: ViewReport, request: Request) -> Response:
     call = current(request)
     answers.record_view(
@@ -188,35 +191,35 @@ async def post_view(robot: str, body: ViewReport, request: Request) -> Response:
     return Response(status_code=204)
 
 
-@session_router.get("/robots/{robot}/queries")
+@router.get("/robots/{robot}/queries")
 async def get_queries(robot: str, request: Request) -> dict[str, Any]:
     call = current(request)
     answers.require_unlocked(call.participant, robot)
     return {"points": call.robot.queries}
 
 
-@session_router.post("/robots/{robot}/estimate")
+@router.post("/robots/{robot}/estimate")
 async def post_estimate(robot: str, body: EstimateAnswer, request: Request) -> dict[str, Any]:
     call = current(request)
     answers.submit_estimate(call.db, call.participant, call.robot, body.selected, _now())
     return {"step": _step(call.participant)}
 
 
-@session_router.get("/robots/{robot}/game")
+@router.get("/robots/{robot}/game")
 async def get_game(robot: str, request: Request) -> dict[str, Any]:
     call = current(request)
     answers.require_unlocked(call.participant, robot)
     return answers.game_state(call.db, call.participant, call.robot).to_dict()
 
 
-@session_router.post("/robots/{robot}/game/moves")
+@router.post("/robots/{robot}/game/moves")
 async def post_move(robot: str, body: MoveRequest, request: Request) -> dict[str, Any]:
     call = current(request)
     answer = answers.play_move(call.db, call.participant, call.robot, body.object_id, _now())
     return {**answer, "step": _step(call.participant)}
 
 
-@session_router.post("/robots/{robot}/survey")
+@router.post("/robots/{robot}/survey")
 async def post_survey(robot: str, body: SurveyAnswer, request: Request) -> dict[str, Any]:
     call = current(request)
     ratings = body.ratings.model_dump()
@@ -224,7 +227,7 @@ async def post_survey(robot: str, body: SurveyAnswer, request: Request) -> dict[
     return {"step": _step(call.participant)}
 
 
-@session_router.post("/demographics")
+@router.post("/demographics")
 async def post_demographics(body: DemographicsAnswer, request: Request) -> dict[str, Any]:
     call = current(request)
     answers.submit_demographics(
@@ -239,7 +242,7 @@ async def post_demographics(body: DemographicsAnswer, request: Request) -> dict[
     return {"step": _step(call.participant)}
 
 
-@session_router.post("/events", status_code=204)
+@router.post("/events", status_code=204)
 async def post_event(body: ClientEvent, request: Request) -> Response:
     """What the page observed (tab hidden or shown, window resized, an error shown)."""
     call = current(request)
@@ -247,14 +250,11 @@ async def post_event(body: ClientEvent, request: Request) -> Response:
     return Response(status_code=204)
 
 
-@session_router.post("/complete")
+@router.post("/complete")
 async def post_complete(request: Request) -> dict[str, Any]:
     call = current(request)
     completion = answers.completion(call.participant, call.study_config)
     return {**completion, "step": _step(call.participant)}
-
-
-router.include_router(session_router)
 
 
 def install_error_handlers(app: FastAPI) -> None:

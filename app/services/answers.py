@@ -1,9 +1,11 @@
 """The participant's answers: each is checked against the step machine and saved, as its
 own rows, in the transaction that accepts it.
 
-Every function here takes the participant loaded by the request and re-reads it under
-the write lock (SQLite ``BEGIN IMMEDIATE``; PostgreSQL ``SELECT ... FOR UPDATE``), so two
-tabs answering at once are serialised and the step can only move forward. A refused
+Every function here takes the participant loaded by the request and claims its row under
+the write lock (SQLite ``BEGIN IMMEDIATE``; on PostgreSQL the claiming UPDATE holds the
+row), re-reading it if another request changed it since (see
+:func:`~app.services.participant_state.claim`), so two tabs answering at once are
+serialised and the step can only move forward. A refused
 answer (:class:`StepConflict`, :class:`AnswerConflict`, :class:`InvalidAnswer`) rolls
 the transaction back: nothing stored changes.
 """
@@ -33,11 +35,11 @@ from app.models import (
 )
 from app.services.assignment import close_if_targets_met
 from app.services.flow import Step, index_of, step_at
-from app.services.participant_state import ParticipantState, lock, save
+from app.services.participant_state import ParticipantState, claim, save
 from app.services.stimuli import RobotView
 from app.services.study_config import StudyConfig
 from app.vocabulary import LIKERT_ITEMS
-from planner.game import GameError, GameState, play_round, replay
+from planner.game import GameError, GameState, from_moves, play_round
 
 
 class StepConflict(Exception):
@@ -115,11 +117,14 @@ def _touch(db: Connection, participant: ParticipantState, now: datetime) -> None
 
 
 def touch(db: Connection, participant: ParticipantState, now: datetime, every: timedelta) -> None:
-    """Record that the participant is still here; written at most once per ``every``."""
+    """Record that the participant is still here; written at most once per ``every``
+    (never once they have completed: their last answer's time stays)."""
+    if participant.status == "completed":
+        return
     if participant.status != "abandoned" and now - participant.last_seen_at < every:
         return
     with connection_write_transaction(db):
-        lock(db, participant)
+        claim(db, participant, now)
         if participant.status != "completed":
             _touch(db, participant, now)
         save(db, participant)
@@ -132,7 +137,7 @@ def _answering(
     """The write transaction of an answer (``answer=False``: of something the page saw):
     the participant re-read under the lock, and its changed fields written at the end."""
     with connection_write_transaction(db):
-        lock(db, participant)
+        claim(db, participant, now)
         if participant.status != "completed":
             _touch(db, participant, now)
         if answer and participant.first_answer_at is None:
@@ -328,7 +333,7 @@ _VIEWS = select(DemoView.demo_index, DemoView.complete).where(
     DemoView.participant_id == bindparam("participant_id"), DemoView.robot == bindparam("robot")
 )
 _MOVES = (
-    select(GameMove.human_object)
+    select(GameMove.human_object, GameMove.robot_object)
     .where(
         GameMove.participant_id == bindparam("participant_id"), GameMove.robot == bindparam("robot")
     )
@@ -402,8 +407,11 @@ def game_seed(participant: ParticipantState, robot: str) -> list[int]:
 
 
 def game_state(db: Connection, participant: ParticipantState, robot: RobotView) -> GameState:
-    moves = db.scalars(_MOVES, {"participant_id": participant.id, "robot": robot.name}).all()
-    return replay(robot.game_objects, list(moves), game_seed(participant, robot.name))
+    """The game as its stored rounds left it: each round's two picks as recorded (the
+    robot's were drawn from the participant's seed when the round was played, so they
+    need not be drawn again)."""
+    moves = db.execute(_MOVES, {"participant_id": participant.id, "robot": robot.name}).all()
+    return from_moves(robot.game_objects, [(human, pick) for human, pick in moves])
 
 
 def _move_answer(state: GameState) -> dict[str, Any]:
