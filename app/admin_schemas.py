@@ -11,6 +11,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 
 from app.participant_schemas import storable
 from app.services import debug_links
+from app.services.analysis import Unit
 from app.services.observations import Selection
 from app.vocabulary import Category, Mode
 
@@ -75,6 +76,11 @@ class AnalysisQuery(BaseModel):
 
     include: Include | None = None
     mode: Mode | None = None
+    # The unit of analysis: pooled (default: each participant x robot) or participant.
+    unit: Unit | None = None
 
     def selection(self) -> Selection:
         return Selection(mode=self.mode or "live", include_partial=self.include == "partial")
+
+    def analysis_unit(self) -> Unit:
+        return self.unit or "pooled"

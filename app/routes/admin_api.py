@@ -142,7 +142,9 @@ def post_recruitment(body: RecruitmentIn, _admin: AdminUser, session: SessionDep
 def analysis(
     _admin: AdminUser, session: SessionDep, query: Annotated[AnalysisQuery, Query()]
 ) -> JSONResponse:
-    return JSONResponse(observations.analysis_report(session, query.selection()))
+    return JSONResponse(
+        observations.analysis_report(session, query.selection(), query.analysis_unit())
+    )
 
 
 @router.get("/analysis/figures/{name}.{fmt}", responses=_content(200, "image/png", "image/svg+xml"))
@@ -155,7 +157,7 @@ def figure(
 ) -> Response:
     if name not in figures.FIGURES or fmt not in figures.FORMATS:
         raise HTTPException(404, "unknown figure")
-    result = observations.analysis_report(session, query.selection())
+    result = observations.analysis_report(session, query.selection(), query.analysis_unit())
     body = figures.render(result, name, fmt)
     media = "image/png" if fmt == "png" else "image/svg+xml"
     return Response(

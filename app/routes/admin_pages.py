@@ -339,21 +339,32 @@ def analysis(
     session: SessionDep,
     include: str | None = None,
     mode: str | None = None,
+    unit: str | None = None,
 ) -> HTMLResponse:
     try:
-        query_in = AnalysisQuery.model_validate({"include": include, "mode": mode})
+        query_in = AnalysisQuery.model_validate({"include": include, "mode": mode, "unit": unit})
     except ValidationError:
         query_in = AnalysisQuery()  # a value edited into the URL: the default selection
     selection = query_in.selection()
-    result = observations.analysis_report(session, selection)
-    query = "&".join(
-        part
-        for part in (
-            "include=partial" if selection.include_partial else "",
-            f"mode={selection.mode}" if selection.mode != "live" else "",
+    analysis_unit = query_in.analysis_unit()
+    result = observations.analysis_report(session, selection, analysis_unit)
+    def query_for(u: str) -> str:
+        return "&".join(
+            part
+            for part in (
+                "include=partial" if selection.include_partial else "",
+                f"mode={selection.mode}" if selection.mode != "live" else "",
+                f"unit={u}" if u != "pooled" else "",
+            )
+            if part
         )
-        if part
-    )
+
+    query = query_for(analysis_unit)
+    # The toggle's links: the same selection under each unit.
+    unit_links = {
+        u: "/admin/analysis" + (f"?{q}" if (q := query_for(u)) else "")
+        for u in analysis_service.UNITS
+    }
     return _page(
         request,
         "analysis.html",
@@ -361,6 +372,8 @@ def analysis(
         title="Analysis",
         result=result,
         selection=selection,
+        unit=analysis_unit,
+        unit_links=unit_links,
         query=query,
         measures=analysis_service.MEASURES,
         items=analysis_service.LIKERT_ITEMS,

@@ -2,7 +2,9 @@
 ``GET /api/admin/analysis``).
 
 A pure function over observations (one per participant x robot) and demographics
-(one per participant): no database, no FastAPI. Every statistic is what SciPy
+(one per participant): no database, no FastAPI. The all-robot statistics take either each
+observation as a sample (``unit="pooled"``, as the paper does) or each participant's mean
+over robots (``unit="participant"``); ``n`` says which, and how many of each. Every statistic is what SciPy
 computes (``kruskal``, ``mannwhitneyu(..., alternative="two-sided")``, ``pearsonr``);
 where SciPy would answer NaN, or the data cannot support the statistic (an empty
 condition, n < 2, constant input), the value is ``None`` with a ``note`` beside it.
@@ -11,7 +13,8 @@ The result is plain JSON: no NaN, no infinity, no numpy scalars.
 Extensions to the contract (docs/analysis.md): ``sd`` and ``median`` beside each
 mean; ``n`` and ``epsilon_squared`` in each Kruskal-Wallis result; ``n1``, ``n2``,
 ``rank_biserial`` in each Mann-Whitney result; ``apa`` sentences on every test and
-correlation; ``df`` on each correlation.
+correlation; ``df`` on each correlation; ``unit`` and the labelled counts ``n``, overall and
+per condition.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import math
 import warnings
 from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from scipy import stats
@@ -34,6 +37,10 @@ CORRELATIONS = {
     "reachability_iou": ("reachability", "iou"),
     "reliability_reward": ("reliability", "reward"),
 }
+# The unit of analysis: each participant x robot as one sample (the paper's tests), or each
+# participant once, as the mean of their robots (independent samples).
+Unit = Literal["pooled", "participant"]
+UNITS: tuple[Unit, ...] = ("pooled", "participant")
 MEASURE_LABELS = {
     "iou": "IoU",
     "reward": "reward",
@@ -67,6 +74,26 @@ class Columns:
         out.values = {m: v[mask] for m, v in self.values.items()}
         return out
 
+    def per_participant(self) -> Columns:
+        """One row per participant (in order of first appearance): each measure's mean over
+        the participant's robots that have it (missing where none has); robot ``"all"``."""
+        names, first, index = np.unique(self.participant, return_index=True, return_inverse=True)
+        order = np.argsort(first)
+        out = Columns.__new__(Columns)
+        out.n = int(names.size)
+        out.participant = names[order]
+        out.robot = np.array(["all"] * out.n, dtype=object)
+        out.condition = self.condition[first[order]]
+        out.values = {}
+        for m, v in self.values.items():
+            present = ~np.isnan(v)
+            sums = np.bincount(index, weights=np.where(present, v, 0.0), minlength=names.size)
+            counts = np.bincount(index, weights=present.astype(float), minlength=names.size)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                means = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+            out.values[m] = means[order]
+        return out
+
     def groups(self, measure: str) -> dict[str, np.ndarray]:
         values = self.values[measure]
         present = ~np.isnan(values)
@@ -94,19 +121,36 @@ def _clean(value: Any) -> float | None:
 def analyse(
     observations: Iterable[Mapping[str, Any]],
     demographics: Iterable[Mapping[str, Any]] = (),
+    unit: Unit = "pooled",
 ) -> dict[str, Any]:
     """The analysis JSON of docs/protocol.md, section 3 from observations and demographics.
 
     ``observations``: mappings with ``participant_id``, ``robot``, ``condition``,
     ``iou``, ``reward`` and the four Likert items (``None`` where missing).
     ``demographics``: mappings with ``age`` and ``gender`` (one per participant).
+    ``unit``: what one sample of the all-robot summaries, tests and correlations is:
+    ``pooled`` (default, the paper's): each participant x robot; ``participant``: each
+    participant, the mean over their robots. Within one robot both are the same (one
+    observation per participant), so ``by_robot_condition`` and ``tests_by_robot`` do not
+    depend on the unit.
     """
+    if unit not in UNITS:
+        raise ValueError(f"unknown unit of analysis {unit!r}")
     data = Columns(observations)
+    sample = data if unit == "pooled" else data.per_participant()
     robots = sorted(set(data.robot.tolist()) | set(ROBOTS))
+    by_condition = {}
+    for c in CONDITIONS:
+        by_condition[c] = {
+            **_summaries(sample.subset(sample.condition == c)),
+            "n": counts(data.subset(data.condition == c), unit),
+        }
     return {
         "n_participants": len(set(data.participant.tolist())),
         "n_observations": data.n,
-        "by_condition": {c: _summaries(data.subset(data.condition == c)) for c in CONDITIONS},
+        "unit": unit,
+        "n": counts(data, unit),
+        "by_condition": by_condition,
         "by_robot_condition": {
             r: {
                 c: _summaries(data.subset((data.robot == r) & (data.condition == c)))
@@ -114,10 +158,36 @@ def analyse(
             }
             for r in robots
         },
-        "tests": _tests(data),
-        "correlations": _correlations(data),
+        "tests": _tests(sample),
+        "correlations": _correlations(sample),
         "tests_by_robot": {r: _tests(data.subset(data.robot == r)) for r in robots},
         "demographics": summarise_demographics(demographics),
+    }
+
+
+# -- what n counts --------------------------------------------------------------------------
+
+def _plural(n: int, one: str, many: str) -> str:
+    return f"{n} {one if n == 1 else many}"
+
+
+def counts(data: Columns, unit: Unit) -> dict[str, Any]:
+    """What the samples of ``data`` are under ``unit``: ``samples`` (what a test's n counts),
+    ``participants``, ``observations`` (participant x robot) and a ``label`` saying so."""
+    participants = len(set(data.participant.tolist()))
+    observations = data.n
+    people = _plural(participants, "participant", "participants")
+    pairs = _plural(observations, "participant-robot pair", "participant-robot pairs")
+    if unit == "pooled":
+        samples, label = observations, f"n = {pairs} ({people})"
+    else:
+        samples, label = participants, f"n = {people} (each the mean over their robots; {pairs})"
+    return {
+        "unit": unit,
+        "samples": samples,
+        "participants": participants,
+        "observations": observations,
+        "label": label,
     }
 
 

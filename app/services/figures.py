@@ -1,14 +1,20 @@
 """The paper's user-study figures (means and standard errors, * for significant pairs) drawn
-with matplotlib from the analysis JSON, as PNG or SVG bytes."""
+with matplotlib from the analysis JSON, as PNG or SVG bytes.
+
+Sized to be read at the dashboard's width (8 x 5 in, 12 pt text); the legend sits below
+the axes, outside the data, so it never covers a bar or a significance bracket."""
 
 from __future__ import annotations
 
 import io
 import threading
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.services.analysis import CONDITIONS, LIKERT_ITEMS, PAIRS
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 FIGURES = ("iou", "reward", "likert")
 FORMATS = ("png", "svg")
@@ -18,7 +24,14 @@ TITLES = {
     "reward": "Collaboration reward",
     "likert": "Likert ratings (1 = strongly disagree, 7 = strongly agree)",
 }
-_lock = threading.Lock()  # pyplot's state is global
+Y_LABELS = {"iou": "IoU", "reward": "reward", "likert": "rating"}
+FIGURE_SIZE = (8.0, 5.0)  # inches
+PNG_DPI = 150  # 1200 x 750 px
+FONT = {"title": 14, "label": 12, "tick": 12, "legend": 12, "note": 10, "star": 15}
+BAR_WIDTH = 0.26
+ALL = "all"  # the all-robot group of the per-participant IoU and reward figures
+BRACKET_GID = "significance-bracket"
+_lock = threading.Lock()  # matplotlib's font and text caches are shared
 
 
 def _cell(summary: Mapping[str, Any], measure: str) -> Mapping[str, Any]:
@@ -36,80 +49,123 @@ def _significant_pairs(tests: Mapping[str, Any], measure: str) -> list[tuple[str
     ]
 
 
+def _groups(
+    analysis: Mapping[str, Any], name: str
+) -> list[tuple[str, str, Mapping[str, Any], Mapping[str, Any]]]:
+    """(key, tick label, summaries by condition, tests) of each group of bars."""
+    if name == "likert":
+        return [
+            (item, item, analysis["by_condition"], analysis["tests"]) for item in LIKERT_ITEMS
+        ]
+    robots = sorted(analysis["by_robot_condition"])
+    groups = [
+        (
+            robot,
+            f"Robot {robot}",
+            analysis["by_robot_condition"][robot],
+            analysis["tests_by_robot"].get(robot, {}),
+        )
+        for robot in robots
+    ]
+    if analysis.get("unit") == "participant":
+        groups.append((ALL, "All robots\n(participant means)", analysis["by_condition"], analysis["tests"]))
+    return groups
+
+
+def _note(analysis: Mapping[str, Any]) -> str:
+    what = (
+        "participants (each the mean over robots)"
+        if analysis.get("unit") == "participant"
+        else "participant-robot pairs"
+    )
+    return f"Means and standard errors over {what}; * Holm-adjusted p < .05"
+
+
+def build(analysis: Mapping[str, Any], name: str) -> Figure:
+    """Figure ``name`` (iou, reward, likert) of the analysis, laid out and ready to save."""
+    if name not in FIGURES:
+        raise KeyError(name)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    groups = _groups(analysis, name)
+    fig = Figure(figsize=FIGURE_SIZE, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    tops = [0.0] * len(groups)
+    bottom = 0.0
+    for k, condition in enumerate(CONDITIONS):
+        means, errors = [], []
+        for i, (key, _label, summaries, _tests) in enumerate(groups):
+            measure = key if name == "likert" else name
+            cell = _cell(summaries[condition], measure)
+            mean = cell["mean"] if cell["mean"] is not None else 0.0
+            error = cell["se"] if cell["se"] is not None else 0.0
+            means.append(mean)
+            errors.append(error)
+            tops[i] = max(tops[i], mean + error)
+            bottom = min(bottom, mean - error)
+        xs = [i + (k - 1) * BAR_WIDTH for i in range(len(groups))]
+        ax.bar(
+            xs,
+            means,
+            BAR_WIDTH,
+            yerr=errors,
+            capsize=4,
+            label=condition,
+            color=COLORS[condition],
+            error_kw={"lw": 1.2},
+        )
+    floor = 1.0 if name == "likert" else min(0.0, bottom)
+    ceiling = {"likert": 7.0, "iou": 1.0}.get(name, max(tops + [0.0]))
+    step = 0.09 * max(ceiling - floor, 1e-9)
+    highest = ceiling
+    # A bracket with a star over each significant (Holm-adjusted) pair of each group.
+    for i, (key, _label, _summaries, tests) in enumerate(groups):
+        measure = key if name == "likert" else name
+        for level, (a, b) in enumerate(_significant_pairs(tests, measure)):
+            xa = i + (CONDITIONS.index(a) - 1) * BAR_WIDTH
+            xb = i + (CONDITIONS.index(b) - 1) * BAR_WIDTH
+            y = max(tops[i], floor) + step * (level + 0.6)
+            ax.plot(
+                [xa, xa, xb, xb],
+                [y - 0.3 * step, y, y, y - 0.3 * step],
+                color="black",
+                lw=1.0,
+                gid=BRACKET_GID,
+            )
+            ax.text(
+                (xa + xb) / 2,
+                y - 0.1 * step,
+                "*",
+                ha="center",
+                va="bottom",
+                fontsize=FONT["star"],
+                gid=BRACKET_GID,
+            )
+            highest = max(highest, y + 0.8 * step)
+    ax.set_ylim(floor if name == "likert" else floor - (0.5 * step if floor < 0 else 0), highest)
+    ax.set_xticks(range(len(groups)))
+    ax.set_xticklabels([label for _key, label, _s, _t in groups])
+    ax.tick_params(labelsize=FONT["tick"])
+    ax.set_ylabel(Y_LABELS[name], fontsize=FONT["label"])
+    ax.set_xlabel(_note(analysis), fontsize=FONT["note"], color="#555")
+    ax.set_title(TITLES[name], fontsize=FONT["title"])
+    ax.axhline(0, color="black", lw=0.6)
+    ax.spines[["top", "right"]].set_visible(False)
+    # Below the axes, outside the data area: it never covers a bar or a bracket.
+    fig.legend(
+        loc="outside lower center", ncol=len(CONDITIONS), frameon=False, fontsize=FONT["legend"]
+    )
+    return fig
+
+
 def render(analysis: Mapping[str, Any], name: str, fmt: str) -> bytes:
     """Figure ``name`` (iou, reward, likert) as ``fmt`` (png, svg)."""
     if name not in FIGURES or fmt not in FORMATS:
         raise KeyError(f"{name}.{fmt}")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-
-    if name == "likert":
-        groups = list(LIKERT_ITEMS)
-        source = {item: analysis["by_condition"] for item in groups}
-        tests = analysis["tests"]
-    else:
-        groups = sorted(analysis["by_robot_condition"])
-        source = {robot: analysis["by_robot_condition"][robot] for robot in groups}
-    width = 0.26
     with _lock:
-        fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=120)
-        try:
-            top = 0.0
-            for k, condition in enumerate(CONDITIONS):
-                means, errors = [], []
-                for group in groups:
-                    measure = group if name == "likert" else name
-                    cell = _cell(source[group][condition], measure)
-                    means.append(cell["mean"] if cell["mean"] is not None else 0.0)
-                    errors.append(cell["se"] if cell["se"] is not None else 0.0)
-                xs = [i + (k - 1) * width for i in range(len(groups))]
-                ax.bar(
-                    xs,
-                    means,
-                    width,
-                    yerr=errors,
-                    capsize=3,
-                    label=condition,
-                    color=COLORS[condition],
-                )
-                top = max([top, *[m + e for m, e in zip(means, errors, strict=True)]])
-            # Stars for the significant (Holm-adjusted) pairs of each group.
-            for i, group in enumerate(groups):
-                if name == "likert":
-                    significant = _significant_pairs(tests, group)
-                else:
-                    significant = _significant_pairs(
-                        analysis["tests_by_robot"].get(group, {}), name
-                    )
-                for level, (a, b) in enumerate(significant):
-                    xa = i + (CONDITIONS.index(a) - 1) * width
-                    xb = i + (CONDITIONS.index(b) - 1) * width
-                    y = top * (1.06 + 0.08 * level) if top > 0 else 0.1 * (level + 1)
-                    ax.plot([xa, xa, xb, xb], [y * 0.98, y, y, y * 0.98], color="black", lw=0.8)
-                    ax.text((xa + xb) / 2, y, "*", ha="center", va="bottom")
-            ax.set_xticks(range(len(groups)))
-            ax.set_xticklabels([g if name == "likert" else f"Robot {g}" for g in groups])
-            ax.set_title(TITLES[name], fontsize=10)
-            if name == "likert":
-                ax.set_ylim(1, 7.9)
-            elif name == "iou":
-                ax.set_ylim(0, max(1.0, top * 1.35))
-            ax.axhline(0, color="black", lw=0.6)
-            ax.legend(fontsize=8, frameon=False, ncol=3, loc="upper left")
-            ax.spines[["top", "right"]].set_visible(False)
-            fig.text(
-                0.99,
-                0.01,
-                "means and standard errors; * p_Holm < .05",
-                ha="right",
-                fontsize=7,
-                color="#555",
-            )
-            fig.tight_layout()
-            buffer = io.BytesIO()
-            fig.savefig(buffer, format=fmt)
-        finally:
-            plt.close(fig)
+        fig = build(analysis, name)
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=fmt, dpi=PNG_DPI)
     return buffer.getvalue()

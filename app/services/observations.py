@@ -14,7 +14,7 @@ from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from sqlalchemy import Select, and_, case, func, literal, or_, select
 from sqlalchemy.orm import Session
@@ -25,6 +25,9 @@ from app.vocabulary import LIKERT_ITEMS
 from planner.game import GameObject, from_moves
 from planner.metrics import iou_from_counts
 from planner.stimuli import RobotStimuli
+
+if TYPE_CHECKING:
+    from app.services.analysis import Unit
 
 
 def ground_truth(
@@ -323,10 +326,13 @@ def data_fingerprint(session: Session) -> tuple[Any, ...]:
     return (*people, *ids)
 
 
-def analysis_report(session: Session, selection: Selection) -> dict[str, Any]:
+def analysis_report(
+    session: Session, selection: Selection, unit: Unit = "pooled"
+) -> dict[str, Any]:
     """The analysis of the selection with the selection it covers, as the researcher's
-    API and the analysis page both answer it."""
-    result = dict(analysis(session, selection))
+    API and the analysis page both answer it; ``unit`` as in
+    :func:`app.services.analysis.analyse`."""
+    result = dict(analysis(session, selection, unit))
     result["selection"] = {
         "mode": selection.mode,
         "include_partial": selection.include_partial,
@@ -335,17 +341,17 @@ def analysis_report(session: Session, selection: Selection) -> dict[str, Any]:
     return result
 
 
-def analysis(session: Session, selection: Selection) -> dict[str, Any]:
+def analysis(session: Session, selection: Selection, unit: Unit = "pooled") -> dict[str, Any]:
     """:func:`app.services.analysis.analyse` of the selection, recomputed only when the data
     changed (the analysis page asks for it once, then once per figure)."""
     from app.services.analysis import analyse
 
-    key = (selection, data_fingerprint(session))
+    key = (selection, unit, data_fingerprint(session))
     with _analysis_lock:
         cached = _analysis_cache.get(key)
     if cached is not None:
         return cached
-    result = analyse(observations(session, selection), demographics(session, selection))
+    result = analyse(observations(session, selection), demographics(session, selection), unit)
     with _analysis_lock:
         if len(_analysis_cache) > 16:
             _analysis_cache.clear()
