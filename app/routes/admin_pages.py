@@ -296,6 +296,17 @@ def participant(
     detail = dashboard.participant_detail(session, participant_id, settings.abandon_after_minutes)
     history = dashboard.exclusion_history(session, participant_id)
     replay = {r["robot"]: r["game"] for r in detail["robots"]}
+    # Each estimate over the true reachable workspace (researcher-only ground truth).
+    estimates = {
+        r["robot"]: {
+            "geometry": r["game"]["geometry"],
+            "demos": r["game"]["demos"],
+            "selected": r["selected"],
+            "iou": r["iou"],
+            **(r["truth"] or {"query_points": [], "grid": None}),
+        }
+        for r in detail["robots"]
+    }
     return _page(
         request,
         "participant.html",
@@ -304,6 +315,7 @@ def participant(
         detail=detail,
         history=history,
         replay_json=json.dumps(replay),
+        estimates_json=json.dumps(estimates),
         flag_meanings=quality.FLAGS,
         longest_step=max((s["seconds"] or 0.0 for s in detail["steps"]), default=0.0),
     )

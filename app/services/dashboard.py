@@ -37,7 +37,7 @@ from planner.belief import prior as belief_prior
 from planner.belief import update as belief_update
 from planner.game import from_moves
 from planner.metrics import iou, iou_of_indices
-from planner.stimuli import Bundle
+from planner.stimuli import Bundle, RobotStimuli
 
 MAX_PER_PAGE = 200
 # Far past any study (200 a page), and small enough that the offset fits every database's
@@ -475,6 +475,8 @@ def participant_detail(
                 if (known is not None and robot_estimates)
                 else None,
                 "reward": state.reward if (state is not None and played) else None,
+                # Researcher-only: the ground truth the estimate is drawn over.
+                "truth": truth_view(known) if known else None,
                 "game": {
                     "objects": [o.to_dict() for o in known.objects] if known else [],
                     "moves": [m.to_dict() for m in state.moves] if state else [],
@@ -562,6 +564,28 @@ def current_stimulus_set(session: Session) -> StimulusSet | None:
     return session.scalars(select(StimulusSet).order_by(StimulusSet.id.desc())).first()
 
 
+def _coarse_grid(robot: RobotStimuli) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The robot's ground-truth grid, every k-th cell so no axis has more than
+    MAX_GRID_AXIS: x, y and reachable[i, j] at (x[i], y[j]) (empty without a grid)."""
+    grid = robot.grid
+    gx = np.asarray(grid.x if grid else [], dtype=float)
+    gy = np.asarray(grid.y if grid else [], dtype=float)
+    reach = np.asarray(grid.reachable if grid else [], dtype=float).reshape(gx.size, gy.size)
+    sx = max(1, math.ceil(gx.size / MAX_GRID_AXIS))
+    sy = max(1, math.ceil(gy.size / MAX_GRID_AXIS))
+    return gx[::sx], gy[::sy], reach[::sx, ::sy]
+
+
+def truth_view(robot: RobotStimuli) -> dict[str, Any]:
+    """The ground truth a researcher's drawing of an estimate needs (never a participant's):
+    every query point with its ``reachable`` flag and the coarse reachable grid."""
+    gx, gy, reach = _coarse_grid(robot)
+    return {
+        "query_points": [p.to_json() for p in robot.query_points],
+        "grid": {"x": gx.tolist(), "y": gy.tolist(), "reachable": reach.astype(int).tolist()},
+    }
+
+
 def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[str, Any]:
     """Per robot x condition: the demos, the true reachable grid and the simulated belief on
     that grid after each demo (planner.belief, the project's one belief model)."""
@@ -569,13 +593,7 @@ def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[s
         model = model_from_bundle(bundle).belief
     robots: dict[str, Any] = {}
     for name, robot in bundle.robots.items():
-        grid = robot.grid
-        gx = np.asarray(grid.x if grid else [], dtype=float)
-        gy = np.asarray(grid.y if grid else [], dtype=float)
-        reach = np.asarray(grid.reachable if grid else [], dtype=float).reshape(gx.size, gy.size)
-        sx = max(1, math.ceil(gx.size / MAX_GRID_AXIS))
-        sy = max(1, math.ceil(gy.size / MAX_GRID_AXIS))
-        gx, gy, reach = gx[::sx], gy[::sy], reach[::sx, ::sy]
+        gx, gy, reach = _coarse_grid(robot)
         xx, yy = np.meshgrid(gx, gy, indexing="ij")
         points = np.column_stack([xx.ravel(), yy.ravel()])
         width = robot.workspace_width

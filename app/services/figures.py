@@ -126,7 +126,7 @@ def build(analysis: Mapping[str, Any], name: str) -> Figure:
         for level, (a, b) in enumerate(_significant_pairs(tests, measure)):
             xa = i + (CONDITIONS.index(a) - 1) * BAR_WIDTH
             xb = i + (CONDITIONS.index(b) - 1) * BAR_WIDTH
-            y = max(tops[i], floor) + step * (level + 0.6)
+            y = max(tops[i], floor) + step * (1.2 * level + 0.6)
             ax.plot(
                 [xa, xa, xb, xb],
                 [y - 0.3 * step, y, y, y - 0.3 * step],

@@ -221,3 +221,155 @@ def test_ten_thousand_participants_are_analysed() -> None:
     strict_json(result)
     assert result["n_observations"] == 3 * 3334 * 3
     assert all(result["by_condition"][c]["iou"]["n"] == 3334 * 3 for c in CONDITIONS)
+
+
+# -- the unit of analysis: pooled (participant x robot) or per participant ---------------------
+
+
+def clustered(n_per_condition: int = 6, seed: int = 3) -> list[dict[str, Any]]:
+    """Observations whose participants differ a lot and whose robots vary little around
+    them: pooling a participant's three robots as three samples then overstates the evidence,
+    so the two units give different tests."""
+    rng = np.random.default_rng(seed)
+    shift = {"belief": 0.12, "static": 0.0, "traversal": 0.05}
+    rows = []
+    for c in CONDITIONS:
+        for k in range(n_per_condition):
+            person = rng.normal(0.5 + shift[c], 0.12)
+            for robot in ROBOTS:
+                value = float(np.clip(person + rng.normal(0, 0.02), 0, 1))
+                row: dict[str, Any] = {
+                    "participant_id": f"{c}-{k}",
+                    "robot": robot,
+                    "condition": c,
+                    "iou": value,
+                    "reward": round(4 * value) - 2.0,
+                }
+                for i, item in enumerate(LIKERT_ITEMS):
+                    row[item] = int(np.clip(round(1 + 6 * value + 0.3 * i), 1, 7))
+                rows.append(row)
+    return rows
+
+
+def participant_means(rows: list[dict[str, Any]], measure: str, condition: str) -> np.ndarray:
+    """Each participant's mean over the robots with a value, computed independently."""
+    values: dict[str, list[float]] = {}
+    for r in rows:
+        if r["condition"] == condition and r[measure] is not None:
+            values.setdefault(r["participant_id"], []).append(float(r[measure]))
+    return np.array([sum(v) / len(v) for v in values.values()], dtype=float)
+
+
+def holm_by_hand(p: list[float]) -> list[float]:
+    """Holm over three p-values, written out: the smallest times 3, the middle times 2 (but
+    not below the first), the largest times 1 (but not below the second), capped at 1."""
+    order = sorted(range(3), key=lambda i: p[i])
+    first = min(1.0, 3 * p[order[0]])
+    second = max(first, min(1.0, 2 * p[order[1]]))
+    third = max(second, min(1.0, p[order[2]]))
+    out = [0.0, 0.0, 0.0]
+    out[order[0]], out[order[1]], out[order[2]] = first, second, third
+    return out
+
+
+def test_the_two_units_differ_and_each_matches_scipy_and_holm_by_hand() -> None:
+    rows = clustered()
+    pooled = analyse(rows)
+    per_person = analyse(rows, unit="participant")
+    strict_json(per_person)
+    assert pooled["unit"] == "pooled" and per_person["unit"] == "participant"
+    pairs = [("belief", "static"), ("belief", "traversal"), ("static", "traversal")]
+    for result, sample in (
+        (pooled, lambda m, c: column(rows, m, c)),
+        (per_person, lambda m, c: participant_means(rows, m, c)),
+    ):
+        for measure in MEASURES:
+            groups = [sample(measure, c) for c in CONDITIONS]
+            h, p = stats.kruskal(*groups)
+            kw = result["tests"][measure]["kruskal"]
+            assert kw["H"] == pytest.approx(h, rel=1e-12), measure
+            assert kw["p"] == pytest.approx(p, rel=1e-9), measure
+            assert kw["n"] == sum(g.size for g in groups)
+            raw = []
+            for a, b in pairs:
+                x, y = sample(measure, a), sample(measure, b)
+                u, pu = stats.mannwhitneyu(x, y, alternative="two-sided")
+                pair = result["tests"][measure]["pairwise"][f"{a}_vs_{b}"]
+                assert pair["U"] == pytest.approx(u) and pair["p"] == pytest.approx(pu, rel=1e-9)
+                assert (pair["n1"], pair["n2"]) == (x.size, y.size)
+                raw.append(float(pu))
+            got = [result["tests"][measure]["pairwise"][f"{a}_vs_{b}"]["p_holm"] for a, b in pairs]
+            assert got == pytest.approx(holm_by_hand(raw), rel=1e-12), measure
+            means = result["by_condition"]["belief"]
+            cell = means["likert"][measure] if measure in LIKERT_ITEMS else means[measure]
+            assert cell["mean"] == pytest.approx(sample(measure, "belief").mean())
+            assert cell["n"] == sample(measure, "belief").size
+    # Built to differ: 18 samples per condition pooled, 6 per participant.
+    assert pooled["tests"]["iou"]["kruskal"]["n"] == 54
+    assert per_person["tests"]["iou"]["kruskal"]["n"] == 18
+    assert pooled["tests"]["iou"]["kruskal"]["p"] < per_person["tests"]["iou"]["kruskal"]["p"]
+    assert pooled["tests"]["iou"]["kruskal"]["H"] != pytest.approx(
+        per_person["tests"]["iou"]["kruskal"]["H"]
+    )
+    # The correlations follow the unit too.
+    r, _p = stats.pearsonr(
+        np.concatenate([participant_means(rows, "iou", c) for c in CONDITIONS]),
+        np.concatenate([participant_means(rows, "reward", c) for c in CONDITIONS]),
+    )
+    assert per_person["correlations"]["iou_reward"]["r"] == pytest.approx(r)
+    assert per_person["correlations"]["iou_reward"]["n"] == 18
+    # Within a robot each participant is one sample either way.
+    assert per_person["tests_by_robot"] == pooled["tests_by_robot"]
+    assert per_person["by_robot_condition"] == pooled["by_robot_condition"]
+
+
+def test_n_says_what_it_counts() -> None:
+    rows = clustered(n_per_condition=10)
+    pooled = analyse(rows)
+    per_person = analyse(rows, unit="participant")
+    # The existing keys are unchanged for current clients.
+    for result in (pooled, per_person):
+        assert result["n_participants"] == 30 and result["n_observations"] == 90
+    assert pooled["n"] == {
+        "unit": "pooled",
+        "samples": 90,
+        "participants": 30,
+        "observations": 90,
+        "label": "n = 90 participant-robot pairs (30 participants)",
+    }
+    assert per_person["n"]["samples"] == 30
+    assert pooled["by_condition"]["belief"]["n"] == {
+        "unit": "pooled",
+        "samples": 30,
+        "participants": 10,
+        "observations": 30,
+        "label": "n = 30 participant-robot pairs (10 participants)",
+    }
+    assert per_person["by_condition"]["belief"]["n"] == {
+        "unit": "participant",
+        "samples": 10,
+        "participants": 10,
+        "observations": 30,
+        "label": "n = 10 participants (each the mean over their robots; 30 participant-robot pairs)",
+    }
+    assert analyse(rows[:1], unit="participant")["n"]["label"] == (
+        "n = 1 participant (each the mean over their robots; 1 participant-robot pair)"
+    )
+    with pytest.raises(ValueError):
+        analyse(rows, unit="robot")  # type: ignore[arg-type]
+
+
+def test_a_participants_mean_is_over_the_robots_with_a_value() -> None:
+    rows = [
+        {"participant_id": "p1", "robot": r, "condition": "belief", "iou": v, "reward": None}
+        for r, v in zip(ROBOTS, (0.2, None, 0.6), strict=True)
+    ] + [{"participant_id": "p2", "robot": "A", "condition": "belief", "iou": None}]
+    result = analyse(rows, unit="participant")
+    strict_json(result)
+    iou = result["by_condition"]["belief"]["iou"]
+    assert iou["n"] == 1 and iou["mean"] == pytest.approx(0.4)  # p2 has no IoU at all
+    assert result["by_condition"]["belief"]["reward"]["n"] == 0
+    assert result["by_condition"]["belief"]["n"]["samples"] == 2
+    empty = analyse([], unit="participant")
+    strict_json(empty)
+    assert empty["n"]["samples"] == 0 and empty["tests"]["iou"]["kruskal"]["H"] is None
