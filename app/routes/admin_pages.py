@@ -360,6 +360,7 @@ def analysis(
     selection = query_in.selection()
     analysis_unit = query_in.analysis_unit()
     result = observations.analysis_report(session, selection, analysis_unit)
+
     def query_for(u: str) -> str:
         return "&".join(
             part

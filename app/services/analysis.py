@@ -4,10 +4,10 @@
 A pure function over observations (one per participant x robot) and demographics
 (one per participant): no database, no FastAPI. The all-robot statistics take either each
 observation as a sample (``unit="pooled"``, as the paper does) or each participant's mean
-over robots (``unit="participant"``); ``n`` says which, and how many of each. Every statistic is what SciPy
-computes (``kruskal``, ``mannwhitneyu(..., alternative="two-sided")``, ``pearsonr``);
-where SciPy would answer NaN, or the data cannot support the statistic (an empty
-condition, n < 2, constant input), the value is ``None`` with a ``note`` beside it.
+over robots (``unit="participant"``); ``n`` says which, and how many of each. Every
+statistic is what SciPy computes (``kruskal``, ``mannwhitneyu(..., alternative="two-sided")``,
+``pearsonr``); where SciPy would answer NaN, or the data cannot support the statistic (an
+empty condition, n < 2, constant input), the value is ``None`` with a ``note`` beside it.
 The result is plain JSON: no NaN, no infinity, no numpy scalars.
 
 Extensions to the contract (docs/analysis.md): ``sd`` and ``median`` beside each
@@ -166,6 +166,7 @@ def analyse(
 
 
 # -- what n counts --------------------------------------------------------------------------
+
 
 def _plural(n: int, one: str, many: str) -> str:
     return f"{n} {one if n == 1 else many}"

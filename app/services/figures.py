@@ -54,9 +54,7 @@ def _groups(
 ) -> list[tuple[str, str, Mapping[str, Any], Mapping[str, Any]]]:
     """(key, tick label, summaries by condition, tests) of each group of bars."""
     if name == "likert":
-        return [
-            (item, item, analysis["by_condition"], analysis["tests"]) for item in LIKERT_ITEMS
-        ]
+        return [(item, item, analysis["by_condition"], analysis["tests"]) for item in LIKERT_ITEMS]
     robots = sorted(analysis["by_robot_condition"])
     groups = [
         (
@@ -68,7 +66,9 @@ def _groups(
         for robot in robots
     ]
     if analysis.get("unit") == "participant":
-        groups.append((ALL, "All robots\n(participant means)", analysis["by_condition"], analysis["tests"]))
+        groups.append(
+            (ALL, "All robots\n(participant means)", analysis["by_condition"], analysis["tests"])
+        )
     return groups
 
 

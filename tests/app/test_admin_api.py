@@ -3,6 +3,7 @@ exclusion flow, recruitment, the analysis computed from stored answers, figures.
 
 from __future__ import annotations
 
+import html
 import json
 from typing import Any
 
@@ -394,3 +395,99 @@ def test_answers_added_after_an_analysis_are_counted(world: dict[str, Any]) -> N
         )
         third = client.get("/api/admin/analysis", headers=AUTH).json()
         assert third["n_participants"] == 0
+
+
+def _log_in(client: TestClient) -> None:
+    page = client.get("/admin/login")
+    token = page.text.split('name="csrf" value="')[1].split('"')[0]
+    client.post(
+        "/admin/login",
+        data={"password": STRONG["admin_password"], "csrf": token, "next": "/admin"},
+        follow_redirects=False,
+    )
+
+
+def test_analysis_per_participant_beside_the_pooled_one(world: dict[str, Any]) -> None:
+    expected_rows = _populate(world)
+    demographics = [{"age": 20 + 5 * k, "gender": "female"} for _ in range(3) for k in range(3)]
+    with client_for(world) as client:
+        pooled = client.get("/api/admin/analysis", headers=AUTH).json()
+        same = client.get("/api/admin/analysis?unit=pooled", headers=AUTH).json()
+        per_person = client.get("/api/admin/analysis?unit=participant", headers=AUTH).json()
+        json.dumps(per_person, allow_nan=False)
+        assert pooled == same and pooled["unit"] == "pooled"
+        reference = analyse(expected_rows, demographics, unit="participant")
+        for key in ("by_condition", "by_robot_condition", "tests", "correlations", "n"):
+            assert_close(per_person[key], reference[key], key)
+        assert per_person["unit"] == "participant"
+        assert per_person["n_observations"] == pooled["n_observations"] == 27
+        assert per_person["tests"]["iou"]["kruskal"]["n"] == 9
+        assert pooled["tests"]["iou"]["kruskal"]["n"] == 27
+        assert per_person["by_condition"]["static"]["n"]["label"] == (
+            "n = 3 participants (each the mean over their robots; 9 participant-robot pairs)"
+        )
+        assert pooled["by_condition"]["static"]["n"]["label"] == (
+            "n = 9 participant-robot pairs (3 participants)"
+        )
+        assert client.get("/api/admin/analysis?unit=robot", headers=AUTH).status_code == 422
+
+        # The figures take the same selection and unit.
+        pooled_svg = client.get("/api/admin/analysis/figures/iou.svg", headers=AUTH)
+        person_svg = client.get(
+            "/api/admin/analysis/figures/iou.svg?unit=participant", headers=AUTH
+        )
+        assert person_svg.status_code == 200 and b"<svg" in person_svg.content[:500]
+        assert person_svg.content != pooled_svg.content
+        bad = client.get("/api/admin/analysis/figures/iou.svg?unit=robot", headers=AUTH)
+        assert bad.status_code == 422
+
+        # The page: a toggle between the two, and every n labelled with what it counts.
+        _log_in(client)
+        page = client.get("/admin/analysis?unit=participant").text
+        assert 'id="unit-participant" aria-current="page"' in page
+        assert 'href="/admin/analysis" id="unit-pooled"' in page
+        label = "n = 9 participants (each the mean over their robots; 27 participant-robot pairs)"
+        assert label in page
+        assert "n = 3 participants (each the mean over their robots" in page
+        assert "/api/admin/analysis/figures/iou.svg?unit=participant" in page
+        assert 'name="unit" value="participant"' in page  # the selection form keeps the unit
+        page = client.get("/admin/analysis?unit=nonsense").text
+        assert 'id="unit-pooled" aria-current="page"' in page  # an edited URL: the default
+        assert "n = 27 participant-robot pairs (9 participants)" in page
+        page = client.get("/admin/analysis?mode=debug").text
+        link = 'href="/admin/analysis?mode=debug&amp;unit=participant" id="unit-participant"'
+        assert link in page
+
+
+def test_the_participant_page_carries_the_ground_truth_only_for_researchers(
+    world: dict[str, Any],
+) -> None:
+    session, stimulus_set = world["session"], world["set"]
+    truth = reachable_queries(stimulus_set, "A")
+    selected = [*truth[:-1], next(i for i in range(50) if i not in truth)]
+    p = add_participant(
+        session, stimulus_set, robots={"A": RobotAnswers(selected=selected, moves=BEST_GAME)}
+    )
+    with client_for(world) as client:
+        detail = client.get(f"/api/admin/participants/{p.public_id}", headers=AUTH).json()
+        robot = next(r for r in detail["robots"] if r["robot"] == "A")
+        points = robot["truth"]["query_points"]
+        assert sorted(q["index"] for q in points if q["reachable"]) == sorted(truth)
+        grid = robot["truth"]["grid"]
+        assert len(grid["reachable"]) == len(grid["x"]) and len(grid["reachable"][0]) == len(
+            grid["y"]
+        )
+        _log_in(client)
+        page = client.get(f"/admin/participants/{p.public_id}").text
+        assert 'id="estimates" data-estimates="' in page
+        assert "js/admin-estimates.js" in page
+        raw = page.split('data-estimates="')[1].split('"')[0]
+        estimates = json.loads(html.unescape(raw))
+        assert estimates["A"]["selected"] == sorted(selected)
+        assert estimates["A"]["iou"] == pytest.approx(robot["iou"])
+        assert estimates["A"]["query_points"] == points
+        assert set(estimates) == {r["robot"] for r in detail["robots"]}
+        # Without a session, the page is the login, never the data.
+        client.cookies.clear()
+        anonymous = client.get(f"/admin/participants/{p.public_id}", follow_redirects=False)
+        assert anonymous.status_code == 303 and "data-estimates" not in anonymous.text

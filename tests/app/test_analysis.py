@@ -350,7 +350,9 @@ def test_n_says_what_it_counts() -> None:
         "samples": 10,
         "participants": 10,
         "observations": 30,
-        "label": "n = 10 participants (each the mean over their robots; 30 participant-robot pairs)",
+        "label": (
+            "n = 10 participants (each the mean over their robots; 30 participant-robot pairs)"
+        ),
     }
     assert analyse(rows[:1], unit="participant")["n"]["label"] == (
         "n = 1 participant (each the mean over their robots; 1 participant-robot pair)"

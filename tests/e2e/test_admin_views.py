@@ -1,0 +1,188 @@
+"""The researcher's views in headless Chromium: a participant's estimates drawn over the
+true reachable workspace with their IoU (and the game replay), the analysis page's toggle
+between the pooled and the per-participant view, and the dashboard at a phone's width."""
+
+from __future__ import annotations
+
+import json
+import re
+import uuid
+from typing import Any
+
+import httpx
+import pytest
+from playwright.sync_api import expect
+
+from tests.conftest import ARTIFACTS
+from tests.e2e.test_admin_dashboard import image_loaded, login, secrets
+from tests.support.participant import Bot
+from tests.support.server import LiveServer
+
+pytestmark = pytest.mark.browser
+
+ADMIN_PAGES = (
+    "/admin",
+    "/admin/participants",
+    "/admin/stimuli",
+    "/admin/analysis",
+    "/admin/power",
+    "/admin/exports",
+)
+NAV = ("Overview", "Participants", "Stimuli", "Analysis", "Power", "Exports")
+
+
+def completed_participant(live_server: LiveServer) -> str:
+    """A debug participant taken through the whole study over HTTP; their public id."""
+    with httpx.Client(base_url=live_server.base_url, timeout=60) as http:
+        bot = Bot(http, f"VIEW-{uuid.uuid4().hex[:8]}", mode="debug")
+        bot.run()
+        return str(bot.session["participant_id"])
+
+
+def admin_get(live_server: LiveServer, path: str) -> Any:
+    token = secrets(live_server)["admin_token"]
+    response = httpx.get(
+        f"{live_server.base_url}{path}", headers={"Authorization": f"Bearer {token}"}, timeout=60
+    )
+    response.raise_for_status()
+    return response.json()
+
+
+def test_the_participant_page_draws_each_estimate_over_the_truth(
+    live_server: LiveServer,
+    page,  # type: ignore[no-untyped-def]
+) -> None:
+    pid = completed_participant(live_server)
+    detail = admin_get(live_server, f"/api/admin/participants/{pid}")
+    login(page, live_server)
+    page.goto(f"{live_server.base_url}/admin/participants/{pid}")
+    page.wait_for_selector("#estimates[data-ready=true]")
+    figures = page.locator("#estimate-panels figure.estimate")
+    assert figures.count() == len(detail["robots"]) == 3
+    for robot in detail["robots"]:
+        figure = page.locator(f'#estimate-panels figure[data-robot="{robot["robot"]}"]')
+        assert figure.locator(".estimate-iou").inner_text() == (
+            f"Robot {robot['robot']}: IoU {robot['iou']:.3f}"
+        )
+        canvas = figure.locator("canvas")
+        box = canvas.bounding_box()
+        assert box is not None and box["width"] > 200 and box["height"] > 100
+        # Every query point drawn, in its kind, as the server's truth and answers say.
+        drawn = json.loads(canvas.get_attribute("data-points") or "[]")
+        truth = {q["index"]: q["reachable"] for q in robot["truth"]["query_points"]}
+        selected = set(robot["selected"])
+        assert len(drawn) == len(truth) == robot["n_queries"]
+        for point in drawn:
+            reachable, chosen = truth[point["index"]], point["index"] in selected
+            want = {
+                (True, True): "hit",
+                (True, False): "false_alarm",
+                (False, True): "miss",
+                (False, False): "rejection",
+            }[(chosen, reachable)]
+            assert point["kind"] == want, point
+            assert 0 <= point["px"] <= box["width"] and 0 <= point["py"] <= box["height"]
+        counts = json.loads(canvas.get_attribute("data-counts") or "{}")
+        union = counts["hit"] + counts["false_alarm"] + counts["miss"]
+        assert robot["iou"] == pytest.approx(counts["hit"] / union if union else 0.0)
+        # The canvas is drawn, not blank: more than the table's two colours.
+        colours = page.evaluate(
+            """(el) => {
+                const d = el.getContext('2d').getImageData(0, 0, el.width, el.height).data;
+                const seen = new Set();
+                for (let i = 0; i < d.length; i += 4 * 97) seen.add(`${d[i]},${d[i+1]},${d[i+2]}`);
+                return seen.size;
+            }""",
+            canvas.element_handle(),
+        )
+        assert colours > 6
+    # Every kind of point drawn somewhere (the bot selects every third point).
+    kinds = {
+        p["kind"]
+        for c in page.locator("#estimate-panels canvas").all()
+        for p in json.loads(c.get_attribute("data-points") or "[]")
+    }
+    assert kinds == {"hit", "false_alarm", "miss", "rejection"}
+    legend = page.locator("#estimate-legend li")
+    assert legend.count() == 5
+    assert "selected & reachable" in legend.nth(0).inner_text()
+    assert "correctly unselected" in page.locator("#estimate-legend").inner_text()
+    # The replay beside it plays the stored game.
+    page.wait_for_selector("#replay[data-ready=true]")
+    page.click("#replay-play")
+    expect(page.locator("#replay-caption")).to_have_text(re.compile("^round"))
+    page.locator("#estimates").screenshot(path=str(ARTIFACTS / "admin-estimates.png"))
+    assert page.js_errors == []
+
+
+def test_the_analysis_page_toggles_between_pooled_and_per_participant(
+    live_server: LiveServer,
+    page,  # type: ignore[no-untyped-def]
+) -> None:
+    completed_participant(live_server)
+    login(page, live_server)
+    page.goto(f"{live_server.base_url}/admin/analysis?mode=debug")
+    pooled = admin_get(live_server, "/api/admin/analysis?mode=debug")
+    assert page.locator("#analysis-unit").get_attribute("data-unit") == "pooled"
+    assert page.locator("#analysis-n").inner_text() == pooled["n"]["label"]
+    assert "participant-robot pairs" in pooled["n"]["label"]
+    page.click("#unit-participant")
+    page.wait_for_selector("#analysis-unit[data-unit=participant]")
+    assert "unit=participant" in page.url and "mode=debug" in page.url
+    per_person = admin_get(live_server, "/api/admin/analysis?mode=debug&unit=participant")
+    assert page.locator("#analysis-n").inner_text() == per_person["n"]["label"]
+    assert per_person["n"]["samples"] == per_person["n_participants"]
+    header = page.locator("#means-by-condition thead").inner_text()
+    for condition in ("belief", "static", "traversal"):
+        assert per_person["by_condition"][condition]["n"]["label"] in header
+    for name in ("iou", "reward", "likert"):
+        assert image_loaded(page, f"figure-{name}"), name
+        assert "unit=participant" in (page.locator(f"#figure-{name}").get_attribute("src") or "")
+    # Changing the data keeps the unit.
+    page.click("form.filters button[type=submit]")
+    page.wait_for_selector("#analysis-unit[data-unit=participant]")
+    page.click("#unit-pooled")
+    page.wait_for_selector("#analysis-unit[data-unit=pooled]")
+    assert page.locator("#analysis-n").inner_text() == pooled["n"]["label"]
+    assert page.js_errors == []
+
+
+def test_the_dashboard_fits_a_phone(live_server: LiveServer, browser) -> None:  # type: ignore[no-untyped-def]
+    pid = completed_participant(live_server)
+    context = browser.new_context(viewport={"width": 390, "height": 844}, is_mobile=True)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    try:
+        login(page, live_server)
+        pages = (*ADMIN_PAGES, f"/admin/participants/{pid}", "/admin/analysis?unit=participant")
+        for path in pages:
+            page.goto(f"{live_server.base_url}{path}")
+            page.wait_for_load_state("load")
+            # (A phone's browser widens the layout to fit what overflows: innerWidth too.)
+            width = page.evaluate("[document.documentElement.scrollWidth, window.innerWidth]")
+            assert width[0] <= width[1] == 390, (path, width)
+            for name in NAV:
+                link = page.locator(".admin-bar nav a", has_text=name)
+                assert link.is_visible(), (path, name)
+                box = link.bounding_box()
+                assert box is not None and box["x"] >= 0 and box["x"] + box["width"] <= 390, (
+                    path,
+                    name,
+                    box,
+                )
+            logout = page.locator(".admin-bar .logout button").bounding_box()
+            assert logout is not None and logout["x"] + logout["width"] <= 390, path
+            page.screenshot(
+                path=str(ARTIFACTS / f"admin-phone{path.replace('/', '-')[:40]}.png"),
+                full_page=False,
+            )
+        # Every nav link reachable: a tap opens its page.
+        for name, path in zip(NAV, ADMIN_PAGES, strict=True):
+            page.locator(".admin-bar nav a", has_text=name).click()
+            page.wait_for_url(f"{live_server.base_url}{path}")
+            current = page.locator(".admin-bar nav a[aria-current=page]").inner_text()
+            assert current == name
+        assert errors == []
+    finally:
+        context.close()
