@@ -119,7 +119,8 @@ def build(analysis: Mapping[str, Any], name: str) -> Figure:
     floor = 1.0 if name == "likert" else min(0.0, bottom)
     ceiling = {"likert": 7.0, "iou": 1.0}.get(name, max(tops + [0.0]))
     step = 0.09 * max(ceiling - floor, 1e-9)
-    highest = ceiling
+    # Room above the highest whisker when the scale has no natural top (the reward).
+    highest = ceiling if name in ("likert", "iou") else ceiling + 0.5 * step
     # A bracket with a star over each significant (Holm-adjusted) pair of each group.
     for i, (key, _label, _summaries, tests) in enumerate(groups):
         measure = key if name == "likert" else name
