@@ -296,6 +296,17 @@ def participant(
     detail = dashboard.participant_detail(session, participant_id, settings.abandon_after_minutes)
     history = dashboard.exclusion_history(session, participant_id)
     replay = {r["robot"]: r["game"] for r in detail["robots"]}
+    # Each estimate over the true reachable workspace (researcher-only ground truth).
+    estimates = {
+        r["robot"]: {
+            "geometry": r["game"]["geometry"],
+            "demos": r["game"]["demos"],
+            "selected": r["selected"],
+            "iou": r["iou"],
+            **(r["truth"] or {"query_points": [], "grid": None}),
+        }
+        for r in detail["robots"]
+    }
     return _page(
         request,
         "participant.html",
@@ -304,6 +315,7 @@ def participant(
         detail=detail,
         history=history,
         replay_json=json.dumps(replay),
+        estimates_json=json.dumps(estimates),
         flag_meanings=quality.FLAGS,
         longest_step=max((s["seconds"] or 0.0 for s in detail["steps"]), default=0.0),
     )
@@ -339,21 +351,33 @@ def analysis(
     session: SessionDep,
     include: str | None = None,
     mode: str | None = None,
+    unit: str | None = None,
 ) -> HTMLResponse:
     try:
-        query_in = AnalysisQuery.model_validate({"include": include, "mode": mode})
+        query_in = AnalysisQuery.model_validate({"include": include, "mode": mode, "unit": unit})
     except ValidationError:
         query_in = AnalysisQuery()  # a value edited into the URL: the default selection
     selection = query_in.selection()
-    result = observations.analysis_report(session, selection)
-    query = "&".join(
-        part
-        for part in (
-            "include=partial" if selection.include_partial else "",
-            f"mode={selection.mode}" if selection.mode != "live" else "",
+    analysis_unit = query_in.analysis_unit()
+    result = observations.analysis_report(session, selection, analysis_unit)
+
+    def query_for(u: str) -> str:
+        return "&".join(
+            part
+            for part in (
+                "include=partial" if selection.include_partial else "",
+                f"mode={selection.mode}" if selection.mode != "live" else "",
+                f"unit={u}" if u != "pooled" else "",
+            )
+            if part
         )
-        if part
-    )
+
+    query = query_for(analysis_unit)
+    # The toggle's links: the same selection under each unit.
+    unit_links = {
+        u: "/admin/analysis" + (f"?{q}" if (q := query_for(u)) else "")
+        for u in analysis_service.UNITS
+    }
     return _page(
         request,
         "analysis.html",
@@ -361,6 +385,8 @@ def analysis(
         title="Analysis",
         result=result,
         selection=selection,
+        unit=analysis_unit,
+        unit_links=unit_links,
         query=query,
         measures=analysis_service.MEASURES,
         items=analysis_service.LIKERT_ITEMS,
