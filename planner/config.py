@@ -3,7 +3,9 @@
 ``planner/configs/tuned-v1.json`` (written by ``python -m planner tune`` from the
 untuned base ``default.json``) is the default; ``generate --config FILE``
 replaces it. ``overrides`` holds per-robot replacements of any section, e.g.
-``{"C": {"remp": {"alpha": 2.0}}}``; :meth:`Config.for_robot` applies them.
+``{"C": {"remp": {"alpha": 2.0}}}``; :meth:`Config.for_robot` applies them. A config
+whose belief was fitted to a study's answers (``python -m app fit-human --write-config``)
+records where it came from in ``fitted_from``.
 """
 
 from __future__ import annotations
@@ -83,6 +85,8 @@ class Config:
     human: HumanParams = field(default_factory=HumanParams)
     overrides: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     tuned_from: dict[str, Any] = field(default_factory=dict)  # provenance (planner.tune)
+    # provenance of a belief fitted to a study's answers (planner.humanfit.fitted_config)
+    fitted_from: dict[str, Any] = field(default_factory=dict)
 
     def for_robot(self, name: str) -> Config:
         """This config with the robot's overrides applied (and no overrides left)."""
@@ -100,6 +104,8 @@ class Config:
         out["conditions"] = list(self.conditions)
         if self.belief.KIND != "mixture":  # the default kind is left out (hashes unchanged)
             out["belief"]["kind"] = self.belief.KIND
+        if not self.fitted_from:  # left out unless fitted (hashes unchanged)
+            del out["fitted_from"]
         return copy.deepcopy(out)
 
     def canonical_json(self) -> str:

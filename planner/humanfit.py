@@ -1,0 +1,740 @@
+"""The human belief model fitted to people's answers, by maximum likelihood.
+
+Pure NumPy/SciPy: no database, no web framework. The study server fits the participants'
+reachability estimates with it (docs/protocol.md, section 8), and a caller that has one
+person's answers (for instance probes asked between demonstrations) can fit those alone,
+with some parameters fixed, without the intervals (the fast path).
+
+The response model (docs/belief-model.md, "Fitting the model"): after watching the
+demonstrations ``xi_1..xi_T`` a person's belief at a point x is the model's b(x)
+(:mod:`planner.belief`, with the prior b0 fixed), and their answer "reachable" at x is a
+Bernoulli draw with
+
+    p(x) = (1 - lapse) * b(x) + lapse / 2
+
+i.e. with probability ``lapse`` the answer is a coin flip. The answers are independent
+given the parameters. For the mixture the parameters are gamma, weight, d0 and lapse; for
+the noisy-OR gamma and lapse.
+
+Data come as :class:`Block` values: the normalised squared distances of the query points
+to each demonstration's path, computed once (the only geometry the likelihood needs), and,
+per point, how many answers there are and how many of them said "reachable". People who
+watched the same demonstrations and answered at the same points share one block (their
+answers are sufficient as counts), so a likelihood evaluation costs one pass over
+(demonstrations x distinct points), whatever the number of people.
+
+Estimates: L-BFGS-B on transformed parameters (log gamma, log d0, logit weight, logit
+lapse) within :data:`BOUNDS`, with the analytic gradient, from several starts. 95 %
+intervals: profile likelihood, the set of values whose profile log-likelihood is within
+chi2(1, 0.95) / 2 = 1.92 of the maximum; where the profile stays above that up to a
+search bound, the interval ends at the bound and :attr:`ParameterFit.open_ends` says so
+(the data do not bound the parameter on that side).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy import optimize, special, stats
+
+from planner.belief import BeliefModel, make_model, squared_distance_to_path
+
+if TYPE_CHECKING:
+    from planner.config import Config
+
+PARAMETERS: dict[str, tuple[str, ...]] = {
+    "mixture": ("gamma", "weight", "d0", "lapse"),
+    "noisy_or": ("gamma", "lapse"),
+}
+"""The fitted parameters of each belief kind, in the order of the results."""
+
+BOUNDS: dict[str, tuple[float, float]] = {
+    "gamma": (1.0, 1e5),
+    "weight": (1e-4, 1.0 - 1e-6),
+    "d0": (1e-5, 1.0),
+    "lapse": (1e-6, 0.999),
+}
+"""The search box (natural units). d0 is a squared distance in workspace widths squared."""
+
+DEFAULTS: dict[str, float] = {"gamma": 300.0, "weight": 0.5, "d0": 0.01, "lapse": 0.05}
+"""The first start when none is given: the planner's belief model and a small lapse."""
+
+PROFILE_DROP = float(stats.chi2.ppf(0.95, 1) / 2.0)  # 1.9207...
+LOG_PARAMETERS = frozenset({"gamma", "d0"})  # optimised as log x; the others as logit x
+
+
+# -- data ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Block:
+    """Answers at some points after the same demonstrations.
+
+    ``distances`` (T, M): normalised squared distance (squared distance / workspace
+    width^2) of each of M points to each of the T demonstrations' paths, in the order
+    shown; ``selected`` and ``answered`` (M,): how many answers said "reachable" and how
+    many answers there are at each point; ``participants``: who answered (for counting).
+    """
+
+    distances: np.ndarray
+    selected: np.ndarray
+    answered: np.ndarray
+    participants: frozenset[str] = frozenset()
+
+    def __post_init__(self) -> None:
+        d = np.asarray(self.distances, dtype=float)
+        if d.ndim != 2:
+            raise ValueError(f"distances: expected shape (T, M), got {d.shape}")
+        m = d.shape[1]
+        k = np.asarray(self.selected, dtype=float)
+        n = np.asarray(self.answered, dtype=float)
+        if k.shape != (m,) or n.shape != (m,):
+            raise ValueError(f"selected and answered: expected shape ({m},)")
+        if np.any(k < 0) or np.any(k > n) or not np.all(np.isfinite(d)) or np.any(d < 0):
+            raise ValueError("expected 0 <= selected <= answered and finite distances >= 0")
+        object.__setattr__(self, "distances", d)
+        object.__setattr__(self, "selected", k)
+        object.__setattr__(self, "answered", n)
+        object.__setattr__(self, "participants", frozenset(self.participants))
+
+    @property
+    def n_demos(self) -> int:
+        return int(self.distances.shape[0])
+
+    @property
+    def n_points(self) -> int:
+        """The number of answers (Bernoulli draws) in the block."""
+        return int(self.answered.sum())
+
+
+def path_distances(paths: Sequence[np.ndarray], points: np.ndarray, scale: float) -> np.ndarray:
+    """(T, M): each of ``points`` (M, 2) to each path (K, 2), squared, over ``scale``^2."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if not paths:
+        return np.zeros((0, len(points)))
+    return np.vstack([squared_distance_to_path(points, p) / scale**2 for p in paths])
+
+
+def observe(
+    paths: Sequence[np.ndarray],
+    points: np.ndarray,
+    scale: float,
+    answers: np.ndarray | Sequence[Sequence[bool]] | Sequence[bool],
+    participants: Iterable[str] = (),
+) -> Block:
+    """A block from demonstration ``paths`` (end-effector paths (K, 2), in the order shown),
+    query ``points`` (M, 2), the workspace width ``scale`` (m) and ``answers``: (M,) for one
+    person or (R, M) for R people who watched the same paths, True = "reachable"; a NaN
+    (float input) is a point not answered."""
+    d = path_distances(paths, points, scale)
+    a = np.asarray(answers, dtype=float)
+    if a.ndim == 1:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != d.shape[1]:
+        raise ValueError(f"answers: expected shape (R, {d.shape[1]}), got {a.shape}")
+    given = ~np.isnan(a)
+    return Block(
+        distances=d,
+        selected=np.where(given, a, 0.0).sum(axis=0),
+        answered=given.sum(axis=0).astype(float),
+        participants=frozenset(participants),
+    )
+
+
+class _Data:
+    """The blocks stacked into one (T_max, M) array with a mask (points without answers
+    dropped), so one likelihood evaluation is a handful of vectorised operations."""
+
+    def __init__(self, blocks: Sequence[Block]) -> None:
+        blocks = [b for b in blocks if b.n_points > 0]
+        t_max = max((b.n_demos for b in blocks), default=0)
+        columns, masks, ks, ns = [], [], [], []
+        for b in blocks:
+            keep = b.answered > 0
+            d = np.zeros((t_max, int(keep.sum())))
+            mask = np.zeros_like(d)
+            d[: b.n_demos] = b.distances[:, keep]
+            mask[: b.n_demos] = 1.0
+            columns.append(d)
+            masks.append(mask)
+            ks.append(b.selected[keep])
+            ns.append(b.answered[keep])
+        self.d = np.hstack(columns) if columns else np.zeros((0, 0))
+        self.mask = np.hstack(masks) if masks else np.zeros((0, 0))
+        self.k = np.concatenate(ks) if ks else np.zeros(0)
+        self.n = np.concatenate(ns) if ns else np.zeros(0)
+        self.n_points = int(self.n.sum())
+        self.participants = frozenset().union(*(b.participants for b in blocks))
+
+
+# -- the likelihood --------------------------------------------------------------------------
+
+
+def _log_odds_mixture(
+    data: _Data, gamma: float, weight: float, d0: float, prior: float, grad: bool
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """logit b at each point and, if ``grad``, its derivatives (3, M) with respect to
+    (log gamma, logit weight, log d0)."""
+    log_e = -gamma * (data.d - d0)
+    log_w, log_1w = math.log(weight), math.log1p(-weight)
+    ell = np.logaddexp(log_w + log_e, log_1w)  # log L, L = w exp(-gamma (d - d0)) + 1 - w
+    x = special.logit(prior) + np.sum(ell * data.mask, axis=0)
+    if not grad:
+        return x, None
+    r = np.exp(log_w + log_e - ell) * data.mask  # w E / L, the share of the kernel in L
+    dx = np.vstack(
+        [
+            np.sum(-gamma * (data.d - d0) * r, axis=0),  # d/d log gamma
+            np.sum(r - weight * data.mask, axis=0),  # d/d logit w
+            np.sum(gamma * d0 * r, axis=0),  # d/d log d0
+        ]
+    )
+    return x, dx
+
+
+def _log_b_noisy_or(
+    data: _Data, gamma: float, grad: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """log b, log (1 - b) and, if ``grad``, d log(1 - b) / d log gamma, of shape (M,)."""
+    gd = np.maximum(gamma * data.d, 1e-300)
+    log_1k = np.log(-np.expm1(-gd))  # log (1 - k), k = exp(-gamma d)
+    s = np.sum(log_1k * data.mask, axis=0)  # log (1 - b)
+    log_b = np.log(-np.expm1(np.minimum(s, -1e-300)))
+    if not grad:
+        return log_b, s, None
+    # d log(1 - k) / d log gamma = gamma d k / (1 - k)
+    ds = np.sum(gd * np.exp(-gd) / -np.expm1(-gd) * data.mask, axis=0)
+    return log_b, s, ds
+
+
+def _evaluate(
+    data: _Data, kind: str, values: Mapping[str, float], prior: float, grad: bool
+) -> tuple[float, dict[str, float]]:
+    """The log-likelihood and, if ``grad``, its derivatives with respect to each parameter's
+    transformed value (log or logit)."""
+    lapse = values["lapse"]
+    log_half_lapse = math.log(lapse / 2.0)
+    log_keep = math.log1p(-lapse)
+    if kind == "mixture":
+        x, dx = _log_odds_mixture(
+            data, values["gamma"], values["weight"], values["d0"], prior, grad
+        )
+        log_b, log_1b = special.log_expit(x), special.log_expit(-x)
+    else:
+        log_b, log_1b, ds = _log_b_noisy_or(data, values["gamma"], grad)
+    log_p = np.logaddexp(log_half_lapse, log_keep + log_b)
+    log_q = np.logaddexp(log_half_lapse, log_keep + log_1b)
+    k, n = data.k, data.n
+    ll = float(np.sum(k * log_p + (n - k) * log_q))
+    if not grad:
+        return ll, {}
+    dll_dp = k * np.exp(-log_p) - (n - k) * np.exp(-log_q)  # d/dp of k log p + (n-k) log(1-p)
+    out: dict[str, float] = {}
+    # p = lapse / 2 + (1 - lapse) b; d/d logit lapse = lapse (1 - lapse) (1/2 - b)
+    b = np.exp(log_b)
+    out["lapse"] = float(np.sum(dll_dp * (0.5 - b))) * lapse * (1.0 - lapse)
+    if kind == "mixture":
+        assert dx is not None
+        dp_dx = (1.0 - lapse) * np.exp(log_b + log_1b)  # (1 - lapse) b (1 - b)
+        g = np.sum(dx * (dll_dp * dp_dx), axis=1)  # not a matmul: no BLAS threads
+        out["gamma"], out["weight"], out["d0"] = (float(v) for v in g)
+    else:
+        assert ds is not None
+        # b = 1 - exp(s): db = -(1 - b) ds
+        out["gamma"] = float(np.sum(dll_dp * (1.0 - lapse) * -np.exp(log_1b) * ds))
+    return ll, out
+
+
+def log_likelihood(
+    observations: Sequence[Block],
+    values: Mapping[str, float],
+    kind: str = "mixture",
+    prior: float = 0.5,
+) -> float:
+    """The log-likelihood of the answers under the parameters ``values`` (every parameter of
+    :data:`PARAMETERS` for ``kind``)."""
+    _check_kind(kind)
+    return _evaluate(_Data(observations), kind, values, prior, grad=False)[0]
+
+
+def selection_probability(
+    block: Block, values: Mapping[str, float], kind: str = "mixture", prior: float = 0.5
+) -> np.ndarray:
+    """p(x) = (1 - lapse) b(x) + lapse / 2 at each of the block's points, (M,)."""
+    _check_kind(kind)
+    data = _Data(
+        [
+            Block(
+                block.distances,
+                np.zeros(block.distances.shape[1]),
+                np.ones(block.distances.shape[1]),
+            )
+        ]
+    )
+    if kind == "mixture":
+        x, _ = _log_odds_mixture(
+            data, values["gamma"], values["weight"], values["d0"], prior, False
+        )
+        b = special.expit(x)
+    else:
+        b = np.exp(_log_b_noisy_or(data, values["gamma"], False)[0])
+    lapse = values["lapse"]
+    return np.asarray((1.0 - lapse) * b + lapse / 2.0)
+
+
+# -- the fit ---------------------------------------------------------------------------------
+
+_blas_lock = threading.Lock()
+_blas_users = 0
+_blas_saved: list[tuple[Any, Any, int]] = []
+
+
+def _openblas_controls() -> list[tuple[Any, Any]]:
+    """(get, set) thread-count functions of the OpenBLAS copies SciPy and NumPy ship."""
+    import numpy
+    import scipy
+
+    found = []
+    for package, suffix in ((scipy, ""), (numpy, "64_")):
+        libs = Path(str(package.__file__)).resolve().parent.parent / f"{package.__name__}.libs"
+        for path in sorted(libs.glob("libscipy_openblas*.so*")):
+            try:
+                lib = ctypes.CDLL(str(path))
+                get = getattr(lib, f"scipy_openblas_get_num_threads{suffix}")
+                put = getattr(lib, f"scipy_openblas_set_num_threads{suffix}")
+            except (OSError, AttributeError):
+                continue
+            get.restype = ctypes.c_int
+            found.append((get, put))
+    return found
+
+
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """OpenBLAS limited to one thread while fitting: L-BFGS-B's tiny linear algebra gains
+    nothing from threads, and on a busy machine their hand-offs made a fit 15 times slower.
+    Restored when the last concurrent fit ends; a no-op where no OpenBLAS is found."""
+    global _blas_users
+    with _blas_lock:
+        if _blas_users == 0:
+            try:
+                controls = _openblas_controls()
+            except Exception:  # a build without the bundled OpenBLAS: nothing to limit
+                controls = []
+            _blas_saved.clear()
+            for get, put in controls:
+                _blas_saved.append((get, put, int(get())))
+                put(1)
+        _blas_users += 1
+    try:
+        yield
+    finally:
+        with _blas_lock:
+            _blas_users -= 1
+            if _blas_users == 0:
+                for _get, put, threads in _blas_saved:
+                    put(threads)
+                _blas_saved.clear()
+
+
+@dataclass(frozen=True)
+class ParameterFit:
+    """One parameter's estimate and 95 % profile-likelihood interval.
+
+    ``ci95`` is None for a fixed parameter or when no intervals were asked for;
+    ``open_ends`` names the ends ("lower", "upper") where the interval reached the search
+    bound (:data:`BOUNDS`) without the profile dropping by 1.92: unbounded by the data.
+    """
+
+    estimate: float
+    ci95: tuple[float, float] | None = None
+    fixed: bool = False
+    open_ends: tuple[str, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "estimate": self.estimate,
+            "ci95": None if self.ci95 is None else list(self.ci95),
+        }
+        if self.fixed:
+            out["fixed"] = True
+        if self.open_ends:
+            out["open_ends"] = list(self.open_ends)
+        return out
+
+
+@dataclass(frozen=True)
+class Fit:
+    kind: str
+    prior: float
+    parameters: dict[str, ParameterFit]
+    n_participants: int
+    n_points: int  # answers (Bernoulli draws)
+    log_likelihood: float
+    converged: bool
+    intervals: str  # "profile" or "none"
+    seconds: float
+    n_evaluations: int
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def values(self) -> dict[str, float]:
+        return {name: p.estimate for name, p in self.parameters.items()}
+
+    def model(self) -> BeliefModel:
+        """The fitted belief model (no lapse: that is the answers' noise, not the belief)."""
+        v = self.values()
+        fields = {k: v[k] for k in ("gamma", "d0", "weight") if k in v}
+        return make_model(self.kind, prior=self.prior, **fields)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "prior": self.prior,
+            "parameters": {name: p.to_json() for name, p in self.parameters.items()},
+            "n_participants": self.n_participants,
+            "n_points": self.n_points,
+            "log_likelihood": self.log_likelihood,
+            "converged": self.converged,
+            "intervals": self.intervals,
+            "seconds": self.seconds,
+            "n_evaluations": self.n_evaluations,
+            "notes": list(self.notes),
+        }
+
+
+class FitError(ValueError):
+    """Nothing to fit, or a request the fit cannot honour (the message says which)."""
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in PARAMETERS:
+        raise FitError(f"kind: expected one of {sorted(PARAMETERS)}, got {kind!r}")
+
+
+def _to_z(name: str, value: float) -> float:
+    return math.log(value) if name in LOG_PARAMETERS else float(special.logit(value))
+
+
+def _from_z(name: str, z: float) -> float:
+    return math.exp(z) if name in LOG_PARAMETERS else float(special.expit(z))
+
+
+class _Problem:
+    """The negative log-likelihood over the free parameters' transformed values."""
+
+    def __init__(
+        self,
+        data: _Data,
+        kind: str,
+        prior: float,
+        free: Sequence[str],
+        fixed: Mapping[str, float],
+        bounds: Mapping[str, tuple[float, float]],
+    ) -> None:
+        self.data, self.kind, self.prior = data, kind, prior
+        self.free = list(free)
+        self.fixed = dict(fixed)
+        self.bounds = {n: bounds[n] for n in self.free}
+        self.z_bounds = {n: (_to_z(n, bounds[n][0]), _to_z(n, bounds[n][1])) for n in self.free}
+        self.evaluations = 0
+
+    def values(self, z: np.ndarray, names: Sequence[str]) -> dict[str, float]:
+        out = dict(self.fixed)
+        out.update({n: _from_z(n, float(v)) for n, v in zip(names, z, strict=True)})
+        return out
+
+    def objective(
+        self, names: Sequence[str], pinned: Mapping[str, float]
+    ) -> Callable[[np.ndarray], tuple[float, np.ndarray]]:
+        """-LL and its gradient over ``names`` (transformed), with ``pinned`` (natural units)
+        held besides the fixed parameters."""
+
+        def f(z: np.ndarray) -> tuple[float, np.ndarray]:
+            self.evaluations += 1
+            values = {**self.values(z, names), **pinned}
+            ll, grad = _evaluate(self.data, self.kind, values, self.prior, grad=True)
+            if not math.isfinite(ll):
+                return 1e300, np.zeros(len(names))
+            return -ll, -np.array([grad[n] for n in names])
+
+        return f
+
+    def maximise(
+        self, names: Sequence[str], z0: np.ndarray, pinned: Mapping[str, float] | None = None
+    ) -> tuple[np.ndarray, float, bool]:
+        """The maximum over ``names`` from ``z0``: (z, log-likelihood, converged)."""
+        pinned = dict(pinned or {})
+        if not names:
+            values = {**self.fixed, **pinned}
+            self.evaluations += 1
+            return z0, _evaluate(self.data, self.kind, values, self.prior, grad=False)[0], True
+        result = optimize.minimize(
+            self.objective(names, pinned),
+            z0,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=[self.z_bounds[n] for n in names],
+            options={"maxiter": 500, "ftol": 1e-12, "gtol": 1e-7},
+        )
+        return np.asarray(result.x, dtype=float), -float(result.fun), bool(result.success)
+
+
+def _starts(
+    free: Sequence[str], first: Mapping[str, float], n_starts: int, bounds: Mapping[str, Any]
+) -> list[np.ndarray]:
+    """``first``, then a deterministic Halton spread over a plausible box."""
+    box = {
+        "gamma": (math.log(10.0), math.log(3000.0)),
+        "weight": (-2.0, 2.5),
+        "d0": (math.log(1e-3), math.log(0.1)),
+        "lapse": (float(special.logit(0.01)), float(special.logit(0.3))),
+    }
+    out = [np.array([_to_z(n, first[n]) for n in free])]
+    if n_starts > 1 and free:
+        sampler = stats.qmc.Halton(d=len(free), scramble=False)
+        sampler.fast_forward(1)  # skip the corner (0, ..., 0)
+        for u in sampler.random(n_starts - 1):
+            out.append(
+                np.array(
+                    [
+                        box[n][0] + ui * (box[n][1] - box[n][0])
+                        for n, ui in zip(free, u, strict=True)
+                    ]
+                )
+            )
+    clipped = []
+    for z in out:
+        lo = np.array([_to_z(n, bounds[n][0]) for n in free])
+        hi = np.array([_to_z(n, bounds[n][1]) for n in free])
+        clipped.append(np.clip(z, lo, hi))
+    return clipped
+
+
+def fit(
+    observations: Sequence[Block],
+    *,
+    kind: str = "mixture",
+    prior: float = 0.5,
+    fixed: Mapping[str, float] | None = None,
+    start: Mapping[str, float] | None = None,
+    n_starts: int = 6,
+    intervals: bool = True,
+    bounds: Mapping[str, tuple[float, float]] | None = None,
+) -> Fit:
+    """Maximum-likelihood estimates of the belief model's parameters and the lapse rate.
+
+    ``observations``: :class:`Block` values (see :func:`observe`). ``kind``: the belief
+    model (``"mixture"``: gamma, weight, d0, lapse; ``"noisy_or"``: gamma, lapse); ``prior``
+    (b0) is never fitted. ``fixed``: parameters held at the given values (the rest are
+    fitted). ``start``: the first start (default :data:`DEFAULTS`), followed by
+    ``n_starts - 1`` spread starts. ``intervals``: 95 % profile-likelihood intervals (the
+    slow part); the fast path, e.g. for one person's answers between demonstrations, is
+    ``intervals=False, n_starts=1, start=<the previous fit's values>``. ``bounds``:
+    replaces entries of :data:`BOUNDS`.
+
+    Raises :class:`FitError` when there are no answers or the request is inconsistent.
+    """
+    with _one_blas_thread():
+        return _fit(observations, kind, prior, fixed, start, n_starts, intervals, bounds)
+
+
+def _fit(
+    observations: Sequence[Block],
+    kind: str,
+    prior: float,
+    fixed: Mapping[str, float] | None,
+    start: Mapping[str, float] | None,
+    n_starts: int,
+    intervals: bool,
+    bounds: Mapping[str, tuple[float, float]] | None,
+) -> Fit:
+    started = time.perf_counter()
+    _check_kind(kind)
+    names = PARAMETERS[kind]
+    fixed = dict(fixed or {})
+    unknown = set(fixed) - set(names)
+    if unknown:
+        raise FitError(f"fixed: unknown parameter(s) {sorted(unknown)} for kind {kind!r}")
+    box = {**BOUNDS, **(bounds or {})}
+    for name, value in fixed.items():
+        lo, hi = box[name]
+        if not lo <= value <= hi:
+            raise FitError(f"fixed {name} = {value} is outside [{lo}, {hi}]")
+    data = _Data(observations)
+    if data.n_points == 0:
+        raise FitError("no answers to fit")
+    free = [n for n in names if n not in fixed]
+    problem = _Problem(data, kind, prior, free, fixed, box)
+    first = {**DEFAULTS, **(start or {})}
+    first = {n: min(max(first[n], box[n][0]), box[n][1]) for n in names}
+
+    best_z, best_ll, converged = np.zeros(len(free)), -math.inf, False
+    for z0 in _starts(free, first, max(1, n_starts), box):
+        z, ll, ok = problem.maximise(free, z0)
+        if ll > best_ll:
+            best_z, best_ll, converged = z, ll, ok
+
+    notes: list[str] = []
+    results: dict[str, ParameterFit] = {}
+    if intervals:
+        # A profile that climbs above the maximum means a start missed it: move there and
+        # profile again (rarely more than once).
+        for _ in range(3):
+            found, better = _profile_all(problem, free, best_z, best_ll)
+            if better is None:
+                results = found
+                break
+            best_z, best_ll = better
+            notes.append("the profile found a higher maximum than the starts; refitted")
+        else:
+            results = found
+            notes.append("the maximum moved during profiling; intervals may be approximate")
+    estimate = problem.values(best_z, free)
+    for name in names:
+        if name in fixed:
+            results[name] = ParameterFit(estimate=float(fixed[name]), fixed=True)
+        elif name not in results:
+            results[name] = ParameterFit(estimate=float(estimate[name]))
+    for name in free:
+        if results[name].open_ends:
+            notes.append(
+                f"{name}: the data do not bound it on the "
+                + " and ".join(results[name].open_ends)
+                + " side (the interval ends at the search bound)"
+            )
+    return Fit(
+        kind=kind,
+        prior=prior,
+        parameters={n: results[n] for n in names},
+        n_participants=len(data.participants),
+        n_points=data.n_points,
+        log_likelihood=best_ll,
+        converged=converged,
+        intervals="profile" if intervals else "none",
+        seconds=time.perf_counter() - started,
+        n_evaluations=problem.evaluations,
+        notes=tuple(notes),
+    )
+
+
+def _profile_all(
+    problem: _Problem, free: Sequence[str], z_hat: np.ndarray, ll_hat: float
+) -> tuple[dict[str, ParameterFit], tuple[np.ndarray, float] | None]:
+    """Each free parameter's interval; or a better maximum (z, LL) if the profile met one."""
+    out: dict[str, ParameterFit] = {}
+    for j, name in enumerate(free):
+        ends: list[float] = []
+        open_ends: list[str] = []
+        for side in ("lower", "upper"):
+            end, better = _profile_end(problem, free, j, z_hat, ll_hat, side)
+            if better is not None:
+                return out, better
+            if end is None:
+                ends.append(problem.bounds[name][0 if side == "lower" else 1])
+                open_ends.append(side)
+            else:
+                ends.append(_from_z(name, end))
+        out[name] = ParameterFit(
+            estimate=_from_z(name, float(z_hat[j])),
+            ci95=(ends[0], ends[1]),
+            open_ends=tuple(open_ends),
+        )
+    return out, None
+
+
+def _profile_end(
+    problem: _Problem,
+    free: Sequence[str],
+    j: int,
+    z_hat: np.ndarray,
+    ll_hat: float,
+    side: str,
+    xtol: float = 1e-4,
+) -> tuple[float | None, tuple[np.ndarray, float] | None]:
+    """Where parameter ``j``'s profile log-likelihood falls to ``ll_hat - 1.92`` on ``side``
+    (transformed units; None if it stays above up to the bound), or a better maximum.
+
+    Steps outward from the estimate, doubling, then bisects between the last value above
+    the target and the first below; each inner maximisation starts from the optimum of
+    the nearest value already known to be above the target (a continuation path)."""
+    name = free[j]
+    others = [n for n in free if n != name]
+    target = ll_hat - PROFILE_DROP
+    sign = -1.0 if side == "lower" else 1.0
+    bound = problem.z_bounds[name][0 if side == "lower" else 1]
+
+    def profile(zj: float, rest: np.ndarray) -> tuple[float, np.ndarray]:
+        z, ll, _ = problem.maximise(others, rest, {name: _from_z(name, zj)})
+        return ll, z
+
+    def better(zj: float, rest: np.ndarray, ll: float) -> tuple[np.ndarray, float]:
+        return np.insert(rest, j, zj), ll
+
+    inside, inside_rest = float(z_hat[j]), np.delete(z_hat, j)
+    if sign * (bound - inside) <= 0:
+        return None, None  # the estimate is on the bound
+    step = 0.05
+    while True:
+        trial = inside + sign * step
+        at_bound = sign * (trial - bound) >= 0
+        if at_bound:
+            trial = bound
+        ll, rest = profile(trial, inside_rest)
+        if ll > ll_hat + 1e-3:
+            return None, better(trial, rest, ll)
+        if ll < target:
+            crossed = trial
+            break
+        if at_bound:
+            return None, None
+        inside, inside_rest = trial, rest
+        step *= 2.0
+    while abs(crossed - inside) > xtol:
+        middle = 0.5 * (inside + crossed)
+        ll, rest = profile(middle, inside_rest)
+        if ll > ll_hat + 1e-3:
+            return None, better(middle, rest, ll)
+        if ll >= target:
+            inside, inside_rest = middle, rest
+        else:
+            crossed = middle
+    return 0.5 * (inside + crossed), None
+
+
+# -- a fitted set as a planner config --------------------------------------------------------
+
+CONFIG_DIGITS = 4
+"""Significant digits of a fitted value in a config: far finer than any interval."""
+
+
+def fitted_config(base: Config, result: Fit, version: str, provenance: Mapping[str, Any]) -> Config:
+    """``base`` with the fitted belief parameters (gamma, weight, d0, rounded to
+    :data:`CONFIG_DIGITS` significant digits; the prior and the kind kept), the new
+    ``version`` and a ``fitted_from`` record: ``provenance`` (where the data came from) plus
+    the base config's version and hash and the fit itself (estimates unrounded, intervals,
+    n and log-likelihood)."""
+    from planner.config import from_dict
+
+    if result.kind != base.belief.KIND:
+        raise FitError(f"a {result.kind} fit cannot replace a {base.belief.KIND} belief")
+    raw = base.to_dict()
+    raw["version"] = version
+    for name, value in result.values().items():
+        if name in raw["belief"]:
+            raw["belief"][name] = float(f"{value:.{CONFIG_DIGITS}g}")
+    raw["fitted_from"] = {
+        **dict(provenance),
+        "base_version": base.version,
+        "base_hash": base.hash(),
+        "fit": result.to_json(),
+    }
+    return from_dict(raw)
