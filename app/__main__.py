@@ -1,12 +1,17 @@
-"""``python -m app``: serve the study, apply migrations."""
+"""``python -m app``: serve the study, apply migrations, run a pilot, fit the human model."""
 
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from app.config import Settings, SettingsError, ensure_development_secrets
+
+if TYPE_CHECKING:
+    from app.services.simulated import PilotModel
 
 
 def _load_settings() -> Settings:
@@ -139,6 +144,10 @@ def cmd_pilot(args: argparse.Namespace) -> int:
         model = model_from_bundle(load_bundle(settings.resolved_stimuli))
     except StimulusError:
         model = PilotModel()
+    try:
+        model = _pilot_model(model, args)
+    except ValueError as exc:
+        sys.exit(f"calib: {exc}")
     from app.services.debug_links import make_debug_token
 
     if args.base_url:
@@ -165,9 +174,124 @@ def cmd_pilot(args: argparse.Namespace) -> int:
     return 0 if result["n_errors"] == 0 else 1
 
 
+def _pilot_model(model: PilotModel, args: argparse.Namespace) -> PilotModel:
+    """The pilot model with the command line's belief and response options applied."""
+    import dataclasses
+
+    belief = {
+        k: getattr(args, k) for k in ("gamma", "weight", "d0") if getattr(args, k) is not None
+    }
+    changes: dict[str, Any] = {}
+    if belief:
+        changes["belief"] = dataclasses.replace(model.belief, **belief)
+    if args.response is not None:
+        changes["response"] = args.response
+    if args.lapse is not None:
+        changes["lapse"] = args.lapse
+    if args.gamma_sd is not None:
+        changes["gamma_sd"] = args.gamma_sd
+    return dataclasses.replace(model, **changes) if changes else model
+
+
+def _config_path(name: str) -> tuple[str, Path]:
+    """``--write-config``: a bare name is planner/configs/NAME.json; a path is itself. The
+    version is the file's stem."""
+    import planner.config
+
+    if "/" in name or name.endswith(".json"):
+        path = Path(name)
+    else:
+        path = Path(planner.config.__file__).parent / "configs" / f"{name}.json"
+    return path.stem, path
+
+
+def _print_human_model(report: dict[str, Any], seconds: float) -> None:
+    def number(value: object) -> str:
+        return "-" if value is None else f"{value:.4g}"
+
+    selection = report["selection"]
+    scope = [
+        f"mode {selection['mode']}",
+        "completed and incomplete" if selection["include_partial"] else "completed only",
+        f"robot {report['robot']}" if report["robot"] else "all robots",
+        f"condition {report['condition']}" if report["condition"] else "all conditions",
+    ]
+    print(
+        f"human model ({report['kind']}, prior {report['prior']:g}) fitted to "
+        f"{report['n_participants']} participants, {report['n_points']} answers "
+        f"({', '.join(scope)})"
+    )
+    print(f"{'parameter':<10} {'estimate':>10}   {'95 % interval':<24} {'planner':>8}")
+    for name, p in report["parameters"].items():
+        lo, hi = p["ci95"] if p["ci95"] else (None, None)
+        interval = f"[{number(lo)}, {number(hi)}]"
+        if p.get("open_ends"):
+            interval += " open"
+        planner_value = number(report["planner_config"].get(name))
+        print(f"{name:<10} {number(p['estimate']):>10}   {interval:<24} {planner_value:>8}")
+    print(f"log-likelihood {report['log_likelihood']:.2f}; fitted in {seconds:.2f} s")
+    for note in report["notes"]:
+        print(f"note: {note}")
+
+
+def cmd_fit_human(args: argparse.Namespace) -> int:
+    import json
+    import time
+
+    from pydantic import ValidationError
+    from sqlalchemy.orm import Session
+
+    from app.admin_schemas import HumanModelQuery
+    from app.db import build_engine
+    from app.services.human_model import NoDataError, fit_human_model, fitted_planner_config
+    from planner import PlannerError
+    from planner.config import load_config
+
+    settings = _load_settings()
+    try:
+        query = HumanModelQuery(
+            mode=args.mode, include=args.include, robot=args.robot, condition=args.condition
+        )
+    except ValidationError as exc:
+        sys.exit(f"calib: {exc}")
+    if args.write_config:
+        version, path = _config_path(args.write_config)
+        if path.exists() and not args.force:
+            sys.exit(f"calib: {path} exists; pass --force to replace it")
+    engine = build_engine(settings.resolved_database_url)
+    started = time.perf_counter()
+    try:
+        with Session(engine) as session:
+            model = fit_human_model(
+                session, query.selection(), query.robot_name(), query.condition_name()
+            )
+    except NoDataError as exc:
+        sys.exit(f"calib: {exc}")
+    finally:
+        engine.dispose()
+    seconds = time.perf_counter() - started
+    text = json.dumps(model.report, indent=2, allow_nan=False) + "\n"
+    if args.json == "-":
+        sys.stdout.write(text)
+    elif args.json:
+        Path(args.json).write_text(text)
+    if args.json != "-":
+        _print_human_model(model.report, seconds)
+    if args.write_config:
+        try:
+            base = load_config(args.base_config) if args.base_config else None
+            config = fitted_planner_config(model, version, base)
+        except PlannerError as exc:
+            sys.exit(f"calib: {exc}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+        where = sys.stderr if args.json == "-" else sys.stdout
+        print(f"wrote planner config {version!r} to {path}", file=where)
+    return 0
+
+
 def cmd_power(args: argparse.Namespace) -> int:
     import json
-    from pathlib import Path
 
     from sqlalchemy.orm import Session
 
@@ -218,7 +342,47 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="a running server (default: the app in process, on the configured database)",
     )
+    pilot.add_argument(
+        "--response",
+        choices=("threshold", "bernoulli"),
+        default=None,
+        help="threshold (default): b > 0.5, flipped with the lapse rate; "
+        "bernoulli: each point selected with probability (1 - lapse) b + lapse / 2",
+    )
+    pilot.add_argument("--lapse", type=float, default=None, help="everyone's lapse rate")
+    pilot.add_argument(
+        "--gamma-sd", type=float, default=None, help="spread of log gamma (0: one gamma)"
+    )
+    pilot.add_argument("--gamma", type=float, default=None, help="the belief model's gamma")
+    pilot.add_argument("--weight", type=float, default=None, help="the belief model's weight")
+    pilot.add_argument("--d0", type=float, default=None, help="the belief model's d0")
     pilot.set_defaults(func=cmd_pilot)
+
+    fit = sub.add_parser(
+        "fit-human",
+        help="fit the belief model and a lapse rate to the participants' estimates",
+        description="Maximum-likelihood fit of the human belief model (docs/protocol.md, "
+        "section 8) to the stored reachability estimates of the analysis's selection.",
+    )
+    fit.add_argument("--robot", default=None, help="one robot (default: all)")
+    fit.add_argument("--condition", default=None, help="one condition (default: all)")
+    fit.add_argument("--mode", default=None, help="live (default), sandbox or debug (pilot)")
+    fit.add_argument("--include", default=None, help="partial: count incomplete participants")
+    fit.add_argument("--json", default=None, metavar="FILE", help="write the JSON ('-': stdout)")
+    fit.add_argument(
+        "--write-config",
+        default=None,
+        metavar="NAME",
+        help="write a planner config with the fitted belief: planner/configs/NAME.json, "
+        "or the path given; its version is the file's stem",
+    )
+    fit.add_argument(
+        "--base-config",
+        default=None,
+        help="the config to start from (default: the one the stimuli were planned with)",
+    )
+    fit.add_argument("--force", action="store_true", help="replace an existing config file")
+    fit.set_defaults(func=cmd_fit_human)
 
     power = sub.add_parser("power", help="power of each test at N per condition, by simulation")
     power.add_argument("--n-per-condition", type=int, default=None, help="default: the target")

@@ -12,13 +12,14 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 from app.participant_schemas import storable
 from app.services import debug_links
 from app.services.observations import Selection
-from app.vocabulary import Category, Mode
+from app.vocabulary import Category, Condition, Mode, Robot
 
 __all__ = [
     "AnalysisQuery",
     "Category",
     "DebugLinkIn",
     "DebugLinkOut",
+    "HumanModelQuery",
     "ParticipantSort",
     "PilotIn",
     "ReasonIn",
@@ -78,3 +79,17 @@ class AnalysisQuery(BaseModel):
 
     def selection(self) -> Selection:
         return Selection(mode=self.mode or "live", include_partial=self.include == "partial")
+
+
+class HumanModelQuery(AnalysisQuery):
+    """The analysis's selection, and optionally one robot and one condition (an empty value:
+    all of them)."""
+
+    robot: Literal[Robot, ""] | None = None
+    condition: Literal[Condition, ""] | None = None
+
+    def robot_name(self) -> str | None:
+        return self.robot or None
+
+    def condition_name(self) -> str | None:
+        return self.condition or None

@@ -605,12 +605,7 @@ def _fit(
         elif name not in results:
             results[name] = ParameterFit(estimate=float(estimate[name]))
     for name in free:
-        if results[name].open_ends:
-            notes.append(
-                f"{name}: the data do not bound it on the "
-                + " and ".join(results[name].open_ends)
-                + " side (the interval ends at the search bound)"
-            )
+        notes.extend(_weakness(name, results[name]))
     return Fit(
         kind=kind,
         prior=prior,
@@ -624,6 +619,27 @@ def _fit(
         n_evaluations=problem.evaluations,
         notes=tuple(notes),
     )
+
+
+WEAK_RATIO = 10.0  # gamma, d0: an interval wider than this factor is weak identification
+WEAK_WIDTH = 0.5  # weight, lapse: an interval wider than this is weak identification
+
+
+def _weakness(name: str, parameter: ParameterFit) -> list[str]:
+    """Notes on a parameter the data hardly determine: an open end, or a wide interval."""
+    if parameter.open_ends:
+        return [
+            f"{name}: the data do not bound it on the {' and '.join(parameter.open_ends)} "
+            "side (the interval ends at the search bound)"
+        ]
+    if parameter.ci95 is None:
+        return []
+    lo, hi = parameter.ci95
+    if name in LOG_PARAMETERS and lo > 0 and hi / lo > WEAK_RATIO:
+        return [f"{name}: weakly identified (the 95 % interval spans a factor of {hi / lo:.0f})"]
+    if name not in LOG_PARAMETERS and hi - lo > WEAK_WIDTH:
+        return [f"{name}: weakly identified (the 95 % interval is {hi - lo:.2f} wide)"]
+    return []
 
 
 def _profile_all(

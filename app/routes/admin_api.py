@@ -15,6 +15,7 @@ from app.admin_schemas import (
     Category,
     DebugLinkIn,
     DebugLinkOut,
+    HumanModelQuery,
     ParticipantSort,
     PilotIn,
     ReasonIn,
@@ -31,6 +32,7 @@ from app.deps import (
     require_admin_api,
 )
 from app.services import dashboard, debug_links, exports, figures, observations, pilot
+from app.services import human_model as human_model_service
 from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.vocabulary import Condition, Mode
@@ -163,6 +165,21 @@ def figure(
         media_type=media,
         headers={"Content-Disposition": f'inline; filename="{name}.{fmt}"'},
     )
+
+
+@router.get("/human-model")
+def human_model(
+    _admin: AdminUser, session: SessionDep, query: Annotated[HumanModelQuery, Query()]
+) -> JSONResponse:
+    """The belief model and a lapse rate fitted to the selection's reachability estimates
+    (docs/protocol.md, section 8); 409 when the selection has none."""
+    try:
+        model = human_model_service.fit_human_model(
+            session, query.selection(), query.robot_name(), query.condition_name()
+        )
+    except human_model_service.NoDataError as exc:
+        raise HTTPException(409, str(exc)) from None
+    return JSONResponse(model.report)
 
 
 ExportMode = Literal["live", "sandbox", "debug", "all"]

@@ -96,6 +96,12 @@ OBSERVATION_COLUMNS = (
 )
 
 
+def selected_participants(session: Session, selection: Selection) -> list[Any]:
+    """The selection's participants (rows with ``id``, ``public_id``, ``condition``, ``mode``,
+    ``status``, ``excluded``, ``robot_order``, ``stimulus_set_id``), by id."""
+    return _participants(session, selection)
+
+
 def _participants(session: Session, selection: Selection) -> list[Any]:
     query: Select[Any] = select(
         Participant.id,

@@ -5,8 +5,13 @@ the pilot (over HTTP, :mod:`app.services.pilot`) and the power estimate (in proc
 - belief: :mod:`planner.belief` (the one model of the project) after the condition's
   demonstrations, evaluated at the query points and the game's objects, with the
   participant's own ``gamma = gamma0 * exp(N(0, gamma_sd))``;
-- estimate: ``{x : b(x) > 0.5}`` (as in the simulation), each point then flipped
-  with the participant's lapse rate ``~ U(0, lapse_max)``;
+- estimate, by the model's ``response``: ``"threshold"`` (the default) ``{x : b(x) > 0.5}``
+  (as in the simulation), each point then flipped with the participant's lapse rate;
+  ``"bernoulli"`` each point selected with probability ``(1 - lapse) b(x) + lapse / 2``,
+  the response model the human-model fit assumes (:mod:`planner.humanfit`). The lapse
+  rate is the model's ``lapse`` for everyone when set, else ``~ U(0, lapse_max)``. With
+  ``gamma_sd = 0``, ``response = "bernoulli"`` and ``lapse`` set, every participant answers
+  from one known belief model, so a fit of their answers can be checked against it;
 - game: :class:`planner.human.BoltzmannHuman` over ``b`` at the objects, with the
   participant's temperature ``T0 * exp(N(0, temperature_sd))``;
 - Likert ratings: ordinal from a latent score: ``1 + 6 * s + u + e``, rounded and
@@ -23,7 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -47,6 +52,9 @@ from planner.human import (
 from planner.metrics import iou_of_indices
 from planner.stimuli import Bundle
 
+Response = Literal["threshold", "bernoulli"]
+RESPONSES: tuple[Response, ...] = get_args(Response)
+
 
 @dataclass(frozen=True)
 class PilotModel:
@@ -57,6 +65,16 @@ class PilotModel:
     lapse_max: float = 0.15
     bias_sd: float = 0.7
     noise_sd: float = 0.9
+    response: Response = "threshold"  # how an estimate is drawn from the belief
+    lapse: float | None = None  # everyone's lapse rate; None: each draws U(0, lapse_max)
+
+    def __post_init__(self) -> None:
+        if self.response not in RESPONSES:
+            raise ValueError(f"response: expected one of {list(RESPONSES)}, got {self.response!r}")
+        if self.lapse is not None and not 0.0 <= self.lapse <= 1.0:
+            raise ValueError(f"lapse: expected in [0, 1], got {self.lapse}")
+        if self.gamma_sd < 0:
+            raise ValueError("gamma_sd must be >= 0")
 
 
 def model_from_bundle(bundle: Bundle | None) -> PilotModel:
@@ -85,10 +103,13 @@ GENDER_P = (0.45, 0.5, 0.03, 0.02)
 
 
 def draw_person(model: PilotModel, rng: np.random.Generator) -> SimulatedPerson:
+    gamma = float(model.belief.gamma * np.exp(rng.normal(0.0, model.gamma_sd)))
+    temperature = float(model.temperature * np.exp(rng.normal(0.0, model.temperature_sd)))
+    lapse = float(rng.uniform(0.0, model.lapse_max))  # drawn even when fixed: same stream
     return SimulatedPerson(
-        gamma=float(model.belief.gamma * np.exp(rng.normal(0.0, model.gamma_sd))),
-        temperature=float(model.temperature * np.exp(rng.normal(0.0, model.temperature_sd))),
-        lapse=float(rng.uniform(0.0, model.lapse_max)),
+        gamma=gamma,
+        temperature=temperature,
+        lapse=lapse if model.lapse is None else float(model.lapse),
         bias=float(rng.normal(0.0, model.bias_sd)),
         age=int(np.clip(round(rng.normal(36, 10)), 18, 80)),
         gender=str(rng.choice(GENDERS, p=GENDER_P)),
@@ -128,10 +149,18 @@ def belief_from_distances(
 
 
 def choose_estimate(
-    person: SimulatedPerson, belief: np.ndarray, rng: np.random.Generator
+    person: SimulatedPerson,
+    belief: np.ndarray,
+    rng: np.random.Generator,
+    response: Response = "threshold",
 ) -> list[int]:
+    """The indices of the points the person selects as reachable (module docstring)."""
+    draws = rng.random(np.shape(belief))
+    if response == "bernoulli":
+        p = (1.0 - person.lapse) * np.asarray(belief) + person.lapse / 2.0
+        return [int(i) for i in np.flatnonzero(draws < p)]
     selected = belief > 0.5
-    flips = rng.random(selected.shape) < person.lapse
+    flips = draws < person.lapse
     return [int(i) for i in np.flatnonzero(selected ^ flips)]
 
 
@@ -219,7 +248,7 @@ def simulate_observations(
             for name, (points, truth, objects, distances) in prepared.items():
                 belief = belief_from_distances(model, person, distances[condition])
                 at_queries, at_objects = belief[: len(points)], belief[len(points) :]
-                selected = set(choose_estimate(person, at_queries, rng))
+                selected = set(choose_estimate(person, at_queries, rng, model.response))
                 score = iou_of_indices(selected, truth)
                 reward = play_game(
                     objects, at_objects, person.temperature, rng, [seed, ord(name[0])]
@@ -332,7 +361,7 @@ class PilotPolicy:
 
     def estimate(self, robot: RobotContext) -> list[int]:
         at_queries = self._at_queries(robot)
-        chosen = choose_estimate(self.person, at_queries, self.rng)
+        chosen = choose_estimate(self.person, at_queries, self.rng, self.model.response)
         return [int(robot.points[i]["index"]) for i in chosen]
 
     def pick(self, robot: RobotContext, remaining: Sequence[str]) -> str:
