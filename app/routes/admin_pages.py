@@ -365,6 +365,7 @@ def analysis(
         measures=analysis_service.MEASURES,
         items=analysis_service.LIKERT_ITEMS,
         conditions=analysis_service.CONDITIONS,
+        robots=analysis_service.ROBOTS,
         pairs=[f"{a}_vs_{b}" for a, b in analysis_service.PAIRS],
     )
 

@@ -208,3 +208,35 @@ def test_the_known_model_answers_bernoulli_with_its_lapse() -> None:
     assert threshold.response == "threshold" and threshold.lapse is None
     with pytest.raises(ValueError):
         PilotModel(response="guess")  # type: ignore[arg-type]
+
+
+def test_the_selection_is_the_analysis_selection(world: dict[str, Any]) -> None:
+    """Completed participants by default, incomplete ones with include=partial, excluded
+    ones never, one mode at a time; and data the model cannot pin down are fitted with
+    their open interval ends reported, not refused."""
+    from app.services.human_model import NoDataError, fit_human_model
+    from app.services.observations import Selection
+    from tests.app.admin_factory import RobotAnswers, add_participant
+
+    session, stimulus_set = world["session"], world["set"]
+    nothing = {"A": RobotAnswers(selected=[])}
+    add_participant(session, stimulus_set, condition="belief", robots=nothing)
+    add_participant(session, stimulus_set, condition="static", robots=nothing, status="active")
+    excluded = add_participant(session, stimulus_set, condition="traversal", robots=nothing)
+    excluded.excluded = True
+    add_participant(session, stimulus_set, condition="belief", robots=nothing, mode="sandbox")
+    session.commit()
+    n_a = len(stimulus_set.bundle["robots"]["A"]["query_points"])
+
+    completed = fit_human_model(session, Selection()).report
+    assert (completed["n_participants"], completed["n_points"]) == (1, n_a)
+    partial = fit_human_model(session, Selection(include_partial=True)).report
+    assert (partial["n_participants"], partial["n_points"]) == (2, 2 * n_a)
+    sandbox = fit_human_model(session, Selection(mode="sandbox")).report
+    assert sandbox["n_participants"] == 1
+    with pytest.raises(NoDataError, match="condition traversal"):
+        fit_human_model(session, Selection(), condition="traversal")
+    # Nobody selected anything: the lapse rate's lower end is the search bound.
+    assert "lower" in completed["parameters"]["lapse"].get("open_ends", [])
+    assert any("lapse" in note for note in completed["notes"])
+    assert completed["parameters"]["lapse"]["ci95"][0] == humanfit.BOUNDS["lapse"][0]

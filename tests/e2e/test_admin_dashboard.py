@@ -120,6 +120,31 @@ def test_pilot_participant_and_analysis_pages(live_server: LiveServer, page) -> 
         assert image_loaded(page, f"figure-{name}"), name
     assert page.locator("#apa-sentences li").count() >= 6
     assert page.locator("#tests-all tbody tr").count() == 6
+    # The human-model panel: the endpoint's fit beside the planner's values.
+    page.wait_for_selector("#human-model[data-state=ready]", timeout=60_000)
+    fitted = httpx.get(
+        f"{live_server.base_url}/api/admin/human-model?mode=debug",
+        headers={"Authorization": f"Bearer {token}"},
+    ).json()
+    assert page.locator("#human-model-table tbody tr").count() == 4
+    status = page.locator("#human-model-status").inner_text()
+    assert status.startswith(f"{fitted['n_participants']} participants, {fitted['n_points']}")
+    gamma = page.locator("#human-model-table tr[data-parameter=gamma]")
+    assert float(gamma.locator("td.estimate").inner_text()) == pytest.approx(
+        fitted["parameters"]["gamma"]["estimate"], rel=1e-3
+    )
+    assert float(gamma.locator("td.planner").inner_text()) == fitted["planner_config"]["gamma"]
+    assert (
+        page.locator("#human-model-table tr[data-parameter=lapse] td.planner").inner_text() == "–"
+    )
+    page.select_option("#human-model-filters select[name=robot]", "A")
+    page.wait_for_selector("#human-model[data-state=ready]")
+    assert "robot=A" in (page.locator("#human-model-json").get_attribute("href") or "")
+    page.goto(f"{live_server.base_url}/admin/analysis")  # live: no data, said so
+    page.wait_for_selector("#human-model[data-state=empty]")
+    assert "no reachability estimates" in page.locator("#human-model-status").inner_text()
+    page.goto(f"{live_server.base_url}/admin/analysis?mode=debug")
+    page.wait_for_selector("#human-model[data-state=ready]", timeout=60_000)
     page.screenshot(path=str(ARTIFACTS / "admin-analysis.png"), full_page=True)
     png = page.request.get(f"{live_server.base_url}/api/admin/analysis/figures/iou.png?mode=debug")
     assert png.ok and png.body().startswith(b"\x89PNG")
