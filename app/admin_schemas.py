@@ -13,13 +13,14 @@ from app.participant_schemas import storable
 from app.services import debug_links
 from app.services.analysis import Unit
 from app.services.observations import Selection
-from app.vocabulary import Category, Mode
+from app.vocabulary import Category, Condition, Mode, Robot
 
 __all__ = [
     "AnalysisQuery",
     "Category",
     "DebugLinkIn",
     "DebugLinkOut",
+    "HumanModelQuery",
     "ParticipantSort",
     "PilotIn",
     "ReasonIn",
@@ -84,3 +85,16 @@ class AnalysisQuery(BaseModel):
 
     def analysis_unit(self) -> Unit:
         return self.unit or "pooled"
+
+class HumanModelQuery(AnalysisQuery):
+    """The analysis's selection, and optionally one robot and one condition (an empty value:
+    all of them)."""
+
+    robot: Literal[Robot, ""] | None = None
+    condition: Literal[Condition, ""] | None = None
+
+    def robot_name(self) -> str | None:
+        return self.robot or None
+
+    def condition_name(self) -> str | None:
+        return self.condition or None
