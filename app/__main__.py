@@ -1,4 +1,4 @@
-"""``python -m app``: serve the study, apply migrations."""
+"""``python -m app``: serve the study, apply migrations, pay participants."""
 
 from __future__ import annotations
 
@@ -191,6 +191,68 @@ def cmd_power(args: argparse.Namespace) -> int:
     return 0
 
 
+PAYOUT_COLUMNS = (
+    ("participant_id", "participant"),
+    ("platform", "platform"),
+    ("mode", "mode"),
+    ("action", "action"),
+    ("worker_id", "worker"),
+    ("assignment_id", "assignment"),
+    ("amount", "amount"),
+    ("state", "state"),
+    ("note", "note"),
+)
+
+
+def payout_table(calls: list[dict[str, object]]) -> str:
+    """The calls as a plain text table, one a line."""
+    rows = [[title for _key, title in PAYOUT_COLUMNS]]
+    rows += [["" if c[key] is None else str(c[key]) for key, _t in PAYOUT_COLUMNS] for c in calls]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(PAYOUT_COLUMNS) - 1)]
+    return "\n".join(
+        "  ".join(
+            [*(cell.ljust(w) for cell, w in zip(row, widths, strict=False)), row[-1]]
+        ).rstrip()
+        for row in rows
+    )
+
+
+def cmd_payouts(args: argparse.Namespace) -> int:
+    import json
+
+    from sqlalchemy.orm import Session
+
+    from app.db import build_engine
+    from app.migrate import is_up_to_date
+    from app.services import payouts
+    from app.services.platforms import Platforms
+
+    settings = _load_settings()
+    url = settings.resolved_database_url
+    if not is_up_to_date(url):
+        sys.exit("calib: the database is not migrated; run python -m app migrate first")
+    platforms = Platforms.from_settings(settings)
+    engine = build_engine(url)
+    try:
+        with Session(engine, expire_on_commit=False) as session:
+            if args.send:
+                result = payouts.send(session, platforms, repay_unconfirmed=args.repay_unconfirmed)
+            else:
+                result = payouts.summary(payouts.plan(session, platforms))
+    finally:
+        engine.dispose()
+    result["sent"] = bool(args.send)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(payout_table(result["calls"]))
+        counts = ", ".join(f"{n} {state}" for state, n in sorted(result["counts"].items()))
+        what = "sent" if args.send else "dry run, nothing sent (--send sends)"
+        print(f"\n{len(result['calls'])} calls: {counts or 'none'} ({what})")
+    failed = result["counts"].get("failed", 0) + result["counts"].get("pending", 0)
+    return 1 if args.send and failed else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -227,6 +289,21 @@ def main(argv: list[str] | None = None) -> int:
     power.add_argument("--seed", type=int, default=0)
     power.add_argument("--bundle", default=os.environ.get("CALIB_STIMULI"), help="bundle JSON")
     power.set_defaults(func=cmd_power)
+
+    payout = sub.add_parser(
+        "payouts",
+        help="approve, reject and pay the reviewed participants on MTurk and Prolific",
+        description="Without --send, a dry run: what would be sent, nothing stored.",
+    )
+    payout.add_argument("--send", action="store_true", help="send the calls (else a dry run)")
+    payout.add_argument("--json", action="store_true", help="JSON instead of a table")
+    payout.add_argument(
+        "--repay-unconfirmed",
+        action="store_true",
+        help="pay again Prolific bulk bonuses whose pay request was never answered "
+        "(check on Prolific first that they were not paid)",
+    )
+    payout.set_defaults(func=cmd_payouts)
 
     args = parser.parse_args(argv)
     result: int = args.func(args)

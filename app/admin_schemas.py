@@ -5,13 +5,23 @@ accept and refuse the same values with the same messages."""
 from __future__ import annotations
 
 from datetime import datetime
+from decimal import Decimal
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationInfo,
+    field_validator,
+)
 
 from app.participant_schemas import storable
 from app.services import debug_links
 from app.services.observations import Selection
+from app.services.review import MAX_BONUS
 from app.vocabulary import Category, Mode
 
 __all__ = [
@@ -20,9 +30,11 @@ __all__ = [
     "DebugLinkIn",
     "DebugLinkOut",
     "ParticipantSort",
+    "PayoutsIn",
     "PilotIn",
     "ReasonIn",
     "RecruitmentIn",
+    "ReviewIn",
     "SortOrder",
 ]
 
@@ -45,6 +57,48 @@ class RecruitmentIn(BaseModel):
 
 class ReasonIn(BaseModel):
     reason: Reason
+
+
+# What a worker is shown with a rejection (MTurk's RequesterFeedback holds 1024).
+ReviewReason = Annotated[
+    str,
+    StringConstraints(strip_whitespace=True, min_length=1, max_length=1000),
+    AfterValidator(storable),
+]
+
+
+class ReviewIn(BaseModel):
+    """A decision on a finished participant; ``bonus`` ``null``: the study config's rule."""
+
+    decision: Literal["approve", "reject"]
+    reason: ReviewReason | None = Field(default=None, validate_default=True)
+    bonus: Annotated[
+        Decimal | None,
+        Field(ge=0, le=MAX_BONUS, decimal_places=2, allow_inf_nan=False),
+    ] = None
+
+    @field_validator("reason")
+    @classmethod
+    def _reason_for_rejection(cls, value: str | None, info: ValidationInfo) -> str | None:
+        if value is None and info.data.get("decision") == "reject":
+            raise ValueError("a rejection needs a reason (the worker is shown it)")
+        return value
+
+    @field_validator("bonus")
+    @classmethod
+    def _no_bonus_for_rejection(cls, value: Decimal | None, info: ValidationInfo) -> Decimal | None:
+        if value and info.data.get("decision") == "reject":
+            raise ValueError("a rejected participant is paid no bonus")
+        return value
+
+
+class PayoutsIn(BaseModel):
+    """``send``: false (the default) only says what would be sent."""
+
+    send: bool = Field(default=False, strict=True)
+    # Pay again Prolific bulk bonuses whose pay request was never answered (after checking
+    # on Prolific that they were not paid).
+    repay_unconfirmed: bool = Field(default=False, strict=True)
 
 
 class PilotIn(BaseModel):

@@ -77,6 +77,19 @@ class Settings(BaseSettings):
     # worker sites are always in; see ``MTURK_FRAME_ANCESTORS``).
     frame_ancestors: str = ""
     log_level: str = "info"
+    # Recruiting platforms' credentials, for approving, rejecting and paying bonuses
+    # (``python -m app payouts``) and expiring the HIT when recruitment closes. Unset, no
+    # call is made to that platform.
+    mturk_access_key_id: str = ""
+    mturk_secret_access_key: str = ""
+    # MTurk's sandbox endpoint (sandbox participants only) instead of the live one.
+    mturk_sandbox: bool = False
+    # HIT ids to expire when recruitment closes, besides those seen among participants.
+    mturk_hit_id: str = ""
+    prolific_token: str = ""
+    prolific_api_url: str = "https://api.prolific.com"
+    # The Prolific study bonuses are paid in, for a participant without a STUDY_ID.
+    prolific_study_id: str = ""
 
     @property
     def is_production(self) -> bool:
@@ -105,6 +118,18 @@ class Settings(BaseSettings):
         return DEFAULT_PRODUCTION_RATE_LIMIT if self.is_production else 0
 
     @property
+    def has_mturk(self) -> bool:
+        return bool(self.mturk_access_key_id and self.mturk_secret_access_key)
+
+    @property
+    def has_prolific(self) -> bool:
+        return bool(self.prolific_token)
+
+    @property
+    def mturk_hit_ids(self) -> list[str]:
+        return [h for h in self.mturk_hit_id.replace(",", " ").split() if h]
+
+    @property
     def trusted_proxy_networks(self) -> list[IPv4Network | IPv6Network]:
         return parse_networks(self.trusted_proxies)
 
@@ -113,6 +138,13 @@ class Settings(BaseSettings):
     def _check_proxies(cls, value: str) -> str:
         parse_networks(value)
         return value
+
+    @field_validator("prolific_api_url")
+    @classmethod
+    def _check_prolific_url(cls, value: str) -> str:
+        if not value.startswith(("https://", "http://")):
+            raise ValueError(f"CALIB_PROLIFIC_API_URL: {value!r} is not an http(s) URL")
+        return value.rstrip("/")
 
     @field_validator("frame_ancestors")
     @classmethod

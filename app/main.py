@@ -10,9 +10,13 @@ from app.config import PROJECT_ROOT, Settings, get_settings
 from app.db import PRIVATE_DIR_MODE, get_engine, get_sessionmaker, make_private
 from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import BodyLimit, SecurityHeadersMiddleware
+from app.services import hit_expiry
+from app.services.platforms import Platforms
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, platforms: Platforms | None = None) -> FastAPI:
+    """The app; ``platforms`` (the recruiting platforms' clients) default to those the
+    settings' credentials give."""
     settings = settings or get_settings()
     # The interactive docs and the schema map every route for whoever asks: in production
     # they are not served (404); in development they are, at /docs, /redoc, /openapi.json.
@@ -31,6 +35,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.sessionmaker = get_sessionmaker(settings.resolved_database_url)
     # The participant API works on Core connections of the same engine (no ORM session).
     app.state.engine = get_engine(settings.resolved_database_url)
+    app.state.platforms = platforms or Platforms.from_settings(settings)
+    # Closing recruitment on this database expires the MTurk HIT (MTurk credentials only).
+    hit_expiry.install(app.state.engine, app.state.platforms)
     # The largest real body (an estimate, a page event, the demographics' feedback) is a
     # few KiB; anything far beyond is refused with 413 before it is read into memory.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

@@ -252,3 +252,53 @@ class AdminSession(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     expires_at: Mapped[datetime] = mapped_column(UTCDateTime())
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+
+class Review(Base):
+    """The researcher's decision on a finished participant: approve (with a bonus, in cents)
+    or reject (with a reason). It may change until a call carrying it reached a platform."""
+
+    __tablename__ = "review"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), unique=True)
+    decision: Mapped[str] = mapped_column(String(16))  # approve | reject
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # The bonus to pay, in cents (0 for a rejection); from the study config's rule unless
+    # the researcher gave one.
+    bonus_cents: Mapped[int] = mapped_column(Integer, default=0)
+    bonus_from_rule: Mapped[bool] = mapped_column(Boolean, default=True)
+    reviewed_by: Mapped[str] = mapped_column(String(16), default="")
+    reviewed_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class PayoutCall(Base):
+    """One call to a recruiting platform (approve, reject, bonus, expire a HIT), stored
+    before it is sent: a call already ``sent`` is never sent again, and one left
+    ``pending`` (its answer never came back) is retried with the same ``unique_token``."""
+
+    __tablename__ = "payout_call"
+    __table_args__ = (Index("ix_payout_call_participant_action", "participant_id", "action"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    # Empty for a study-wide call (expiring a HIT).
+    participant_id: Mapped[int | None] = mapped_column(ForeignKey("participant.id"), nullable=True)
+    platform: Mapped[str] = mapped_column(String(16))  # mturk | prolific
+    action: Mapped[str] = mapped_column(String(16))  # approve | reject | bonus | expire_hit
+    # MTurk's sandbox endpoint rather than the live one.
+    sandbox: Mapped[bool] = mapped_column(Boolean, default=False)
+    request: Mapped[dict[str, Any]] = mapped_column(JSON)
+    unique_token: Mapped[str] = mapped_column(String(64), unique=True)
+    status: Mapped[str] = mapped_column(
+        String(16), default="pending"
+    )  # pending|sent|failed|cancelled
+    # Prolific's bulk bonus payment id, once it is set up; ``stage`` says how far a
+    # Prolific bonus got: "" (nothing yet), "created" (set up), "paying" (pay requested).
+    external_id: Mapped[str | None] = mapped_column(String(100), nullable=True)
+    stage: Mapped[str] = mapped_column(String(16), default="")
+    response: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    attempted_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    sent_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)

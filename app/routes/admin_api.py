@@ -16,9 +16,11 @@ from app.admin_schemas import (
     DebugLinkIn,
     DebugLinkOut,
     ParticipantSort,
+    PayoutsIn,
     PilotIn,
     ReasonIn,
     RecruitmentIn,
+    ReviewIn,
     SortOrder,
 )
 from app.deps import (
@@ -30,7 +32,16 @@ from app.deps import (
     current_bundle,
     require_admin_api,
 )
-from app.services import dashboard, debug_links, exports, figures, observations, pilot
+from app.services import (
+    dashboard,
+    debug_links,
+    exports,
+    figures,
+    observations,
+    payouts,
+    pilot,
+    review,
+)
 from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.vocabulary import Condition, Mode
@@ -97,6 +108,7 @@ def participant(
 ) -> dict[str, Any]:
     detail = dashboard.participant_detail(session, participant_id, settings.abandon_after_minutes)
     detail["exclusions"] = dashboard.exclusion_history(session, participant_id)
+    detail["review"] = review.review_of(session, participant_id)
     return detail
 
 
@@ -120,6 +132,50 @@ def include(
     participant_id: KnownParticipant, body: ReasonIn, admin: AdminUser, session: SessionDep
 ) -> dict[str, Any]:
     return _set_excluded(session, participant_id, False, body.reason, admin)
+
+
+@router.post("/participants/{participant_id}/review")
+def review_participant(
+    participant_id: KnownParticipant, body: ReviewIn, admin: AdminUser, session: SessionDep
+) -> dict[str, Any]:
+    """Approve or reject a finished participant; 409 once the decision was sent."""
+    try:
+        return review.set_review(
+            session, participant_id, body.decision, body.reason, body.bonus, by=admin
+        )
+    except review.ReviewConflict as exc:
+        raise HTTPException(409, str(exc)) from None
+    except review.ReviewRefused as exc:
+        raise HTTPException(
+            422, [{"loc": ["body", exc.field], "msg": exc.message, "type": "value_error"}]
+        ) from None
+
+
+@router.get("/payouts")
+def payouts_plan(_admin: AdminUser, request: Request, session: SessionDep) -> dict[str, Any]:
+    """What a run would send, and what was sent so far."""
+    result = payouts.summary(payouts.plan(session, request.app.state.platforms))
+    result["status"] = payouts.status(session)
+    return result
+
+
+@router.post("/payouts")
+def payouts_run(
+    body: PayoutsIn, _admin: AdminUser, request: Request, session: SessionDep
+) -> dict[str, Any]:
+    """``{"send": true}`` approves, rejects and pays through the platforms; without it, the
+    plan only."""
+    platforms = request.app.state.platforms
+    if not body.send:
+        result = payouts.summary(payouts.plan(session, platforms))
+    else:
+        try:
+            result = payouts.send(session, platforms, repay_unconfirmed=body.repay_unconfirmed)
+        except payouts.PayoutsBusy as exc:
+            raise HTTPException(409, str(exc)) from None
+    result["sent"] = body.send
+    result["status"] = payouts.status(session)
+    return result
 
 
 @router.get("/recruitment")
@@ -189,6 +245,8 @@ def export(
         "events",
         "demographics",
         "steps",
+        "mturk_review",
+        "bonuses",
     ],
     format: Literal["csv", "json"] = "csv",
     identify: bool = False,

@@ -22,7 +22,7 @@ from app.deps import (
     SettingsDep,
 )
 from app.services import analysis as analysis_service
-from app.services import auth, dashboard, exports, observations, pilot, quality
+from app.services import auth, dashboard, exports, observations, payouts, pilot, quality, review
 from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.services.stimuli import get_bundle
@@ -176,6 +176,9 @@ def overview(
         monitor=monitor_service.monitor(session, settings.abandon_after_minutes),
         stalled_after=monitor_service.STALLED_AFTER_MINUTES,
         categories=CATEGORIES,
+        payouts=payouts.status(session),
+        payout_plan=payouts.summary(payouts.plan(session, request.app.state.platforms)),
+        platforms=request.app.state.platforms,
     )
 
 
@@ -303,6 +306,7 @@ def participant(
         title=f"Participant {participant_id}",
         detail=detail,
         history=history,
+        review=review.review_of(session, participant_id),
         replay_json=json.dumps(replay),
         flag_meanings=quality.FLAGS,
         longest_step=max((s["seconds"] or 0.0 for s in detail["steps"]), default=0.0),

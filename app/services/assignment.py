@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 from app.db import connection_write_transaction, database_key, write_transaction
 from app.models import Event, Participant, Study
 from app.services.debug_links import debug_token_expiry
+from app.services.hit_expiry import note_recruitment_closed
 from app.services.stimuli import get_view
 from app.services.tokens import derive_token, hash_token
 from app.vocabulary import CONDITIONS, STUDY_ID
@@ -161,6 +162,7 @@ def close_if_targets_met(db: Session | Connection) -> bool:
     db.execute(insert(Event), [{"kind": "recruitment_closed", "data": {"reason": "targets met"}}])
     if isinstance(db, Session):
         db.expire_all()  # a Study loaded in the session reads the closed row again
+    note_recruitment_closed(db)  # the HIT expires once this commits (hit_expiry.py)
     return True
 
 

@@ -29,6 +29,7 @@ from app.models import (
 )
 from app.services import quality
 from app.services.assignment import close_if_targets_met, completed_counts
+from app.services.hit_expiry import note_recruitment_closed
 from app.services.observations import effective_status, ground_truth
 from app.services.simulated import model_from_bundle
 from app.vocabulary import CATEGORIES, CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
@@ -116,6 +117,8 @@ def set_recruitment(
     with write_transaction(session):
         study = get_study(session, for_update=True)
         study.recruitment_open = open_
+        if not open_:
+            note_recruitment_closed(session)  # the HIT expires after the commit
         if set_target:
             study.target_per_condition = target_per_condition
         session.add(

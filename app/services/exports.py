@@ -38,11 +38,13 @@ from app.models import (
     GameMove,
     Participant,
     Rating,
+    Review,
     StimulusSet,
     Study,
 )
 from app.services.observations import Selection, ground_truth, observations
 from app.services.quality import FLAGS, assess, min_minutes, step_times
+from app.services.review import bonus_rule
 from app.vocabulary import STUDY_ID
 
 PSEUDONYM_HEX = 16
@@ -232,6 +234,34 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             ),
             _c("feedback", "string", "free-text feedback"),
             _c("created_at", "datetime", "when (UTC)"),
+        ),
+    ),
+    "mturk_review": (
+        "MTurk's batch review file: one row per MTurk participant with a decision, to upload on "
+        "the requester site's review page (worker and assignment ids pseudonymised unless "
+        "identify=true, and only the real ones can be uploaded)",
+        (
+            _c("AssignmentId", "string", "the MTurk assignment id"),
+            _c("WorkerId", "string", "the MTurk worker id"),
+            _c("Approve", "string", "x when the decision is approve, empty otherwise"),
+            _c("Reject", "string", "the reason shown to the worker when the decision is reject"),
+        ),
+    ),
+    "bonuses": (
+        "one row per approved MTurk or Prolific participant with a bonus above 0 (worker and "
+        "assignment ids pseudonymised unless identify=true)",
+        (
+            _c("platform", "string", "mturk or prolific"),
+            _c("worker_id", "string", "the worker id (Prolific: the participant id)"),
+            _c("assignment_id", "string", "the assignment id (Prolific: the submission id)"),
+            _c(
+                "amount",
+                "number",
+                "the bonus in the study config's bonus.currency (MTurk: US dollars), two "
+                "decimals: the study config's rule (bonus.per_point per point of game reward "
+                "summed over robots, 0 at least, bonus.max at most) unless the researcher gave one",
+            ),
+            _c("reason", "string", "the message the worker is shown with the bonus"),
         ),
     ),
 }
@@ -464,6 +494,53 @@ def _steps(session: Session, o: ExportOptions) -> Iterator[dict[str, Any]]:
             yield {"participant_id": public_id, **step.to_dict()}
 
 
+def _identified(o: ExportOptions, value: str) -> str:
+    return value if o.identify else pseudonym(o.secret_key, value)
+
+
+def _reviews(session: Session, o: ExportOptions, *clauses: Any) -> list[tuple[Participant, Review]]:
+    query = (
+        select(Participant, Review)
+        .join(Review, Review.participant_id == Participant.id)
+        .where(_where(o), *clauses)
+        .order_by(Participant.id)
+    )
+    return [(p, r) for p, r in session.execute(query)]
+
+
+def _mturk_review(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+    return [
+        {
+            "AssignmentId": _identified(o, p.assignment_id),
+            "WorkerId": _identified(o, p.worker_id),
+            "Approve": "x" if r.decision == "approve" else None,
+            "Reject": (r.reason or "") if r.decision == "reject" else None,
+        }
+        for p, r in _reviews(session, o, Participant.source == "mturk")
+    ]
+
+
+def _bonuses(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+    study = session.get(Study, STUDY_ID)
+    reason = bonus_rule(study.config if study else None).reason
+    return [
+        {
+            "platform": p.source,
+            "worker_id": _identified(o, p.worker_id),
+            "assignment_id": _identified(o, p.assignment_id),
+            "amount": r.bonus_cents / 100,
+            "reason": reason,
+        }
+        for p, r in _reviews(
+            session,
+            o,
+            Participant.source.in_(("mturk", "prolific")),
+            Review.decision == "approve",
+            Review.bonus_cents > 0,
+        )
+    ]
+
+
 BUILDERS: dict[str, Callable[[Session, ExportOptions], Iterable[dict[str, Any]]]] = {
     "participants": _participants,
     "observations": _observations,
@@ -484,6 +561,8 @@ BUILDERS: dict[str, Callable[[Session, ExportOptions], Iterable[dict[str, Any]]]
     "demographics": _simple(
         Demographics, ("age", "gender", "feedback", "created_at"), (Demographics.participant_id,)
     ),
+    "mturk_review": _mturk_review,
+    "bonuses": _bonuses,
 }
 
 

@@ -93,6 +93,18 @@ def _verify(data: Any, path: Path) -> None:
     minutes = quality.get("min_minutes", 5)
     if isinstance(minutes, bool) or not isinstance(minutes, int | float) or not minutes > 0:
         fail("quality.min_minutes must be a number of minutes above 0")
+    bonus = data.get("bonus", {})
+    if not isinstance(bonus, dict):
+        fail("bonus must be an object")
+    for key in ("per_point", "max"):
+        value = bonus.get(key, 0)
+        if key == "max" and value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 100:
+            fail(f"bonus.{key} must be a number from 0 to 100")
+    for key in ("currency", "reason"):
+        if key in bonus and not (isinstance(bonus[key], str) and 0 < len(bonus[key]) <= 500):
+            fail(f"bonus.{key} must be a text of 1 to 500 characters")
 
 
 @lru_cache(maxsize=8)

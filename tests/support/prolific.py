@@ -1,0 +1,119 @@
+"""A stand-in for Prolific's REST API: a real HTTP server on the loopback, in a thread, that
+keeps submissions and bulk bonus payments as Prolific would and records every request."""
+
+from __future__ import annotations
+
+import json
+import threading
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+
+@dataclass
+class Recorded:
+    method: str
+    path: str
+    headers: dict[str, str]
+    body: Any
+
+
+@dataclass
+class ProlificStandIn:
+    token: str = "prolific-test-token"
+    # submission id -> status (AWAITING REVIEW, APPROVED, REJECTED)
+    submissions: dict[str, str] = field(default_factory=dict)
+    bulks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # bulk id -> times it was paid
+    paid: dict[str, int] = field(default_factory=dict)
+    requests: list[Recorded] = field(default_factory=list)
+    # What the next pay requests answer instead of paying: a list of HTTP statuses.
+    pay_failures: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._lock = threading.Lock()
+        self._server: ThreadingHTTPServer | None = None
+
+    @property
+    def url(self) -> str:
+        assert self._server is not None
+        host, port = self._server.server_address[:2]
+        return f"http://{host!s}:{port}"
+
+    def start(self) -> ProlificStandIn:
+        stand_in = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *_args: Any) -> None:
+                pass
+
+            def _answer(self, status: int, body: Any) -> None:
+                data = json.dumps(body).encode()
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+            def _handle(self) -> None:
+                length = int(self.headers.get("Content-Length") or 0)
+                raw = self.rfile.read(length) if length else b""
+                body = json.loads(raw) if raw else None
+                with stand_in._lock:
+                    stand_in.requests.append(
+                        Recorded(self.command, self.path, dict(self.headers.items()), body)
+                    )
+                    if self.headers.get("Authorization") != f"Token {stand_in.token}":
+                        self._answer(401, {"error": "invalid token"})
+                        return
+                    status, answer = stand_in.route(self.command, self.path, body)
+                self._answer(status, answer)
+
+            do_GET = _handle
+            do_POST = _handle
+
+        self._server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        threading.Thread(target=self._server.serve_forever, daemon=True).start()
+        return self
+
+    def stop(self) -> None:
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+
+    def route(self, method: str, path: str, body: Any) -> tuple[int, Any]:
+        parts = [p for p in path.split("/") if p]
+        # /api/v1/submissions/{id}/ and /api/v1/submissions/{id}/transition/
+        if parts[:3] == ["api", "v1", "submissions"] and len(parts) >= 4:
+            if parts[3] == "bonus-payments" and method == "POST":
+                return self._create_bulk(body)
+            submission = parts[3]
+            if submission not in self.submissions:
+                return 404, {"error": "not found"}
+            if len(parts) == 4 and method == "GET":
+                return 200, {"id": submission, "status": self.submissions[submission]}
+            if parts[4:] == ["transition"] and method == "POST":
+                wanted = {"APPROVE": "APPROVED", "REJECT": "REJECTED"}[body["action"]]
+                if self.submissions[submission] != "AWAITING REVIEW":
+                    return 400, {"error": {"detail": "submission is not awaiting review"}}
+                self.submissions[submission] = wanted
+                return 200, {"id": submission, "status": wanted}
+        if parts[:3] == ["api", "v1", "bulk-bonus-payments"] and parts[4:] == ["pay"]:
+            bulk = parts[3]
+            if bulk not in self.bulks:
+                return 404, {"error": "not found"}
+            if self.pay_failures:
+                return self.pay_failures.pop(0), {"error": "refused"}
+            self.paid[bulk] = self.paid.get(bulk, 0) + 1
+            return 202, {}
+        return 404, {"error": f"no route {method} {path}"}
+
+    def _create_bulk(self, body: Any) -> tuple[int, Any]:
+        lines = [line for line in body["csv_bonuses"].splitlines() if line]
+        bulk = f"bulk{len(self.bulks) + 1}"
+        self.bulks[bulk] = {"study": body["study_id"], "lines": lines}
+        total = sum(round(float(line.split(",")[1]) * 100) for line in lines)
+        return 201, {"id": bulk, "study": body["study_id"], "amount": total, "total_amount": total}
+
+    def posts(self) -> list[Recorded]:
+        return [r for r in self.requests if r.method == "POST"]
