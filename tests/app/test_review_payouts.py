@@ -173,7 +173,13 @@ def test_review_needs_credentials_and_csrf(world: dict[str, Any]) -> None:
             data={"password": STRONG["admin_password"], "csrf": token},
             follow_redirects=False,
         )
-        csrf = client.get("/admin").text.split('data-csrf="')[1].split('"')[0]
+        overview = client.get("/admin").text
+        csrf = overview.split('data-csrf="')[1].split('"')[0]
+        # The dashboard's button and its module; the participant's review form and its own.
+        assert 'id="payouts-send"' in overview and "js/admin-payouts.js" in overview
+        assert client.get("/static/js/admin-payouts.js").status_code == 200
+        page = client.get(f"/admin/participants/{p.public_id}").text
+        assert 'id="review-form"' in page and "js/admin-review.js" in page
         assert client.post(url, json={"decision": "approve"}).status_code == 403
         ok = client.post(url, json={"decision": "approve"}, headers={"X-CSRF-Token": csrf})
         assert ok.status_code == 200 and ok.json()["reviewed_by"] == "session"
@@ -385,8 +391,8 @@ def test_a_crash_between_recording_and_the_answer_is_sent_once(
     stored = calls(world)
     assert [(c.action, c.status) for c in stored] == [("approve", "sent"), ("bonus", "pending")]
     assert stored[1].attempts == 1
-    assert review(TestClient(create_app(world["settings"])), p, decision="reject",
-                  reason="x").status_code == 409  # fmt: skip
+    with TestClient(create_app(world["settings"])) as client:
+        assert review(client, p, decision="reject", reason="x").status_code == 409
 
     # The re-run: the same token, refused as used, means paid.
     client_.meta.events.unregister("after-call.mturk.SendBonus", unique_id="crash")
