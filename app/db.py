@@ -120,6 +120,10 @@ def build_engine(url: str) -> Engine:
             mode = connection.info.pop(_BEGIN_MODE, None) or connection.get_execution_options().get(
                 "sqlite_begin", "DEFERRED"
             )
+            if mode == "NONE":
+                # Reads outside a transaction (see AUTOCOMMIT_READS): each statement is
+                # its own, and SQLite ignores the commit or rollback that follows.
+                return
             # Straight to the driver: BEGIN has no result, and this runs on every request.
             connection.connection.driver_connection.execute(f"BEGIN {mode}")
 
@@ -138,6 +142,11 @@ def get_sessionmaker(url: str) -> sessionmaker[Session]:
 
 
 _BEGIN_MODE = "calib_sqlite_begin"
+# Execution options of a connection whose reads need no snapshot of their own (the
+# participant API's: an answer re-checks what it read when it takes the write lock).
+# On SQLite they run without BEGIN, which spares each request a transaction; a write
+# transaction on the connection still begins IMMEDIATE. Elsewhere they change nothing.
+AUTOCOMMIT_READS = {"sqlite_begin": "NONE"}
 _database_keys: WeakKeyDictionary[Engine, str] = WeakKeyDictionary()
 
 

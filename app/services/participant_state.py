@@ -81,21 +81,15 @@ def lock(db: Connection, state: ParticipantState) -> None:
     state.reload(db.execute(_LOCKED, {"participant_id": state.id}).one())
 
 
-# What other requests (the participant's other tab, the abandonment sweep) can change.
-MUTABLE = (
-    "step_index",
-    "status",
-    "completion_code",
-    "last_seen_at",
-    "completed_at",
-    "step_started_at",
-    "first_answer_at",
-)
+# What shows that another request wrote the row since it was read: every answer and
+# touch writes last_seen_at (to its own moment), the abandonment sweep writes the status,
+# and a completed participant's row no longer changes in what a request reads.
+CHANGED_BY_OTHERS = ("last_seen_at", "status", "step_index")
 _CLAIM = (
     update(_TABLE)
     .where(
         _TABLE.c.id == bindparam("participant_id"),
-        *(_TABLE.c[name].is_not_distinct_from(bindparam(f"read_{name}")) for name in MUTABLE),
+        *(_TABLE.c[name] == bindparam(f"read_{name}") for name in CHANGED_BY_OTHERS),
     )
     .values(last_seen_at=bindparam("seen_at"))
 )
@@ -104,12 +98,12 @@ _CLAIM = (
 def claim(db: Connection, state: ParticipantState, now: datetime) -> None:
     """Take the participant's row in the open write transaction, as :func:`lock` does,
     with one statement instead of a second read: an UPDATE that writes ``last_seen_at``
-    (``now``; kept as it was once the participant has completed) only where every field
-    another request could change is still as this request read it. That UPDATE holds
+    (``now``; kept as it was once the participant has completed) only where the fields
+    that every other writer changes are still as this request read them. That UPDATE holds
     the row as ``SELECT ... FOR UPDATE`` would; where it finds the row changed, the row
     is read again under the lock."""
     seen_at = state.last_seen_at if state.status == "completed" else now
-    params = {f"read_{name}": state._stored[name] for name in MUTABLE}
+    params = {f"read_{name}": state._stored[name] for name in CHANGED_BY_OTHERS}
     result = db.execute(_CLAIM, {"participant_id": state.id, "seen_at": seen_at, **params})
     if result.rowcount == 1:
         state.last_seen_at = state._stored["last_seen_at"] = seen_at
