@@ -164,16 +164,31 @@ async def post_instructions(body: InstructionsAnswer, request: Request) -> dict[
     return {"passed": passed, "wrong": wrong, "step": _step(call.participant)}
 
 
-@router.get("/robots/{robot}/demonstrations")
-async def get_demonstrations(robot: str, request: Request) -> dict[str, Any]:
+# Answered from JSON serialised once per robot (most of a participant's download); the
+# schema says what the body holds.
+_OBJECT: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"application/json": {"schema": {"type": "object"}}}}
+}
+
+
+@router.get("/robots/{robot}/demonstrations", response_model=None, responses=_OBJECT)
+async def get_demonstrations(robot: str, request: Request) -> Response:
     call = current(request)
     participant = call.participant
     answers.require_unlocked(participant, robot)
-    return {
-        "robot": call.robot.geometry,
-        "demos": call.robot.demos[participant.condition],
-        "viewed": answers.viewed_demos(call.db, participant, robot),
-    }
+    viewed = answers.viewed_demos(call.db, participant, robot)
+    body = b"".join(
+        (
+            b'{"robot":',
+            call.robot.geometry_json,
+            b',"demos":',
+            call.robot.demos_json[participant.condition],
+            b',"viewed":',
+            json.dumps(viewed).encode(),
+            b"}",
+        )
+    )
+    return Response(body, media_type="application/json")
 
 
 @router.post("/robots/{robot}/views", status_code=204)
@@ -191,11 +206,12 @@ async def post_view(robot: str, body: ViewReport, request: Request) -> Response:
     return Response(status_code=204)
 
 
-@router.get("/robots/{robot}/queries")
-async def get_queries(robot: str, request: Request) -> dict[str, Any]:
+@router.get("/robots/{robot}/queries", response_model=None, responses=_OBJECT)
+async def get_queries(robot: str, request: Request) -> Response:
     call = current(request)
     answers.require_unlocked(call.participant, robot)
-    return {"points": call.robot.queries}
+    body = b'{"points":' + call.robot.queries_json + b"}"
+    return Response(body, media_type="application/json")
 
 
 @router.post("/robots/{robot}/estimate")

@@ -16,7 +16,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -143,6 +143,11 @@ class RobotView:
     # game needs the flags to decide the robot's move.
     game_objects: tuple[GameObject, ...]
     stimuli: RobotStimuli
+    # The same, as JSON, serialised once: the demos are most of what a participant
+    # downloads, and the page asks for them again at each of the robot's steps.
+    geometry_json: bytes = b"null"
+    demos_json: dict[str, bytes] = field(default_factory=dict)
+    queries_json: bytes = b"[]"
 
     @property
     def n_queries(self) -> int:
@@ -163,17 +168,28 @@ class StimuliView:
 
 
 def _robot_view(robot: RobotStimuli) -> RobotView:
+    geometry = robot.geometry()
+    demos: dict[str, list[dict[str, Any]]] = {
+        condition: [demo.public(i) for i, demo in enumerate(robot.demos(condition))]
+        for condition in CONDITIONS
+    }
+    queries = [p.public() for p in robot.query_points]
     return RobotView(
         name=robot.name,
-        geometry=robot.geometry(),
-        demos={
-            condition: [demo.public(i) for i, demo in enumerate(robot.demos(condition))]
-            for condition in CONDITIONS
-        },
-        queries=[p.public() for p in robot.query_points],
+        geometry=geometry,
+        demos=demos,
+        queries=queries,
         game_objects=robot.objects,
         stimuli=robot,
+        geometry_json=_json(geometry),
+        demos_json={condition: _json(d) for condition, d in demos.items()},
+        queries_json=_json(queries),
     )
+
+
+def _json(value: Any) -> bytes:
+    # As the API's other answers are written: ASCII, no NaN (a bundle holds none).
+    return json.dumps(value, separators=(",", ":"), allow_nan=False).encode()
 
 
 def build_view(bundle: Bundle) -> StimuliView:
