@@ -634,6 +634,7 @@ def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[s
     return {
         "content_hash": bundle.content_hash,
         "belief_model": {
+            "kind": model.KIND,
             "gamma": model.gamma,
             "d0": model.d0,
             "weight": model.weight,

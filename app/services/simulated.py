@@ -27,14 +27,14 @@ See docs/analysis.md, "Pilot model".
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, get_args
 
 import numpy as np
 
 from app.participant_client import RobotContext
 from app.vocabulary import CONDITIONS, LIKERT_ITEMS
-from planner.belief import BeliefModel, belief_after, squared_distance_to_path
+from planner.belief import BeliefModel, belief_after, make_model, squared_distance_to_path
 from planner.game import (
     GameObject,
     GameState,
@@ -85,7 +85,9 @@ def model_from_bundle(bundle: Bundle | None) -> PilotModel:
     belief = bundle.hyperparameter("belief")
     fields = {k: float(belief[k]) for k in ("gamma", "d0", "weight", "prior") if k in belief}
     temperature = bundle.hyperparameter("human").get("temperature", DEFAULT_TEMPERATURE)
-    return PilotModel(belief=BeliefModel(**fields), temperature=float(temperature))
+    # The kind too (the mixture, or the noisy-OR of a sensitivity run's bundle).
+    model = make_model(str(belief.get("kind", "mixture")), **fields)
+    return PilotModel(belief=model, temperature=float(temperature))
 
 
 @dataclass(frozen=True)
@@ -124,12 +126,8 @@ def belief_at(
     workspace_width: float,
 ) -> np.ndarray:
     """The person's belief at ``points`` (M, 2) after the demos' end-effector ``paths``."""
-    belief_model = BeliefModel(
-        gamma=person.gamma,
-        d0=model.belief.d0,
-        weight=model.belief.weight,
-        prior=model.belief.prior,
-    )
+    # The person's own gamma in the study's model (of the study's kind).
+    belief_model = replace(model.belief, gamma=person.gamma)
     return belief_after(belief_model, points, list(paths), workspace_width)
 
 
@@ -140,7 +138,13 @@ def belief_from_distances(
     (one (M,) array per demo), the same update formula (tested equal), for the power runs:
     the distances do not depend on the participant, only gamma does."""
     m = model.belief
-    b = np.full(distances[0].shape if distances else (0,), m.prior)
+    shape = distances[0].shape if distances else (0,)
+    if m.KIND == "noisy_or":
+        b = np.zeros(shape)
+        for d in distances:
+            b = b + (1.0 - b) * np.exp(-person.gamma * d)
+        return b
+    b = np.full(shape, m.prior)
     for d in distances:
         ratio = m.weight * np.exp(-person.gamma * (d - m.d0)) + (1.0 - m.weight)
         num = b * ratio

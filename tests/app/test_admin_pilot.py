@@ -82,12 +82,13 @@ def test_power_is_a_share_of_runs() -> None:
         estimate_power(bundle, 0, runs=1)
 
 
-def test_fast_belief_equals_the_planner_model() -> None:
+@pytest.mark.parametrize("kind", ["mixture", "noisy_or"])
+def test_fast_belief_equals_the_planner_model(kind: str) -> None:
     from app.services.simulated import PilotModel, belief_at, belief_from_distances, draw_person
-    from planner.belief import squared_distance_to_path
+    from planner.belief import make_model, squared_distance_to_path
 
     rng = np.random.default_rng(4)
-    model = PilotModel()
+    model = PilotModel(belief=make_model(kind, gamma=200.0))
     person = draw_person(model, rng)
     points = rng.uniform(-0.2, 0.2, size=(40, 2))
     paths = [rng.uniform(-0.2, 0.2, size=(12, 2)) for _ in range(4)]
@@ -95,6 +96,24 @@ def test_fast_belief_equals_the_planner_model() -> None:
     expected = belief_at(model, person, points, paths, width)
     distances = [squared_distance_to_path(points, p) / width**2 for p in paths]
     assert belief_from_distances(model, person, distances) == pytest.approx(expected, rel=1e-12)
+    # The person keeps the study's kind of model: a noisy-OR belief starts at 0, not b0.
+    start = belief_at(model, person, points, [], width)
+    assert np.all(start == (0.0 if kind == "noisy_or" else model.belief.prior))
+
+
+def test_the_pilot_models_the_bundles_kind_of_belief() -> None:
+    from app.services.simulated import model_from_bundle
+
+    class Planned:
+        def __init__(self, belief: dict[str, object]) -> None:
+            self.belief = belief
+
+        def hyperparameter(self, name: str) -> dict[str, object]:
+            return self.belief if name == "belief" else {}
+
+    noisy = model_from_bundle(Planned({"kind": "noisy_or", "gamma": 120.0}))  # type: ignore[arg-type]
+    assert noisy.belief.KIND == "noisy_or" and noisy.belief.gamma == 120.0
+    assert model_from_bundle(Planned({"gamma": 120.0})).belief.KIND == "mixture"  # type: ignore[arg-type]
 
 
 def test_power_endpoint(database_url: str, tmp_path: Path) -> None:
