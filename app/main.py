@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
@@ -12,6 +16,41 @@ from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import BodyLimit, SecurityHeadersMiddleware
 from app.services import hit_expiry
 from app.services.platforms import Platforms
+
+
+def _start_live_planning(app: FastAPI) -> None:
+    """When the study runs the adaptive condition, its pool of warm solvers starts with
+    the server (section 9); for the paper's design nothing starts."""
+    from sqlalchemy import select
+
+    from app.models import Study
+    from app.services import adaptive
+    from app.services.stimuli import get_bundle, get_view
+    from app.services.study_config import load_study_config
+    from app.vocabulary import ADAPTIVE, STUDY_ID
+
+    settings: Settings = app.state.settings
+    if ADAPTIVE not in load_study_config(settings.study_config).conditions:
+        return
+    try:
+        with app.state.engine.connect() as db:
+            set_id = db.scalar(select(Study.stimulus_set_id).where(Study.id == STUDY_ID))
+            if set_id is None:
+                return
+            bundle = get_bundle(db, set_id)
+            robots = list(get_view(db, set_id).robots.values())
+        adaptive.start(settings, robots, bundle)
+    except Exception:  # noqa: BLE001 - the pool starts on first use instead
+        logging.getLogger("calib.adaptive").exception("the live planners did not start")
+
+
+@asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    _start_live_planning(app)
+    yield
+    from app.services import adaptive
+
+    adaptive.stop()
 
 
 def create_app(settings: Settings | None = None, platforms: Platforms | None = None) -> FastAPI:
@@ -27,6 +66,7 @@ def create_app(settings: Settings | None = None, platforms: Platforms | None = N
         docs_url="/docs" if public_docs else None,
         redoc_url="/redoc" if public_docs else None,
         openapi_url="/openapi.json" if public_docs else None,
+        lifespan=_lifespan,
     )
     app.state.settings = settings
     # The var folder holds the secrets, the SQLite database and its backups: the server's

@@ -122,7 +122,10 @@ class Participant(Base):
     hit_id: Mapped[str] = mapped_column(String(200), default="")
     source: Mapped[str] = mapped_column(String(16))  # mturk | prolific | direct
     mode: Mapped[str] = mapped_column(String(16))  # live | sandbox | debug
-    condition: Mapped[str] = mapped_column(String(16))  # belief | static | traversal
+    condition: Mapped[str] = mapped_column(String(16))  # belief|static|traversal|adaptive
+    # Probe steps per robot (docs/protocol.md, section 9): 0 in the paper's design; T - 1
+    # for an adaptive participant, or for anyone when the study config had probes on.
+    probe_steps: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     robot_order: Mapped[list[Any]] = mapped_column(JSON)
     step_index: Mapped[int] = mapped_column(Integer, default=0)
     status: Mapped[str] = mapped_column(String(16), default="active")
@@ -302,3 +305,53 @@ class PayoutCall(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     attempted_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     sent_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+
+class Probe(Base):
+    """One query point of one probe: the participant's answer, between two
+    demonstrations, to where the hand can reach now (``probe`` t precedes demo t)."""
+
+    __tablename__ = "probe"
+    __table_args__ = (UniqueConstraint("participant_id", "robot", "probe", "query_index"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), index=True)
+    robot: Mapped[str] = mapped_column(String(8))
+    probe: Mapped[int] = mapped_column(Integer)
+    query_index: Mapped[int] = mapped_column(Integer)
+    selected: Mapped[bool] = mapped_column(Boolean)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class PlannedDemo(Base):
+    """A demonstration planned live for an adaptive participant (demo ``demo_index`` of a
+    robot, from 1), with the belief it was planned from; or the fallback to the bundle's
+    belief demonstration when the solve failed, missed its budget or failed its checks.
+    ``status``: pending (being planned), planned, fallback."""
+
+    __tablename__ = "planned_demo"
+    __table_args__ = (UniqueConstraint("participant_id", "robot", "demo_index"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id"), index=True)
+    robot: Mapped[str] = mapped_column(String(8))
+    demo_index: Mapped[int] = mapped_column(Integer)
+    status: Mapped[str] = mapped_column(String(16), default="pending")
+    fallback: Mapped[bool] = mapped_column(Boolean, default=False)
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # The fitted belief model (parameters, log-likelihood, answers) it was planned from.
+    belief: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # The (start, target) pair chosen, the candidates' sigma, the solver's statistics.
+    plan: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    solver_status: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    # Wall time from the request to plan it to its result, and the solver's own time.
+    seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
+    solver_seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
+    config_hash: Mapped[str] = mapped_column(String(64), default="")
+    # Target reached, joint limits, collisions: each check's name and outcome.
+    checks: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # The demonstration in the bundle's format (frames, ee, fps, duration_s, q, ...).
+    demo: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    attempts: Mapped[int] = mapped_column(Integer, default=1)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    planned_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)

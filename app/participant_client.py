@@ -81,6 +81,9 @@ class Policy(Protocol):
 
     def estimate(self, robot: RobotContext) -> list[int]: ...
 
+    # A policy may also answer the probes (``probe(robot, t) -> [index, ...]``, probe t
+    # coming after demonstrations 0..t-1); one without gives its estimate.
+
     def pick(self, robot: RobotContext, remaining: Sequence[str]) -> str: ...
 
     def ratings(self, robot: RobotContext) -> dict[str, int]: ...
@@ -180,6 +183,16 @@ def take_study(identity: Identity, policy: Policy, until: str = "done") -> Scrip
                     walk.too_soon_retries += 1
                     yield detail["retry_after_ms"] / 1000.0
             step = (yield call("GET", "/api/session", "GET /api/session"))["step"]
+        elif kind == "probe":
+            if not robot.demos:
+                data = yield call("GET", f"{base}/demonstrations", "GET demonstrations")
+                robot.geometry, robot.demos = data["robot"], data["demos"]
+            if not robot.points:
+                robot.points = (yield call("GET", f"{base}/queries", "GET queries"))["points"]
+            probe = getattr(policy, "probe", None)
+            chosen = probe(robot, step["demo"]) if probe else policy.estimate(robot)
+            body = {"selected": chosen}
+            step = (yield call("POST", f"{base}/probe", "POST probe", body))["step"]
         elif kind == "estimate":
             # As the page does: the board draws the arm from the demos, fetched again
             # only by a walk that did not see this robot's calibration (a resumed one).

@@ -17,7 +17,7 @@ from pydantic import (
     model_validator,
 )
 
-from app.vocabulary import Condition, Mode, Source
+from app.vocabulary import Mode, Source, StudyCondition
 
 PREVIEW_ASSIGNMENT = "ASSIGNMENT_ID_NOT_AVAILABLE"
 MTURK_SUBMIT_HOSTS = frozenset({"www.mturk.com", "workersandbox.mturk.com"})
@@ -54,7 +54,7 @@ class SessionCreate(Body):
     # The signed debug link (``/study?debug=TOKEN``) that allows mode debug in production.
     debug_link: str | None = Field(default=None, max_length=500)
     # Pilots (mode debug) may choose their condition; everyone else is assigned one.
-    condition: Condition | None = None
+    condition: StudyCondition | None = None
 
     @field_validator("assignment_id")
     @classmethod

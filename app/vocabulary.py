@@ -15,13 +15,16 @@ from planner.stimuli import CONDITIONS, Condition
 __all__ = [
     "CATEGORIES",
     "CONDITIONS",
+    "ADAPTIVE",
     "CONDITION_PAIRS",
     "LIKERT_ITEMS",
     "MODES",
     "ROBOTS",
+    "PROBE",
     "ROBOT_STEP_KINDS",
     "SOURCES",
     "STATUSES",
+    "STUDY_CONDITIONS",
     "STUDY_ID",
     "Category",
     "Condition",
@@ -32,7 +35,14 @@ __all__ = [
     "Source",
     "Status",
     "StepKind",
+    "StudyCondition",
 ]
+
+# The conditions a study may run: the bundle's three (the paper's design, the default)
+# and the adaptive one, planned live for each participant (docs/protocol.md, section 9).
+StudyCondition = Literal[Condition, "adaptive"]
+STUDY_CONDITIONS: tuple[StudyCondition, ...] = (*CONDITIONS, "adaptive")
+ADAPTIVE: StudyCondition = "adaptive"
 
 Robot = Literal["A", "B", "C"]
 ROBOTS: tuple[Robot, ...] = get_args(Robot)
@@ -57,7 +67,10 @@ CATEGORIES: tuple[Category, ...] = get_args(Category)
 
 RobotStepKind = Literal["calibration", "estimate", "collaboration", "survey"]
 ROBOT_STEP_KINDS: tuple[RobotStepKind, ...] = get_args(RobotStepKind)
-StepKind = Literal["instructions", RobotStepKind, "demographics", "done"]
+# With probes (the adaptive condition, or ``probes: true``) a robot's calibration is split:
+# one calibration step per demonstration, each after the first preceded by a probe.
+PROBE = "probe"
+StepKind = Literal["instructions", RobotStepKind, "probe", "demographics", "done"]
 
 # The pairwise comparisons of the analysis, in the order of the paper's tables.
 CONDITION_PAIRS: tuple[tuple[Condition, Condition], ...] = tuple(combinations(CONDITIONS, 2))

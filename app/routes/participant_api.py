@@ -23,6 +23,7 @@ from fastapi.responses import JSONResponse
 from app.deps import SessionDep, SettingsDep
 from app.participant_deps import (
     SESSION_COOKIE,
+    ParticipantRequest,
     ParticipantRoute,
     SessionRateLimit,
     StudyConfigDep,
@@ -38,7 +39,7 @@ from app.participant_schemas import (
     SurveyAnswer,
     ViewReport,
 )
-from app.services import answers
+from app.services import adaptive, answers
 from app.services.answers import (
     AnswerConflict,
     HasStep,
@@ -57,7 +58,9 @@ from app.services.assignment import (
     arrive,
     mode_allowed,
 )
+from app.services.stimuli import get_bundle
 from app.services.tokens import derive_token
+from app.vocabulary import ADAPTIVE
 
 # Arrivals: a new session (or the resumed one of a returning worker).
 arrivals = APIRouter(prefix="/api", tags=["participant"])
@@ -111,6 +114,8 @@ async def create_session(
         secret_key=settings.secret_key,
         study_config_hash=config.hash,
         reservation=timedelta(minutes=settings.reservation_minutes),
+        conditions=config.conditions,
+        probes=config.probes,
     )
     token = derive_token(settings.secret_key, participant.public_id)
     if not created:
@@ -169,16 +174,35 @@ async def get_demonstrations(robot: str, request: Request) -> dict[str, Any]:
     call = current(request)
     participant = call.participant
     answers.require_unlocked(participant, robot)
+    if participant.probe_steps:
+        demos = await _probed_demos(call)
+    else:
+        demos = call.robot.demos[participant.condition]
     return {
         "robot": call.robot.geometry,
-        "demos": call.robot.demos[participant.condition],
+        "demos": demos,
         "viewed": answers.viewed_demos(call.db, participant, robot),
     }
+
+
+async def _probed_demos(call: ParticipantRequest) -> list[dict[str, Any]]:
+    """With probes, the demonstrations reached so far; for the adaptive condition each
+    one resolved first (planned, or fallen back: never missing)."""
+    participant, robot = call.participant, call.robot
+    n = answers.revealed_demos(participant, robot.name, len(robot.stimuli.demos("belief")))
+    if participant.condition != ADAPTIVE:
+        return robot.demos[participant.condition][:n]
+    bundle = get_bundle(call.db, participant.stimulus_set_id)
+    await adaptive.ensure(call.db, participant, robot, n, call.settings, bundle)
+    return [d.public(i) for i, d in enumerate(adaptive.demos(call.db, participant, robot)[:n])]
 
 
 @router.post("/robots/{robot}/views", status_code=204)
 async def post_view(robot: str, body: ViewReport, request: Request) -> Response:
     call = current(request)
+    demos = None
+    if call.participant.condition == ADAPTIVE:
+        demos = adaptive.demos(call.db, call.participant, call.robot)
     answers.record_view(
         call.db,
         call.participant,
@@ -187,8 +211,24 @@ async def post_view(robot: str, body: ViewReport, request: Request) -> Response:
         body.duration_ms,
         _now(),
         clock=call.settings.view_clock,
+        demos=demos,
     )
     return Response(status_code=204)
+
+
+@router.post("/robots/{robot}/probe")
+async def post_probe(robot: str, body: EstimateAnswer, request: Request) -> dict[str, Any]:
+    """A probe: where the hand can reach now (section 9). For the adaptive condition the
+    next demonstration is planned before the answer returns (or falls back)."""
+    call = current(request)
+    participant = call.participant
+    t, new = answers.submit_probe(call.db, participant, call.robot, body.selected, _now())
+    if participant.condition == ADAPTIVE:
+        bundle = get_bundle(call.db, participant.stimulus_set_id)
+        await adaptive.ensure(
+            call.db, participant, call.robot, t + 1, call.settings, bundle, mine=t if new else None
+        )
+    return {"step": _step(participant)}
 
 
 @router.get("/robots/{robot}/queries")

@@ -31,6 +31,8 @@ from app.models import (
     Event,
     GameMove,
     InstructionAttempt,
+    PlannedDemo,
+    Probe,
     Rating,
 )
 from app.services.assignment import close_if_targets_met
@@ -38,8 +40,9 @@ from app.services.flow import Step, index_of, step_at
 from app.services.participant_state import ParticipantState, claim, save
 from app.services.stimuli import RobotView
 from app.services.study_config import StudyConfig
-from app.vocabulary import LIKERT_ITEMS
+from app.vocabulary import ADAPTIVE, LIKERT_ITEMS, PROBE
 from planner.game import GameError, GameState, from_moves, play_round
+from planner.stimuli import Demo
 
 
 class StepConflict(Exception):
@@ -79,10 +82,11 @@ class InvalidAnswer(Exception):
 class HasStep(Protocol):
     robot_order: list[Any]
     step_index: int
+    probe_steps: int
 
 
 def current_step(participant: HasStep) -> Step:
-    return step_at(participant.robot_order, participant.step_index)
+    return step_at(participant.robot_order, participant.step_index, participant.probe_steps)
 
 
 def _describe(step: Step) -> str:
@@ -148,9 +152,12 @@ def _answering(
         save(db, participant)
 
 
-def _position(participant: ParticipantState, kind: str, robot: str | None = None) -> str:
-    """``"current"``, ``"past"``, or a :class:`StepConflict` when the step is still ahead."""
-    wanted = index_of(participant.robot_order, kind, robot)
+def _position(
+    participant: ParticipantState, kind: str, robot: str | None = None, demo: int | None = None
+) -> str:
+    """``"current"``, ``"past"``, or a :class:`StepConflict` when the step is still ahead
+    (``demo``: which of a robot's calibration or probe steps, with probes)."""
+    wanted = index_of(participant.robot_order, kind, robot, participant.probe_steps, demo)
     if participant.step_index < wanted:
         step = current_step(participant)
         target = kind if robot is None else f"{kind} of robot {robot}"
@@ -165,6 +172,16 @@ def _position(participant: ParticipantState, kind: str, robot: str | None = None
 def require_unlocked(participant: ParticipantState, robot: str) -> None:
     """A robot's stimuli are served from its calibration step on."""
     _position(participant, "calibration", robot)
+
+
+def revealed_demos(participant: ParticipantState, robot: str, n_demos: int) -> int:
+    """How many of a robot's demonstrations the participant has reached: with probes,
+    those up to the current calibration step's (before a probe, those before it); all
+    of them otherwise, and once the robot's calibration is over."""
+    step = current_step(participant)
+    if step.robot != robot or step.demo is None:
+        return n_demos
+    return step.demo + 1 if step.kind == "calibration" else step.demo
 
 
 def _advance(
@@ -279,19 +296,26 @@ def record_view(
     duration_ms: float,
     now: datetime,
     clock: bool = True,
+    demos: Sequence[Demo] | None = None,
 ) -> None:
     """Store a view report. With ``clock`` (the default; debug runs skip it), a report that
     would count a demo as viewed is refused with :class:`TooSoon` while the server's
     own clock shows less time since the calibration step began than the counted demos
-    last; nothing is stored then, and the page sends it again after the delay."""
-    demos = robot.stimuli.demos(participant.condition)
+    last; nothing is stored then, and the page sends it again after the delay.
+
+    With probes each calibration step shows one demonstration (``demos``: the
+    participant's own, for the adaptive condition): a view counts for its own step, and
+    a demonstration whose step is still ahead is a :class:`StepConflict`."""
+    if demos is None:
+        demos = robot.stimuli.demos(participant.condition)
     if not 0 <= demo_index < len(demos):
         raise InvalidAnswer(
             ("body", "demo_index"), f"robot {robot.name} has demos 0..{len(demos) - 1}"
         )
     complete = demos[demo_index].counts_as_viewed(duration_ms)
+    split = participant.probe_steps > 0
     with _answering(db, participant, now):
-        position = _position(participant, "calibration", robot.name)
+        position = _position(participant, "calibration", robot.name, demo_index if split else None)
         reports = db.execute(_VIEWS, {"participant_id": participant.id, "robot": robot.name}).all()
         if len(reports) >= MAX_VIEWS_PER_ROBOT:
             raise TooManyAnswers(
@@ -299,6 +323,9 @@ def record_view(
                 "the most this study accepts."
             )
         viewed = {index for index, was_complete in reports if was_complete}
+        # The demonstrations of this step: all of them, or with probes the step's own.
+        step_demos = {demo_index} if split else set(range(len(demos)))
+        viewed &= step_demos
         if position == "current" and complete and clock and participant.mode != "debug":
             counted = viewed | {demo_index}
             least_s = sum(demos[i].least_view_s for i in counted)
@@ -318,7 +345,7 @@ def record_view(
                 created_at=now,
             ),
         )
-        all_viewed = viewed | {demo_index} >= set(range(len(demos)))
+        all_viewed = viewed | {demo_index} >= step_demos
         if position == "current" and complete and all_viewed:
             _advance(db, participant, now)
 
@@ -396,6 +423,79 @@ def submit_estimate(
             ),
         )
         _advance(db, participant, now)
+
+
+# -- probes -------------------------------------------------------------------------------
+
+_LATEST_PROBE = (
+    select(Probe.probe, Probe.query_index, Probe.selected)
+    .where(Probe.participant_id == bindparam("participant_id"), Probe.robot == bindparam("robot"))
+    .order_by(Probe.probe.desc())
+)
+
+
+def _check_selection(robot: RobotView, selected: Sequence[int]) -> set[int]:
+    for i, index in enumerate(selected):
+        if not 0 <= index < robot.n_queries:
+            raise InvalidAnswer(
+                ("body", "selected", i), f"query points are 0..{robot.n_queries - 1}"
+            )
+    if len(set(selected)) != len(selected):
+        raise InvalidAnswer(("body", "selected"), "each query point may be selected once")
+    return set(selected)
+
+
+def submit_probe(
+    db: Connection,
+    participant: ParticipantState,
+    robot: RobotView,
+    selected: Sequence[int],
+    now: datetime,
+) -> tuple[int, bool]:
+    """Store the probe of the current step (probe t, before demonstration t) and return
+    ``(t, True)``. For the adaptive condition the pending row of demonstration t is inserted in the
+    same transaction, so that it is planned (or falls back) whatever happens next. A
+    repeat of the robot's last probe, unchanged, returns ``(its t, False)``; changed, it
+    is a 409."""
+    chosen = _check_selection(robot, selected)
+    with _answering(db, participant, now):
+        step = current_step(participant)
+        if participant.probe_steps == 0:
+            raise StepConflict("This participant's steps have no probes.", step)
+        _position(participant, PROBE, robot.name, 1)
+        if step.kind == PROBE and step.robot == robot.name:
+            assert step.demo is not None
+            _insert(
+                db,
+                Probe,
+                *(
+                    dict(
+                        participant_id=participant.id,
+                        robot=robot.name,
+                        probe=step.demo,
+                        query_index=query["index"],
+                        selected=query["index"] in chosen,
+                        created_at=now,
+                    )
+                    for query in robot.queries
+                ),
+            )
+            if participant.condition == ADAPTIVE:
+                from app.services.adaptive import pending_row
+
+                _insert(db, PlannedDemo, pending_row(participant.id, robot.name, step.demo, now))
+            _advance(db, participant, now)
+            return step.demo, True
+        rows = db.execute(
+            _LATEST_PROBE, {"participant_id": participant.id, "robot": robot.name}
+        ).all()
+        latest = rows[0].probe if rows else 0
+        stored = {r.query_index for r in rows if r.probe == latest and r.selected}
+        if not rows or stored != chosen:
+            raise AnswerConflict(
+                f"The probe for robot {robot.name} was already submitted and cannot be changed."
+            )
+        return int(latest), False
 
 
 # -- collaboration game -----------------------------------------------------------------

@@ -14,8 +14,10 @@ import secrets
 import threading
 import time
 import uuid
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
+from typing import Any
 
 from sqlalchemy import ColumnElement, Connection, and_, func, insert, or_, select, update
 from sqlalchemy.exc import IntegrityError
@@ -27,7 +29,7 @@ from app.services.debug_links import debug_token_expiry
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.stimuli import get_view
 from app.services.tokens import derive_token, hash_token
-from app.vocabulary import CONDITIONS, STUDY_ID
+from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_ID
 
 _random = secrets.SystemRandom()
 
@@ -118,20 +120,23 @@ def condition_counts(
     active_cutoff: timedelta,
     mode: str = "live",
     reservation: timedelta = DEFAULT_RESERVATION,
+    conditions: Sequence[str] = CONDITIONS,
 ) -> dict[str, int]:
     rows = session.execute(
         select(Participant.condition, func.count())
         .where(Participant.mode == mode, counted(now, active_cutoff, reservation))
         .group_by(Participant.condition)
     ).all()
-    counts: dict[str, int] = dict.fromkeys(CONDITIONS, 0)
+    counts: dict[str, int] = dict.fromkeys(conditions, 0)
     for condition, n in rows:
         if condition in counts:
             counts[condition] = int(n)
     return counts
 
 
-def completed_counts(db: Session | Connection) -> dict[str, int]:
+def completed_counts(
+    db: Session | Connection, conditions: Sequence[str] = CONDITIONS
+) -> dict[str, int]:
     rows = db.execute(
         select(Participant.condition, func.count())
         .where(
@@ -141,11 +146,16 @@ def completed_counts(db: Session | Connection) -> dict[str, int]:
         )
         .group_by(Participant.condition)
     ).all()
-    counts: dict[str, int] = dict.fromkeys(CONDITIONS, 0)
+    counts: dict[str, int] = dict.fromkeys(conditions, 0)
     for condition, n in rows:
         if condition in counts:
             counts[condition] = int(n)
     return counts
+
+
+def study_conditions(config: Mapping[str, Any] | None) -> tuple[str, ...]:
+    """The conditions of the study config stored with the study (the paper's three)."""
+    return tuple((config or {}).get("conditions") or CONDITIONS)
 
 
 def close_if_targets_met(db: Session | Connection) -> bool:
@@ -156,7 +166,8 @@ def close_if_targets_met(db: Session | Connection) -> bool:
     study = db.execute(_STUDY_TARGET).first()
     if study is None or not study.recruitment_open or study.target_per_condition is None:
         return False
-    if min(completed_counts(db).values()) < study.target_per_condition:
+    conditions = study_conditions(study.config)
+    if min(completed_counts(db, conditions).values()) < study.target_per_condition:
         return False
     db.execute(update(Study).where(Study.id == STUDY_ID).values(recruitment_open=False))
     db.execute(insert(Event), [{"kind": "recruitment_closed", "data": {"reason": "targets met"}}])
@@ -166,7 +177,7 @@ def close_if_targets_met(db: Session | Connection) -> bool:
     return True
 
 
-_STUDY_TARGET = select(Study.recruitment_open, Study.target_per_condition).where(
+_STUDY_TARGET = select(Study.recruitment_open, Study.target_per_condition, Study.config).where(
     Study.id == STUDY_ID
 )
 
@@ -274,6 +285,8 @@ def arrive(
     secret_key: str,
     study_config_hash: str,
     reservation: timedelta = DEFAULT_RESERVATION,
+    conditions: Sequence[str] = CONDITIONS,
+    probes: bool = False,
 ) -> tuple[Participant, bool]:
     """Create the participant, or return the existing one; ``(participant, created)``."""
     existing = find_participant(session, arrival.mode, arrival.worker_id)
@@ -290,6 +303,8 @@ def arrive(
                 secret_key=secret_key,
                 study_config_hash=study_config_hash,
                 reservation=reservation,
+                conditions=conditions,
+                probes=probes,
             )
     except IntegrityError:
         # The same worker arrived twice at once and the other request won the insert.
@@ -313,6 +328,8 @@ def _insert(
     secret_key: str,
     study_config_hash: str,
     reservation: timedelta,
+    conditions: Sequence[str] = CONDITIONS,
+    probes: bool = False,
 ) -> Participant | None:
     """The new participant, or ``None`` when another request created this worker's run."""
     study = session.scalars(select(Study).where(Study.id == STUDY_ID).with_for_update()).first()
@@ -324,7 +341,7 @@ def _insert(
         return None
     if arrival.mode != "debug" and not study.recruitment_open:
         raise RecruitmentClosed()
-    counts = condition_counts(session, now, active_cutoff, arrival.mode, reservation)
+    counts = condition_counts(session, now, active_cutoff, arrival.mode, reservation, conditions)
     target = study.target_per_condition
     if arrival.mode == "live" and target is not None and min(counts.values()) >= target:
         raise RecruitmentClosed()
@@ -332,8 +349,11 @@ def _insert(
         condition = arrival.condition
     else:
         fewest = min(counts.values())
-        condition = _random.choice([c for c in CONDITIONS if counts[c] == fewest])
-    robots = sorted(get_view(session, study.stimulus_set_id).robots)
+        condition = _random.choice([c for c in conditions if counts[c] == fewest])
+    view = get_view(session, study.stimulus_set_id)
+    robots = sorted(view.robots)
+    # Probe steps per robot: an adaptive participant always has them (section 9).
+    probe_steps = view.demos_per_robot - 1 if probes or condition == ADAPTIVE else 0
     _random.shuffle(robots)
     public_id = str(uuid.uuid4())
     participant = Participant(
@@ -347,6 +367,7 @@ def _insert(
         mode=arrival.mode,
         condition=condition,
         robot_order=robots,
+        probe_steps=probe_steps,
         step_index=0,
         status="active",
         stimulus_set_id=study.stimulus_set_id,

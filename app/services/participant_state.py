@@ -30,6 +30,7 @@ class ParticipantState:
     mode: str
     condition: str
     robot_order: list[str]
+    probe_steps: int
     step_index: int
     status: str
     stimulus_set_id: int

@@ -151,9 +151,9 @@ def _chunks(ids: Sequence[int]) -> Iterator[list[int]]:
         yield ordered[i : i + IN_CHUNK]
 
 
-def _is_calibration(robot_order: Sequence[str], index: Any) -> bool:
+def _is_calibration(robot_order: Sequence[str], index: Any, probes: int = 0) -> bool:
     try:
-        return step_at(robot_order, int(index)).kind == "calibration"
+        return step_at(robot_order, int(index), probes).kind == "calibration"
     except (TypeError, ValueError):
         return False
 
@@ -162,6 +162,7 @@ def hidden_seconds(
     robot_order: Sequence[str],
     events: Iterable[tuple[str, Any, datetime]],
     last_seen_at: datetime | None,
+    probes: int = 0,
 ) -> float:
     """Seconds the page was hidden during calibration steps, from ``(kind, step, time)``
     page events in order: each ``page_hidden`` lasts until the next ``page_visible`` and
@@ -174,10 +175,12 @@ def hidden_seconds(
         if kind == "page_hidden" and since is None:
             since, step = at, tag
         elif kind == "page_visible" and since is not None:
-            if _is_calibration(robot_order, step):
+            if _is_calibration(robot_order, step, probes):
                 total += max(0.0, (at - since).total_seconds())
             since = None
-    if since is not None and last_seen_at is not None and _is_calibration(robot_order, step):
+    hidden_at_end = since is not None and last_seen_at is not None
+    if hidden_at_end and _is_calibration(robot_order, step, probes):
+        assert since is not None and last_seen_at is not None
         total += max(0.0, (last_seen_at - since).total_seconds())
     return total
 
@@ -242,7 +245,9 @@ def assess(
                     f"{n_failed} failed comprehension attempts (more than {MAX_FAILED_ATTEMPTS})",
                 )
             )
-        hidden = hidden_seconds(order, page_events.get(p.id, ()), p.last_seen_at)
+        hidden = hidden_seconds(
+            order, page_events.get(p.id, ()), p.last_seen_at, getattr(p, "probe_steps", 0) or 0
+        )
         if hidden > MAX_HIDDEN_S:
             flags.append(
                 Flag(

@@ -15,6 +15,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_CONDITIONS
+
 DEFAULT_STUDY_CONFIG = Path(__file__).resolve().parent.parent / "study_config.json"
 
 
@@ -56,6 +58,28 @@ class StudyConfig:
         return str(self.data["prolific"]["completion_url"]).replace("{code}", code)
 
     @property
+    def conditions(self) -> tuple[str, ...]:
+        """The conditions assignment balances: the paper's three unless the config says
+        otherwise (``"adaptive"`` adds the live-planned condition, section 9)."""
+        return tuple(self.data.get("conditions") or CONDITIONS)
+
+    @property
+    def probes(self) -> bool:
+        """Whether every condition gets the probe steps (the adaptive condition always
+        has them)."""
+        return bool(self.data.get("probes", False))
+
+    def probe_steps(self, condition: str, demos_per_robot: int) -> int:
+        """The probe steps per robot of a participant in ``condition``."""
+        if condition == ADAPTIVE or self.probes:
+            return max(0, demos_per_robot - 1)
+        return 0
+
+    def design(self) -> dict[str, Any]:
+        """Which design runs: the conditions balanced and whether probes are on."""
+        return {"conditions": list(self.conditions), "probes": self.probes}
+
+    @property
     def min_window(self) -> dict[str, int]:
         window = self.data.get("min_window") or {}
         return {"width": int(window.get("width", 960)), "height": int(window.get("height", 480))}
@@ -87,6 +111,16 @@ def _verify(data: Any, path: Path) -> None:
     for key in ("completion_code", "completion_url"):
         if not data["prolific"].get(key):
             fail(f"prolific.{key} is missing")
+    conditions = data.get("conditions", list(CONDITIONS))
+    if (
+        not isinstance(conditions, list)
+        or not conditions
+        or len(set(conditions)) != len(conditions)
+        or any(c not in STUDY_CONDITIONS for c in conditions)
+    ):
+        fail(f"conditions must be a list of distinct names from {list(STUDY_CONDITIONS)}")
+    if not isinstance(data.get("probes", False), bool):
+        fail("probes must be true or false")
     quality = data.get("quality", {})
     if not isinstance(quality, dict):
         fail("quality must be an object")

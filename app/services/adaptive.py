@@ -1,0 +1,420 @@
+"""The adaptive condition on the server (docs/protocol.md, section 9): each demonstration
+after the first is planned live, when the probe before it is answered, from the belief
+model fitted to the participant's own probes.
+
+Planning runs in a process pool of warm solvers (:mod:`app.services.live_planner`), off
+the event loop, with a time budget (``CALIB_ADAPTIVE_BUDGET_S``, 1 s by default). Every
+demonstration is a ``planned_demo`` row, inserted as ``pending`` in the transaction that
+stores the probe, and resolved to ``planned`` (the checked demonstration, stored with
+the belief it came from) or ``fallback`` (the bundle's belief demonstration t is served;
+the row says why). A row left pending by a crash or a restart is planned again by the
+next request that reads it, once it is older than the budget and a grace; a reader that
+finds it pending and fresh waits for whoever is planning it. So no participant is ever
+without a demonstration.
+
+None of this runs for the other conditions: the participant API calls in here only for
+participants with probe steps.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import multiprocessing
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Connection, Table, bindparam, insert, select, update
+from sqlalchemy.exc import IntegrityError
+
+from app.config import Settings
+from app.db import connection_write_transaction
+from app.models import PlannedDemo, Probe
+from app.services import live_planner
+from app.services.participant_state import ParticipantState
+from app.services.stimuli import RobotView
+from app.vocabulary import ADAPTIVE
+from planner import PlannerError
+from planner.config import Config, from_dict, load_config
+from planner.robot import robot_names
+from planner.stimuli import Bundle, BundleError, Demo
+
+log = logging.getLogger("calib.adaptive")
+
+# A pending row older than the budget and this is taken over by the next reader.
+GRACE_S = 2.0
+POLL_S = 0.05
+
+_TABLE: Table = PlannedDemo.__table__  # type: ignore[assignment]
+
+_ROWS = (
+    select(PlannedDemo)
+    .where(
+        PlannedDemo.participant_id == bindparam("participant_id"),
+        PlannedDemo.robot == bindparam("robot"),
+    )
+    .order_by(PlannedDemo.demo_index)
+)
+_ROW = select(PlannedDemo).where(
+    PlannedDemo.participant_id == bindparam("participant_id"),
+    PlannedDemo.robot == bindparam("robot"),
+    PlannedDemo.demo_index == bindparam("demo_index"),
+)
+_PROBE_ROWS = (
+    select(Probe.probe, Probe.query_index, Probe.selected)
+    .where(Probe.participant_id == bindparam("participant_id"), Probe.robot == bindparam("robot"))
+    .order_by(Probe.probe, Probe.query_index)
+)
+
+
+# -- the live planner's config ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    """What a robot is planned with: its config (overrides applied) and its hash, or why
+    it cannot be planned live."""
+
+    robot: str
+    config: dict[str, Any] | None
+    hash: str
+    problem: str | None = None
+
+
+_configs: dict[tuple[str, str, str], LiveConfig] = {}
+
+
+def live_config(settings: Settings, robot: RobotView, bundle: Bundle) -> LiveConfig:
+    """The planner config of ``robot``: ``CALIB_ADAPTIVE_CONFIG`` if set, else the bundle's
+    own hyperparameters (its config as generated)."""
+    source = str(settings.adaptive_config or "")
+    key = (robot.name, source, bundle.content_hash)
+    found = _configs.get(key)
+    if found is not None:
+        return found
+    try:
+        base: Config = (
+            load_config(settings.adaptive_config) if source else from_dict(bundle.hyperparameters)
+        )
+        if robot.name not in base.robots or robot.name not in robot_names():
+            found = LiveConfig(robot.name, None, "", f"no live planner for robot {robot.name}")
+        else:
+            cfg = base.for_robot(robot.name)
+            found = LiveConfig(robot.name, cfg.to_dict(), cfg.hash())
+    except (PlannerError, OSError, ValueError) as exc:
+        found = LiveConfig(robot.name, None, "", f"the planner config cannot be used: {exc}")
+    _configs[key] = found
+    return found
+
+
+# -- the pool ----------------------------------------------------------------------------
+
+
+class _Pool:
+    def __init__(self) -> None:
+        self.executor: concurrent.futures.ProcessPoolExecutor | None = None
+        self.key: tuple[Any, ...] | None = None
+        self.lock = threading.Lock()
+
+    def get(
+        self, settings: Settings, warm: Sequence[tuple[str, dict[str, Any]]] = ()
+    ) -> concurrent.futures.ProcessPoolExecutor:
+        key = (settings.adaptive_workers, str(settings.var_dir))
+        with self.lock:
+            if self.executor is None or self.key != key:
+                if self.executor is not None:
+                    self.executor.shutdown(wait=False, cancel_futures=True)
+                cache = cache_dir(settings)
+                self.executor = concurrent.futures.ProcessPoolExecutor(
+                    max_workers=settings.adaptive_workers,
+                    mp_context=multiprocessing.get_context("forkserver"),
+                    initializer=live_planner.initialize,
+                    initargs=(str(cache), list(warm)),
+                )
+                self.key = key
+            return self.executor
+
+    def reset(self) -> None:
+        with self.lock:
+            if self.executor is not None:
+                self.executor.shutdown(wait=False, cancel_futures=True)
+            self.executor = None
+            self.key = None
+
+
+pool = _Pool()
+
+
+def start(settings: Settings, robots: Sequence[RobotView], bundle: Bundle) -> None:
+    """Start the pool with every robot's planner built in each process (at the server's
+    start, when the study runs the adaptive condition)."""
+    warm = []
+    for robot in robots:
+        cfg = live_config(settings, robot, bundle)
+        if cfg.config is not None:
+            warm.append((robot.name, cfg.config))
+    executor = pool.get(settings, warm)
+    # Start the processes now (a pool starts them on first submit): their initializer
+    # builds the planners while the first participants read the instructions.
+    for robot_name, config in warm:
+        for _ in range(settings.adaptive_workers):
+            executor.submit(live_planner.warm, robot_name, config)
+
+
+def stop() -> None:
+    pool.reset()
+
+
+# -- the stored demonstrations ----------------------------------------------------------------
+
+
+def _demo_of(row: Any, fallback: Demo) -> Demo:
+    if row is not None and row.status == "planned" and row.demo:
+        try:
+            return Demo.from_json(row.demo, f"planned demo {row.demo_index}")
+        except BundleError:
+            log.exception("a stored planned demo cannot be read; serving the fallback")
+    return fallback
+
+
+def demos(db: Connection, participant: ParticipantState, robot: RobotView) -> list[Demo]:
+    """The participant's T demonstrations of ``robot``: for the adaptive condition the
+    planned ones where planned, the bundle's belief demonstrations elsewhere (the first,
+    the fallbacks, and those not reached yet); the condition's own otherwise."""
+    if participant.condition != ADAPTIVE:
+        return list(robot.stimuli.demos(participant.condition))
+    belief = list(robot.stimuli.demos("belief"))
+    rows = {
+        r.demo_index: r
+        for r in db.execute(_ROWS, {"participant_id": participant.id, "robot": robot.name})
+    }
+    return [belief[0], *(_demo_of(rows.get(t), belief[t]) for t in range(1, len(belief)))]
+
+
+def probes_of(db: Connection, participant: ParticipantState, robot: str) -> dict[int, set[int]]:
+    """Each stored probe's selected query points, by probe number."""
+    out: dict[int, set[int]] = {}
+    for probe, index, selected in db.execute(
+        _PROBE_ROWS, {"participant_id": participant.id, "robot": robot}
+    ):
+        chosen = out.setdefault(int(probe), set())
+        if selected:
+            chosen.add(int(index))
+    return out
+
+
+# -- planning -----------------------------------------------------------------------------
+
+_inflight: dict[tuple[int, str, int], asyncio.Future[None]] = {}
+
+
+def pending_row(participant_id: int, robot: str, demo_index: int, now: datetime) -> dict[str, Any]:
+    return dict(
+        participant_id=participant_id,
+        robot=robot,
+        demo_index=demo_index,
+        status="pending",
+        fallback=False,
+        config_hash="",
+        attempts=1,
+        created_at=now,
+    )
+
+
+def _job(
+    db: Connection,
+    participant: ParticipantState,
+    robot: RobotView,
+    t: int,
+    cfg: LiveConfig,
+    settings: Settings,
+    deadline: float,
+) -> dict[str, Any]:
+    shown = demos(db, participant, robot)[:t]
+    probes = probes_of(db, participant, robot.name)
+    n = robot.n_queries
+    return {
+        "robot": robot.name,
+        "config": cfg.config,
+        "paths": [d.ee for d in shown],
+        "shown": [(d.start_q, d.target) for d in shown],
+        "points": [[p.x, p.y] for p in robot.stimuli.query_points],
+        # probe k is answered after demonstrations 0..k-1
+        "probes": [
+            {"seen": k, "answers": [i in chosen for i in range(n)]}
+            for k, chosen in sorted(probes.items())
+            if k <= t
+        ],
+        "candidates": settings.adaptive_candidates,
+        "deadline": deadline,
+    }
+
+
+def _finish(
+    db: Connection,
+    participant: ParticipantState,
+    robot: str,
+    t: int,
+    result: dict[str, Any],
+    cfg: LiveConfig,
+    seconds: float,
+) -> None:
+    """Resolve the pending row with ``result`` (the first resolution wins)."""
+    ok = bool(result.get("ok"))
+    values: dict[str, Any] = dict(
+        status="planned" if ok else "fallback",
+        fallback=not ok,
+        reason=None if ok else str(result.get("reason", "failed"))[:2000],
+        belief=result.get("belief"),
+        plan=result.get("plan"),
+        solver_status=(result.get("solver") or {}).get("status"),
+        seconds=seconds,
+        solver_seconds=result.get("solver_seconds"),
+        config_hash=cfg.hash,
+        checks=result.get("checks"),
+        demo=result.get("demo") if ok else None,
+        planned_at=datetime.now(UTC),
+    )
+    statement = (
+        update(_TABLE)
+        .where(
+            _TABLE.c.participant_id == participant.id,
+            _TABLE.c.robot == robot,
+            _TABLE.c.demo_index == t,
+            _TABLE.c.status == "pending",
+        )
+        .values(values)
+    )
+    with connection_write_transaction(db):
+        db.execute(statement)
+    if not ok:
+        log.warning(
+            "adaptive demo %s of robot %s for participant %s fell back: %s",
+            t,
+            robot,
+            participant.public_id,
+            values["reason"],
+        )
+
+
+async def _plan(
+    db: Connection,
+    participant: ParticipantState,
+    robot: RobotView,
+    t: int,
+    settings: Settings,
+    bundle: Bundle,
+) -> None:
+    started = time.perf_counter()
+    budget = settings.adaptive_budget_s
+    deadline = time.time() + budget
+    cfg = live_config(settings, robot, bundle)
+    if cfg.config is None:
+        result: dict[str, Any] = {"ok": False, "reason": cfg.problem}
+    else:
+        job = _job(db, participant, robot, t, cfg, settings, deadline)
+        if db.in_transaction():
+            db.commit()  # no snapshot or lock held while the solver works
+        loop = asyncio.get_running_loop()
+        future = None
+        try:
+            executor = pool.get(settings)
+            future = loop.run_in_executor(executor, live_planner.plan, job)
+            remaining = max(0.0, budget - (time.perf_counter() - started))
+            result = await asyncio.wait_for(future, remaining)
+        except TimeoutError:
+            result = {"ok": False, "reason": f"no answer within the budget of {budget:g} s"}
+        except concurrent.futures.process.BrokenProcessPool:
+            pool.reset()
+            result = {"ok": False, "reason": "the solver pool broke; restarted"}
+        except Exception as exc:  # noqa: BLE001 - any failure falls back, and says why
+            log.exception("live planning failed")
+            result = {"ok": False, "reason": f"{type(exc).__name__}: {exc}"}
+    _finish(db, participant, robot.name, t, result, cfg, time.perf_counter() - started)
+
+
+async def plan_now(
+    db: Connection,
+    participant: ParticipantState,
+    robot: RobotView,
+    t: int,
+    settings: Settings,
+    bundle: Bundle,
+) -> None:
+    """Plan demonstration t (its pending row stored), once per process at a time."""
+    key = (participant.id, robot.name, t)
+    running = _inflight.get(key)
+    if running is not None:
+        await asyncio.shield(running)
+        return
+    done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+    _inflight[key] = done
+    try:
+        await _plan(db, participant, robot, t, settings, bundle)
+    finally:
+        del _inflight[key]
+        done.set_result(None)
+
+
+def _read(db: Connection, participant: ParticipantState, robot: str, t: int) -> Any:
+    if db.in_transaction():
+        db.commit()  # read what other requests committed since
+    return db.execute(
+        _ROW, {"participant_id": participant.id, "robot": robot, "demo_index": t}
+    ).first()
+
+
+async def ensure(
+    db: Connection,
+    participant: ParticipantState,
+    robot: RobotView,
+    upto: int,
+    settings: Settings,
+    bundle: Bundle,
+    mine: int | None = None,
+) -> None:
+    """Every demonstration 1..upto-1 resolved (planned or fallen back): a missing row is
+    inserted and planned, a pending one left by a crash planned again, a pending one
+    another request is planning waited for (up to the budget and a grace). ``mine``: the
+    demonstration whose pending row this request stored (with the probe): planned here."""
+    stale_after = timedelta(seconds=settings.adaptive_budget_s + GRACE_S)
+    for t in range(1, upto):
+        while True:
+            row = _read(db, participant, robot.name, t)
+            now = datetime.now(UTC)
+            if row is None:
+                try:
+                    with connection_write_transaction(db):
+                        db.execute(
+                            insert(_TABLE), [pending_row(participant.id, robot.name, t, now)]
+                        )
+                except IntegrityError:
+                    continue  # another request inserted it: read it again
+                await plan_now(db, participant, robot, t, settings, bundle)
+                continue
+            if row.status != "pending":
+                break
+            if t == mine or (participant.id, robot.name, t) in _inflight:
+                mine = None
+                await plan_now(db, participant, robot, t, settings, bundle)
+                continue
+            if now - row.created_at > stale_after:
+                with connection_write_transaction(db):
+                    db.execute(
+                        update(_TABLE)
+                        .where(_TABLE.c.id == row.id, _TABLE.c.status == "pending")
+                        .values(attempts=_TABLE.c.attempts + 1, created_at=now)
+                    )
+                await plan_now(db, participant, robot, t, settings, bundle)
+                continue
+            await asyncio.sleep(POLL_S)
+
+
+def cache_dir(settings: Settings) -> Path:
+    return settings.var_dir / "cache" / "planner"
