@@ -191,8 +191,8 @@ def take_study(identity: Identity, policy: Policy, until: str = "done") -> Scrip
                 robot.points = (yield call("GET", f"{base}/queries", "GET queries"))["points"]
             probe = getattr(policy, "probe", None)
             chosen = probe(robot, step["demo"]) if probe else policy.estimate(robot)
-            body = {"selected": chosen}
-            step = (yield call("POST", f"{base}/probe", "POST probe", body))["step"]
+            probed: dict[str, Any] = {"selected": chosen}
+            step = (yield call("POST", f"{base}/probe", "POST probe", probed))["step"]
         elif kind == "estimate":
             # As the page does: the board draws the arm from the demos, fetched again
             # only by a walk that did not see this robot's calibration (a resumed one).
