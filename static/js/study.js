@@ -17,6 +17,7 @@ const MTURK_HOSTS = new Set(["www.mturk.com", "workersandbox.mturk.com"]);
 const LABELS = {
   instructions: "Instructions",
   calibration: "watch the demonstrations",
+  probe: "where can it reach now?",
   estimate: "where can it reach?",
   collaboration: "clear the table",
   survey: "your opinion",
@@ -24,7 +25,7 @@ const LABELS = {
   done: "Finished",
 };
 
-const BOARD_STEPS = new Set(["calibration", "estimate", "collaboration", "survey"]);
+const BOARD_STEPS = new Set(["calibration", "probe", "estimate", "collaboration", "survey"]);
 // How often a view report the server calls too soon is sent again before it is an error.
 const TOO_SOON_TRIES = 8;
 
@@ -531,20 +532,30 @@ async function calibration(step, stale) {
   if (watched.size === total) await settle();
 }
 
+// The estimate, and a probe (the same board, between two demonstrations: the board
+// draws the demonstrations seen so far, fetched again since a probe's come one by one).
 async function estimate(step, stale) {
+  return markPoints(step, stale, "estimate");
+}
+
+async function probe(step, stale) {
+  return markPoints(step, stale, "probe");
+}
+
+async function markPoints(step, stale, kind) {
   const robot = step.robot;
   const [demos, queries] = await Promise.all([
-    demonstrations(robot),
+    demonstrations(robot, kind === "probe"),
     api.get(`/api/robots/${robot}/queries`),
   ]);
   if (stale()) return;
-  const count = $("estimate-count");
+  const count = $(`${kind}-count`);
   const describe = (selection) => {
     count.textContent = `${selection.length} of ${queries.points.length} points selected.`;
   };
   let confirmEmpty = false;
   const board = new EstimateBoard(
-    $("estimate-canvas"),
+    $(`${kind}-canvas`),
     demos.robot,
     demos.demos,
     queries.points,
@@ -555,7 +566,7 @@ async function estimate(step, stale) {
   );
   active = board;
   describe([]);
-  const button = $("estimate-submit");
+  const button = $(`${kind}-submit`);
   onPress(button, () =>
     guard(
       async () => {
@@ -566,7 +577,7 @@ async function estimate(step, stale) {
             "You have not selected any point. Press the button again to submit an empty estimate.";
           return;
         }
-        const result = await api.post(`/api/robots/${robot}/estimate`, { selected });
+        const result = await api.post(`/api/robots/${robot}/${kind}`, { selected });
         render(result.step);
       },
       { button },
@@ -729,7 +740,16 @@ async function done() {
   }
 }
 
-const SCREENS = { instructions, calibration, estimate, collaboration, survey, demographics, done };
+const SCREENS = {
+  instructions,
+  calibration,
+  probe,
+  estimate,
+  collaboration,
+  survey,
+  demographics,
+  done,
+};
 
 async function main() {
   if (entry.source === "mturk" && (!entry.workerId || !entry.assignmentId)) {

@@ -15,6 +15,7 @@ COMPLETION_CODE = re.compile(r"(CAL|TEST)-[0-9A-Za-z]+")
 # What a robot step shows together: per step, the selectors that must be in view.
 IN_VIEW = {
     "calibration": ["#demo-canvas", "#demo-buttons", "#demo-status", "#calibration-next"],
+    "probe": ["#probe-canvas", "#probe-count", "#probe-submit"],
     "estimate": ["#estimate-canvas", "#estimate-count", "#estimate-submit"],
     "collaboration": ["#game-canvas", "#game-score", "#game-status", "#game-next"],
     "survey": ["#survey-form", "#survey-feedback", "#survey-submit"],
@@ -101,11 +102,13 @@ def watch_demos(scope: Any) -> None:
     scope.locator("#calibration-next:not([hidden])").wait_for()
 
 
-def mark_points(scope: Any, every: int = 4) -> list[int]:
-    wait_step(scope, "estimate")
-    points = targets(scope, "#estimate-canvas")
+def mark_points(scope: Any, every: int = 4, kind: str = "estimate") -> list[int]:
+    """Click every ``every``-th point of the estimate's board (or, ``kind="probe"``, of a
+    probe's)."""
+    wait_step(scope, kind)
+    points = targets(scope, f"#{kind}-canvas")
     for point in points[::every]:
-        scope.locator("#estimate-canvas").click(position={"x": point["px"], "y": point["py"]})
+        scope.locator(f"#{kind}-canvas").click(position={"x": point["px"], "y": point["py"]})
     return [p["index"] for p in points[::every]]
 
 
