@@ -311,7 +311,12 @@ def cmd_power(args: argparse.Namespace) -> int:
         engine.dispose()
         if n is None:
             raise SystemExit("calib: no target N per condition is set; pass --n-per-condition")
-    result = estimate_power(bundle, n, runs=args.runs, alpha=args.alpha, seed=args.seed)
+    from app.vocabulary import ADAPTIVE, CONDITIONS
+
+    conditions = (*CONDITIONS, ADAPTIVE) if args.adaptive else CONDITIONS
+    result = estimate_power(
+        bundle, n, runs=args.runs, alpha=args.alpha, seed=args.seed, conditions=conditions
+    )
     print(json.dumps(result, indent=2))
     return 0
 
@@ -452,6 +457,9 @@ def main(argv: list[str] | None = None) -> int:
     power.add_argument("--runs", type=int, default=200)
     power.add_argument("--alpha", type=float, default=0.05)
     power.add_argument("--seed", type=int, default=0)
+    power.add_argument(
+        "--adaptive", action="store_true", help="a four-condition design (section 9)"
+    )
     power.add_argument("--bundle", default=os.environ.get("CALIB_STIMULI"), help="bundle JSON")
     power.set_defaults(func=cmd_power)
 

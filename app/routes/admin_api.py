@@ -46,6 +46,7 @@ from app.services import (
 from app.services import human_model as human_model_service
 from app.services import monitor as monitor_service
 from app.services import power as power_service
+from app.services.study_config import load_study_config
 from app.vocabulary import Condition, Mode
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
@@ -198,11 +199,15 @@ def post_recruitment(body: RecruitmentIn, _admin: AdminUser, session: SessionDep
 
 @router.get("/analysis")
 def analysis(
-    _admin: AdminUser, session: SessionDep, query: Annotated[AnalysisQuery, Query()]
+    _admin: AdminUser,
+    session: SessionDep,
+    settings: SettingsDep,
+    query: Annotated[AnalysisQuery, Query()],
 ) -> JSONResponse:
-    return JSONResponse(
-        observations.analysis_report(session, query.selection(), query.analysis_unit())
-    )
+    report = observations.analysis_report(session, query.selection(), query.analysis_unit())
+    # Which design runs: the server's study config (conditions, probes on or off).
+    design = load_study_config(settings.study_config).design()
+    return JSONResponse({**report, "design": design})
 
 
 @router.get("/analysis/figures/{name}.{fmt}", responses=_content(200, "image/png", "image/svg+xml"))
@@ -258,6 +263,8 @@ def export(
         "participants",
         "observations",
         "estimates",
+        "probes",
+        "planned_demos",
         "moves",
         "ratings",
         "views",

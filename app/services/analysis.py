@@ -23,13 +23,14 @@ import math
 import warnings
 from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
+from itertools import combinations
 from typing import Any, Literal
 
 import numpy as np
 from scipy import stats
 
+from app.vocabulary import ADAPTIVE, CONDITIONS, LIKERT_ITEMS, ROBOTS
 from app.vocabulary import CONDITION_PAIRS as PAIRS
-from app.vocabulary import CONDITIONS, LIKERT_ITEMS, ROBOTS
 
 MEASURES = ("iou", "reward", *LIKERT_ITEMS)
 CORRELATIONS = {
@@ -94,10 +95,10 @@ class Columns:
             out.values[m] = means[order]
         return out
 
-    def groups(self, measure: str) -> dict[str, np.ndarray]:
+    def groups(self, measure: str, conditions: Sequence[str] = CONDITIONS) -> dict[str, np.ndarray]:
         values = self.values[measure]
         present = ~np.isnan(values)
-        return {c: values[present & (self.condition == c)] for c in CONDITIONS}
+        return {c: values[present & (self.condition == c)] for c in conditions}
 
 
 def _number(value: Any) -> float:
@@ -122,6 +123,7 @@ def analyse(
     observations: Iterable[Mapping[str, Any]],
     demographics: Iterable[Mapping[str, Any]] = (),
     unit: Unit = "pooled",
+    conditions: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """The analysis JSON of docs/protocol.md, section 3 from observations and demographics.
 
@@ -132,15 +134,19 @@ def analyse(
     ``pooled`` (default, the paper's): each participant x robot; ``participant``: each
     participant, the mean over their robots. Within one robot both are the same (one
     observation per participant), so ``by_robot_condition`` and ``tests_by_robot`` do not
-    depend on the unit.
+    depend on the unit. ``conditions``: the groups compared (default: the paper's three,
+    and the adaptive condition when any observation is of it, section 9).
     """
     if unit not in UNITS:
         raise ValueError(f"unknown unit of analysis {unit!r}")
     data = Columns(observations)
+    if conditions is None:
+        adaptive = ADAPTIVE in set(data.condition.tolist())
+        conditions = (*CONDITIONS, ADAPTIVE) if adaptive else CONDITIONS
     sample = data if unit == "pooled" else data.per_participant()
     robots = sorted(set(data.robot.tolist()) | set(ROBOTS))
     by_condition = {}
-    for c in CONDITIONS:
+    for c in conditions:
         by_condition[c] = {
             **_summaries(sample.subset(sample.condition == c)),
             "n": counts(data.subset(data.condition == c), unit),
@@ -154,13 +160,14 @@ def analyse(
         "by_robot_condition": {
             r: {
                 c: _summaries(data.subset((data.robot == r) & (data.condition == c)))
-                for c in CONDITIONS
+                for c in conditions
             }
             for r in robots
         },
-        "tests": _tests(sample),
+        "conditions": list(conditions),
+        "tests": _tests(sample, conditions),
         "correlations": _correlations(sample),
-        "tests_by_robot": {r: _tests(data.subset(data.robot == r)) for r in robots},
+        "tests_by_robot": {r: _tests(data.subset(data.robot == r), conditions) for r in robots},
         "demographics": summarise_demographics(demographics),
     }
 
@@ -234,13 +241,14 @@ def _summaries(data: Columns) -> dict[str, Any]:
 # -- tests -----------------------------------------------------------------------------------
 
 
-def _tests(data: Columns) -> dict[str, Any]:
-    return {m: compare_conditions(data.groups(m), m) for m in MEASURES}
+def _tests(data: Columns, conditions: Sequence[str] = CONDITIONS) -> dict[str, Any]:
+    return {m: compare_conditions(data.groups(m, conditions), m) for m in MEASURES}
 
 
 def compare_conditions(groups: Mapping[str, np.ndarray], measure: str = "iou") -> dict[str, Any]:
     """Kruskal-Wallis across the conditions and the pairwise Mann-Whitney tests, Holm-adjusted."""
-    pairwise = {f"{a}_vs_{b}": mann_whitney(groups[a], groups[b], a, b, measure) for a, b in PAIRS}
+    pairs = PAIRS if set(groups) == set(CONDITIONS) else tuple(combinations(groups, 2))
+    pairwise = {f"{a}_vs_{b}": mann_whitney(groups[a], groups[b], a, b, measure) for a, b in pairs}
     adjusted = holm([pairwise[k]["p"] for k in pairwise])
     for key, p_holm in zip(pairwise, adjusted, strict=True):
         result = pairwise[key]

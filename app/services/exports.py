@@ -37,6 +37,8 @@ from app.models import (
     Event,
     GameMove,
     Participant,
+    PlannedDemo,
+    Probe,
     Rating,
     Review,
     StimulusSet,
@@ -74,7 +76,18 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             _c("hit_id", "string", "HIT id (MTurk) or study id (Prolific)"),
             _c("source", "string", "mturk, prolific or direct"),
             _c("mode", "string", "live, sandbox or debug (pilot)"),
-            _c("condition", "string", "belief, static or traversal (between subjects)"),
+            _c(
+                "condition",
+                "string",
+                "belief, static or traversal (between subjects), or adaptive when the study "
+                "ran the fourth condition",
+            ),
+            _c(
+                "probe_steps",
+                "integer",
+                "probe steps per robot: 0 in the paper's design; T - 1 for the adaptive "
+                "condition, or for every condition of a study run with probes on",
+            ),
             _c(
                 "robot_order",
                 "string",
@@ -161,6 +174,45 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             _c("reachable", "boolean", "ground truth: the robot can reach the point"),
             _c("correct", "boolean", "selected == reachable"),
             _c("created_at", "datetime", "when the estimate was stored (UTC)"),
+        ),
+    ),
+    "probes": (
+        "one row per participant x robot x probe x query point: the probes asked between "
+        "demonstrations (probe t after demonstrations 0..t-1); empty in the paper's design",
+        (
+            PID,
+            ROBOT,
+            _c("probe", "integer", "the probe's number t, from 1 (demonstration t follows it)"),
+            _c("query_index", "integer", "the query point's index in the stimulus set"),
+            _c("x", "number", "query point x (m, workspace frame)"),
+            _c("y", "number", "query point y (m)"),
+            _c("selected", "boolean", "the participant marked the point reachable"),
+            _c("reachable", "boolean", "ground truth: the robot can reach the point"),
+            _c("created_at", "datetime", "when the probe was stored (UTC)"),
+        ),
+    ),
+    "planned_demos": (
+        "one row per demonstration planned live for an adaptive participant (demo_index "
+        "from 1; demonstration 0 is always the bundle's first belief demonstration)",
+        (
+            PID,
+            ROBOT,
+            _c("demo_index", "integer", "the demonstration's index, 1..T-1"),
+            _c("status", "string", "planned, fallback, or pending (being planned)"),
+            _c("fallback", "boolean", "the bundle's belief demonstration was served instead"),
+            _c("reason", "string", "why it fell back (a failed solve, the budget, a check)"),
+            _c("gamma", "number", "the fitted belief's gamma it was planned from"),
+            _c("belief", "json", "the fitted belief: parameters, fixed values, answers, fit"),
+            _c("pair", "json", "the (start, target) indices chosen, empty for a fallback"),
+            _c("sigma", "number", "the fitted belief's calibration error after this demo"),
+            _c("solver_status", "string", "Ipopt's return status"),
+            _c("seconds", "number", "wall time from the probe's answer to the result"),
+            _c("solver_seconds", "number", "the solver's own time"),
+            _c("config_hash", "string", "sha256 of the planner config it was planned with"),
+            _c("checks", "json", "target reached, joint limits, collisions"),
+            _c("attempts", "integer", "1, or more when a crash left it pending"),
+            _c("created_at", "datetime", "when it was asked for (UTC)"),
+            _c("planned_at", "datetime", "when it was resolved (UTC)"),
         ),
     ),
     "moves": (
@@ -314,6 +366,7 @@ def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
                 "source": p.source,
                 "mode": p.mode,
                 "condition": p.condition,
+                "probe_steps": p.probe_steps,
                 "robot_order": "".join(p.robot_order or []),
                 "status": p.status,
                 "excluded": bool(p.excluded),
@@ -377,6 +430,77 @@ def _estimates(session: Session, o: ExportOptions) -> Iterator[dict[str, Any]]:
             "correct": None if reachable is None else bool(selected) == bool(reachable),
             "created_at": _iso(created_at),
         }
+
+
+def _probes(session: Session, o: ExportOptions) -> Iterator[dict[str, Any]]:
+    set_ids = session.scalars(select(Participant.stimulus_set_id).where(_where(o)).distinct()).all()
+    points = _query_points(session, set_ids)
+    query = (
+        select(
+            Participant.public_id,
+            Participant.stimulus_set_id,
+            Probe.robot,
+            Probe.probe,
+            Probe.query_index,
+            Probe.selected,
+            Probe.created_at,
+        )
+        .join(Participant, Participant.id == Probe.participant_id)
+        .where(_where(o))
+        .order_by(Probe.participant_id, Probe.robot, Probe.probe, Probe.query_index)
+    )
+    for public_id, set_id, robot, probe, index, selected, created_at in session.execute(
+        query, execution_options={"yield_per": 10_000}
+    ):
+        point = points.get((set_id, robot, index), {})
+        reachable = point.get("reachable")
+        yield {
+            "participant_id": public_id,
+            "robot": robot,
+            "probe": probe,
+            "query_index": index,
+            "x": point.get("x"),
+            "y": point.get("y"),
+            "selected": bool(selected),
+            "reachable": None if reachable is None else bool(reachable),
+            "created_at": _iso(created_at),
+        }
+
+
+def _planned_demos(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
+    query = (
+        select(Participant.public_id, PlannedDemo)
+        .join(Participant, Participant.id == PlannedDemo.participant_id)
+        .where(_where(o))
+        .order_by(PlannedDemo.participant_id, PlannedDemo.robot, PlannedDemo.demo_index)
+    )
+    rows = []
+    for public_id, d in session.execute(query):
+        belief = d.belief or {}
+        plan = d.plan or {}
+        rows.append(
+            {
+                "participant_id": public_id,
+                "robot": d.robot,
+                "demo_index": d.demo_index,
+                "status": d.status,
+                "fallback": bool(d.fallback),
+                "reason": d.reason,
+                "gamma": (belief.get("parameters") or {}).get("gamma"),
+                "belief": belief,
+                "pair": plan.get("pair"),
+                "sigma": plan.get("sigma"),
+                "solver_status": d.solver_status,
+                "seconds": d.seconds,
+                "solver_seconds": d.solver_seconds,
+                "config_hash": d.config_hash,
+                "checks": d.checks or {},
+                "attempts": d.attempts,
+                "created_at": _iso(d.created_at),
+                "planned_at": _iso(d.planned_at),
+            }
+        )
+    return rows
 
 
 def _query_points(session: Session, set_ids: Iterable[int]) -> dict[tuple[int, str, int], Any]:
@@ -545,6 +669,8 @@ BUILDERS: dict[str, Callable[[Session, ExportOptions], Iterable[dict[str, Any]]]
     "participants": _participants,
     "observations": _observations,
     "estimates": _estimates,
+    "probes": _probes,
+    "planned_demos": _planned_demos,
     "moves": _moves,
     "ratings": _simple(
         Rating,

@@ -347,6 +347,20 @@ def analysis_report(
     return result
 
 
+def design(session: Session) -> dict[str, Any]:
+    """Which design the study runs (section 9): the conditions assignment balances and
+    whether every condition has the probe steps, from the study config stored with it."""
+    from app.models import Study
+    from app.vocabulary import CONDITIONS, STUDY_ID
+
+    study = session.get(Study, STUDY_ID)
+    config = (study.config if study is not None else None) or {}
+    return {
+        "conditions": list(config.get("conditions") or CONDITIONS),
+        "probes": bool(config.get("probes", False)),
+    }
+
+
 def analysis(session: Session, selection: Selection, unit: Unit = "pooled") -> dict[str, Any]:
     """:func:`app.services.analysis.analyse` of the selection, recomputed only when the data
     changed (the analysis page asks for it once, then once per figure)."""
@@ -358,6 +372,7 @@ def analysis(session: Session, selection: Selection, unit: Unit = "pooled") -> d
     if cached is not None:
         return cached
     result = analyse(observations(session, selection), demographics(session, selection), unit)
+    result["design"] = design(session)
     with _analysis_lock:
         if len(_analysis_cache) > 16:
             _analysis_cache.clear()

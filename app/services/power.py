@@ -7,13 +7,14 @@ A test that is undefined in a run counts as not significant in that run.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from app.services.analysis import CORRELATIONS, MEASURES, PAIRS, analyse
+from app.services.analysis import CORRELATIONS, MEASURES, analyse
 from app.services.simulated import PilotModel, simulate_observations
+from app.vocabulary import CONDITIONS
 from planner.stimuli import Bundle
 
 # What one request may simulate, in runs x (N per condition + 150): a run costs about
@@ -77,8 +78,7 @@ def _significant(result: Mapping[str, Any], alpha: float) -> dict[str, bool]:
         test = result["tests"][measure]
         p = test["kruskal"]["p"]
         out[f"{measure}.kruskal"] = p is not None and p < alpha
-        for a, b in PAIRS:
-            key = f"{a}_vs_{b}"
+        for key in test["pairwise"]:
             p_holm = test["pairwise"][key]["p_holm"]
             out[f"{measure}.{key}"] = p_holm is not None and p_holm < alpha
     for key in CORRELATIONS:
@@ -94,16 +94,24 @@ def estimate_power(
     alpha: float = 0.05,
     seed: int = 0,
     model: PilotModel | None = None,
+    conditions: Sequence[str] = CONDITIONS,
 ) -> dict[str, Any]:
-    """P(p < alpha) per test over ``runs`` simulated studies of ``n_per_condition``."""
+    """P(p < alpha) per test over ``runs`` simulated studies of ``n_per_condition``.
+
+    ``conditions`` may add ``adaptive`` (a four-condition design): its simulated
+    participants are shown belief's demonstrations, i.e. the estimate assumes no effect of
+    adaptation over belief (what live planning adds cannot be simulated in process), so
+    the adaptive pairs' power is the power to detect the other conditions' differences
+    with four groups and the stricter Holm correction."""
     if n_per_condition < 1 or runs < 1:
         raise ValueError("n_per_condition and runs must be positive")
     rng = np.random.default_rng(seed)
     started = time.perf_counter()
     hits: dict[str, int] = {}
     for _ in range(runs):
-        rows, people = simulate_observations(bundle, n_per_condition, rng, model)
-        for key, significant in _significant(analyse(rows, people), alpha).items():
+        rows, people = simulate_observations(bundle, n_per_condition, rng, model, conditions)
+        result = analyse(rows, people, conditions=tuple(conditions))
+        for key, significant in _significant(result, alpha).items():
             hits[key] = hits.get(key, 0) + int(significant)
     power = {key: count / runs for key, count in hits.items()}
     # Monte Carlo standard error of each estimate: sqrt(p (1 - p) / runs).
@@ -112,6 +120,7 @@ def estimate_power(
         "runs": runs,
         "alpha": alpha,
         "seed": seed,
+        "conditions": list(conditions),
         "power": power,
         "monte_carlo_se": {k: float(np.sqrt(v * (1 - v) / runs)) for k, v in power.items()},
         "seconds": time.perf_counter() - started,

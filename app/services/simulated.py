@@ -33,7 +33,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from app.participant_client import RobotContext
-from app.vocabulary import CONDITIONS, LIKERT_ITEMS
+from app.vocabulary import ADAPTIVE, CONDITIONS, LIKERT_ITEMS
 from planner.belief import BeliefModel, belief_after, squared_distance_to_path
 from planner.game import (
     GameObject,
@@ -212,8 +212,10 @@ def simulate_observations(
     n_per_condition: int,
     rng: np.random.Generator,
     model: PilotModel | None = None,
+    conditions: Sequence[str] = CONDITIONS,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Observations and demographics of simulated participants, without HTTP or a database.
+    An ``adaptive`` condition is shown belief's demonstrations (no live planning here).
 
     Scores use the bundle's ground truth exactly as the server's observation table does.
     """
@@ -230,14 +232,17 @@ def simulate_observations(
             robot.reachable_queries,
             objects,
             {
-                c: [squared_distance_to_path(at, demo.path) / width**2 for demo in robot.demos(c)]
-                for c in CONDITIONS
+                c: [
+                    squared_distance_to_path(at, demo.path) / width**2
+                    for demo in robot.demos("belief" if c == ADAPTIVE else c)
+                ]
+                for c in conditions
             },
         )
     rows: list[dict[str, Any]] = []
     people: list[dict[str, Any]] = []
     pid = 0
-    for condition in CONDITIONS:
+    for condition in conditions:
         for _ in range(n_per_condition):
             pid += 1
             person = draw_person(model, rng)

@@ -302,3 +302,45 @@ def test_the_default_design_has_no_probe_steps(adaptive_settings: Any) -> None:
         robot = session["robot_order"][0]
         refused = client.post(f"/api/robots/{robot}/probe", json={"selected": []}, headers=headers)
         assert refused.status_code == 409
+
+
+def test_exports_and_analysis_carry_the_probes_the_planned_demos_and_the_design(
+    adaptive_settings: Any,
+) -> None:
+    import io
+
+    import pandas as pd
+
+    settings = adaptive_settings(conditions=["belief", "static", "traversal", "adaptive"])
+    with client_for(settings) as client:
+        done = walk(client, "W-export", Prober(0.5))
+        admin = {"Authorization": f"Bearer {settings.admin_token}"}
+        got = {}
+        for table in ("probes", "planned_demos", "participants"):
+            response = client.get(f"/api/admin/export?table={table}&format=csv", headers=admin)
+            assert response.status_code == 200, response.text
+            got[table] = pd.read_csv(io.StringIO(response.text))
+        analysis = client.get("/api/admin/analysis", headers=admin).json()
+    assert analysis["design"] == {
+        "conditions": ["belief", "static", "traversal", "adaptive"],
+        "probes": False,
+    }
+    condition = done.session["condition"]
+    if condition == "adaptive":
+        assert len(got["planned_demos"]) == 9
+        assert set(got["planned_demos"]["status"]) <= {"planned", "fallback"}
+        assert "adaptive" in analysis["by_condition"]
+        assert "belief_vs_adaptive" in analysis["tests"]["iou"]["pairwise"]
+        assert len(got["probes"]) > 0
+    assert list(got["participants"]["probe_steps"]) == [3 if condition == "adaptive" else 0]
+
+
+def test_power_covers_a_four_condition_design(stimulus_bundle: Path) -> None:
+    from app.services.power import estimate_power
+    from app.services.stimuli import load_bundle
+    from app.vocabulary import STUDY_CONDITIONS
+
+    result = estimate_power(load_bundle(stimulus_bundle), 6, runs=2, conditions=STUDY_CONDITIONS)
+    assert result["conditions"] == list(STUDY_CONDITIONS)
+    assert "iou.belief_vs_adaptive" in result["power"]
+    assert "iou.traversal_vs_adaptive" in result["power"]
