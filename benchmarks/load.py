@@ -4,6 +4,12 @@
     python benchmarks/load.py saturated --participants 1000 --concurrency 200
     python benchmarks/load.py burst     --participants 200
     ... --database postgresql --workers 4
+    python benchmarks/load.py paced --adaptive 50 --adaptive-config FILE
+
+``--adaptive N`` runs N participants of the adaptive condition (a study config whose only
+condition is adaptive), N at a time unless ``--concurrency`` says otherwise, and reports
+the live planning: the latency percentiles of the planned demonstrations (from the
+probe's answer to the stored result) and the fallback rate.
 
 Each run starts its own server (``python -m app serve``) on a fresh database (SQLite
 file, or a throwaway PostgreSQL server), unless ``--url`` names a running one. A bot
@@ -201,7 +207,9 @@ async def run_burst(base_url: str, prefix: str, n: int) -> tuple[Stats, float]:
     return stats, time.perf_counter() - started
 
 
-def check_database(database_url: str, prefix: str, full_study: bool) -> list[str]:
+def check_database(
+    database_url: str, prefix: str, full_study: bool, n_conditions: int = 3
+) -> list[str]:
     """What the database holds for this run's participants; returns the problems found."""
     from sqlalchemy import create_engine, text
 
@@ -220,7 +228,7 @@ def check_database(database_url: str, prefix: str, full_study: bool) -> list[str
             counts[row.condition] += 1
         spread = max(counts.values()) - min(counts.values()) if counts else 0
         print(f"  conditions: {dict(sorted(counts.items()))} (spread {spread})")
-        if len(counts) < 3 and len(rows) >= 3:
+        if len(counts) < n_conditions and len(rows) >= n_conditions:
             problems.append(f"only {len(counts)} conditions used")
         if spread > 1:
             problems.append(f"conditions differ by {spread} > 1")
@@ -271,6 +279,47 @@ def check_database(database_url: str, prefix: str, full_study: bool) -> list[str
             f"{sum(per_participant['demo_view'].values())} views"
         )
     engine.dispose()
+    return problems
+
+
+def report_live_planning(database_url: str, prefix: str) -> list[str]:
+    """The adaptive participants' planned demonstrations: latency and fallbacks."""
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(database_url)
+    with engine.connect() as connection:
+        rows = connection.execute(
+            text(
+                "SELECT d.robot, d.status, d.fallback, d.seconds, d.solver_seconds, d.reason "
+                "FROM planned_demo d JOIN participant p ON p.id = d.participant_id "
+                "WHERE p.worker_id LIKE :prefix"
+            ),
+            {"prefix": prefix + "%"},
+        ).all()
+    engine.dispose()
+    problems: list[str] = []
+    print("live planning:")
+    if not rows:
+        return ["no planned demonstrations"]
+    pending = [r for r in rows if r.status == "pending"]
+    if pending:
+        problems.append(f"{len(pending)} demonstrations left pending")
+    for robot in sorted({r.robot for r in rows}) + ["all"]:
+        mine = [r for r in rows if robot in ("all", r.robot)]
+        seconds = np.array([r.seconds for r in mine if r.seconds is not None]) * 1000
+        fell = sum(bool(r.fallback) for r in mine)
+        p50, p90, p99 = np.percentile(seconds, [50, 90, 99]) if len(seconds) else (0, 0, 0)
+        print(
+            f"  robot {robot}: {len(mine)} demos, p50 {p50:.0f} ms, p90 {p90:.0f} ms, "
+            f"p99 {p99:.0f} ms, max {seconds.max() if len(seconds) else 0:.0f} ms; "
+            f"fallback {fell} ({100 * fell / len(mine):.1f} %)"
+        )
+    reasons: dict[str, int] = defaultdict(int)
+    for r in rows:
+        if r.fallback:
+            reasons[(r.reason or "")[:60]] += 1
+    for reason, count in sorted(reasons.items(), key=lambda kv: -kv[1]):
+        print(f"    fallback: {count} x {reason}")
     return problems
 
 
@@ -368,6 +417,26 @@ def report(stats: Stats, seconds: float, label: str) -> None:
         print(f"  {'all':<26} {len(every):>7} {p50:>8.1f} {p95:>8.1f} {p99:>8.1f}")
 
 
+def adaptive_env(args: argparse.Namespace, var_dir: Path) -> dict[str, str]:
+    """The server's settings for ``--adaptive``: a study config of that one condition."""
+    if not args.adaptive:
+        return {}
+    from app.services.study_config import DEFAULT_STUDY_CONFIG
+
+    config = json.loads(DEFAULT_STUDY_CONFIG.read_text())
+    config["conditions"] = ["adaptive"]
+    path = var_dir / "study_config.json"
+    path.write_text(json.dumps(config))
+    env = {"CALIB_STUDY_CONFIG": str(path)}
+    if args.adaptive_config:
+        env["CALIB_ADAPTIVE_CONFIG"] = str(args.adaptive_config.resolve())
+    if args.adaptive_budget:
+        env["CALIB_ADAPTIVE_BUDGET_S"] = str(args.adaptive_budget)
+    if args.adaptive_workers:
+        env["CALIB_ADAPTIVE_WORKERS"] = str(args.adaptive_workers)
+    return env
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
@@ -385,8 +454,17 @@ def main() -> int:
     )
     parser.add_argument("--url", help="a running server instead of starting one")
     parser.add_argument("--database-url", help="with --url: its database, for the checks")
+    parser.add_argument(
+        "--adaptive", type=int, default=0, help="N adaptive participants (section 9)"
+    )
+    parser.add_argument("--adaptive-config", type=Path, help="the live planner's config")
+    parser.add_argument("--adaptive-budget", type=float, help="seconds per planned demo")
+    parser.add_argument("--adaptive-workers", type=int, help="solver processes per worker")
     args = parser.parse_args()
     n = args.participants or (200 if args.load == "burst" else 1000)
+    if args.adaptive:
+        n = args.participants or args.adaptive
+        args.concurrency = min(args.concurrency, args.adaptive)
 
     print("command: python benchmarks/load.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     postgres: PostgresServer | None = None
@@ -408,6 +486,7 @@ def main() -> int:
                 "CALIB_STIMULI": str(args.stimuli),
                 # Bots report each demo at once; the view clock is for real participants.
                 "CALIB_VIEW_CLOCK": "off",
+                **adaptive_env(args, var_dir),
             },
         )
         server.start(timeout=300)
@@ -476,7 +555,14 @@ def main() -> int:
         problems: list[str] = []
         if database_url:
             print("database check:")
-            problems = check_database(database_url, prefix, full_study=args.load != "burst")
+            problems = check_database(
+                database_url,
+                prefix,
+                full_study=args.load != "burst" and not args.adaptive,
+                n_conditions=1 if args.adaptive else 3,
+            )
+            if args.adaptive:
+                problems += report_live_planning(database_url, prefix)
         lost = n - stats.completed
         if lost:
             problems.append(f"{lost} of {n} participants did not finish")
