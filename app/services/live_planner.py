@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from planner.animation import animate
+from planner.belief import prior, squared_distance_to_path
 from planner.bundle import build_planner, rounded
 from planner.config import Config, from_dict
 from planner.constraints import constraint_violation
@@ -53,6 +54,23 @@ LIMIT_TOLERANCE = 1e-6
 GAMMA_BOUNDS = (1.0, 1e4)
 
 _PLANNERS: dict[tuple[str, str], tuple[Planner, Config]] = {}
+# Per planner: each pair's static path's normalised squared distance to every grid node
+# (the screening's only geometry, the same for every participant).
+_STATIC_D: dict[int, dict[Pair, np.ndarray]] = {}
+
+
+def _distances(planner: Planner, path: np.ndarray) -> np.ndarray:
+    scale = planner.robot.workspace_scale
+    return squared_distance_to_path(planner.gt.points, path) / scale**2
+
+
+def _updated(model: Any, belief: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """:func:`planner.belief.update` from the distances ``d`` (computed once)."""
+    if model.KIND == "noisy_or":
+        return np.asarray(belief + (1.0 - belief) * np.exp(-model.gamma * d))
+    ratio = model.weight * np.exp(-model.gamma * (d - model.d0)) + (1.0 - model.weight)
+    num = belief * ratio
+    return np.asarray(num / (num + (1.0 - belief)))
 
 
 def initialize(cache_dir: str | None, warm: list[tuple[str, dict[str, Any]]]) -> None:
@@ -72,8 +90,12 @@ def planner_for(robot: str, config: dict[str, Any]) -> tuple[Planner, Config]:
     key = (robot, cfg.hash())
     if key not in _PLANNERS:
         planner = build_planner(load_robot(robot), cfg)
+        statics = {}
         for pair in planner.pairs:
-            planner.static_for(pair)  # every pair's static solution: the warm starts
+            static = planner.static_for(pair)  # every pair's static solution: warm starts
+            if static.success:
+                statics[pair] = _distances(planner, static.ee)
+        _STATIC_D[id(planner)] = statics
         _PLANNERS[key] = (planner, cfg)
     return _PLANNERS[key]
 
@@ -175,8 +197,18 @@ def plan(job: dict[str, Any]) -> dict[str, Any]:
     mine = dataclasses.replace(planner, model=model, failures=[])
     mine.begin()
     used = {_pair_of(planner, s, g) for s, g in job["shown"]}
-    candidates = [pair for pair in mine.pairs if pair not in used and mine.static_for(pair).success]
-    screened = [(mine.sigma([*paths, mine.static_for(pair).ee]), pair) for pair in candidates]
+    statics = _STATIC_D[id(planner)]
+    candidates = [pair for pair in mine.pairs if pair not in used and pair in statics]
+    # The fitted belief on the grid after the demonstrations shown, then each candidate's
+    # sigma after its static path (the screening) from the distances computed once.
+    truth = mine.gt.flat.astype(float)
+    before = prior(model, len(truth))
+    for path in paths:
+        before = _updated(model, before, _distances(mine, path))
+    screened = [
+        (float(np.abs(_updated(model, before, statics[pair]) - truth).sum()), pair)
+        for pair in candidates
+    ]
     screened.sort()
     limit = int(job.get("candidates") or 0)
     chosen = screened[:limit] if limit > 0 else screened
@@ -191,7 +223,8 @@ def plan(job: dict[str, Any]) -> dict[str, Any]:
             tried.append({"pair": list(pair), "failed": mine.failures[-1]})
             continue
         solver_seconds += demo.result.seconds
-        sigma = mine.sigma([*paths, demo.path])
+        after = _updated(model, before, _distances(mine, demo.path))
+        sigma = float(np.abs(after - truth).sum())
         tried.append({"pair": list(pair), "sigma": sigma})
         if best is None or sigma < best[0]:
             best = (sigma, pair, demo)
@@ -208,7 +241,9 @@ def plan(job: dict[str, Any]) -> dict[str, Any]:
     sigma, pair, demo = best
     result = demo.result
     checks = check(mine, result.q, result.ee, demo.target)
-    base["plan"].update(pair=list(pair), sigma=sigma, sigma_before=mine.sigma(paths))
+    base["plan"].update(
+        pair=list(pair), sigma=sigma, sigma_before=float(np.abs(before - truth).sum())
+    )
     base["solver"] = result.solver_stats()
     base["checks"] = checks
     if not checks["passed"]:
