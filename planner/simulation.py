@@ -56,6 +56,7 @@ from planner.traversal import traversal_demos
 __all__ = [
     "ALL_METHODS",
     "METHODS",
+    "Layouts",
     "LayoutSpec",
     "Scene",
     "SimTask",
@@ -529,7 +530,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="simulate calibration and the game; IoU and reward after 1..max-demos demos",
         description="For each robot and method, the simulated IoU (grid and query points) "
         "and the expected collaboration reward after 1..max-demos demonstrations "
-        "(traversal: mean and standard error over its seeds).",
+        "(traversal: mean and standard error over its seeds). With the mode 'adaptive': "
+        "a simulated person whose true belief model differs from the planner's (--cases) "
+        "answers a probe after each demonstration; the adaptive planner fits the belief "
+        "model to those probes (--fit) and plans the next demonstration under the fit; "
+        "compared with the pre-planned belief demos shown to the same person and with an "
+        "oracle told the true model, over --seeds simulated people (default 8, --full 30).",
+    )
+    p.add_argument(
+        "mode",
+        nargs="?",
+        default="paper",
+        choices=("paper", "adaptive"),
+        help="paper: the paper's simulation (default); adaptive: adaptive calibration "
+        "against pre-planned belief for a person whose model differs from the planner's",
     )
     p.add_argument("--robots", default=None, help="comma-separated, e.g. A,B,C (default: config)")
     p.add_argument(
@@ -538,7 +552,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="comma-separated subset of belief,static,traversal,static_own (static: "
         "belief's pairs with the static cost; static_own: static's own greedy selection)",
     )
-    p.add_argument("--max-demos", type=int, default=10, help="demonstrations (default 10)")
+    p.add_argument(
+        "--max-demos",
+        type=int,
+        default=None,
+        help="demonstrations (default 10; adaptive: the config's demos_per_robot, 4)",
+    )
     p.add_argument("--json", type=Path, default=None, help="results JSON file to write")
     p.add_argument(
         "--plot",
@@ -562,7 +581,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--seeds",
         type=int,
         default=None,
-        help="traversal seeds (default: the config's traversal.n_seeds, 100)",
+        help="traversal seeds (default: the config's traversal.n_seeds, 100); adaptive: "
+        "simulated people per robot and case (default 8, --full 30)",
     )
     p.add_argument(
         "--workers", type=int, default=None, help="processes (default: the config's 'workers')"
@@ -587,6 +607,28 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="objects at least this far (m) from the reachability boundary (default 0.05)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    a = p.add_argument_group("adaptive mode")
+    a.add_argument(
+        "--cases",
+        default=None,
+        help="the simulated person's true model, comma-separated: control (the planner's), "
+        "gamma/2, 2gamma, gamma=X, weight=X, d0=X (default control,gamma/2,2gamma,weight=0.9)",
+    )
+    a.add_argument(
+        "--fit",
+        default="gamma,weight",
+        help="belief parameters fitted to the probes, the rest fixed at the planner's "
+        "(default gamma,weight)",
+    )
+    a.add_argument(
+        "--lapse",
+        type=float,
+        default=0.05,
+        help="the simulated person's lapse rate, held fixed by the fit (default 0.05)",
+    )
+    a.add_argument("--full", action="store_true", help="the full run: 30 seeds (default 8)")
+    a.add_argument("--no-oracle", action="store_true", help="skip the oracle (true model) rows")
+    a.add_argument("--markdown", type=Path, default=None, help="tables (Markdown) to write")
     p.set_defaults(func=run_simulate)
 
 
@@ -599,8 +641,14 @@ def _split(text: str | None) -> list[str] | None:
 def run_simulate(args: argparse.Namespace) -> int:
     from planner.config import load_config
 
+    if args.mode == "adaptive":
+        from planner.adaptive import run_adaptive
+
+        return run_adaptive(args)
     config = load_config(args.config)
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    if args.max_demos is None:
+        args.max_demos = 10
     results = simulate(
         config,
         robots=_split(args.robots),

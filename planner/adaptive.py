@@ -1,0 +1,732 @@
+"""Adaptive calibration in silico: ``python -m planner simulate adaptive``.
+
+A simulated person holds a *true* belief model that may differ from the planner's
+(:func:`cases`: gamma / 2, 2 gamma, another weight, and the planner's own model as the
+control). Three ways of choosing the T demonstrations are shown to that same person:
+
+- ``belief``: the pre-planned belief condition, greedy REMP-T under the planner's model
+  (:mod:`planner.taskplan`), the same for everyone;
+- ``adaptive``: demonstration 1 is belief's first; after each demonstration t = 1..T-1 the
+  person answers a probe, marking the query points they believe reachable (independent
+  Bernoulli draws, "reachable" with probability ``(1 - lapse) b(x) + lapse / 2`` from their
+  *true* belief b after the demonstrations so far); the planner fits the belief model to
+  all of this person's probes so far (:func:`planner.humanfit.fit`, its fast path: the
+  parameters of ``fit`` free, the others fixed at the planner's, the lapse fixed at the
+  simulated one, one start from the previous fit), then chooses the next (start, target)
+  pair by the same greedy selection and plans demonstration t + 1 with REMP, both under
+  the fitted model;
+- ``oracle``: the same as adaptive but the planner is told the person's true model (no
+  probes, no fit): the best that adapting the model can do with this selection.
+
+Measures (:func:`planner.simulation.measures_after_each`, of the person's *true* belief):
+IoU over the grid and over the query points and the exact expected team reward after each
+t, and with ``layouts`` the reward over seeded object layouts. Belief and oracle are
+deterministic; adaptive is random through the probes: one run per seed (the probes of seed
+s are drawn from ``numpy.random.default_rng([s, crc32(robot), crc32(case)])``), reported as
+the mean over seeds with its standard error and, against belief, the per-seed difference's
+mean with a 95 % t interval. Every seed's result depends on the seed alone, so the output
+does not depend on the number of processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+import zlib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from planner import PlannerError, __version__, humanfit
+from planner import belief as bm
+from planner.config import Config
+from planner.reachability import ground_truth
+from planner.robot import load_robot
+from planner.simulation import (
+    Layouts,
+    LayoutSpec,
+    _context,
+    mean_and_se,
+    measures_after_each,
+    resolve_layouts,
+    run_tasks,
+    write_atomic,
+)
+from planner.taskplan import Demo, Pair, Planner, select
+
+__all__ = [
+    "CASES",
+    "DEFAULT_SEEDS",
+    "FULL_SEEDS",
+    "AdaptiveSpec",
+    "cases",
+    "fit_probes",
+    "greedy_step",
+    "markdown",
+    "probe",
+    "run_adaptive",
+    "run_sequence",
+    "simulate_adaptive",
+]
+
+CASES = ("control", "gamma/2", "2gamma", "weight=0.9")
+"""The simulated person's true model: the planner's own, gamma halved and doubled, weight 0.9."""
+
+DEFAULT_SEEDS = 8  # the reduced default run
+FULL_SEEDS = 30  # --full
+MEASURES = ("iou", "iou_queries", "reward")
+
+
+def cases(base: bm.BeliefModel, labels: Sequence[str] = CASES) -> dict[str, bm.BeliefModel]:
+    """The true models by label: ``control`` (``base``), ``gamma/2``, ``2gamma``,
+    ``gamma=<value>``, ``weight=<value>``, ``d0=<value>``; the prior and kind are kept."""
+    out: dict[str, bm.BeliefModel] = {}
+    for label in labels:
+        if label == "control":
+            out[label] = base
+        elif label == "gamma/2":
+            out[label] = replace(base, gamma=base.gamma / 2)
+        elif label == "2gamma":
+            out[label] = replace(base, gamma=base.gamma * 2)
+        elif "=" in label and label.split("=", 1)[0] in ("gamma", "weight", "d0"):
+            name, value = label.split("=", 1)
+            try:
+                out[label] = replace(base, **{name: float(value)})
+            except ValueError as exc:
+                raise PlannerError(f"case {label!r}: {exc}") from None
+        else:
+            raise PlannerError(
+                f"unknown case {label!r}; expected control, gamma/2, 2gamma, gamma=X, "
+                "weight=X or d0=X"
+            )
+    return out
+
+
+@dataclass(frozen=True)
+class AdaptiveSpec:
+    """How the adaptive planner fits and how the simulated person answers.
+
+    ``fit``: the belief parameters fitted to the probes (the others fixed at the
+    planner's); ``lapse``: the person's lapse rate (a coin flip with this probability),
+    which the fit holds fixed; ``bound_factor``: gamma and d0 are searched within this
+    factor of the planner's value (the probes of one person after one demonstration
+    cannot bound them otherwise).
+    """
+
+    fit: tuple[str, ...] = ("gamma", "weight")
+    lapse: float = 0.05
+    bound_factor: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not self.fit:
+            raise PlannerError("fit: expected at least one parameter")
+        bad = set(self.fit) - {"gamma", "weight", "d0"}
+        if bad:
+            raise PlannerError(f"fit: unknown parameter(s) {sorted(bad)}; use gamma, weight, d0")
+        if not 0.0 < self.lapse < 1.0:
+            raise PlannerError(f"lapse: expected in (0, 1), got {self.lapse}")
+        if self.bound_factor <= 1.0:
+            raise PlannerError(f"bound_factor: expected > 1, got {self.bound_factor}")
+
+
+# -- one person ------------------------------------------------------------------------------
+def probe(
+    rng: np.random.Generator,
+    human: bm.BeliefModel,
+    paths: Sequence[np.ndarray],
+    points: np.ndarray,
+    scale: float,
+    lapse: float,
+) -> np.ndarray:
+    """The person's marks at ``points`` after ``paths``: True = "reachable", (M,) bool."""
+    b = bm.belief_after(human, points, paths, scale)
+    return rng.random(len(points)) < (1.0 - lapse) * b + lapse / 2.0
+
+
+def fit_probes(
+    blocks: Sequence[humanfit.Block],
+    planner_model: bm.BeliefModel,
+    spec: AdaptiveSpec,
+    start: Mapping[str, float] | None = None,
+) -> humanfit.Fit:
+    """The fast-path fit of one person's probes: ``spec.fit`` free, the rest at the planner's."""
+    kind = planner_model.KIND
+    names = humanfit.PARAMETERS[kind]
+    own = {"gamma": planner_model.gamma, "weight": planner_model.weight, "d0": planner_model.d0}
+    fixed = {n: own[n] for n in names if n != "lapse" and n not in spec.fit}
+    fixed["lapse"] = spec.lapse
+    bounds: dict[str, tuple[float, float]] = {
+        n: (own[n] / spec.bound_factor, own[n] * spec.bound_factor)
+        for n in ("gamma", "d0")
+        if n in spec.fit
+    }
+    first = {**own, "lapse": spec.lapse, **(start or {})}
+    return humanfit.fit(
+        blocks,
+        kind=kind,
+        prior=planner_model.prior,
+        fixed=fixed,
+        start=first,
+        n_starts=1,
+        intervals=False,
+        bounds=bounds,
+    )
+
+
+def greedy_step(
+    planner: Planner, paths: Sequence[np.ndarray], used: set[Pair], cost: str = "belief"
+) -> Demo:
+    """One step of the greedy selection (:func:`planner.taskplan.greedy`) after ``paths``:
+    the unused pair whose trajectory leaves the lowest sigma under ``planner.model``."""
+    paths = list(paths)
+    best: tuple[float, Demo] | None = None
+    for pair in planner.pairs:
+        if pair in used:
+            continue
+        demo = planner.demo(pair, paths, cost)
+        if demo is None:
+            continue
+        sigma = planner.sigma(paths + [demo.path])
+        if best is None or sigma < best[0]:
+            best = (sigma, demo)
+    if best is None:
+        last = planner.failures[-1] if planner.failures else "none"
+        raise PlannerError(
+            f"robot {planner.robot.name}: no candidate pair could be planned for demo "
+            f"{len(paths) + 1}; last failure: {last}"
+        )
+    return best[1]
+
+
+def run_sequence(
+    planner: Planner,
+    first: tuple[Pair, np.ndarray],
+    n_demos: int,
+    human: bm.BeliefModel,
+    query_points: np.ndarray,
+    spec: AdaptiveSpec,
+    rng: np.random.Generator | None,
+) -> dict[str, Any]:
+    """One person's adaptive demonstrations (or the oracle's when ``rng`` is None).
+
+    ``first``: belief's first demonstration (pair, end-effector path). Returns ``{"pairs",
+    "paths", "fits": [fitted values after probe t, t = 1..T-1], "fit_seconds",
+    "failures"}``. ``planner.model`` is restored afterwards.
+    """
+    own = planner.model
+    scale = planner.robot.workspace_scale
+    planner.begin()
+    pair, path = first
+    pairs: list[Pair] = [pair]
+    paths: list[np.ndarray] = [np.asarray(path, dtype=float)]
+    blocks: list[humanfit.Block] = []
+    fits: list[dict[str, float]] = []
+    fit_seconds = 0.0
+    start: dict[str, float] | None = None
+    try:
+        for _ in range(1, n_demos):
+            if rng is None:
+                planner.model = human
+            else:
+                marks = probe(rng, human, paths, query_points, scale, spec.lapse)
+                blocks.append(humanfit.observe(paths, query_points, scale, marks))
+                result = fit_probes(blocks, own, spec, start)
+                fit_seconds += result.seconds
+                start = result.values()
+                fits.append({k: start[k] for k in spec.fit})
+                planner.model = result.model()
+            demo = greedy_step(planner, paths, set(pairs))
+            assert demo.pair is not None
+            pairs.append(demo.pair)
+            paths.append(demo.path)
+    finally:
+        planner.model = own
+    return {
+        "pairs": pairs,
+        "paths": paths,
+        "fits": fits,
+        "fit_seconds": fit_seconds,
+        "failures": list(planner.failures),
+    }
+
+
+# -- jobs (one process each) -----------------------------------------------------------------
+def _seed_rng(seed: int, robot: str, case: str) -> np.random.Generator:
+    return np.random.default_rng([seed, zlib.crc32(robot.encode()), zlib.crc32(case.encode())])
+
+
+def _belief_job(name: str, cfg: Config, n_demos: int, layouts: Layouts) -> dict[str, Any]:
+    planner, _ = _context(name, cfg, layouts)
+    demos = select(planner, n_demos, "belief", cfg.taskplan)
+    return {
+        "pairs": [d.pair for d in demos],
+        "paths": [d.path for d in demos],
+        "failures": list(planner.failures),
+    }
+
+
+def _sequence_job(job: tuple) -> dict[str, Any]:
+    name, cfg, n_demos, layouts, case, human, seed, first, spec = job
+    t0 = time.perf_counter()
+    planner, scene = _context(name, cfg, layouts)
+    rng = None if seed is None else _seed_rng(seed, name, case)
+    out = run_sequence(planner, first, n_demos, human, scene.query_points, spec, rng)
+    m = measures_after_each(scene, human, out["paths"], cfg.human.temperature)
+    return {
+        "robot": name,
+        "case": case,
+        "seed": seed,
+        "measures": m,
+        "pairs": [list(p) for p in out["pairs"]],
+        "fits": out["fits"],
+        "fit_seconds": out["fit_seconds"],
+        "failures": out["failures"],
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _job(job: tuple) -> dict[str, Any]:
+    kind, args = job
+    if kind == "belief":
+        t0 = time.perf_counter()
+        out = _belief_job(*args)
+        return {"kind": "belief", "robot": args[0], **out, "seconds": time.perf_counter() - t0}
+    return {"kind": "sequence", **_sequence_job(args)}
+
+
+# -- the run ---------------------------------------------------------------------------------
+def _series(m: Mapping[str, list]) -> dict[str, list[float]]:
+    out = {k: [float(v) for v in m[k]] for k in MEASURES}
+    if "reward_by_layout" in m:
+        out["reward_layouts"] = [float(np.mean(row)) for row in m["reward_by_layout"]]
+    return out
+
+
+def _interval(diffs: np.ndarray) -> list[float]:
+    """The 95 % t interval of the mean of ``diffs`` (n >= 2; a point when n = 1)."""
+    n = len(diffs)
+    mean = float(np.mean(diffs))
+    if n < 2:
+        return [mean, mean]
+    half = float(stats.t.ppf(0.975, n - 1) * np.std(diffs, ddof=1) / math.sqrt(n))
+    return [mean - half, mean + half]
+
+
+def simulate_adaptive(
+    config: Config,
+    robots: Sequence[str] | None = None,
+    case_labels: Sequence[str] = CASES,
+    max_demos: int = 4,
+    n_seeds: int = DEFAULT_SEEDS,
+    workers: int | None = None,
+    spec: AdaptiveSpec | None = None,
+    layouts: LayoutSpec | None = None,
+    oracle: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Belief, adaptive (``n_seeds`` simulated people per case) and oracle, per robot and
+    case; the JSON of docs/simulation.md, "Adaptive calibration in silico"."""
+    spec = spec or AdaptiveSpec()
+    robots = list(config.robots if robots is None else robots)
+    if max_demos < 2:
+        raise PlannerError(f"max_demos: adaptive needs >= 2, got {max_demos}")
+    if n_seeds < 1:
+        raise PlannerError(f"seeds: expected >= 1, got {n_seeds}")
+    workers = config.workers if workers is None else workers
+    t0 = time.perf_counter()
+    configs = {name: config.for_robot(name) for name in robots}
+    models = {name: cases(configs[name].belief, case_labels) for name in robots}
+    drawn: dict[str, Layouts] = {}
+    for name in robots:
+        ground_truth(load_robot(name), configs[name].ground_truth.resolution[name], workers)
+        drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts)
+
+    def log(message: str) -> None:
+        if progress:
+            progress(f"[{time.perf_counter() - t0:6.0f} s] {message}")
+
+    # belief first: its first demonstration opens every adaptive sequence
+    belief_jobs = [("belief", (name, configs[name], max_demos, drawn[name])) for name in robots]
+    belief = {
+        r["robot"]: r
+        for r in run_tasks(
+            belief_jobs,
+            workers,
+            _job,
+            lambda r: log(f"belief {r['robot']} planned ({r['seconds']:.1f} s)"),
+        )
+    }
+    jobs = []
+    for name in robots:
+        first = (belief[name]["pairs"][0], belief[name]["paths"][0])
+        for case, human in models[name].items():
+            seeds: list[int | None] = list(range(n_seeds))
+            if oracle:
+                seeds.append(None)
+            for seed in seeds:
+                job = (name, configs[name], max_demos, drawn[name], case, human, seed, first, spec)
+                jobs.append(("sequence", job))
+    done = [0]
+
+    def on_done(r: dict[str, Any]) -> None:
+        done[0] += 1
+        who = "oracle" if r["seed"] is None else f"seed {r['seed']}"
+        fitted = ""
+        if r["fits"]:
+            fitted = ", fitted " + ", ".join(f"{k} {v:.3g}" for k, v in r["fits"][-1].items())
+        failed = f", {len(r['failures'])} failed solve(s) skipped" if r["failures"] else ""
+        log(
+            f"[{done[0]}/{len(jobs)}] {r['robot']} {r['case']} {who}: IoU@T "
+            f"{r['measures']['iou'][-1]:.3f} ({r['seconds']:.1f} s{fitted}{failed})"
+        )
+
+    results = run_tasks(jobs, workers, _job, on_done)
+
+    out: dict[str, Any] = {"robots": {}}
+    for name in robots:
+        scene_ctx = _context(name, configs[name], drawn[name])[1]
+        temperature = configs[name].human.temperature
+        entry: dict[str, Any] = {}
+        for case, human in models[name].items():
+            own_paths = belief[name]["paths"]
+            b = _series(measures_after_each(scene_ctx, human, own_paths, temperature))
+            mine = [r for r in results if r["robot"] == name and r["case"] == case]
+            runs = sorted((r for r in mine if r["seed"] is not None), key=lambda r: r["seed"])
+            rec: dict[str, Any] = {
+                "human_belief": dataclasses.asdict(human) | {"kind": human.KIND},
+                "belief": b | {"pairs": [list(p) for p in belief[name]["pairs"]]},
+            }
+            per_seed = [_series(r["measures"]) for r in runs]
+            adaptive: dict[str, Any] = {"n_seeds": len(runs)}
+            difference: dict[str, Any] = {}
+            for key in b:
+                samples = np.array([s[key] for s in per_seed])  # (n_seeds, T)
+                mean, se = mean_and_se(samples.tolist())
+                adaptive[key], adaptive[f"{key}_se"] = mean, se
+                diffs = samples - np.asarray(b[key])[None, :]
+                difference[key] = {
+                    "mean": [float(v) for v in diffs.mean(axis=0)],
+                    "ci95": [_interval(diffs[:, t]) for t in range(max_demos)],
+                    "wins": [int(np.sum(diffs[:, t] > 1e-9)) for t in range(max_demos)],
+                    "losses": [int(np.sum(diffs[:, t] < -1e-9)) for t in range(max_demos)],
+                }
+            fitted: dict[str, Any] = {}
+            for k in spec.fit:
+                values = np.array([[f[k] for f in r["fits"]] for r in runs])  # (n_seeds, T-1)
+                fitted[k] = {
+                    "planner": float(getattr(configs[name].belief, k)),
+                    "truth": float(getattr(human, k)),
+                    "median": [float(v) for v in np.median(values, axis=0)],
+                    "geometric_mean" if k in ("gamma", "d0") else "mean": [
+                        float(v)
+                        for v in (
+                            np.exp(np.log(values).mean(axis=0))
+                            if k in ("gamma", "d0")
+                            else values.mean(axis=0)
+                        )
+                    ],
+                    "per_seed": values.tolist(),
+                }
+            adaptive["fitted"] = fitted
+            adaptive["per_seed"] = [
+                s | {"seed": r["seed"], "pairs": r["pairs"], "fits": r["fits"]}
+                for s, r in zip(per_seed, runs, strict=True)
+            ]
+            adaptive["fit_seconds_mean"] = float(np.mean([r["fit_seconds"] for r in runs]))
+            adaptive["failures"] = sum(len(r["failures"]) for r in runs)
+            rec["adaptive"] = adaptive
+            rec["difference"] = difference
+            orc = [r for r in mine if r["seed"] is None]
+            if orc:
+                rec["oracle"] = _series(orc[0]["measures"]) | {"pairs": orc[0]["pairs"]}
+            entry[case] = rec
+        out["robots"][name] = entry
+    out["meta"] = {
+        "planner_version": __version__,
+        "config_version": config.version,
+        "config_hash": config.hash(),
+        "max_demos": max_demos,
+        "n_seeds": n_seeds,
+        "cases": list(case_labels),
+        "fit": list(spec.fit),
+        "lapse": spec.lapse,
+        "bound_factor": spec.bound_factor,
+        "oracle": oracle,
+        "planner_belief": {
+            n: dataclasses.asdict(configs[n].belief) | {"kind": configs[n].belief.KIND}
+            for n in robots
+        },
+        "s_x_g": {n: [configs[n].taskplan.n_starts, configs[n].taskplan.n_targets] for n in robots},
+        "temperature": {n: configs[n].human.temperature for n in robots},
+        "layouts": None
+        if layouts is None or layouts.n == 0
+        else {"n": layouts.n, "seed": layouts.seed, "min_distance_m": layouts.min_distance},
+        "interval": "95 % t interval over seeds of adaptive minus belief (paired: one person)",
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    return out
+
+
+# -- tables and figures ----------------------------------------------------------------------
+def _fmt_ci(ci: Sequence[float], digits: int) -> str:
+    return f"[{ci[0]:+.{digits}f}, {ci[1]:+.{digits}f}]"
+
+
+def verdict(ci: Sequence[float]) -> str:
+    """ "better" / "worse" when the 95 % interval excludes 0, else "tie"."""
+    if ci[0] > 0:
+        return "better"
+    if ci[1] < 0:
+        return "**worse**"
+    return "tie"
+
+
+def markdown(results: Mapping[str, Any]) -> str:
+    """At T: per robot and case, belief, adaptive (mean ± SE), oracle, the difference with
+    its 95 % interval and verdict, for IoU (grid) and reward; then the fitted gamma."""
+    T = results["meta"]["max_demos"]
+    keys = [("iou", 3), ("iou_queries", 3), ("reward", 2)]
+    first = next(iter(next(iter(results["robots"].values())).values()))
+    if "reward_layouts" in first["belief"]:
+        keys.append(("reward_layouts", 2))
+    lines = []
+    for key, digits in keys:
+        lines.append(f"**{key} at T = {T}**")
+        lines.append("")
+        lines.append(
+            "| robot | case | belief | adaptive | oracle | adaptive - belief (95 % CI) | "
+            "verdict | wins / losses |"
+        )
+        lines.append("|---|---|---:|---:|---:|---:|:---:|---:|")
+        for robot, entry in results["robots"].items():
+            for case, rec in entry.items():
+                a, d = rec["adaptive"], rec["difference"][key]
+                oracle = rec.get("oracle", {}).get(key)
+                lines.append(
+                    f"| {robot} | {case} | {rec['belief'][key][-1]:.{digits}f} | "
+                    f"{a[key][-1]:.{digits}f} ± {a[key + '_se'][-1]:.{digits}f} | "
+                    f"{'' if oracle is None else f'{oracle[-1]:.{digits}f}'} | "
+                    f"{d['mean'][-1]:+.{digits}f} {_fmt_ci(d['ci95'][-1], digits)} | "
+                    f"{verdict(d['ci95'][-1])} | {d['wins'][-1]} / {d['losses'][-1]} |"
+                )
+        lines.append("")
+    fit_keys = results["meta"]["fit"]
+    lines.append("**fitted parameters (median over seeds) after probe t = 1..T-1**")
+    lines.append("")
+    lines.append(
+        "| robot | case | parameter | planner | truth | "
+        + " | ".join(f"t={t}" for t in range(1, T))
+        + " |"
+    )
+    lines.append("|---|---|---|---:|---:|" + "---:|" * (T - 1))
+    for robot, entry in results["robots"].items():
+        for case, rec in entry.items():
+            for k in fit_keys:
+                f = rec["adaptive"]["fitted"][k]
+                lines.append(
+                    f"| {robot} | {case} | {k} | {f['planner']:.3g} | {f['truth']:.3g} | "
+                    + " | ".join(f"{v:.3g}" for v in f["median"])
+                    + " |"
+                )
+    return "\n".join(lines)
+
+
+_STYLE = {
+    "belief": {"color": "#1f77b4", "marker": "o", "label": "belief (pre-planned)"},
+    "adaptive": {"color": "#d62728", "marker": "D", "label": "adaptive (fitted to probes)"},
+    "oracle": {
+        "color": "#7f7f7f",
+        "marker": "x",
+        "linestyle": "--",
+        "label": "oracle (true model)",
+    },
+}
+_YLABEL = {
+    "iou": "IoU (workspace grid)",
+    "iou_queries": "IoU (query points)",
+    "reward": "Expected reward",
+    "reward_layouts": "Reward over layouts",
+}
+
+
+def plot_adaptive(
+    results: Mapping[str, Any], out_dir: str | Path, stem: str = "adaptive"
+) -> list[Path]:
+    """``{stem}_{measure}.png/.svg`` (rows: cases, columns: robots; adaptive's SE as a band)
+    and ``{stem}_fitted.png/.svg`` (the fitted parameters' median and quartiles against t)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    robots = list(results["robots"])
+    case_labels = list(results["robots"][robots[0]])
+    T = results["meta"]["max_demos"]
+    xs = list(range(1, T + 1))
+    written: list[Path] = []
+    measures = [k for k in _YLABEL if k in results["robots"][robots[0]][case_labels[0]]["belief"]]
+
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        for ext in ("png", "svg"):
+            path = out / f"{stem}_{name}.{ext}"
+            fig.savefig(path, dpi=130 if ext == "png" else None)
+            written.append(path)
+        plt.close(fig)
+
+    for measure in measures:
+        fig, axes = plt.subplots(
+            len(case_labels),
+            len(robots),
+            figsize=(3.6 * len(robots), 2.6 * len(case_labels)),
+            squeeze=False,
+            sharex=True,
+            sharey=True,
+        )
+        for i, case in enumerate(case_labels):
+            for j, robot in enumerate(robots):
+                ax, rec = axes[i][j], results["robots"][robot][case]
+                for method in ("belief", "oracle", "adaptive"):
+                    if method not in rec:
+                        continue
+                    values = rec[method][measure]
+                    ax.plot(xs, values, linewidth=1.6, markersize=4, **_STYLE[method])
+                    se = rec[method].get(f"{measure}_se")
+                    if se:
+                        lo = [v - s for v, s in zip(values, se, strict=True)]
+                        hi = [v + s for v, s in zip(values, se, strict=True)]
+                        ax.fill_between(xs, lo, hi, color=_STYLE[method]["color"], alpha=0.2)
+                ax.grid(True, alpha=0.3)
+                ax.set_xticks(xs)
+                if i == 0:
+                    ax.set_title(f"Robot {robot}", fontsize=11)
+                if j == 0:
+                    ax.set_ylabel(f"{case}\n{_YLABEL[measure]}", fontsize=9)
+                if i == len(case_labels) - 1:
+                    ax.set_xlabel("Number of demonstrations", fontsize=10)
+                if measure.startswith("iou"):
+                    ax.set_ylim(0.0, 1.0)
+        axes[0][-1].legend(loc="lower right", fontsize=8)
+        save(fig, measure)
+
+    for k in results["meta"]["fit"]:
+        fig, axes = plt.subplots(
+            1, len(robots), figsize=(3.8 * len(robots), 3.2), squeeze=False, sharey=True
+        )
+        colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        for j, robot in enumerate(robots):
+            ax = axes[0][j]
+            for c, case in enumerate(case_labels):
+                f = results["robots"][robot][case]["adaptive"]["fitted"][k]
+                values = np.asarray(f["per_seed"], dtype=float)
+                ts = list(range(1, T))
+                color = colors[c % len(colors)]
+                ax.plot(ts, f["median"], marker="o", color=color, label=f"{case} (median)")
+                ax.fill_between(
+                    ts,
+                    np.percentile(values, 25, axis=0),
+                    np.percentile(values, 75, axis=0),
+                    color=color,
+                    alpha=0.15,
+                )
+                ax.axhline(f["truth"], color=color, linestyle=":", linewidth=1.2)
+            ax.axhline(f["planner"], color="black", linestyle="--", linewidth=1, label="planner's")
+            if k in ("gamma", "d0"):
+                ax.set_yscale("log")
+            ax.set_title(f"Robot {robot}", fontsize=11)
+            ax.set_xlabel("Probes answered (t)", fontsize=10)
+            ax.set_xticks(list(range(1, T)))
+            ax.grid(True, alpha=0.3)
+        axes[0][0].set_ylabel(f"fitted {k} (dotted: the truth)", fontsize=10)
+        axes[0][-1].legend(fontsize=7, loc="best")
+        save(fig, f"fitted_{k}")
+    return written
+
+
+# -- command line (the ``adaptive`` mode of ``simulate``) -------------------------------------
+def command_line(args: argparse.Namespace) -> str:
+    """The canonical command of a ``simulate adaptive`` run (printed and stored in meta)."""
+    parts = ["python -m planner simulate adaptive"]
+    if args.robots:
+        parts.append(f"--robots {args.robots}")
+    parts.append(f"--cases {args.cases}")
+    parts.append(f"--max-demos {args.max_demos}")
+    parts.append(f"--seeds {args.seeds}")
+    parts.append(f"--fit {args.fit}")
+    parts.append(f"--lapse {args.lapse:g}")
+    if args.layouts:
+        parts.append(f"--layouts {args.layouts}")
+    if args.no_oracle:
+        parts.append("--no-oracle")
+    if args.config is not None:
+        parts.append(f"--config {args.config}")
+    for flag, value in (("--json", args.json), ("--markdown", args.markdown)):
+        if value is not None:
+            parts.append(f"{flag} {value}")
+    if args.plot is not None:
+        parts.append(f"--plot {args.plot}")
+        if args.plot_stem != "simulation":
+            parts.append(f"--plot-stem {args.plot_stem}")
+    return " ".join(parts)
+
+
+def run_adaptive(args: argparse.Namespace) -> int:
+    """``simulate adaptive`` (the parser is :func:`planner.simulation.add_parser`'s)."""
+    from planner.config import load_config
+
+    config = load_config(args.config)
+    log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    if args.seeds is None:
+        args.seeds = FULL_SEEDS if args.full else DEFAULT_SEEDS
+    if args.max_demos is None:
+        args.max_demos = config.demos_per_robot
+    if args.cases is None:
+        args.cases = ",".join(CASES)
+    spec = AdaptiveSpec(
+        fit=tuple(s.strip() for s in args.fit.split(",") if s.strip()), lapse=args.lapse
+    )
+    command = command_line(args)
+    if log:
+        log(f"command: {command}")
+    results = simulate_adaptive(
+        config,
+        robots=None if not args.robots else [s.strip() for s in args.robots.split(",")],
+        case_labels=[s.strip() for s in args.cases.split(",") if s.strip()],
+        max_demos=args.max_demos,
+        n_seeds=args.seeds,
+        workers=args.workers,
+        spec=spec,
+        layouts=LayoutSpec(args.layouts, args.layout_seed, args.layout_distance),
+        oracle=not args.no_oracle,
+        progress=log,
+    )
+    results["meta"]["command"] = command
+    text = json.dumps(results, indent=1) + "\n"
+    if args.json is not None:
+        write_atomic(args.json, text)
+        if log:
+            log(f"wrote {args.json} ({results['meta']['seconds']} s)")
+    else:
+        sys.stdout.write(text)
+    if args.markdown is not None:
+        write_atomic(args.markdown, markdown(results) + "\n")
+        if log:
+            log(f"wrote {args.markdown}")
+    if args.plot is not None:
+        stem = "adaptive" if args.plot_stem == "simulation" else args.plot_stem
+        for path in plot_adaptive(results, args.plot, stem=stem):
+            if log:
+                log(f"wrote {path}")
+    if log:
+        log(f"figures and tables from: {command}")
+    return 0
