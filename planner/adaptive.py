@@ -280,6 +280,7 @@ def _sequence_job(job: tuple) -> dict[str, Any]:
     rng = None if seed is None else _seed_rng(seed, name, case)
     out = run_sequence(planner, first, n_demos, human, scene.query_points, spec, rng)
     m = measures_after_each(scene, human, out["paths"], cfg.human.temperature)
+    m["sigma"] = _sigma(scene, human, out["paths"])
     return {
         "robot": name,
         "case": case,
@@ -303,8 +304,21 @@ def _job(job: tuple) -> dict[str, Any]:
 
 
 # -- the run ---------------------------------------------------------------------------------
+def _sigma(scene: Any, human: bm.BeliefModel, paths: Sequence[np.ndarray]) -> list[float]:
+    """The paper's calibration error sigma of the person's true belief after each path: the
+    sum over the grid of |b(x) - f(x)| (what the greedy selection minimises)."""
+    b = bm.prior(human, len(scene.grid_points))
+    out = []
+    for path in paths:
+        b = bm.update(human, b, scene.grid_points, np.asarray(path, dtype=float), scene.scale)
+        out.append(bm.calibration_error(b, scene.grid_truth))
+    return out
+
+
 def _series(m: Mapping[str, list]) -> dict[str, list[float]]:
     out = {k: [float(v) for v in m[k]] for k in MEASURES}
+    if "sigma" in m:
+        out["sigma"] = [float(v) for v in m["sigma"]]
     if "reward_by_layout" in m:
         out["reward_layouts"] = [float(np.mean(row)) for row in m["reward_by_layout"]]
     return out
@@ -397,7 +411,8 @@ def simulate_adaptive(
         entry: dict[str, Any] = {}
         for case, human in models[name].items():
             own_paths = belief[name]["paths"]
-            b = _series(measures_after_each(scene_ctx, human, own_paths, temperature))
+            m = measures_after_each(scene_ctx, human, own_paths, temperature)
+            b = _series(m | {"sigma": _sigma(scene_ctx, human, own_paths)})
             mine = [r for r in results if r["robot"] == name and r["case"] == case]
             runs = sorted((r for r in mine if r["seed"] is not None), key=lambda r: r["seed"])
             rec: dict[str, Any] = {
@@ -480,26 +495,28 @@ def _fmt_ci(ci: Sequence[float], digits: int) -> str:
     return f"[{ci[0]:+.{digits}f}, {ci[1]:+.{digits}f}]"
 
 
-def verdict(ci: Sequence[float]) -> str:
-    """ "better" / "worse" when the 95 % interval excludes 0, else "tie"."""
-    if ci[0] > 0:
-        return "better"
-    if ci[1] < 0:
-        return "**worse**"
-    return "tie"
+def verdict(ci: Sequence[float], lower_is_better: bool = False) -> str:
+    """Better or worse when the 95 % interval of adaptive - belief excludes 0, else a tie;
+    ``lower_is_better`` for sigma."""
+    if ci[0] <= 0 <= ci[1]:
+        return "tie"
+    return "better" if (ci[0] > 0) != lower_is_better else "**worse**"
 
 
 def markdown(results: Mapping[str, Any]) -> str:
     """At T: per robot and case, belief, adaptive (mean ± SE), oracle, the difference with
     its 95 % interval and verdict, for IoU (grid) and reward; then the fitted gamma."""
     T = results["meta"]["max_demos"]
-    keys = [("iou", 3), ("iou_queries", 3), ("reward", 2)]
+    keys = [("iou", 3), ("iou_queries", 3), ("reward", 2), ("sigma", 0)]
     first = next(iter(next(iter(results["robots"].values())).values()))
     if "reward_layouts" in first["belief"]:
         keys.append(("reward_layouts", 2))
     lines = []
     for key, digits in keys:
-        lines.append(f"**{key} at T = {T}**")
+        if key not in first["belief"]:
+            continue
+        note = " (lower is better)" if key == "sigma" else ""
+        lines.append(f"**{key} at T = {T}{note}**")
         lines.append("")
         lines.append(
             "| robot | case | belief | adaptive | oracle | adaptive - belief (95 % CI) | "
@@ -515,7 +532,8 @@ def markdown(results: Mapping[str, Any]) -> str:
                     f"{a[key][-1]:.{digits}f} ± {a[key + '_se'][-1]:.{digits}f} | "
                     f"{'' if oracle is None else f'{oracle[-1]:.{digits}f}'} | "
                     f"{d['mean'][-1]:+.{digits}f} {_fmt_ci(d['ci95'][-1], digits)} | "
-                    f"{verdict(d['ci95'][-1])} | {d['wins'][-1]} / {d['losses'][-1]} |"
+                    f"{verdict(d['ci95'][-1], key == 'sigma')} | "
+                    f"{d['wins'][-1]} / {d['losses'][-1]} |"
                 )
         lines.append("")
     fit_keys = results["meta"]["fit"]
@@ -554,6 +572,7 @@ _YLABEL = {
     "iou_queries": "IoU (query points)",
     "reward": "Expected reward",
     "reward_layouts": "Reward over layouts",
+    "sigma": "Calibration error sigma",
 }
 
 

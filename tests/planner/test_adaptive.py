@@ -170,6 +170,6 @@ def test_cli_runs_a_tiny_adaptive_case(tmp_path: Path) -> None:
         assert len(rec["adaptive"]["fitted"]["gamma"]["per_seed"]) == 2
     assert data["robots"]["A"]["gamma/2"]["human_belief"]["gamma"] == 150.0
     assert "| A | gamma/2 |" in md.read_text()
-    for name in ("iou", "reward", "iou_queries", "fitted_gamma"):
+    for name in ("iou", "reward", "iou_queries", "sigma", "fitted_gamma"):
         for ext in ("png", "svg"):
             assert (fig / f"adaptive_{name}.{ext}").stat().st_size > 1000
