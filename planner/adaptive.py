@@ -520,7 +520,7 @@ def markdown(results: Mapping[str, Any]) -> str:
         lines.append("")
         lines.append(
             "| robot | case | belief | adaptive | oracle | adaptive - belief (95 % CI) | "
-            "verdict | wins / losses |"
+            "verdict | seeds above / below belief |"
         )
         lines.append("|---|---|---:|---:|---:|---:|:---:|---:|")
         for robot, entry in results["robots"].items():
