@@ -12,6 +12,9 @@ the pilot (over HTTP, :mod:`app.services.pilot`) and the power estimate (in proc
   rate is the model's ``lapse`` for everyone when set, else ``~ U(0, lapse_max)``. With
   ``gamma_sd = 0``, ``response = "bernoulli"`` and ``lapse`` set, every participant answers
   from one known belief model, so a fit of their answers can be checked against it;
+- probes (docs/protocol.md, section 9): answered as the estimate is, from the belief after
+  the demonstrations seen before the probe, so an adaptive participant's demonstrations
+  are planned from a simulated person's answers;
 - game: :class:`planner.human.BoltzmannHuman` over ``b`` at the objects, with the
   participant's temperature ``T0 * exp(N(0, temperature_sd))``;
 - Likert ratings: ordinal from a latent score: ``1 + 6 * s + u + e``, rounded and
@@ -337,8 +340,8 @@ class PilotPolicy:
         self.rng = rng
         self.person = draw_person(model, rng)
         self._choice: dict[str, int] = {}
-        # the belief at each robot's query points
-        self._beliefs: dict[str, np.ndarray] = {}
+        # the belief at each robot's query points, by the number of demos seen
+        self._beliefs: dict[tuple[str, int], np.ndarray] = {}
 
     def answers(
         self, questions: Sequence[Mapping[str, Any]], wrong: Sequence[str] | None
@@ -354,24 +357,39 @@ class PilotPolicy:
     def view_ms(self, demo: Mapping[str, Any]) -> float:
         return 1000.0 * float(demo["duration_s"]) + 50.0
 
-    def _belief_at(self, robot: RobotContext, items: Sequence[Mapping[str, Any]]) -> np.ndarray:
+    def _belief_at(
+        self, robot: RobotContext, items: Sequence[Mapping[str, Any]], seen: int | None = None
+    ) -> np.ndarray:
+        """The belief at ``items`` after the first ``seen`` demos (all the robot's demos
+        served so far when None)."""
+        demos = robot.demos if seen is None else robot.demos[:seen]
         return belief_at(
             self.model,
             self.person,
             _points(items),
-            _paths(robot.demos),
+            _paths(demos),
             _width(robot.geometry["workspace"]),
         )
 
-    def _at_queries(self, robot: RobotContext) -> np.ndarray:
-        if robot.name not in self._beliefs:
-            self._beliefs[robot.name] = self._belief_at(robot, robot.points)
-        return self._beliefs[robot.name]
+    def _at_queries(self, robot: RobotContext, seen: int | None = None) -> np.ndarray:
+        n = len(robot.demos) if seen is None else min(seen, len(robot.demos))
+        key = (robot.name, n)
+        if key not in self._beliefs:
+            self._beliefs[key] = self._belief_at(robot, robot.points, n)
+        return self._beliefs[key]
 
-    def estimate(self, robot: RobotContext) -> list[int]:
-        at_queries = self._at_queries(robot)
+    def _select(self, robot: RobotContext, at_queries: np.ndarray) -> list[int]:
         chosen = choose_estimate(self.person, at_queries, self.rng, self.model.response)
         return [int(robot.points[i]["index"]) for i in chosen]
+
+    def estimate(self, robot: RobotContext) -> list[int]:
+        return self._select(robot, self._at_queries(robot))
+
+    def probe(self, robot: RobotContext, t: int) -> list[int]:
+        """Probe ``t`` (after demonstrations 0..t-1), answered as an estimate is, from the
+        belief after the demos seen so far: in the adaptive condition the next demo is
+        planned from these answers."""
+        return self._select(robot, self._at_queries(robot, t))
 
     def pick(self, robot: RobotContext, remaining: Sequence[str]) -> str:
         at_objects = self._belief_at(robot, robot.objects)

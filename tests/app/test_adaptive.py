@@ -344,3 +344,39 @@ def test_power_covers_a_four_condition_design(stimulus_bundle: Path) -> None:
     assert result["conditions"] == list(STUDY_CONDITIONS)
     assert "iou.belief_vs_adaptive" in result["power"]
     assert "iou.traversal_vs_adaptive" in result["power"]
+
+
+def test_a_pilot_in_an_adaptive_study_plans_its_adaptive_participants_demos(
+    adaptive_settings: Any, database_url: str
+) -> None:
+    from app.models import Participant
+    from app.services.pilot import run_http_pilot
+
+    conditions = ["belief", "static", "traversal", "adaptive"]
+    settings = adaptive_settings(conditions=conditions, probes=True)
+    with client_for(settings) as client:
+        result = run_http_pilot("", 4, seed=5, client=client)
+    assert result["n_errors"] == 0, result["errors"]
+    assert result["completed"] == 4
+    people = rows(database_url, Participant)
+    # Assigned across every condition of the study: the fewest so far first.
+    assert sorted(p.condition for p in people) == sorted(conditions)
+    assert all(p.mode == "debug" and p.status == "completed" for p in people)
+    (adaptive,) = [p for p in people if p.condition == "adaptive"]
+    planned = [r for r in rows(database_url, PlannedDemo) if r.participant_id == adaptive.id]
+    assert sorted((r.robot, r.demo_index) for r in planned) == [
+        (robot, t) for robot in ("A", "B", "C") for t in (1, 2, 3)
+    ]
+    assert all(r.status in ("planned", "fallback") for r in planned)
+    assert all(r.reason for r in planned if r.fallback)
+    assert any(r.status == "planned" for r in planned if r.robot in PLANNED_ROBOTS)
+    assert all(r.belief and r.belief["n_probes"] == r.demo_index for r in planned if r.belief)
+    probes = rows(database_url, Probe)
+    # Probes on: every participant answered 3 probes per robot.
+    assert {(p.participant_id, p.robot, p.probe) for p in probes} == {
+        (p.id, robot, k) for p in people for robot in ("A", "B", "C") for k in (1, 2, 3)
+    }
+    # The simulated person's probes follow their belief: not all alike across probes.
+    mine = [p for p in probes if p.participant_id == adaptive.id and p.robot == "A"]
+    answered = {k: {q.query_index for q in mine if q.probe == k and q.selected} for k in (1, 2, 3)}
+    assert answered[1] != answered[3] or answered[1] != answered[2]
