@@ -310,6 +310,18 @@ def participant(
         }
         for r in detail["robots"]
     }
+    # An adaptive participant's planned demonstrations, each with the belief it was planned
+    # from and the probe it followed (drawn over the robot's query points).
+    planned = {
+        r["robot"]: {
+            "geometry": r["game"]["geometry"],
+            "demos": r["game"]["demos"],
+            "query_points": (r["truth"] or {}).get("query_points", []),
+            "planned_demos": r["planned_demos"],
+        }
+        for r in detail["robots"]
+        if r["planned_demos"]
+    }
     return _page(
         request,
         "participant.html",
@@ -320,6 +332,7 @@ def participant(
         review=review.review_of(session, participant_id),
         replay_json=json.dumps(replay),
         estimates_json=json.dumps(estimates),
+        planned_json=json.dumps(planned) if planned else "",
         flag_meanings=quality.FLAGS,
         longest_step=max((s["seconds"] or 0.0 for s in detail["steps"]), default=0.0),
     )

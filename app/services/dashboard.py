@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import Counter
+from collections.abc import Sequence
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -23,6 +24,8 @@ from app.models import (
     GameMove,
     InstructionAttempt,
     Participant,
+    PlannedDemo,
+    Probe,
     Rating,
     StimulusSet,
     Study,
@@ -32,13 +35,13 @@ from app.services.assignment import close_if_targets_met, completed_counts
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.observations import effective_status, ground_truth
 from app.services.simulated import model_from_bundle
-from app.vocabulary import CATEGORIES, CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
+from app.vocabulary import ADAPTIVE, CATEGORIES, CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
 from planner.belief import BeliefModel
 from planner.belief import prior as belief_prior
 from planner.belief import update as belief_update
 from planner.game import from_moves
 from planner.metrics import iou, iou_of_indices
-from planner.stimuli import Bundle, RobotStimuli
+from planner.stimuli import Bundle, BundleError, Demo, RobotStimuli
 
 MAX_PER_PAGE = 200
 # Far past any study (200 a page), and small enough that the offset fits every database's
@@ -460,9 +463,22 @@ def participant_detail(
         )
     timeline.sort(key=lambda item: item["at"] or "")
 
+    planned_rows = session.scalars(
+        select(PlannedDemo)
+        .where(PlannedDemo.participant_id == pid)
+        .order_by(PlannedDemo.robot, PlannedDemo.demo_index)
+    ).all()
+    probe_rows = session.scalars(
+        select(Probe).where(Probe.participant_id == pid).order_by(Probe.probe, Probe.query_index)
+    ).all()
     robots = []
     for position, robot in enumerate(p.robot_order or []):
         known = truth.get(robot)
+        robot_probes = probes_view([r for r in probe_rows if r.robot == robot])
+        planned = planned_view(
+            [r for r in planned_rows if r.robot == robot], robot_probes, known, p.condition
+        )
+        shown = shown_demos(known, p.condition, planned) if known is not None else []
         robot_estimates = [e for e in estimates if e.robot == robot]
         selected = sorted(e.query_index for e in robot_estimates if e.selected)
         played = [(m.human_object, m.robot_object) for m in moves if m.robot == robot]
@@ -487,10 +503,12 @@ def participant_detail(
                     "done": bool(state and state.done and played),
                     # What the participant's board drew: the robot and its demonstrations.
                     "geometry": known.geometry() if known else None,
-                    "demos": [d.public(i) for i, d in enumerate(known.demos(p.condition))]
-                    if known
-                    else [],
+                    "demos": shown,
                 },
+                # Researcher-only: the probes answered, and for the adaptive condition each
+                # live-planned demonstration with the belief it was planned from.
+                "probes": robot_probes,
+                "planned_demos": planned,
                 "ratings": {
                     r.item: r.value for r in ratings if r.robot == robot and r.item in LIKERT_ITEMS
                 },
@@ -517,6 +535,87 @@ def participant_detail(
         "instruction_attempts": len(attempts),
         "timeline": timeline,
     }
+
+
+def probes_view(rows: Sequence[Probe]) -> list[dict[str, Any]]:
+    """One robot's probes in order: each probe's number and its selected query points."""
+    by: dict[int, dict[str, Any]] = {}
+    for r in rows:
+        entry = by.setdefault(r.probe, {"probe": r.probe, "selected": [], "at": None})
+        if r.selected:
+            entry["selected"].append(r.query_index)
+        at = _iso(r.created_at)
+        if at and (entry["at"] is None or at > entry["at"]):
+            entry["at"] = at
+    return [by[k] for k in sorted(by)]
+
+
+def _served(row: PlannedDemo, known: RobotStimuli | None) -> Demo | None:
+    """The demonstration the participant was served for ``row``: the planned one, or the
+    bundle's belief demonstration it fell back to (also while it is still pending)."""
+    if row.status == "planned" and row.demo:
+        try:
+            return Demo.from_json(row.demo, f"planned demo {row.demo_index}")
+        except BundleError:
+            pass
+    if known is None:
+        return None
+    belief = known.demos("belief")
+    return belief[row.demo_index] if row.demo_index < len(belief) else None
+
+
+def planned_view(
+    rows: Sequence[PlannedDemo],
+    probes: Sequence[dict[str, Any]],
+    known: RobotStimuli | None,
+    condition: str,
+) -> list[dict[str, Any]]:
+    """An adaptive participant's planned demonstrations of one robot, in order: each with
+    the fitted belief it was planned from, the solver's status and time, whether it fell
+    back (and why), the probe it followed (probe t precedes demo t) and the demonstration
+    served. Empty for the other conditions."""
+    if condition != ADAPTIVE:
+        return []
+    probe_of = {p["probe"]: p for p in probes}
+    out = []
+    for r in sorted(rows, key=lambda r: r.demo_index):
+        demo = _served(r, known)
+        out.append(
+            {
+                "demo_index": r.demo_index,
+                "status": r.status,
+                "fallback": bool(r.fallback),
+                "reason": r.reason,
+                "belief": r.belief,
+                "plan": r.plan,
+                "checks": r.checks,
+                "solver_status": r.solver_status,
+                "seconds": r.seconds,
+                "solver_seconds": r.solver_seconds,
+                "config_hash": r.config_hash,
+                "attempts": r.attempts,
+                "created_at": _iso(r.created_at),
+                "planned_at": _iso(r.planned_at),
+                "probe": probe_of.get(r.demo_index),
+                "demo": demo.public(r.demo_index) if demo is not None else None,
+            }
+        )
+    return out
+
+
+def shown_demos(
+    known: RobotStimuli, condition: str, planned: Sequence[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """The demonstrations the participant's board drew: the condition's own, or for the
+    adaptive condition the bundle's belief demonstrations with the planned ones in place."""
+    if condition != ADAPTIVE:
+        return [d.public(i) for i, d in enumerate(known.demos(condition))]
+    shown = [d.public(i) for i, d in enumerate(known.demos("belief"))]
+    for entry in planned:
+        t = entry["demo_index"]
+        if entry["demo"] is not None and 0 < t < len(shown):
+            shown[t] = entry["demo"]
+    return shown
 
 
 def set_excluded(

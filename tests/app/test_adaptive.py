@@ -380,3 +380,28 @@ def test_a_pilot_in_an_adaptive_study_plans_its_adaptive_participants_demos(
     mine = [p for p in probes if p.participant_id == adaptive.id and p.robot == "A"]
     answered = {k: {q.query_index for q in mine if q.probe == k and q.selected} for k in (1, 2, 3)}
     assert answered[1] != answered[3] or answered[1] != answered[2]
+
+
+def test_the_planned_demos_and_their_beliefs_are_the_researchers_only(
+    client: TestClient, adaptive_settings: Any
+) -> None:
+    seen: list[str] = []
+    identity = Identity("W-seen", "W-seen-A", source="direct", mode="live")
+    done = drive(
+        take_study(identity, Prober(0.3)),
+        client,
+        on_answer=lambda _call, response: seen.append(response.text),
+    )
+    served = "".join(seen)
+    for key in ('"planned_demos"', '"fitted"', '"solver_status"', '"fallback"', '"reachable"'):
+        assert key not in served, key
+    pid = done.session["participant_id"]
+    assert client.get(f"/api/admin/participants/{pid}").status_code == 401
+    admin = {"Authorization": f"Bearer {adaptive_settings().admin_token}"}
+    detail = client.get(f"/api/admin/participants/{pid}", headers=admin).json()
+    for robot in detail["robots"]:
+        planned = robot["planned_demos"]
+        assert [d["demo_index"] for d in planned] == [1, 2, 3]
+        assert [d["probe"]["probe"] for d in planned] == [1, 2, 3]
+        assert all(d["demo"]["frames"] for d in planned)
+        assert robot["game"]["demos"][1:] == [d["demo"] for d in planned]

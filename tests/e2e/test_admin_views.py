@@ -7,12 +7,15 @@ from __future__ import annotations
 import json
 import re
 import uuid
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 from playwright.sync_api import expect
 
+from app.services.study_config import DEFAULT_STUDY_CONFIG
 from tests.conftest import ARTIFACTS
 from tests.e2e.test_admin_dashboard import image_loaded, login, secrets
 from tests.support.participant import Bot
@@ -186,3 +189,98 @@ def test_the_dashboard_fits_a_phone(live_server: LiveServer, browser) -> None:  
         assert errors == []
     finally:
         context.close()
+
+
+LIVE_CONFIG = Path(__file__).resolve().parents[1] / "support" / "adaptive-config.json"
+
+
+def test_an_adaptive_participants_page_shows_and_plays_its_planned_demos(
+    start_live_server: Callable[..., LiveServer],
+    tmp_path: Path,
+    page,  # type: ignore[no-untyped-def]
+) -> None:
+    from app.services.pilot import run_http_pilot
+
+    config = json.loads(DEFAULT_STUDY_CONFIG.read_text())
+    config["conditions"] = ["adaptive"]
+    study = tmp_path / "study.json"
+    study.write_text(json.dumps(config))
+    server = start_live_server(
+        env={
+            "CALIB_STUDY_CONFIG": str(study),
+            "CALIB_ADAPTIVE_CONFIG": str(LIVE_CONFIG),
+            "CALIB_ADAPTIVE_BUDGET_S": "10",
+        }
+    )
+    # One simulated adaptive participant, through the pilot (mode debug).
+    result = run_http_pilot(server.base_url, 1, seed=2)
+    assert result["completed"] == 1, result["errors"]
+    listed = admin_get(server, "/api/admin/participants?mode=debug")
+    (item,) = listed["items"]
+    pid = item["id"]
+    detail = admin_get(server, f"/api/admin/participants/{pid}")
+    assert detail["participant"]["condition"] == "adaptive"
+    for robot in detail["robots"]:
+        planned = robot["planned_demos"]
+        assert [d["demo_index"] for d in planned] == [1, 2, 3]
+        assert [d["probe"]["probe"] for d in planned] == [1, 2, 3]
+        for d in planned:
+            assert d["status"] in ("planned", "fallback") and d["demo"]["frames"]
+            assert d["fallback"] == (d["status"] == "fallback")
+            assert not d["fallback"] or d["reason"]
+            # The replay draws what the participant was served.
+            assert robot["game"]["demos"][d["demo_index"]] == d["demo"]
+    with_plans = [r for r in detail["robots"] if r["robot"] in ("A", "B")]
+    assert any(d["status"] == "planned" for r in with_plans for d in r["planned_demos"])
+
+    login(page, server)
+    page.goto(f"{server.base_url}/admin/participants/{pid}")
+    page.wait_for_selector("#planned[data-ready=true]")
+    figures = page.locator("#planned figure.planned-demo")
+    assert figures.count() == 9
+    for robot in detail["robots"]:
+        for d in robot["planned_demos"]:
+            figure = page.locator(
+                f'#planned figure[data-robot="{robot["robot"]}"][data-demo="{d["demo_index"]}"]'
+            )
+            assert figure.get_attribute("data-status") == d["status"]
+            belief = figure.locator(".planned-belief").inner_text()
+            fallback = figure.locator(".planned-fallback").inner_text()
+            if d["belief"] and d["belief"].get("fitted"):
+                gamma = d["belief"]["parameters"]["gamma"]
+                assert f"γ = {gamma:.4g}" in belief, belief
+            if d["fallback"]:
+                assert fallback == f"yes: {d['reason']}"
+            else:
+                assert fallback == "no"
+                assert d["solver_status"] in figure.locator(".planned-solver").inner_text()
+            probe = figure.locator(".planned-probe").inner_text()
+            assert probe.startswith(f"probe {d['demo_index']}: {len(d['probe']['selected'])} of")
+            # The probe's answers drawn over every query point.
+            drawn = json.loads(figure.locator("canvas").get_attribute("data-points") or "[]")
+            assert len(drawn) == robot["n_queries"]
+            assert {p["index"] for p in drawn if p["selected"]} == set(d["probe"]["selected"])
+    # Play a planned one: the study's player animates it to its end.
+    robot, d = next(
+        (r, d) for r in with_plans for d in r["planned_demos"] if d["status"] == "planned"
+    )
+    figure = page.locator(
+        f'#planned figure[data-robot="{robot["robot"]}"][data-demo="{d["demo_index"]}"]'
+    )
+    canvas = figure.locator("canvas")
+    box = canvas.bounding_box()
+    assert box is not None and box["width"] > 200 and box["height"] > 100
+    snapshot = "(el) => el.toDataURL()"
+    before = canvas.evaluate(snapshot)
+    figure.locator(".planned-play").click()
+    page.wait_for_timeout(300)
+    assert figure.get_attribute("data-playing") == "true"
+    assert canvas.evaluate(snapshot) != before  # a frame mid-way, not the final pose
+    page.wait_for_selector(
+        f'#planned figure[data-robot="{robot["robot"]}"][data-demo="{d["demo_index"]}"]'
+        "[data-played=true]",
+        timeout=(d["demo"]["duration_s"] + 10) * 1000,
+    )
+    assert figure.locator(".planned-state").inner_text().startswith("played")
+    page.locator("#planned").screenshot(path=str(ARTIFACTS / "admin-planned.png"))
+    assert page.js_errors == []
