@@ -1,12 +1,14 @@
 """Measured speed of the planner: REMP solve times per robot and a full ``generate``.
 
-    python benchmarks/planner.py [--quick] [--skip-generate] [--skip-cold]
+    python benchmarks/planner.py [--robots A,B,C] [--quick] [--skip-solves]
+                                 [--skip-generate] [--skip-cold]
 
 Prints, per robot, the median and p95 of the REMP solves ``generate`` issues
-(the greedy belief selection, static on its pairs and 20 traversal draws; "static"
-are the constant-belief solves, "belief" the others), the median warm-started
-re-solve (target moved 5 mm, warm start from the previous solution's primal
-and dual values), then the wall time and peak memory (sum
+(the greedy belief selection, static on its pairs and 20 traversal draws), the
+belief-cost solves and the static (constant-belief) solves apart, each with its
+count and how many failed, the median and p95 of the warm-started re-solve
+(target moved 5 mm, warm start from the previous solution's primal and dual
+values), then the wall time and peak memory (sum
 of the resident sets of the generate process and its workers) of a full
 default ``python -m planner generate`` with the ground-truth cache warm, and
 the cold ground-truth time. The machine's load average is printed beside the
@@ -98,14 +100,18 @@ def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
     config = load_config().for_robot(name)
     planner = build_planner(load_robot(name), config)
     remp = planner.remp
-    out: dict[str, list[float]] = {k: [] for k in ("static", "belief", "cpu", "warm", "iter")}
+    keys = ("static", "belief", "cpu", "warm", "iter", "static_failed", "belief_failed")
+    out: dict[str, list[float]] = {k: [] for k in keys}
     solve = remp.solve
 
     def timed(start_q, target, belief, **kwargs):
         t0, c0 = time.perf_counter(), time.process_time()
         res = solve(start_q, target, belief, **kwargs)
-        out["static" if np.ptp(belief) == 0 else "belief"].append(time.perf_counter() - t0)
+        kind = "static" if np.ptp(belief) == 0 else "belief"
+        out[kind].append(time.perf_counter() - t0)
         out["cpu"].append(time.process_time() - c0)
+        if not res.success:
+            out[f"{kind}_failed"].append(1.0)
         return res
 
     remp.solve = timed  # type: ignore[method-assign]
@@ -140,6 +146,7 @@ def ms(values: list[float], q: float) -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", help="comma-separated robot names (default: the config's)")
     parser.add_argument("--quick", action="store_true", help="fewer solves per robot")
     parser.add_argument("--skip-solves", action="store_true")
     parser.add_argument("--skip-generate", action="store_true")
@@ -152,28 +159,30 @@ def main() -> int:
         f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}"
     )
     config = load_config()
-    for name in config.robots:  # make sure the cache is warm for the solve benchmark
+    robots = args.robots.split(",") if args.robots else list(config.robots)
+    for name in robots:  # make sure the cache is warm for the solve benchmark
         ground_truth(load_robot(name), config.ground_truth.resolution[name], workers=config.workers)
 
     n_seeds = 3 if args.quick else 20
     if not args.skip_solves:
         print(
-            "\nREMP solve times (ms, wall; 'cpu med': this process's CPU time per solve,"
-            " static and belief together):"
+            "\nREMP solve times (ms, wall), belief-cost and static solves apart; 'cpu med': "
+            "this process's CPU time per solve (both kinds); 'failed': solves that did not "
+            "succeed (skipped by the planning)"
         )
         print(
-            f"{'robot':6} {'n':>4} {'static med':>10} {'p95':>7} {'belief med':>10} "
-            f"{'p95':>7} {'all med':>8} {'p95':>7} {'cpu med':>8} {'warm med':>9} "
-            f"{'p95':>7} {'warm iters':>10}"
+            f"{'robot':6} {'belief n':>8} {'med':>6} {'p95':>6} {'failed':>6} "
+            f"{'static n':>8} {'med':>6} {'p95':>6} {'failed':>6} {'cpu med':>7} "
+            f"{'warm n':>6} {'med':>6} {'p95':>6} {'iters':>5}"
         )
-    for name in [] if args.skip_solves else config.robots:
+    for name in [] if args.skip_solves else robots:
         t = solve_times(name, n_seeds)
-        both = t["static"] + t["belief"]
         print(
-            f"{name:6} {len(both):4d} {ms(t['static'], 50):>10} {ms(t['static'], 95):>7} "
-            f"{ms(t['belief'], 50):>10} {ms(t['belief'], 95):>7} {ms(both, 50):>8} "
-            f"{ms(both, 95):>7} {ms(t['cpu'], 50):>8} {ms(t['warm'], 50):>9} "
-            f"{ms(t['warm'], 95):>7} {float(np.median(t['iter'])):>10.0f}"
+            f"{name:6} {len(t['belief']):8d} {ms(t['belief'], 50):>6} {ms(t['belief'], 95):>6} "
+            f"{len(t['belief_failed']):6d} {len(t['static']):8d} {ms(t['static'], 50):>6} "
+            f"{ms(t['static'], 95):>6} {len(t['static_failed']):6d} {ms(t['cpu'], 50):>7} "
+            f"{len(t['warm']):6d} {ms(t['warm'], 50):>6} {ms(t['warm'], 95):>6} "
+            f"{float(np.median(t['iter'])):>5.0f}"
         )
 
     if not args.skip_generate:
@@ -189,7 +198,7 @@ def main() -> int:
             print(f"  command: python -m planner generate --out {out.name} --quiet")
     if not args.skip_cold:
         print("\ncold ground truth (no cache):")
-        for name in config.robots:
+        for name in robots:
             t0, c0, k0 = time.perf_counter(), time.process_time(), children_cpu()
             gt = compute_ground_truth(
                 load_robot(name), config.ground_truth.resolution[name], workers=config.workers

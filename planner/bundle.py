@@ -22,6 +22,7 @@ import numpy as np
 
 from planner import PlannerError, __version__
 from planner.animation import animate
+from planner.body import body_footprint
 from planner.config import Config, canonical_json
 from planner.reachability import classify_points, ground_truth, query_points
 from planner.remp import build_remp
@@ -231,7 +232,7 @@ def _robot_static(robot: Robot, config: Config) -> dict[str, Any]:
             f"robot {robot.name}: expected 4 objects with exactly 2 reachable, got "
             f"{len(objects)} with {int(o_reach.sum())} reachable"
         )
-    return {
+    out: dict[str, Any] = {
         "kind": robot.kind,
         "joint_names": robot.joint_names,
         "joint_limits": [list(lim) for lim in robot.joint_limits],
@@ -247,6 +248,10 @@ def _robot_static(robot: Robot, config: Config) -> dict[str, Any]:
             for o, r in zip(objects, o_reach, strict=True)
         ],
     }
+    footprint = body_footprint(robot)
+    if footprint:
+        out["body"] = footprint
+    return out
 
 
 def make_tasks(config: Config) -> list[Task]:

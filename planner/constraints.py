@@ -2,27 +2,34 @@
 
 For a planar arm there are none beyond joint limits. For the PR2 every
 configuration keeps the tool frame on the horizontal tool plane with its
-approach axis horizontal, and sample points along the links stay above the
-table top and outside the robot's body (a vertical cylinder):
+approach axis horizontal, and its arm clear of the table and of its own body
+(base, torso, head, the tucked left arm: :mod:`planner.body`):
 
 - tool plane:   z_tool - z_plane = 0
 - approach:     R[2, 0] = 0 (tool x-axis has no vertical component)
-- table:        z_p - (top_z + r_p) >= 0 for every link sample point p
-- body:         (x_p - c_x)^2 + (y_p - c_y)^2 - (R + r_p)^2 >= 0
+- table:        z_p - (top_z + r_p + c) >= 0 at every link's end point p
+- body:         d(s, O)^2 - (R_O + r_s + c)^2 >= 0 for every sample sphere s on the
+                links and every body shape O (d: distance to the box, or to the
+                capsule's segment; c: the clearance)
 
-All are smooth in q. The same functions give the NumPy check used to verify
-solutions, so what the solver enforces is what the tests check.
+The same functions give the NumPy check used to verify solutions, so what the
+solver enforces is what the tests check; between waypoints
+:func:`planner.body.path_violation` checks the path densely.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from planner.body import NP, collision_model, collision_rows
 from planner.robot import Robot
+
+CA = SimpleNamespace(fmax=ca.fmax, fmin=ca.fmin)
 
 
 @dataclass(frozen=True)
@@ -39,42 +46,33 @@ class ConstraintSet:
         return int(self.lbg.size)
 
 
-def _sample_points(robot: Robot, points: list[Any]) -> list[tuple[Any, float, str]]:
-    names = [el.name for el in robot.chain]
-    out = []
-    for seg in robot.data["collision"]["link_points"]:
-        a, b = points[names.index(seg["from"])], points[names.index(seg["to"])]
-        for frac in seg["fractions"]:
-            out.append((a + frac * (b - a), float(seg["radius"]), f"{seg['to']}@{frac}"))
-    return out
+def _raw_constraints(
+    robot: Robot, points: list[Any], rot: list[list[Any]], xp: Any, pairs: str = "all"
+) -> list[tuple]:
+    """(expression, lo, hi, label) for one configuration; generic over NumPy/CasADi.
 
-
-def _raw_constraints(robot: Robot, points: list[Any], rot: list[list[Any]]) -> list[tuple]:
-    """(expression, lo, hi, label) for one configuration; generic over NumPy/CasADi."""
+    ``pairs``: ``"all"`` (sample, shape) pairs, ``"nlp"``: those the NLPs carry
+    (:attr:`planner.body.CollisionModel.pairs`), or ``"none"`` (the table only).
+    """
     if robot.kind != "pr2":
         return []
-    col = robot.data["collision"]
-    top = float(col["table"]["top_z"])
-    body = col["body"]
-    cx, cy = (float(v) for v in body["center_xy"])
-    radius = float(body["radius"])
+    model = collision_model(robot)
+    assert model is not None
     tool = points[-1]
     rows: list[tuple] = [
         (tool[2] - robot.tool_plane_z, 0.0, 0.0, "tool_plane"),
         (rot[2][0], 0.0, 0.0, "approach_horizontal"),
     ]
-    for p, r, label in _sample_points(robot, points):
-        rows.append((p[2] - (top + r), 0.0, np.inf, f"table:{label}"))
-        rows.append(
-            ((p[0] - cx) ** 2 + (p[1] - cy) ** 2 - (radius + r) ** 2, 0.0, np.inf, f"body:{label}")
-        )
+    chosen = {"all": model.all_pairs, "nlp": model.pairs, "none": model.all_pairs[:0]}[pairs]
+    for expr, label in collision_rows(xp, model, points, chosen):
+        rows.append((expr, 0.0, np.inf, label))
     return rows
 
 
-def configuration_constraints(robot: Robot, q: Any) -> ConstraintSet:
+def configuration_constraints(robot: Robot, q: Any, pairs: str = "all") -> ConstraintSet:
     """Constraints of one configuration ``q`` (CasADi column of length n_q)."""
     pts, rot = robot.frames_ca(q)
-    rows = _raw_constraints(robot, [ca.vertcat(*p) for p in pts], rot)
+    rows = _raw_constraints(robot, [ca.vertcat(*p) for p in pts], rot, CA, pairs)
     if not rows:
         return ConstraintSet(ca.SX(0, 1), np.zeros(0), np.zeros(0), [])
     return ConstraintSet(
@@ -99,7 +97,7 @@ def constraint_violation(robot: Robot, q: np.ndarray) -> np.ndarray:
     arrays = [
         np.stack([np.broadcast_to(np.asarray(c, float), q.shape[:1]) for c in p]) for p in pts
     ]
-    for expr, lo_b, hi_b, _ in _raw_constraints(robot, arrays, rot):
+    for expr, lo_b, hi_b, _ in _raw_constraints(robot, arrays, rot, NP):
         e = np.broadcast_to(np.asarray(expr, dtype=float), q.shape[:1])
         worst = np.maximum(worst, np.maximum(lo_b - e, e - hi_b).clip(min=0.0))
     return worst

@@ -22,10 +22,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from planner.constraints import configuration_constraints
+from planner.constraints import configuration_constraints, constraint_violation
 from planner.robot import Robot
 
 REACH_TOLERANCE = 1e-4  # m; below this the target counts as reached
+FEASIBILITY_TOLERANCE = 1e-6  # largest violation of a limit or configuration constraint
 
 
 @dataclass(frozen=True)
@@ -69,8 +70,9 @@ class IkSolver:
         # objective
         err = robot.ee_ca(q) - target
         objective = ca.dot(err, err) + mu * ca.dot(q - seed, q - seed)
-        # constraints
-        cons = configuration_constraints(robot, q)
+        # constraints: the (sample, shape) pairs REMP carries; every answer is checked
+        # against all of them (constraint_violation) and re-solved with all if it fails
+        cons = configuration_constraints(robot, q, pairs="nlp")
         self._lbg, self._ubg = cons.lbg, cons.ubg
         self._lbx, self._ubx = robot.limit_arrays()
         # solver
@@ -88,30 +90,38 @@ class IkSolver:
             },
         }
         self._solver = ca.nlpsol("ik", "ipopt", nlp, opts)
-        self._g = ca.Function("g", [q], [cons.g])
+        full = configuration_constraints(robot, q, pairs="all")
+        self._full: Any = None
+        if full.size != cons.size:
+            nlp_full = {**nlp, "g": full.g}
+            self._full = (ca.nlpsol("ik_full", "ipopt", nlp_full, opts), full.lbg, full.ubg)
 
     def solve(self, target: np.ndarray, seed: np.ndarray) -> IkResult:
         """IK for ``target`` of shape (2,) from ``seed`` of shape (n_q,)."""
         target = np.asarray(target, dtype=float).reshape(2)
         seed = np.asarray(seed, dtype=float).reshape(self.robot.n_q)
         x0 = np.clip(seed, self._lbx + 1e-6, self._ubx - 1e-6)
-        sol = self._solver(
+        res = self._run(self._solver, self._lbg, self._ubg, x0, target, seed)
+        if self._full is not None and not res.feasible and res.distance < REACH_TOLERANCE:
+            # a pair the reduced problem leaves out is violated: solve with every pair
+            solver, lbg, ubg = self._full
+            res = self._run(solver, lbg, ubg, res.q, target, seed)
+        return res
+
+    def _run(self, solver, lbg, ubg, x0, target, seed) -> IkResult:
+        sol = solver(
             x0=x0,
             p=np.concatenate([target, seed]),
             lbx=self._lbx,
             ubx=self._ubx,
-            lbg=self._lbg,
-            ubg=self._ubg,
+            lbg=lbg,
+            ubg=ubg,
         )
         q = np.asarray(sol["x"]).ravel()
-        status = self._solver.stats()["return_status"]
+        status = solver.stats()["return_status"]
         dist = float(np.linalg.norm(self.robot.ee_np(q) - target))
-        feasible = True
-        if self._lbg.size:
-            g = np.asarray(self._g(q)).ravel()
-            feasible = bool(np.all(g >= self._lbg - 1e-6) and np.all(g <= self._ubg + 1e-6))
-        within = np.all(q >= self._lbx - 1e-9) and np.all(q <= self._ubx + 1e-9)
-        feasible = feasible and bool(within)
+        # every configuration constraint (all collision pairs) and the joint limits
+        feasible = bool(constraint_violation(self.robot, q)[0] <= FEASIBILITY_TOLERANCE)
         return IkResult(q=q, distance=dist, feasible=feasible, status=status)
 
     def solve_multi(self, target: np.ndarray, seeds: list[np.ndarray]) -> IkResult:

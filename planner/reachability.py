@@ -26,7 +26,7 @@ import numpy as np
 
 from planner.robot import Robot, load_robot
 
-METHOD_VERSION = "gt-1"
+METHOD_VERSION = "gt-2"  # gt-2: the PR2 as a body (planner.body)
 LIMIT_SLACK = 1e-9  # rad: a configuration on its limit, recovered by IK with rounding, counts
 
 

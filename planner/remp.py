@@ -10,7 +10,13 @@ simulated human's belief b sampled on a coarse belief grid (parameter):
                 ee(xi_i) inside the workspace rectangle, i = 2..N
                 ||ee(xi_{i+1}) - ee(xi_i)|| <= max_path_length * width / (N - 1)
                 g(xi_i) within bounds, i = 2..N        (planner.constraints: PR2 tool
-                                                        plane, approach, table, body)
+                                                        plane, approach, table)
+                PR2: the table at 1/4, 1/2, 3/4 of every segment; the body
+                (planner.body) at every waypoint and segment midpoint, in a second
+                NLP used when the first's solution fails the checks
+
+Every solution is re-checked in NumPy, for the PR2 with the dense check between
+waypoints (planner.body.path_violation); one that fails is reported as failed.
 
 The paper's v_i = exp(beta (b - f)) has f(ee(xi_i)) = 1 at every waypoint of a
 feasible trajectory (the waypoint is reached within limits without collision,
@@ -33,12 +39,18 @@ import casadi as ca
 import numpy as np
 
 from planner import PlannerError
-from planner.constraints import configuration_constraints, constraint_violation
+from planner.body import collision_model, collision_rows, path_violation
+from planner.constraints import CA, configuration_constraints, constraint_violation
 from planner.robot import Robot
 
 TERMINAL_TOLERANCE = 1e-3  # m; a trajectory ending farther from its target is a failure
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 CONSTRAINT_TOLERANCE = 1e-5  # violation of joint limits / configuration constraints
+# The NLP checks each segment's midpoint with its clearance widened by this share of the
+# Lipschitz bound of every checked point's motion over the segment (sum_j rho_j |dq_j|).
+MIDPOINT_LIPSCHITZ = 0.125
+TABLE_FRACTIONS = (0.25, 0.5, 0.75)  # where along each segment the NLP checks the table
+BETWEEN = "collision_between_waypoints"  # status of a solution that fails the dense check
 
 
 class RempError(PlannerError):
@@ -78,6 +90,7 @@ class RempResult:
     _x: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     _lam_x: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     _lam_g: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    _nlp: str = field(repr=False, default="base")  # which NLP solved it ("base" or "body")
 
     def raise_for_status(self) -> RempResult:
         if not self.success:
@@ -182,19 +195,59 @@ class Remp:
             lbg.append(self._box_lo)
             ubg.append(self._box_hi)
             path_rows.append(np.ones(2, dtype=bool))
-            cons = configuration_constraints(robot, waypoints[:, i])
+            cons = configuration_constraints(robot, waypoints[:, i], pairs="none")
             if cons.size:
                 g_parts.append(cons.g)
                 lbg.append(cons.lbg)
                 ubg.append(cons.ubg)
                 path_rows.append(np.zeros(cons.size, dtype=bool))
-        self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
+        # The body's rows (planner.body) are a second NLP, the first's rows and then the
+        # body pairs at every waypoint and segment midpoint; a solve uses it only when the
+        # first's solution fails the dense check (the body is rarely in the way).
+        body_parts: list[Any] = []
+        model = collision_model(robot)
+        if model is not None:
+            none = np.zeros((0, 2), dtype=int)
+            rho = [ca.DM(p.rho) for p in model.points]
+            for i in range(big_n - 1):
+                a, b = waypoints[:, i], waypoints[:, i + 1]
+                mid = robot.points_ca((a + b) / 2)
+                # the table at a quarter, half and three quarters of every segment (the
+                # hand, on its plane at both ends, can dip toward the table between)
+                for t in TABLE_FRACTIONS:
+                    pts = mid if t == 0.5 else robot.points_ca(a + t * (b - a))
+                    rows = collision_rows(CA, model, pts, none)
+                    g_parts.append(ca.vertcat(*[r[0] for r in rows]))
+                    lbg.append(np.zeros(len(rows)))
+                    ubg.append(np.full(len(rows), np.inf))
+                    path_rows.append(np.zeros(len(rows), dtype=bool))
+                # the body at the next waypoint and at the midpoint, there with its
+                # clearance widened by a share of the Lipschitz bound of each point's
+                # motion over the segment
+                dq = ca.sqrt((b - a) ** 2 + 1e-8)
+                extra = [MIDPOINT_LIPSCHITZ * ca.dot(r, dq) for r in rho]
+                n_table = len(model.table_points)
+                for pts, ext in ((robot.points_ca(b), None), (mid, extra)):
+                    rows = collision_rows(CA, model, pts, model.pairs, extra=ext)[n_table:]
+                    body_parts.extend(r[0] for r in rows)
+        lbg_all, ubg_all = np.concatenate(lbg), np.concatenate(ubg)
         # The path rows (step length, workspace box) only bind when the belief pulls the
         # path about; with a constant belief they are lifted (infinite bounds: Ipopt
         # drops them) and the solution is checked against them instead.
-        rows = np.concatenate(path_rows)
-        self._lbg_free = np.where(rows, -np.inf, self._lbg)
-        self._ubg_free = np.where(rows, np.inf, self._ubg)
+        rows_mask = np.concatenate(path_rows)
+        self._bounds: dict[str, tuple[np.ndarray, ...]] = {}
+        self._bounds["base"] = (
+            lbg_all,
+            ubg_all,
+            np.where(rows_mask, -np.inf, lbg_all),
+            np.where(rows_mask, np.inf, ubg_all),
+        )
+        if body_parts:
+            nb = len(body_parts)
+            self._bounds["body"] = tuple(
+                np.concatenate([b, np.full(nb, v)])
+                for b, v in zip(self._bounds["base"], (0.0, np.inf, 0.0, np.inf), strict=True)
+            )
         self._max_step_sq = max_sq
         lo, hi = robot.limit_arrays()
         self._lbx = np.tile(lo, big_n - 1)
@@ -207,6 +260,9 @@ class Remp:
             "f": objective,
             "g": ca.vertcat(*g_parts),
         }
+        self._nlp_body: dict[str, Any] | None = None
+        if body_parts:
+            self._nlp_body = {**nlp, "g": ca.vertcat(*g_parts, *body_parts)}
         base: dict[str, Any] = {
             "print_level": 0,
             "sb": "yes",
@@ -228,12 +284,28 @@ class Remp:
                 "mu_init": 1e-5,
             },
         }
-        self._cold = ca.nlpsol("remp", "ipopt", nlp, opts)
-        self._warm = ca.nlpsol("remp_warm", "ipopt", nlp, warm)
+        self._opts = (opts, warm)
+        self._solvers: dict[str, tuple[Any, Any]] = {
+            "base": (
+                ca.nlpsol("remp", "ipopt", nlp, opts),
+                ca.nlpsol("remp_warm", "ipopt", nlp, warm),
+            )
+        }
         self.build_seconds = time.perf_counter() - t0
         self._ik: Any = None
 
     # -- helpers ---------------------------------------------------------------------
+    def _solver(self, kind: str, warm: bool = False) -> Any:
+        """The cold or warm solver of NLP ``kind`` ("base" or "body", built when first used)."""
+        if kind not in self._solvers:
+            assert self._nlp_body is not None
+            opts, warm_opts = self._opts
+            self._solvers[kind] = (
+                ca.nlpsol(f"remp_{kind}", "ipopt", self._nlp_body, opts),
+                ca.nlpsol(f"remp_{kind}_warm", "ipopt", self._nlp_body, warm_opts),
+            )
+        return self._solvers[kind][1 if warm else 0]
+
     @property
     def belief_points(self) -> np.ndarray:
         """Belief-grid nodes of shape (nbx * nby, 2), the order :meth:`solve` expects."""
@@ -257,6 +329,16 @@ class Remp:
             self._ik = ik_solver(self.robot)
         res = self._ik.solve_multi(target, [start_q] + pan_seeds(self.robot, target))
         return [res.q] if res.reached else []
+
+    def _nearest_turn(self, start_q: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """``goal`` with each unbounded (continuous) joint turned by whole turns to within
+        half a turn of the start: the same pose, reached without spinning the joint."""
+        lo, hi = self.robot.limit_arrays()
+        free = ~np.isfinite(lo) & ~np.isfinite(hi)
+        goal = np.asarray(goal, dtype=float).copy()
+        turn = np.round((goal - start_q) / (2 * np.pi))
+        goal[free] -= 2 * np.pi * turn[free]
+        return goal
 
     def _check_inputs(self, start_q, target, belief) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         start_q = np.asarray(start_q, dtype=float)
@@ -297,16 +379,8 @@ class Remp:
         start_q, target, belief = self._check_inputs(start_q, target, belief)
         p = np.concatenate([start_q, target, belief.ravel(order="F")])
         if warm_start is not None:
-            return self._run(
-                self._warm,
-                p,
-                warm_start._x,
-                start_q,
-                target,
-                check,
-                warm_start._lam_x,
-                warm_start._lam_g,
-            )
+            res = self._attempt(p, warm_start._x, start_q, target, False, warm_from=warm_start)
+            return res.raise_for_status() if check else res
         if init is not None:
             guesses = [np.asarray(init, dtype=float)]
         else:
@@ -317,7 +391,9 @@ class Remp:
                 return result.raise_for_status() if check else result
             big_n = self.params.n_waypoints
             s = np.linspace(0.0, 1.0, big_n)[:, None]
-            guesses = [start_q[None] + s * (np.asarray(g) - start_q)[None] for g in goals]
+            guesses = [
+                start_q[None] + s * (self._nearest_turn(start_q, g) - start_q)[None] for g in goals
+            ]
         constant = bool(np.ptp(belief) == 0.0)
         best: RempResult | None = None
         spent = 0.0
@@ -327,12 +403,7 @@ class Remp:
                     f"init: expected shape ({self.params.n_waypoints}, {self.robot.n_q}), "
                     f"got {guess.shape}"
                 )
-            res = self._run(self._cold, p, guess[1:].ravel(), start_q, target, False, free=constant)
-            if constant and not res.success and res.status in CONVERGED:
-                # converged outside the box or with a long step: solve with them bound
-                res2 = self._run(self._cold, p, res._x, start_q, target, False)
-                res2.seconds += res.seconds
-                res = res2
+            res = self._attempt(p, guess[1:].ravel(), start_q, target, constant)
             spent += res.seconds
             if best is None or (res.success, -res.objective) > (best.success, -best.objective):
                 best = res
@@ -346,19 +417,40 @@ class Remp:
         q = np.repeat(start_q[None], self.params.n_waypoints, axis=0)
         return RempResult(False, status, message, 0, 0.0, float("inf"), q, self.robot.ee_np(q))
 
-    def _run(
-        self, solver, p, x0, start_q, target, check, lam_x=None, lam_g=None, free: bool = False
+    def _attempt(
+        self, p, x0, start_q, target, free: bool, warm_from: RempResult | None = None
     ) -> RempResult:
+        """One solve from ``x0``, re-solved as needed: with the path rows bound (when they
+        were lifted), then with the body's rows (when the solution fails the checks)."""
+        kind = "base" if warm_from is None else warm_from._nlp
+        res = self._run(kind, p, x0, start_q, target, free, warm_from)
+        spent = res.seconds
+        if free and not res.success and _converged(res):
+            # converged outside the box or with a long step: solve with them bound
+            res = self._run(kind, p, res._x, start_q, target, False)
+            spent += res.seconds
+        if kind == "base" and "body" in self._bounds and not res.success and _converged(res):
+            # in the body's way (at or between waypoints): solve with its rows
+            res = self._run("body", p, res._x, start_q, target, False)
+            spent += res.seconds
+        res.seconds = spent
+        return res
+
+    def _run(
+        self, kind, p, x0, start_q, target, free: bool, warm_from: RempResult | None = None
+    ) -> RempResult:
+        lbg, ubg, lbg_free, ubg_free = self._bounds[kind]
         kwargs: dict[str, Any] = dict(
             x0=np.clip(x0, self._lbx, self._ubx),
             p=p,
             lbx=self._lbx,
             ubx=self._ubx,
-            lbg=self._lbg_free if free else self._lbg,
-            ubg=self._ubg_free if free else self._ubg,
+            lbg=lbg_free if free else lbg,
+            ubg=ubg_free if free else ubg,
         )
-        if lam_x is not None and lam_g is not None:
-            kwargs.update(lam_x0=lam_x, lam_g0=lam_g)
+        if warm_from is not None:
+            kwargs.update(lam_x0=warm_from._lam_x, lam_g0=warm_from._lam_g)
+        solver = self._solver(kind, warm=warm_from is not None)
         t0 = time.perf_counter()
         sol = solver(**kwargs)
         seconds = time.perf_counter() - t0
@@ -374,10 +466,18 @@ class Remp:
         worst = max(worst, float(outside), step)
         converged = bool(stats["success"]) or status in CONVERGED
         success = converged and err <= TERMINAL_TOLERANCE and worst <= CONSTRAINT_TOLERANCE
+        between = path_violation(self.robot, q) if success else 0.0
+        if success and between > CONSTRAINT_TOLERANCE:
+            success, status = False, BETWEEN
         if success:
             message = "solved"
         elif not converged:
             message = f"Ipopt did not converge to a solution from this start to {target.tolist()}"
+        elif between > CONSTRAINT_TOLERANCE:
+            message = (
+                f"solution rejected: the path between waypoints comes {between:.2e} m closer "
+                f"to the body or the table than the dense check allows"
+            )
         else:
             message = (
                 f"solution rejected: terminal error {err:.2e} m, constraint violation {worst:.2e}"
@@ -394,8 +494,14 @@ class Remp:
             _x=xv,
             _lam_x=np.asarray(sol["lam_x"]).ravel(),
             _lam_g=np.asarray(sol["lam_g"]).ravel(),
+            _nlp=kind,
         )
-        return result.raise_for_status() if check else result
+        return result
+
+
+def _converged(res: RempResult) -> bool:
+    """Ipopt converged (the result may still have failed the checks)."""
+    return res.status in CONVERGED or res.status == BETWEEN
 
 
 def build_remp(robot: Robot, params: RempParams | None = None) -> Remp:

@@ -185,6 +185,9 @@ class RobotStimuli:
     query_points: tuple[QueryPoint, ...]
     objects: tuple[GameObject, ...]
     conditions: dict[Condition, ConditionStimuli]
+    #: the robot's fixed body seen from above (workspace frame), for the drawing; None
+    #: for a robot that is only an arm
+    body: list[dict[str, Any]] | None = None
 
     @classmethod
     def from_json(cls, name: str, data: Mapping[str, Any], demos_per_robot: int) -> RobotStimuli:
@@ -239,6 +242,8 @@ class RobotStimuli:
                 statistics={k: v for k, v in raw.items() if k != "demos"},
             )
         grid = data.get("grid")
+        body = data.get("body")
+        _require(body is None or isinstance(body, list), where, "body must be a list")
         return cls(
             name=name,
             kind=str(data.get("kind", "planar")),
@@ -247,6 +252,7 @@ class RobotStimuli:
             links=links,
             workspace=dict(workspace),
             grid=None if grid is None else Grid(grid["x"], grid["y"], grid["reachable"]),
+            body=None if body is None else [dict(b) for b in body],
             query_points=points,
             objects=objects,
             conditions=conditions,
@@ -278,6 +284,7 @@ class RobotStimuli:
             "joint_names": self.joint_names,
             "links": [{"name": link["name"], "length": link["length"]} for link in self.links],
             "workspace": {"x": list(self.workspace["x"]), "y": list(self.workspace["y"])},
+            **({} if self.body is None else {"body": self.body}),
         }
 
     def to_json(self) -> dict[str, Any]:
@@ -293,6 +300,8 @@ class RobotStimuli:
         }
         if self.grid is not None:
             out["grid"] = self.grid.to_json()
+        if self.body is not None:
+            out["body"] = self.body
         return out
 
 

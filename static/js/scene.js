@@ -17,13 +17,18 @@ export function setupCanvas(canvas) {
   return { ctx, width, height };
 }
 
-// The robot's body seen from above, from what the demonstrations show: the base sits at
-// the origin and the arm's first display point (the same in every frame) is where the arm
-// is mounted. A planar arm is mounted on its base. An arm mounted away from the origin
-// (the PR2's right shoulder) hangs on a torso centred between the shoulders, on a base
-// whose front edge is the near edge of the table (the base stands at the table).
+// The robot's body seen from above. A robot whose stimuli carry its body (the PR2: base,
+// torso, head and tucked left arm, the same shapes the planner keeps its arm clear of)
+// is drawn from those shapes. Otherwise, from what the demonstrations show: the base sits
+// at the origin and the arm's first display point (the same in every frame) is where the
+// arm is mounted. A planar arm is mounted on its base. An arm mounted away from the
+// origin hangs on a torso centred between the shoulders, on a base whose front edge is
+// the near edge of the table (the base stands at the table).
 function robotBody(geometry, demos) {
   const [mx, my] = demos[0].frames[0][0];
+  if (Array.isArray(geometry.body) && geometry.body.length) {
+    return { mount: [mx, my], torso: null, base: null, shapes: geometry.body };
+  }
   if (Math.hypot(mx, my) < 1e-6) return { mount: [mx, my], torso: null, base: null };
   const half = Math.max(geometry.workspace.y[0], Math.abs(mx), Math.abs(my));
   return {
@@ -31,6 +36,16 @@ function robotBody(geometry, demos) {
     torso: { center: [0, my], radius: Math.abs(mx) },
     base: { x: [-half, half], y: [-half, half] },
   };
+}
+
+// The corners of a body shape's extent (for fitting the view).
+function shapeExtent(shape) {
+  if (shape.type === "box") return [[shape.x[0], shape.y[0]], [shape.x[1], shape.y[1]]];
+  const r = shape.radius;
+  return [
+    [Math.min(shape.a[0], shape.b[0]) - r, Math.min(shape.a[1], shape.b[1]) - r],
+    [Math.max(shape.a[0], shape.b[0]) + r, Math.max(shape.a[1], shape.b[1]) + r],
+  ];
 }
 
 // The world-to-pixel map: the workspace rectangle, the robot's body and every demonstrated
@@ -50,6 +65,12 @@ export function makeView(geometry, demos, width, height) {
   if (body.base) {
     xs.push(...body.base.x);
     ys.push(...body.base.y);
+  }
+  for (const shape of body.shapes || []) {
+    for (const [x, y] of shapeExtent(shape)) {
+      xs.push(x);
+      ys.push(y);
+    }
   }
   let x0 = Math.min(...xs);
   let x1 = Math.max(...xs);
@@ -107,6 +128,29 @@ export function drawRobot(ctx, view, pose, { faded = false } = {}) {
     ctx.fill();
     ctx.stroke();
   }
+  for (const [i, shape] of (body.shapes || []).entries()) {
+    ctx.fillStyle = i === 0 ? "#aab3c0" : BODY;
+    ctx.strokeStyle = BODY;
+    if (shape.type === "box") {
+      const [ax, ay] = view.toPx([shape.x[0], shape.y[1]]);
+      const [bx, by] = view.toPx([shape.x[1], shape.y[0]]);
+      ctx.lineWidth = 2;
+      ctx.beginPath();
+      ctx.roundRect(ax, ay, bx - ax, by - ay, 0.08 * Math.min(bx - ax, by - ay));
+      ctx.fill();
+      ctx.stroke();
+    } else {
+      const [ax, ay] = view.toPx(shape.a);
+      const [bx, by] = view.toPx(shape.b);
+      ctx.lineCap = "round";
+      ctx.lineWidth = 2 * shape.radius * view.scale;
+      ctx.strokeStyle = "#7d8797";
+      ctx.beginPath();
+      ctx.moveTo(ax, ay);
+      ctx.lineTo(bx + 0.01, by);
+      ctx.stroke();
+    }
+  }
   if (body.torso) {
     const [tx, ty] = view.toPx(body.torso.center);
     ctx.fillStyle = BODY;
@@ -117,7 +161,7 @@ export function drawRobot(ctx, view, pose, { faded = false } = {}) {
   const [mx, my] = px[0];
   ctx.fillStyle = BODY;
   ctx.beginPath();
-  ctx.arc(mx, my, body.torso ? LINK_PX : 2 * LINK_PX, 0, 2 * Math.PI);
+  ctx.arc(mx, my, body.torso || body.shapes ? LINK_PX : 2 * LINK_PX, 0, 2 * Math.PI);
   ctx.fill();
   ctx.lineCap = "round";
   ctx.lineJoin = "round";

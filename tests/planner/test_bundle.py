@@ -86,7 +86,8 @@ def test_bundle_schema(bundles):
     assert bundle["demos_per_robot"] == 4
     assert set(bundle["robots"]) == {"A", "B", "C"}
     for name, robot in bundle["robots"].items():
-        assert set(robot) == ROBOT_KEYS
+        # the PR2's stimuli carry its body, for the drawing
+        assert set(robot) == ROBOT_KEYS | ({"body"} if robot["kind"] == "pr2" else set())
         assert set(robot["conditions"]) == {"belief", "static", "traversal"}
         trav = robot["conditions"]["traversal"]
         assert set(trav) == {"seed", "simulated_iou_mean", "simulated_iou_se", "demos"}

@@ -7,6 +7,7 @@ import pytest
 from helpers import assert_valid_trajectory
 
 from planner import belief as bm
+from planner.body import collision_model, configuration_gap, path_violation
 from planner.config import Config
 from planner.reachability import ground_truth
 from planner.remp import RempError, build_remp, smooth_belief_np
@@ -82,15 +83,20 @@ def test_no_ik_solution_is_reported_not_planned():
 
 def test_pr2_trajectory_keeps_the_tool_on_its_plane_and_the_arm_off_table_and_body():
     robot, remp, starts, targets, target_q = setup("C")
-    res = remp.solve(starts[0], targets[3], np.full(remp.belief_shape, 0.5), goals=[target_q[3]])
-    pts = robot.points_np(res.q)
-    np.testing.assert_allclose(pts[:, -1, 2], robot.tool_plane_z, atol=1e-6)
-    top = robot.data["collision"]["table"]["top_z"]
-    elbow = [el.name for el in robot.chain].index("r_elbow_flex_joint")
-    assert np.all(pts[:, elbow, 2] >= top + 0.05 - 1e-6)
-    body = robot.data["collision"]["body"]
-    d = np.linalg.norm(pts[:, elbow, :2] - np.array(body["center_xy"]), axis=1)
-    assert np.all(d >= body["radius"] - 1e-6)
+    model = collision_model(robot)
+    for g in (1, 3):
+        res = remp.solve(
+            starts[0], targets[g], np.full(remp.belief_shape, 0.5), goals=[target_q[g]]
+        )
+        pts = robot.points_np(res.q)
+        np.testing.assert_allclose(pts[:, -1, 2], robot.tool_plane_z, atol=1e-6)
+        top = robot.data["collision"]["table"]["top_z"]
+        elbow = [el.name for el in robot.chain].index("r_elbow_flex_joint")
+        assert np.all(pts[:, elbow, 2] >= top + 0.05 - 1e-6)
+        # every waypoint keeps the clearance from the body and the table ...
+        assert configuration_gap(robot, res.q).min() >= model.clearance - 1e-5
+        # ... and so does the path between them, by the dense check
+        assert path_violation(robot, res.q) <= 1e-5
 
 
 def test_warm_start_resolve_takes_fewer_iterations():

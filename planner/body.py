@@ -1,0 +1,386 @@
+"""The PR2 as a body: its arm's links against the rest of the robot and the table.
+
+Everything here comes from the robot file's ``collision`` section (data, not code):
+
+- ``arm_links``: the moving arm's links as capsules (a segment between two chain
+  elements and a radius). Each is covered by ``samples`` spheres centred along it
+  (from ``start``, a fraction of the link, to its end); a sphere's radius is the
+  link's plus half the spacing between samples, so clearing a sphere clears its
+  part of the capsule.
+- ``body``: fixed obstacles in the base frame, axis-aligned boxes (``min``, ``max``).
+- ``tucked_left_arm``: the other arm, held at a fixed pose (``q``) on its own chain;
+  its ``shapes`` (spheres at a chain element, capsules between two) are placed by
+  forward kinematics at load time.
+- ``table``: a half-space at ``top_z``, checked at the links' end points (a
+  half-space's minimum over a segment is at an end).
+- ``clearance``: the gap (m) every check demands beyond touching.
+
+A configuration is collision-free when every sample sphere clears every shape, and
+every link end point clears the table, by ``clearance``. Between two waypoints
+:func:`path_violation` checks the joint-space segment densely: it is cut into sub-steps
+short enough (by the Lipschitz bound of every checked point's motion,
+``|dp| <= sum_j rho_j |dq_j|``) that no point moves more than half the clearance
+between two checked configurations, so a segment that passes keeps at least half the
+clearance everywhere along it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from planner.robot import MOVING_TYPES, Robot, _parse_chain, chain_frames
+
+NP = SimpleNamespace(fmax=np.maximum, fmin=np.minimum)
+
+
+@dataclass(frozen=True)
+class Shape:
+    """An obstacle: a box (``a`` = min corner, ``b`` = max corner) or a capsule
+    (segment ``a``-``b``, ``radius``; a sphere has ``a == b``), in the base frame."""
+
+    name: str
+    kind: str  # "box" | "capsule"
+    a: np.ndarray
+    b: np.ndarray
+    radius: float = 0.0
+
+    @property
+    def z_range(self) -> tuple[float, float]:
+        lo, hi = min(self.a[2], self.b[2]), max(self.a[2], self.b[2])
+        return lo - self.radius, hi + self.radius
+
+
+@dataclass(frozen=True)
+class Point:
+    """A checked point on the arm: ``fraction`` of the way from chain element ``i0`` to
+    ``i1``, with the radius it must keep clear and its Lipschitz bound per joint."""
+
+    label: str
+    i0: int
+    i1: int
+    fraction: float
+    radius: float
+    rho: np.ndarray  # (n_q,): |dp| <= sum_j rho[j] |dq_j|
+
+    def position(self, pts: list[Any]) -> list[Any]:
+        a, b = pts[self.i0], pts[self.i1]
+        f = self.fraction
+        return [a[k] + f * (b[k] - a[k]) if f else a[k] for k in range(3)]
+
+
+@dataclass(frozen=True)
+class CollisionModel:
+    clearance: float
+    table_top: float
+    table_points: list[Point]  # link end points against the table (radius = link's)
+    samples: list[Point]  # sample spheres against the body shapes
+    shapes: list[Shape]
+    pairs: np.ndarray  # (P, 2) (sample, shape) index pairs the NLP enforces
+    all_pairs: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2), int))
+
+    @property
+    def points(self) -> list[Point]:
+        return self.table_points + self.samples
+
+
+# -- geometry ---------------------------------------------------------------------------
+def squared_clearance(xp: Any, p: list[Any], shape: Shape) -> Any:
+    """Squared distance from point ``p`` to the box, or to the capsule's segment."""
+    acc: Any = 0.0
+    if shape.kind == "box":
+        for k in range(3):
+            e = xp.fmax(xp.fmax(float(shape.a[k]) - p[k], p[k] - float(shape.b[k])), 0.0)
+            acc = acc + e * e
+        return acc
+    d = shape.b - shape.a
+    dd = float(d @ d)
+    if dd == 0.0:
+        t: Any = 0.0
+    else:
+        dot: Any = 0.0
+        for k in range(3):
+            dot = dot + (p[k] - float(shape.a[k])) * float(d[k])
+        t = xp.fmin(xp.fmax(dot / dd, 0.0), 1.0)
+    for k in range(3):
+        e = p[k] - float(shape.a[k]) - t * float(d[k])
+        acc = acc + e * e
+    return acc
+
+
+def _chain_lengths(robot_chain) -> np.ndarray:
+    """|origin offset| of every chain element (a prismatic joint's slide included)."""
+    out = []
+    for el in robot_chain:
+        o = np.asarray(el.origin, float)
+        if el.type == "prismatic":
+            o = o + np.asarray(el.axis, float) * el.fixed_value
+        out.append(float(np.linalg.norm(o)))
+    return np.array(out)
+
+
+def _rho(robot: Robot, i0: int, i1: int, fraction: float) -> np.ndarray:
+    """Per joint: the largest speed of the point per unit joint speed (distance to the axis
+    bounded by the chain length from the joint to the point)."""
+    lengths = _chain_lengths(robot.chain)
+    moving = [k for k, el in enumerate(robot.chain) if el.type in MOVING_TYPES]
+
+    def reach(e: int, k: int) -> float:
+        return float(lengths[e + 1 : k + 1].sum()) if k > e else 0.0
+
+    return np.array([(1 - fraction) * reach(e, i0) + fraction * reach(e, i1) for e in moving])
+
+
+def _tucked_shapes(spec: dict[str, Any]) -> list[Shape]:
+    chain = _parse_chain(spec["chain"])
+    pts, _ = chain_frames(NUMPY_FK, chain, [float(v) for v in spec["q"]])
+    where = {el.name: np.array(p, dtype=float) for el, p in zip(chain, pts, strict=True)}
+    out = []
+    for s in spec["shapes"]:
+        if s["type"] == "sphere":
+            a = b = where[s["at"]]
+        elif s["type"] == "capsule":
+            a, b = where[s["from"]], where[s["to"]]
+        else:
+            raise ValueError(f"tucked arm shape {s['name']!r}: unknown type {s['type']!r}")
+        out.append(Shape(s["name"], "capsule", a.copy(), b.copy(), float(s["radius"])))
+    return out
+
+
+NUMPY_FK = SimpleNamespace(cos=np.cos, sin=np.sin)
+
+
+def body_shapes(robot: Robot) -> list[Shape]:
+    """Every fixed obstacle of the robot's body (boxes, then the tucked arm's shapes)."""
+    col = robot.data.get("collision") or {}
+    out = []
+    for s in col.get("body", []):
+        if s["type"] != "box":
+            raise ValueError(f"body shape {s['name']!r}: unknown type {s['type']!r}")
+        out.append(Shape(s["name"], "box", np.array(s["min"], float), np.array(s["max"], float)))
+    if "tucked_left_arm" in col:
+        out.extend(_tucked_shapes(col["tucked_left_arm"]))
+    return out
+
+
+_MODELS: dict[tuple[str, str], CollisionModel | None] = {}
+
+
+def collision_model(robot: Robot) -> CollisionModel | None:
+    """The robot's collision model (None without a ``collision`` section), built once."""
+    key = (robot.name, robot.sha256)
+    if key not in _MODELS:
+        _MODELS[key] = _build(robot) if "collision" in robot.data else None
+    return _MODELS[key]
+
+
+def _build(robot: Robot) -> CollisionModel:
+    col = robot.data["collision"]
+    names = [el.name for el in robot.chain]
+    table_points: list[Point] = []
+    samples: list[Point] = []
+    for link in col["arm_links"]:
+        i0, i1 = names.index(link["from"]), names.index(link["to"])
+        r = float(link["radius"])
+        start, n = float(link.get("start", 0.0)), int(link["samples"])
+        length = float(np.linalg.norm(_chain_lengths(robot.chain)[i0 + 1 : i1 + 1].sum()))
+        spacing = length * (1.0 - start) / n
+        for k in range(n):
+            f = start + (1.0 - start) * (k + 0.5) / n
+            samples.append(
+                Point(f"{link['name']}@{f:.3f}", i0, i1, f, r + spacing / 2, _rho(robot, i0, i1, f))
+            )
+        # the table: a half-space, so the link's end points (its start is the previous
+        # link's end, or the fixed shoulder) bound the whole link
+        table_points.append(Point(f"{link['name']}@end", i1, i1, 0.0, r, _rho(robot, i1, i1, 0.0)))
+    shapes = body_shapes(robot)
+    clearance = float(col["clearance"])
+    all_pairs = np.array([(i, j) for i in range(len(samples)) for j in range(len(shapes))], int)
+    pairs = _prune(robot, samples, shapes, clearance, float(col["table"]["top_z"]))
+    return CollisionModel(
+        clearance=clearance,
+        table_top=float(col["table"]["top_z"]),
+        table_points=table_points,
+        samples=samples,
+        shapes=shapes,
+        pairs=pairs,
+        all_pairs=all_pairs,
+    )
+
+
+PRUNE_DISTANCE = 0.15  # m: a pair farther apart than this in every probe configuration
+
+
+def _prune(
+    robot: Robot, samples: list[Point], shapes: list[Shape], clearance: float, top: float
+) -> np.ndarray:
+    """The (sample, shape) pairs the NLP carries: those that come within
+    :data:`PRUNE_DISTANCE` of touching in some of a fixed set of probe configurations
+    (seeded, within the limits, tool within 5 cm of its plane, arm above the table).
+
+    A heuristic that only saves constraints: every solution is re-checked against all
+    pairs (:func:`path_violation`), so a pair left out can make a solve fail, never pass.
+    """
+    rng = np.random.default_rng(0)
+    lo, hi = robot.limit_arrays()
+    lo = np.where(np.isfinite(lo), lo, -np.pi)
+    hi = np.where(np.isfinite(hi), hi, np.pi)
+    q = lo + rng.uniform(size=(200_000, robot.n_q)) * (hi - lo)
+    pts = robot.points_np(q)
+    plane = robot.tool_plane_z
+    keep = np.ones(len(q), dtype=bool)
+    if plane is not None:
+        keep &= np.abs(pts[:, -1, 2] - plane) < 0.05
+    names = [el.name for el in robot.chain]
+    for link in robot.data["collision"]["arm_links"]:
+        keep &= pts[:, names.index(link["to"]), 2] >= top + float(link["radius"])
+    pts = pts[keep]
+    out = []
+    for i, s in enumerate(samples):
+        p = [pts[:, s.i0, k] + s.fraction * (pts[:, s.i1, k] - pts[:, s.i0, k]) for k in range(3)]
+        for j, shape in enumerate(shapes):
+            gap = np.sqrt(squared_clearance(NP, p, shape)) - shape.radius - s.radius - clearance
+            if len(gap) == 0 or gap.min() < PRUNE_DISTANCE:
+                out.append((i, j))
+    return np.array(out, dtype=int).reshape(-1, 2)
+
+
+# -- rows for the NLP (generic over NumPy and CasADi) ---------------------------------------
+def collision_rows(
+    xp: Any,
+    model: CollisionModel,
+    pts: list[Any],
+    pairs: np.ndarray,
+    extra: list[Any] | None = None,
+) -> list[tuple[Any, str]]:
+    """Expressions ``>= 0`` for one configuration's chain positions ``pts``: the table
+    (z above the top by radius + clearance) and every (sample, shape) pair
+    (squared distance minus the squared radius + clearance). ``extra`` (one per
+    point of :attr:`CollisionModel.points`) adds to the clearance."""
+    rows: list[tuple[Any, str]] = []
+    n_table = len(model.table_points)
+    for k, tp in enumerate(model.table_points):
+        margin = model.clearance + (0.0 if extra is None else extra[k])
+        z = tp.position(pts)[2]
+        rows.append((z - (model.table_top + tp.radius + margin), f"table:{tp.label}"))
+    positions = [s.position(pts) for s in model.samples]
+    for i, j in pairs:
+        s, shape = model.samples[i], model.shapes[j]
+        need: Any = shape.radius + s.radius + model.clearance
+        if extra is not None:
+            need = need + extra[n_table + i]
+        rows.append(
+            (squared_clearance(xp, positions[i], shape) - need * need, f"{shape.name}:{s.label}")
+        )
+    return rows
+
+
+# -- the dense check (NumPy) ------------------------------------------------------------------
+def _gaps(model: CollisionModel, pts: np.ndarray) -> np.ndarray:
+    """Clearance left (m) beyond the demanded one, per configuration, shape (M,) for chain
+    positions (M, n_elements, 3): the minimum over every check (all pairs)."""
+    cols = [pts[:, :, k] for k in range(3)]
+    per = [[c[:, e] for c in cols] for e in range(pts.shape[1])]
+    worst = np.full(len(pts), np.inf)
+    for tp in model.table_points:
+        z = tp.position(per)[2]
+        worst = np.minimum(worst, z - (model.table_top + tp.radius))
+    positions = [s.position(per) for s in model.samples]
+    for i, j in model.all_pairs:
+        s, shape = model.samples[i], model.shapes[j]
+        d = np.sqrt(squared_clearance(NP, positions[i], shape))
+        worst = np.minimum(worst, d - shape.radius - s.radius)
+    return worst
+
+
+def configuration_gap(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """Gap (m) between the arm and the nearest of the table and the body, per
+    configuration (M, n_q); the demanded clearance is not subtracted."""
+    model = collision_model(robot)
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    if model is None:
+        return np.full(len(q), np.inf)
+    return _gaps(model, robot.points_np(q))
+
+
+def substeps(model: CollisionModel, dq: np.ndarray) -> np.ndarray:
+    """Sub-steps per segment (joint steps dq of shape (S, n_q)) so that no checked point
+    moves more than half the clearance between two consecutive checked configurations."""
+    rho = np.stack([p.rho for p in model.points])  # (P, n_q)
+    reach = (np.abs(dq) @ rho.T).max(axis=1)  # (S,) the largest displacement bound
+    return np.maximum(1, np.ceil(reach / model.clearance)).astype(int)
+
+
+def path_violation(robot: Robot, q: np.ndarray) -> float:
+    """Largest collision violation (m) along the joint-space path through waypoints q (N, n_q).
+
+    Each segment is checked at sub-steps (:func:`substeps`); at each the demanded gap is
+    half the clearance plus the most any point can move to the middle of a sub-step, so
+    0 means the whole path keeps at least half the clearance from the body and the table
+    (a robot without a collision model has none).
+    """
+    model = collision_model(robot)
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    if model is None or len(q) < 2:
+        return 0.0 if model is None else max(0.0, -float(configuration_gap(robot, q).min()))
+    dq = np.diff(q, axis=0)
+    k = substeps(model, dq)
+    rho = np.stack([p.rho for p in model.points])
+    reach = (np.abs(dq) @ rho.T).max(axis=1)
+    configs, need = [], []
+    for i, n in enumerate(k):
+        t = np.arange(n + (1 if i == len(k) - 1 else 0)) / n
+        configs.append(q[i] + t[:, None] * dq[i])
+        need.append(np.full(len(t), model.clearance / 2 + reach[i] / (2 * n)))
+    qq, demand = np.concatenate(configs), np.concatenate(need)
+    gap = _gaps(model, robot.points_np(qq))
+    return float(max(0.0, (demand - gap).max()))
+
+
+def dense_check_count(robot: Robot, q: np.ndarray) -> int:
+    """How many configurations :func:`path_violation` checks for waypoints q (N, n_q)."""
+    model = collision_model(robot)
+    if model is None:
+        return len(q)
+    return int(substeps(model, np.diff(np.asarray(q, float), axis=0)).sum()) + 1
+
+
+def body_footprint(robot: Robot) -> list[dict[str, Any]]:
+    """The body seen from above in the workspace frame, for the participant's drawing:
+    boxes as ``{"name", "type": "box", "x": [lo, hi], "y": [lo, hi]}``, capsules (the tucked
+    arm) as ``{"name", "type": "capsule", "a": [x, y], "b": [x, y], "radius"}``. Only
+    shapes that rise above the table top (what a participant sees over the table's edge)
+    and the base (what they stand on)."""
+    model = collision_model(robot)
+    if model is None:
+        return []
+    out: list[dict[str, Any]] = []
+    for shape in model.shapes:
+        if shape.z_range[1] <= model.table_top and shape.name != "base":
+            continue
+        if shape.kind == "box":
+            corners = robot.to_workspace(np.stack([shape.a, shape.b]))
+            lo, hi = corners.min(axis=0), corners.max(axis=0)
+            out.append(
+                {
+                    "name": shape.name,
+                    "type": "box",
+                    "x": [float(lo[0]), float(hi[0])],
+                    "y": [float(lo[1]), float(hi[1])],
+                }
+            )
+        else:
+            a, b = robot.to_workspace(np.stack([shape.a, shape.b]))
+            out.append(
+                {
+                    "name": shape.name,
+                    "type": "capsule",
+                    "a": [float(a[0]), float(a[1])],
+                    "b": [float(b[0]), float(b[1])],
+                    "radius": shape.radius,
+                }
+            )
+    return out

@@ -1,0 +1,157 @@
+"""The PR2 as a body: the tucked left arm, head and torso block the right arm, along
+paths as well as at waypoints, and the ground truth and REMP use the same model."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from planner.body import body_shapes, collision_model, configuration_gap, path_violation
+from planner.constraints import constraint_violation
+from planner.reachability import classify_points
+from planner.robot import load_robot
+
+# A configuration whose forearm is in the tucked left arm's shoulder, one whose arm is in
+# the head (found by a seeded search over the joint limits; every other check clears)
+IN_LEFT_SHOULDER = [0.259, -0.004, -1.362, -1.79, 0.73, -0.286, 2.404]
+IN_HEAD = [0.227, -0.34, -0.509, -1.972, -1.9, -0.569, -0.753]
+# two configurations that both clear everything, the upper arm rolling between them
+# through the head
+ROLL_A = [0.227, -0.34, -1.034, -1.972, -1.9, -0.569, -0.753]
+ROLL_B = [0.227, -0.34, 0.316, -1.972, -1.9, -0.569, -0.753]
+
+
+def without_body(tmp_path, keep: tuple[str, ...] = ()):
+    """Robot C with no body (only the table), keeping the body boxes named in ``keep``."""
+    robot = load_robot("C")
+    data = json.loads(robot.path.read_text())
+    col = data["collision"]
+    col["body"] = [b for b in col["body"] if b["name"] in keep]
+    col.pop("tucked_left_arm")
+    path = tmp_path / "C-no-body.json"
+    path.write_text(json.dumps(data))
+    return load_robot(path)
+
+
+def test_the_body_is_the_robot_files_shapes():
+    robot = load_robot("C")
+    names = [s.name for s in body_shapes(robot)]
+    for part in ("base", "torso_lower", "torso_upper", "head", "l_shoulder_pan_link"):
+        assert part in names
+    # the tucked left arm is placed by forward kinematics at its tucked pose: the upper
+    # arm hangs from the left shoulder down to the elbow, the forearm crosses in front
+    arm = {s.name: s for s in body_shapes(robot) if s.kind == "capsule"}
+    np.testing.assert_allclose(arm["l_upper_arm"].a, [0.05, 0.194, 0.8907], atol=2e-3)
+    assert arm["l_upper_arm"].b[2] < 0.6 and arm["l_forearm"].b[1] < 0  # across the body
+    assert (
+        load_robot("A").data.get("collision") is None and collision_model(load_robot("A")) is None
+    )
+
+
+@pytest.mark.parametrize("q", [IN_LEFT_SHOULDER, IN_HEAD], ids=["left arm", "head"])
+def test_the_tucked_arm_and_head_block_a_path_that_went_through_them(q, tmp_path):
+    robot, bare = load_robot("C"), without_body(tmp_path)
+    q = np.array(q)
+    start = robot.neutral_q
+    path = np.linspace(start, q, 8)
+    # without the body (the table only) nothing is in the way ...
+    assert configuration_gap(bare, q)[0] > 0.01
+    assert path_violation(bare, np.array([q, q])) == 0.0
+    # ... with it the configuration, and any path through it, is in collision
+    assert configuration_gap(robot, q)[0] < -0.02
+    assert constraint_violation(robot, q[None])[0] > 0
+    assert path_violation(robot, path) > 0.02
+
+
+def test_the_base_blocks_an_arm_below_the_table_edge(tmp_path):
+    # the base's box alone (no table, which would hide it) stops a hand lowered onto it
+    robot = without_body(tmp_path, keep=("base",))
+    model = collision_model(robot)
+    assert model is not None
+    from planner.body import NP, Shape, squared_clearance
+
+    base = next(s for s in model.shapes if s.name == "base")
+    assert isinstance(base, Shape)
+    inside = [np.array([0.2]), np.array([0.0]), np.array([0.2])]
+    above = [np.array([0.2]), np.array([0.0]), np.array([0.4])]
+    assert squared_clearance(NP, inside, base)[0] == 0.0
+    assert squared_clearance(NP, above, base)[0] == pytest.approx((0.4 - 0.281) ** 2)
+
+
+def test_a_segment_free_at_both_ends_but_through_the_head_between_is_caught():
+    robot = load_robot("C")
+    a, b = np.array(ROLL_A), np.array(ROLL_B)
+    # both waypoints keep the clearance: a check at the waypoints alone passes
+    gaps = configuration_gap(robot, np.stack([a, b]))
+    assert np.all(gaps > collision_model(robot).clearance)
+    # the middle of the segment is in the head
+    assert configuration_gap(robot, (a + b) / 2)[0] < -0.02
+    # the subdivided check catches it, and a short hop that stays clear passes
+    assert path_violation(robot, np.stack([a, b])) > 0.02
+    assert path_violation(robot, np.stack([a, a + 0.01 * (b - a)])) == 0.0
+
+
+def test_the_dense_check_subdivides_by_the_lipschitz_bound():
+    from planner.body import dense_check_count, substeps
+
+    robot = load_robot("C")
+    model = collision_model(robot)
+    a, b = np.array(ROLL_A), np.array(ROLL_B)
+    k = substeps(model, (b - a)[None])[0]
+    # no checked point moves more than half the clearance to the middle of a sub-step
+    rho = np.stack([p.rho for p in model.points])
+    assert (rho @ np.abs(b - a)).max() / (2 * k) <= model.clearance / 2 + 1e-12
+    assert dense_check_count(robot, np.stack([a, b])) == k + 1
+    # the bound holds: sampled motion of every checked point over the segment is below it
+    t = np.linspace(0, 1, 200)[:, None]
+    pts = robot.points_np(a + t * (b - a))
+    for p, r in zip(model.points, rho, strict=True):
+        pos = pts[:, p.i0] + p.fraction * (pts[:, p.i1] - pts[:, p.i0])
+        moved = np.linalg.norm(pos - pos[0], axis=1).max()
+        assert moved <= r @ np.abs(b - a) + 1e-9
+
+
+def test_ground_truth_excludes_points_only_reachable_through_the_body(tmp_path):
+    # a pillar added to the body over two reachable table points: the ground truth
+    # (the same IK, now with the pillar) calls them unreachable, and the points beside
+    # the pillar stay reachable
+    robot = load_robot("C")
+    points = np.array([[0.2, 0.5], [0.2, 0.6], [-0.3, 0.65]])
+    before = classify_points(robot, points)
+    assert before.all()
+    data = json.loads(robot.path.read_text())
+    x_bf = [0.45, 0.65]  # workspace y 0.5-0.6 is base x 0.5-0.6
+    y_bf = [-0.25, -0.15]  # workspace x 0.2 is base y -0.2
+    data["collision"]["body"].append(
+        {
+            "name": "pillar",
+            "type": "box",
+            "min": [x_bf[0], y_bf[0], 0.70],
+            "max": [x_bf[1], y_bf[1], 1.5],
+        }
+    )
+    path = tmp_path / "C-pillar.json"
+    path.write_text(json.dumps(data))
+    after = classify_points(load_robot(path), points)
+    assert after.tolist() == [False, False, True]
+
+
+def test_the_drawing_gets_the_models_body_one_piece_at_the_table_edge():
+    from planner.body import body_footprint
+
+    robot = load_robot("C")
+    shapes = body_footprint(robot)
+    boxes = {s["name"]: s for s in shapes if s["type"] == "box"}
+    base = boxes["base"]
+    # the base stands at the table: its front edge within 5 cm of the table's near edge
+    assert abs(base["y"][1] - robot.workspace["y"][0]) < 0.05
+    # every other part overlaps the base seen from above: one connected body
+    for s in shapes:
+        lo = s["x"][0] if s["type"] == "box" else min(s["a"][0], s["b"][0]) - s["radius"]
+        hi = s["x"][1] if s["type"] == "box" else max(s["a"][0], s["b"][0]) + s["radius"]
+        assert lo < base["x"][1] and hi > base["x"][0], s["name"]
+    # only what rises above the table top (and the base) is drawn: not the tucked forearm
+    assert "l_forearm" not in {s["name"] for s in shapes}
+    assert body_footprint(load_robot("A")) == []
