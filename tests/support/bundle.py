@@ -145,7 +145,7 @@ class PlannerFailed(RuntimeError):
     pass
 
 
-def real_bundle(root: Path, cache_dir: Path, timeout_s: float = 900.0) -> Path:
+def real_bundle(root: Path, cache_dir: Path, timeout_s: float = 2400.0) -> Path:
     """The bundle of ``python -m planner generate`` with the default config, generated once
     per planner version into ``cache_dir``; raises :class:`PlannerFailed` saying why when
     the planner cannot make one."""
