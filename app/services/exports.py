@@ -27,7 +27,7 @@ from datetime import UTC, datetime
 from itertools import groupby
 from typing import IO, Any
 
-from sqlalchemy import and_, select
+from sqlalchemy import and_, literal, select
 from sqlalchemy.orm import Session
 
 from app.models import (
@@ -397,74 +397,56 @@ def _observations(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
     return rows
 
 
-def _estimates(session: Session, o: ExportOptions) -> Iterator[dict[str, Any]]:
-    """Streamed: at 10,000 participants this is about a million rows."""
+def _point_answers(
+    session: Session, o: ExportOptions, table: type[Estimate] | type[Probe]
+) -> Iterator[dict[str, Any]]:
+    """Streamed (at 10,000 participants the estimates are about a million rows): one row
+    per participant, robot, (probe,) and query point, with the point and its truth."""
     set_ids = session.scalars(select(Participant.stimulus_set_id).where(_where(o)).distinct()).all()
     points = _query_points(session, set_ids)
+    probe = table.probe if table is Probe else literal(None)
+    order = (table.participant_id, table.robot, *((table.probe,) if table is Probe else ()))
     query = (
         select(
             Participant.public_id,
             Participant.stimulus_set_id,
-            Estimate.robot,
-            Estimate.query_index,
-            Estimate.selected,
-            Estimate.created_at,
+            table.robot,
+            probe,
+            table.query_index,
+            table.selected,
+            table.created_at,
         )
-        .join(Participant, Participant.id == Estimate.participant_id)
+        .join(Participant, Participant.id == table.participant_id)
         .where(_where(o))
-        .order_by(Estimate.participant_id, Estimate.robot, Estimate.query_index)
+        .order_by(*order, table.query_index)
     )
-    for public_id, set_id, robot, index, selected, created_at in session.execute(
+    for public_id, set_id, robot, t, index, selected, created_at in session.execute(
         query, execution_options={"yield_per": 10_000}
     ):
         point = points.get((set_id, robot, index), {})
         reachable = point.get("reachable")
-        yield {
-            "participant_id": public_id,
-            "robot": robot,
+        row: dict[str, Any] = {"participant_id": public_id, "robot": robot}
+        if table is Probe:
+            row["probe"] = t
+        row |= {
             "query_index": index,
             "x": point.get("x"),
             "y": point.get("y"),
             "selected": bool(selected),
             "reachable": None if reachable is None else bool(reachable),
-            "correct": None if reachable is None else bool(selected) == bool(reachable),
-            "created_at": _iso(created_at),
         }
+        if table is Estimate:
+            row["correct"] = None if reachable is None else bool(selected) == bool(reachable)
+        row["created_at"] = _iso(created_at)
+        yield row
+
+
+def _estimates(session: Session, o: ExportOptions) -> Iterator[dict[str, Any]]:
+    return _point_answers(session, o, Estimate)
 
 
 def _probes(session: Session, o: ExportOptions) -> Iterator[dict[str, Any]]:
-    set_ids = session.scalars(select(Participant.stimulus_set_id).where(_where(o)).distinct()).all()
-    points = _query_points(session, set_ids)
-    query = (
-        select(
-            Participant.public_id,
-            Participant.stimulus_set_id,
-            Probe.robot,
-            Probe.probe,
-            Probe.query_index,
-            Probe.selected,
-            Probe.created_at,
-        )
-        .join(Participant, Participant.id == Probe.participant_id)
-        .where(_where(o))
-        .order_by(Probe.participant_id, Probe.robot, Probe.probe, Probe.query_index)
-    )
-    for public_id, set_id, robot, probe, index, selected, created_at in session.execute(
-        query, execution_options={"yield_per": 10_000}
-    ):
-        point = points.get((set_id, robot, index), {})
-        reachable = point.get("reachable")
-        yield {
-            "participant_id": public_id,
-            "robot": robot,
-            "probe": probe,
-            "query_index": index,
-            "x": point.get("x"),
-            "y": point.get("y"),
-            "selected": bool(selected),
-            "reachable": None if reachable is None else bool(reachable),
-            "created_at": _iso(created_at),
-        }
+    return _point_answers(session, o, Probe)
 
 
 def _planned_demos(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
