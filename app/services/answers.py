@@ -383,14 +383,7 @@ def submit_estimate(
     selected: Sequence[int],
     now: datetime,
 ) -> None:
-    for i, index in enumerate(selected):
-        if not 0 <= index < robot.n_queries:
-            raise InvalidAnswer(
-                ("body", "selected", i), f"query points are 0..{robot.n_queries - 1}"
-            )
-    if len(set(selected)) != len(selected):
-        raise InvalidAnswer(("body", "selected"), "each query point may be selected once")
-    chosen = set(selected)
+    chosen = _check_selection(robot, selected)
     with _answering(db, participant, now):
         if _position(participant, "estimate", robot.name) == "past":
             stored = set(
