@@ -60,7 +60,7 @@ from planner.simulation import (
     run_tasks,
     write_atomic,
 )
-from planner.taskplan import Demo, Pair, Planner, select
+from planner.taskplan import Pair, Planner, greedy_step, select
 
 __all__ = [
     "CASES",
@@ -179,31 +179,6 @@ def fit_probes(
         intervals=False,
         bounds=bounds,
     )
-
-
-def greedy_step(
-    planner: Planner, paths: Sequence[np.ndarray], used: set[Pair], cost: str = "belief"
-) -> Demo:
-    """One step of the greedy selection (:func:`planner.taskplan.greedy`) after ``paths``:
-    the unused pair whose trajectory leaves the lowest sigma under ``planner.model``."""
-    paths = list(paths)
-    best: tuple[float, Demo] | None = None
-    for pair in planner.pairs:
-        if pair in used:
-            continue
-        demo = planner.demo(pair, paths, cost)
-        if demo is None:
-            continue
-        sigma = planner.sigma(paths + [demo.path])
-        if best is None or sigma < best[0]:
-            best = (sigma, demo)
-    if best is None:
-        last = planner.failures[-1] if planner.failures else "none"
-        raise PlannerError(
-            f"robot {planner.robot.name}: no candidate pair could be planned for demo "
-            f"{len(paths) + 1}; last failure: {last}"
-        )
-    return best[1]
 
 
 def run_sequence(

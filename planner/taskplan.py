@@ -214,31 +214,42 @@ def remp_t(planner: Planner, pairs: Sequence[Pair], cost: str) -> list[Demo]:
     return demos
 
 
+def greedy_step(
+    planner: Planner, paths: Sequence[np.ndarray], used: set[Pair], cost: str = "belief"
+) -> Demo:
+    """One step of :func:`greedy` after ``paths``: the unused pair whose trajectory leaves
+    the lowest sigma under ``planner.model`` (ties: first). The adaptive planner takes
+    its steps one at a time with this."""
+    paths = list(paths)
+    best: tuple[float, Demo] | None = None
+    for pair in planner.pairs:
+        if pair in used:
+            continue
+        demo = planner.demo(pair, paths, cost)
+        if demo is None:
+            continue
+        sigma = planner.sigma(paths + [demo.path])
+        if best is None or sigma < best[0]:
+            best = (sigma, demo)
+    if best is None:
+        last = planner.failures[-1] if planner.failures else "none"
+        raise PlannerError(
+            f"robot {planner.robot.name}: no candidate pair could be planned for demo "
+            f"{len(paths) + 1}; last failure: {last}"
+        )
+    return best[1]
+
+
 def greedy(planner: Planner, n_demos: int, cost: str) -> list[Demo]:
     """At each t the unused pair whose trajectory leaves the lowest sigma (ties: first)."""
     planner.begin()
     demos: list[Demo] = []
     used: set[Pair] = set()
-    for t in range(n_demos):
-        paths = [d.path for d in demos]
-        best: tuple[float, Demo] | None = None
-        for pair in planner.pairs:
-            if pair in used:
-                continue
-            demo = planner.demo(pair, paths, cost)
-            if demo is None:
-                continue
-            sigma = planner.sigma(paths + [demo.path])
-            if best is None or sigma < best[0]:
-                best = (sigma, demo)
-        if best is None:
-            raise PlannerError(
-                f"robot {planner.robot.name}: no candidate pair could be planned for demo {t + 1}; "
-                f"last failure: {planner.failures[-1] if planner.failures else 'none'}"
-            )
-        demos.append(best[1])
-        assert best[1].pair is not None
-        used.add(best[1].pair)
+    for _ in range(n_demos):
+        demo = greedy_step(planner, [d.path for d in demos], used, cost)
+        demos.append(demo)
+        assert demo.pair is not None
+        used.add(demo.pair)
     return demos
 
 
