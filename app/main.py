@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -11,7 +12,13 @@ from fastapi.staticfiles import StaticFiles
 
 from app import __version__
 from app.config import PROJECT_ROOT, Settings, get_settings
-from app.db import PRIVATE_DIR_MODE, get_engine, get_sessionmaker, make_private
+from app.db import (
+    AUTOCOMMIT_READS,
+    PRIVATE_DIR_MODE,
+    get_engine,
+    get_sessionmaker,
+    make_private,
+)
 from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import BodyLimit, SecurityHeadersMiddleware
 from app.services import hit_expiry
@@ -47,6 +54,11 @@ def _start_live_planning(app: FastAPI) -> None:
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     _start_live_planning(app)
+    # What start-up built (modules, routes, the stimuli's views) lives as long as the
+    # server: frozen out of the garbage collector's generations, it is no longer walked by
+    # each full collection that requests' short-lived objects set off.
+    gc.collect()
+    gc.freeze()
     yield
     from app.services import adaptive
 
@@ -75,9 +87,12 @@ def create_app(settings: Settings | None = None, platforms: Platforms | None = N
     app.state.sessionmaker = get_sessionmaker(settings.resolved_database_url)
     # The participant API works on Core connections of the same engine (no ORM session).
     app.state.engine = get_engine(settings.resolved_database_url)
+    app.state.participant_engine = app.state.engine.execution_options(**AUTOCOMMIT_READS)
     app.state.platforms = platforms or Platforms.from_settings(settings)
-    # Closing recruitment on this database expires the MTurk HIT (MTurk credentials only).
-    hit_expiry.install(app.state.engine, app.state.platforms)
+    # Closing recruitment on this database expires the MTurk HIT (MTurk credentials only),
+    # whichever of the two engines the closing request worked on.
+    for engine in (app.state.engine, app.state.participant_engine):
+        hit_expiry.install(engine, app.state.platforms)
     # The largest real body (an estimate, a page event, the demographics' feedback) is a
     # few KiB; anything far beyond is refused with 413 before it is read into memory.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

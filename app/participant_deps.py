@@ -24,7 +24,6 @@ from fastapi.routing import APIRoute
 from sqlalchemy import Connection, Engine
 
 from app.config import Settings
-from app.db import AUTOCOMMIT_READS
 from app.ratelimit import RateLimiter
 from app.services.answers import touch
 from app.services.assignment import abandonment_sweep
@@ -80,13 +79,14 @@ class ParticipantRequest:
 def participant_request(request: Request) -> Iterator[ParticipantRequest]:
     settings: Settings = request.app.state.settings
     token = _token(request)
-    engine: Engine = request.app.state.engine
+    # The engine's options are AUTOCOMMIT_READS (set once; see app.main).
+    engine: Engine = request.app.state.participant_engine
     # Taken from the pool here and given back as soon as the route has returned its
     # answer. The route runs on the event loop right after this, so no transaction is
     # held across a wait. Its reads need no snapshot (on SQLite they run outside a
     # transaction): an answer claims the participant's row under the write lock, which
     # re-checks what was read here.
-    with engine.connect().execution_options(**AUTOCOMMIT_READS) as db:
+    with engine.connect() as db:
         participant = by_token_hash(db, hash_token(token))
         if participant is None:
             raise _unauthorized("Unknown session: please open the study from its link again.")

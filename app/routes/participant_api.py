@@ -20,7 +20,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from app.deps import SessionDep, SettingsDep
+from app.deps import SettingsDep
 from app.participant_deps import (
     SESSION_COOKIE,
     ParticipantRequest,
@@ -83,7 +83,6 @@ async def create_session(
     body: SessionCreate,
     request: Request,
     response: Response,
-    session: SessionDep,
     settings: SettingsDep,
     config: StudyConfigDep,
 ) -> dict[str, Any]:
@@ -105,18 +104,20 @@ async def create_session(
         turk_submit_to=body.turk_submit_to,
         condition=body.condition,
     )
-    participant, created = arrive(
-        session,
-        arrival,
-        now=_now(),
-        active_cutoff=timedelta(minutes=settings.active_cutoff_minutes),
-        abandon_after=timedelta(minutes=settings.abandon_after_minutes),
-        secret_key=settings.secret_key,
-        study_config_hash=config.hash,
-        reservation=timedelta(minutes=settings.reservation_minutes),
-        conditions=config.conditions,
-        probes=config.probes,
-    )
+    # A Core connection, as the session's own requests have (see app.participant_deps).
+    with request.app.state.participant_engine.connect() as db:
+        participant, created = arrive(
+            db,
+            arrival,
+            now=_now(),
+            active_cutoff=timedelta(minutes=settings.active_cutoff_minutes),
+            abandon_after=timedelta(minutes=settings.abandon_after_minutes),
+            secret_key=settings.secret_key,
+            study_config_hash=config.hash,
+            reservation=timedelta(minutes=settings.reservation_minutes),
+            conditions=config.conditions,
+            probes=config.probes,
+        )
     token = derive_token(settings.secret_key, participant.public_id)
     if not created:
         response.status_code = 200

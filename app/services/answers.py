@@ -35,6 +35,7 @@ from app.models import (
     Probe,
     Rating,
 )
+from app.prepared import Prepared
 from app.services.assignment import close_if_targets_met
 from app.services.flow import Step, index_of, step_at
 from app.services.participant_state import ParticipantState, claim, save
@@ -94,19 +95,18 @@ def _describe(step: Step) -> str:
 
 
 def _insert(db: Connection, model: type[Base], *rows: dict[str, Any]) -> None:
-    """Write rows at once, in the open transaction, as Core statements on the table: the
-    answers' rows are never read back as objects, and the ORM's bulk path cost more than
-    the insert."""
-    db.execute(_INSERTS[model], list(rows))
+    """Write rows at once, in the open transaction: the answers' rows are never read back
+    as objects, and the insert runs on the driver (see :mod:`app.prepared`)."""
+    _INSERTS[model].insert(db, rows)
 
 
-class _Inserts(dict[type[Base], Any]):
-    """One INSERT statement per table, built on first use: building a statement costs
-    more than executing a cached one."""
+class _Inserts(dict[type[Base], Prepared]):
+    """One INSERT statement per table, built on first use (inline: the ids of the new rows
+    are not fetched)."""
 
-    def __missing__(self, model: type[Base]) -> Any:
+    def __missing__(self, model: type[Base]) -> Prepared:
         table: Table = model.__table__  # type: ignore[assignment]
-        statement = self[model] = insert(table)
+        statement = self[model] = Prepared(insert(table).inline())
         return statement
 
 
@@ -252,7 +252,7 @@ def submit_instructions(
             if wrong:
                 raise AnswerConflict("The comprehension check was already passed.")
             return True, []
-        attempts = db.scalar(_ATTEMPTS, {"participant_id": participant.id}) or 0
+        attempts = _ATTEMPTS.scalar(db, {"participant_id": participant.id}) or 0
         if attempts >= MAX_INSTRUCTION_ATTEMPTS:
             raise TooManyAnswers(
                 f"The comprehension check was tried {attempts} times, the most this study "
@@ -278,7 +278,7 @@ def submit_instructions(
 # script filling the database.
 MAX_INSTRUCTION_ATTEMPTS = 20
 MAX_VIEWS_PER_ROBOT = 60
-_ATTEMPTS = (
+_ATTEMPTS = Prepared(
     select(func.count())
     .select_from(InstructionAttempt)
     .where(InstructionAttempt.participant_id == bindparam("participant_id"))
@@ -316,7 +316,7 @@ def record_view(
     split = participant.probe_steps > 0
     with _answering(db, participant, now):
         position = _position(participant, "calibration", robot.name, demo_index if split else None)
-        reports = db.execute(_VIEWS, {"participant_id": participant.id, "robot": robot.name}).all()
+        reports = _VIEWS.all(db, {"participant_id": participant.id, "robot": robot.name})
         if len(reports) >= MAX_VIEWS_PER_ROBOT:
             raise TooManyAnswers(
                 f"Robot {robot.name}'s demonstrations were reported {len(reports)} times, "
@@ -350,16 +350,21 @@ def record_view(
             _advance(db, participant, now)
 
 
-# The statements of every request are built once: a statement object keeps its cache key.
-_VIEWED = select(DemoView.demo_index).where(
-    DemoView.participant_id == bindparam("participant_id"),
-    DemoView.robot == bindparam("robot"),
-    DemoView.complete.is_(True),
+# The statements of every request are built once and run on the driver.
+_VIEWED = Prepared(
+    select(DemoView.demo_index).where(
+        DemoView.participant_id == bindparam("participant_id"),
+        DemoView.robot == bindparam("robot"),
+        DemoView.complete.is_(True),
+    )
 )
-_VIEWS = select(DemoView.demo_index, DemoView.complete).where(
-    DemoView.participant_id == bindparam("participant_id"), DemoView.robot == bindparam("robot")
+_VIEWS = Prepared(
+    select(DemoView.demo_index, DemoView.complete).where(
+        DemoView.participant_id == bindparam("participant_id"),
+        DemoView.robot == bindparam("robot"),
+    )
 )
-_MOVES = (
+_MOVES = Prepared(
     select(GameMove.human_object, GameMove.robot_object)
     .where(
         GameMove.participant_id == bindparam("participant_id"), GameMove.robot == bindparam("robot")
@@ -369,8 +374,8 @@ _MOVES = (
 
 
 def viewed_demos(db: Connection, participant: ParticipantState, robot: str) -> list[int]:
-    rows = db.scalars(_VIEWED, {"participant_id": participant.id, "robot": robot})
-    return sorted(set(rows))
+    rows = _VIEWED.all(db, {"participant_id": participant.id, "robot": robot})
+    return sorted({index for (index,) in rows})
 
 
 # -- estimate ---------------------------------------------------------------------------
@@ -503,7 +508,7 @@ def game_state(db: Connection, participant: ParticipantState, robot: RobotView) 
     """The game as its stored rounds left it: each round's two picks as recorded (the
     robot's were drawn from the participant's seed when the round was played, so they
     need not be drawn again)."""
-    moves = db.execute(_MOVES, {"participant_id": participant.id, "robot": robot.name}).all()
+    moves = _MOVES.all(db, {"participant_id": participant.id, "robot": robot.name})
     return from_moves(robot.game_objects, [(human, pick) for human, pick in moves])
 
 

@@ -19,14 +19,26 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, Connection, and_, func, insert, or_, select, update
+from sqlalchemy import (
+    ColumnElement,
+    Connection,
+    and_,
+    bindparam,
+    func,
+    insert,
+    or_,
+    select,
+    update,
+)
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.db import connection_write_transaction, database_key, write_transaction
-from app.models import Event, Participant, Study
+from app.db import connection_write_transaction, database_key
+from app.models import Event, Participant, Study, utcnow
+from app.prepared import Prepared
 from app.services.debug_links import debug_token_expiry
 from app.services.hit_expiry import note_recruitment_closed
+from app.services.participant_state import COLUMNS, ParticipantState
 from app.services.stimuli import get_view
 from app.services.tokens import derive_token, hash_token
 from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_ID
@@ -115,14 +127,14 @@ def counted(
 
 
 def condition_counts(
-    session: Session,
+    db: Session | Connection,
     now: datetime,
     active_cutoff: timedelta,
     mode: str = "live",
     reservation: timedelta = DEFAULT_RESERVATION,
     conditions: Sequence[str] = CONDITIONS,
 ) -> dict[str, int]:
-    rows = session.execute(
+    rows = db.execute(
         select(Participant.condition, func.count())
         .where(Participant.mode == mode, counted(now, active_cutoff, reservation))
         .group_by(Participant.condition)
@@ -249,34 +261,72 @@ def worker_key(worker_id: str) -> str:
     return worker_id.casefold()
 
 
-def find_participant(session: Session, mode: str, worker_id: str) -> Participant | None:
-    return session.scalars(
-        select(Participant).where(
-            Participant.mode == mode, Participant.worker_key == worker_key(worker_id)
-        )
-    ).first()
+# A returning worker's run: the participant API's columns, and what a resume checks.
+_FIND = Prepared(
+    select(
+        *(Participant.__table__.c[name] for name in COLUMNS),
+        Participant.assignment_id,
+        Participant.token_hash,
+    ).where(
+        Participant.mode == bindparam("mode"), Participant.worker_key == bindparam("worker_key")
+    )
+)
+_STUDY_FOR_ARRIVAL = (
+    select(Study.stimulus_set_id, Study.recruitment_open, Study.target_per_condition)
+    .where(Study.id == STUDY_ID)
+    .with_for_update()
+)
+_INSERT_PARTICIPANT = insert(Participant).returning(Participant.id)
 
 
-def _resume(
-    session: Session, existing: Participant, arrival: Arrival, secret_key: str
-) -> Participant:
+@dataclass
+class Found:
+    """A worker's existing run: its participant, and the two fields a resume checks."""
+
+    participant: ParticipantState
+    assignment_id: str
+    token_hash: str
+
+
+def find_participant(db: Connection, mode: str, worker_id: str) -> Found | None:
+    row = _FIND.first(db, {"mode": mode, "worker_key": worker_key(worker_id)})
+    if row is None:
+        return None
+    *columns, assignment_id, token_hash = row
+    return Found(ParticipantState.from_row(tuple(columns)), assignment_id, token_hash)
+
+
+def _resume(db: Connection, existing: Found, arrival: Arrival, secret_key: str) -> ParticipantState:
     if existing.assignment_id != arrival.assignment_id:
         raise RepeatWorker(
             "You have already taken part in this study under another assignment; "
             "each worker can take part only once."
         )
-    token_hash = hash_token(derive_token(secret_key, existing.public_id))
+    participant = existing.participant
+    token_hash = hash_token(derive_token(secret_key, participant.public_id))
     if existing.token_hash != token_hash:
         # The secret key was changed: the participant's token follows it.
-        with write_transaction(session):
-            session.refresh(existing, with_for_update=True)
-            existing.token_hash = token_hash
-            session.add(Event(participant_id=existing.id, kind="token_renewed"))
-    return existing
+        with connection_write_transaction(db):
+            db.execute(
+                update(Participant)
+                .where(Participant.id == participant.id)
+                .values(token_hash=token_hash)
+            )
+            db.execute(
+                insert(Event),
+                [
+                    {
+                        "participant_id": participant.id,
+                        "kind": "token_renewed",
+                        "created_at": utcnow(),
+                    }
+                ],
+            )
+    return participant
 
 
 def arrive(
-    session: Session,
+    db: Connection,
     arrival: Arrival,
     *,
     now: datetime,
@@ -287,15 +337,17 @@ def arrive(
     reservation: timedelta = DEFAULT_RESERVATION,
     conditions: Sequence[str] = CONDITIONS,
     probes: bool = False,
-) -> tuple[Participant, bool]:
-    """Create the participant, or return the existing one; ``(participant, created)``."""
-    existing = find_participant(session, arrival.mode, arrival.worker_id)
+) -> tuple[ParticipantState, bool]:
+    """Create the participant, or return the existing one; ``(participant, created)``.
+    Core statements on ``db`` (the participant API's connection): one arrival per
+    participant, but it was the costliest of its requests as ORM work."""
+    existing = find_participant(db, arrival.mode, arrival.worker_id)
     if existing is not None:
-        return _resume(session, existing, arrival, secret_key), False
+        return _resume(db, existing, arrival, secret_key), False
     try:
-        with write_transaction(session):
-            participant = _insert(
-                session,
+        with connection_write_transaction(db):
+            created = _insert(
+                db,
                 arrival,
                 now=now,
                 active_cutoff=active_cutoff,
@@ -308,18 +360,17 @@ def arrive(
             )
     except IntegrityError:
         # The same worker arrived twice at once and the other request won the insert.
-        session.rollback()
-        participant = None
-    if participant is not None:
-        return participant, True
-    existing = find_participant(session, arrival.mode, arrival.worker_id)
+        created = False
+    existing = find_participant(db, arrival.mode, arrival.worker_id)
     if existing is None:
         raise RuntimeError("a participant that raced this arrival vanished")
-    return _resume(session, existing, arrival, secret_key), False
+    if created:
+        return existing.participant, True
+    return _resume(db, existing, arrival, secret_key), False
 
 
 def _insert(
-    session: Session,
+    db: Connection,
     arrival: Arrival,
     *,
     now: datetime,
@@ -330,18 +381,19 @@ def _insert(
     reservation: timedelta,
     conditions: Sequence[str] = CONDITIONS,
     probes: bool = False,
-) -> Participant | None:
-    """The new participant, or ``None`` when another request created this worker's run."""
-    study = session.scalars(select(Study).where(Study.id == STUDY_ID).with_for_update()).first()
+) -> bool:
+    """Whether the new participant was inserted (False: another request created this
+    worker's run)."""
+    study = db.execute(_STUDY_FOR_ARRIVAL).first()
     if study is None or study.stimulus_set_id is None:
         raise StudyNotReady("the study has no stimuli yet")
-    if abandonment_sweep.due(session):
-        mark_abandoned(session, now, abandon_after)
-    if find_participant(session, arrival.mode, arrival.worker_id) is not None:
-        return None
+    if abandonment_sweep.due(db):
+        mark_abandoned(db, now, abandon_after)
+    if find_participant(db, arrival.mode, arrival.worker_id) is not None:
+        return False
     if arrival.mode != "debug" and not study.recruitment_open:
         raise RecruitmentClosed()
-    counts = condition_counts(session, now, active_cutoff, arrival.mode, reservation, conditions)
+    counts = condition_counts(db, now, active_cutoff, arrival.mode, reservation, conditions)
     target = study.target_per_condition
     if arrival.mode == "live" and target is not None and min(counts.values()) >= target:
         raise RecruitmentClosed()
@@ -350,44 +402,49 @@ def _insert(
     else:
         fewest = min(counts.values())
         condition = _random.choice([c for c in conditions if counts[c] == fewest])
-    view = get_view(session, study.stimulus_set_id)
+    view = get_view(db, study.stimulus_set_id)
     robots = sorted(view.robots)
     # Probe steps per robot: an adaptive participant always has them (section 9).
     probe_steps = view.demos_per_robot - 1 if probes or condition == ADAPTIVE else 0
     _random.shuffle(robots)
     public_id = str(uuid.uuid4())
-    participant = Participant(
-        public_id=public_id,
-        token_hash=hash_token(derive_token(secret_key, public_id)),
-        worker_id=arrival.worker_id,
-        worker_key=worker_key(arrival.worker_id),
-        assignment_id=arrival.assignment_id,
-        hit_id=arrival.hit_id,
-        source=arrival.source,
-        mode=arrival.mode,
-        condition=condition,
-        robot_order=robots,
-        probe_steps=probe_steps,
-        step_index=0,
-        status="active",
-        stimulus_set_id=study.stimulus_set_id,
-        study_config_hash=study_config_hash,
-        game_seed=_random.randrange(2**62),
-        user_agent=arrival.user_agent[:2000],
-        turk_submit_to=arrival.turk_submit_to,
-        consent_at=now,
-        created_at=now,
-        last_seen_at=now,
-        step_started_at=now,
-    )
-    session.add(participant)
-    session.flush()
-    session.add(
-        Event(
-            participant_id=participant.id,
-            kind="consent",
-            data={"condition": condition, "robot_order": robots, "counts": counts},
+    participant_id = db.execute(
+        _INSERT_PARTICIPANT,
+        dict(
+            public_id=public_id,
+            token_hash=hash_token(derive_token(secret_key, public_id)),
+            worker_id=arrival.worker_id,
+            worker_key=worker_key(arrival.worker_id),
+            assignment_id=arrival.assignment_id,
+            hit_id=arrival.hit_id,
+            source=arrival.source,
+            mode=arrival.mode,
+            condition=condition,
+            robot_order=robots,
+            probe_steps=probe_steps,
+            step_index=0,
+            status="active",
+            excluded=False,
+            stimulus_set_id=study.stimulus_set_id,
+            study_config_hash=study_config_hash,
+            game_seed=_random.randrange(2**62),
+            user_agent=arrival.user_agent[:2000],
+            turk_submit_to=arrival.turk_submit_to,
+            consent_at=now,
             created_at=now,
-        )
+            last_seen_at=now,
+            step_started_at=now,
+        ),
+    ).scalar_one()
+    db.execute(
+        insert(Event),
+        [
+            dict(
+                participant_id=participant_id,
+                kind="consent",
+                data={"condition": condition, "robot_order": robots, "counts": counts},
+                created_at=now,
+            )
+        ],
     )
-    return participant
+    return True

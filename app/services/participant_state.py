@@ -18,6 +18,7 @@ from typing import Any
 from sqlalchemy import Connection, Table, bindparam, select, update
 
 from app.models import Participant
+from app.prepared import Prepared
 
 _TABLE: Table = Participant.__table__  # type: ignore[assignment]
 
@@ -45,16 +46,18 @@ class ParticipantState:
     _stored: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
-    def from_row(cls, row: Any) -> ParticipantState:
-        values = {name: getattr(row, name) for name in COLUMNS}
+    def from_row(cls, row: tuple[Any, ...]) -> ParticipantState:
+        """From a row of :data:`COLUMNS`, in that order."""
+        values = dict(zip(COLUMNS, row, strict=True))
         state = cls(**values)
-        state._stored = dict(values)
+        state._stored = values.copy()
         return state
 
-    def reload(self, row: Any) -> None:
-        for name in COLUMNS:
-            setattr(self, name, getattr(row, name))
-        self._stored = {name: getattr(self, name) for name in COLUMNS}
+    def reload(self, row: tuple[Any, ...]) -> None:
+        values = dict(zip(COLUMNS, row, strict=True))
+        for name, value in values.items():
+            setattr(self, name, value)
+        self._stored = values
 
     def changes(self) -> dict[str, Any]:
         changed = {}
@@ -67,26 +70,28 @@ class ParticipantState:
 
 COLUMNS = tuple(f.name for f in fields(ParticipantState) if not f.name.startswith("_"))
 _SELECT = select(*(_TABLE.c[name] for name in COLUMNS))
-# Built once: a statement object keeps its cache key (these run on every request).
-_BY_TOKEN_HASH = _SELECT.where(_TABLE.c.token_hash == bindparam("token_hash"))
-_LOCKED = _SELECT.where(_TABLE.c.id == bindparam("participant_id")).with_for_update()
+# Built once and run on the driver (see app.prepared): these run on every request.
+_BY_TOKEN_HASH = Prepared(_SELECT.where(_TABLE.c.token_hash == bindparam("token_hash")))
+_LOCKED = Prepared(_SELECT.where(_TABLE.c.id == bindparam("participant_id")).with_for_update())
 
 
 def by_token_hash(db: Connection, token_hash: str) -> ParticipantState | None:
-    row = db.execute(_BY_TOKEN_HASH, {"token_hash": token_hash}).first()
+    row = _BY_TOKEN_HASH.first(db, {"token_hash": token_hash})
     return None if row is None else ParticipantState.from_row(row)
 
 
 def lock(db: Connection, state: ParticipantState) -> None:
     """Re-read the participant inside the open write transaction (the row locked)."""
-    state.reload(db.execute(_LOCKED, {"participant_id": state.id}).one())
+    row = _LOCKED.first(db, {"participant_id": state.id})
+    assert row is not None, f"participant {state.id} is gone"
+    state.reload(row)
 
 
 # What shows that another request wrote the row since it was read: every answer and
 # touch writes last_seen_at (to its own moment), the abandonment sweep writes the status,
 # and a completed participant's row no longer changes in what a request reads.
 CHANGED_BY_OTHERS = ("last_seen_at", "status", "step_index")
-_CLAIM = (
+_CLAIM = Prepared(
     update(_TABLE)
     .where(
         _TABLE.c.id == bindparam("participant_id"),
@@ -105,8 +110,8 @@ def claim(db: Connection, state: ParticipantState, now: datetime) -> None:
     is read again under the lock."""
     seen_at = state.last_seen_at if state.status == "completed" else now
     params = {f"read_{name}": state._stored[name] for name in CHANGED_BY_OTHERS}
-    result = db.execute(_CLAIM, {"participant_id": state.id, "seen_at": seen_at, **params})
-    if result.rowcount == 1:
+    cursor = _CLAIM.execute(db, {"participant_id": state.id, "seen_at": seen_at, **params})
+    if cursor.rowcount == 1:
         state.last_seen_at = state._stored["last_seen_at"] = seen_at
     else:
         lock(db, state)
@@ -116,15 +121,15 @@ def save(db: Connection, state: ParticipantState) -> None:
     """Write the fields that changed since the last read or save (nothing if none did)."""
     changed = state.changes()
     if changed:
-        db.execute(_update(frozenset(changed)), {"participant_id": state.id, **changed})
+        _update(frozenset(changed)).execute(db, {"participant_id": state.id, **changed})
         state._stored.update(changed)
 
 
 @lru_cache(maxsize=256)
-def _update(columns: frozenset[str]) -> Any:
+def _update(columns: frozenset[str]) -> Prepared:
     """The UPDATE of these columns, built once per set of columns (an answer changes one
     of a handful of sets) so that its compiled form is reused."""
-    return (
+    return Prepared(
         update(_TABLE)
         .where(_TABLE.c.id == bindparam("participant_id"))
         .values({name: bindparam(name) for name in sorted(columns)})
