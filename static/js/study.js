@@ -577,7 +577,15 @@ async function markPoints(step, stale, kind) {
             "You have not selected any point. Press the button again to submit an empty estimate.";
           return;
         }
-        const result = await api.post(`/api/robots/${robot}/${kind}`, { selected });
+        // A probe's answer comes once the next demonstration is planned (or has fallen back).
+        if (kind === "probe") count.textContent = "Preparing the next demonstration…";
+        let result;
+        try {
+          result = await api.post(`/api/robots/${robot}/${kind}`, { selected });
+        } catch (error) {
+          if (!stale()) describe(selected);
+          throw error;
+        }
         render(result.step);
       },
       { button },
