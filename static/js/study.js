@@ -544,12 +544,17 @@ async function probe(step, stale) {
 
 async function markPoints(step, stale, kind) {
   const robot = step.robot;
+  const count = $(`${kind}-count`);
+  const button = $(`${kind}-submit`);
+  // The board before (the previous probe's, the previous robot's) is not submitted again
+  // as this one while this one comes, or when it could not be fetched.
+  button.onclick = null;
+  count.textContent = "";
   const [demos, queries] = await Promise.all([
     demonstrations(robot, kind === "probe"),
     api.get(`/api/robots/${robot}/queries`),
   ]);
   if (stale()) return;
-  const count = $(`${kind}-count`);
   const describe = (selection) => {
     count.textContent = `${selection.length} of ${queries.points.length} points selected.`;
   };
@@ -566,7 +571,6 @@ async function markPoints(step, stale, kind) {
   );
   active = board;
   describe([]);
-  const button = $(`${kind}-submit`);
   onPress(button, () =>
     guard(
       async () => {

@@ -1,5 +1,6 @@
 """The adaptive participant where the field meets it (docs/protocol.md, section 9): the
-whole study inside MTurk's frame (an iframe of 1366 x 547 in a page of another origin)."""
+whole study inside MTurk's frame (an iframe of 1366 x 547 in a page of another origin),
+and the server stopped in the middle of a probe, then started again."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from urllib.parse import quote
 import pytest
 from sqlalchemy import create_engine, select
 
-from app.models import DemoView, PlannedDemo
+from app.models import DemoView, PlannedDemo, Probe
 from app.services.study_config import DEFAULT_STUDY_CONFIG
 from tests.conftest import ARTIFACTS
 from tests.e2e.walk import (
@@ -25,6 +26,7 @@ from tests.e2e.walk import (
     play_demo,
     play_game,
     rate,
+    targets,
     wait_step,
 )
 from tests.support.server import LiveServer, ParentPage
@@ -35,6 +37,8 @@ LIVE_CONFIG = Path(__file__).resolve().parents[1] / "support" / "adaptive-config
 LAPTOP_WINDOW = {"width": 1366, "height": 657}
 MTURK_FRAME = {"width": 1366, "height": 547}
 DEMOS = 4
+# The robots the tests' planner config plans live (the others always fall back).
+PLANNED_ROBOTS = set(json.loads(LIVE_CONFIG.read_text())["robots"])
 BUDGET_S = 10
 
 
@@ -220,3 +224,150 @@ def test_an_adaptive_participant_takes_the_study_in_mturks_frame(
     for (robot, t), demo in demos.items():
         shown = [d for r, d in served if r == robot and len(d) > t]
         assert shown and all(d[t]["ee"] == demo["ee"] for d in shown), (robot, t)
+
+
+# -- the server stopped and started again ----------------------------------------------------
+
+
+def error_in_view(scope: Any) -> str:
+    """The error shown next to the step's button, in view, its retry button focused.
+    Returns the retry button's label."""
+    scope.locator("#error:not([hidden])").wait_for(timeout=20_000)
+    assert scope.evaluate(
+        "document.querySelector('[data-screen]:not([hidden]) .actions #error') !== null"
+    )
+    assert out_of_view(scope, ["#error-text", "#error-retry"]) == []
+    assert scope.evaluate("document.activeElement.id") == "error-retry"
+    return str(scope.locator("#error-retry").inner_text())
+
+
+def selected(scope: Any, kind: str) -> list[int]:
+    return [p["index"] for p in targets(scope, f"#{kind}-canvas") if p["selected"]]
+
+
+def calibrate(scope: Any, first: int = 0) -> None:
+    """A robot's calibration from the calibration step of demonstration ``first``: each
+    demonstration played, each probe answered, up to the estimate."""
+    for demo in range(first, DEMOS):
+        wait_step(scope, "calibration")
+        assert scope.locator("#demo-buttons [data-demo]").count() == demo + 1
+        play_demo(scope, demo)
+        scope.locator("#calibration-next:not([hidden])").wait_for()
+        scope.click("#calibration-next")
+        if demo < DEMOS - 1:
+            mark_points(scope, every=3 + demo, kind="probe")
+            scope.click("#probe-submit")
+
+
+def after_calibration(scope: Any) -> None:
+    """The estimate, the game and the survey of the robot whose calibration is over."""
+    mark_points(scope)
+    scope.click("#estimate-submit")
+    play_game(scope)
+    scope.click("#game-next")
+    rate(scope)
+    scope.click("#survey-submit")
+
+
+def to_first_probe(page: Any, server: LiveServer, worker: str) -> tuple[str, int]:
+    """A new participant up to the first probe of the first robot planned live (robots
+    the tests' planner config does not cover, taken whole before it); returns that robot
+    and how many robots came before it."""
+    page.goto(study_url(server, worker))
+    consent(page)
+    pass_instructions(page)
+    for before in range(3):
+        wait_step(page, "calibration")
+        robot = page.locator("[data-screen=calibration] [data-robot-name]").inner_text()
+        if robot in PLANNED_ROBOTS:
+            play_demo(page, 0)
+            page.locator("#calibration-next:not([hidden])").wait_for()
+            page.click("#calibration-next")
+            wait_step(page, "probe")
+            return robot, before
+        calibrate(page)
+        after_calibration(page)
+    raise AssertionError("no robot of the study is planned live")
+
+
+def probe_answers(server: LiveServer, robot: str | None = None) -> dict[Any, list[bool]]:
+    """The stored probes: per (robot, probe), or per probe of ``robot``, each query
+    point's answer in order."""
+    stored: dict[Any, list[bool]] = {}
+    for name, probe, _, chosen in sorted(
+        rows(server, Probe.robot, Probe.probe, Probe.query_index, Probe.selected)
+    ):
+        if robot is None or name == robot:
+            stored.setdefault(probe if robot else (name, probe), []).append(chosen)
+    return stored
+
+
+def test_the_server_stopped_mid_probe_and_started_again(
+    start_live_server: Callable[..., LiveServer], tmp_path: Path, browser: Any
+) -> None:
+    server = start_live_server(env=adaptive_env(tmp_path))
+    context = browser.new_context(viewport=LAPTOP_WINDOW)
+    page = context.new_page()
+    sent: list[tuple[str, Any]] = []
+
+    def seen(request: Any) -> None:
+        if request.method == "POST" and request.url.endswith("/probe"):
+            sent.append((request.url.rsplit("/", 2)[-2], json.loads(request.post_data)))
+
+    page.on("request", seen)
+    served: list[Any] = []
+    served_demos(page, served)
+    robot, _ = to_first_probe(page, server, "ADAPT-PROBE-STOP")
+    chosen = mark_points(page, every=3, kind="probe")
+    n_points = len(targets(page, "#probe-canvas"))
+
+    # The server goes (a deploy) with the points marked; the participant submits.
+    server.stop()
+    page.click("#probe-submit")
+    assert error_in_view(page) == "Try again"
+    page.screenshot(path=str(SHOTS / "probe-server-gone.png"))
+    # The marks are still on the board, and the count says so.
+    assert selected(page, "probe") == sorted(chosen)
+    assert page.locator("#probe-count").inner_text() == (
+        f"{len(chosen)} of {n_points} points selected."
+    )
+    assert probe_answers(server, robot) == {}
+
+    server = start_live_server(successor_of=server)
+    page.click("#error-retry")
+    wait_step(page, "calibration")
+    assert page.locator("#error").is_hidden()
+    # Sent twice (the first never arrived), stored once: the marks on the board.
+    assert [body for name, body in sent if name == robot] == [{"selected": sorted(chosen)}] * 2
+    expected = [i in chosen for i in range(n_points)]
+    assert probe_answers(server, robot) == {1: expected}
+    # The next demonstration arrives, resolved (planned, or the recorded fallback).
+    (row,) = rows(server, PlannedDemo, where=PlannedDemo.robot == robot)
+    assert (row.robot, row.demo_index, row.status in ("planned", "fallback")) == (robot, 1, True)
+    if row.status == "planned":
+        assert served[-1][0] == robot and served[-1][1][1]["ee"] == row.demo["ee"]
+    assert page.locator("#demo-buttons [data-demo]").count() == 2
+    play_demo(page, 1)
+    page.locator("#calibration-next:not([hidden])").wait_for()
+
+    # The server goes again as the next probe's board loads: the page says so, and the
+    # board of the probe before is not there to be submitted as this one.
+    server.stop()
+    page.click("#calibration-next")
+    assert error_in_view(page) == "Try again"
+    page.screenshot(path=str(SHOTS / "probe-not-loaded.png"))
+    page.click("#probe-submit")
+    server = start_live_server(successor_of=server)
+    page.click("#error-retry")
+    wait_step(page, "probe")
+    assert selected(page, "probe") == []
+    assert len([name for name, _ in sent if name == robot]) == 2
+    assert probe_answers(server, robot) == {1: expected}
+    second = mark_points(page, every=5, kind="probe")
+    page.click("#probe-submit")
+    calibrate(page, first=2)
+    wait_step(page, "estimate")
+    stored = probe_answers(server, robot)
+    assert set(stored) == set(range(1, DEMOS))
+    assert stored[2] == [i in second for i in range(n_points)]
+    context.close()
