@@ -414,6 +414,14 @@ async function demonstrations(robot, fresh = false) {
 
 async function calibration(step, stale) {
   const robot = step.robot;
+  const next = $("calibration-next");
+  const status = $("demo-status");
+  const container = $("demo-buttons");
+  // Nothing of the previous calibration step stays to be pressed while this one's
+  // demonstrations come (with probes, the next one may still be being planned).
+  next.hidden = true;
+  container.replaceChildren();
+  status.textContent = "Preparing the demonstration…";
   const data = await demonstrations(robot, true);
   if (stale()) return;
   const canvas = $("demo-canvas");
@@ -426,13 +434,9 @@ async function calibration(step, stale) {
   let playing = null;
   let sending = false;
   let last = null;
-  const next = $("calibration-next");
-  const status = $("demo-status");
-  next.hidden = true;
   active = { canvas, destroy: () => player.stop(), resize: () => player.resize() };
 
   // The buttons are made once and updated in place, so focus stays on the one pressed.
-  const container = $("demo-buttons");
   const buttons = data.demos.map((demo, i) => {
     const button = document.createElement("button");
     button.type = "button";

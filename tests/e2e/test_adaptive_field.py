@@ -1,11 +1,15 @@
 """The adaptive participant where the field meets it (docs/protocol.md, section 9): the
 whole study inside MTurk's frame (an iframe of 1366 x 547 in a page of another origin),
-and the server stopped in the middle of a probe, then started again."""
+and the server stopped in the middle of a probe and while a demonstration is planned,
+then started again."""
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Callable
+import os
+import signal
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -370,4 +374,95 @@ def test_the_server_stopped_mid_probe_and_started_again(
     stored = probe_answers(server, robot)
     assert set(stored) == set(range(1, DEMOS))
     assert stored[2] == [i in second for i in range(n_points)]
+    context.close()
+
+
+def solver_processes(server: LiveServer) -> list[int]:
+    """The server's solver processes (its pool's forkserver and the workers it forked)."""
+    assert server.process is not None
+    group = server.process.pid
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == group:
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            command = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(fields[2]) == group and b"multiprocessing.forkserver" in command:
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.fixture
+def paused() -> Iterator[list[int]]:
+    """Processes to pause (SIGSTOP), let go again at the end (SIGCONT) if still there."""
+    pids: list[int] = []
+    yield pids
+    for pid in pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGCONT)
+
+
+def test_the_server_stopped_while_a_demonstration_is_planned(
+    start_live_server: Callable[..., LiveServer],
+    tmp_path: Path,
+    browser: Any,
+    paused: list[int],
+) -> None:
+    server = start_live_server(env=adaptive_env(tmp_path))
+    context = browser.new_context(viewport=LAPTOP_WINDOW)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    robot, before = to_first_probe(page, server, "ADAPT-PLAN-STOP")
+    chosen = mark_points(page, every=4, kind="probe")
+    n_points = len(targets(page, "#probe-canvas"))
+
+    # The solvers are paused, so the plan the probe asks for is still being computed when
+    # the server crashes: the probe is stored, its demonstration pending.
+    paused.extend(solver_processes(server))
+    assert paused, "no solver process found"
+    for pid in paused:
+        os.kill(pid, signal.SIGSTOP)
+    page.click("#probe-submit")
+    mine = (PlannedDemo.robot == robot) & (PlannedDemo.demo_index == 1)
+    until(page, lambda: rows(server, PlannedDemo.status, where=mine), "the probe stored")
+    assert rows(server, PlannedDemo.status, PlannedDemo.reason, where=mine) == [("pending", None)]
+    server.kill()
+    assert error_in_view(page) == "Try again"
+    page.screenshot(path=str(SHOTS / "plan-server-gone.png"))
+
+    server = start_live_server(successor_of=server)
+    demonstrations = Held(context, "**/api/robots/*/demonstrations")
+    try:
+        page.click("#error-retry")
+        demonstrations.wait(page, 1)
+        # The probe was stored: the page is on the next calibration step, and nothing of
+        # the previous one is there to press while its demonstration comes.
+        assert page.locator("[data-screen=calibration]").is_visible()
+        assert page.locator("#calibration-next").is_hidden()
+        assert page.locator("#demo-buttons [data-demo]").count() == 0
+        status = page.locator("#demo-status").inner_text()
+        assert "demonstration" in status and "watched" not in status, status
+        page.screenshot(path=str(SHOTS / "plan-waiting.png"))
+    finally:
+        demonstrations.close()
+    # The pending plan is taken over by the restarted server once it is stale.
+    wait_step(page, "calibration", timeout=(BUDGET_S + 30) * 1000)
+    row = next(r for r in rows(server, PlannedDemo) if r.robot == robot)
+    assert row.status in ("planned", "fallback") and row.attempts == 2
+    assert probe_answers(server, robot) == {1: [i in chosen for i in range(n_points)]}
+    calibrate(page, first=1)
+    after_calibration(page)
+    for _ in range(2 - before):
+        calibrate(page)
+        after_calibration(page)
+    finish(page)
+    assert errors == []
+    planned = rows(server, PlannedDemo.robot, PlannedDemo.demo_index, PlannedDemo.status)
+    assert len(planned) == 3 * (DEMOS - 1)
+    assert {status for *_, status in planned} <= {"planned", "fallback"}
+    assert len(probe_answers(server)) == 3 * (DEMOS - 1)
     context.close()
