@@ -414,6 +414,14 @@ async function demonstrations(robot, fresh = false) {
 
 async function calibration(step, stale) {
   const robot = step.robot;
+  const next = $("calibration-next");
+  const status = $("demo-status");
+  const container = $("demo-buttons");
+  // Nothing of the previous calibration step stays to be pressed while this one's
+  // demonstrations come (with probes, the next one may still be being planned).
+  next.hidden = true;
+  container.replaceChildren();
+  status.textContent = "Preparing the demonstration…";
   const data = await demonstrations(robot, true);
   if (stale()) return;
   const canvas = $("demo-canvas");
@@ -426,13 +434,9 @@ async function calibration(step, stale) {
   let playing = null;
   let sending = false;
   let last = null;
-  const next = $("calibration-next");
-  const status = $("demo-status");
-  next.hidden = true;
   active = { canvas, destroy: () => player.stop(), resize: () => player.resize() };
 
   // The buttons are made once and updated in place, so focus stays on the one pressed.
-  const container = $("demo-buttons");
   const buttons = data.demos.map((demo, i) => {
     const button = document.createElement("button");
     button.type = "button";
@@ -544,12 +548,17 @@ async function probe(step, stale) {
 
 async function markPoints(step, stale, kind) {
   const robot = step.robot;
+  const count = $(`${kind}-count`);
+  const button = $(`${kind}-submit`);
+  // The board before (the previous probe's, the previous robot's) is not submitted again
+  // as this one while this one comes, or when it could not be fetched.
+  button.onclick = null;
+  count.textContent = "";
   const [demos, queries] = await Promise.all([
     demonstrations(robot, kind === "probe"),
     api.get(`/api/robots/${robot}/queries`),
   ]);
   if (stale()) return;
-  const count = $(`${kind}-count`);
   const describe = (selection) => {
     count.textContent = `${selection.length} of ${queries.points.length} points selected.`;
   };
@@ -566,7 +575,6 @@ async function markPoints(step, stale, kind) {
   );
   active = board;
   describe([]);
-  const button = $(`${kind}-submit`);
   onPress(button, () =>
     guard(
       async () => {
@@ -577,7 +585,15 @@ async function markPoints(step, stale, kind) {
             "You have not selected any point. Press the button again to submit an empty estimate.";
           return;
         }
-        const result = await api.post(`/api/robots/${robot}/${kind}`, { selected });
+        // A probe's answer comes once the next demonstration is planned (or has fallen back).
+        if (kind === "probe") count.textContent = "Preparing the next demonstration…";
+        let result;
+        try {
+          result = await api.post(`/api/robots/${robot}/${kind}`, { selected });
+        } catch (error) {
+          if (!stale()) describe(selected);
+          throw error;
+        }
         render(result.step);
       },
       { button },
