@@ -12,7 +12,12 @@ compiler once per dialect (and, for an INSERT, once per set of columns given). I
 the DBAPI cursor of the request's :class:`~sqlalchemy.engine.Connection`, inside that
 connection's transaction, with each column type's own bind and result processors, so it
 writes and reads exactly what ``Connection.execute`` would. Transactions stay
-SQLAlchemy's: begin, commit and rollback go through the Connection.
+SQLAlchemy's: begin, commit and rollback go through the Connection. Where the driver
+opens a transaction implicitly with a connection's first statement (psycopg), the
+Connection is begun first, as its own execute would (SQLAlchemy's autobegin), so that
+its commit, and the pool's reset, end that transaction; the app's SQLite connections run
+without the driver's implicit transactions (app.db), and there a statement outside BEGIN
+is its own transaction.
 
 Only what these statements need is supported; anything else (an ``IN`` list expanded at
 execution, escaped parameter names, a server-side default it would have to fetch) is
@@ -44,6 +49,8 @@ class _Compiled:
     # Values of parameters that are not given: bound literals and column defaults.
     defaults: Mapping[str, Callable[[], Any]]
     results: tuple[Processor, ...]
+    # Whether the driver opens a transaction implicitly (see the module's text).
+    autobegin: bool
 
     def parameters(self, given: Mapping[str, Any]) -> Sequence[Any] | dict[str, Any]:
         values = []
@@ -78,17 +85,21 @@ class Prepared:
 
     # -- running it --------------------------------------------------------------------
 
+    def _cursor(self, db: Connection, keys: tuple[str, ...] | None = None) -> tuple[_Compiled, Any]:
+        compiled = self.compiled(db.dialect, keys)
+        if compiled.autobegin and not db.in_transaction():
+            db.begin()
+        return compiled, db.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+
     def execute(self, db: Connection, params: Mapping[str, Any] | None = None) -> Any:
         """Run it; returns the DBAPI cursor (its ``rowcount`` says how many rows an
         UPDATE changed)."""
-        compiled = self.compiled(db.dialect)
-        cursor = db.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+        compiled, cursor = self._cursor(db)
         cursor.execute(compiled.sql, compiled.parameters(params or {}))
         return cursor
 
     def all(self, db: Connection, params: Mapping[str, Any] | None = None) -> list[tuple[Any, ...]]:
-        compiled = self.compiled(db.dialect)
-        cursor = db.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+        compiled, cursor = self._cursor(db)
         cursor.execute(compiled.sql, compiled.parameters(params or {}))
         rows = [compiled.row(raw) for raw in cursor.fetchall()]
         cursor.close()
@@ -97,8 +108,7 @@ class Prepared:
     def first(
         self, db: Connection, params: Mapping[str, Any] | None = None
     ) -> tuple[Any, ...] | None:
-        compiled = self.compiled(db.dialect)
-        cursor = db.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+        compiled, cursor = self._cursor(db)
         cursor.execute(compiled.sql, compiled.parameters(params or {}))
         raw = cursor.fetchone()
         cursor.close()
@@ -112,12 +122,11 @@ class Prepared:
         """An INSERT of these rows (all with the same keys), at once."""
         if not rows:
             return
-        compiled = self.compiled(db.dialect, tuple(rows[0]))
-        cursor = db.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+        compiled, cursor = self._cursor(db, tuple(rows[0]))
         if len(rows) == 1:
             cursor.execute(compiled.sql, compiled.parameters(rows[0]))
         else:
-            cursor.executemany(compiled.sql, [compiled.parameters(row) for row in rows])  # type: ignore[arg-type]
+            cursor.executemany(compiled.sql, [compiled.parameters(row) for row in rows])
         cursor.close()
 
 
@@ -170,4 +179,5 @@ def _compile(statement: ClauseElement, dialect: Dialect, keys: tuple[str, ...] |
         processors=tuple(processors),
         defaults=defaults,
         results=tuple(results),
+        autobegin=dialect.name != "sqlite",
     )

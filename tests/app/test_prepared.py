@@ -145,3 +145,30 @@ def test_a_statement_it_cannot_run_as_compiled_is_refused(world: dict[str, Any])
         expanding.all(db, {"kinds": ["a", "b"]})
     with pytest.raises(TypeError, match="only an INSERT"):
         _EVENTS.compiled(get_engine(world["settings"].resolved_database_url).dialect, ("kind",))
+
+
+def _driver_in_transaction(db: Connection) -> bool:
+    driver = db.connection.dbapi_connection
+    if db.dialect.name == "sqlite":
+        return bool(driver.in_transaction)  # type: ignore[union-attr]
+    import psycopg
+
+    status = driver.info.transaction_status  # type: ignore[union-attr]
+    return bool(status != psycopg.pq.TransactionStatus.IDLE)
+
+
+def test_a_read_on_the_driver_leaves_no_transaction_the_connection_does_not_know(
+    world: dict[str, Any],
+) -> None:
+    """Where the driver opens a transaction with a read (psycopg), the Connection knows of
+    it, so that its commit (as the live planner's wait does before it awaits) ends it; the
+    SQLite connections read outside any transaction."""
+    participant = add_participant(world["session"], world["set"])
+    world["session"].commit()
+    engine = get_engine(world["settings"].resolved_database_url)
+    with engine.execution_options(sqlite_begin="NONE").connect() as db:
+        assert by_token_hash(db, participant.token_hash) is not None
+        assert db.in_transaction() == _driver_in_transaction(db)
+        if db.in_transaction():
+            db.commit()
+        assert not _driver_in_transaction(db)
