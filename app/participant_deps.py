@@ -58,12 +58,28 @@ def _token(request: Request) -> str:
 @dataclass
 class ParticipantRequest:
     """A participant's request: its database connection (Core, no ORM session), the
-    participant of its token, the robot of its path (if it has one) and the settings."""
+    participant of its token, the robot of its path (if it has one) and the settings.
 
-    db: Connection
+    A route that waits a long time (the adaptive condition's plan) gives the connection
+    back first (:meth:`release`); ``db`` takes another from the pool when next used."""
+
+    engine: Engine
+    _db: Connection | None
     participant: ParticipantState
     settings: Settings
     _robot: RobotView | None = None
+
+    @property
+    def db(self) -> Connection:
+        if self._db is None:
+            self._db = self.engine.connect()
+        return self._db
+
+    def release(self) -> None:
+        """Give the connection back to the pool (no transaction may be open on it)."""
+        if self._db is not None:
+            self._db.close()
+            self._db = None
 
     @property
     def robot(self) -> RobotView:
@@ -86,7 +102,9 @@ def participant_request(request: Request) -> Iterator[ParticipantRequest]:
     # held across a wait. Its reads need no snapshot (on SQLite they run outside a
     # transaction): an answer claims the participant's row under the write lock, which
     # re-checks what was read here.
-    with engine.connect() as db:
+    db = engine.connect()
+    call = None
+    try:
         participant = by_token_hash(db, hash_token(token))
         if participant is None:
             raise _unauthorized("Unknown session: please open the study from its link again.")
@@ -102,7 +120,13 @@ def participant_request(request: Request) -> Iterator[ParticipantRequest]:
         now = datetime.now(UTC)
         touch(db, participant, now, TOUCH_EVERY)
         abandonment_sweep.run_if_due(db, now, timedelta(minutes=settings.abandon_after_minutes))
-        yield ParticipantRequest(db, participant, settings, robot)
+        call = ParticipantRequest(engine, db, participant, settings, robot)
+        yield call
+    finally:
+        if call is not None:
+            call.release()
+        else:
+            db.close()
 
 
 _SCOPE_KEY = "calib.participant_request"

@@ -209,7 +209,8 @@ async def _probed_demos(call: ParticipantRequest) -> list[dict[str, Any]]:
     if participant.condition != ADAPTIVE:
         return robot.demos[participant.condition][:n]
     bundle = get_bundle(call.db, participant.stimulus_set_id)
-    await adaptive.ensure(call.db, participant, robot, n, call.settings, bundle)
+    call.release()  # no connection held while a plan is awaited
+    await adaptive.ensure(call.engine.connect, participant, robot, n, call.settings, bundle)
     return [d.public(i) for i, d in enumerate(adaptive.demos(call.db, participant, robot)[:n])]
 
 
@@ -241,8 +242,15 @@ async def post_probe(robot: str, body: EstimateAnswer, request: Request) -> dict
     t, new = answers.submit_probe(call.db, participant, call.robot, body.selected, _now())
     if participant.condition == ADAPTIVE:
         bundle = get_bundle(call.db, participant.stimulus_set_id)
+        call.release()  # no connection held while a plan is awaited
         await adaptive.ensure(
-            call.db, participant, call.robot, t + 1, call.settings, bundle, mine=t if new else None
+            call.engine.connect,
+            participant,
+            call.robot,
+            t + 1,
+            call.settings,
+            bundle,
+            mine=t if new else None,
         )
     return {"step": _step(participant)}
 

@@ -24,7 +24,8 @@ import logging
 import multiprocessing
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -303,8 +304,15 @@ def _finish(
         )
 
 
+# Opens a connection of the participant API's engine (``engine.connect``). The planning
+# below holds none while it awaits the solver or another request's plan: a connection is
+# taken for each step that reads or writes and given back before the next wait, so that
+# participants waiting for their plans do not use up a worker's pool.
+Connect = Callable[[], AbstractContextManager[Connection]]
+
+
 async def _plan(
-    db: Connection,
+    connect: Connect,
     participant: ParticipantState,
     robot: RobotView,
     t: int,
@@ -318,9 +326,8 @@ async def _plan(
     if cfg.config is None:
         result: dict[str, Any] = {"ok": False, "reason": cfg.problem}
     else:
-        job = _job(db, participant, robot, t, cfg, settings, deadline)
-        if db.in_transaction():
-            db.commit()  # no snapshot or lock held while the solver works
+        with connect() as db:
+            job = _job(db, participant, robot, t, cfg, settings, deadline)
         loop = asyncio.get_running_loop()
         future = None
         try:
@@ -336,11 +343,12 @@ async def _plan(
         except Exception as exc:  # noqa: BLE001 - any failure falls back, and says why
             log.exception("live planning failed")
             result = {"ok": False, "reason": f"{type(exc).__name__}: {exc}"}
-    _finish(db, participant, robot.name, t, result, cfg, time.perf_counter() - started)
+    with connect() as db:
+        _finish(db, participant, robot.name, t, result, cfg, time.perf_counter() - started)
 
 
 async def plan_now(
-    db: Connection,
+    connect: Connect,
     participant: ParticipantState,
     robot: RobotView,
     t: int,
@@ -356,22 +364,20 @@ async def plan_now(
     done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
     _inflight[key] = done
     try:
-        await _plan(db, participant, robot, t, settings, bundle)
+        await _plan(connect, participant, robot, t, settings, bundle)
     finally:
         del _inflight[key]
         done.set_result(None)
 
 
 def _read(db: Connection, participant: ParticipantState, robot: str, t: int) -> Any:
-    if db.in_transaction():
-        db.commit()  # read what other requests committed since
     return db.execute(
         _ROW, {"participant_id": participant.id, "robot": robot, "demo_index": t}
     ).first()
 
 
 async def ensure(
-    db: Connection,
+    connect: Connect,
     participant: ParticipantState,
     robot: RobotView,
     upto: int,
@@ -386,34 +392,37 @@ async def ensure(
     stale_after = timedelta(seconds=settings.adaptive_budget_s + GRACE_S)
     for t in range(1, upto):
         while True:
-            row = _read(db, participant, robot.name, t)
-            now = datetime.now(UTC)
-            if row is None:
-                try:
+            with connect() as db:
+                row = _read(db, participant, robot.name, t)
+                now = datetime.now(UTC)
+                if row is None:
+                    try:
+                        with connection_write_transaction(db):
+                            db.execute(
+                                insert(_TABLE), [pending_row(participant.id, robot.name, t, now)]
+                            )
+                    except IntegrityError:
+                        continue  # another request inserted it: read it again
+                    plan = True
+                elif row.status != "pending":
+                    break
+                elif t == mine or (participant.id, robot.name, t) in _inflight:
+                    mine = None
+                    plan = True
+                elif now - row.created_at > stale_after:
                     with connection_write_transaction(db):
                         db.execute(
-                            insert(_TABLE), [pending_row(participant.id, robot.name, t, now)]
+                            update(_TABLE)
+                            .where(_TABLE.c.id == row.id, _TABLE.c.status == "pending")
+                            .values(attempts=_TABLE.c.attempts + 1, created_at=now)
                         )
-                except IntegrityError:
-                    continue  # another request inserted it: read it again
-                await plan_now(db, participant, robot, t, settings, bundle)
-                continue
-            if row.status != "pending":
-                break
-            if t == mine or (participant.id, robot.name, t) in _inflight:
-                mine = None
-                await plan_now(db, participant, robot, t, settings, bundle)
-                continue
-            if now - row.created_at > stale_after:
-                with connection_write_transaction(db):
-                    db.execute(
-                        update(_TABLE)
-                        .where(_TABLE.c.id == row.id, _TABLE.c.status == "pending")
-                        .values(attempts=_TABLE.c.attempts + 1, created_at=now)
-                    )
-                await plan_now(db, participant, robot, t, settings, bundle)
-                continue
-            await asyncio.sleep(POLL_S)
+                    plan = True
+                else:
+                    plan = False
+            if plan:
+                await plan_now(connect, participant, robot, t, settings, bundle)
+            else:
+                await asyncio.sleep(POLL_S)
 
 
 def cache_dir(settings: Settings) -> Path:

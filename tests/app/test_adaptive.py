@@ -256,6 +256,75 @@ def test_a_plan_left_pending_by_a_crash_is_planned_again_on_reading(
     assert row.status in ("planned", "fallback") and row.attempts == 2
 
 
+def test_a_request_waiting_for_its_plan_holds_no_database_connection(
+    adaptive_settings: Any, database_url: str
+) -> None:
+    """With the solver processes paused, a probe's request waits for its plan: meanwhile
+    it holds none of the worker's pooled connections (50 participants waiting at once
+    would otherwise use up the pool), and once the solvers go on it gets its answer."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from app.db import get_engine
+    from app.services import adaptive
+
+    with client_for(adaptive_settings()) as client:
+        headers, session = _session(client, "W-waits")
+        from tests.support.participant import CORRECT_ANSWERS
+
+        client.post("/api/instructions", json={"answers": CORRECT_ANSWERS}, headers=headers)
+        robot = next(r for r in session["robot_order"] if r in PLANNED_ROBOTS)
+        order = session["robot_order"]
+        for name in order[: order.index(robot)]:
+            _finish_robot(client, headers, name)
+        base = f"/api/robots/{robot}"
+        demo = client.get(f"{base}/demonstrations", headers=headers).json()["demos"][0]
+        view = {"demo_index": 0, "duration_ms": demo["duration_s"] * 1000}
+        assert client.post(f"{base}/views", json=view, headers=headers).status_code == 204
+
+        executor = adaptive.pool.executor
+        assert executor is not None
+        # The warm-up jobs have started every process; pause them all.
+        deadline = time.monotonic() + 120
+        while len(executor._processes) < 1 and time.monotonic() < deadline:  # noqa: SLF001
+            time.sleep(0.05)
+        pids = list(executor._processes)  # noqa: SLF001
+        assert pids
+        answer: dict[str, Any] = {}
+
+        def probe() -> None:
+            answer["response"] = client.post(
+                f"{base}/probe", json={"selected": [1]}, headers=headers
+            )
+
+        waiting = threading.Thread(target=probe)
+        engine = get_engine(adaptive_settings().resolved_database_url)
+        for pid in pids:
+            os.kill(pid, signal.SIGSTOP)
+        try:
+            waiting.start()
+            deadline = time.monotonic() + 30
+            while not any(r.status == "pending" for r in rows(database_url, PlannedDemo)):
+                assert time.monotonic() < deadline, "the probe's pending plan was not stored"
+                time.sleep(0.05)
+            time.sleep(0.5)  # the request is now awaiting the paused solver
+            assert waiting.is_alive()
+            assert engine.pool.checkedout() == 0
+            # Another participant is served meanwhile.
+            other, _ = _session(client, "W-other")
+            assert client.get("/api/session", headers=other).status_code == 200
+        finally:
+            for pid in pids:
+                os.kill(pid, signal.SIGCONT)
+        waiting.join(timeout=60)
+        assert not waiting.is_alive()
+        assert answer["response"].status_code == 200
+    (row,) = [r for r in rows(database_url, PlannedDemo) if r.robot == robot]
+    assert row.status in ("planned", "fallback")
+
+
 def _finish_robot(client: TestClient, headers: dict[str, str], robot: str) -> None:
     """Take one robot's steps as a bot would (the view clock is off)."""
     base = f"/api/robots/{robot}"
