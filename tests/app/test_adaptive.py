@@ -220,23 +220,30 @@ def test_probe_steps_keep_the_order_clock_resume_and_replay_rules(
         assert client.get("/api/session", headers=headers).json()["step"]["index"] == 3
 
 
+def _to_first_probe(client: TestClient, worker: str) -> tuple[dict[str, str], str]:
+    """A new participant walked to the first probe of the first robot that is planned
+    live (other robots taken first); returns the headers and that robot."""
+    from tests.support.participant import CORRECT_ANSWERS
+
+    headers, session = _session(client, worker)
+    client.post("/api/instructions", json={"answers": CORRECT_ANSWERS}, headers=headers)
+    order = session["robot_order"]
+    robot = next(r for r in order if r in PLANNED_ROBOTS)
+    for name in order[: order.index(robot)]:
+        _finish_robot(client, headers, name)
+    base = f"/api/robots/{robot}"
+    demo = client.get(f"{base}/demonstrations", headers=headers).json()["demos"][0]
+    view = {"demo_index": 0, "duration_ms": demo["duration_s"] * 1000}
+    assert client.post(f"{base}/views", json=view, headers=headers).status_code == 204
+    return headers, robot
+
+
 def test_a_plan_left_pending_by_a_crash_is_planned_again_on_reading(
     adaptive_settings: Any, database_url: str
 ) -> None:
     with client_for(adaptive_settings()) as client:
-        headers, session = _session(client, "W-crash")
-        from tests.support.participant import CORRECT_ANSWERS
-
-        client.post("/api/instructions", json={"answers": CORRECT_ANSWERS}, headers=headers)
-        robot = next(r for r in session["robot_order"] if r in PLANNED_ROBOTS)
-        # Walk to this robot's probe (other robots first, if it is not the first).
-        order = session["robot_order"]
-        for name in order[: order.index(robot)]:
-            _finish_robot(client, headers, name)
+        headers, robot = _to_first_probe(client, "W-crash")
         base = f"/api/robots/{robot}"
-        demo = client.get(f"{base}/demonstrations", headers=headers).json()["demos"][0]
-        view = {"demo_index": 0, "duration_ms": demo["duration_s"] * 1000}
-        assert client.post(f"{base}/views", json=view, headers=headers).status_code == 204
         assert client.post(f"{base}/probe", json={"selected": [1]}, headers=headers).is_success
     # The server "crashed" mid-plan: the row is pending, long ago, without a demo.
     engine = build_engine(database_url)
@@ -271,18 +278,8 @@ def test_a_request_waiting_for_its_plan_holds_no_database_connection(
     from app.services import adaptive
 
     with client_for(adaptive_settings()) as client:
-        headers, session = _session(client, "W-waits")
-        from tests.support.participant import CORRECT_ANSWERS
-
-        client.post("/api/instructions", json={"answers": CORRECT_ANSWERS}, headers=headers)
-        robot = next(r for r in session["robot_order"] if r in PLANNED_ROBOTS)
-        order = session["robot_order"]
-        for name in order[: order.index(robot)]:
-            _finish_robot(client, headers, name)
+        headers, robot = _to_first_probe(client, "W-waits")
         base = f"/api/robots/{robot}"
-        demo = client.get(f"{base}/demonstrations", headers=headers).json()["demos"][0]
-        view = {"demo_index": 0, "duration_ms": demo["duration_s"] * 1000}
-        assert client.post(f"{base}/views", json=view, headers=headers).status_code == 204
 
         executor = adaptive.pool.executor
         assert executor is not None
