@@ -6,7 +6,8 @@
 Prints, per robot, the median and p95 of the REMP solves ``generate`` issues
 (the greedy belief selection, static on its pairs and 20 traversal draws), the
 belief-cost solves and the static (constant-belief) solves apart, each with its
-count and how many failed, the median and p95 of the warm-started re-solve
+count and how many failed (a static solve is the planner's ``solve_static``, its retry
+toward another IK solution included), the median and p95 of the warm-started re-solve
 (target moved 5 mm, warm start from the previous solution's primal and dual
 values), then the wall time and peak memory (sum
 of the resident sets of the generate process and its workers) of a full
@@ -102,19 +103,29 @@ def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
     remp = planner.remp
     keys = ("static", "belief", "cpu", "warm", "iter", "static_failed", "belief_failed")
     out: dict[str, list[float]] = {k: [] for k in keys}
-    solve = remp.solve
+    solve, solve_static = remp.solve, planner.solve_static
 
-    def timed(start_q, target, belief, **kwargs):
-        t0, c0 = time.perf_counter(), time.process_time()
-        res = solve(start_q, target, belief, **kwargs)
-        kind = "static" if np.ptp(belief) == 0 else "belief"
+    def record(kind: str, res, t0: float, c0: float) -> None:
         out[kind].append(time.perf_counter() - t0)
         out["cpu"].append(time.process_time() - c0)
         if not res.success:
             out[f"{kind}_failed"].append(1.0)
+
+    def timed(start_q, target, belief, **kwargs):
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = solve(start_q, target, belief, **kwargs)
+        if np.ptp(belief) != 0:  # static solves are timed whole, retry included, below
+            record("belief", res, t0, c0)
         return res
 
+    def timed_static(start_q, target, target_q, check=True):
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = solve_static(start_q, target, target_q, check=False)
+        record("static", res, t0, c0)
+        return res.raise_for_status() if check else res
+
     remp.solve = timed  # type: ignore[method-assign]
+    planner.solve_static = timed_static  # type: ignore[method-assign]
     belief = greedy(planner, config.demos_per_robot, "belief")
     on_pairs(planner, belief, "static")  # static shows belief's pairs (static cost)
     for seed in range(n_seeds):
@@ -122,6 +133,7 @@ def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
             planner, config.demos_per_robot, seed, config.traversal, config.taskplan.target_margin
         )
     remp.solve = solve  # type: ignore[method-assign]
+    planner.solve_static = solve_static  # type: ignore[method-assign]
     b0 = np.full(remp.belief_shape, model_prior(planner))
     for pair in planner.pairs:
         static = planner.static_for(pair)

@@ -2,7 +2,9 @@
 
 The waypoints are parametrised by cumulative joint-space arc length and
 interpolated with a shape-preserving cubic (PCHIP, so no joint overshoots the
-waypoints' range and hence its limits); time follows a minimum-jerk profile
+waypoints' range and hence its limits): :func:`planner.curve.joint_curve`, the curve
+the dense collision check follows (:func:`planner.body.path_violation`), so the
+motion shown is the motion checked. Time follows a minimum-jerk profile
 s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 (zero velocity and acceleration at
 both ends). The duration is the end-effector path length over ``speed``
 (workspace widths per second), clipped to [min_duration, max_duration], and
@@ -14,9 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import PchipInterpolator
 
 from planner.config import AnimationParams
+from planner.curve import joint_curve
 from planner.robot import Robot
 
 
@@ -38,21 +40,14 @@ def animate(robot: Robot, q: np.ndarray, params: AnimationParams) -> Animation:
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != robot.n_q or len(q) < 2:
         raise ValueError(f"q: expected shape (N >= 2, {robot.n_q}), got {q.shape}")
-    seg = np.linalg.norm(np.diff(q, axis=0), axis=1)
-    keep = np.concatenate([[True], seg > 1e-9])  # drop repeated waypoints
-    qk = q[keep]
-    s = np.concatenate([[0.0], np.cumsum(seg[seg > 1e-9])])
+    curve = joint_curve(q)
     ee = robot.ee_np(q)
     ee_length = float(np.sum(np.linalg.norm(np.diff(ee, axis=0), axis=1)))
     duration = ee_length / (params.speed * robot.workspace_scale)
     duration = float(np.clip(duration, params.min_duration, params.max_duration))
     n_frames = max(1, int(round(duration * params.fps)))
     tau = np.arange(n_frames + 1) / n_frames
-    if len(qk) >= 2:
-        spline = PchipInterpolator(s, qk, axis=0)
-        frames_q = spline(minimum_jerk(tau) * s[-1])
-    else:
-        frames_q = np.repeat(qk, n_frames + 1, axis=0)
+    frames_q = curve(minimum_jerk(tau) * curve.length)
     frames_q[-1] = q[-1]
     return Animation(
         q=frames_q,

@@ -16,12 +16,13 @@ Everything here comes from the robot file's ``collision`` section (data, not cod
 - ``clearance``: the gap (m) every check demands beyond touching.
 
 A configuration is collision-free when every sample sphere clears every shape, and
-every link end point clears the table, by ``clearance``. Between two waypoints
-:func:`path_violation` checks the joint-space segment densely: it is cut into sub-steps
-short enough (by the Lipschitz bound of every checked point's motion,
-``|dp| <= sum_j rho_j |dq_j|``) that no point moves more than half the clearance
-between two checked configurations, so a segment that passes keeps at least half the
-clearance everywhere along it.
+every link end point clears the table, by ``clearance``. Between waypoints
+:func:`path_violation` checks densely the curve the animation plays
+(:func:`planner.curve.joint_curve`, PCHIP in joint space, not the joint-space line):
+configurations along it close enough (by the Lipschitz bound of every checked point's
+motion, ``|dp| <= sum_j rho_j |dq_j|``) that no point moves more than half the
+clearance to the nearer of two checked configurations, so a path that passes keeps at
+least half the clearance everywhere along the motion shown.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.curve import joint_curve
 from planner.robot import MOVING_TYPES, Robot, _parse_chain, chain_frames
 
 NP = SimpleNamespace(fmax=np.maximum, fmin=np.minimum)
@@ -307,35 +309,74 @@ def configuration_gap(robot: Robot, q: np.ndarray) -> np.ndarray:
 
 
 def substeps(model: CollisionModel, dq: np.ndarray) -> np.ndarray:
-    """Sub-steps per segment (joint steps dq of shape (S, n_q)) so that no checked point
-    moves more than half the clearance between two consecutive checked configurations."""
+    """Sub-steps per segment (joint steps dq of shape (S, n_q)): the segment's largest
+    displacement bound over the clearance, rounded up (at least 1)."""
     rho = np.stack([p.rho for p in model.points])  # (P, n_q)
     reach = (np.abs(dq) @ rho.T).max(axis=1)  # (S,) the largest displacement bound
     return np.maximum(1, np.ceil(reach / model.clearance)).astype(int)
 
 
-def path_violation(robot: Robot, q: np.ndarray) -> float:
-    """Largest collision violation (m) along the joint-space path through waypoints q (N, n_q).
+FINE = 8  # curve samples per sub-step from which the dense check picks its configurations
 
-    Each segment is checked at sub-steps (:func:`substeps`); at each the demanded gap is
-    half the clearance plus the most any point can move to the middle of a sub-step, so
-    0 means the whole path keeps at least half the clearance from the body and the table
-    (a robot without a collision model has none).
+
+def checked_configurations(model: CollisionModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The configurations the dense check tests on the curve the animation plays through
+    waypoints q (N >= 2, n_q) (:func:`planner.curve.joint_curve`), and the gap (m) each
+    must keep.
+
+    The curve is sampled :data:`FINE` times per sub-step (:func:`substeps` of each
+    segment's joint change); a fine step's displacement bound is the largest over the
+    checked points of sum_j rho_j |dq_j|, which bounds its motion because every joint is
+    monotone between two waypoints. The checked configurations are the waypoints and,
+    between them, the farthest fine samples at most one clearance of summed bound
+    apart. A checked configuration must keep half the clearance plus half the larger
+    bound to its neighbours: any configuration of the curve between two checked ones
+    is within half their bound of one of them, so a path that passes keeps at least
+    half the clearance everywhere along the curve.
+    """
+    curve = joint_curve(q)
+    c = model.clearance
+    wp, knots = curve.waypoints, curve.knots
+    if len(wp) < 2:
+        return wp, np.full(1, c / 2)
+    n = substeps(model, np.diff(wp, axis=0)) * FINE
+    s = np.concatenate(
+        [knots[i] + (knots[i + 1] - knots[i]) * np.arange(k) / k for i, k in enumerate(n)]
+        + [knots[-1:]]
+    )
+    at_knot = np.concatenate([[0], np.cumsum(n)])  # fine index of every waypoint
+    qf = curve(s)
+    qf[at_knot] = wp  # the waypoints themselves, not their interpolated rounding
+    rho = np.stack([p.rho for p in model.points])  # (P, n_q)
+    bound = (np.abs(np.diff(qf, axis=0)) @ rho.T).max(axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(bound)])
+    picked = [0]
+    knot = 1
+    while picked[-1] < len(s) - 1:
+        last = picked[-1]
+        if at_knot[knot] <= last:
+            knot += 1
+        j = int(np.searchsorted(cum, cum[last] + c, side="right")) - 1
+        picked.append(min(max(j, last + 1), int(at_knot[knot])))
+    idx = np.array(picked)
+    apart = np.diff(cum[idx])
+    neighbour = np.maximum(np.concatenate([[0.0], apart]), np.concatenate([apart, [0.0]]))
+    return qf[idx], c / 2 + neighbour / 2
+
+
+def path_violation(robot: Robot, q: np.ndarray) -> float:
+    """Largest collision violation (m) along the curve through waypoints q (N, n_q) that
+    the animation plays (:func:`checked_configurations`).
+
+    0 means the whole curve keeps at least half the clearance from the body and the
+    table (a robot without a collision model has none; a single configuration must
+    only be clear).
     """
     model = collision_model(robot)
     q = np.atleast_2d(np.asarray(q, dtype=float))
     if model is None or len(q) < 2:
         return 0.0 if model is None else max(0.0, -float(configuration_gap(robot, q).min()))
-    dq = np.diff(q, axis=0)
-    k = substeps(model, dq)
-    rho = np.stack([p.rho for p in model.points])
-    reach = (np.abs(dq) @ rho.T).max(axis=1)
-    configs, need = [], []
-    for i, n in enumerate(k):
-        t = np.arange(n + (1 if i == len(k) - 1 else 0)) / n
-        configs.append(q[i] + t[:, None] * dq[i])
-        need.append(np.full(len(t), model.clearance / 2 + reach[i] / (2 * n)))
-    qq, demand = np.concatenate(configs), np.concatenate(need)
+    qq, demand = checked_configurations(model, q)
     gap = _gaps(model, robot.points_np(qq))
     return float(max(0.0, (demand - gap).max()))
 
@@ -343,9 +384,10 @@ def path_violation(robot: Robot, q: np.ndarray) -> float:
 def dense_check_count(robot: Robot, q: np.ndarray) -> int:
     """How many configurations :func:`path_violation` checks for waypoints q (N, n_q)."""
     model = collision_model(robot)
-    if model is None:
+    q = np.atleast_2d(np.asarray(q, float))
+    if model is None or len(q) < 2:
         return len(q)
-    return int(substeps(model, np.diff(np.asarray(q, float), axis=0)).sum()) + 1
+    return len(checked_configurations(model, q)[0])
 
 
 def body_footprint(robot: Robot) -> list[dict[str, Any]]:

@@ -16,7 +16,8 @@ simulated human's belief b sampled on a coarse belief grid (parameter):
                 NLP used when the first's solution fails the checks
 
 Every solution is re-checked in NumPy, for the PR2 with the dense check between
-waypoints (planner.body.path_violation); one that fails is reported as failed.
+waypoints along the curve the animation plays (planner.body.path_violation,
+planner.curve.joint_curve); one that fails is reported as failed.
 
 The paper's v_i = exp(beta (b - f)) has f(ee(xi_i)) = 1 at every waypoint of a
 feasible trajectory (the waypoint is reached within limits without collision,

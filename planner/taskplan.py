@@ -146,10 +146,29 @@ class Planner:
     def solve_static(
         self, start_q: np.ndarray, target: np.ndarray, target_q: np.ndarray, check: bool = True
     ) -> RempResult:
+        """The static-cost solve from ``start_q`` to ``target``, toward the cached IK
+        solution ``target_q`` (PR2). When that fails, it is retried toward the IK
+        solutions solved from this start (:meth:`Remp.goal_configurations`): the cached
+        one, found by the ground truth's scan, can be of an arm pose that this start
+        reaches only through the table or the body (another elbow or wrist branch), so
+        that Ipopt finds no feasible path from the joint-space line to it. The retry's
+        solution passes the same checks; the first that succeeds is kept."""
         b0 = np.full(self.remp.belief_shape, self.model.prior)
         self.solves += 1
         goals = self.goals_for(target_q) or None
-        return self.remp.solve(start_q, target, b0, goals=goals, check=check)
+        res = self.remp.solve(start_q, target, b0, goals=goals, check=False)
+        if not res.success and goals:
+            other = [
+                g
+                for g in self.remp.goal_configurations(start_q, target)
+                if not any(np.allclose(g, h, atol=1e-6) for h in goals)
+            ]
+            if other:
+                retry = self.remp.solve(start_q, target, b0, goals=other, check=False)
+                spent = res.seconds + retry.seconds
+                res = retry if retry.success else res
+                res.seconds = spent
+        return res.raise_for_status() if check else res
 
     def static_for(self, pair: Pair) -> RempResult:
         if pair not in self._static:

@@ -94,16 +94,25 @@ def test_a_segment_free_at_both_ends_but_through_the_head_between_is_caught():
 
 
 def test_the_dense_check_subdivides_by_the_lipschitz_bound():
-    from planner.body import dense_check_count, substeps
+    from planner.body import checked_configurations, dense_check_count, substeps
 
     robot = load_robot("C")
     model = collision_model(robot)
     a, b = np.array(ROLL_A), np.array(ROLL_B)
     k = substeps(model, (b - a)[None])[0]
-    # no checked point moves more than half the clearance to the middle of a sub-step
     rho = np.stack([p.rho for p in model.points])
-    assert (rho @ np.abs(b - a)).max() / (2 * k) <= model.clearance / 2 + 1e-12
-    assert dense_check_count(robot, np.stack([a, b])) == k + 1
+    assert (rho @ np.abs(b - a)).max() / k <= model.clearance + 1e-12
+    # two waypoints: the curve is the line; consecutive checked configurations are at
+    # most one clearance of displacement bound apart, and each demands half the
+    # clearance plus half that bound
+    qq, demand = checked_configurations(model, np.stack([a, b]))
+    assert dense_check_count(robot, np.stack([a, b])) == len(qq)
+    np.testing.assert_allclose(qq[0], a)
+    np.testing.assert_allclose(qq[-1], b)
+    apart = (np.abs(np.diff(qq, axis=0)) @ rho.T).max(axis=1)
+    assert apart.max() <= model.clearance + 1e-12
+    assert len(qq) <= k + 2
+    assert np.all(demand <= model.clearance + 1e-12) and np.all(demand >= model.clearance / 2)
     # the bound holds: sampled motion of every checked point over the segment is below it
     t = np.linspace(0, 1, 200)[:, None]
     pts = robot.points_np(a + t * (b - a))
@@ -111,6 +120,77 @@ def test_the_dense_check_subdivides_by_the_lipschitz_bound():
         pos = pts[:, p.i0] + p.fraction * (pts[:, p.i1] - pts[:, p.i0])
         moved = np.linalg.norm(pos - pos[0], axis=1).max()
         assert moved <= r @ np.abs(b - a) + 1e-9
+
+
+# A third waypoint between ROLL_A and ROLL_B (found by a seeded search) with which the
+# joint-space polyline keeps more than the clearance from the head everywhere but the
+# PCHIP curve the animation plays through the same waypoints goes into the head
+CURVE_MID = [0.269, 0.289, -0.491, -2.027, -1.401, -0.712, -0.91]
+
+
+def _line(q: np.ndarray, n: int = 2000) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return np.concatenate([q[i] + t * (q[i + 1] - q[i]) for i in range(len(q) - 1)])
+
+
+def test_the_dense_check_follows_the_curve_the_animation_plays():
+    from planner.animation import animate, minimum_jerk
+    from planner.config import AnimationParams
+    from planner.curve import joint_curve
+
+    robot = load_robot("C")
+    c = collision_model(robot).clearance
+    q = np.array([ROLL_A, CURVE_MID, ROLL_B])
+    # every waypoint, and the joint-space line between them, keeps the whole clearance:
+    # a check along the line passes
+    assert configuration_gap(robot, q).min() > c
+    assert configuration_gap(robot, _line(q)).min() > c
+    # the motion shown goes into the head ...
+    anim = animate(robot, q, AnimationParams())
+    assert configuration_gap(robot, anim.q).min() < -0.01
+    # ... along the curve the dense check follows, and the check rejects it
+    curve = joint_curve(q)
+    tau = np.arange(len(anim.q)) / (len(anim.q) - 1)
+    np.testing.assert_allclose(anim.q, curve(minimum_jerk(tau) * curve.length), atol=1e-12)
+    assert path_violation(robot, q) > 0.02
+
+
+def test_a_path_that_passes_keeps_half_the_clearance_along_the_played_curve():
+    import dataclasses
+
+    from planner.animation import animate
+    from planner.config import AnimationParams
+    from planner.curve import joint_curve
+
+    robot = load_robot("C")
+    c = collision_model(robot).clearance
+    lo, hi = robot.limit_arrays()
+    lo, hi = np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
+    rng = np.random.default_rng(3)
+    params = dataclasses.replace(AnimationParams(), fps=500)
+    passed = 0
+    for _ in range(60):
+        # a random walk of 6 waypoints from a configuration near the body
+        q = [np.array(ROLL_A) + rng.normal(size=robot.n_q) * 0.3]
+        for _ in range(5):
+            q.append(np.clip(q[-1] + rng.normal(size=robot.n_q) * 0.15, lo, hi))
+        path = np.stack(q)
+        curve = joint_curve(path)
+        s = np.linspace(0.0, curve.length, 3000)
+        dense = curve(s)
+        # every joint is monotone between two waypoints (what the check's bound rests on)
+        seg = np.searchsorted(curve.knots, s, side="right").clip(1, len(curve.knots) - 1) - 1
+        for i in range(len(curve.knots) - 1):
+            on = dense[seg == i]
+            steps = np.diff(on, axis=0) * np.sign(path[i + 1] - path[i])
+            assert np.all(steps >= -1e-12)
+        if path_violation(robot, path) > 0.0:
+            continue
+        passed += 1
+        shown = animate(robot, path, params).q
+        assert configuration_gap(robot, dense).min() >= c / 2 - 1e-9
+        assert configuration_gap(robot, shown).min() >= c / 2 - 1e-9
+    assert passed >= 5  # the property is tested on real passing paths
 
 
 def test_ground_truth_excludes_points_only_reachable_through_the_body(tmp_path):
