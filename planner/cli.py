@@ -67,7 +67,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_parser(subparsers)
     for module in (simulation, tune, exact, sensitivity):
         module.add_parser(subparsers)
+    # ``simulate`` has two modes; the adaptive one lives in planner.adaptive, which builds
+    # on the simulation (so the simulation does not import it back).
+    subparsers.choices["simulate"].set_defaults(func=run_simulate)
     return parser
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from planner import adaptive, simulation
+
+    if args.mode == "adaptive":
+        return adaptive.run_adaptive(args)
+    return simulation.run_simulate(args)
 
 
 def main(argv: list[str] | None = None) -> int:

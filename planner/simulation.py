@@ -641,10 +641,6 @@ def _split(text: str | None) -> list[str] | None:
 def run_simulate(args: argparse.Namespace) -> int:
     from planner.config import load_config
 
-    if args.mode == "adaptive":
-        from planner.adaptive import run_adaptive
-
-        return run_adaptive(args)
     config = load_config(args.config)
     log = None if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     if args.max_demos is None:
