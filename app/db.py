@@ -150,11 +150,15 @@ AUTOCOMMIT_READS = {"sqlite_begin": "NONE"}
 _database_keys: WeakKeyDictionary[Engine, str] = WeakKeyDictionary()
 
 
-def database_key(db: Session | Connection) -> str:
-    """The database a session or connection works on, as a string to key caches by
+def database_key(db: Session | Connection | Engine) -> str:
+    """The database a session, connection or engine works on, as a string to key caches
+    by: the same for an engine and the engines its ``execution_options`` derive from it
     (rendering an engine's URL costs more than a dictionary lookup, and this runs on
     every participant request)."""
-    engine = db.engine if isinstance(db, Connection) else db.get_bind().engine
+    if isinstance(db, Engine):
+        engine = db
+    else:
+        engine = db.engine if isinstance(db, Connection) else db.get_bind().engine
     key = _database_keys.get(engine)
     if key is None:
         key = _database_keys[engine] = str(engine.url)

@@ -89,10 +89,8 @@ def create_app(settings: Settings | None = None, platforms: Platforms | None = N
     app.state.engine = get_engine(settings.resolved_database_url)
     app.state.participant_engine = app.state.engine.execution_options(**AUTOCOMMIT_READS)
     app.state.platforms = platforms or Platforms.from_settings(settings)
-    # Closing recruitment on this database expires the MTurk HIT (MTurk credentials only),
-    # whichever of the two engines the closing request worked on.
-    for engine in (app.state.engine, app.state.participant_engine):
-        hit_expiry.install(engine, app.state.platforms)
+    # Closing recruitment on this database expires the MTurk HIT (MTurk credentials only).
+    hit_expiry.install(app.state.engine, app.state.platforms)
     # The largest real body (an estimate, a page event, the demographics' feedback) is a
     # few KiB; anything far beyond is refused with 413 before it is read into memory.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

@@ -74,10 +74,10 @@ class Prepared:
 
     def __init__(self, statement: ClauseElement) -> None:
         self.statement = statement
-        self._compiled: dict[tuple[int, tuple[str, ...] | None], _Compiled] = {}
+        self._compiled: dict[tuple[Dialect, tuple[str, ...] | None], _Compiled] = {}
 
     def compiled(self, dialect: Dialect, keys: tuple[str, ...] | None = None) -> _Compiled:
-        key = (id(dialect), keys)
+        key = (dialect, keys)
         found = self._compiled.get(key)
         if found is None:
             found = self._compiled[key] = _compile(self.statement, dialect, keys)
@@ -91,12 +91,13 @@ class Prepared:
             db.begin()
         return compiled, db.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
 
-    def execute(self, db: Connection, params: Mapping[str, Any] | None = None) -> Any:
-        """Run it; returns the DBAPI cursor (its ``rowcount`` says how many rows an
-        UPDATE changed)."""
+    def execute(self, db: Connection, params: Mapping[str, Any] | None = None) -> int:
+        """Run it; returns how many rows it changed (an UPDATE's claim checks that)."""
         compiled, cursor = self._cursor(db)
         cursor.execute(compiled.sql, compiled.parameters(params or {}))
-        return cursor
+        count = int(cursor.rowcount)
+        cursor.close()
+        return count
 
     def all(self, db: Connection, params: Mapping[str, Any] | None = None) -> list[tuple[Any, ...]]:
         compiled, cursor = self._cursor(db)
@@ -168,7 +169,7 @@ def _compile(statement: ClauseElement, dialect: Dialect, keys: tuple[str, ...] |
         processors.append(bind.type.dialect_impl(dialect).bind_processor(dialect))
         if name not in defaults and not bind.required:
             # A literal in the statement (``column == 5``) or a bindparam's own value.
-            defaults.setdefault(name, partial(_constant, bind.effective_value))
+            defaults[name] = partial(_constant, bind.effective_value)
     results: list[Processor] = []
     for column in getattr(statement, "selected_columns", ()):
         results.append(column.type.dialect_impl(dialect).result_processor(dialect, None))

@@ -22,12 +22,11 @@ import time
 import uuid
 from datetime import UTC, datetime
 from typing import Any
-from weakref import WeakKeyDictionary
 
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
 
-from app.db import write_transaction
+from app.db import database_key, write_transaction
 from app.models import Participant, PayoutCall, Study
 from app.services.platforms import Outcome, Platforms
 from app.vocabulary import STUDY_ID
@@ -37,8 +36,10 @@ log = logging.getLogger("calib.payouts")
 # How long the thread waits for the closing transaction to commit.
 COMMIT_WAIT_S = 10.0
 _POLL_S = 0.05
-# The platforms of the app serving each database (the latest app made for it).
-_PLATFORMS: WeakKeyDictionary[Engine, Platforms] = WeakKeyDictionary()
+# The engine and platforms of the app serving each database (the latest app made for
+# it), by database: a request may close recruitment on an engine derived from the app's
+# (the participant API's, with its own execution options).
+_PLATFORMS: dict[str, tuple[Engine, Platforms]] = {}
 _THREADS: list[threading.Thread] = []
 _THREADS_LOCK = threading.Lock()
 
@@ -47,18 +48,17 @@ def install(engine: Engine, platforms: Platforms) -> None:
     """Closing recruitment on ``engine``'s database expires the HITs through ``platforms``
     (with MTurk credentials; without, it does nothing)."""
     if platforms.mturk is None:
-        _PLATFORMS.pop(engine, None)
+        _PLATFORMS.pop(database_key(engine), None)
     else:
-        _PLATFORMS[engine] = platforms
+        _PLATFORMS[database_key(engine)] = (engine, platforms)
 
 
 def note_recruitment_closed(db: Session | Connection) -> None:
     """Recruitment was closed in ``db``'s open transaction: expire the HITs once it commits.
     Costs a dictionary lookup (and, with MTurk credentials, a thread's start)."""
-    engine = db.engine if isinstance(db, Connection) else db.get_bind().engine
-    platforms = _PLATFORMS.get(engine)
-    if platforms is not None:
-        _in_background(engine, platforms)
+    installed = _PLATFORMS.get(database_key(db))
+    if installed is not None:
+        _in_background(*installed)
 
 
 def hit_ids(session: Session, platforms: Platforms) -> list[str]:

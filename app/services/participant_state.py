@@ -110,8 +110,7 @@ def claim(db: Connection, state: ParticipantState, now: datetime) -> None:
     is read again under the lock."""
     seen_at = state.last_seen_at if state.status == "completed" else now
     params = {f"read_{name}": state._stored[name] for name in CHANGED_BY_OTHERS}
-    cursor = _CLAIM.execute(db, {"participant_id": state.id, "seen_at": seen_at, **params})
-    if cursor.rowcount == 1:
+    if _CLAIM.execute(db, {"participant_id": state.id, "seen_at": seen_at, **params}) == 1:
         state.last_seen_at = state._stored["last_seen_at"] = seen_at
     else:
         lock(db, state)
