@@ -93,13 +93,20 @@ def squared_distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray
         raise ValueError(f"path: expected shape (K, 2) with K >= 1, got {path.shape}")
     if len(path) == 1:
         return np.sum((points - path[0]) ** 2, axis=1)
-    a, b = path[:-1], path[1:]  # (S, 2)
-    ab = b - a
-    denom = np.maximum(np.sum(ab * ab, axis=1), 1e-300)  # (S,)
-    ap = points[:, None, :] - a[None, :, :]  # (M, S, 2)
-    t = np.clip(np.sum(ap * ab[None], axis=2) / denom[None], 0.0, 1.0)  # (M, S)
-    closest = a[None] + t[..., None] * ab[None]
-    return np.min(np.sum((points[:, None, :] - closest) ** 2, axis=2), axis=1)
+    a = path[:-1]  # (S, 2): segment s runs from a[s] to a[s] + ab[s]
+    ab = path[1:] - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)  # (S,)
+    # x and y apart, in place: (M, S) arrays and no (M, S, 2) temporaries
+    dx = points[:, :1] - a[:, 0]
+    dy = points[:, 1:] - a[:, 1]
+    t = (dx * ab[:, 0] + dy * ab[:, 1]) / denom  # the closest point's place on each segment
+    np.clip(t, 0.0, 1.0, out=t)
+    dx -= t * ab[:, 0]
+    dy -= t * ab[:, 1]
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return dx.min(axis=1)
 
 
 def prior(model: BeliefModel, n_points: int) -> np.ndarray:

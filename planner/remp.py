@@ -50,8 +50,11 @@ CONSTRAINT_TOLERANCE = 1e-5  # violation of joint limits / configuration constra
 # The NLP checks each segment's midpoint with its clearance widened by this share of the
 # Lipschitz bound of every checked point's motion over the segment (sum_j rho_j |dq_j|).
 MIDPOINT_LIPSCHITZ = 0.125
+NEAR_MU_INIT = float(__import__("os").environ.get("REMP_NEAR_MU", "1e-5"))  # Ipopt's initial barrier parameter from a guess near the solution
 TABLE_FRACTIONS = (0.25, 0.5, 0.75)  # where along each segment the NLP checks the table
-BETWEEN = "collision_between_waypoints"  # status of a solution that fails the dense check
+BETWEEN = "collision_between_waypoints"
+import os as _os
+RESOLVE = _os.environ.get("REMP_RESOLVE", "near")  # status of a solution that fails the dense check
 
 
 class RempError(PlannerError):
@@ -273,7 +276,12 @@ class Remp:
             "constr_viol_tol": 1e-8,
             "max_iter": params.max_iter,
         }
-        opts: dict[str, Any] = {"expand": True, "print_time": False, "ipopt": base}
+        cold: dict[str, Any] = {"expand": True, "print_time": False, "ipopt": base}
+        # From a guess near the solution (the static solution, the previous belief
+        # solution, a converged solve re-solved with more rows) the barrier starts where
+        # it would end: Ipopt's default mu_init = 0.1 spends a score of iterations walking
+        # away from that guess and back (same optima, a third of the iterations).
+        near: dict[str, Any] = {**cold, "ipopt": {**base, "mu_init": NEAR_MU_INIT}}
         warm: dict[str, Any] = {
             "expand": True,
             "print_time": False,
@@ -285,27 +293,30 @@ class Remp:
                 "mu_init": 1e-5,
             },
         }
-        self._opts = (opts, warm)
-        self._solvers: dict[str, tuple[Any, Any]] = {
-            "base": (
-                ca.nlpsol("remp", "ipopt", nlp, opts),
-                ca.nlpsol("remp_warm", "ipopt", nlp, warm),
-            )
-        }
+        self._nlps = {"base": nlp}
+        if self._nlp_body is not None:
+            self._nlps["body"] = self._nlp_body
+        self._opts = {"cold": cold, "near": near, "warm": warm}
+        self._solvers: dict[tuple[str, str], Any] = {}
+        for mode in ("cold", "near", "warm"):
+            self._solver("base", mode)
         self.build_seconds = time.perf_counter() - t0
         self._ik: Any = None
 
     # -- helpers ---------------------------------------------------------------------
-    def _solver(self, kind: str, warm: bool = False) -> Any:
-        """The cold or warm solver of NLP ``kind`` ("base" or "body", built when first used)."""
-        if kind not in self._solvers:
-            assert self._nlp_body is not None
-            opts, warm_opts = self._opts
-            self._solvers[kind] = (
-                ca.nlpsol(f"remp_{kind}", "ipopt", self._nlp_body, opts),
-                ca.nlpsol(f"remp_{kind}_warm", "ipopt", self._nlp_body, warm_opts),
+    def _solver(self, kind: str, mode: str = "cold") -> Any:
+        """NLP ``kind``'s ("base" or "body") solver for a start of ``mode``: "cold" (a
+        joint-space line), "near" (a guess near the solution) or "warm" (a previous
+        solution's primal and dual values). Built when first used."""
+        if (kind, mode) not in self._solvers:
+            name = "remp" if kind == "base" else f"remp_{kind}"
+            self._solvers[kind, mode] = ca.nlpsol(
+                name if mode == "cold" else f"{name}_{mode}",
+                "ipopt",
+                self._nlps[kind],
+                self._opts[mode],
             )
-        return self._solvers[kind][1 if warm else 0]
+        return self._solvers[kind, mode]
 
     @property
     def belief_points(self) -> np.ndarray:
@@ -382,6 +393,7 @@ class Remp:
         if warm_start is not None:
             res = self._attempt(p, warm_start._x, start_q, target, False, warm_from=warm_start)
             return res.raise_for_status() if check else res
+        near = init is not None
         if init is not None:
             guesses = [np.asarray(init, dtype=float)]
         else:
@@ -404,7 +416,7 @@ class Remp:
                     f"init: expected shape ({self.params.n_waypoints}, {self.robot.n_q}), "
                     f"got {guess.shape}"
                 )
-            res = self._attempt(p, guess[1:].ravel(), start_q, target, constant)
+            res = self._attempt(p, guess[1:].ravel(), start_q, target, constant, near=near)
             spent += res.seconds
             if best is None or (res.success, -res.objective) > (best.success, -best.objective):
                 best = res
@@ -419,26 +431,43 @@ class Remp:
         return RempResult(False, status, message, 0, 0.0, float("inf"), q, self.robot.ee_np(q))
 
     def _attempt(
-        self, p, x0, start_q, target, free: bool, warm_from: RempResult | None = None
+        self,
+        p,
+        x0,
+        start_q,
+        target,
+        free: bool,
+        warm_from: RempResult | None = None,
+        near: bool = False,
     ) -> RempResult:
         """One solve from ``x0``, re-solved as needed: with the path rows bound (when they
-        were lifted), then with the body's rows (when the solution fails the checks)."""
+        were lifted), then with the body's rows (when the solution fails the checks). A
+        re-solve starts from the converged solution before it: near its own."""
         kind = "base" if warm_from is None else warm_from._nlp
-        res = self._run(kind, p, x0, start_q, target, free, warm_from)
+        mode = "warm" if warm_from is not None else ("near" if near else "cold")
+        res = self._run(kind, p, x0, start_q, target, free, warm_from, mode)
         spent = res.seconds
         if free and not res.success and _converged(res):
             # converged outside the box or with a long step: solve with them bound
-            res = self._run(kind, p, res._x, start_q, target, False)
+            res = self._run(kind, p, res._x, start_q, target, False, mode=RESOLVE)
             spent += res.seconds
         if kind == "base" and "body" in self._bounds and not res.success and _converged(res):
             # in the body's way (at or between waypoints): solve with its rows
-            res = self._run("body", p, res._x, start_q, target, False)
+            res = self._run("body", p, res._x, start_q, target, False, mode=RESOLVE)
             spent += res.seconds
         res.seconds = spent
         return res
 
     def _run(
-        self, kind, p, x0, start_q, target, free: bool, warm_from: RempResult | None = None
+        self,
+        kind,
+        p,
+        x0,
+        start_q,
+        target,
+        free: bool,
+        warm_from: RempResult | None = None,
+        mode: str = "cold",
     ) -> RempResult:
         lbg, ubg, lbg_free, ubg_free = self._bounds[kind]
         kwargs: dict[str, Any] = dict(
@@ -451,7 +480,7 @@ class Remp:
         )
         if warm_from is not None:
             kwargs.update(lam_x0=warm_from._lam_x, lam_g0=warm_from._lam_g)
-        solver = self._solver(kind, warm=warm_from is not None)
+        solver = self._solver(kind, mode)
         t0 = time.perf_counter()
         sol = solver(**kwargs)
         seconds = time.perf_counter() - t0

@@ -59,9 +59,25 @@ _PLANNERS: dict[tuple[str, str], tuple[Planner, Config]] = {}
 _STATIC_D: dict[int, dict[Pair, np.ndarray]] = {}
 
 
+# Per ground truth and path: the path's normalised squared distance to every grid node. The
+# demonstrations a participant has seen come back in each of their plans (and the first,
+# the bundle's, in everyone's); the oldest entries go first.
+_PATH_D: dict[tuple[int, bytes], np.ndarray] = {}
+PATH_CACHE = 256  # entries of 4,131 floats (A, B) at most: 8.5 MB
+
+
 def _distances(planner: Planner, path: np.ndarray) -> np.ndarray:
-    scale = planner.robot.workspace_scale
-    return squared_distance_to_path(planner.gt.points, path) / scale**2
+    path = np.ascontiguousarray(path, dtype=float)
+    key = (id(planner.gt), path.tobytes())  # a plan's planner is a copy sharing the grid
+    found = _PATH_D.get(key)
+    if found is None:
+        scale = planner.robot.workspace_scale
+        found = squared_distance_to_path(planner.gt.points, path) / scale**2
+        found.flags.writeable = False
+        if len(_PATH_D) >= PATH_CACHE:
+            del _PATH_D[next(iter(_PATH_D))]
+        _PATH_D[key] = found
+    return found
 
 
 def _updated(model: Any, belief: np.ndarray, d: np.ndarray) -> np.ndarray:

@@ -1,0 +1,111 @@
+"""Measured cost of one live plan of the adaptive condition, per robot, in one process.
+
+    python benchmarks/live_plan.py [--stimuli var/stimuli.json] [--robots A,B,C]
+                                   [--participants 20] [--candidates 3]
+
+For each robot, builds the live planner from the bundle's own hyperparameters (as the
+server's solver processes do), then plans demonstrations 2..T for ``--participants``
+simulated probers. Prober k shows the bundle's belief demonstrations, and answers each
+probe with the ground truth at the query points, each answer flipped with probability
+0.1 * (k mod 4). Each job has no deadline (a budget of an hour). Prints per robot:
+- the wall time of a plan: median, p95 and max;
+- its CPU time, median;
+- the share of that time spent in REMP's solves;
+- how many plans failed.
+
+These are the figures that bound how many adaptive participants a machine's solver
+processes can serve. A plan's CPU time times the plans per second is the load the pool
+carries. Other work on the same cores inflates them; the machine's load average is
+printed beside.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from app.services import live_planner  # noqa: E402
+from planner.config import from_dict  # noqa: E402
+
+
+def jobs_for(robot: str, data: dict, config: dict, n: int, candidates: int) -> list[dict]:
+    demos = data["conditions"]["belief"]["demos"]
+    points = [[p["x"], p["y"]] for p in data["query_points"]]
+    truth = np.array([bool(p["reachable"]) for p in data["query_points"]])
+    out = []
+    for k in range(n):
+        rng = np.random.default_rng(k)
+        flip = 0.1 * (k % 4)
+        probes = []
+        for t in range(1, len(demos)):
+            answers = truth ^ (rng.random(len(truth)) < flip)
+            probes.append({"seen": t, "answers": answers.tolist()})
+            out.append(
+                {
+                    "robot": robot,
+                    "config": config,
+                    "paths": [d["ee"] for d in demos[:t]],
+                    "shown": [(d["start_q"], d["target"]) for d in demos[:t]],
+                    "points": points,
+                    "probes": list(probes),
+                    "candidates": candidates,
+                    "deadline": time.time() + 3600.0,
+                }
+            )
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--stimuli", type=Path, default=ROOT / "var" / "stimuli.json")
+    parser.add_argument("--robots", help="comma-separated robot names (default: the bundle's)")
+    parser.add_argument("--participants", type=int, default=20)
+    parser.add_argument("--candidates", type=int, default=3, help="CALIB_ADAPTIVE_CANDIDATES")
+    args = parser.parse_args()
+    print(f"command: python benchmarks/live_plan.py {shlex.join(sys.argv[1:])}".strip())
+    if not args.stimuli.exists():
+        print(f"no stimulus bundle at {args.stimuli}: run `make stimuli` first", file=sys.stderr)
+        return 2
+    bundle = json.loads(args.stimuli.read_text())
+    base = from_dict(bundle["hyperparameters"])
+    robots = args.robots.split(",") if args.robots else list(bundle["robots"])
+    print(f"bundle planner version {bundle['planner_version']}")
+    print(f"machine: {os.cpu_count()} cores, load average before: {os.getloadavg()}")
+    print("robot  plans  wall med    p95    max  cpu med  solves  failed  warm-up")
+    for robot in robots:
+        config = base.for_robot(robot).to_dict()
+        warm = live_planner.warm(robot, config)
+        walls, cpus, solver, failed = [], [], [], 0
+        for job in jobs_for(
+            robot, bundle["robots"][robot], config, args.participants, args.candidates
+        ):
+            t0, c0 = time.perf_counter(), time.process_time()
+            result = live_planner.plan(job)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+            solver.append(float(result.get("solver_seconds") or 0.0))
+            failed += not result["ok"]
+        wall = 1000 * np.array(walls)
+        share = sum(solver) / sum(walls)
+        print(
+            f"{robot:5s} {len(walls):6d} {np.median(wall):8.1f} {np.percentile(wall, 95):6.1f} "
+            f"{wall.max():6.1f} {1000 * np.median(cpus):8.1f} {100 * share:6.0f}% "
+            f"{failed:7d} {warm:7.1f} s"
+        )
+    print("(ms; 'solves': the share of the wall time in REMP's solves)")
+    print(f"load average after: {os.getloadavg()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
