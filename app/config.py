@@ -79,11 +79,13 @@ class Settings(BaseSettings):
     log_level: str = "info"
     # The adaptive condition's live planning (docs/protocol.md, section 9): processes of
     # warm solvers, the time a demonstration may take before the pre-generated one is
-    # served instead, how many candidate pairs get a REMP solve, and the planner config
-    # (unset: the active bundle's own hyperparameters).
+    # served instead, how many candidate pairs get a REMP solve, how long after the probe
+    # a candidate after the first may still be solved, and the planner config (unset: the
+    # active bundle's own hyperparameters).
     adaptive_workers: int = Field(default=2, ge=1)
     adaptive_budget_s: float = Field(default=1.0, gt=0)
     adaptive_candidates: int = Field(default=3, ge=0)
+    adaptive_search_s: float = Field(default=0.15, ge=0)
     adaptive_config: Path | None = None
     # Recruiting platforms' credentials, for approving, rejecting and paying bonuses
     # (``python -m app payouts``) and expiring the HIT when recruitment closes. Unset, no

@@ -6,6 +6,7 @@ import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
@@ -25,9 +26,10 @@ from app.services import hit_expiry
 from app.services.platforms import Platforms
 
 
-def _start_live_planning(app: FastAPI) -> None:
+def _start_live_planning(app: FastAPI) -> list[Any]:
     """When the study runs the adaptive condition, its pool of warm solvers starts with
-    the server (section 9); for the paper's design nothing starts."""
+    the server (section 9); for the paper's design nothing starts. Returns the futures
+    that are done when the solvers are warm."""
     from sqlalchemy import select
 
     from app.models import Study
@@ -38,30 +40,31 @@ def _start_live_planning(app: FastAPI) -> None:
 
     settings: Settings = app.state.settings
     if ADAPTIVE not in load_study_config(settings.study_config).conditions:
-        return
+        return []
     try:
         with app.state.engine.connect() as db:
             set_id = db.scalar(select(Study.stimulus_set_id).where(Study.id == STUDY_ID))
             if set_id is None:
-                return
+                return []
             bundle = get_bundle(db, set_id)
             robots = list(get_view(db, set_id).robots.values())
-        adaptive.start(settings, robots, bundle)
+        return adaptive.start(settings, robots, bundle)
     except Exception:  # noqa: BLE001 - the pool starts on first use instead
         logging.getLogger("calib.adaptive").exception("the live planners did not start")
+        return []
 
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
-    _start_live_planning(app)
+    from app.services import adaptive
+
+    await adaptive.wait_warm(_start_live_planning(app))
     # What start-up built (modules, routes, the stimuli's views) lives as long as the
     # server: frozen out of the garbage collector's generations, it is no longer walked by
     # each full collection that requests' short-lived objects set off.
     gc.collect()
     gc.freeze()
     yield
-    from app.services import adaptive
-
     adaptive.stop()
 
 

@@ -50,11 +50,9 @@ CONSTRAINT_TOLERANCE = 1e-5  # violation of joint limits / configuration constra
 # The NLP checks each segment's midpoint with its clearance widened by this share of the
 # Lipschitz bound of every checked point's motion over the segment (sum_j rho_j |dq_j|).
 MIDPOINT_LIPSCHITZ = 0.125
-NEAR_MU_INIT = float(__import__("os").environ.get("REMP_NEAR_MU", "1e-5"))  # Ipopt's initial barrier parameter from a guess near the solution
+NEAR_MU_INIT = 1e-5  # Ipopt's initial barrier parameter from a guess near the solution
 TABLE_FRACTIONS = (0.25, 0.5, 0.75)  # where along each segment the NLP checks the table
-BETWEEN = "collision_between_waypoints"
-import os as _os
-RESOLVE = _os.environ.get("REMP_RESOLVE", "near")  # status of a solution that fails the dense check
+BETWEEN = "collision_between_waypoints"  # status of a solution that fails the dense check
 
 
 class RempError(PlannerError):
@@ -449,11 +447,11 @@ class Remp:
         spent = res.seconds
         if free and not res.success and _converged(res):
             # converged outside the box or with a long step: solve with them bound
-            res = self._run(kind, p, res._x, start_q, target, False, mode=RESOLVE)
+            res = self._run(kind, p, res._x, start_q, target, False, mode="near")
             spent += res.seconds
         if kind == "base" and "body" in self._bounds and not res.success and _converged(res):
             # in the body's way (at or between waypoints): solve with its rows
-            res = self._run("body", p, res._x, start_q, target, False, mode=RESOLVE)
+            res = self._run("body", p, res._x, start_q, target, False, mode="near")
             spent += res.seconds
         res.seconds = spent
         return res

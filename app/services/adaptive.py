@@ -122,21 +122,29 @@ class _Pool:
         self.executor: concurrent.futures.ProcessPoolExecutor | None = None
         self.key: tuple[Any, ...] | None = None
         self.lock = threading.Lock()
+        # What each process builds when it starts (kept for a pool started again after
+        # one of its processes died) and the barrier its processes meet at once warm.
+        self.warm: list[tuple[str, dict[str, Any]]] = []
+        self.barrier: Any = None
 
     def get(
-        self, settings: Settings, warm: Sequence[tuple[str, dict[str, Any]]] = ()
+        self, settings: Settings, warm: Sequence[tuple[str, dict[str, Any]]] | None = None
     ) -> concurrent.futures.ProcessPoolExecutor:
         key = (settings.adaptive_workers, str(settings.var_dir))
         with self.lock:
+            if warm is not None:
+                self.warm = list(warm)
             if self.executor is None or self.key != key:
                 if self.executor is not None:
                     self.executor.shutdown(wait=False, cancel_futures=True)
                 cache = cache_dir(settings)
+                context = multiprocessing.get_context("forkserver")
+                self.barrier = context.Barrier(settings.adaptive_workers)
                 self.executor = concurrent.futures.ProcessPoolExecutor(
                     max_workers=settings.adaptive_workers,
-                    mp_context=multiprocessing.get_context("forkserver"),
+                    mp_context=context,
                     initializer=live_planner.initialize,
-                    initargs=(str(cache), list(warm)),
+                    initargs=(str(cache), self.warm, self.barrier),
                 )
                 self.key = key
             return self.executor
@@ -150,22 +158,45 @@ class _Pool:
 
 
 pool = _Pool()
+# How long the server's start waits for its solver processes to be warm.
+WARM_TIMEOUT_S = 600.0
 
 
-def start(settings: Settings, robots: Sequence[RobotView], bundle: Bundle) -> None:
-    """Start the pool with every robot's planner built in each process (at the server's
-    start, when the study runs the adaptive condition)."""
+def start(
+    settings: Settings, robots: Sequence[RobotView], bundle: Bundle
+) -> list[concurrent.futures.Future[int]]:
+    """Start the pool, each process building every robot's planner (at the server's start,
+    when the study runs the adaptive condition). Returns one future per process, done
+    when all of them are warm (:func:`wait_warm`)."""
     warm = []
     for robot in robots:
         cfg = live_config(settings, robot, bundle)
         if cfg.config is not None:
             warm.append((robot.name, cfg.config))
     executor = pool.get(settings, warm)
-    # Start the processes now (a pool starts them on first submit): their initializer
-    # builds the planners while the first participants read the instructions.
-    for robot_name, config in warm:
-        for _ in range(settings.adaptive_workers):
-            executor.submit(live_planner.warm, robot_name, config)
+    # A pool starts its processes on submit; each waits at the barrier once warm, so
+    # these jobs land one in each process.
+    return [
+        executor.submit(live_planner.ready, WARM_TIMEOUT_S)
+        for _ in range(settings.adaptive_workers)
+    ]
+
+
+async def wait_warm(futures: Sequence[concurrent.futures.Future[int]]) -> None:
+    """Wait for the pool's processes to be warm: the server takes no participant before,
+    so that none gets the fallback because the solvers were still being built."""
+    if not futures:
+        return
+    t0 = time.perf_counter()
+    log.info("building the live planners in %d solver processes", len(futures))
+    try:
+        await asyncio.wait_for(
+            asyncio.gather(*(asyncio.wrap_future(f) for f in futures)), WARM_TIMEOUT_S
+        )
+    except Exception:  # noqa: BLE001 - the server serves anyway; plans fall back meanwhile
+        log.exception("the live planners were not ready; serving, with fallbacks meanwhile")
+        return
+    log.info("live planners ready in %.1f s", time.perf_counter() - t0)
 
 
 def stop() -> None:
@@ -254,6 +285,7 @@ def _job(
         ],
         "candidates": settings.adaptive_candidates,
         "deadline": deadline,
+        "search_until": deadline - settings.adaptive_budget_s + settings.adaptive_search_s,
     }
 
 

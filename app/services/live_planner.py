@@ -17,7 +17,10 @@ One job, for demonstration t of one robot:
    calibration error of the fitted belief against the ground truth). With a positive
    ``candidates`` only that many pairs get a REMP solve: the ones whose static
    trajectory already leaves the lowest sigma (a screening that keeps the solve within
-   the time budget);
+   the time budget), solved in that order. A candidate after the first solved one is
+   started only before the job's ``search_until`` (the probe's time plus the search
+   time): a plan that waited in the queue behind others keeps its first solved candidate
+   rather than make the queue longer, and its record says where the search stopped;
 3. the result is checked (target reached, joint limits, collisions) and animated as the
    bundle's demonstrations are.
 
@@ -89,16 +92,31 @@ def _updated(model: Any, belief: np.ndarray, d: np.ndarray) -> np.ndarray:
     return np.asarray(num / (num + (1.0 - belief)))
 
 
-def initialize(cache_dir: str | None, warm: list[tuple[str, dict[str, Any]]]) -> None:
+_BARRIER: Any = None  # the pool's barrier: every process arrives once it is warm
+
+
+def initialize(
+    cache_dir: str | None, warm: list[tuple[str, dict[str, Any]]], barrier: Any = None
+) -> None:
     """The pool's initializer: one BLAS thread, the ground-truth cache, warm planners."""
+    global _BARRIER
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
     if cache_dir:
         os.environ.setdefault("CALIB_CACHE_DIR", cache_dir)
+    _BARRIER = barrier
     for robot, config in warm:
         # A robot that cannot be planned falls back (each job says why).
         with contextlib.suppress(Exception):
             planner_for(robot, config)
+
+
+def ready(timeout: float) -> int:
+    """Wait until every process of the pool is warm (one such job per process: a process
+    waiting here takes no other job); returns this process's id."""
+    if _BARRIER is not None:
+        _BARRIER.wait(timeout)
+    return os.getpid()
 
 
 def planner_for(robot: str, config: dict[str, Any]) -> tuple[Planner, Config]:
@@ -231,8 +249,15 @@ def plan(job: dict[str, Any]) -> dict[str, Any]:
     best: tuple[float, Pair, Any] | None = None
     solver_seconds = 0.0
     tried: list[dict[str, Any]] = []
+    search_until = float(job.get("search_until", deadline))
+    stopped = None
     for _, pair in chosen:
-        if time.time() > deadline:
+        now = time.time()
+        if now > deadline:
+            stopped = "budget"
+            break
+        if best is not None and now > search_until:
+            stopped = "search time"  # a plan that waited in the queue keeps its first
             break
         demo = mine.demo(pair, paths, "belief")
         if demo is None:
@@ -247,7 +272,12 @@ def plan(job: dict[str, Any]) -> dict[str, Any]:
     base: dict[str, Any] = {
         "belief": belief,
         "solver_seconds": solver_seconds,
-        "plan": {"candidates": len(candidates), "solved": tried, "screened": len(chosen)},
+        "plan": {
+            "candidates": len(candidates),
+            "solved": tried,
+            "screened": len(chosen),
+            "stopped": stopped,
+        },
     }
     if best is None:
         reason = "no candidate pair could be planned"

@@ -131,3 +131,30 @@ def test_shape_errors_name_the_expected_shape():
         remp.solve(starts[0], targets[0], np.zeros(5))
     with pytest.raises(ValueError, match=r"start_q: expected shape \(2,\)"):
         remp.solve(np.zeros(3), targets[0], np.zeros(remp.belief_shape))
+
+
+@pytest.mark.parametrize("name", ["A", "C"])
+def test_a_solve_from_a_guess_near_the_solution_reaches_the_cold_optimum_in_fewer_iterations(
+    name,
+):
+    # A belief solve initialised with the static solution starts Ipopt's barrier small
+    # (the "near" start); from the same guess with Ipopt's default barrier it finds the
+    # same optimum, in more iterations.
+    robot, remp, starts, targets, target_q = setup(name)
+    b0 = np.full(remp.belief_shape, 0.5)
+    first = remp.solve(starts[0], targets[0], b0, goals=goals(robot, target_q[0]))
+    belief = bm.belief_after(CFG.belief, remp.belief_points, [first.ee], robot.workspace_scale)
+    belief = belief.reshape(remp.belief_shape)
+    near_iterations, cold_iterations = 0, 0
+    for g in (1, 2):
+        static = remp.solve(starts[0], targets[g], b0, goals=goals(robot, target_q[g]))
+        near = remp.solve(starts[0], targets[g], belief, init=static.q)
+        p = np.concatenate([starts[0], targets[g], belief.ravel(order="F")])
+        cold = remp._run("base", p, static.q[1:].ravel(), starts[0], targets[g], False)
+        assert near.success and cold.success
+        assert_valid_trajectory(robot, near.q, targets[g], near.ee)
+        assert near.objective == pytest.approx(cold.objective, rel=1e-5)
+        np.testing.assert_allclose(near.q, cold.q, atol=1e-3)
+        near_iterations += near.iterations
+        cold_iterations += cold.iterations
+    assert near_iterations < 0.75 * cold_iterations

@@ -1,0 +1,79 @@
+"""The solver processes' job (app.services.live_planner), run in this process with the
+real planner: the search over candidates and its time limit, and the distance cache."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.services import live_planner
+from planner.belief import squared_distance_to_path
+from planner.config import load_config
+
+LIVE_CONFIG = Path(__file__).resolve().parents[1] / "support" / "adaptive-config.json"
+
+
+@pytest.fixture(scope="module")
+def job() -> dict[str, Any]:
+    config = load_config(LIVE_CONFIG).for_robot("A").to_dict()
+    planner, _ = live_planner.planner_for("A", config)
+    shown = planner.static_for((0, 0))
+    points = planner.gt.points[::97]
+    truth = planner.gt.flat[::97].astype(bool)
+    return {
+        "robot": "A",
+        "config": config,
+        "paths": [shown.ee.tolist()],
+        "shown": [(planner.starts[0].tolist(), planner.targets[0].tolist())],
+        "points": points.tolist(),
+        "probes": [{"seen": 1, "answers": truth.tolist()}],
+        "candidates": 3,
+    }
+
+
+def test_a_plan_solves_its_candidates_in_screening_order_until_its_search_time(
+    job: dict[str, Any],
+) -> None:
+    now = time.time()
+    full = live_planner.plan({**job, "deadline": now + 60.0, "search_until": now + 60.0})
+    assert full["ok"], full.get("reason")
+    assert full["plan"]["screened"] == 3 and full["plan"]["stopped"] is None
+    assert len(full["plan"]["solved"]) == 3
+    sigmas = [c["sigma"] for c in full["plan"]["solved"]]
+    assert full["plan"]["sigma"] == min(sigmas)
+
+    # A plan that starts after its search time (it waited in the queue) keeps the first
+    # candidate it solves, and says so.
+    now = time.time()
+    late = live_planner.plan({**job, "deadline": now + 60.0, "search_until": now - 1.0})
+    assert late["ok"], late.get("reason")
+    assert late["plan"]["stopped"] == "search time"
+    assert [c["pair"] for c in late["plan"]["solved"]] == [full["plan"]["solved"][0]["pair"]]
+    assert late["plan"]["pair"] == full["plan"]["solved"][0]["pair"]
+    assert late["checks"]["passed"]
+
+
+def test_a_plan_past_its_deadline_is_dropped_without_solving(job: dict[str, Any]) -> None:
+    out = live_planner.plan({**job, "deadline": time.time() - 1.0})
+    assert not out["ok"] and "queued past" in out["reason"]
+
+
+def test_cached_path_distances_are_the_computed_ones_and_the_cache_is_bounded(
+    job: dict[str, Any],
+) -> None:
+    planner, _ = live_planner.planner_for("A", job["config"])
+    rng = np.random.default_rng(5)
+    scale = planner.robot.workspace_scale
+    paths = [rng.uniform(-1, 1, size=(8, 2)) * scale for _ in range(live_planner.PATH_CACHE + 3)]
+    for path in paths:
+        got = live_planner._distances(planner, path)
+        again = live_planner._distances(planner, path.copy())
+        assert again is got  # the second look-up is the cache's
+        expected = squared_distance_to_path(planner.gt.points, path) / scale**2
+        np.testing.assert_array_equal(got, expected)
+        assert not got.flags.writeable  # no plan can change a cached entry
+    assert len(live_planner._PATH_D) <= live_planner.PATH_CACHE
