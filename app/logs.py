@@ -28,10 +28,14 @@ class RedactQuery(logging.Filter):
 
 
 def uvicorn_log_config() -> dict[str, Any]:
-    """uvicorn's default logging configuration, with :class:`RedactQuery` on the access log."""
+    """uvicorn's default logging configuration, with :class:`RedactQuery` on the access log
+    and the ``calib`` loggers on uvicorn's default handler."""
     from uvicorn.config import LOGGING_CONFIG
 
     config = copy.deepcopy(LOGGING_CONFIG)
     config.setdefault("filters", {})["redact_query"] = {"()": "app.logs.RedactQuery"}
     config["handlers"]["access"].setdefault("filters", []).append("redact_query")
+    # The server's own messages (the solvers' warm-up, HIT expiry, fallbacks) beside
+    # uvicorn's, from INFO up.
+    config["loggers"]["calib"] = {"handlers": ["default"], "level": "INFO", "propagate": False}
     return config

@@ -9,7 +9,8 @@
 ``--adaptive N`` runs N participants of the adaptive condition (a study config whose only
 condition is adaptive), N at a time unless ``--concurrency`` says otherwise, and reports
 the live planning: the latency percentiles of the planned demonstrations (from the
-probe's answer to the stored result) and the fallback rate.
+probe's answer to the stored result), the fallback rate, and how many candidates each
+planned demonstration solved (and what stopped the search).
 
 Each run starts its own server (``python -m app serve``) on a fresh database (SQLite
 file, or a throwaway PostgreSQL server), unless ``--url`` names a running one. A bot
@@ -290,7 +291,8 @@ def report_live_planning(database_url: str, prefix: str) -> list[str]:
     with engine.connect() as connection:
         rows = connection.execute(
             text(
-                "SELECT d.robot, d.status, d.fallback, d.seconds, d.solver_seconds, d.reason "
+                "SELECT d.robot, d.status, d.fallback, d.seconds, d.solver_seconds, d.reason, "
+                "d.plan "
                 "FROM planned_demo d JOIN participant p ON p.id = d.participant_id "
                 "WHERE p.worker_id LIKE :prefix"
             ),
@@ -320,6 +322,16 @@ def report_live_planning(database_url: str, prefix: str) -> list[str]:
             reasons[(r.reason or "")[:60]] += 1
     for reason, count in sorted(reasons.items(), key=lambda kv: -kv[1]):
         print(f"    fallback: {count} x {reason}")
+    # How far each planned demonstration's search over the candidates went.
+    searched: dict[str, int] = defaultdict(int)
+    for r in rows:
+        plan = r.plan if isinstance(r.plan, dict) else json.loads(r.plan or "null")
+        if r.status == "planned" and plan:
+            solved = len(plan.get("solved") or [])
+            stopped = plan.get("stopped") or "all screened"
+            searched[f"{solved} solved ({stopped})"] += 1
+    for what, count in sorted(searched.items()):
+        print(f"    planned: {count} x {what}")
     return problems
 
 

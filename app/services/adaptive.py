@@ -155,6 +155,7 @@ class _Pool:
                 self.executor.shutdown(wait=False, cancel_futures=True)
             self.executor = None
             self.key = None
+            self.barrier = None
 
 
 pool = _Pool()
