@@ -58,7 +58,7 @@ def _start_live_planning(app: FastAPI) -> list[Any]:
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     from app.services import adaptive
 
-    await adaptive.wait_warm(_start_live_planning(app))
+    app.state.warm_solvers = await adaptive.wait_warm(_start_live_planning(app))
     # What start-up built (modules, routes, the stimuli's views) lives as long as the
     # server: frozen out of the garbage collector's generations, it is no longer walked by
     # each full collection that requests' short-lived objects set off.

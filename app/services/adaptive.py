@@ -183,21 +183,23 @@ def start(
     ]
 
 
-async def wait_warm(futures: Sequence[concurrent.futures.Future[int]]) -> None:
+async def wait_warm(futures: Sequence[concurrent.futures.Future[int]]) -> set[int]:
     """Wait for the pool's processes to be warm: the server takes no participant before,
-    so that none gets the fallback because the solvers were still being built."""
+    so that none gets the fallback because the solvers were still being built. Returns
+    the process ids that reported warm (none when it timed out or failed)."""
     if not futures:
-        return
+        return set()
     t0 = time.perf_counter()
     log.info("building the live planners in %d solver processes", len(futures))
     try:
-        await asyncio.wait_for(
+        pids = await asyncio.wait_for(
             asyncio.gather(*(asyncio.wrap_future(f) for f in futures)), WARM_TIMEOUT_S
         )
     except Exception:  # noqa: BLE001 - the server serves anyway; plans fall back meanwhile
         log.exception("the live planners were not ready; serving, with fallbacks meanwhile")
-        return
+        return set()
     log.info("live planners ready in %.1f s", time.perf_counter() - t0)
+    return set(pids)
 
 
 def stop() -> None:

@@ -471,3 +471,17 @@ def test_the_planned_demos_and_their_beliefs_are_the_researchers_only(
         assert [d["probe"]["probe"] for d in planned] == [1, 2, 3]
         assert all(d["demo"]["frames"] for d in planned)
         assert robot["game"]["demos"][1:] == [d["demo"] for d in planned]
+
+
+def test_the_server_serves_once_every_solver_process_is_warm(adaptive_settings: Any) -> None:
+    # Each solver process reports at the pool's barrier after its initializer has built
+    # the planners; the server's start waits for all of them, so no early participant
+    # gets a fallback because a process was still building.
+    from app.services import adaptive
+
+    with client_for(adaptive_settings(adaptive_workers=2)) as client:
+        executor = adaptive.pool.executor
+        assert executor is not None
+        warm = client.app.state.warm_solvers
+        assert len(warm) == 2 and warm == set(executor._processes)
+        assert client.get("/healthz").status_code == 200
