@@ -11,6 +11,8 @@ probe with the ground truth at the query points, each answer flipped with probab
 - the wall time of a plan: median, p95 and max;
 - its CPU time, median;
 - the share of that time spent in REMP's solves;
+- the REMP solves themselves (each a belief-cost solve from its pair's static solution):
+  count, median and p95;
 - how many plans failed.
 
 These are the figures that bound how many adaptive participants a machine's solver
@@ -81,11 +83,13 @@ def main() -> int:
     robots = args.robots.split(",") if args.robots else list(bundle["robots"])
     print(f"bundle planner version {bundle['planner_version']}")
     print(f"machine: {os.cpu_count()} cores, load average before: {os.getloadavg()}")
-    print("robot  plans  wall med    p95    max  cpu med  solves  failed  warm-up")
+    print(
+        "robot  plans  wall med    p95    max  cpu med  solves     n    med    p95  failed  warm-up"
+    )
     for robot in robots:
         config = base.for_robot(robot).to_dict()
         warm = live_planner.warm(robot, config)
-        walls, cpus, solver, failed = [], [], [], 0
+        walls, cpus, solver, solves, failed = [], [], [], [], 0
         for job in jobs_for(
             robot, bundle["robots"][robot], config, args.participants, args.candidates
         ):
@@ -94,15 +98,20 @@ def main() -> int:
             walls.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - c0)
             solver.append(float(result.get("solver_seconds") or 0.0))
+            solves += [c["seconds"] for c in result["plan"]["solved"] if "seconds" in c]
             failed += not result["ok"]
-        wall = 1000 * np.array(walls)
+        wall, solve = 1000 * np.array(walls), 1000 * np.array(solves)
         share = sum(solver) / sum(walls)
         print(
             f"{robot:5s} {len(walls):6d} {np.median(wall):8.1f} {np.percentile(wall, 95):6.1f} "
             f"{wall.max():6.1f} {1000 * np.median(cpus):8.1f} {100 * share:6.0f}% "
+            f"{len(solve):5d} {np.median(solve):6.1f} {np.percentile(solve, 95):6.1f} "
             f"{failed:7d} {warm:7.1f} s"
         )
-    print("(ms; 'solves': the share of the wall time in REMP's solves)")
+    print(
+        "(ms; 'solves': the share of the wall time in REMP's solves; 'n', 'med', 'p95': the"
+        " plans' REMP solves, each from its pair's static solution)"
+    )
     print(f"load average after: {os.getloadavg()}")
     return 0
 

@@ -266,7 +266,7 @@ def plan(job: dict[str, Any]) -> dict[str, Any]:
         solver_seconds += demo.result.seconds
         after = _updated(model, before, _distances(mine, demo.path))
         sigma = float(np.abs(after - truth).sum())
-        tried.append({"pair": list(pair), "sigma": sigma})
+        tried.append({"pair": list(pair), "sigma": sigma, "seconds": demo.result.seconds})
         if best is None or sigma < best[0]:
             best = (sigma, pair, demo)
     base: dict[str, Any] = {
