@@ -275,10 +275,10 @@ class Remp:
             "max_iter": params.max_iter,
         }
         cold: dict[str, Any] = {"expand": True, "print_time": False, "ipopt": base}
-        # From a guess near the solution (the static solution, the previous belief
-        # solution, a converged solve re-solved with more rows) the barrier starts where
-        # it would end: Ipopt's default mu_init = 0.1 spends a score of iterations walking
-        # away from that guess and back (same optima, a third of the iterations).
+        # From a guess near the solution (the static solution given as ``init``, or a
+        # converged solve re-solved with more rows) the barrier starts where it would
+        # end: Ipopt's default mu_init = 0.1 spends a score of iterations walking away
+        # from that guess and back (same optima, a third of the iterations).
         near: dict[str, Any] = {**cold, "ipopt": {**base, "mu_init": NEAR_MU_INIT}}
         warm: dict[str, Any] = {
             "expand": True,
