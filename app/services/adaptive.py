@@ -269,7 +269,7 @@ def _job(
     t: int,
     cfg: LiveConfig,
     settings: Settings,
-    deadline: float,
+    asked: float,
 ) -> dict[str, Any]:
     shown = demos(db, participant, robot)[:t]
     probes = probes_of(db, participant, robot.name)
@@ -287,8 +287,9 @@ def _job(
             if k <= t
         ],
         "candidates": settings.adaptive_candidates,
-        "deadline": deadline,
-        "search_until": deadline - settings.adaptive_budget_s + settings.adaptive_search_s,
+        # wall-clock times (the solver process compares them with its own clock)
+        "deadline": asked + settings.adaptive_budget_s,
+        "search_until": asked + settings.adaptive_search_s,
     }
 
 
@@ -356,13 +357,13 @@ async def _plan(
 ) -> None:
     started = time.perf_counter()
     budget = settings.adaptive_budget_s
-    deadline = time.time() + budget
+    asked = time.time()
     cfg = live_config(settings, robot, bundle)
     if cfg.config is None:
         result: dict[str, Any] = {"ok": False, "reason": cfg.problem}
     else:
         with connect() as db:
-            job = _job(db, participant, robot, t, cfg, settings, deadline)
+            job = _job(db, participant, robot, t, cfg, settings, asked)
         loop = asyncio.get_running_loop()
         future = None
         try:
