@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from app.services.pilot import run_http_pilot
 from app.services.simulated import PilotModel
@@ -95,21 +96,25 @@ def test_the_fit_recovers_the_pilots_known_model(
             "d0": planned["d0"],
             "lapse": None,
         }
-        # A 95 % interval misses with probability 0.05: two misses of four, 1.4 %.
-        covered = 0
-        for name, p in report["parameters"].items():
+        for p in report["parameters"].values():
             lo, hi = p["ci95"]
             assert lo <= p["estimate"] <= hi
-            covered += lo <= TRUTH[name] <= hi
-        assert covered >= 3, report["parameters"]
         assert report["parameters"]["gamma"]["estimate"] == pytest.approx(TRUTH["gamma"], rel=0.5)
 
         # The same data read from the exports and fitted directly: the same fit.
-        direct = humanfit.fit(blocks_from_exports(client, auth, bundle))
+        blocks = blocks_from_exports(client, auth, bundle)
+        direct = humanfit.fit(blocks)
         assert direct.n_points == report["n_points"]
         assert direct.log_likelihood == pytest.approx(report["log_likelihood"], rel=1e-9)
         for name, p in report["parameters"].items():
             assert p["estimate"] == pytest.approx(direct.values()[name], rel=1e-4)
+        # The known model against the fit: the likelihood-ratio statistic 2 (LL_fit - LL_truth)
+        # is >= 0 (the fit is the maximum) and, the answers being drawn from the truth,
+        # chi2(4)-distributed: above its 1 - 1e-4 quantile (23.5) one run in 10,000. (Counting
+        # the four 95 % intervals that cover the truth is no such test: gamma's and the
+        # lapse's estimates move together, so two of them miss together in about 4 % of runs.)
+        ratio = 2.0 * (direct.log_likelihood - humanfit.log_likelihood(blocks, TRUTH))
+        assert -1e-6 <= ratio <= stats.chi2.ppf(1.0 - 1e-4, df=4), (ratio, report["parameters"])
 
         # One robot, one condition: a subset of the data.
         one = client.get("/api/admin/human-model?mode=debug&robot=A&condition=belief", headers=auth)
