@@ -87,6 +87,9 @@ class Settings(BaseSettings):
     adaptive_candidates: int = Field(default=3, ge=0)
     adaptive_search_s: float = Field(default=0.15, ge=0)
     adaptive_config: Path | None = None
+    # Compile REMP's NLP functions to machine code in the solver processes' background
+    # (cached under var/cache/planner/nlp; planner.compiled): the same plans, faster.
+    adaptive_compile: bool = True
     # Recruiting platforms' credentials, for approving, rejecting and paying bonuses
     # (``python -m app payouts``) and expiring the HIT when recruitment closes. Unset, no
     # call is made to that platform.

@@ -1,7 +1,7 @@
 """Measured speed of the planner: REMP solve times per robot and a full ``generate``.
 
     python benchmarks/planner.py [--robots A,B,C] [--quick] [--skip-solves]
-                                 [--skip-generate] [--skip-cold]
+                                 [--skip-generate] [--skip-cold] [--interpreted]
 
 Prints, per robot, the median and p95 of the REMP solves ``generate`` issues
 (the greedy belief selection, static on its pairs and 20 traversal draws), the
@@ -9,7 +9,9 @@ belief-cost solves and the static (constant-belief) solves apart, each with its
 count and how many failed (a static solve is the planner's ``solve_static``, its retry
 toward another IK solution included), the median and p95 of the warm-started re-solve
 (target moved 5 mm, warm start from the previous solution's primal and dual
-values), then the wall time and peak memory (sum
+values), over REMP's compiled NLP functions (planner.compiled; compiled into the cache
+first where it has none) or, with ``--interpreted``, over CasADi's own evaluation of
+them; then the wall time and peak memory (sum
 of the resident sets of the generate process and its workers) of a full
 default ``python -m planner generate`` with the ground-truth cache warm, and
 the cold ground-truth time. The machine's load average is printed beside the
@@ -36,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 from planner.bundle import build_planner  # noqa: E402
 from planner.config import load_config  # noqa: E402
-from planner.reachability import compute_ground_truth, ground_truth  # noqa: E402
+from planner.reachability import cache_dir, compute_ground_truth, ground_truth  # noqa: E402
 from planner.robot import load_robot  # noqa: E402
 from planner.taskplan import greedy, on_pairs  # noqa: E402
 from planner.traversal import traversal_demos  # noqa: E402
@@ -95,12 +97,21 @@ def run_measured(cmd: list[str], env: dict[str, str]) -> tuple[float, int, int, 
     return time.perf_counter() - t0, peak, code, children_cpu() - cpu0
 
 
-def solve_times(name: str, n_seeds: int) -> dict[str, list[float]]:
+def solve_times(name: str, n_seeds: int, interpreted: bool) -> dict[str, list[float]]:
     """Every REMP solve of one robot's greedy belief selection, static on its pairs, and of
-    ``n_seeds`` traversal draws (the solves ``generate`` issues), plus warm re-solves."""
+    ``n_seeds`` traversal draws (the solves ``generate`` issues), plus warm re-solves;
+    over the compiled NLP functions (compiled first where the cache has none) unless
+    ``interpreted``."""
     config = load_config().for_robot(name)
     planner = build_planner(load_robot(name), config)
     remp = planner.remp
+    if interpreted:
+        remp.unload_compiled()
+    else:
+        t0 = time.perf_counter()
+        spent = remp.compile(cache_dir())
+        if any(spent.values()):
+            print(f"  ({name}: NLP compiled in {time.perf_counter() - t0:.1f} s)", flush=True)
     keys = ("static", "belief", "cpu", "warm", "iter", "static_failed", "belief_failed")
     out: dict[str, list[float]] = {k: [] for k in keys}
     solve, solve_static = remp.solve, planner.solve_static
@@ -163,6 +174,11 @@ def main() -> int:
     parser.add_argument("--skip-solves", action="store_true")
     parser.add_argument("--skip-generate", action="store_true")
     parser.add_argument("--skip-cold", action="store_true")
+    parser.add_argument(
+        "--interpreted",
+        action="store_true",
+        help="solve over CasADi's own evaluation of the NLP, not the compiled functions",
+    )
     args = parser.parse_args()
     command = "python benchmarks/planner.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     print(f"command: {command.strip()}")
@@ -180,7 +196,8 @@ def main() -> int:
         print(
             "\nREMP solve times (ms, wall), belief-cost and static solves apart; 'cpu med': "
             "this process's CPU time per solve (both kinds); 'failed': solves that did not "
-            "succeed (skipped by the planning)"
+            "succeed (skipped by the planning); NLP functions: "
+            + ("CasADi's own evaluation" if args.interpreted else "compiled (planner.compiled)")
         )
         print(
             f"{'robot':6} {'belief n':>8} {'med':>6} {'p95':>6} {'failed':>6} "
@@ -188,7 +205,7 @@ def main() -> int:
             f"{'warm n':>6} {'med':>6} {'p95':>6} {'iters':>5}"
         )
     for name in [] if args.skip_solves else robots:
-        t = solve_times(name, n_seeds)
+        t = solve_times(name, n_seeds, args.interpreted)
         print(
             f"{name:6} {len(t['belief']):8d} {ms(t['belief'], 50):>6} {ms(t['belief'], 95):>6} "
             f"{len(t['belief_failed']):6d} {len(t['static']):8d} {ms(t['static'], 50):>6} "

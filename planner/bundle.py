@@ -24,7 +24,7 @@ from planner import PlannerError, __version__
 from planner.animation import animate
 from planner.body import body_footprint
 from planner.config import Config, canonical_json
-from planner.reachability import classify_points, ground_truth, query_points
+from planner.reachability import cache_dir, classify_points, ground_truth, query_points
 from planner.remp import build_remp
 from planner.robot import Robot, load_robot
 from planner.stimuli import SCHEMA, Bundle
@@ -40,9 +40,11 @@ _PLANNERS: dict[str, Planner] = {}
 
 
 def build_planner(robot: Robot, config: Config) -> Planner:
-    """Ground truth (cached), REMP, S and G for one robot under its config."""
+    """Ground truth (cached), REMP, S and G for one robot under its config. REMP's compiled
+    NLP functions are used where the cache has them (planner.compiled: the same solutions)."""
     gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
     remp = build_remp(robot, config.remp)
+    remp.load_compiled(cache_dir())
     starts = start_set(robot, config.taskplan, config.seed)
     targets, target_q = target_set(robot, gt, starts, config.taskplan)
     return Planner(robot, remp, gt, config.belief, starts, targets, target_q)

@@ -27,22 +27,30 @@ grid: normalised Gaussian kernel weights along x and y (a separable
 Nadaraya-Watson smoother), b~(x, y) = k_x(x)^T B k_y(y), differentiable in q.
 The static baseline c_s is the same problem with B = b0 everywhere.
 
-The NLP is built once per robot (``build_remp``) and solved many times.
+The NLP is built once per robot (``build_remp``) and solved many times, over CasADi's
+own evaluation of its functions or, once loaded (:meth:`Remp.load_compiled`,
+:meth:`Remp.compile`), over the same functions compiled to machine code
+(:mod:`planner.compiled`): the same solution to the last bit, faster.
 """
 
 from __future__ import annotations
 
+import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from planner import PlannerError
+from planner import PlannerError, compiled
 from planner.body import collision_model, collision_rows, path_violation
 from planner.constraints import CA, configuration_constraints, constraint_violation
 from planner.robot import Robot
+
+log = logging.getLogger("planner.remp")
 
 TERMINAL_TOLERANCE = 1e-3  # m; a trajectory ending farther from its target is a failure
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -53,6 +61,9 @@ MIDPOINT_LIPSCHITZ = 0.125
 NEAR_MU_INIT = 1e-5  # Ipopt's initial barrier parameter from a guess near the solution
 TABLE_FRACTIONS = (0.25, 0.5, 0.75)  # where along each segment the NLP checks the table
 BETWEEN = "collision_between_waypoints"  # status of a solution that fails the dense check
+# The NLPs compiled by default: the one every solve uses. The PR2's body NLP (its rows at
+# every waypoint and midpoint) is rarely solved and takes gcc minutes and gigabytes.
+COMPILED_KINDS = ("base",)
 
 
 class RempError(PlannerError):
@@ -296,6 +307,10 @@ class Remp:
             self._nlps["body"] = self._nlp_body
         self._opts = {"cold": cold, "near": near, "warm": warm}
         self._solvers: dict[tuple[str, str], Any] = {}
+        # The same solvers over compiled NLP functions (planner.compiled), once loaded:
+        # the same iterates to the last bit, in about two thirds of the time.
+        self._libraries: dict[str, Path] = {}
+        self._compiled: dict[tuple[str, str], Any] = {}
         for mode in ("cold", "near", "warm"):
             self._solver("base", mode)
         self.build_seconds = time.perf_counter() - t0
@@ -305,16 +320,97 @@ class Remp:
     def _solver(self, kind: str, mode: str = "cold") -> Any:
         """NLP ``kind``'s ("base" or "body") solver for a start of ``mode``: "cold" (a
         joint-space line), "near" (a guess near the solution) or "warm" (a previous
-        solution's primal and dual values). Built when first used."""
-        if (kind, mode) not in self._solvers:
-            name = "remp" if kind == "base" else f"remp_{kind}"
-            self._solvers[kind, mode] = ca.nlpsol(
-                name if mode == "cold" else f"{name}_{mode}",
+        solution's primal and dual values); over the compiled library once one is loaded.
+        Built when first used."""
+        found = self._compiled.get((kind, mode))
+        if found is not None:
+            return found
+        if kind in self._libraries:
+            solver = ca.nlpsol(
+                self._solver_name(kind, mode),
                 "ipopt",
-                self._nlps[kind],
-                self._opts[mode],
+                str(self._libraries[kind]),
+                {k: v for k, v in self._opts[mode].items() if k != "expand"},
+            )
+            self._compiled[kind, mode] = solver
+            return solver
+        return self._interpreted(kind, mode)
+
+    def _interpreted(self, kind: str, mode: str) -> Any:
+        """The solver over CasADi's own evaluation of the NLP (its virtual machine)."""
+        if (kind, mode) not in self._solvers:
+            self._solvers[kind, mode] = ca.nlpsol(
+                self._solver_name(kind, mode), "ipopt", self._nlps[kind], self._opts[mode]
             )
         return self._solvers[kind, mode]
+
+    @staticmethod
+    def _solver_name(kind: str, mode: str) -> str:
+        name = "remp" if kind == "base" else f"remp_{kind}"
+        return name if mode == "cold" else f"{name}_{mode}"
+
+    # -- compiled NLP functions (planner.compiled) --------------------------------------
+    @property
+    def compiled(self) -> tuple[str, ...]:
+        """The NLPs ("base", "body") whose solves run over a compiled library."""
+        return tuple(sorted(self._libraries))
+
+    def load_compiled(self, cache_dir: Path | str) -> list[str]:
+        """Use the libraries of this robot's NLPs found in ``cache_dir``'s compiled cache,
+        each checked against CasADi's own evaluation first; returns the NLPs loaded. A
+        library that fails the check is not used (:class:`compiled.CompileError`)."""
+        loaded = []
+        for kind, nlp in self._nlps.items():
+            if kind in self._libraries:
+                continue
+            path = compiled.library(cache_dir, nlp)
+            if not path.exists():
+                continue
+            try:
+                self._use(kind, path)
+            except compiled.CompileError as exc:
+                log.warning("robot %s: not using %s: %s", self.robot.name, path, exc)
+                continue
+            loaded.append(kind)
+        return loaded
+
+    def compile(
+        self, cache_dir: Path | str, kinds: Sequence[str] = COMPILED_KINDS
+    ) -> dict[str, float]:
+        """Compile NLPs ``kinds`` into ``cache_dir``'s cache (where not there yet) and use
+        them; returns each one's compile seconds (0 when it was cached). Raises
+        :class:`compiled.CompileError`."""
+        spent = {}
+        for kind in kinds:
+            if kind not in self._nlps or kind in self._libraries:
+                continue
+            path, seconds = compiled.build(
+                self._interpreted(kind, "cold"), self._nlps[kind], cache_dir
+            )
+            self._use(kind, path)
+            spent[kind] = seconds
+        return spent
+
+    def unload_compiled(self) -> None:
+        """Solve over CasADi's own evaluation again (the compiled libraries stay cached)."""
+        self._libraries.clear()
+        self._compiled.clear()
+
+    def _use(self, kind: str, path: Path) -> None:
+        compiled.verify(path, self._interpreted(kind, "cold"))
+        built = {
+            mode: ca.nlpsol(
+                self._solver_name(kind, mode),
+                "ipopt",
+                str(path),
+                {k: v for k, v in self._opts[mode].items() if k != "expand"},
+            )
+            for mode in self._opts
+        }
+        # Whole solvers swapped in: a solve under way in another thread keeps its own.
+        for mode, solver in built.items():
+            self._compiled[kind, mode] = solver
+        self._libraries[kind] = path
 
     @property
     def belief_points(self) -> np.ndarray:

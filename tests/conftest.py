@@ -14,6 +14,11 @@ from tests.support.postgres import PostgresServer, start_server
 from tests.support.requirements import in_ci, unavailable
 from tests.support.server import PROJECT_ROOT, LiveServer, ParentPage
 
+# The servers the tests start do not compile REMP's NLP in their solver processes' background
+# (a minute and a half of both cores, per fresh var directory); tests/app/test_live_planner.py
+# covers that path on its own, and the compiled solves equal the uncompiled to the bit.
+os.environ.setdefault("CALIB_ADAPTIVE_COMPILE", "false")
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -176,6 +181,7 @@ def _isolated_settings(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
         if name.startswith("CALIB_"):
             monkeypatch.delenv(name)
     monkeypatch.setenv("CALIB_VAR_DIR", str(tmp_path / "var"))
+    monkeypatch.setenv("CALIB_ADAPTIVE_COMPILE", "false")  # see the top of this file
     from app.config import get_settings
 
     get_settings.cache_clear()

@@ -144,7 +144,7 @@ class _Pool:
                     max_workers=settings.adaptive_workers,
                     mp_context=context,
                     initializer=live_planner.initialize,
-                    initargs=(str(cache), self.warm, self.barrier),
+                    initargs=(str(cache), self.warm, self.barrier, settings.adaptive_compile),
                 )
                 self.key = key
             return self.executor

@@ -33,11 +33,14 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import sys
+import threading
 import time
 from typing import Any
 
 import numpy as np
 
+from planner import compiled, reachability
 from planner.animation import animate
 from planner.belief import prior, squared_distance_to_path
 from planner.bundle import build_planner, rounded
@@ -96,9 +99,14 @@ _BARRIER: Any = None  # the pool's barrier: every process arrives once it is war
 
 
 def initialize(
-    cache_dir: str | None, warm: list[tuple[str, dict[str, Any]]], barrier: Any = None
+    cache_dir: str | None,
+    warm: list[tuple[str, dict[str, Any]]],
+    barrier: Any = None,
+    compile_nlp: bool = False,
 ) -> None:
-    """The pool's initializer: one BLAS thread, the ground-truth cache, warm planners."""
+    """The pool's initializer: one BLAS thread, the ground-truth cache, warm planners; with
+    ``compile_nlp``, REMP's NLP functions compiled in the background where the cache has
+    none yet (planner.compiled: the same solutions, faster), used as each is ready."""
     global _BARRIER
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
@@ -109,6 +117,40 @@ def initialize(
         # A robot that cannot be planned falls back (each job says why).
         with contextlib.suppress(Exception):
             planner_for(robot, config)
+    if compile_nlp:
+        threading.Thread(target=_compile_all, name="compile-nlp", daemon=True).start()
+
+
+def _compile_all() -> None:
+    """Compile each warm planner's NLP (one process of the pool compiles a given NLP, the
+    others wait for it and load it) and use it; solves meanwhile run as before."""
+    if compiled.compiler() is None:
+        print(
+            f"calib: live planner {os.getpid()}: no C compiler; the solves use CasADi's own "
+            "evaluation (docs/deploy.md, 'Compiled solvers')",
+            file=sys.stderr,
+            flush=True,
+        )
+        return
+    for planner, _ in list(_PLANNERS.values()):
+        try:
+            spent = planner.remp.compile(reachability.cache_dir())
+        except Exception as exc:  # noqa: BLE001 - the solves go on uncompiled
+            print(
+                f"calib: live planner {os.getpid()}: robot {planner.robot.name}: not "
+                f"compiled: {exc}",
+                file=sys.stderr,
+                flush=True,
+            )
+            continue
+        for kind, seconds in spent.items():
+            if seconds > 0:
+                print(
+                    f"calib: live planner {os.getpid()}: robot {planner.robot.name}: {kind} "
+                    f"NLP compiled in {seconds:.1f} s",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
 
 def ready(timeout: float) -> int:
@@ -277,6 +319,7 @@ def plan(job: dict[str, Any]) -> dict[str, Any]:
             "solved": tried,
             "screened": len(chosen),
             "stopped": stopped,
+            "compiled": list(mine.remp.compiled),
         },
     }
     if best is None:

@@ -1,0 +1,215 @@
+"""REMP's NLP functions compiled to machine code, cached on disk.
+
+Ipopt asks the NLP for its objective, constraints and their first and second derivatives
+at every iteration. CasADi evaluates them in its virtual machine; the same algorithm
+generated as C and compiled with ``-O1`` runs about three times faster (the Lagrangian's
+Hessian, the larger part of a belief-cost solve's time, most of all), so a whole solve
+takes about two thirds of the time. The compiled code performs the same floating-point
+operations in the same order (``-ffp-contract=off``: no fused multiply-adds), so a solve
+gives the same iterates and the same solution to the last bit, which :func:`verify`
+checks before a library is used.
+
+A library is keyed by :func:`key`: a hash of the NLP's expressions (CasADi's serialised
+function of the decision variables and parameters to the objective and constraints), the
+CasADi version and the compiler flags. It lives in ``<cache>/nlp/<key>.so`` beside the
+ground-truth cache, is written under a lock by one process at a time and moved into place
+whole, so a reader never sees half a library. Compiling takes a while (A and B about 20 s,
+the PR2's base NLP about 45 s, 1 GB of memory for gcc), which is why it happens on request
+(``python -m planner compile``) or in the background of a long-lived process (the study
+server's live planners), never in the way of a solve.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+FLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
+FUNCTIONS = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")  # what Ipopt calls
+# what an nlpsol loaded from a library looks for (CasADi's own generate_dependencies set)
+LIBRARY_FUNCTIONS = ("nlp", "nlp_f", "nlp_g", "nlp_grad", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
+STALE_TMP_S = 3600.0  # a compile's scratch directory older than this was abandoned
+
+
+class CompileError(RuntimeError):
+    """The NLP could not be compiled, or its library does not compute what CasADi does."""
+
+
+def compiler() -> str | None:
+    """The C compiler: ``$CC``, else ``cc`` on the PATH; None when there is none."""
+    name = os.environ.get("CC", "cc")
+    return shutil.which(name)
+
+
+def key(nlp: dict[str, Any]) -> str:
+    """The library's name for ``nlp`` (``x``, ``p``, ``f``, ``g``): 24 hex digits."""
+    function = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    digest = hashlib.sha256()
+    digest.update(function.serialize().encode())
+    digest.update(f"|casadi {ca.CasadiMeta.version()}|{' '.join(FLAGS)}|{sys.platform}".encode())
+    return digest.hexdigest()[:24]
+
+
+def directory_of(cache_dir: Path | str) -> Path:
+    return Path(cache_dir) / "nlp"
+
+
+def library(cache_dir: Path | str, nlp: dict[str, Any]) -> Path:
+    """Where ``nlp``'s library is (or would be) under ``cache_dir``."""
+    return directory_of(cache_dir) / f"{key(nlp)}.so"
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _clean_stale(directory: Path) -> None:
+    now = time.time()
+    for scratch in directory.glob("build-*"):
+        with contextlib.suppress(OSError):
+            if now - scratch.stat().st_mtime > STALE_TMP_S:
+                shutil.rmtree(scratch, ignore_errors=True)
+
+
+def build(solver: Any, nlp: dict[str, Any], cache_dir: Path | str) -> tuple[Path, float]:
+    """Compile the NLP functions of ``solver`` (an ``nlpsol`` of ``nlp``) into the cache:
+    the library's path and the seconds spent (0 when another process had built it)."""
+    target = library(cache_dir, nlp)
+    if target.exists():
+        return target, 0.0
+    cc = compiler()
+    if cc is None:
+        raise CompileError("no C compiler (set CC, or install gcc)")
+    started = time.perf_counter()
+    with _locked(target.with_suffix(".lock")):
+        if target.exists():  # built by another process while this one waited
+            return target, 0.0
+        _clean_stale(target.parent)
+        scratch = Path(tempfile.mkdtemp(prefix="build-", dir=target.parent))
+        try:
+            generator = ca.CodeGenerator("nlp.c")
+            for name in LIBRARY_FUNCTIONS:
+                generator.add(solver.oracle() if name == "nlp" else solver.get_function(name))
+            source = Path(generator.generate(f"{scratch}/"))
+            built = scratch / target.name
+            nice = [n, "-n", "10"] if (n := shutil.which("nice")) else []  # serving comes first
+            proc = subprocess.run(
+                [*nice, cc, *FLAGS, str(source), "-o", str(built), "-lm"],
+                capture_output=True,
+                text=True,
+            )
+            if proc.returncode != 0:
+                raise CompileError(
+                    f"{Path(cc).name} exited with {proc.returncode}: {proc.stderr.strip()[-400:]}"
+                )
+            os.replace(built, target)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+    return target, time.perf_counter() - started
+
+
+def verify(path: Path, solver: Any, n_points: int = 3, seed: int = 0) -> None:
+    """Raise :class:`CompileError` unless every function of the library at ``path`` gives
+    exactly what ``solver``'s own (CasADi's virtual machine) gives, at ``n_points`` random
+    inputs."""
+    rng = np.random.default_rng(seed)
+    for name in FUNCTIONS:
+        try:
+            compiled = ca.external(name, str(path))
+        except RuntimeError as exc:
+            raise CompileError(f"{path.name}: cannot load {name}: {exc}") from exc
+        reference = solver.get_function(name)
+        if compiled.n_in() != reference.n_in() or compiled.n_out() != reference.n_out():
+            raise CompileError(f"{path.name}: {name} has another signature")
+        for _ in range(n_points):
+            args = []
+            for i in range(reference.n_in()):
+                sparsity = reference.sparsity_in(i)
+                if sparsity.size1() != compiled.sparsity_in(i).size1():
+                    raise CompileError(f"{path.name}: {name} input {i} has another shape")
+                args.append(ca.DM(sparsity, rng.uniform(-1.0, 1.0, sparsity.nnz())))
+            for a, b in zip(compiled.call(args), reference.call(args), strict=True):
+                if a.sparsity() != b.sparsity():
+                    raise CompileError(f"{path.name}: {name} has another sparsity")
+                x, y = np.asarray(a.nonzeros()), np.asarray(b.nonzeros())
+                same = (x == y) | (np.isnan(x) & np.isnan(y))
+                if not same.all():
+                    worst = float(np.nanmax(np.abs(x - y)))
+                    raise CompileError(
+                        f"{path.name}: {name} differs from CasADi's by up to {worst:.3g}"
+                    )
+
+
+def add_parser(subparsers: Any) -> None:
+    """The ``compile`` subcommand."""
+    p = subparsers.add_parser(
+        "compile",
+        help="compile REMP's NLP functions into the cache (faster solves, same solutions)",
+        description=(
+            "Compile each robot's REMP NLP functions to machine code in the cache "
+            "(CALIB_CACHE_DIR, default var/cache/planner), where generate, simulate and the "
+            "study server's live planners find them."
+        ),
+    )
+    p.add_argument("--config", type=Path, default=None, help="config JSON (default: tuned-v1)")
+    p.add_argument("--robots", default=None, help="comma-separated robots (default: the config's)")
+    p.add_argument(
+        "--body", action="store_true", help="the PR2's body NLP too (minutes, several GB)"
+    )
+    p.set_defaults(func=run_compile)
+
+
+def run_compile(args: Any) -> int:
+    from planner.config import load_config
+    from planner.reachability import cache_dir
+    from planner.remp import COMPILED_KINDS, build_remp
+    from planner.robot import load_robot
+
+    config = load_config(args.config)
+    robots = args.robots.split(",") if args.robots else list(config.robots)
+    unknown = sorted(set(robots) - set(config.robots))
+    if unknown:
+        print(f"compile: unknown robot(s) {unknown}; the config has {list(config.robots)}")
+        return 2
+    if compiler() is None:
+        print("compile: no C compiler (set CC, or install gcc); solves use CasADi's own")
+        return 1
+    kinds = (*COMPILED_KINDS, "body") if args.body else COMPILED_KINDS
+    directory = cache_dir()
+    for name in robots:
+        remp = build_remp(load_robot(name), config.for_robot(name).remp)
+        for kind in kinds:
+            if kind not in remp._nlps:
+                continue
+            path = library(directory, remp._nlps[kind])
+            if path.exists():
+                print(f"robot {name}: {kind} NLP compiled already ({path})", flush=True)
+                continue
+            print(f"robot {name}: compiling the {kind} NLP ...", flush=True)
+            try:
+                seconds = remp.compile(directory, kinds=(kind,))[kind]
+            except CompileError as exc:
+                print(f"robot {name}: {kind} NLP: {exc}")
+                return 1
+            print(f"robot {name}: {kind} NLP compiled in {seconds:.1f} s ({path})", flush=True)
+    return 0
