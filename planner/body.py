@@ -280,6 +280,112 @@ def collision_rows(
     return rows
 
 
+# -- every (sample, shape) pair at once (NumPy) ---------------------------------------------
+@dataclass(frozen=True)
+class _PairArrays:
+    """:attr:`CollisionModel.all_pairs` as arrays, boxes and capsules apart (their rows of
+    ``all_pairs`` in ``box_rows`` and ``capsule_rows``), each column (P, 1) to broadcast
+    over configurations."""
+
+    box_rows: np.ndarray
+    box_sample: np.ndarray
+    box_a: list[np.ndarray]  # per coordinate k
+    box_b: list[np.ndarray]
+    capsule_rows: np.ndarray
+    capsule_sample: np.ndarray
+    capsule_a: list[np.ndarray]
+    capsule_d: list[np.ndarray]
+    capsule_dd: np.ndarray  # |b - a|^2, 0 for a sphere
+    shape_radius: np.ndarray  # (P, 1), all pairs in order
+    sample_radius: np.ndarray
+    need: np.ndarray  # radius + radius + clearance, as collision_rows adds them
+
+
+_PAIR_ARRAYS: dict[int, tuple[CollisionModel, _PairArrays]] = {}
+
+
+def _pair_arrays(model: CollisionModel) -> _PairArrays:
+    found = _PAIR_ARRAYS.get(id(model))
+    if found is not None and found[0] is model:
+        return found[1]
+    pairs = model.all_pairs
+    shapes = [model.shapes[j] for _, j in pairs]
+    samples = [model.samples[i] for i, _ in pairs]
+    box = np.array([k for k, sh in enumerate(shapes) if sh.kind == "box"], dtype=int)
+    cap = np.array([k for k, sh in enumerate(shapes) if sh.kind != "box"], dtype=int)
+
+    def column(values: list[float]) -> np.ndarray:
+        return np.array(values, dtype=float).reshape(-1, 1)
+
+    ds = [shapes[k].b - shapes[k].a for k in cap]
+    arrays = _PairArrays(
+        box_rows=box,
+        box_sample=pairs[box, 0] if box.size else np.zeros(0, int),
+        box_a=[column([float(shapes[k].a[c]) for k in box]) for c in range(3)],
+        box_b=[column([float(shapes[k].b[c]) for k in box]) for c in range(3)],
+        capsule_rows=cap,
+        capsule_sample=pairs[cap, 0] if cap.size else np.zeros(0, int),
+        capsule_a=[column([float(shapes[k].a[c]) for k in cap]) for c in range(3)],
+        capsule_d=[column([float(d[c]) for d in ds]) for c in range(3)],
+        capsule_dd=column([float(d @ d) for d in ds]),
+        shape_radius=column([sh.radius for sh in shapes]),
+        sample_radius=column([sm.radius for sm in samples]),
+        need=column(
+            [
+                sh.radius + sm.radius + model.clearance
+                for sh, sm in zip(shapes, samples, strict=True)
+            ]
+        ),
+    )
+    _PAIR_ARRAYS[id(model)] = (model, arrays)
+    return arrays
+
+
+def pair_squared_clearances(model: CollisionModel, positions: np.ndarray) -> np.ndarray:
+    """:func:`squared_clearance` of every pair of ``model.all_pairs``, shape (P, M), for
+    the samples' positions (n_samples, 3, M): the same floating-point operations in the
+    same order as the one-pair function, for all pairs at once."""
+    arr = _pair_arrays(model)
+    out = np.empty((len(model.all_pairs), positions.shape[2]))
+    if arr.box_rows.size:
+        p = positions[arr.box_sample]  # (Pb, 3, M)
+        acc: Any = 0.0
+        for k in range(3):
+            e = np.maximum(np.maximum(arr.box_a[k] - p[:, k], p[:, k] - arr.box_b[k]), 0.0)
+            acc = acc + e * e
+        out[arr.box_rows] = acc
+    if arr.capsule_rows.size:
+        p = positions[arr.capsule_sample]
+        dot: Any = 0.0
+        for k in range(3):
+            dot = dot + (p[:, k] - arr.capsule_a[k]) * arr.capsule_d[k]
+        dd = arr.capsule_dd
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(dd == 0.0, 0.0, np.minimum(np.maximum(dot / dd, 0.0), 1.0))
+        acc = 0.0
+        for k in range(3):
+            e = p[:, k] - arr.capsule_a[k] - t * arr.capsule_d[k]
+            acc = acc + e * e
+        out[arr.capsule_rows] = acc
+    return out
+
+
+def sample_positions(model: CollisionModel, per: list[Any]) -> np.ndarray:
+    """The samples' positions (n_samples, 3, M) from chain positions ``per`` (one list of
+    three (M,) coordinates per chain element)."""
+    return np.stack([np.stack(np.broadcast_arrays(*s.position(per))) for s in model.samples])
+
+
+def pair_violations(model: CollisionModel, per: list[Any]) -> np.ndarray:
+    """The largest violation of the (sample, shape) rows of :func:`collision_rows` over all
+    pairs, per configuration (M,), from chain positions ``per``: max(0, need^2 - d^2)."""
+    if not len(model.all_pairs):
+        return np.zeros(len(per[0][0]))
+    sq = pair_squared_clearances(model, sample_positions(model, per))
+    need = _pair_arrays(model).need
+    return np.asarray(np.maximum(0.0 - (sq - need * need), 0.0).max(axis=0))
+
+
 # -- the dense check (NumPy) ------------------------------------------------------------------
 def _gaps(model: CollisionModel, pts: np.ndarray) -> np.ndarray:
     """Clearance left (m) beyond the demanded one, per configuration, shape (M,) for chain
@@ -290,11 +396,10 @@ def _gaps(model: CollisionModel, pts: np.ndarray) -> np.ndarray:
     for tp in model.table_points:
         z = tp.position(per)[2]
         worst = np.minimum(worst, z - (model.table_top + tp.radius))
-    positions = [s.position(per) for s in model.samples]
-    for i, j in model.all_pairs:
-        s, shape = model.samples[i], model.shapes[j]
-        d = np.sqrt(squared_clearance(NP, positions[i], shape))
-        worst = np.minimum(worst, d - shape.radius - s.radius)
+    if len(model.all_pairs):
+        arr = _pair_arrays(model)
+        d = np.sqrt(pair_squared_clearances(model, sample_positions(model, per)))
+        worst = np.minimum(worst, (d - arr.shape_radius - arr.sample_radius).min(axis=0))
     return worst
 
 

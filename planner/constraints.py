@@ -26,7 +26,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from planner.body import NP, collision_model, collision_rows
+from planner.body import NP, collision_model, collision_rows, pair_violations
 from planner.robot import Robot
 
 CA = SimpleNamespace(fmax=ca.fmax, fmin=ca.fmin)
@@ -97,7 +97,11 @@ def constraint_violation(robot: Robot, q: np.ndarray) -> np.ndarray:
     arrays = [
         np.stack([np.broadcast_to(np.asarray(c, float), q.shape[:1]) for c in p]) for p in pts
     ]
-    for expr, lo_b, hi_b, _ in _raw_constraints(robot, arrays, rot, NP):
+    # The tool plane, the approach and the table row by row; the (sample, shape) pairs all
+    # at once (the same values as their rows one by one).
+    for expr, lo_b, hi_b, _ in _raw_constraints(robot, arrays, rot, NP, pairs="none"):
         e = np.broadcast_to(np.asarray(expr, dtype=float), q.shape[:1])
         worst = np.maximum(worst, np.maximum(lo_b - e, e - hi_b).clip(min=0.0))
-    return worst
+    model = collision_model(robot)
+    assert model is not None
+    return np.maximum(worst, pair_violations(model, arrays))

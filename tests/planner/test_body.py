@@ -235,3 +235,35 @@ def test_the_drawing_gets_the_models_body_one_piece_at_the_table_edge():
     # only what rises above the table top (and the base) is drawn: not the tucked forearm
     assert "l_forearm" not in {s["name"] for s in shapes}
     assert body_footprint(load_robot("A")) == []
+
+
+def test_every_pair_at_once_gives_each_pairs_own_value_to_the_bit():
+    """The checks' vectorised pairs (pair_squared_clearances, the violations of
+    constraint_violation) against the one-pair function the NLP's rows are built from."""
+    from planner.body import NP, pair_squared_clearances, sample_positions, squared_clearance
+
+    robot = load_robot("C")
+    model = collision_model(robot)
+    lo, hi = robot.limit_arrays()
+    lo, hi = np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
+    q = np.random.default_rng(3).uniform(lo, hi, size=(200, robot.n_q))
+    pts = robot.points_np(q)
+    per = [[pts[:, e, k] for k in range(3)] for e in range(pts.shape[1])]
+    got = pair_squared_clearances(model, sample_positions(model, per))
+    shapes = {model.shapes[j].kind for _, j in model.all_pairs}
+    assert shapes == {"box", "capsule"}  # both branches
+    for row, (i, j) in enumerate(model.all_pairs):
+        one = squared_clearance(NP, model.samples[i].position(per), model.shapes[j])
+        np.testing.assert_array_equal(got[row], one)
+    # constraint_violation: the largest of the rows one by one, as before.
+    from planner.constraints import _raw_constraints
+
+    frames, rot = robot.frames_np(q)
+    arrays = [np.stack([np.broadcast_to(np.asarray(c, float), len(q)) for c in p]) for p in frames]
+    lo_q, hi_q = robot.limit_arrays()
+    worst = np.maximum(np.max(lo_q - q, axis=1), np.max(q - hi_q, axis=1)).clip(min=0.0)
+    for expr, lo_b, hi_b, _ in _raw_constraints(robot, arrays, rot, NP, pairs="all"):
+        e = np.broadcast_to(np.asarray(expr, dtype=float), len(q))
+        worst = np.maximum(worst, np.maximum(lo_b - e, e - hi_b).clip(min=0.0))
+    assert (worst > 0).sum() > 50  # most random configurations collide somewhere
+    np.testing.assert_array_equal(constraint_violation(robot, q), worst)
