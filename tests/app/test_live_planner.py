@@ -1,5 +1,6 @@
 """The solver processes' job (app.services.live_planner), run in this process with the
-real planner: the search over candidates and its time limit, and the distance cache."""
+real planner: the search over candidates and its time limit, the distance cache and the
+compiled NLP."""
 
 from __future__ import annotations
 
@@ -11,8 +12,10 @@ import numpy as np
 import pytest
 
 from app.services import live_planner
+from planner import compiled
 from planner.belief import squared_distance_to_path
 from planner.config import load_config
+from tests.support.requirements import unavailable
 
 LIVE_CONFIG = Path(__file__).resolve().parents[1] / "support" / "adaptive-config.json"
 
@@ -77,3 +80,30 @@ def test_cached_path_distances_are_the_computed_ones_and_the_cache_is_bounded(
         np.testing.assert_array_equal(got, expected)
         assert not got.flags.writeable  # no plan can change a cached entry
     assert len(live_planner._PATH_D) <= live_planner.PATH_CACHE
+
+
+def test_a_solver_process_compiles_its_planners_nlp_and_plans_the_same_after(
+    job: dict[str, Any],
+) -> None:
+    """What a solver process's background thread does (CALIB_ADAPTIVE_COMPILE): compile each
+    warm planner's NLP and use it. The plan after is the plan before, to the bit, and its
+    record says which NLPs ran compiled."""
+    if compiled.compiler() is None:
+        unavailable("no C compiler (cc): scripts/test-deps.sh installs gcc")
+    planner, _ = live_planner.planner_for("A", job["config"])
+    planner.remp.unload_compiled()
+    now = time.time()
+    before = live_planner.plan({**job, "deadline": now + 60.0, "search_until": now + 60.0})
+    assert before["ok"] and before["plan"]["compiled"] == []
+
+    live_planner._compile_all()
+    assert planner.remp.compiled == ("base",)
+    now = time.time()
+    after = live_planner.plan({**job, "deadline": now + 60.0, "search_until": now + 60.0})
+    assert after["ok"] and after["plan"]["compiled"] == ["base"]
+    assert after["plan"]["pair"] == before["plan"]["pair"]
+    assert [c["sigma"] for c in after["plan"]["solved"]] == [
+        c["sigma"] for c in before["plan"]["solved"]
+    ]
+    assert after["demo"]["q"] == before["demo"]["q"]
+    assert after["demo"]["frames"] == before["demo"]["frames"]
