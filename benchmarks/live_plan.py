@@ -1,7 +1,7 @@
 """Measured cost of one live plan of the adaptive condition, per robot, in one process.
 
     python benchmarks/live_plan.py [--stimuli var/stimuli.json] [--robots A,B,C]
-                                   [--participants 20] [--candidates 3]
+                                   [--participants 20] [--candidates 3] [--interpreted]
 
 For each robot, builds the live planner from the bundle's own hyperparameters (as the
 server's solver processes do), then plans demonstrations 2..T for ``--participants``
@@ -13,7 +13,9 @@ probe with the ground truth at the query points, each answer flipped with probab
 - the share of that time spent in REMP's solves;
 - the REMP solves themselves (each a belief-cost solve from its pair's static solution):
   count, median and p95;
-- how many plans failed.
+- how many plans failed;
+- which NLPs ran over compiled functions (planner.compiled, found in the cache as the
+  server's processes find them; ``--interpreted``: none).
 
 These are the figures that bound how many adaptive participants a machine's solver
 processes can serve. A plan's CPU time times the plans per second is the load the pool
@@ -73,6 +75,11 @@ def main() -> int:
     parser.add_argument("--robots", help="comma-separated robot names (default: the bundle's)")
     parser.add_argument("--participants", type=int, default=20)
     parser.add_argument("--candidates", type=int, default=3, help="CALIB_ADAPTIVE_CANDIDATES")
+    parser.add_argument(
+        "--interpreted",
+        action="store_true",
+        help="solve over CasADi's own evaluation of the NLP, not the cached compiled functions",
+    )
     args = parser.parse_args()
     print(f"command: python benchmarks/live_plan.py {shlex.join(sys.argv[1:])}".strip())
     if not args.stimuli.exists():
@@ -85,10 +92,14 @@ def main() -> int:
     print(f"machine: {os.cpu_count()} cores, load average before: {os.getloadavg()}")
     print(
         "robot  plans  wall med    p95    max  cpu med  solves     n    med    p95  failed  warm-up"
+        "  compiled"
     )
     for robot in robots:
         config = base.for_robot(robot).to_dict()
         warm = live_planner.warm(robot, config)
+        remp = live_planner.planner_for(robot, config)[0].remp
+        if args.interpreted:
+            remp.unload_compiled()
         walls, cpus, solver, solves, failed = [], [], [], [], 0
         for job in jobs_for(
             robot, bundle["robots"][robot], config, args.participants, args.candidates
@@ -106,11 +117,12 @@ def main() -> int:
             f"{robot:5s} {len(walls):6d} {np.median(wall):8.1f} {np.percentile(wall, 95):6.1f} "
             f"{wall.max():6.1f} {1000 * np.median(cpus):8.1f} {100 * share:6.0f}% "
             f"{len(solve):5d} {np.median(solve):6.1f} {np.percentile(solve, 95):6.1f} "
-            f"{failed:7d} {warm:7.1f} s"
+            f"{failed:7d} {warm:7.1f} s  {','.join(remp.compiled) or 'none'}"
         )
     print(
         "(ms; 'solves': the share of the wall time in REMP's solves; 'n', 'med', 'p95': the"
-        " plans' REMP solves, each from its pair's static solution)"
+        " plans' REMP solves, each from its pair's static solution; 'compiled': the NLPs"
+        " solved over compiled functions, found in the cache: python -m planner compile)"
     )
     print(f"load average after: {os.getloadavg()}")
     return 0
