@@ -4,6 +4,12 @@ FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 \
     CALIB_VAR_DIR=/var/lib/calib HOST=0.0.0.0 PORT=8000 WORKERS=2
 
+# gcc: the adaptive condition's solver processes compile REMP's NLP functions once, into
+# the data volume's cache (docs/deploy.md, "Compiled solvers"); without it they run slower.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends gcc libc6-dev \
+    && rm -rf /var/lib/apt/lists/*
+
 WORKDIR /srv/calib
 COPY pyproject.toml constraints.txt README.md ./
 COPY planner ./planner

@@ -173,9 +173,6 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument("--config", type=Path, default=None, help="config JSON (default: tuned-v1)")
     p.add_argument("--robots", default=None, help="comma-separated robots (default: the config's)")
-    p.add_argument(
-        "--body", action="store_true", help="the PR2's body NLP too (minutes, several GB)"
-    )
     p.set_defaults(func=run_compile)
 
 
@@ -194,7 +191,7 @@ def run_compile(args: Any) -> int:
     if compiler() is None:
         print("compile: no C compiler (set CC, or install gcc); solves use CasADi's own")
         return 1
-    kinds = (*COMPILED_KINDS, "body") if args.body else COMPILED_KINDS
+    kinds = COMPILED_KINDS
     directory = cache_dir()
     for name in robots:
         remp = build_remp(load_robot(name), config.for_robot(name).remp)

@@ -61,8 +61,9 @@ MIDPOINT_LIPSCHITZ = 0.125
 NEAR_MU_INIT = 1e-5  # Ipopt's initial barrier parameter from a guess near the solution
 TABLE_FRACTIONS = (0.25, 0.5, 0.75)  # where along each segment the NLP checks the table
 BETWEEN = "collision_between_waypoints"  # status of a solution that fails the dense check
-# The NLPs compiled by default: the one every solve uses. The PR2's body NLP (its rows at
-# every waypoint and midpoint) is rarely solved and takes gcc minutes and gigabytes.
+# The NLPs compiled: the one every solve uses. The PR2's body NLP (its rows at every
+# waypoint and midpoint) is rarely solved, and gcc -O1 had not compiled its 1.7 million
+# instructions after 12 minutes and 9 GB of memory.
 COMPILED_KINDS = ("base",)
 
 
