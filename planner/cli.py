@@ -1,7 +1,8 @@
 """Command line: ``python -m planner {generate,simulate,tune,exact,sensitivity,compile} ...``.
 
 Each command's module exposes ``add_parser(subparsers)``, which adds its parser and sets
-``func`` (called with the parsed arguments, returning an exit code). A module that fails
+``func`` (called with the parsed arguments, returning an exit code); ``generate`` and
+``compile`` are here (planner.compiled stays free of the planner it compiles for). A module that fails
 to import fails the command line, with its own traceback: nothing is hidden.
 """
 
@@ -54,6 +55,59 @@ def run_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_compile_parser(subparsers: argparse._SubParsersAction) -> None:
+    """The ``compile`` subcommand."""
+    p = subparsers.add_parser(
+        "compile",
+        help="compile REMP's NLP functions into the cache (faster solves, same solutions)",
+        description=(
+            "Compile each robot's REMP NLP functions to machine code in the cache "
+            "(CALIB_CACHE_DIR, default var/cache/planner), where generate, simulate and the "
+            "study server's live planners find them."
+        ),
+    )
+    p.add_argument("--config", type=Path, default=None, help="config JSON (default: tuned-v1)")
+    p.add_argument("--robots", default=None, help="comma-separated robots (default: the config's)")
+    p.set_defaults(func=run_compile)
+
+
+def run_compile(args: argparse.Namespace) -> int:
+    from planner.compiled import CompileError, compiler, library
+    from planner.config import load_config
+    from planner.reachability import cache_dir
+    from planner.remp import COMPILED_KINDS, build_remp
+    from planner.robot import load_robot
+
+    config = load_config(args.config)
+    robots = args.robots.split(",") if args.robots else list(config.robots)
+    unknown = sorted(set(robots) - set(config.robots))
+    if unknown:
+        print(f"compile: unknown robot(s) {unknown}; the config has {list(config.robots)}")
+        return 2
+    if compiler() is None:
+        print("compile: no C compiler (set CC, or install gcc); solves use CasADi's own")
+        return 1
+    kinds = COMPILED_KINDS
+    directory = cache_dir()
+    for name in robots:
+        remp = build_remp(load_robot(name), config.for_robot(name).remp)
+        for kind in kinds:
+            if kind not in remp._nlps:
+                continue
+            path = library(directory, remp._nlps[kind])
+            if path.exists():
+                print(f"robot {name}: {kind} NLP compiled already ({path})", flush=True)
+                continue
+            print(f"robot {name}: compiling the {kind} NLP ...", flush=True)
+            try:
+                seconds = remp.compile(directory, kinds=(kind,))[kind]
+            except CompileError as exc:
+                print(f"robot {name}: {kind} NLP: {exc}")
+                return 1
+            print(f"robot {name}: {kind} NLP compiled in {seconds:.1f} s ({path})", flush=True)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m planner",
@@ -62,11 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"planner {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
-    from planner import compiled, exact, sensitivity, simulation, tune
+    from planner import exact, sensitivity, simulation, tune
 
     add_parser(subparsers)
-    for module in (simulation, tune, exact, sensitivity, compiled):
+    for module in (simulation, tune, exact, sensitivity):
         module.add_parser(subparsers)
+    add_compile_parser(subparsers)
     # ``simulate`` has two modes; the adaptive one lives in planner.adaptive, which builds
     # on the simulation (so the simulation does not import it back).
     subparsers.choices["simulate"].set_defaults(func=run_simulate)
