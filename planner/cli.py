@@ -2,8 +2,9 @@
 
 Each command's module exposes ``add_parser(subparsers)``, which adds its parser and sets
 ``func`` (called with the parsed arguments, returning an exit code); ``generate`` and
-``compile`` are here (planner.compiled stays free of the planner it compiles for). A module that fails
-to import fails the command line, with its own traceback: nothing is hidden.
+``compile`` are here (planner.compiled stays free of the planner it compiles for). A
+module that fails to import fails the command line, with its own traceback: nothing is
+hidden.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ import pytest
 
 from planner import compiled
 from planner.config import load_config
-from planner.remp import Remp, build_remp
+from planner.remp import Remp, RempParams, build_remp
 from planner.robot import load_robot
 from tests.support.requirements import unavailable
 
@@ -101,3 +101,26 @@ def test_no_compiler_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.Monkey
         remp.compile(tmp_path)
     assert remp.compiled == ()
     assert not list((tmp_path / "nlp").glob("*.so")) if (tmp_path / "nlp").exists() else True
+
+
+def test_the_compile_command(
+    cache: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from planner.cli import main
+
+    assert main(["compile", "--robots", "A,Z"]) == 2
+    assert "unknown robot(s) ['Z']" in capsys.readouterr().out
+    # Into the cache the planners read (CALIB_CACHE_DIR): A's library, compiled by the
+    # first test of this file or now.
+    assert main(["compile", "--robots", "A"]) == 0
+    out = capsys.readouterr().out
+    path = compiled.library(cache, build_remp(load_robot("A"), _params("A"))._nlps["base"])
+    assert path.exists() and str(path) in out
+    assert "compiled already" in out or "compiled in" in out
+    monkeypatch.setenv("CC", "no-such-compiler")
+    assert main(["compile", "--robots", "B"]) == 1
+    assert "no C compiler" in capsys.readouterr().out
+
+
+def _params(robot: str) -> RempParams:
+    return load_config().for_robot(robot).remp
