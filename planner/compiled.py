@@ -2,7 +2,7 @@
 
 Ipopt asks the NLP for its objective, constraints and their first and second derivatives
 at every iteration. CasADi evaluates them in its virtual machine; the same algorithm
-generated as C and compiled with ``-O1`` runs about three times faster (the Lagrangian's
+generated as C and compiled with ``-O1`` runs two to three times faster (the Lagrangian's
 Hessian, the larger part of a belief-cost solve's time, most of all), so a whole solve
 takes about two thirds of the time. The compiled code performs the same floating-point
 operations in the same order (``-ffp-contract=off``: no fused multiply-adds), so a solve
@@ -11,12 +11,13 @@ checks before a library is used.
 
 A library is keyed by :func:`key`: a hash of the NLP's expressions (CasADi's serialised
 function of the decision variables and parameters to the objective and constraints), the
-CasADi version and the compiler flags. It lives in ``<cache>/nlp/<key>.so`` beside the
-ground-truth cache, is written under a lock by one process at a time and moved into place
-whole, so a reader never sees half a library. Compiling takes a while (A and B about 20 s,
-the PR2's base NLP about 45 s, 1 GB of memory for gcc), which is why it happens on request
-(``python -m planner compile``) or in the background of a long-lived process (the study
-server's live planners), never in the way of a solve.
+CasADi version, the compiler flags and the kind of machine. It lives in
+``<cache>/nlp/<key>.so`` beside the ground-truth cache, is written under a lock by one
+process at a time and moved into place whole, so a reader never sees half a library.
+Compiling takes a while (A and B about 20 s, the PR2's base NLP about 45 s, 1 GB of
+memory for gcc), which is why it happens on request (``python -m planner compile``) or
+in the background of a long-lived process (the study server's live planners), never in
+the way of a solve.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import contextlib
 import fcntl
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -59,7 +61,8 @@ def key(nlp: dict[str, Any]) -> str:
     function = ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
     digest = hashlib.sha256()
     digest.update(function.serialize().encode())
-    digest.update(f"|casadi {ca.CasadiMeta.version()}|{' '.join(FLAGS)}|{sys.platform}".encode())
+    where = f"{sys.platform} {platform.machine()}"  # a library runs on its own kind of machine
+    digest.update(f"|casadi {ca.CasadiMeta.version()}|{' '.join(FLAGS)}|{where}".encode())
     return digest.hexdigest()[:24]
 
 
