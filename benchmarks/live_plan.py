@@ -1,7 +1,8 @@
 """Measured cost of one live plan of the adaptive condition, per robot, in one process.
 
     python benchmarks/live_plan.py [--stimuli var/stimuli.json] [--robots A,B,C]
-                                   [--participants 20] [--candidates 3] [--interpreted]
+                                   [--participants 20] [--candidates 3]
+                                   [--interpreted | --both]
 
 For each robot, builds the live planner from the bundle's own hyperparameters (as the
 server's solver processes do), then plans demonstrations 2..T for ``--participants``
@@ -16,6 +17,10 @@ probe with the ground truth at the query points, each answer flipped with probab
 - how many plans failed;
 - which NLPs ran over compiled functions (planner.compiled, found in the cache as the
   server's processes find them; ``--interpreted``: none).
+
+``--both`` plans every job over CasADi's own evaluation and over the compiled functions,
+one right after the other (alternating which goes first), so the two rows per robot are
+measured in the same run under the same load, and says how many jobs gave the same plan.
 
 These are the figures that bound how many adaptive participants a machine's solver
 processes can serve. A plan's CPU time times the plans per second is the load the pool
@@ -40,6 +45,7 @@ sys.path.insert(0, str(ROOT))
 
 from app.services import live_planner  # noqa: E402
 from planner.config import from_dict  # noqa: E402
+from planner.reachability import cache_dir  # noqa: E402
 
 
 def jobs_for(robot: str, data: dict, config: dict, n: int, candidates: int) -> list[dict]:
@@ -80,6 +86,11 @@ def main() -> int:
         action="store_true",
         help="solve over CasADi's own evaluation of the NLP, not the cached compiled functions",
     )
+    parser.add_argument(
+        "--both",
+        action="store_true",
+        help="plan every job both ways in the same run (compiling first if needed): two rows",
+    )
     args = parser.parse_args()
     print(f"command: python benchmarks/live_plan.py {shlex.join(sys.argv[1:])}".strip())
     if not args.stimuli.exists():
@@ -98,27 +109,50 @@ def main() -> int:
         config = base.for_robot(robot).to_dict()
         warm = live_planner.warm(robot, config)
         remp = live_planner.planner_for(robot, config)[0].remp
-        if args.interpreted:
-            remp.unload_compiled()
-        walls, cpus, solver, solves, failed = [], [], [], [], 0
-        for job in jobs_for(
-            robot, bundle["robots"][robot], config, args.participants, args.candidates
-        ):
-            t0, c0 = time.perf_counter(), time.process_time()
-            result = live_planner.plan(job)
-            walls.append(time.perf_counter() - t0)
-            cpus.append(time.process_time() - c0)
-            solver.append(float(result.get("solver_seconds") or 0.0))
-            solves += [c["seconds"] for c in result["plan"]["solved"] if "seconds" in c]
-            failed += not result["ok"]
-        wall, solve = 1000 * np.array(walls), 1000 * np.array(solves)
-        share = sum(solver) / sum(walls)
-        print(
-            f"{robot:5s} {len(walls):6d} {np.median(wall):8.1f} {np.percentile(wall, 95):6.1f} "
-            f"{wall.max():6.1f} {1000 * np.median(cpus):8.1f} {100 * share:6.0f}% "
-            f"{len(solve):5d} {np.median(solve):6.1f} {np.percentile(solve, 95):6.1f} "
-            f"{failed:7d} {warm:7.1f} s  {','.join(remp.compiled) or 'none'}"
-        )
+        if args.both:
+            remp.compile(cache_dir())  # where the cache has no library yet
+            modes = ["interpreted", "compiled"]
+        else:
+            if args.interpreted:
+                remp.unload_compiled()
+            modes = ["as found"]
+        rows = {
+            m: {"walls": [], "cpus": [], "solver": [], "solves": [], "failed": 0} for m in modes
+        }
+        same = 0
+        jobs = jobs_for(robot, bundle["robots"][robot], config, args.participants, args.candidates)
+        for i, job in enumerate(jobs):
+            plans = {}
+            # Both ways one job after the other, which goes first alternating (a distance
+            # cache warmed by the first helps the second).
+            for mode in modes if i % 2 == 0 else modes[::-1]:
+                if mode == "interpreted":
+                    remp.unload_compiled()
+                elif mode == "compiled":
+                    remp.load_compiled(cache_dir())
+                row = rows[mode]
+                t0, c0 = time.perf_counter(), time.process_time()
+                result = live_planner.plan(job)
+                row["walls"].append(time.perf_counter() - t0)
+                row["cpus"].append(time.process_time() - c0)
+                row["solver"].append(float(result.get("solver_seconds") or 0.0))
+                row["solves"] += [c["seconds"] for c in result["plan"]["solved"] if "seconds" in c]
+                row["failed"] += not result["ok"]
+                row["compiled"] = ",".join(result["plan"]["compiled"]) or "none"
+                plans[mode] = (result["ok"], result.get("demo", {}).get("q"))
+            same += len(set(map(repr, plans.values()))) == 1
+        for mode in modes:
+            row = rows[mode]
+            wall, solve = 1000 * np.array(row["walls"]), 1000 * np.array(row["solves"])
+            share = sum(row["solver"]) / sum(row["walls"])
+            print(
+                f"{robot:5s} {len(wall):6d} {np.median(wall):8.1f} {np.percentile(wall, 95):6.1f} "
+                f"{wall.max():6.1f} {1000 * np.median(row['cpus']):8.1f} {100 * share:6.0f}% "
+                f"{len(solve):5d} {np.median(solve):6.1f} {np.percentile(solve, 95):6.1f} "
+                f"{row['failed']:7d} {warm:7.1f} s  {row['compiled']}"
+            )
+        if args.both:
+            print(f"      the same plan both ways (pair and joint path): {same} of {len(jobs)}")
     print(
         "(ms; 'solves': the share of the wall time in REMP's solves; 'n', 'med', 'p95': the"
         " plans' REMP solves, each from its pair's static solution; 'compiled': the NLPs"

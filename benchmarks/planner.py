@@ -1,7 +1,8 @@
 """Measured speed of the planner: REMP solve times per robot and a full ``generate``.
 
     python benchmarks/planner.py [--robots A,B,C] [--quick] [--skip-solves]
-                                 [--skip-generate] [--skip-cold] [--interpreted]
+                                 [--skip-generate] [--skip-cold]
+                                 [--interpreted | --both]
 
 Prints, per robot, the median and p95 of the REMP solves ``generate`` issues
 (the greedy belief selection, static on its pairs and 20 traversal draws), the
@@ -11,9 +12,10 @@ toward another IK solution included), the median and p95 of the warm-started re-
 (target moved 5 mm, warm start from the previous solution's primal and dual
 values), over REMP's compiled NLP functions (planner.compiled; compiled into the cache
 first where it has none) or, with ``--interpreted``, over CasADi's own evaluation of
-them; then the wall time and peak memory (sum
-of the resident sets of the generate process and its workers) of a full
-default ``python -m planner generate`` with the ground-truth cache warm, and
+them (``--both``: each robot both ways, one right after the other, in the same run);
+then the wall time and peak memory (sum of the resident sets of the generate process
+and its workers) of a full default ``python -m planner generate`` with the ground-truth
+cache warm, and
 the cold ground-truth time. The machine's load average is printed beside the
 figures: other work on the same cores inflates them.
 """
@@ -179,6 +181,11 @@ def main() -> int:
         action="store_true",
         help="solve over CasADi's own evaluation of the NLP, not the compiled functions",
     )
+    parser.add_argument(
+        "--both",
+        action="store_true",
+        help="each robot's solves both ways, one after the other in this run: two rows",
+    )
     args = parser.parse_args()
     command = "python benchmarks/planner.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     print(f"command: {command.strip()}")
@@ -197,22 +204,32 @@ def main() -> int:
             "\nREMP solve times (ms, wall), belief-cost and static solves apart; 'cpu med': "
             "this process's CPU time per solve (both kinds); 'failed': solves that did not "
             "succeed (skipped by the planning); NLP functions: "
-            + ("CasADi's own evaluation" if args.interpreted else "compiled (planner.compiled)")
+            + (
+                "each robot over CasADi's own evaluation ('interp'), then compiled ('comp')"
+                if args.both
+                else "CasADi's own evaluation"
+                if args.interpreted
+                else "compiled (planner.compiled)"
+            )
         )
         print(
             f"{'robot':6} {'belief n':>8} {'med':>6} {'p95':>6} {'failed':>6} "
             f"{'static n':>8} {'med':>6} {'p95':>6} {'failed':>6} {'cpu med':>7} "
             f"{'warm n':>6} {'med':>6} {'p95':>6} {'iters':>5}"
         )
+    ways = [True, False] if args.both else [args.interpreted]
     for name in [] if args.skip_solves else robots:
-        t = solve_times(name, n_seeds, args.interpreted)
-        print(
-            f"{name:6} {len(t['belief']):8d} {ms(t['belief'], 50):>6} {ms(t['belief'], 95):>6} "
-            f"{len(t['belief_failed']):6d} {len(t['static']):8d} {ms(t['static'], 50):>6} "
-            f"{ms(t['static'], 95):>6} {len(t['static_failed']):6d} {ms(t['cpu'], 50):>7} "
-            f"{len(t['warm']):6d} {ms(t['warm'], 50):>6} {ms(t['warm'], 95):>6} "
-            f"{float(np.median(t['iter'])):>5.0f}"
-        )
+        for interpreted in ways:
+            t = solve_times(name, n_seeds, interpreted)
+            label = f"{name} {'interp' if interpreted else 'comp  '}" if args.both else name
+            print(
+                f"{label:6} {len(t['belief']):8d} {ms(t['belief'], 50):>6} "
+                f"{ms(t['belief'], 95):>6} "
+                f"{len(t['belief_failed']):6d} {len(t['static']):8d} {ms(t['static'], 50):>6} "
+                f"{ms(t['static'], 95):>6} {len(t['static_failed']):6d} {ms(t['cpu'], 50):>7} "
+                f"{len(t['warm']):6d} {ms(t['warm'], 50):>6} {ms(t['warm'], 95):>6} "
+                f"{float(np.median(t['iter'])):>5.0f}"
+            )
 
     if not args.skip_generate:
         with tempfile.TemporaryDirectory() as tmp:

@@ -73,39 +73,42 @@ def add_compile_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_compile(args: argparse.Namespace) -> int:
-    from planner.compiled import CompileError, compiler, library
+    from planner.compiled import CompileError, compiler, intact
     from planner.config import load_config
     from planner.reachability import cache_dir
-    from planner.remp import COMPILED_KINDS, build_remp
+    from planner.remp import build_remp
     from planner.robot import load_robot
 
     config = load_config(args.config)
     robots = args.robots.split(",") if args.robots else list(config.robots)
     unknown = sorted(set(robots) - set(config.robots))
     if unknown:
-        print(f"compile: unknown robot(s) {unknown}; the config has {list(config.robots)}")
+        print(
+            f"compile: unknown robot(s) {unknown}; the config has {list(config.robots)}",
+            file=sys.stderr,
+        )
         return 2
     if compiler() is None:
-        print("compile: no C compiler (set CC, or install gcc); solves use CasADi's own")
+        print(
+            "compile: no C compiler (set CC, or install gcc); the solves use CasADi's own "
+            "evaluation",
+            file=sys.stderr,
+        )
         return 1
-    kinds = COMPILED_KINDS
     directory = cache_dir()
     for name in robots:
         remp = build_remp(load_robot(name), config.for_robot(name).remp)
-        for kind in kinds:
-            if kind not in remp._nlps:
-                continue
-            path = library(directory, remp._nlps[kind])
-            if path.exists():
-                print(f"robot {name}: {kind} NLP compiled already ({path})", flush=True)
-                continue
-            print(f"robot {name}: compiling the {kind} NLP ...", flush=True)
-            try:
-                seconds = remp.compile(directory, kinds=(kind,))[kind]
-            except CompileError as exc:
-                print(f"robot {name}: {kind} NLP: {exc}")
-                return 1
-            print(f"robot {name}: {kind} NLP compiled in {seconds:.1f} s ({path})", flush=True)
+        path = remp.library(directory)
+        if intact(path):
+            print(f"robot {name}: NLP compiled already ({path})", flush=True)
+            continue
+        print(f"robot {name}: compiling the NLP ...", flush=True)
+        try:
+            seconds = remp.compile(directory)["base"]
+        except CompileError as exc:
+            print(f"robot {name}: the NLP: {exc}", file=sys.stderr)
+            return 1
+        print(f"robot {name}: NLP compiled in {seconds:.1f} s ({path})", flush=True)
     return 0
 
 

@@ -13,7 +13,8 @@ A library is keyed by :func:`key`: a hash of the NLP's expressions (CasADi's ser
 function of the decision variables and parameters to the objective and constraints), the
 CasADi version, the compiler flags and the kind of machine. It lives in
 ``<cache>/nlp/<key>.so`` beside the ground-truth cache, is written under a lock by one
-process at a time and moved into place whole, so a reader never sees half a library.
+process at a time and moved into place whole, so a reader never sees half a library; its
+SHA-256 is recorded beside it (``<key>.sha256``) and checked before it is loaded.
 Compiling takes a while (A and B about 20 s, the PR2's base NLP about 45 s, 1 GB of
 memory for gcc), which is why it happens on request (``python -m planner compile``) or
 in the background of a long-lived process (the study server's live planners), never in
@@ -94,18 +95,38 @@ def _clean_stale(directory: Path) -> None:
                 shutil.rmtree(scratch, ignore_errors=True)
 
 
+def _digest_path(path: Path) -> Path:
+    return path.with_suffix(".sha256")
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def intact(path: Path) -> bool:
+    """Whether the library at ``path`` is the file that was compiled: its SHA-256 is the
+    one recorded beside it. Loading a damaged shared library can crash the process (a file
+    cut short is mapped past its end), so nothing is loaded without this."""
+    try:
+        return _digest_path(path).read_text().strip() == _digest(path)
+    except OSError:
+        return False
+
+
 def build(solver: Any, nlp: dict[str, Any], cache_dir: Path | str) -> tuple[Path, float]:
     """Compile the NLP functions of ``solver`` (an ``nlpsol`` of ``nlp``) into the cache:
-    the library's path and the seconds spent (0 when another process had built it)."""
+    the library's path and the seconds spent (0 when another process had built it). A
+    library that is not :func:`intact` is compiled again (into a new file: a process that
+    has the old one loaded keeps it)."""
     target = library(cache_dir, nlp)
-    if target.exists():
+    if intact(target):
         return target, 0.0
     cc = compiler()
     if cc is None:
         raise CompileError("no C compiler (set CC, or install gcc)")
     started = time.perf_counter()
     with _locked(target.with_suffix(".lock")):
-        if target.exists():  # built by another process while this one waited
+        if intact(target):  # built by another process while this one waited
             return target, 0.0
         _clean_stale(target.parent)
         scratch = Path(tempfile.mkdtemp(prefix="build-", dir=target.parent))
@@ -125,7 +146,10 @@ def build(solver: Any, nlp: dict[str, Any], cache_dir: Path | str) -> tuple[Path
                 raise CompileError(
                     f"{Path(cc).name} exited with {proc.returncode}: {proc.stderr.strip()[-400:]}"
                 )
-            os.replace(built, target)
+            digest = scratch / "digest"
+            digest.write_text(_digest(built) + "\n")
+            os.replace(digest, _digest_path(target))  # the digest first: a reader that
+            os.replace(built, target)  # sees the library then finds it intact
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
     return target, time.perf_counter() - started
@@ -135,6 +159,12 @@ def verify(path: Path, solver: Any, n_points: int = 3, seed: int = 0) -> None:
     """Raise :class:`CompileError` unless every function of the library at ``path`` gives
     exactly what ``solver``'s own (CasADi's virtual machine) gives, at ``n_points`` random
     inputs."""
+    if not _digest_path(path).exists():
+        raise CompileError(
+            f"{path.name}: no checksum recorded beside it ({_digest_path(path).name})"
+        )
+    if not intact(path):
+        raise CompileError(f"{path.name}: damaged (its SHA-256 is not the one recorded)")
     rng = np.random.default_rng(seed)
     for name in FUNCTIONS:
         try:

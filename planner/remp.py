@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -308,9 +307,8 @@ class Remp:
             self._nlps["body"] = self._nlp_body
         self._opts = {"cold": cold, "near": near, "warm": warm}
         self._solvers: dict[tuple[str, str], Any] = {}
-        # The same solvers over compiled NLP functions (planner.compiled), once loaded:
-        # the same iterates to the last bit, in about two thirds of the time.
-        self._libraries: dict[str, Path] = {}
+        # The same solvers over compiled NLP functions (planner.compiled), every mode of a
+        # kind built when its library is loaded: the same iterates to the last bit, faster.
         self._compiled: dict[tuple[str, str], Any] = {}
         for mode in ("cold", "near", "warm"):
             self._solver("base", mode)
@@ -324,18 +322,7 @@ class Remp:
         solution's primal and dual values); over the compiled library once one is loaded.
         Built when first used."""
         found = self._compiled.get((kind, mode))
-        if found is not None:
-            return found
-        if kind in self._libraries:
-            solver = ca.nlpsol(
-                self._solver_name(kind, mode),
-                "ipopt",
-                str(self._libraries[kind]),
-                {k: v for k, v in self._opts[mode].items() if k != "expand"},
-            )
-            self._compiled[kind, mode] = solver
-            return solver
-        return self._interpreted(kind, mode)
+        return found if found is not None else self._interpreted(kind, mode)
 
     def _interpreted(self, kind: str, mode: str) -> Any:
         """The solver over CasADi's own evaluation of the NLP (its virtual machine)."""
@@ -354,17 +341,22 @@ class Remp:
     @property
     def compiled(self) -> tuple[str, ...]:
         """The NLPs ("base", "body") whose solves run over a compiled library."""
-        return tuple(sorted(self._libraries))
+        return tuple(sorted({kind for kind, _ in self._compiled}))
+
+    def library(self, cache_dir: Path | str, kind: str = "base") -> Path:
+        """Where NLP ``kind``'s compiled library is (or would be) under ``cache_dir``."""
+        return compiled.library(cache_dir, self._nlps[kind])
 
     def load_compiled(self, cache_dir: Path | str) -> list[str]:
-        """Use the libraries of this robot's NLPs found in ``cache_dir``'s compiled cache,
-        each checked against CasADi's own evaluation first; returns the NLPs loaded. A
-        library that fails the check is not used (:class:`compiled.CompileError`)."""
+        """Use the libraries of this robot's NLPs (those of :data:`COMPILED_KINDS`) found in
+        ``cache_dir``'s compiled cache, each checked against CasADi's own evaluation
+        first; returns the NLPs loaded. A library that fails the check (another NLP's, a
+        damaged file) is not used, and the log says why."""
         loaded = []
-        for kind, nlp in self._nlps.items():
-            if kind in self._libraries:
+        for kind in COMPILED_KINDS:
+            if kind not in self._nlps or kind in self.compiled:
                 continue
-            path = compiled.library(cache_dir, nlp)
+            path = self.library(cache_dir, kind)
             if not path.exists():
                 continue
             try:
@@ -375,15 +367,13 @@ class Remp:
             loaded.append(kind)
         return loaded
 
-    def compile(
-        self, cache_dir: Path | str, kinds: Sequence[str] = COMPILED_KINDS
-    ) -> dict[str, float]:
-        """Compile NLPs ``kinds`` into ``cache_dir``'s cache (where not there yet) and use
-        them; returns each one's compile seconds (0 when it was cached). Raises
-        :class:`compiled.CompileError`."""
+    def compile(self, cache_dir: Path | str) -> dict[str, float]:
+        """Compile the NLPs of :data:`COMPILED_KINDS` into ``cache_dir``'s cache (where not
+        there yet) and use them; returns each one's compile seconds (0 when it was
+        cached). Raises :class:`compiled.CompileError`."""
         spent = {}
-        for kind in kinds:
-            if kind not in self._nlps or kind in self._libraries:
+        for kind in COMPILED_KINDS:
+            if kind not in self._nlps or kind in self.compiled:
                 continue
             path, seconds = compiled.build(
                 self._interpreted(kind, "cold"), self._nlps[kind], cache_dir
@@ -394,7 +384,6 @@ class Remp:
 
     def unload_compiled(self) -> None:
         """Solve over CasADi's own evaluation again (the compiled libraries stay cached)."""
-        self._libraries.clear()
         self._compiled.clear()
 
     def _use(self, kind: str, path: Path) -> None:
@@ -409,9 +398,7 @@ class Remp:
             for mode in self._opts
         }
         # Whole solvers swapped in: a solve under way in another thread keeps its own.
-        for mode, solver in built.items():
-            self._compiled[kind, mode] = solver
-        self._libraries[kind] = path
+        self._compiled.update({(kind, mode): solver for mode, solver in built.items()})
 
     @property
     def belief_points(self) -> np.ndarray:

@@ -124,33 +124,23 @@ def initialize(
 def _compile_all() -> None:
     """Compile each warm planner's NLP (one process of the pool compiles a given NLP, the
     others wait for it and load it) and use it; solves meanwhile run as before."""
+
+    def say(message: str) -> None:  # the server's log: the pool's processes share stderr
+        print(f"calib: live planner {os.getpid()}: {message}", file=sys.stderr, flush=True)
+
     if compiled.compiler() is None:
-        print(
-            f"calib: live planner {os.getpid()}: no C compiler; the solves use CasADi's own "
-            "evaluation (docs/deploy.md, 'Compiled solvers')",
-            file=sys.stderr,
-            flush=True,
-        )
+        say("no C compiler; the solves use CasADi's own evaluation (docs/deploy.md)")
         return
     for planner, _ in list(_PLANNERS.values()):
+        name = planner.robot.name
         try:
             spent = planner.remp.compile(reachability.cache_dir())
         except Exception as exc:  # noqa: BLE001 - the solves go on uncompiled
-            print(
-                f"calib: live planner {os.getpid()}: robot {planner.robot.name}: not "
-                f"compiled: {exc}",
-                file=sys.stderr,
-                flush=True,
-            )
+            say(f"robot {name}: not compiled: {exc}")
             continue
         for kind, seconds in spent.items():
             if seconds > 0:
-                print(
-                    f"calib: live planner {os.getpid()}: robot {planner.robot.name}: {kind} "
-                    f"NLP compiled in {seconds:.1f} s",
-                    file=sys.stderr,
-                    flush=True,
-                )
+                say(f"robot {name}: {kind} NLP compiled in {seconds:.1f} s")
 
 
 def ready(timeout: float) -> int:

@@ -32,9 +32,8 @@ def cache(planner_cache_dir: Path) -> Path:
 
 def _solves(remp: Remp) -> list[tuple[np.ndarray, int, float, str]]:
     """A static solve, a belief-cost solve from it (near start) and a warm re-solve."""
-    robot = remp.robot
-    start = np.array([0.3, 0.9]) if robot.n_q == 2 else None
-    assert start is not None
+    robot = remp.robot  # a 2-link arm
+    start = np.array([0.3, 0.9])
     target = np.array(robot.ee_np(np.array([[1.1, 0.6]]))[0])
     b0 = np.full(remp.belief_shape, 0.5)
     static = remp.solve(start, target, b0)
@@ -54,7 +53,7 @@ def test_a_compiled_solve_is_the_interpreted_solve_to_the_bit(cache: Path) -> No
     spent = fast.compile(cache)
     assert fast.compiled == ("base",)
     assert set(spent) == {"base"}
-    assert compiled.library(cache, fast._nlps["base"]).exists()
+    assert fast.library(cache).exists()
     for (q1, it1, f1, s1), (q2, it2, f2, s2) in zip(
         _solves(interpreted), _solves(fast), strict=True
     ):
@@ -80,17 +79,34 @@ def test_a_library_that_computes_another_nlp_is_refused(
     theirs = build_remp(load_robot("A"), dataclasses.replace(params, alpha=2.0))
     assert compiled.key(mine._nlps["base"]) != compiled.key(theirs._nlps["base"])
     theirs.compile(tmp_path / "theirs")
-    wrong = compiled.library(tmp_path / "theirs", theirs._nlps["base"])
+    wrong = theirs.library(tmp_path / "theirs")
     # ... put where mine's library would be: the check at load time finds out.
-    target = compiled.library(tmp_path / "mine", mine._nlps["base"])
+    target = mine.library(tmp_path / "mine")
     target.parent.mkdir(parents=True)
     shutil.copy(wrong, target)
+    shutil.copy(wrong.with_suffix(".sha256"), target.with_suffix(".sha256"))  # intact file
+    assert compiled.intact(target)
     with pytest.raises(compiled.CompileError, match="nlp_f differs"):
         compiled.verify(target, mine._interpreted("base", "cold"))
     with caplog.at_level(logging.WARNING, logger="planner.remp"):
         assert mine.load_compiled(tmp_path / "mine") == []
     assert mine.compiled == ()
     assert "not using" in caplog.text and "differs" in caplog.text
+
+    # A damaged file under the right name (a copy cut short, which dlopen would map past its
+    # end: a bus error), in a cache of its own: refused by its checksum before any loading.
+    damaged = mine.library(tmp_path / "damaged")
+    damaged.parent.mkdir(parents=True)
+    damaged.write_bytes(wrong.read_bytes()[:4096])
+    shutil.copy(wrong.with_suffix(".sha256"), damaged.with_suffix(".sha256"))
+    assert not compiled.intact(damaged)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="planner.remp"):
+        assert mine.load_compiled(tmp_path / "damaged") == []
+    assert mine.compiled == () and "damaged" in caplog.text
+    # ... and compiled again over it, into a new file.
+    assert mine.compile(tmp_path / "damaged")["base"] > 0
+    assert compiled.intact(damaged) and mine.compiled == ("base",)
 
 
 def test_no_compiler_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -100,7 +116,7 @@ def test_no_compiler_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.Monkey
     with pytest.raises(compiled.CompileError, match="no C compiler"):
         remp.compile(tmp_path)
     assert remp.compiled == ()
-    assert not list((tmp_path / "nlp").glob("*.so")) if (tmp_path / "nlp").exists() else True
+    assert not (tmp_path / "nlp").exists()  # nothing written
 
 
 def test_the_compile_command(
@@ -109,17 +125,17 @@ def test_the_compile_command(
     from planner.cli import main
 
     assert main(["compile", "--robots", "A,Z"]) == 2
-    assert "unknown robot(s) ['Z']" in capsys.readouterr().out
+    assert "unknown robot(s) ['Z']" in capsys.readouterr().err
     # Into the cache the planners read (CALIB_CACHE_DIR): A's library, compiled by the
     # first test of this file or now.
     assert main(["compile", "--robots", "A"]) == 0
     out = capsys.readouterr().out
-    path = compiled.library(cache, build_remp(load_robot("A"), _params("A"))._nlps["base"])
+    path = build_remp(load_robot("A"), _params("A")).library(cache)
     assert path.exists() and str(path) in out
     assert "compiled already" in out or "compiled in" in out
     monkeypatch.setenv("CC", "no-such-compiler")
     assert main(["compile", "--robots", "B"]) == 1
-    assert "no C compiler" in capsys.readouterr().out
+    assert "no C compiler" in capsys.readouterr().err
 
 
 def _params(robot: str) -> RempParams:
