@@ -23,7 +23,7 @@ from app.services import debug_links
 from app.services.analysis import Unit
 from app.services.observations import Selection
 from app.services.review import MAX_BONUS
-from app.vocabulary import Category, Condition, Mode, Robot
+from app.vocabulary import Category, Mode, Robot, StudyCondition
 
 __all__ = [
     "AnalysisQuery",
@@ -146,7 +146,7 @@ class HumanModelQuery(AnalysisQuery):
     all of them)."""
 
     robot: Literal[Robot, ""] | None = None
-    condition: Literal[Condition, ""] | None = None
+    condition: Literal[StudyCondition, ""] | None = None
 
     def robot_name(self) -> str | None:
         return self.robot or None

@@ -46,7 +46,6 @@ from app.services import (
 from app.services import human_model as human_model_service
 from app.services import monitor as monitor_service
 from app.services import power as power_service
-from app.services.study_config import load_study_config
 from app.vocabulary import Condition, Mode
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
@@ -199,15 +198,13 @@ def post_recruitment(body: RecruitmentIn, _admin: AdminUser, session: SessionDep
 
 @router.get("/analysis")
 def analysis(
-    _admin: AdminUser,
-    session: SessionDep,
-    settings: SettingsDep,
-    query: Annotated[AnalysisQuery, Query()],
+    _admin: AdminUser, session: SessionDep, query: Annotated[AnalysisQuery, Query()]
 ) -> JSONResponse:
-    report = observations.analysis_report(session, query.selection(), query.analysis_unit())
-    # Which design runs: the server's study config (conditions, probes on or off).
-    design = load_study_config(settings.study_config).design()
-    return JSONResponse({**report, "design": design})
+    """The analysis over the study's conditions, with the design it runs (``design``: the
+    conditions and whether probes are on, from the study config stored with the study)."""
+    return JSONResponse(
+        observations.analysis_report(session, query.selection(), query.analysis_unit())
+    )
 
 
 @router.get("/analysis/figures/{name}.{fmt}", responses=_content(200, "image/png", "image/svg+xml"))

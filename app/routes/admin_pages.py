@@ -407,9 +407,10 @@ def analysis(
         query=query,
         measures=analysis_service.MEASURES,
         items=analysis_service.LIKERT_ITEMS,
-        conditions=analysis_service.CONDITIONS,
+        # The conditions compared (the study's own) and every pair of them, as tested.
+        conditions=result["conditions"],
         robots=analysis_service.ROBOTS,
-        pairs=[f"{a}_vs_{b}" for a, b in analysis_service.PAIRS],
+        pairs=list(result["tests"]["iou"]["pairwise"]),
     )
 
 

@@ -29,8 +29,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy import stats
 
-from app.vocabulary import ADAPTIVE, CONDITIONS, LIKERT_ITEMS, ROBOTS
-from app.vocabulary import CONDITION_PAIRS as PAIRS
+from app.vocabulary import CONDITIONS, LIKERT_ITEMS, ROBOTS, STUDY_CONDITIONS
 
 MEASURES = ("iou", "reward", *LIKERT_ITEMS)
 CORRELATIONS = {
@@ -134,15 +133,17 @@ def analyse(
     ``pooled`` (default, the paper's): each participant x robot; ``participant``: each
     participant, the mean over their robots. Within one robot both are the same (one
     observation per participant), so ``by_robot_condition`` and ``tests_by_robot`` do not
-    depend on the unit. ``conditions``: the groups compared (default: the paper's three,
-    and the adaptive condition when any observation is of it, section 9).
+    depend on the unit. ``conditions``: the groups compared, the study's conditions
+    (default: the paper's three); a condition of any observation is compared too (a
+    participant of a condition the study no longer runs still counts, and the conditions'
+    counts add up to the total), and every pair of them is tested.
     """
     if unit not in UNITS:
         raise ValueError(f"unknown unit of analysis {unit!r}")
     data = Columns(observations)
-    if conditions is None:
-        adaptive = ADAPTIVE in set(data.condition.tolist())
-        conditions = (*CONDITIONS, ADAPTIVE) if adaptive else CONDITIONS
+    conditions = compared_conditions(
+        CONDITIONS if conditions is None else conditions, data.condition.tolist()
+    )
     sample = data if unit == "pooled" else data.per_participant()
     robots = sorted(set(data.robot.tolist()) | set(ROBOTS))
     by_condition = {}
@@ -170,6 +171,15 @@ def analyse(
         "tests_by_robot": {r: _tests(data.subset(data.robot == r), conditions) for r in robots},
         "demographics": summarise_demographics(demographics),
     }
+
+
+def compared_conditions(conditions: Iterable[str], observed: Iterable[str]) -> tuple[str, ...]:
+    """The study's conditions and those of the observations, in the vocabulary's order
+    (the paper's three, then adaptive; any other name last), so that the pairs read as in
+    the paper: ``belief_vs_static``, ..., ``traversal_vs_adaptive``."""
+    names = set(conditions) | set(observed)
+    known = [c for c in STUDY_CONDITIONS if c in names]
+    return (*known, *sorted(names - set(known)))
 
 
 # -- what n counts --------------------------------------------------------------------------
@@ -246,8 +256,9 @@ def _tests(data: Columns, conditions: Sequence[str] = CONDITIONS) -> dict[str, A
 
 
 def compare_conditions(groups: Mapping[str, np.ndarray], measure: str = "iou") -> dict[str, Any]:
-    """Kruskal-Wallis across the conditions and the pairwise Mann-Whitney tests, Holm-adjusted."""
-    pairs = PAIRS if set(groups) == set(CONDITIONS) else tuple(combinations(groups, 2))
+    """Kruskal-Wallis across the conditions and the Mann-Whitney tests of every pair of them
+    (in the groups' order), Holm-adjusted over those pairs."""
+    pairs = tuple(combinations(groups, 2))
     pairwise = {f"{a}_vs_{b}": mann_whitney(groups[a], groups[b], a, b, measure) for a, b in pairs}
     adjusted = holm([pairwise[k]["p"] for k in pairwise])
     for key, p_holm in zip(pairwise, adjusted, strict=True):

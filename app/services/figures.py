@@ -1,5 +1,6 @@
 """The paper's user-study figures (means and standard errors, * for significant pairs) drawn
-with matplotlib from the analysis JSON, as PNG or SVG bytes.
+with matplotlib from the analysis JSON, as PNG or SVG bytes: a bar per condition the
+analysis compared (the study's own: the paper's three, or four with adaptive).
 
 Sized to be read at the dashboard's width (8 x 5 in, 12 pt text); the legend sits below
 the axes, outside the data, so it never covers a bar or a significance bracket."""
@@ -8,17 +9,19 @@ from __future__ import annotations
 
 import io
 import threading
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from itertools import combinations
 from typing import TYPE_CHECKING, Any
 
-from app.services.analysis import CONDITIONS, LIKERT_ITEMS, PAIRS
+from app.services.analysis import CONDITIONS, LIKERT_ITEMS
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 FIGURES = ("iou", "reward", "likert")
 FORMATS = ("png", "svg")
-COLORS = {"belief": "#1b6ca8", "static": "#e07b39", "traversal": "#6a9f58"}
+COLORS = {"belief": "#1b6ca8", "static": "#e07b39", "traversal": "#6a9f58", "adaptive": "#8e5ba8"}
+OTHER_COLOR = "#7f7f7f"  # a condition outside the vocabulary (never in a study's config)
 TITLES = {
     "iou": "Reachability estimation (IoU)",
     "reward": "Collaboration reward",
@@ -28,7 +31,8 @@ Y_LABELS = {"iou": "IoU", "reward": "reward", "likert": "rating"}
 FIGURE_SIZE = (8.0, 5.0)  # inches
 PNG_DPI = 150  # 1200 x 750 px
 FONT = {"title": 14, "label": 12, "tick": 12, "legend": 12, "note": 10, "star": 15}
-BAR_WIDTH = 0.26
+BAR_WIDTH = 0.26  # the paper's three bars; more share GROUP_WIDTH between them
+GROUP_WIDTH = 0.8  # at most, of the 1.0 between two groups' centres: a gap stays between them
 ALL = "all"  # the all-robot group of the per-participant IoU and reward figures
 BRACKET_GID = "significance-bracket"
 _lock = threading.Lock()  # matplotlib's font and text caches are shared
@@ -40,13 +44,23 @@ def _cell(summary: Mapping[str, Any], measure: str) -> Mapping[str, Any]:
     return summary[measure]
 
 
-def _significant_pairs(tests: Mapping[str, Any], measure: str) -> list[tuple[str, str]]:
+def _significant_pairs(
+    tests: Mapping[str, Any], measure: str, conditions: Sequence[str]
+) -> list[tuple[str, str]]:
     pairs = tests.get(measure, {}).get("pairwise", {})
     return [
         (a, b)
-        for a, b in PAIRS
+        for a, b in combinations(conditions, 2)
         if (p := pairs.get(f"{a}_vs_{b}", {}).get("p_holm")) is not None and p < 0.05
     ]
+
+
+def bar_layout(conditions: Sequence[str]) -> tuple[float, dict[str, float]]:
+    """The bars' width and each condition's offset from its group's centre: side by side,
+    centred, within GROUP_WIDTH (the paper's three: BAR_WIDTH, at -1, 0, +1 widths)."""
+    n = len(conditions)
+    width = min(BAR_WIDTH, GROUP_WIDTH / max(n, 1))
+    return width, {c: (k - (n - 1) / 2) * width for k, c in enumerate(conditions)}
 
 
 def _groups(
@@ -89,12 +103,14 @@ def build(analysis: Mapping[str, Any], name: str) -> Figure:
     from matplotlib.figure import Figure
 
     groups = _groups(analysis, name)
+    conditions = list(analysis.get("conditions") or CONDITIONS)
+    width, offset = bar_layout(conditions)
     fig = Figure(figsize=FIGURE_SIZE, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     tops = [0.0] * len(groups)
     bottom = 0.0
-    for k, condition in enumerate(CONDITIONS):
+    for condition in conditions:
         means, errors = [], []
         for i, (key, _label, summaries, _tests) in enumerate(groups):
             measure = key if name == "likert" else name
@@ -105,15 +121,15 @@ def build(analysis: Mapping[str, Any], name: str) -> Figure:
             errors.append(error)
             tops[i] = max(tops[i], mean + error)
             bottom = min(bottom, mean - error)
-        xs = [i + (k - 1) * BAR_WIDTH for i in range(len(groups))]
+        xs = [i + offset[condition] for i in range(len(groups))]
         ax.bar(
             xs,
             means,
-            BAR_WIDTH,
+            width,
             yerr=errors,
             capsize=4,
             label=condition,
-            color=COLORS[condition],
+            color=COLORS.get(condition, OTHER_COLOR),
             error_kw={"lw": 1.2},
         )
     floor = 1.0 if name == "likert" else min(0.0, bottom)
@@ -122,11 +138,14 @@ def build(analysis: Mapping[str, Any], name: str) -> Figure:
     # Room above the highest whisker when the scale has no natural top (the reward).
     highest = ceiling if name in ("likert", "iou") else ceiling + 0.5 * step
     # A bracket with a star over each significant (Holm-adjusted) pair of each group.
+    levels = 0
     for i, (key, _label, _summaries, tests) in enumerate(groups):
         measure = key if name == "likert" else name
-        for level, (a, b) in enumerate(_significant_pairs(tests, measure)):
-            xa = i + (CONDITIONS.index(a) - 1) * BAR_WIDTH
-            xb = i + (CONDITIONS.index(b) - 1) * BAR_WIDTH
+        significant = _significant_pairs(tests, measure, conditions)
+        levels = max(levels, len(significant))
+        for level, (a, b) in enumerate(significant):
+            xa = i + offset[a]
+            xb = i + offset[b]
             y = max(tops[i], floor) + step * (1.2 * level + 0.6)
             ax.plot(
                 [xa, xa, xb, xb],
@@ -156,9 +175,29 @@ def build(analysis: Mapping[str, Any], name: str) -> Figure:
     ax.spines[["top", "right"]].set_visible(False)
     # Below the axes, outside the data area: it never covers a bar or a bracket.
     fig.legend(
-        loc="outside lower center", ncol=len(CONDITIONS), frameon=False, fontsize=FONT["legend"]
+        loc="outside lower center", ncol=len(conditions), frameon=False, fontsize=FONT["legend"]
     )
+    if levels > PAPER_LEVELS:
+        _raise_top_over_stars(fig, ax)
     return fig
+
+
+# The bracket levels the headroom above (0.8 step over the last one) holds a star in: the
+# paper's three pairs (tests/app/test_figures.py). More levels stretch the axis, and a
+# star's height, fixed in points, takes a larger share of it.
+PAPER_LEVELS = 3
+
+
+def _raise_top_over_stars(fig: Figure, ax: Any) -> None:
+    """Raise the top of the y axis until every star is inside the axes, as laid out."""
+    stars = [t for t in ax.texts if t.get_gid() == BRACKET_GID]
+    for _ in range(4):
+        fig.draw_without_rendering()
+        over = max(t.get_window_extent().y1 for t in stars) - ax.bbox.y1
+        if over <= 0:
+            return
+        low, high = ax.get_ylim()
+        ax.set_ylim(low, high + (over + 2.0) / ax.bbox.height * (high - low))
 
 
 def render(analysis: Mapping[str, Any], name: str, fmt: str) -> bytes:

@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session
 
 from app.models import Demographics, Estimate, Event, GameMove, Participant, Rating, StimulusSet
 from app.services.stimuli import get_bundle
+from app.services.study_config import stored_study_config
 from app.vocabulary import LIKERT_ITEMS
 from planner.game import GameObject, from_moves
 from planner.metrics import iou_from_counts
@@ -347,32 +348,24 @@ def analysis_report(
     return result
 
 
-def design(session: Session) -> dict[str, Any]:
-    """Which design the study runs (section 9): the conditions assignment balances and
-    whether every condition has the probe steps, from the study config stored with it."""
-    from app.models import Study
-    from app.vocabulary import CONDITIONS, STUDY_ID
-
-    study = session.get(Study, STUDY_ID)
-    config = (study.config if study is not None else None) or {}
-    return {
-        "conditions": list(config.get("conditions") or CONDITIONS),
-        "probes": bool(config.get("probes", False)),
-    }
-
-
 def analysis(session: Session, selection: Selection, unit: Unit = "pooled") -> dict[str, Any]:
-    """:func:`app.services.analysis.analyse` of the selection, recomputed only when the data
-    changed (the analysis page asks for it once, then once per figure)."""
+    """:func:`app.services.analysis.analyse` of the selection over the study's conditions,
+    with the design it runs (section 9: the conditions and whether every condition has the
+    probe steps, from the study config stored with it); recomputed only when the data or
+    the design changed (the analysis page asks for it once, then once per figure)."""
     from app.services.analysis import analyse
 
-    key = (selection, unit, data_fingerprint(session))
+    design = stored_study_config(session).design()
+    conditions = tuple(design["conditions"])
+    key = (selection, unit, conditions, design["probes"], data_fingerprint(session))
     with _analysis_lock:
         cached = _analysis_cache.get(key)
     if cached is not None:
         return cached
-    result = analyse(observations(session, selection), demographics(session, selection), unit)
-    result["design"] = design(session)
+    result = analyse(
+        observations(session, selection), demographics(session, selection), unit, conditions
+    )
+    result["design"] = design
     with _analysis_lock:
         if len(_analysis_cache) > 16:
             _analysis_cache.clear()

@@ -1,8 +1,11 @@
-"""The study's texts and links (consent, instructions, comprehension check, completion).
+"""The study's texts and links (consent, instructions, comprehension check, completion)
+and its design (the conditions it runs, probes on or off).
 
 The defaults ship in ``app/study_config.json``; ``CALIB_STUDY_CONFIG`` names another
 file of the same shape. The canonical JSON's sha256 is recorded with every participant,
-so the analysis knows which texts each participant saw.
+so the analysis knows which texts each participant saw. ``serve`` stores the config it
+runs with the study (:func:`stored_study_config` reads it back): every researcher's
+page and route takes the study's conditions from there.
 """
 
 from __future__ import annotations
@@ -15,7 +18,11 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_CONDITIONS
+from sqlalchemy import Connection, select
+from sqlalchemy.orm import Session
+
+from app.models import Study
+from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_CONDITIONS, STUDY_ID, StudyCondition
 
 DEFAULT_STUDY_CONFIG = Path(__file__).resolve().parent.parent / "study_config.json"
 
@@ -58,10 +65,14 @@ class StudyConfig:
         return str(self.data["prolific"]["completion_url"]).replace("{code}", code)
 
     @property
-    def conditions(self) -> tuple[str, ...]:
-        """The conditions assignment balances: the paper's three unless the config says
-        otherwise (``"adaptive"`` adds the live-planned condition, section 9)."""
-        return tuple(self.data.get("conditions") or CONDITIONS)
+    def conditions(self) -> tuple[StudyCondition, ...]:
+        """The conditions assignment balances, and that every researcher's page counts,
+        tests and draws: the paper's three unless the config says otherwise
+        (``"adaptive"`` adds the live-planned condition, section 9). In the vocabulary's
+        order whatever order the config lists them in, so that the pairs are named, and
+        the bars drawn, as in the paper (``belief_vs_static``, ..., then adaptive's)."""
+        configured = set(self.data.get("conditions") or CONDITIONS)
+        return tuple(c for c in STUDY_CONDITIONS if c in configured)
 
     @property
     def probes(self) -> bool:
@@ -83,6 +94,16 @@ class StudyConfig:
     def min_window(self) -> dict[str, int]:
         window = self.data.get("min_window") or {}
         return {"width": int(window.get("width", 960)), "height": int(window.get("height", 480))}
+
+
+def stored_study_config(db: Session | Connection) -> StudyConfig:
+    """The study config stored with the study: the one ``serve`` runs (it stores it with
+    the stimuli before the workers start), or, before anything is stored, an empty one,
+    which is the paper's design."""
+    row = db.execute(select(Study.config, Study.config_hash).where(Study.id == STUDY_ID)).first()
+    if row is None:
+        return StudyConfig(data={}, hash="")
+    return StudyConfig(data=dict(row.config or {}), hash=row.config_hash or "")
 
 
 def canonical_hash(data: Mapping[str, Any]) -> str:

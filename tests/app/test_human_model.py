@@ -170,7 +170,7 @@ def test_bad_requests_and_credentials(database_url: str, tmp_path: Path, stimulu
         assert client.get("/api/admin/human-model").status_code == 401
         wrong = {"Authorization": "Bearer not-the-token"}
         assert client.get("/api/admin/human-model", headers=wrong).status_code == 401
-        for query in ("robot=Z", "condition=adaptive", "mode=everything", "include=all"):
+        for query in ("robot=Z", "condition=random", "mode=everything", "include=all"):
             bad = client.get(f"/api/admin/human-model?{query}", headers=auth)
             assert bad.status_code == 422, query
             assert bad.json()["detail"][0]["loc"][-1] == query.split("=")[0]

@@ -34,11 +34,12 @@ ROW_TABLES = (
 
 
 def prepared_settings(database_url: str, var_dir: Path, bundle: Path, **overrides: Any) -> Settings:
-    """Settings of an app on a migrated database holding the bundle. The bots here report
-    each demo as soon as it is shown, so the view clock is off unless a test turns it on
-    (``view_clock=True``) to test the clock itself."""
+    """Settings of an app on a migrated database holding the bundle and the study config
+    (``study_config``, the default one unless given), as ``serve`` prepares it. The bots
+    here report each demo as soon as it is shown, so the view clock is off unless a test
+    turns it on (``view_clock=True``) to test the clock itself."""
     upgrade(database_url)
-    config = load_study_config(None)
+    config = load_study_config(overrides.get("study_config"))
     prepare(database_url, bundle, config.data, config.hash)
     return Settings(
         database_url=database_url,

@@ -1,0 +1,217 @@
+"""Every researcher page and route on the study's own conditions: with the adaptive
+condition in the study config stored with the study, the overview, recruitment, the
+participants, the analysis (JSON, page, figures, the human-model menu), power, the
+stimuli and the exports' data dictionary all name the four conditions; a participant's
+step total counts their own steps. The paper's design looks as it always did."""
+
+from __future__ import annotations
+
+import html
+import re
+from itertools import combinations
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.models import Participant, Study
+from app.services import figures
+from app.services.analysis import LIKERT_ITEMS, ROBOTS, analyse
+from app.services.study_config import load_study_config
+from tests.app.admin_factory import (
+    AUTH,
+    BEST_GAME,
+    RATINGS,
+    RobotAnswers,
+    add_participant,
+    reachable_queries,
+)
+from tests.app.test_admin_api import _log_in
+
+PAPER = ["belief", "static", "traversal"]
+FOUR = [*PAPER, "adaptive"]
+FOUR_PAIRS = [f"{a}_vs_{b}" for a, b in combinations(FOUR, 2)]
+
+
+def client_for(world: dict[str, Any]) -> TestClient:
+    return TestClient(create_app(world["settings"]))
+
+
+@pytest.fixture
+def four(world: dict[str, Any]) -> dict[str, Any]:
+    """The world with the study config that runs the adaptive condition stored with it
+    (what ``serve`` stores when ``CALIB_STUDY_CONFIG`` names such a config)."""
+    session = world["session"]
+    study = session.get(Study, 1)
+    study.config = {**load_study_config(None).data, "conditions": FOUR}
+    session.commit()
+    return world
+
+
+def completed(world: dict[str, Any], condition: str, fraction: float = 1.0) -> Participant:
+    session, stimulus_set = world["session"], world["set"]
+    robots = {}
+    for robot in ("A", "B", "C"):
+        truth = reachable_queries(stimulus_set, robot)
+        chosen = truth[: max(1, round(fraction * len(truth)))]
+        robots[robot] = RobotAnswers(selected=chosen, moves=BEST_GAME, ratings=RATINGS)
+    p = add_participant(session, stimulus_set, condition=condition, robots=robots)
+    if condition == "adaptive":
+        adaptive_steps(world, p, done=True)
+    return p
+
+
+def adaptive_steps(world: dict[str, Any], p: Participant, done: bool) -> None:
+    """An adaptive participant's probe steps (T = 4: three a robot) and, when done, the
+    index of their last step (1 + 10 x 3 + 1)."""
+    p.probe_steps = 3
+    p.step_index = 32 if done else 3
+    world["session"].commit()
+
+
+def test_the_analysis_lists_every_configured_condition_and_its_counts_add_up(
+    four: dict[str, Any],
+) -> None:
+    for condition, fraction in (("belief", 1.0), ("belief", 0.8), ("static", 0.5)):
+        completed(four, condition, fraction)
+    completed(four, "traversal", 0.6)
+    with client_for(four) as client:
+        # No adaptive participant yet: the condition is there, empty, with its note.
+        result = client.get("/api/admin/analysis", headers=AUTH).json()
+        assert result["conditions"] == FOUR
+        assert list(result["by_condition"]) == FOUR
+        assert result["by_condition"]["adaptive"]["iou"]["note"] == "no observations"
+        people = sum(result["by_condition"][c]["n"]["participants"] for c in FOUR)
+        assert people == result["n_participants"] == 4
+        assert result["design"] == {"conditions": FOUR, "probes": False}
+        for robot in ROBOTS:
+            assert list(result["by_robot_condition"][robot]) == FOUR
+        assert list(result["tests"]["iou"]["pairwise"]) == FOUR_PAIRS
+        assert result["tests"]["iou"]["kruskal"]["df"] == 3
+
+        completed(four, "adaptive", 0.9)
+        result = client.get("/api/admin/analysis", headers=AUTH).json()
+        people = sum(result["by_condition"][c]["n"]["participants"] for c in FOUR)
+        assert people == result["n_participants"] == 5
+        observations = sum(result["by_condition"][c]["n"]["observations"] for c in FOUR)
+        assert observations == result["n_observations"] == 15
+        pair = result["tests"]["iou"]["pairwise"]["traversal_vs_adaptive"]
+        assert (pair["n1"], pair["n2"]) == (3, 3)
+
+        _log_in(client)
+        page = client.get("/admin/analysis").text
+        header = page.split('id="means-by-condition"')[1].split("</thead>")[0]
+        assert re.findall(r'data-condition="(\w+)"', header) == FOUR
+        counted = re.findall(r"\((\d+) participants?\)", header)
+        assert sum(int(n) for n in counted) == result["n_participants"]
+        tests = page.split('id="tests-all"')[1].split("</thead>")[0]
+        assert [k.replace(" vs ", "_vs_") for k in re.findall(r"<th>(\w+ vs \w+):", tests)] == (
+            FOUR_PAIRS
+        )
+        for key in FOUR_PAIRS:
+            if apa := result["tests"]["iou"]["pairwise"][key].get("apa"):
+                assert html.escape(apa, quote=False) in page
+        menu = page.split('<select name="condition">')[1].split("</select>")[0]
+        assert re.findall(r'<option value="(\w+)">', menu) == FOUR
+
+
+def test_the_paper_design_has_its_three_conditions_whatever_the_data(
+    world: dict[str, Any],
+) -> None:
+    completed(world, "belief")
+    completed(world, "static")
+    with client_for(world) as client:
+        result = client.get("/api/admin/analysis", headers=AUTH).json()
+        assert result["conditions"] == list(result["by_condition"]) == PAPER
+        assert result["design"] == {"conditions": PAPER, "probes": False}
+        assert list(result["tests"]["iou"]["pairwise"]) == [
+            "belief_vs_static",
+            "belief_vs_traversal",
+            "static_vs_traversal",
+        ]
+        # A participant of a condition the stored config no longer names still counts.
+        completed(world, "adaptive")
+        result = client.get("/api/admin/analysis", headers=AUTH).json()
+        assert result["conditions"] == FOUR
+        people = sum(result["by_condition"][c]["n"]["participants"] for c in FOUR)
+        assert people == result["n_participants"] == 3
+
+
+def test_a_config_that_lists_the_conditions_in_another_order_names_the_pairs_as_the_paper(
+    world: dict[str, Any],
+) -> None:
+    session = world["session"]
+    session.get(Study, 1).config = {"conditions": ["adaptive", "traversal", "belief", "static"]}
+    session.commit()
+    with client_for(world) as client:
+        result = client.get("/api/admin/analysis", headers=AUTH).json()
+    assert result["conditions"] == FOUR
+    assert list(result["tests"]["iou"]["pairwise"]) == FOUR_PAIRS
+
+
+def four_conditions(n: int = 30, seed: int = 3) -> list[dict[str, Any]]:
+    """Observations where every pair of the four conditions differs on every measure."""
+    rng = np.random.default_rng(seed)
+    level = {"belief": 2, "static": 0, "traversal": 1, "adaptive": 3}
+    rows = []
+    for c in FOUR:
+        for k in range(n):
+            for robot in ROBOTS:
+                row: dict[str, Any] = {
+                    "participant_id": f"{c}-{k}",
+                    "robot": robot,
+                    "condition": c,
+                    "iou": float(np.clip(rng.normal(0.15 + 0.22 * level[c], 0.05), 0, 1)),
+                    "reward": float(rng.normal(-1.5 + 1.4 * level[c], 0.4)),
+                }
+                for item in LIKERT_ITEMS:
+                    row[item] = int(np.clip(round(1.5 + 1.6 * level[c] + rng.normal(0, 0.4)), 1, 7))
+                rows.append(row)
+    return rows
+
+
+@pytest.mark.parametrize("unit", ["pooled", "participant"])
+@pytest.mark.parametrize("name", figures.FIGURES)
+def test_the_figures_draw_a_bar_of_its_own_colour_per_condition_without_overlap(
+    name: str, unit: str
+) -> None:
+    result = analyse(four_conditions(), unit=unit, conditions=FOUR)  # type: ignore[arg-type]
+    fig = figures.build(result, name)
+    fig.draw_without_rendering()
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    (ax,) = fig.axes
+    groups = len(ax.get_xticks())
+    bars = sorted(ax.patches, key=lambda bar: bar.get_x())
+    assert len(bars) == len(FOUR) * groups
+    colours = {tuple(bar.get_facecolor()) for bar in bars}
+    assert len(colours) == len(FOUR)
+    for i in range(groups):
+        group = bars[len(FOUR) * i : len(FOUR) * (i + 1)]
+        # Within its group's slot, side by side, and no two bars overlap.
+        for bar in group:
+            assert i - 0.5 < bar.get_x() and bar.get_x() + bar.get_width() < i + 0.5
+        for left, right in zip(group, group[1:], strict=False):
+            assert left.get_x() + left.get_width() <= right.get_x() + 1e-9
+        assert len({tuple(bar.get_facecolor()) for bar in group}) == len(FOUR)
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == FOUR
+    # A bracket and a star over each of the six significant pairs of every group, clear
+    # of the legend and inside the axes.
+    brackets = [a for a in (*ax.lines, *ax.texts) if a.get_gid() == figures.BRACKET_GID]
+    assert len(brackets) == 2 * 6 * groups
+    box = legend.get_window_extent(renderer)
+    for artist in brackets:
+        extent = artist.get_window_extent(renderer)
+        assert not box.overlaps(extent), (name, artist)
+        assert ax.bbox.y0 <= extent.y0 and extent.y1 <= ax.bbox.y1 + 1, (name, artist)
+
+
+def test_the_figure_route_draws_the_study_conditions(four: dict[str, Any]) -> None:
+    completed(four, "belief")
+    completed(four, "adaptive", 0.5)
+    with client_for(four) as client:
+        svg = client.get("/api/admin/analysis/figures/iou.svg", headers=AUTH).text
+    for condition in FOUR:
+        assert f"<!-- {condition} -->" in svg  # the legend's text, as matplotlib writes it
