@@ -46,7 +46,7 @@ from app.services import (
 from app.services import human_model as human_model_service
 from app.services import monitor as monitor_service
 from app.services import power as power_service
-from app.vocabulary import Condition, Mode
+from app.vocabulary import Mode, StudyCondition
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
 
@@ -73,7 +73,7 @@ def participants(
     session: SessionDep,
     settings: SettingsDep,
     status: Category | None = None,
-    condition: Condition | None = None,
+    condition: StudyCondition | None = None,
     mode: Mode | None = None,
     q: Annotated[str | None, Query(max_length=200)] = None,
     flagged: bool | None = None,

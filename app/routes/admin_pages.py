@@ -245,9 +245,10 @@ def participants(
     page: int = 1,
     per_page: int = 50,
 ) -> HTMLResponse:
+    conditions = dashboard.study_conditions(session)
     filters = {
         "status": status if status in CATEGORIES else None,
-        "condition": condition if condition in analysis_service.CONDITIONS else None,
+        "condition": condition if condition in conditions else None,
         "mode": mode if mode in MODES else None,
         "q": (q or "").strip()[:200] or None,
         "flagged": flagged if flagged in ("true", "false") else None,
@@ -282,7 +283,7 @@ def participants(
         order=order,
         sorts=dashboard.SORTS,
         categories=CATEGORIES,
-        conditions=analysis_service.CONDITIONS,
+        conditions=conditions,
         modes=MODES,
     )
 

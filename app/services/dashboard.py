@@ -32,9 +32,11 @@ from app.models import (
 )
 from app.services import quality
 from app.services.assignment import close_if_targets_met, completed_counts
+from app.services.flow import total_steps
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.observations import effective_status, ground_truth
 from app.services.simulated import model_from_bundle
+from app.services.study_config import stored_study_config
 from app.vocabulary import ADAPTIVE, CATEGORIES, CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
 from planner.belief import BeliefModel
 from planner.belief import prior as belief_prior
@@ -79,14 +81,22 @@ def get_study(session: Session, for_update: bool = False) -> Study:
 # -- recruitment -----------------------------------------------------------------------------
 
 
+def study_conditions(session: Session) -> tuple[str, ...]:
+    """The study's conditions, from the study config stored with it: what every page of
+    the dashboard counts, filters and shows."""
+    return stored_study_config(session).conditions
+
+
 def completed_per_condition(session: Session) -> dict[str, int]:
-    """Completed, live, non-excluded participants per condition: what targets count (the
-    participant side's own count, so both sides close recruitment on the same numbers)."""
-    return completed_counts(session)
+    """Completed, live, non-excluded participants per condition of the study: what targets
+    count (the participant side's own count, over the same stored conditions, so both
+    sides close recruitment on the same numbers)."""
+    return completed_counts(session, study_conditions(session))
 
 
 def targets_reached(target: int | None, counts: dict[str, int]) -> bool:
-    return target is not None and all(counts.get(c, 0) >= target for c in CONDITIONS)
+    """Whether every condition of ``counts`` (each of the study's) has ``target``."""
+    return target is not None and bool(counts) and min(counts.values()) >= target
 
 
 def recruitment(session: Session) -> dict[str, Any]:
@@ -157,7 +167,9 @@ def overview(
             Participant.completed_at,
         ).where(Participant.mode == mode)
     ).all()
-    table: dict[str, dict[str, int]] = {c: dict.fromkeys(CATEGORIES, 0) for c in CONDITIONS}
+    table: dict[str, dict[str, int]] = {
+        c: dict.fromkeys(CATEGORIES, 0) for c in study_conditions(session)
+    }
     totals: dict[str, int] = dict.fromkeys(CATEGORIES, 0)
     live_now = 0
     durations: list[float] = []
@@ -361,6 +373,9 @@ def summary(p: Participant, abandon_after_minutes: float, now: datetime) -> dict
         "excluded": bool(p.excluded),
         "exclusion_reason": p.exclusion_reason,
         "step_index": p.step_index,
+        # How many steps the participant's own study has (probe steps included), as STEP's
+        # total: the last one, done, is step_total - 1.
+        "step_total": total_steps(p.robot_order or [], p.probe_steps),
         "consent_at": _iso(p.consent_at),
         "last_seen_at": _iso(p.last_seen_at),
         "completed_at": _iso(p.completed_at),

@@ -215,3 +215,64 @@ def test_the_figure_route_draws_the_study_conditions(four: dict[str, Any]) -> No
         svg = client.get("/api/admin/analysis/figures/iou.svg", headers=AUTH).text
     for condition in FOUR:
         assert f"<!-- {condition} -->" in svg  # the legend's text, as matplotlib writes it
+
+
+def test_recruitment_waits_for_every_configured_condition(four: dict[str, Any]) -> None:
+    with client_for(four) as client:
+        out = client.post(
+            "/api/admin/recruitment", json={"open": True, "target_per_condition": 1}, headers=AUTH
+        ).json()
+        assert out["completed_per_condition"] == dict.fromkeys(FOUR, 0)
+        for condition in PAPER:
+            completed(four, condition)
+        state = client.get("/api/admin/recruitment", headers=AUTH).json()
+        assert state["completed_per_condition"] == {**dict.fromkeys(PAPER, 1), "adaptive": 0}
+        assert state["targets_reached"] is False and state["open"] is True
+        overview = client.get("/api/admin/overview", headers=AUTH).json()
+        assert list(overview["by_condition"]) == FOUR
+        assert overview["by_condition"]["adaptive"] == dict.fromkeys(
+            ("active", "completed", "abandoned", "excluded"), 0
+        )
+        _log_in(client)
+        page = client.get("/admin").text
+        table = page.split('id="status-table"')[1].split("<tbody>")[1].split("</tbody>")[0]
+        assert re.findall(r"<tr><th>(\w+)</th>", table) == FOUR
+        assert "0 / 1" in table.split("<th>adaptive</th>")[1]
+        completed(four, "adaptive")
+        state = client.get("/api/admin/recruitment", headers=AUTH).json()
+        assert state["targets_reached"] is True and state["open"] is False
+
+
+def test_an_adaptive_participants_step_total_counts_their_own_steps(four: dict[str, Any]) -> None:
+    done = completed(four, "adaptive")
+    paper = completed(four, "belief")
+    active = add_participant(four["session"], four["set"], condition="adaptive", status="active")
+    adaptive_steps(four, active, done=False)
+    with client_for(four) as client:
+        detail = client.get(f"/api/admin/participants/{done.public_id}", headers=AUTH).json()
+        assert detail["participant"]["step_index"] == 32
+        assert detail["participant"]["step_total"] == 33  # 1 + (2 x 4 + 2) x 3 + 2
+        other = client.get(f"/api/admin/participants/{paper.public_id}", headers=AUTH).json()
+        assert other["participant"]["step_total"] == 15
+        listed = client.get("/api/admin/participants?condition=adaptive", headers=AUTH).json()
+        assert sorted(i["id"] for i in listed["items"]) == sorted(
+            (done.public_id, active.public_id)
+        )
+        assert {i["step_total"] for i in listed["items"]} == {33}
+        (watched,) = client.get("/api/admin/monitor", headers=AUTH).json()["participants"]
+        assert watched["step"] == {
+            "index": 3,
+            "total": 33,
+            "kind": "calibration",
+            "robot": "A",
+            "demo": 1,
+        }
+        _log_in(client)
+        page = client.get(f"/admin/participants/{done.public_id}").text
+        assert '<dd id="step">32 / 32</dd>' in page  # the last step, done
+        page = client.get(f"/admin/participants/{paper.public_id}").text
+        assert '<dd id="step">14 / 14</dd>' in page
+        menu = client.get("/admin/participants?condition=adaptive").text
+        assert "<option selected>adaptive</option>" in menu
+        assert done.public_id in menu and active.public_id in menu
+        assert paper.public_id not in menu
