@@ -316,13 +316,13 @@ def export_archive(
 
 
 @router.get("/export/dictionary")
-def export_dictionary(_admin: AdminUser) -> dict[str, Any]:
-    return exports.dictionary_json()
+def export_dictionary(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
+    return exports.dictionary_json(dashboard.study_conditions(session))
 
 
 @router.get("/stimuli")
-def stimuli(_admin: AdminUser, current: CurrentBundle) -> dict[str, Any]:
-    result = dashboard.stimuli_overview(current.bundle)
+def stimuli(_admin: AdminUser, session: SessionDep, current: CurrentBundle) -> dict[str, Any]:
+    result = dashboard.stimuli_overview(current.bundle, dashboard.study_conditions(session))
     result["stimulus_set_id"] = current.stimulus_set_id
     return result
 
@@ -375,8 +375,9 @@ def power(
     runs: Annotated[int | None, Query(ge=1, le=100)] = None,
     seed: Annotated[int, Query(ge=0, lt=2**32)] = 0,
 ) -> dict[str, Any]:
-    """Power by simulation at N per condition (default: the study's target), with 20 runs
-    or as many as fit in a request; for more runs, ``python -m app power``."""
+    """Power by simulation of the study's conditions at N per condition (default: the
+    study's target), with 20 runs or as many as fit in a request; for more runs,
+    ``python -m app power``."""
     target = dashboard.get_study(session).target_per_condition
     try:
         n, planned_runs = power_service.plan_request(n_per_condition, runs, target)
@@ -385,4 +386,10 @@ def power(
             422, [{"loc": ["query", exc.field], "msg": exc.message, "type": exc.kind}]
         ) from None
     current = current_bundle(session)
-    return power_service.estimate_power(current.bundle, n, runs=planned_runs, seed=seed)
+    return power_service.estimate_power(
+        current.bundle,
+        n,
+        runs=planned_runs,
+        seed=seed,
+        conditions=dashboard.study_conditions(session),
+    )

@@ -416,18 +416,24 @@ def analysis(
 
 
 @router.get("/stimuli")
-def stimuli(request: Request, admin: AdminPage) -> HTMLResponse:
-    return _page(request, "stimuli.html", admin, title="Stimuli")
+def stimuli(request: Request, admin: AdminPage, session: SessionDep) -> HTMLResponse:
+    return _page(
+        request,
+        "stimuli.html",
+        admin,
+        title="Stimuli",
+        conditions=dashboard.study_conditions(session),
+    )
 
 
 @router.get("/exports")
-def exports_page(request: Request, admin: AdminPage) -> HTMLResponse:
+def exports_page(request: Request, admin: AdminPage, session: SessionDep) -> HTMLResponse:
     return _page(
         request,
         "exports.html",
         admin,
         title="Exports",
-        tables=exports.DICTIONARY,
+        tables=exports.dictionary(dashboard.study_conditions(session)),
     )
 
 
@@ -459,7 +465,12 @@ def power_page(
                 error = "No stimulus set is stored yet."
             else:
                 bundle = get_bundle(session, stimulus_set.id)
-                result = power_service.estimate_power(bundle, planned_n, runs=planned_runs)
+                result = power_service.estimate_power(
+                    bundle,
+                    planned_n,
+                    runs=planned_runs,
+                    conditions=dashboard.study_conditions(session),
+                )
     return _page(
         request,
         "power.html",

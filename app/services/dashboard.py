@@ -37,13 +37,21 @@ from app.services.hit_expiry import note_recruitment_closed
 from app.services.observations import effective_status, ground_truth
 from app.services.simulated import model_from_bundle
 from app.services.study_config import stored_study_config
-from app.vocabulary import ADAPTIVE, CATEGORIES, CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
+from app.vocabulary import (
+    ADAPTIVE,
+    CATEGORIES,
+    CONDITIONS,
+    LIKERT_ITEMS,
+    MODES,
+    STUDY_ID,
+    Condition,
+)
 from planner.belief import BeliefModel
 from planner.belief import prior as belief_prior
 from planner.belief import update as belief_update
 from planner.game import from_moves
 from planner.metrics import iou, iou_of_indices
-from planner.stimuli import Bundle, BundleError, Demo, RobotStimuli
+from planner.stimuli import Bundle, BundleError, ConditionStimuli, Demo, RobotStimuli
 
 MAX_PER_PAGE = 200
 # Far past any study (200 a page), and small enough that the offset fits every database's
@@ -703,9 +711,24 @@ def truth_view(robot: RobotStimuli) -> dict[str, Any]:
     }
 
 
-def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[str, Any]:
-    """Per robot x condition: the demos, the true reachable grid and the simulated belief on
-    that grid after each demo (planner.belief, the project's one belief model)."""
+# What the stimulus viewer shows of the adaptive condition: its demonstrations are planned
+# live for each participant (their own page shows them); every one of them starts from
+# belief's first demonstration and falls back to belief's, so those are drawn.
+ADAPTIVE_SHOWN_AS: Condition = "belief"
+ADAPTIVE_NOTE = (
+    "Planned live for each participant from their probes (each participant's page shows "
+    "theirs); shown: belief's demonstrations, the first of which every adaptive participant "
+    "sees and the others of which they get when a plan fails or is late."
+)
+
+
+def stimuli_overview(
+    bundle: Bundle, conditions: Sequence[str] = CONDITIONS, model: BeliefModel | None = None
+) -> dict[str, Any]:
+    """Per robot x condition of the study (``conditions``): the demos, the true reachable
+    grid and the simulated belief on that grid after each demo (planner.belief, the
+    project's one belief model). The adaptive condition has no demos of its own in the
+    bundle: its entry is belief's, with ``shown_as`` and a ``note`` that say so."""
     if model is None:
         model = model_from_bundle(bundle).belief
     robots: dict[str, Any] = {}
@@ -713,37 +736,32 @@ def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[s
         gx, gy, reach = _coarse_grid(robot)
         xx, yy = np.meshgrid(gx, gy, indexing="ij")
         points = np.column_stack([xx.ravel(), yy.ravel()])
-        width = robot.workspace_width
+        shape, width = (gx.size, gy.size), robot.workspace_width
         truth = reach.ravel() > 0.5
-        conditions = {}
-        for condition in CONDITIONS:
-            stimuli = robot.conditions[condition]
-            belief = belief_prior(model, len(points))
-            beliefs, ious = [], []
-            for demo in stimuli.demos:
-                belief = belief_update(model, belief, points, demo.path, width)
-                beliefs.append(np.round(belief, 3).reshape(gx.size, gy.size).tolist())
-                ious.append(iou(belief > 0.5, truth))
-            conditions[condition] = {
-                "demos": [
-                    {
-                        **demo.public(i),
-                        "target": demo.target,
-                        "simulated_iou_after": demo.simulated_iou_after,
-                    }
-                    for i, demo in enumerate(stimuli.demos)
-                ],
-                "beliefs": beliefs,
-                "grid_iou_after": ious,
-                "seed": stimuli.statistics.get("seed"),
+        # Each of the bundle's conditions drawn once, the adaptive one as belief's.
+        drawn = {*conditions, *([ADAPTIVE_SHOWN_AS] if ADAPTIVE in conditions else [])}
+        simulated: dict[str, dict[str, Any]] = {
+            c: _simulated_beliefs(model, robot.conditions[c], points, shape, width, truth)
+            for c in CONDITIONS
+            if c in drawn
+        }
+        shown = {
+            c: {
+                **simulated[ADAPTIVE_SHOWN_AS],
+                "shown_as": ADAPTIVE_SHOWN_AS,
+                "note": ADAPTIVE_NOTE,
             }
+            if c == ADAPTIVE
+            else simulated[c]
+            for c in conditions
+        }
         robots[name] = {
             "kind": robot.kind,
             "workspace": robot.workspace,
             "grid": {"x": gx.tolist(), "y": gy.tolist(), "reachable": reach.astype(int).tolist()},
             "query_points": [p.to_json() for p in robot.query_points],
             "objects": [o.to_dict() for o in robot.objects],
-            "conditions": conditions,
+            "conditions": shown,
         }
     return {
         "content_hash": bundle.content_hash,
@@ -755,4 +773,36 @@ def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[s
             "prior": model.prior,
         },
         "robots": robots,
+    }
+
+
+def _simulated_beliefs(
+    model: BeliefModel,
+    stimuli: ConditionStimuli,
+    points: np.ndarray,
+    shape: tuple[int, int],
+    width: float,
+    truth: np.ndarray,
+) -> dict[str, Any]:
+    """One condition's demos and the simulated belief after each on the grid ``points``
+    (of shape (nx * ny, 2), ``shape`` (nx, ny)), with its IoU against ``truth`` (of shape
+    (nx * ny,)); ``width``: the robot's workspace width, the belief update's scale."""
+    belief = belief_prior(model, len(points))
+    beliefs, ious = [], []
+    for demo in stimuli.demos:
+        belief = belief_update(model, belief, points, demo.path, width)
+        beliefs.append(np.round(belief, 3).reshape(shape).tolist())
+        ious.append(iou(belief > 0.5, truth))
+    return {
+        "demos": [
+            {
+                **demo.public(i),
+                "target": demo.target,
+                "simulated_iou_after": demo.simulated_iou_after,
+            }
+            for i, demo in enumerate(stimuli.demos)
+        ],
+        "beliefs": beliefs,
+        "grid_iou_after": ious,
+        "seed": stimuli.statistics.get("seed"),
     }

@@ -47,7 +47,8 @@ from app.models import (
 from app.services.observations import Selection, ground_truth, observations
 from app.services.quality import FLAGS, assess, min_minutes, step_times
 from app.services.review import bonus_rule
-from app.vocabulary import STUDY_ID
+from app.services.study_config import stored_study_config
+from app.vocabulary import CONDITIONS, STUDY_ID
 
 PSEUDONYM_HEX = 16
 
@@ -63,8 +64,22 @@ def _c(name: str, type_: str, description: str) -> Column:
     return Column(name, type_, description)
 
 
+def condition_text(conditions: Sequence[str]) -> str:
+    """The condition columns' description: the study's conditions, by name."""
+    names = list(conditions)
+    listed = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
+    return f"{listed} (between subjects)"
+
+
 PID = _c("participant_id", "string", "the participant's public id (never the worker id)")
 ROBOT = _c("robot", "string", "robot name: A, B (planar arms) or C (PR2)")
+# The condition columns name the study's own conditions (:func:`dictionary`).
+CONDITION = _c("condition", "string", condition_text(CONDITIONS))
+STEP_INDEX = (
+    "0 (instructions) to the participant's last, done: 14 in the paper's design, "
+    "14 + 2 x probe_steps x robots with probe steps (32 for an adaptive participant with "
+    "4 demonstrations a robot)"
+)
 
 DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
     "participants": (
@@ -76,12 +91,7 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             _c("hit_id", "string", "HIT id (MTurk) or study id (Prolific)"),
             _c("source", "string", "mturk, prolific or direct"),
             _c("mode", "string", "live, sandbox or debug (pilot)"),
-            _c(
-                "condition",
-                "string",
-                "belief, static or traversal (between subjects), or adaptive when the study "
-                "ran the fourth condition",
-            ),
+            CONDITION,
             _c(
                 "probe_steps",
                 "integer",
@@ -96,7 +106,7 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             _c("status", "string", "active, completed or abandoned, as stored"),
             _c("excluded", "boolean", "excluded from the analysis by the researcher"),
             _c("exclusion_reason", "string", "the researcher's reason, when excluded"),
-            _c("step_index", "integer", "the step reached, 0 (instructions) to 14 (done)"),
+            _c("step_index", "integer", f"the step reached, {STEP_INDEX}"),
             _c("stimulus_set_id", "integer", "the stimulus set the participant saw"),
             _c("consent_at", "datetime", "consent time (UTC)"),
             _c("last_seen_at", "datetime", "time of the last request (UTC)"),
@@ -128,7 +138,7 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             PID,
             ROBOT,
             _c("robot_position", "integer", "1, 2 or 3: when the participant met this robot"),
-            _c("condition", "string", "belief, static or traversal"),
+            CONDITION,
             _c("mode", "string", "live, sandbox or debug"),
             _c("status", "string", "the participant's stored status"),
             _c("excluded", "boolean", "the participant is excluded"),
@@ -264,11 +274,12 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
         "next begins then",
         (
             PID,
-            _c("index", "integer", "the step, 0 (instructions) to 14 (done)"),
+            _c("index", "integer", f"the step, {STEP_INDEX}"),
             _c(
                 "kind",
                 "string",
-                "instructions, calibration, estimate, collaboration, survey, demographics or done",
+                "instructions, calibration, probe (with probe steps), estimate, collaboration, "
+                "survey, demographics or done",
             ),
             _c("robot", "string", "the robot of a robot's step, empty otherwise"),
             _c("started_at", "datetime", "when the step began (UTC)"),
@@ -319,6 +330,17 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
 }
 TABLES = tuple(DICTIONARY)
 FORMATS = ("csv", "json")
+
+
+def dictionary(conditions: Sequence[str] = CONDITIONS) -> dict[str, tuple[str, tuple[Column, ...]]]:
+    """The data dictionary of a study that runs ``conditions`` (the study's own: see
+    :func:`app.services.study_config.stored_study_config`): its condition columns name
+    them."""
+    described = _c(CONDITION.name, CONDITION.type, condition_text(conditions))
+    return {
+        table: (text, tuple(described if c is CONDITION else c for c in columns))
+        for table, (text, columns) in DICTIONARY.items()
+    }
 
 
 def pseudonym(secret_key: str, value: str) -> str:
@@ -751,7 +773,7 @@ def chunks(table: str, fmt: str, rows: Iterable[Mapping[str, Any]]) -> Iterator[
     return csv_chunks(table, rows) if fmt == "csv" else json_chunks(table, rows)
 
 
-def dictionary_json() -> dict[str, Any]:
+def dictionary_json(conditions: Sequence[str] = CONDITIONS) -> dict[str, Any]:
     return {
         table: {
             "description": description,
@@ -759,18 +781,18 @@ def dictionary_json() -> dict[str, Any]:
                 {"name": c.name, "type": c.type, "description": c.description} for c in cols
             ],
         }
-        for table, (description, cols) in DICTIONARY.items()
+        for table, (description, cols) in dictionary(conditions).items()
     }
 
 
-def dictionary_markdown() -> str:
+def dictionary_markdown(conditions: Sequence[str] = CONDITIONS) -> str:
     lines = [
         "# Data dictionary",
         "",
         "Every file is tidy: one row per observation of its kind.",
         "",
     ]
-    for table, (description, cols) in DICTIONARY.items():
+    for table, (description, cols) in dictionary(conditions).items():
         lines += [
             f"## {table}",
             "",
@@ -809,9 +831,10 @@ def dictionary_markdown() -> str:
 
 
 def archive_file(session: Session, options: ExportOptions) -> IO[bytes]:
-    """A zip of every table in both formats and the data dictionary (JSON and Markdown),
-    written table by table into a temporary file (memory stays small at any size);
-    returned rewound."""
+    """A zip of every table in both formats and the data dictionary (JSON and Markdown) of
+    the study's conditions, written table by table into a temporary file (memory stays
+    small at any size); returned rewound."""
+    conditions = stored_study_config(session).conditions
     spool: IO[bytes] = tempfile.SpooledTemporaryFile(max_size=16 * 2**20)  # noqa: SIM115
     with zipfile.ZipFile(spool, "w", zipfile.ZIP_DEFLATED) as zf:
         for table in TABLES:
@@ -819,8 +842,8 @@ def archive_file(session: Session, options: ExportOptions) -> IO[bytes]:
                 with zf.open(f"{table}.{fmt}", "w") as entry:
                     for piece in chunks(table, fmt, iter_rows(session, table, options)):
                         entry.write(piece.encode())
-        zf.writestr("data_dictionary.json", json.dumps(dictionary_json(), indent=2))
-        zf.writestr("README.md", dictionary_markdown())
+        zf.writestr("data_dictionary.json", json.dumps(dictionary_json(conditions), indent=2))
+        zf.writestr("README.md", dictionary_markdown(conditions))
         zf.writestr(
             "export.json",
             json.dumps(

@@ -46,6 +46,11 @@ function render(data, robotName, condition) {
   if (animation) cancelAnimationFrame(animation);
   const robot = data.robots[robotName];
   const entry = robot.conditions[condition];
+  // The adaptive condition's demonstrations are planned per participant: the note says
+  // what is drawn in their place.
+  const note = document.getElementById("stim-note");
+  note.textContent = entry.note || "";
+  note.hidden = !entry.note;
   const panels = entry.demos.map((demo, k) => {
     const iou = entry.grid_iou_after[k];
     const p = panel(container, `after demo ${k + 1}: simulated IoU ${iou.toFixed(2)} (grid)`);

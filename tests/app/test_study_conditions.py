@@ -276,3 +276,54 @@ def test_an_adaptive_participants_step_total_counts_their_own_steps(four: dict[s
         assert "<option selected>adaptive</option>" in menu
         assert done.public_id in menu and active.public_id in menu
         assert paper.public_id not in menu
+
+
+def test_power_simulates_the_study_conditions(four: dict[str, Any]) -> None:
+    with client_for(four) as client:
+        result = client.get("/api/admin/power?n_per_condition=3&runs=1", headers=AUTH).json()
+        assert result["conditions"] == FOUR
+        assert {f"iou.{k}" for k in FOUR_PAIRS} <= set(result["power"])
+        _log_in(client)
+        page = client.get("/admin/power?n=3&runs=1").text
+        assert "<th>iou.traversal_vs_adaptive</th>" in page
+        assert "belief's demonstrations" in page  # what the adaptive condition is simulated as
+
+
+def test_the_stimulus_viewer_includes_the_adaptive_condition(four: dict[str, Any]) -> None:
+    with client_for(four) as client:
+        data = client.get("/api/admin/stimuli", headers=AUTH).json()
+        _log_in(client)
+        page = client.get("/admin/stimuli").text
+    for robot in data["robots"].values():
+        assert list(robot["conditions"]) == FOUR
+        adaptive, belief = robot["conditions"]["adaptive"], robot["conditions"]["belief"]
+        # What every adaptive participant starts from and falls back to: belief's demos.
+        assert adaptive["demos"] == belief["demos"] and adaptive["beliefs"] == belief["beliefs"]
+        assert adaptive["shown_as"] == "belief" and "Planned live" in adaptive["note"]
+        assert "note" not in belief
+    menu = page.split('id="stim-condition">')[1].split("</select>")[0]
+    assert re.findall(r"<option>(\w+)</option>", menu) == FOUR
+
+
+def test_the_data_dictionary_names_the_study_conditions(four: dict[str, Any]) -> None:
+    with client_for(four) as client:
+        dictionary = client.get("/api/admin/export/dictionary", headers=AUTH).json()
+        _log_in(client)
+        page = client.get("/admin/exports").text
+    for table in ("participants", "observations"):
+        (column,) = [c for c in dictionary[table]["columns"] if c["name"] == "condition"]
+        assert column["description"].startswith("belief, static, traversal or adaptive")
+        assert html.escape(column["description"]) in page
+    (steps,) = [c for c in dictionary["participants"]["columns"] if c["name"] == "step_index"]
+    assert "probe" in steps["description"]
+
+
+def test_the_paper_designs_data_dictionary_names_its_three_conditions(
+    world: dict[str, Any],
+) -> None:
+    with client_for(world) as client:
+        dictionary = client.get("/api/admin/export/dictionary", headers=AUTH).json()
+    for table in ("participants", "observations"):
+        (column,) = [c for c in dictionary[table]["columns"] if c["name"] == "condition"]
+        assert column["description"].startswith("belief, static or traversal")
+        assert "adaptive" not in column["description"]
