@@ -276,7 +276,11 @@ def kruskal(groups: Mapping[str, np.ndarray], measure: str = "iou") -> dict[str,
     df = len(samples) - 1
     empty = [name for name, s in groups.items() if not s.size]
     note = None
-    if empty:
+    if len(samples) < 2:
+        # A study of one condition (a config may list only adaptive): its summaries stand,
+        # there is nothing to compare them with.
+        note = "one condition: nothing to compare"
+    elif empty:
         note = "no observations in condition " + ", ".join(empty)
     elif np.unique(np.concatenate(samples)).size < 2:
         note = "all values are identical: H is undefined"

@@ -327,3 +327,24 @@ def test_the_paper_designs_data_dictionary_names_its_three_conditions(
         (column,) = [c for c in dictionary[table]["columns"] if c["name"] == "condition"]
         assert column["description"].startswith("belief, static or traversal")
         assert "adaptive" not in column["description"]
+
+
+def test_a_study_of_one_condition_has_its_summaries_and_says_why_there_is_no_test(
+    world: dict[str, Any],
+) -> None:
+    session = world["session"]
+    session.get(Study, 1).config = {"conditions": ["adaptive"]}
+    session.commit()
+    completed(world, "adaptive", 0.5)
+    completed(world, "adaptive", 1.0)
+    with client_for(world) as client:
+        result = client.get("/api/admin/analysis", headers=AUTH).json()
+        assert result["conditions"] == ["adaptive"]
+        assert result["by_condition"]["adaptive"]["iou"]["n"] == 6
+        kruskal = result["tests"]["iou"]["kruskal"]
+        assert kruskal["H"] is None and kruskal["note"] == "one condition: nothing to compare"
+        assert result["tests"]["iou"]["pairwise"] == {}
+        figure = client.get("/api/admin/analysis/figures/iou.png", headers=AUTH)
+        assert figure.status_code == 200 and figure.content.startswith(b"\x89PNG")
+        _log_in(client)
+        assert client.get("/admin/analysis").status_code == 200
