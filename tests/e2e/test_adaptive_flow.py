@@ -23,6 +23,7 @@ from tests.e2e.walk import (
     play_demo,
     play_game,
     rate,
+    step_of,
     wait_step,
 )
 from tests.support.server import LiveServer
@@ -57,6 +58,10 @@ def test_an_adaptive_participant_takes_the_study_in_the_browser(
         for _ in range(3):
             for demo in range(4):
                 wait_step(page, "calibration")
+                # The step total counts the participant's own steps, probes included.
+                index = int(step_of(page).split(":")[0])
+                progress = page.locator("#progress-text").inner_text()
+                assert progress.startswith(f"Step {index + 1} of 33 · "), progress
                 buttons = page.locator("#demo-buttons [data-demo]")
                 assert buttons.count() == demo + 1  # the demonstrations reached so far
                 play_demo(page, demo)
@@ -64,6 +69,8 @@ def test_an_adaptive_participant_takes_the_study_in_the_browser(
                 page.click("#calibration-next")
                 if demo < 3:
                     wait_step(page, "probe")
+                    progress = page.locator("#progress-text").inner_text()
+                    assert progress.startswith(f"Step {index + 2} of 33 · "), progress
                     assert (
                         out_of_view(page, ["#probe-canvas", "#probe-count", "#probe-submit"]) == []
                     )
@@ -76,6 +83,7 @@ def test_an_adaptive_participant_takes_the_study_in_the_browser(
             rate(page)
             page.click("#survey-submit")
         finish(page)
+        assert page.locator("#progress-text").inner_text().startswith("Step 33 of 33 · ")
         assert errors == []
     finally:
         context.close()

@@ -220,6 +220,7 @@ def test_an_adaptive_participants_page_shows_and_plays_its_planned_demos(
     pid = item["id"]
     detail = admin_get(server, f"/api/admin/participants/{pid}")
     assert detail["participant"]["condition"] == "adaptive"
+    assert detail["participant"]["step_total"] == 33  # 1 + (2 x 4 + 2) x 3 + 2
     for robot in detail["robots"]:
         planned = robot["planned_demos"]
         assert [d["demo_index"] for d in planned] == [1, 2, 3]
@@ -235,6 +236,8 @@ def test_an_adaptive_participants_page_shows_and_plays_its_planned_demos(
 
     login(page, server)
     page.goto(f"{server.base_url}/admin/participants/{pid}")
+    # The step reached over the participant's own last step (done).
+    assert page.locator("#step").inner_text() == "32 / 32"
     page.wait_for_selector("#planned[data-ready=true]")
     figures = page.locator("#planned figure.planned-demo")
     assert figures.count() == 9
@@ -283,4 +286,20 @@ def test_an_adaptive_participants_page_shows_and_plays_its_planned_demos(
     )
     assert figure.locator(".planned-state").inner_text().startswith("played")
     page.locator("#planned").screenshot(path=str(ARTIFACTS / "admin-planned.png"))
+
+    # The study's one condition on the other pages: the stimulus viewer says what it draws
+    # for it, the analysis compares nothing and draws its bars.
+    page.goto(f"{server.base_url}/admin/stimuli")
+    page.wait_for_selector("#stimuli[data-ready=true]")
+    options = page.locator("#stim-condition option").all_inner_texts()
+    assert options == ["adaptive"]
+    expect(page.locator("#stim-note")).to_be_visible()
+    assert page.locator("#stim-note").inner_text().startswith("Planned live")
+    assert page.locator("#stim-panels figure").count() == 4  # belief's four demonstrations
     assert page.js_errors == []
+    # (The analysis page's human-model panel asks for its own fit, not checked here.)
+    page.goto(f"{server.base_url}/admin/analysis?mode=debug")
+    header = page.locator("#means-by-condition thead").inner_text()
+    assert "adaptive" in header and "belief" not in header
+    for name in ("iou", "reward", "likert"):
+        assert image_loaded(page, f"figure-{name}"), name
