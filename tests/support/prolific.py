@@ -1,10 +1,12 @@
 """A stand-in for Prolific's REST API: a real HTTP server on the loopback, in a thread, that
-keeps submissions and bulk bonus payments as Prolific would and records every request."""
+keeps submissions and bulk bonus payments as Prolific would and records every request
+(``delay`` makes it a slow one)."""
 
 from __future__ import annotations
 
 import json
 import threading
+import time
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
@@ -29,6 +31,8 @@ class ProlificStandIn:
     requests: list[Recorded] = field(default_factory=list)
     # What the next pay requests answer instead of paying: a list of HTTP statuses.
     pay_failures: list[int] = field(default_factory=list)
+    # Seconds each request waits before Prolific acts on it and answers.
+    delay: float = 0.0
 
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
@@ -63,6 +67,8 @@ class ProlificStandIn:
                     stand_in.requests.append(
                         Recorded(self.command, self.path, dict(self.headers.items()), body)
                     )
+                time.sleep(stand_in.delay)
+                with stand_in._lock:
                     if self.headers.get("Authorization") != f"Token {stand_in.token}":
                         self._answer(401, {"error": "invalid token"})
                         return

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import html
+import http.client
 import os
 import signal
 import subprocess
@@ -85,6 +86,46 @@ class LiveServer:
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def worker_of(self, connection: http.client.HTTPConnection) -> int:
+        """The process id of the worker that answers on a connection (one that has had an
+        answer, so that a worker has accepted it), from Linux's /proc: the kernel gives
+        each new connection to whichever worker accepts first, and a test that needs two
+        workers to race keeps one connection to each."""
+        assert connection.sock is not None, "the connection has not been used yet"
+        client_port = connection.sock.getsockname()[1]
+        inode = None
+        for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+            fields = line.split()
+            local, remote = fields[1].split(":")[1], fields[2].split(":")[1]
+            if int(local, 16) == self.port and int(remote, 16) == client_port:
+                inode = fields[9]
+        assert inode is not None, f"no server socket for the connection from {client_port}"
+        for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+            try:
+                if any(os.readlink(fd) == f"socket:[{inode}]" for fd in fd_dir.iterdir()):
+                    return int(fd_dir.parent.name)
+            except OSError:  # not ours to look into, or gone
+                continue
+        raise LookupError(f"no process holds socket {inode}")
+
+    def connections_to_workers(self, n: int, tries: int = 100) -> list[http.client.HTTPConnection]:
+        """Open keep-alive connections, one answered by each of ``n`` distinct workers."""
+        found: dict[int, http.client.HTTPConnection] = {}
+        for _ in range(tries):
+            connection = http.client.HTTPConnection("127.0.0.1", self.port, timeout=120)
+            connection.request("GET", "/healthz")
+            connection.getresponse().read()
+            pid = self.worker_of(connection)
+            if pid in found:
+                connection.close()
+            else:
+                found[pid] = connection
+            if len(found) == n:
+                return list(found.values())
+        for connection in found.values():
+            connection.close()
+        raise AssertionError(f"{tries} connections reached {len(found)} worker(s), not {n}")
 
     def kill(self) -> None:
         """SIGKILL the whole process group: a crash, with no chance to clean up."""
