@@ -278,7 +278,8 @@ class Review(Base):
 class PayoutCall(Base):
     """One call to a recruiting platform (approve, reject, bonus, expire a HIT), stored
     before it is sent: a call already ``sent`` is never sent again, and one left
-    ``pending`` (its answer never came back) is retried with the same ``unique_token``."""
+    ``pending`` (its answer never came back) is retried with the same ``unique_token``.
+    Only the run holding the call's lease sends it (app/services/leases.py)."""
 
     __tablename__ = "payout_call"
     __table_args__ = (Index("ix_payout_call_participant_action", "participant_id", "action"),)
@@ -305,6 +306,9 @@ class PayoutCall(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     attempted_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     sent_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    # The run sending the call now, and until when it may (both empty: nobody is).
+    lease_owner: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    lease_expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
 
 class Probe(Base):

@@ -167,15 +167,13 @@ def payouts_run(
     body: PayoutsIn, _admin: AdminUser, request: Request, session: SessionDep
 ) -> dict[str, Any]:
     """``{"send": true}`` approves, rejects and pays through the platforms; without it, the
-    plan only."""
+    plan only. A call that another run (in this process or another) is sending is
+    answered ``in_progress`` and left to it."""
     platforms = request.app.state.platforms
     if not body.send:
         result = payouts.summary(payouts.plan(session, platforms))
     else:
-        try:
-            result = payouts.send(session, platforms, repay_unconfirmed=body.repay_unconfirmed)
-        except payouts.PayoutsBusy as exc:
-            raise HTTPException(409, str(exc)) from None
+        result = payouts.send(session, platforms, repay_unconfirmed=body.repay_unconfirmed)
     result["sent"] = body.send
     result["status"] = payouts.status(session)
     return result

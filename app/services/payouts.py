@@ -2,19 +2,29 @@
 participant's assignment (MTurk) or submission (Prolific), then pay the bonus.
 
 Every call is stored in ``payout_call`` and committed *before* it is sent, then marked
-``sent`` or ``failed`` with the platform's answer. Running again sends nothing twice:
+``sent`` or ``failed`` with the platform's answer. Only the run holding a call's lease in
+the database sends it (app/services/leases.py), so runs that overlap (two server
+workers, the command beside the dashboard's button) send each call once: a call that
+another run is sending is reported ``in_progress`` and left to it. Running again sends
+nothing twice:
 
 - a call already ``sent`` is skipped;
-- a call left ``pending`` (the process died, or no answer came back) is sent again as it
-  was stored: MTurk's bonus with the same ``UniqueRequestToken`` (MTurk refuses a used
-  token, which means the first one was paid; after 24 hours, when MTurk forgets the
-  token, the assignment's bonuses are listed first), an approval or rejection that meets
-  an assignment or submission already in that state counts as sent;
+- a call left ``pending`` (no answer came back, or the process sending it died, and its
+  lease has expired) is first checked with the platform where the platform can tell: an
+  approval or rejection whose assignment or submission already has that status counts
+  as sent and is not sent again. MTurk's bonus is sent again with the same
+  ``UniqueRequestToken`` (MTurk refuses a used token, which means the first one was paid;
+  after 24 hours, when MTurk forgets the token, the assignment's bonuses are listed
+  first);
 - a Prolific bonus keeps its bulk payment's id once it is set up, so a retry pays that
-  one; Prolific pays a bulk again if asked again, so a pay request whose answer never came
-  back is not sent again (``unconfirmed``) unless the researcher, having checked on
-  Prolific, asks for it (``repay_unconfirmed``);
-- a call the platform refused (``failed``) is sent again on the next run, same token.
+  one; Prolific pays a bulk again if asked again and cannot be asked whether it paid, so
+  a pay request whose answer never came back is not sent again (``unconfirmed``) unless
+  the researcher, having checked on Prolific, asks for it (``repay_unconfirmed``);
+- a call the platform refused (``failed``) is sent again on the next run, same token;
+- a participant whose row is gone (deleted), or whose review changed, after the run
+  listed it is left out: the call is claimed in one transaction with the participant's
+  row locked and the review checked, and a review cannot change once a call of it is
+  claimed (app/services/review.py).
 
 Who goes where: source ``mturk`` to MTurk, ``prolific`` to Prolific, ``direct`` nowhere.
 Debug runs are never sent anywhere; sandbox runs only to MTurk's sandbox endpoint, when
@@ -25,18 +35,19 @@ sandbox on, live MTurk participants wait).
 from __future__ import annotations
 
 import logging
-import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from contextlib import suppress
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.db import write_transaction
 from app.models import Participant, PayoutCall, Review
+from app.services import leases
 from app.services.platforms import Outcome, Platforms
 from app.services.review import amount_text, study_bonus_rule
 
@@ -45,12 +56,6 @@ log = logging.getLogger("calib.payouts")
 # MTurk remembers a UniqueRequestToken for 24 hours.
 MTURK_TOKEN_LIFETIME = timedelta(hours=24)
 MAX_FEEDBACK = 1024  # MTurk's RequesterFeedback
-# One run at a time in a process (the stored calls keep runs of several processes apart).
-_RUN_LOCK = threading.Lock()
-
-
-class PayoutsBusy(RuntimeError):
-    """Another run is sending in this process."""
 
 
 @dataclass
@@ -63,7 +68,8 @@ class Planned:
     worker_id: str
     assignment_id: str
     amount: str | None
-    # to_send | retry | sent | unconfirmed | skipped
+    # to_send | retry | sent | unconfirmed | in_progress | skipped, and once sent
+    # failed | pending
     state: str
     note: str = ""
     call_id: int | None = None
@@ -146,15 +152,19 @@ def _actions(review: Review) -> list[str]:
 
 @dataclass
 class _Item:
+    """A call as the run listed it, in plain values (a rolled-back transaction expires the
+    session's objects, and a participant's row may be gone by the time it is sent)."""
+
     planned: Planned
-    participant: Participant
-    review: Review
+    participant_id: int
+    # The review as listed: (decision, bonus_cents, reason).
+    reviewed: tuple[str, int, str | None]
     call: PayoutCall | None
     request: dict[str, Any]
     token: str
 
 
-def _items(session: Session, platforms: Platforms) -> list[_Item]:
+def _items(session: Session, platforms: Platforms, now: datetime) -> list[_Item]:
     rule = study_bonus_rule(session)
     rows = session.execute(
         select(Participant, Review)
@@ -189,17 +199,7 @@ def _items(session: Session, platforms: Platforms) -> list[_Item]:
             token = f"{action}-{p.public_id}-{len(history) - len(live) + 1}"
             if call is not None:
                 planned.call_id = call.id
-                if call.status == "sent":
-                    planned.state, planned.note = "sent", _sent_note(call)
-                elif call.status == "pending" and call.stage == "paying":
-                    planned.state = "unconfirmed"
-                    planned.note = (
-                        f"Prolific's answer to paying bulk bonus {call.external_id} never "
-                        "came back; check it on Prolific (it is not paid again unless asked)"
-                    )
-                else:
-                    planned.state = "retry"
-                    planned.note = f"{call.status}: {call.error or 'no answer yet'}"
+                planned.state, planned.note = _stored_state(call, now)
             elif why_not:
                 planned.state, planned.note = "skipped", why_not
             elif missing := _credentials(platform, platforms):
@@ -211,8 +211,31 @@ def _items(session: Session, platforms: Platforms) -> list[_Item]:
             )
             if call is None and platform == "mturk" and action == "bonus":
                 request = {**request, "UniqueRequestToken": token}
-            items.append(_Item(planned, p, review, call, request, token))
+            reviewed = (review.decision, review.bonus_cents, review.reason)
+            items.append(_Item(planned, p.id, reviewed, call, request, token))
     return items
+
+
+def _stored_state(call: PayoutCall, now: datetime) -> tuple[str, str]:
+    """(state, note) of a stored call."""
+    if call.status == "sent":
+        return "sent", _sent_note(call)
+    if call.status == "cancelled":
+        return "skipped", "cancelled: the review changed"
+    if leases.held(call, now):
+        until = call.lease_expires_at.isoformat() if call.lease_expires_at else "?"
+        return "in_progress", f"being sent by another run ({call.lease_owner}, lease until {until})"
+    if call.status == "pending" and call.stage == "paying":
+        return "unconfirmed", (
+            f"Prolific's answer to paying bulk bonus {call.external_id} never came back; "
+            "check it on Prolific (it is not paid again unless asked)"
+        )
+    if call.lease_owner is not None:
+        return "retry", (
+            f"{call.status}: the run sending it ({call.lease_owner}) stopped before the "
+            "answer came; checked with the platform before it is sent again"
+        )
+    return "retry", f"{call.status}: {call.error or 'no answer yet'}"
 
 
 def _sent_note(call: PayoutCall) -> str:
@@ -221,66 +244,129 @@ def _sent_note(call: PayoutCall) -> str:
     return f"sent {when}{extra}"
 
 
-def plan(session: Session, platforms: Platforms) -> list[Planned]:
+def plan(session: Session, platforms: Platforms, now: datetime | None = None) -> list[Planned]:
     """What a run would do, without sending or storing anything."""
-    return [item.planned for item in _items(session, platforms)]
+    return [item.planned for item in _items(session, platforms, now or datetime.now(UTC))]
 
 
 # -- sending ---------------------------------------------------------------------------------
 
 
-def _record(session: Session, item: _Item, platforms: Platforms, now: datetime) -> PayoutCall:
-    """The call stored and committed before it is sent (a new one, or the stored one's
-    attempt counted); ``IntegrityError`` if another run recorded it first."""
-    if item.call is None:
-        call = PayoutCall(
-            participant_id=item.participant.id,
-            platform=item.planned.platform,
-            action=item.planned.action,
-            sandbox=item.participant.mode == "sandbox",
-            request=item.request,
-            unique_token=item.token,
-            status="pending",
-            stage="",
-            attempts=1,
-            created_at=now,
-            attempted_at=now,
+def _as_listed(session: Session, item: _Item) -> str:
+    """Why the call can no longer go as the run listed it ("" if it can). Locks the
+    participant's row until the transaction ends (on PostgreSQL; SQLite's writers take
+    turns anyway), so a review that changes or a deletion waits for the claim, or the
+    claim for them."""
+    locked = session.scalar(
+        select(Participant.id).where(Participant.id == item.participant_id).with_for_update()
+    )
+    if locked is None:
+        return "the participant's record is gone (deleted): nothing is sent"
+    reviewed = session.execute(
+        select(Review.decision, Review.bonus_cents, Review.reason).where(
+            Review.participant_id == item.participant_id
         )
+    ).first()
+    if reviewed is None or tuple(reviewed) != item.reviewed:
+        return "the review changed after this run read it: run again to send the new decision"
+    return ""
+
+
+@dataclass
+class _Claim:
+    call: PayoutCall
+    # The call was pending before (it may have been made): check with the platform first.
+    recheck: bool
+
+
+def _claim(session: Session, item: _Item, owner: str, now: datetime) -> _Claim | None:
+    """The call stored (a new one) or taken (a stored one) with this run's lease, and
+    committed, before it is sent; ``None`` when this run must not send it, with the item's
+    state saying why (another run has it or sent it, the participant is gone, the review
+    changed)."""
+    planned = item.planned
+    try:
         with write_transaction(session):
-            session.add(call)
-        return call
-    call = item.call
-    with write_transaction(session):
-        claimed = session.execute(
-            update(PayoutCall)
-            .where(PayoutCall.id == call.id, PayoutCall.attempts == call.attempts)
-            .values(attempts=call.attempts + 1, attempted_at=now, status="pending")
-            .execution_options(synchronize_session=False)
-        ).rowcount  # type: ignore[attr-defined]
-    if not claimed:
-        raise IntegrityError("claim", {}, Exception("another run is sending this call"))
-    session.refresh(call)
-    return call
+            why_not = _as_listed(session, item)
+            if why_not:
+                planned.state, planned.note = "skipped", why_not
+                return None
+            if item.call is None:
+                call = PayoutCall(
+                    participant_id=item.participant_id,
+                    platform=planned.platform,
+                    action=planned.action,
+                    sandbox=planned.mode == "sandbox",
+                    request=item.request,
+                    unique_token=item.token,
+                    status="pending",
+                    stage="",
+                    attempts=1,
+                    created_at=now,
+                    attempted_at=now,
+                    **leases.terms(owner, now),
+                )
+                session.add(call)
+                session.flush()
+                return _Claim(call, recheck=False)
+            call = item.call
+            # Read again under the participant's lock: every claim takes that lock first,
+            # so the status cannot change under this one before its update.
+            session.refresh(call)
+            recheck = call.status == "pending"
+            if leases.take(session, call, owner, now):
+                return _Claim(call, recheck)
+            planned.state, planned.note = _stored_state(call, now)
+            return None
+    except IntegrityError:
+        # Another run stored the same call (its unique token) first.
+        stored = session.scalars(
+            select(PayoutCall).where(PayoutCall.unique_token == item.token)
+        ).first()
+        session.commit()
+        if stored is None:
+            planned.state, planned.note = "skipped", "another run is storing this call"
+        else:
+            planned.call_id = stored.id
+            planned.state, planned.note = _stored_state(stored, now)
+        return None
 
 
-def _mturk(call: PayoutCall, platforms: Platforms, retry: bool, now: datetime) -> Outcome:
+def _mturk(call: PayoutCall, platforms: Platforms, recheck: bool, now: datetime) -> Outcome:
     mturk = platforms.mturk
     assert mturk is not None
     if call.action in ("approve", "reject"):
-        return mturk.decide(call.action, call.request)
+        return mturk.decide(call.action, call.request, recheck=recheck)
     if call.action == "bonus":
         first = call.created_at
-        if retry and now - first >= MTURK_TOKEN_LIFETIME and mturk.bonus_paid(call.request):
+        if (
+            call.attempts > 1
+            and now - first >= MTURK_TOKEN_LIFETIME
+            and mturk.bonus_paid(call.request)
+        ):
             return Outcome("sent", response={"already": "paid (ListBonusPayments)"})
         return mturk.send_bonus(call.request)
     raise ValueError(call.action)
 
 
-def _prolific(session: Session, call: PayoutCall, platforms: Platforms, repay: bool) -> Outcome:
+LOST_LEASE = "another run took this call over (its lease had expired)"
+
+
+def _prolific(
+    session: Session,
+    call: PayoutCall,
+    platforms: Platforms,
+    owner: str,
+    recheck: bool,
+    repay: bool,
+    clock: Callable[[], datetime],
+) -> Outcome:
     prolific = platforms.prolific
     assert prolific is not None
     if call.action in ("approve", "reject"):
-        return prolific.transition(call.request["submission_id"], call.request["body"])
+        return prolific.transition(
+            call.request["submission_id"], call.request["body"], recheck=recheck
+        )
     if call.stage == "":
         created = prolific.create_bonus(call.request["study_id"], call.request["csv_bonuses"])
         bulk_id = (created.response or {}).get("id")
@@ -288,31 +374,42 @@ def _prolific(session: Session, call: PayoutCall, platforms: Platforms, repay: b
             # Nothing is paid by a set-up bulk: the next run sets up another one.
             return created if created.status != "sent" else Outcome("failed", created.response)
         with write_transaction(session):
-            call.external_id, call.stage = str(bulk_id), "created"
-            call.response = {"bulk": created.response}
+            kept = leases.renew(
+                session,
+                call,
+                owner,
+                clock(),
+                external_id=str(bulk_id),
+                stage="created",
+                response={"bulk": created.response},
+            )
+        if not kept:
+            return Outcome("unknown", error=f"{LOST_LEASE}: bulk {bulk_id} set up, not paid")
     if call.stage == "paying" and not repay:
         return Outcome("unknown", error="pay request unconfirmed: not sent again")
     # The pay request is recorded as made before it is made: a crash now leaves "paying",
     # which is never paid again without the researcher's word.
     with write_transaction(session):
-        call.stage = "paying"
+        kept = leases.renew(session, call, owner, clock(), stage="paying")
+    if not kept:
+        return Outcome("unknown", error=f"{LOST_LEASE}: not paid")
     return prolific.pay_bonus(str(call.external_id))
 
 
-def _apply(call: PayoutCall, outcome: Outcome, now: datetime) -> None:
+def _answer(call: PayoutCall, outcome: Outcome, now: datetime) -> dict[str, Any]:
+    """The columns that store the platform's answer to the call."""
+    values: dict[str, Any] = {"error": outcome.error}
     if outcome.status == "sent":
-        call.status, call.sent_at = "sent", now
-    elif outcome.status == "failed":
-        call.status = "failed"
+        values.update(status="sent", sent_at=now)
     else:
-        call.status = "pending"
+        values["status"] = "failed" if outcome.status == "failed" else "pending"
     if call.stage == "paying" and (outcome.status == "failed" or outcome.not_sent):
-        call.stage = "created"  # refused, or never left: the same bulk may be paid later
+        values["stage"] = "created"  # refused, or never left: the same bulk may be paid later
     response = dict(call.response or {})
     if outcome.response is not None:
         response["answer"] = outcome.response
-    call.response = response or None
-    call.error = outcome.error
+    values["response"] = response or None
+    return values
 
 
 def send(
@@ -322,20 +419,14 @@ def send(
     repay_unconfirmed: bool = False,
     now: datetime | None = None,
 ) -> dict[str, Any]:
-    """Send every call not yet sent (see the module's docstring); the plan with each
-    call's outcome, and counts. :class:`PayoutsBusy` while another run is sending."""
-    if not _RUN_LOCK.acquire(blocking=False):
-        raise PayoutsBusy("a payout run is already under way; try again when it has finished")
-    try:
-        return _send(session, platforms, repay_unconfirmed, now)
-    finally:
-        _RUN_LOCK.release()
+    """Send every call not yet sent that no other run is sending (see the module's
+    docstring); the plan with each call's outcome, and counts."""
 
+    def clock() -> datetime:
+        return now or datetime.now(UTC)
 
-def _send(
-    session: Session, platforms: Platforms, repay_unconfirmed: bool, now: datetime | None
-) -> dict[str, Any]:
-    items = _items(session, platforms)
+    owner = leases.new_owner()
+    items = _items(session, platforms, clock())
     decided: dict[str, bool] = {}
     results: list[Planned] = []
     for item in items:
@@ -344,7 +435,9 @@ def _send(
         state = planned.state
         if planned.action != "bonus":
             decided[planned.participant_id] = state == "sent"
-        if state in ("sent", "skipped") or (state == "unconfirmed" and not repay_unconfirmed):
+        if state in ("sent", "skipped", "in_progress") or (
+            state == "unconfirmed" and not repay_unconfirmed
+        ):
             continue
         if _credentials(planned.platform, platforms):
             planned.state = "skipped"
@@ -352,29 +445,44 @@ def _send(
         if planned.action == "bonus" and not decided.get(planned.participant_id):
             planned.state, planned.note = "skipped", "waits for the approval to be sent"
             continue
-        at = now or datetime.now(UTC)
-        retry = item.call is not None
-        try:
-            call = _record(session, item, platforms, at)
-        except IntegrityError:
-            session.rollback()
-            planned.state, planned.note = "skipped", "another run is sending this call"
+        at = clock()
+        claim = _claim(session, item, owner, at)
+        if claim is None:
+            if planned.action != "bonus":
+                decided[planned.participant_id] = planned.state == "sent"
             continue
+        call = claim.call
         planned.call_id = call.id
         try:
             if call.platform == "mturk":
-                outcome = _mturk(call, platforms, retry, at)
+                outcome = _mturk(call, platforms, claim.recheck, at)
             else:
-                outcome = _prolific(session, call, platforms, repay_unconfirmed)
+                outcome = _prolific(
+                    session, call, platforms, owner, claim.recheck, repay_unconfirmed, clock
+                )
         except Exception as exc:  # a bug or a surprise: the call stays pending, to retry
             log.exception("payout call %s failed unexpectedly", call.id)
             outcome = Outcome("unknown", error=f"{type(exc).__name__}: {exc}")
+        except BaseException:
+            # The run is stopped mid-call (the process is going down): whether the call
+            # was made is not known. It stays pending, its lease given back so that the
+            # next run checks it at once rather than after the lease's expiry.
+            with suppress(Exception), write_transaction(session):
+                leases.release(session, call, owner)
+            raise
         with write_transaction(session):
-            _apply(call, outcome, now or datetime.now(UTC))
-        planned.state = {"sent": "sent", "failed": "failed"}.get(outcome.status, "pending")
-        planned.note = outcome.error or ""
+            kept = leases.release(session, call, owner, **_answer(call, outcome, clock()))
+        if not kept:
+            log.error("payout call %s: %s before its answer was stored", call.id, LOST_LEASE)
+            planned.state, planned.note = (
+                "pending",
+                f"{LOST_LEASE}; this run's answer: " + (outcome.error or outcome.status),
+            )
+        else:
+            planned.state = {"sent": "sent", "failed": "failed"}.get(outcome.status, "pending")
+            planned.note = outcome.error or ""
         if planned.action != "bonus":
-            decided[planned.participant_id] = outcome.status == "sent"
+            decided[planned.participant_id] = kept and outcome.status == "sent"
         if outcome.status != "sent":
             log.warning(
                 "payout %s %s of %s: %s",

@@ -22,6 +22,11 @@ MTURK_SANDBOX_ENDPOINT = "https://mturk-requester-sandbox.us-east-1.amazonaws.co
 # What UpdateExpirationForHIT is given to expire a HIT at once: a moment in the past.
 HIT_EXPIRED_AT = datetime(2015, 1, 1, tzinfo=UTC)
 PROLIFIC_TIMEOUT_S = 30.0
+# One MTurk operation, retries included, ends within about two minutes (botocore's
+# defaults allow ten), well inside a payout call's lease (app/services/leases.py).
+MTURK_CONNECT_TIMEOUT_S = 10.0
+MTURK_READ_TIMEOUT_S = 30.0
+MTURK_ATTEMPTS = 3
 
 
 @dataclass
@@ -59,6 +64,7 @@ class MTurk:
         if not settings.has_mturk:
             return None
         import boto3
+        from botocore.config import Config
 
         client = boto3.client(
             "mturk",
@@ -66,6 +72,11 @@ class MTurk:
             aws_access_key_id=settings.mturk_access_key_id,
             aws_secret_access_key=settings.mturk_secret_access_key,
             endpoint_url=MTURK_SANDBOX_ENDPOINT if settings.mturk_sandbox else None,
+            config=Config(
+                connect_timeout=MTURK_CONNECT_TIMEOUT_S,
+                read_timeout=MTURK_READ_TIMEOUT_S,
+                retries={"mode": "standard", "max_attempts": MTURK_ATTEMPTS},
+            ),
         )
         return cls(client, settings.mturk_sandbox)
 
@@ -94,19 +105,22 @@ class MTurk:
             return None
         return str(outcome.response.get("Assignment", {}).get("AssignmentStatus", "")) or None
 
-    def decide(self, action: str, request: dict[str, Any]) -> Outcome:
-        """ApproveAssignment or RejectAssignment. Refused because the assignment already has
-        that status (a retry of one that went through): sent."""
+    def decide(self, action: str, request: dict[str, Any], recheck: bool = False) -> Outcome:
+        """ApproveAssignment or RejectAssignment. ``recheck`` (the call may have been made
+        before): the assignment is looked at first, and one that already has that status
+        counts as sent without a call. Refused because the assignment already has that
+        status (a retry of one that went through): sent."""
         operation = "approve_assignment" if action == "approve" else "reject_assignment"
+        wanted = "Approved" if action == "approve" else "Rejected"
+        if recheck and self._assignment_status(request["AssignmentId"]) == wanted:
+            return Outcome("sent", response={"already": wanted})
         outcome, code = self._call(operation, request)
-        if code == "RequestError":
-            wanted = "Approved" if action == "approve" else "Rejected"
-            if self._assignment_status(request["AssignmentId"]) == wanted:
-                return Outcome(
-                    "sent",
-                    response={"already": wanted},
-                    error=f"already {wanted.lower()} ({outcome.error})",
-                )
+        if code == "RequestError" and self._assignment_status(request["AssignmentId"]) == wanted:
+            return Outcome(
+                "sent",
+                response={"already": wanted},
+                error=f"already {wanted.lower()} ({outcome.error})",
+            )
         return outcome
 
     def bonus_paid(self, request: dict[str, Any]) -> bool:
@@ -190,10 +204,15 @@ class Prolific:
         status = outcome.response.get("status")
         return str(status) if status else None
 
-    def transition(self, submission_id: str, body: dict[str, Any]) -> Outcome:
+    def transition(
+        self, submission_id: str, body: dict[str, Any], recheck: bool = False
+    ) -> Outcome:
         """Approve or reject a submission. A submission that already has that status (a
-        retry of one that went through) counts as sent."""
+        retry of one that went through) counts as sent; with ``recheck`` (the call may have
+        been made before) it is looked at first, and then nothing is sent."""
         wanted = "APPROVED" if body["action"] == "APPROVE" else "REJECTED"
+        if recheck and self.submission_status(submission_id) == wanted:
+            return Outcome("sent", response={"already": wanted})
         outcome = self._request("POST", f"/api/v1/submissions/{submission_id}/transition/", body)
         if outcome.status != "sent" and self.submission_status(submission_id) == wanted:
             return Outcome(

@@ -96,10 +96,12 @@ def study_bonus_rule(session: Session) -> BonusRule:
     return bonus_rule(study.config if study is not None else None)
 
 
-def _participant(session: Session, public_id: str) -> Participant:
-    participant = session.scalars(
-        select(Participant).where(Participant.public_id == public_id)
-    ).first()
+def _participant(session: Session, public_id: str, lock: bool = False) -> Participant:
+    """The participant (``LookupError`` if unknown). ``lock``: its row locked until the
+    transaction ends, as a payout run locks it to claim a call (app/services/payouts.py),
+    so a decision never changes under a claimed call."""
+    query = select(Participant).where(Participant.public_id == public_id)
+    participant = session.scalars(query.with_for_update() if lock else query).first()
     if participant is None:
         raise LookupError(public_id)
     return participant
@@ -174,7 +176,7 @@ def set_review(
             "bonus", f"must be from 0 to {rule.max:.2f} (the study config's bonus.max)"
         )
     with write_transaction(session):
-        participant = _participant(session, public_id)
+        participant = _participant(session, public_id, lock=True)
         if participant.status != "completed":
             raise ReviewConflict(
                 f"The participant has not finished the study (status {participant.status}); "

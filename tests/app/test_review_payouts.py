@@ -434,12 +434,7 @@ def test_a_retried_approval_meets_an_approved_assignment(
         payouts.send(session, platforms)
     session.rollback()
     client_.meta.events.unregister("after-call.mturk.ApproveAssignment", unique_id="c")
-    stubber.add_client_error(
-        "approve_assignment",
-        service_error_code="RequestError",
-        service_message="This operation can be called with a status of: Submitted",
-        expected_params={"AssignmentId": "ASSIGN-WAGAIN"},
-    )
+    # The pending approval is looked at first (GetAssignment) and not sent again.
     stubber.add_response(
         "get_assignment",
         {"Assignment": {"AssignmentId": "ASSIGN-WAGAIN", "AssignmentStatus": "Approved"}},
@@ -448,6 +443,31 @@ def test_a_retried_approval_meets_an_approved_assignment(
     assert payouts.send(session, platforms)["counts"] == {"sent": 1}
     stubber.assert_no_pending_responses()
     assert [(c.action, c.status) for c in calls(world)] == [("approve", "sent")]
+
+
+def test_a_refused_approval_meets_an_approved_assignment(
+    world: dict[str, Any], stubbed: tuple[Any, Stubber]
+) -> None:
+    """Approved elsewhere (on MTurk's own pages, say): MTurk refuses the approval, and the
+    assignment's status says it is done."""
+    client_, stubber = stubbed
+    p = finished(world, worker_id="WELSEWHERE", game=SLOW_GAME)
+    with TestClient(create_app(world["settings"])) as client:
+        review(client, p, decision="approve")
+    stubber.add_client_error(
+        "approve_assignment",
+        service_error_code="RequestError",
+        service_message="This operation can be called with a status of: Submitted",
+        expected_params={"AssignmentId": "ASSIGN-WELSEWHERE"},
+    )
+    stubber.add_response(
+        "get_assignment",
+        {"Assignment": {"AssignmentId": "ASSIGN-WELSEWHERE", "AssignmentStatus": "Approved"}},
+        {"AssignmentId": "ASSIGN-WELSEWHERE"},
+    )
+    platforms = Platforms(mturk=MTurk(client_, sandbox=False))
+    assert payouts.send(world["session"], platforms)["counts"] == {"sent": 1}
+    stubber.assert_no_pending_responses()
 
 
 def test_a_refused_call_is_failed_and_retried_with_its_token(
@@ -624,6 +644,10 @@ def test_a_retried_prolific_approval_meets_an_approved_submission(
     prolific.submissions["SUBAGAIN"] = "APPROVED"
     assert payouts.send(session, prolific_platforms(prolific))["counts"] == {"sent": 1}
     assert [(c.status, c.attempts) for c in calls(world)] == [("sent", 2)]
+    # Looked at first, not transitioned again.
+    assert [(r.method, r.path) for r in prolific.requests] == [
+        ("GET", "/api/v1/submissions/SUBAGAIN/")
+    ]
 
 
 # -- closing recruitment ---------------------------------------------------------------------
