@@ -107,6 +107,7 @@ def create_app(settings: Settings | None = None, platforms: Platforms | None = N
     app.include_router(health.router)
     app.include_router(pages.router)
     app.include_router(admin_api.router)
+    admin_api.install_error_handlers(app)
     app.include_router(admin_pages.router)
     admin_pages.install_error_handlers(app)
     return app

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from app.admin_schemas import (
@@ -55,6 +55,14 @@ router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(re
 def _content(status: int, *media_types: str) -> dict[int | str, dict[str, Any]]:
     """The OpenAPI description of a response that is not JSON."""
     return {status: {"content": {media: {} for media in media_types}}}
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(dashboard.NotFound)
+    async def _participant_gone(_request: Request, _exc: dashboard.NotFound) -> JSONResponse:
+        # The participant's row was there when the route's dependency looked and is gone
+        # now (deleted meanwhile): the same 404 as an unknown id, never a 500.
+        return JSONResponse({"detail": "unknown participant"}, 404)
 
 
 @router.get("/overview")

@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session
 from app.db import write_transaction
 from app.models import Event, Participant, PayoutCall, Review, Study
 from app.services import quality
+from app.services.dashboard import NotFound
 from app.vocabulary import STUDY_ID
 
 # No bonus above this, whatever the study config says (a typo must not pay a fortune).
@@ -97,13 +98,13 @@ def study_bonus_rule(session: Session) -> BonusRule:
 
 
 def _participant(session: Session, public_id: str, lock: bool = False) -> Participant:
-    """The participant (``LookupError`` if unknown). ``lock``: its row locked until the
-    transaction ends, as a payout run locks it to claim a call (app/services/payouts.py),
-    so a decision never changes under a claimed call."""
+    """The participant, or :class:`NotFound` (unknown, or deleted since the route looked).
+    ``lock``: its row locked until the transaction ends, as a payout run locks it to claim
+    a call (app/services/payouts.py), so a decision never changes under a claimed call."""
     query = select(Participant).where(Participant.public_id == public_id)
     participant = session.scalars(query.with_for_update() if lock else query).first()
     if participant is None:
-        raise LookupError(public_id)
+        raise NotFound(public_id)
     return participant
 
 
@@ -162,8 +163,8 @@ def set_review(
     by: str = "admin",
 ) -> dict[str, Any]:
     """Record (or change) the decision on a finished participant. ``bonus`` ``None``: the
-    study config's rule. Raises :class:`ReviewConflict` (not finished, already sent) or
-    :class:`ReviewRefused` (a value out of bounds)."""
+    study config's rule. Raises :class:`ReviewConflict` (not finished, already sent),
+    :class:`ReviewRefused` (a value out of bounds) or :class:`NotFound`."""
     if decision not in DECISIONS:
         raise ReviewRefused("decision", "must be approve or reject")
     if decision == "reject" and not (reason and reason.strip()):

@@ -17,15 +17,18 @@ from typing import Any
 import boto3
 import pytest
 from botocore.stub import Stubber
+from fastapi.testclient import TestClient
 from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from app.db import build_engine, write_transaction
+from app.deps import known_participant
+from app.main import create_app
 from app.models import Base, Participant, PayoutCall
 from app.services import leases, payouts
 from app.services.platforms import MTurk, Platforms, Prolific
 from app.services.review import set_review
-from tests.app.admin_factory import add_participant, session_for
+from tests.app.admin_factory import AUTH, add_participant, session_for
 from tests.support.prolific import ProlificStandIn
 
 T0 = datetime(2027, 2, 1, 12, 0, tzinfo=UTC)
@@ -351,3 +354,16 @@ def test_a_review_changed_after_the_listing_is_not_sent_as_listed(
     states = {c["worker_id"]: (c["state"], c["note"]) for c in result["calls"]}
     assert states["WCHANGED"][0] == "skipped"
     assert "the review changed" in states["WCHANGED"][1]
+
+
+def test_a_review_of_a_participant_gone_after_the_lookup_is_404(world: dict[str, Any]) -> None:
+    gone = add_participant(world["session"], world["set"])
+    delete_participant(world["settings"].resolved_database_url, gone.id)
+    app = create_app(world["settings"])
+    # The dependency found the participant; the row went before the route read it.
+    app.dependency_overrides[known_participant] = lambda participant_id: participant_id
+    with TestClient(app) as client:
+        url = f"/api/admin/participants/{gone.public_id}"
+        out = client.post(f"{url}/review", json={"decision": "approve"}, headers=AUTH)
+        assert (out.status_code, out.json()) == (404, {"detail": "unknown participant"})
+        assert client.get(url, headers=AUTH).status_code == 404
