@@ -22,6 +22,7 @@ from app.models import (
     Event,
     GameMove,
     Participant,
+    PayoutCall,
     Rating,
     StimulusSet,
     Study,
@@ -143,6 +144,23 @@ def add_participant(
         session.add(Demographics(participant_id=p.id, age=age, gender=gender, feedback="ok"))
     session.commit()
     return p
+
+
+def prolific_approval(session: Session, p: Participant, status: str, **values: Any) -> PayoutCall:
+    """A Prolific approval of the participant's submission as a payout run stores it,
+    committed: ``sent``, or ``pending`` (its answer never came back)."""
+    call = PayoutCall(
+        participant_id=p.id,
+        platform="prolific",
+        action="approve",
+        request={"submission_id": p.assignment_id, "body": {"action": "APPROVE"}},
+        unique_token=f"approve-{p.public_id}-1",
+        status=status,
+        **values,
+    )
+    session.add(call)
+    session.commit()
+    return call
 
 
 def reachable_queries(stimulus_set: StimulusSet, robot: str) -> list[int]:

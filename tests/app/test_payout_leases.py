@@ -9,13 +9,10 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from decimal import Decimal
 from typing import Any
 
-import boto3
-import pytest
 from botocore.stub import Stubber
 from fastapi.testclient import TestClient
 from sqlalchemy import delete, select
@@ -28,17 +25,13 @@ from app.models import Base, Participant, PayoutCall
 from app.services import leases, payouts
 from app.services.platforms import MTurk, Platforms, Prolific
 from app.services.review import set_review
-from tests.app.admin_factory import AUTH, add_participant, session_for
+from tests.app.admin_factory import AUTH, add_participant, prolific_approval, session_for
+from tests.support.mturk import mturk_client
 from tests.support.prolific import ProlificStandIn
 
 T0 = datetime(2027, 2, 1, 12, 0, tzinfo=UTC)
-
-
-@pytest.fixture
-def prolific() -> Iterator[ProlificStandIn]:
-    server = ProlificStandIn().start()
-    yield server
-    server.stop()
+# The lease owner of a run whose process died.
+DEAD_RUN = "gone-host:4242:deadbeef"
 
 
 def reviewed(world: dict[str, Any], worker: str, **review: Any) -> Participant:
@@ -216,23 +209,10 @@ def test_an_expired_lease_is_checked_with_the_platform_before_anything_is_sent(
     set_review(world["session"], p.public_id, "approve", None, None)
     prolific.submissions["SUBPIDDEAD"] = "APPROVED"
     session = world["session"]
-    session.add(
-        PayoutCall(
-            participant_id=p.id,
-            platform="prolific",
-            action="approve",
-            request={"submission_id": "SUBPIDDEAD", "body": {"action": "APPROVE"}},
-            unique_token=f"approve-{p.public_id}-1",
-            status="pending",
-            attempts=1,
-            lease_owner="gone-host:4242:deadbeef",
-            lease_expires_at=T0,
-        )
-    )
-    session.commit()
+    prolific_approval(session, p, "pending", attempts=1, lease_owner=DEAD_RUN, lease_expires_at=T0)
     platforms = Platforms(prolific=Prolific(prolific.url, prolific.token))
     [held] = payouts.plan(session, platforms, T0 - timedelta(seconds=1))
-    assert held.state == "in_progress" and "gone-host:4242:deadbeef" in held.note
+    assert held.state == "in_progress" and DEAD_RUN in held.note
     [expired] = payouts.plan(session, platforms, T0 + timedelta(seconds=1))
     assert expired.state == "retry" and "checked with the platform" in expired.note
 
@@ -252,30 +232,21 @@ def test_a_pay_request_of_a_dead_run_stays_unconfirmed_after_its_lease_expires(
     p = on_prolific(world, prolific, "PIDPAYING")
     set_review(world["session"], p.public_id, "approve", None, Decimal("0.40"))
     session = world["session"]
-    session.add_all(
-        [
-            PayoutCall(
-                participant_id=p.id,
-                platform="prolific",
-                action="approve",
-                request={"submission_id": "SUBPIDPAYING", "body": {"action": "APPROVE"}},
-                unique_token=f"approve-{p.public_id}-1",
-                status="sent",
-            ),
-            PayoutCall(
-                participant_id=p.id,
-                platform="prolific",
-                action="bonus",
-                request={"study_id": "STUDY1", "csv_bonuses": "PIDPAYING,0.40\n"},
-                unique_token=f"bonus-{p.public_id}-1",
-                status="pending",
-                stage="paying",
-                external_id="bulk9",
-                attempts=1,
-                lease_owner="gone-host:4242:deadbeef",
-                lease_expires_at=T0,
-            ),
-        ]
+    prolific_approval(session, p, "sent")
+    session.add(
+        PayoutCall(
+            participant_id=p.id,
+            platform="prolific",
+            action="bonus",
+            request={"study_id": "STUDY1", "csv_bonuses": "PIDPAYING,0.40\n"},
+            unique_token=f"bonus-{p.public_id}-1",
+            status="pending",
+            stage="paying",
+            external_id="bulk9",
+            attempts=1,
+            lease_owner=DEAD_RUN,
+            lease_expires_at=T0,
+        )
     )
     session.commit()
     platforms = Platforms(prolific=Prolific(prolific.url, prolific.token))
@@ -287,15 +258,6 @@ def test_a_pay_request_of_a_dead_run_stays_unconfirmed_after_its_lease_expires(
 
 
 # -- a participant deleted, or re-reviewed, after the run listed them ------------------------
-
-
-def mturk_client() -> Any:
-    return boto3.client(
-        "mturk",
-        region_name="us-east-1",
-        aws_access_key_id="AKIATESTTESTTESTTEST",
-        aws_secret_access_key="test-secret",
-    )
 
 
 def delete_participant(database_url: str, participant_id: int) -> None:

@@ -11,7 +11,7 @@ import http.client
 import json
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -19,9 +19,7 @@ from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
-import boto3
 import httpx
-import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -29,8 +27,8 @@ from app.db import build_engine
 from app.models import PayoutCall, StimulusSet
 from app.services import payouts, review
 from app.services.platforms import MTurk, Platforms
-from tests.app.admin_factory import AUTH, STRONG, add_participant
-from tests.support.mturk import MTurkStandIn
+from tests.app.admin_factory import AUTH, STRONG, add_participant, prolific_approval
+from tests.support.mturk import TEST_KEYS, MTurkStandIn, mturk_client
 from tests.support.participant import prepared_settings
 from tests.support.prolific import ProlificStandIn
 from tests.support.server import LiveServer
@@ -38,21 +36,6 @@ from tests.support.server import LiveServer
 # As observed: a platform that answers in 3 s, and a second run 2 s after the first.
 SLOW_S = 3.0
 GAP_S = 2.0
-MTURK_KEYS = {"aws_access_key_id": "AKIATESTTESTTESTTEST", "aws_secret_access_key": "test"}
-
-
-@pytest.fixture
-def mturk() -> Iterator[MTurkStandIn]:
-    server = MTurkStandIn().start()
-    yield server
-    server.stop()
-
-
-@pytest.fixture
-def prolific() -> Iterator[ProlificStandIn]:
-    server = ProlificStandIn().start()
-    yield server
-    server.stop()
 
 
 @dataclass
@@ -99,22 +82,7 @@ def seed(
                     review.set_review(session, p.public_id, "approve", None, Decimal(amount))
                     if kind == "prolific-approved":
                         prolific.submissions[p.assignment_id] = "APPROVED"
-                        session.add(
-                            PayoutCall(
-                                participant_id=p.id,
-                                platform="prolific",
-                                action="approve",
-                                request={
-                                    "submission_id": p.assignment_id,
-                                    "body": {"action": "APPROVE"},
-                                },
-                                unique_token=f"approve-{p.public_id}-1",
-                                status="sent",
-                                attempts=1,
-                                sent_at=datetime.now(UTC),
-                            )
-                        )
-                        session.commit()
+                        prolific_approval(session, p, "sent", attempts=1, sent_at=datetime.now(UTC))
                     ids[worker] = p.id
     finally:
         engine.dispose()
@@ -127,8 +95,8 @@ def server_env(database_url: str, mturk: MTurkStandIn, prolific: ProlificStandIn
         "CALIB_ADMIN_TOKEN": STRONG["admin_token"],
         "CALIB_ADMIN_PASSWORD": STRONG["admin_password"],
         "CALIB_SECRET_KEY": STRONG["secret_key"],
-        "CALIB_MTURK_ACCESS_KEY_ID": MTURK_KEYS["aws_access_key_id"],
-        "CALIB_MTURK_SECRET_ACCESS_KEY": MTURK_KEYS["aws_secret_access_key"],
+        "CALIB_MTURK_ACCESS_KEY_ID": TEST_KEYS["aws_access_key_id"],
+        "CALIB_MTURK_SECRET_ACCESS_KEY": TEST_KEYS["aws_secret_access_key"],
         # boto3's own variable for the mturk client's endpoint: the stand-in.
         "AWS_ENDPOINT_URL_MTURK": mturk.url,
         "CALIB_PROLIFIC_TOKEN": prolific.token,
@@ -290,8 +258,7 @@ def test_a_call_of_a_killed_server_is_checked_before_it_is_sent_again(
     assert approve["lease_owner"] is not None
     expires = approve["lease_expires_at"]
 
-    client = boto3.client("mturk", region_name="us-east-1", endpoint_url=mturk.url, **MTURK_KEYS)
-    platforms = Platforms(mturk=MTurk(client, sandbox=False))
+    platforms = Platforms(mturk=MTurk(mturk_client(mturk.url), sandbox=False))
     engine = build_engine(database_url)
     try:
         with Session(engine, expire_on_commit=False) as session:

@@ -14,7 +14,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import boto3
 import pandas as pd
 import pytest
 from botocore.stub import Stubber
@@ -33,8 +32,10 @@ from tests.app.admin_factory import (
     STRONG,
     RobotAnswers,
     add_participant,
+    prolific_approval,
     reachable_queries,
 )
+from tests.support.mturk import mturk_client
 from tests.support.prolific import ProlificStandIn
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -44,27 +45,11 @@ class Crash(BaseException):
     """The process dying: nothing in the payouts catches it."""
 
 
-def mturk_client() -> Any:
-    return boto3.client(
-        "mturk",
-        region_name="us-east-1",
-        aws_access_key_id="AKIATESTTESTTESTTEST",
-        aws_secret_access_key="test-secret",
-    )
-
-
 @pytest.fixture
 def stubbed() -> Iterator[tuple[Any, Stubber]]:
     client = mturk_client()
     with Stubber(client) as stubber:
         yield client, stubber
-
-
-@pytest.fixture
-def prolific() -> Iterator[ProlificStandIn]:
-    server = ProlificStandIn().start()
-    yield server
-    server.stop()
 
 
 def set_bonus_rule(world: dict[str, Any], per_point: float = 0.10, top: float = 1.00) -> None:
@@ -629,18 +614,7 @@ def test_a_retried_prolific_approval_meets_an_approved_submission(
         review(client, p, decision="approve", bonus=0)
     # Approved on Prolific, but this run's answer was lost: the call is pending.
     session = world["session"]
-    session.add(
-        PayoutCall(
-            participant_id=p.id,
-            platform="prolific",
-            action="approve",
-            request={"submission_id": "SUBAGAIN", "body": {"action": "APPROVE"}},
-            unique_token=f"approve-{p.public_id}-1",
-            status="pending",
-            attempts=1,
-        )
-    )
-    session.commit()
+    prolific_approval(session, p, "pending", attempts=1)
     prolific.submissions["SUBAGAIN"] = "APPROVED"
     assert payouts.send(session, prolific_platforms(prolific))["counts"] == {"sent": 1}
     assert [(c.status, c.attempts) for c in calls(world)] == [("sent", 2)]

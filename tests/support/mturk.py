@@ -2,19 +2,29 @@
 speaking the AWS JSON protocol that boto3's ``mturk`` client speaks (``POST /`` with an
 ``X-Amz-Target`` header), so that a client pointed at it (``AWS_ENDPOINT_URL_MTURK`` or
 ``endpoint_url``) drives it as it would drive MTurk. It keeps assignments and bonuses as
-MTurk does (a used ``UniqueRequestToken`` is refused) and records every request. Requests
-are not signed-checked."""
+MTurk does (a used ``UniqueRequestToken`` is refused) and records every request; it does
+not check request signatures."""
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from dataclasses import dataclass, field
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
+import boto3
+
+from tests.support.stand_in import JSONHandler, StandIn
+
 TARGET_PREFIX = "MTurkRequesterServiceV20170117."
+# Keys for a boto3 client of the tests (never checked: the Stubber or a stand-in answers).
+TEST_KEYS = {"aws_access_key_id": "AKIATESTTESTTESTTEST", "aws_secret_access_key": "test-secret"}
+
+
+def mturk_client(endpoint_url: str | None = None) -> Any:
+    """A boto3 ``mturk`` client with the test keys, of MTurk's live endpoint unless given
+    another (a stand-in's)."""
+    return boto3.client("mturk", region_name="us-east-1", endpoint_url=endpoint_url, **TEST_KEYS)
 
 
 @dataclass
@@ -29,7 +39,7 @@ class RequestError(Exception):
 
 
 @dataclass
-class MTurkStandIn:
+class MTurkStandIn(StandIn):
     # assignment id -> Submitted | Approved | Rejected
     assignments: dict[str, str] = field(default_factory=dict)
     # every bonus paid: {WorkerId, BonusAmount, AssignmentId, Reason, GrantTime}
@@ -41,33 +51,15 @@ class MTurkStandIn:
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
         self._tokens: set[str] = set()
-        self._server: ThreadingHTTPServer | None = None
-
-    @property
-    def url(self) -> str:
-        assert self._server is not None
-        host, port = self._server.server_address[:2]
-        return f"http://{host!s}:{port}"
 
     def start(self) -> MTurkStandIn:
         stand_in = self
 
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *_args: Any) -> None:
-                pass
-
-            def _answer(self, status: int, body: Any) -> None:
-                data = json.dumps(body).encode()
-                self.send_response(status)
-                self.send_header("Content-Type", "application/x-amz-json-1.1")
-                self.send_header("Content-Length", str(len(data)))
-                self.send_header("x-amzn-RequestId", "stand-in")
-                self.end_headers()
-                self.wfile.write(data)
+        class Handler(JSONHandler):
+            content_type = "application/x-amz-json-1.1"
 
             def do_POST(self) -> None:  # noqa: N802 (the http.server name)
-                length = int(self.headers.get("Content-Length") or 0)
-                body = json.loads(self.rfile.read(length) or b"{}")
+                body = self.read_json() or {}
                 name = str(self.headers.get("X-Amz-Target", "")).removeprefix(TARGET_PREFIX)
                 with stand_in._lock:
                     stand_in.operations.append(Operation(name, body, time.monotonic()))
@@ -76,18 +68,12 @@ class MTurkStandIn:
                     with stand_in._lock:
                         answer = stand_in.operate(name, body)
                 except RequestError as exc:
-                    self._answer(400, {"__type": "RequestError", "Message": str(exc)})
+                    self.answer(400, {"__type": "RequestError", "Message": str(exc)})
                     return
-                self._answer(200, answer)
+                self.answer(200, answer)
 
-        self._server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        threading.Thread(target=self._server.serve_forever, daemon=True).start()
+        self.serve(Handler)
         return self
-
-    def stop(self) -> None:
-        if self._server is not None:
-            self._server.shutdown()
-            self._server.server_close()
 
     def operate(self, name: str, body: dict[str, Any]) -> dict[str, Any]:
         if name in ("ApproveAssignment", "RejectAssignment"):

@@ -4,12 +4,12 @@ keeps submissions and bulk bonus payments as Prolific would and records every re
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from dataclasses import dataclass, field
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
+
+from tests.support.stand_in import JSONHandler, StandIn
 
 
 @dataclass
@@ -21,7 +21,7 @@ class Recorded:
 
 
 @dataclass
-class ProlificStandIn:
+class ProlificStandIn(StandIn):
     token: str = "prolific-test-token"
     # submission id -> status (AWAITING REVIEW, APPROVED, REJECTED)
     submissions: dict[str, str] = field(default_factory=dict)
@@ -36,33 +36,13 @@ class ProlificStandIn:
 
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
-        self._server: ThreadingHTTPServer | None = None
-
-    @property
-    def url(self) -> str:
-        assert self._server is not None
-        host, port = self._server.server_address[:2]
-        return f"http://{host!s}:{port}"
 
     def start(self) -> ProlificStandIn:
         stand_in = self
 
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *_args: Any) -> None:
-                pass
-
-            def _answer(self, status: int, body: Any) -> None:
-                data = json.dumps(body).encode()
-                self.send_response(status)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
+        class Handler(JSONHandler):
             def _handle(self) -> None:
-                length = int(self.headers.get("Content-Length") or 0)
-                raw = self.rfile.read(length) if length else b""
-                body = json.loads(raw) if raw else None
+                body = self.read_json()
                 with stand_in._lock:
                     stand_in.requests.append(
                         Recorded(self.command, self.path, dict(self.headers.items()), body)
@@ -70,22 +50,16 @@ class ProlificStandIn:
                 time.sleep(stand_in.delay)
                 with stand_in._lock:
                     if self.headers.get("Authorization") != f"Token {stand_in.token}":
-                        self._answer(401, {"error": "invalid token"})
+                        self.answer(401, {"error": "invalid token"})
                         return
                     status, answer = stand_in.route(self.command, self.path, body)
-                self._answer(status, answer)
+                self.answer(status, answer)
 
             do_GET = _handle
             do_POST = _handle
 
-        self._server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        threading.Thread(target=self._server.serve_forever, daemon=True).start()
+        self.serve(Handler)
         return self
-
-    def stop(self) -> None:
-        if self._server is not None:
-            self._server.shutdown()
-            self._server.server_close()
 
     def route(self, method: str, path: str, body: Any) -> tuple[int, Any]:
         parts = [p for p in path.split("/") if p]
