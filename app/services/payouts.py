@@ -311,7 +311,9 @@ def _claim(session: Session, item: _Item, owner: str, now: datetime) -> _Claim |
                 return _Claim(call, recheck=False)
             call = item.call
             # Read again under the participant's lock: every claim takes that lock first,
-            # so the status cannot change under this one before its update.
+            # so no other run takes the call between this read and the update. The run
+            # holding it may store its answer meanwhile, but a held call reads pending,
+            # and so is checked with the platform first.
             session.refresh(call)
             recheck = call.status == "pending"
             if leases.take(session, call, owner, now):
