@@ -6,7 +6,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Path, Request
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -97,7 +97,15 @@ AdminPage = Annotated[auth.AdminSession, Depends(require_admin_page)]
 # Plain ``def``: they query the database, and the admin routes run in the thread pool.
 
 
-def known_participant(participant_id: str, session: SessionDep) -> str:
+# A participant's public id as the path gives it: printable and short. A NUL or another
+# control character is a 422 before any query (PostgreSQL refuses a NUL in a string, and
+# the log would write it as is).
+ParticipantIdPath = Annotated[
+    str, Path(min_length=1, max_length=64, pattern=r"^[^\x00-\x1f\x7f]+$")
+]
+
+
+def known_participant(participant_id: ParticipantIdPath, session: SessionDep) -> str:
     """The public id of the path, if such a participant exists; else 404."""
     if not dashboard.participant_exists(session, participant_id):
         raise HTTPException(404, "unknown participant")

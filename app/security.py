@@ -26,13 +26,29 @@ logger = logging.getLogger("uvicorn.error")
 NO_STORE_PREFIXES = ("/admin", "/api/admin")
 
 
+# The participant's pages, which MTurk's and Prolific's frames may show: /study and what
+# lies under it, matched on the path's boundary (/studyXYZ is not one of them).
+FRAMED_PREFIX = "/study"
+
+# HTTPS only from here on, for a year, once a request came over HTTPS: uvicorn sets the
+# scheme from X-Forwarded-Proto only for a trusted proxy (CALIB_TRUSTED_PROXIES), so a
+# plain-HTTP request, or a header from anyone else, never gets it.
+HSTS = ("strict-transport-security", "max-age=31536000; includeSubDomains")
+
+
+def under(path: str, prefix: str) -> bool:
+    """Whether ``path`` is ``prefix`` or below it, on a segment boundary."""
+    return path == prefix or path.startswith(prefix + "/")
+
+
 def is_admin_path(path: str) -> bool:
-    return any(path == prefix or path.startswith(prefix + "/") for prefix in NO_STORE_PREFIXES)
+    return any(under(path, prefix) for prefix in NO_STORE_PREFIXES)
 
 
 class SecurityHeadersMiddleware:
     """CSP without inline scripts; participant pages may be framed by MTurk, nothing else;
-    ``Cache-Control: no-store`` on the researcher's side; on every response, errors too."""
+    ``Cache-Control: no-store`` on the researcher's side; HSTS over HTTPS; on every
+    response, errors too."""
 
     def __init__(self, app: ASGIApp, frame_ancestors: str) -> None:
         self.app = app
@@ -44,7 +60,9 @@ class SecurityHeadersMiddleware:
             await self.app(scope, receive, send)
             return
         path = scope["path"]
-        extra = self.framed if path.startswith("/study") else self.unframed
+        extra = self.framed if under(path, FRAMED_PREFIX) else self.unframed
+        if scope.get("scheme") == "https":
+            extra = [*extra, HSTS]
         no_store = is_admin_path(path)
         started = False
 

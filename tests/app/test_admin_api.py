@@ -491,3 +491,23 @@ def test_the_participant_page_carries_the_ground_truth_only_for_researchers(
         client.cookies.clear()
         anonymous = client.get(f"/admin/participants/{p.public_id}", follow_redirects=False)
         assert anonymous.status_code == 303 and "data-estimates" not in anonymous.text
+
+
+def test_a_nul_or_control_character_in_a_path_parameter_is_a_422(world: dict[str, Any]) -> None:
+    """On PostgreSQL a NUL reached the query and answered 500: every admin route with a
+    path parameter refuses it (and other control characters) before any query."""
+    import re
+
+    app = create_app(world["settings"])
+    routes = [(m, p) for m, p in all_routes(app) if p.startswith("/api/admin") and "{" in p]
+    assert any("{participant_id}" in p for _, p in routes)
+    with TestClient(app) as client:
+        for method, path in routes:
+            for bad in ("a%00b", "a%0Ab", "%7F"):
+                url = re.sub(r"\{[^}]+\}", bad, path)
+                response = client.request(method, url, headers=AUTH, json={})
+                assert response.status_code in (404, 405, 422), (method, url, response.text)
+                if "{participant_id}" in path:
+                    assert response.status_code == 422, (method, url)
+                    assert "participant_id" in str(response.json()["detail"])
+        assert client.get("/api/admin/participants/unknown", headers=AUTH).status_code == 404

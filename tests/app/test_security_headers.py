@@ -179,3 +179,39 @@ def test_paging_is_bounded(database_url: str, tmp_path: Path) -> None:
         assert low.status_code == 200 and "page 1 of 1." in low.text
         assert low.text.count("WPAGE") == 3
         assert client.get("/admin/participants?page=abc").status_code == 422
+
+
+def test_framing_is_allowed_on_the_study_pages_only_on_the_paths_boundary(settings: Any) -> None:
+    with TestClient(create_app(settings)) as client:
+        assert_security_headers(client.get("/study"), framable=True)
+        assert_security_headers(client.get("/study/anything"), framable=True)
+        for path in ("/studyXYZ", "/study-admin", "/studyx/y"):
+            response = client.get(path)
+            assert response.status_code == 404
+            assert_security_headers(response)  # DENY, frame-ancestors 'none'
+
+
+def test_strict_transport_security_only_over_https(settings: Any) -> None:
+    with TestClient(create_app(settings), base_url="https://testserver") as client:
+        for path in ("/study", "/healthz", "/admin/login", "/no-such-page"):
+            hsts = client.get(path).headers.get("strict-transport-security")
+            assert hsts == "max-age=31536000; includeSubDomains", path
+    with TestClient(create_app(settings)) as client:  # plain HTTP
+        assert "strict-transport-security" not in client.get("/study").headers
+
+
+@pytest.mark.live
+def test_hsts_through_a_trusted_proxy_and_not_from_anyone_else(start_live_server: Any) -> None:
+    """uvicorn takes X-Forwarded-Proto from the trusted proxies alone: a forged header from
+    another address gets no HSTS (it would pin a site that may not serve HTTPS)."""
+    import httpx
+
+    https = {"X-Forwarded-Proto": "https", "X-Forwarded-For": "203.0.113.9"}
+    trusted = start_live_server(env={"CALIB_TRUSTED_PROXIES": "127.0.0.1/32"})
+    got = httpx.get(f"{trusted.base_url}/study", headers=https)
+    assert got.headers["strict-transport-security"].startswith("max-age=31536000")
+    assert "strict-transport-security" not in httpx.get(f"{trusted.base_url}/study").headers
+    untrusted = start_live_server(env={"CALIB_TRUSTED_PROXIES": "192.0.2.0/24"})
+    forged = httpx.get(f"{untrusted.base_url}/study", headers=https)
+    assert forged.status_code == 200
+    assert "strict-transport-security" not in forged.headers
