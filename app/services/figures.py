@@ -134,7 +134,10 @@ def build(analysis: Mapping[str, Any], name: str) -> Figure:
         )
     floor = 1.0 if name == "likert" else min(0.0, bottom)
     ceiling = {"likert": 7.0, "iou": 1.0}.get(name, max(tops + [0.0]))
-    step = 0.09 * max(ceiling - floor, 1e-9)
+    # The reward has no natural scale: at least one unit of it, so that all-zero rewards
+    # (a pilot whose games are not over) draw an axis from 0 to 1, not one of 1e-11.
+    ceiling = max(ceiling, floor + MIN_SPAN)
+    step = 0.09 * (ceiling - floor)
     # Room above the highest whisker when the scale has no natural top (the reward).
     highest = ceiling if name in ("likert", "iou") else ceiling + 0.5 * step
     # A bracket with a star over each significant (Holm-adjusted) pair of each group.
@@ -181,6 +184,8 @@ def build(analysis: Mapping[str, Any], name: str) -> Figure:
         _raise_top_over_stars(fig, ax)
     return fig
 
+
+MIN_SPAN = 1.0  # the reward axis's smallest span, in reward units
 
 # The bracket levels the headroom above (0.8 step over the last one) holds a star in: the
 # paper's three pairs (tests/app/test_figures.py). More levels stretch the axis, and a

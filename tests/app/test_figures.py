@@ -97,3 +97,49 @@ def test_the_per_participant_figures_add_the_all_robot_group() -> None:
     assert labels[:3] == ["Robot A", "Robot B", "Robot C"] and labels[3].startswith("All robots")
     assert "participants" in per_person.axes[0].get_xlabel()
     assert "participant-robot pairs" in pooled.axes[0].get_xlabel()
+
+
+def _reward_rows(reward: Any, n: int = 12, seed: int = 3) -> list[dict[str, Any]]:
+    rng = np.random.default_rng(seed)
+    rows = []
+    for c in CONDITIONS:
+        for k in range(n):
+            for robot in ROBOTS:
+                row: dict[str, Any] = {
+                    "participant_id": f"{c}-{k}",
+                    "robot": robot,
+                    "condition": c,
+                    "iou": 0.5,
+                    "reward": float(reward(rng, c)),
+                }
+                for item in LIKERT_ITEMS:
+                    row[item] = 4
+                rows.append(row)
+    return rows
+
+
+@pytest.mark.parametrize("unit", ["pooled", "participant"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        lambda rng, c: 0.0,  # no game over yet: every reward 0
+        lambda rng, c: -2.0,  # every game lost its rounds
+        lambda rng, c: rng.choice([0.0, 3.0, 4.5]) + (1.5 if c == "belief" else 0.0),
+        lambda rng, c: rng.normal(2.0, 2.5),
+    ],
+)
+def test_the_reward_axis_has_a_readable_scale_and_holds_every_whisker(unit: str, case) -> None:
+    from matplotlib.collections import LineCollection
+
+    fig = figures.build(analyse(_reward_rows(case), unit=unit), "reward")  # type: ignore[arg-type]
+    fig.draw_without_rendering()
+    (ax,) = fig.axes
+    low, high = ax.get_ylim()
+    assert high - low >= figures.MIN_SPAN
+    assert ax.yaxis.get_offset_text().get_text() == ""  # no "1e-11" above the axis
+    whiskers = [
+        seg for c in ax.collections if isinstance(c, LineCollection) for seg in c.get_segments()
+    ]
+    assert whiskers
+    for seg in whiskers:
+        assert low - 1e-9 <= seg[:, 1].min() and seg[:, 1].max() <= high + 1e-9
