@@ -8,7 +8,10 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
-from fastapi import FastAPI
+import psycopg
+import sqlalchemy.exc
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
@@ -24,6 +27,8 @@ from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import BodyLimit, SecurityHeadersMiddleware
 from app.services import hit_expiry
 from app.services.platforms import Platforms
+
+logger = logging.getLogger("uvicorn.error")
 
 
 def _start_live_planning(app: FastAPI) -> list[Any]:
@@ -110,4 +115,37 @@ def create_app(settings: Settings | None = None, platforms: Platforms | None = N
     admin_api.install_error_handlers(app)
     app.include_router(admin_pages.router)
     admin_pages.install_error_handlers(app)
+    install_outage_handler(app)
     return app
+
+
+# A database that cannot be reached (stopped, restarting, failed over, out of
+# connections): the driver's and SQLAlchemy's errors for it. Not an error of the request,
+# and over in a moment: 503 with Retry-After, which the participant's page turns into
+# "briefly unavailable" and retries, never a 500 with a traceback.
+UNAVAILABLE: tuple[type[Exception], ...] = (
+    sqlalchemy.exc.OperationalError,
+    sqlalchemy.exc.InterfaceError,
+    sqlalchemy.exc.TimeoutError,
+    psycopg.OperationalError,
+    psycopg.InterfaceError,
+)
+RETRY_AFTER_S = 5
+
+
+def install_outage_handler(app: FastAPI) -> None:
+    async def _unavailable(request: Request, exc: Exception) -> JSONResponse:
+        # One line, no traceback: an outage answers every request so, and the log would
+        # otherwise fill with the same one.
+        logger.warning(
+            "database unavailable answering %s %s: %s",
+            request.method,
+            request.url.path,
+            type(exc).__name__,
+        )
+        return JSONResponse(
+            {"detail": "unavailable"}, 503, headers={"Retry-After": str(RETRY_AFTER_S)}
+        )
+
+    for kind in UNAVAILABLE:
+        app.add_exception_handler(kind, _unavailable)

@@ -24,6 +24,11 @@ function retryAfterMs(response) {
 }
 
 function describe(status, detail) {
+  if (status === 503) {
+    // The server is up but its database is not (a restart, a failover): not the
+    // participant's connection, and over in a moment.
+    return "The study is briefly unavailable. Your answers so far are saved; please try again in a minute.";
+  }
   if (detail && detail.message === "too_soon") {
     return "The study server has not counted this demonstration as watched yet.";
   }
@@ -46,7 +51,9 @@ export class Api {
   async request(method, path, body) {
     for (let attempt = 1; ; attempt += 1) {
       const response = await this.send(method, path, body);
-      if (response.status !== 429 || attempt >= RATE_LIMIT_TRIES) return this.read(response);
+      // A 429, and a 503 of a read (safe to repeat), are sent again after Retry-After.
+      const again = response.status === 429 || (response.status === 503 && method === "GET");
+      if (!again || attempt >= RATE_LIMIT_TRIES) return this.read(response);
       await new Promise((resolve) => setTimeout(resolve, retryAfterMs(response)));
     }
   }

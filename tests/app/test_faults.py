@@ -10,9 +10,12 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 from sqlalchemy import create_engine, text
 
 from tests.support.participant import CORRECT_ANSWERS, RATINGS
+from tests.support.postgres import start_server
+from tests.support.requirements import unavailable
 from tests.support.server import LiveServer
 
 N_BOTS = 8
@@ -223,3 +226,74 @@ def _assert_stored(database_url: str, acked: dict[str, Acknowledged], complete: 
         assert (pid in demographics) >= ack.demographics, worker
         if complete:
             assert statuses[pid] == "completed", worker
+
+
+@pytest.mark.postgres
+def test_a_database_outage_is_a_503_with_retry_after_and_the_study_resumes(
+    tmp_path: Path, stimulus_bundle: Path
+) -> None:
+    """PostgreSQL stopped under a running server: every participant route answers 503
+    ``{"detail": "unavailable"}`` with Retry-After, never a 500; once it is back the same
+    participant goes on where they were."""
+    try:
+        database = start_server()
+    except LookupError as exc:
+        unavailable(str(exc))
+    url = database.create_database()
+    server = LiveServer(
+        var_dir=tmp_path / "var",
+        workers=1,
+        env={
+            "CALIB_DATABASE_URL": url,
+            "CALIB_STIMULI": str(stimulus_bundle),
+            "CALIB_VIEW_CLOCK": "off",  # the bot reports each demo as soon as it is shown
+        },
+    )
+    server.start()
+    try:
+        bot = StepBot(server.base_url, "OUTAGE1", [0], threading.Lock())
+        bot.join()
+        before = bot.call("GET", "/api/session")
+        robot = bot.call("GET", "/api/session")["robot_order"][0]
+        database.pause()
+        calls = [
+            ("GET", "/api/session", None),
+            ("GET", "/api/instructions", None),
+            ("POST", "/api/instructions", {"answers": CORRECT_ANSWERS}),
+            ("GET", f"/api/robots/{robot}/demonstrations", None),
+            ("POST", "/api/events", {"kind": "page_hidden"}),
+            (
+                "POST",
+                "/api/sessions",
+                {
+                    "worker_id": "OUTAGE2",
+                    "assignment_id": "A-OUTAGE2",
+                    "hit_id": "H",
+                    "source": "mturk",
+                    "mode": "live",
+                    "consent": True,
+                },
+            ),
+        ]
+        for method, path, body in calls:
+            response = bot.client.request(method, path, json=body, headers=bot.headers)
+            assert response.status_code == 503, (method, path, response.status_code, response.text)
+            assert response.json() == {"detail": "unavailable"}
+            assert int(response.headers["retry-after"]) > 0
+        assert "Traceback" not in server.log_path.read_text()
+        database.resume()
+        for _ in range(20):  # the pool's dead connections are dropped and replaced
+            again = bot.client.get("/api/session", headers=bot.headers)
+            if again.status_code == 200:
+                break
+            assert again.status_code == 503, again.text
+            threading.Event().wait(0.5)
+        assert again.status_code == 200
+        assert again.json()["step"] == before["step"]
+        bot.ack = Acknowledged()
+        while bot.advance():  # and finishes the study
+            pass
+        assert bot.ack.code
+    finally:
+        server.stop()
+        database.stop()

@@ -82,6 +82,10 @@ class PostgresServer:
             "UTF8",
             "--no-instructions",
         )
+        self.resume()
+
+    def resume(self) -> None:
+        """Start the server on its existing data folder (after :meth:`pause`)."""
         options = (
             f"-p {self.port} -k {self.datadir} -c listen_addresses=127.0.0.1 "
             "-c fsync=off -c max_connections=300 -c shared_buffers=128MB"
@@ -103,8 +107,15 @@ class PostgresServer:
     def postmaster_pid(self) -> int:
         return int((self.datadir / "postmaster.pid").read_text().split()[0])
 
+    def pause(self) -> None:
+        """Stop the server at once, keeping its data: an outage, ended by :meth:`resume`."""
+        pg_ctl = str(self.bindir / "pg_ctl")
+        self._run(pg_ctl, "-D", str(self.datadir), "-m", "immediate", "-w", "stop")
+
     def stop(self) -> None:
         try:
+            if not (self.datadir / "postmaster.pid").exists():
+                return  # paused, or never started: nothing runs
             self._run(
                 str(self.bindir / "pg_ctl"),
                 "-D",
