@@ -39,6 +39,7 @@ from app.prepared import Prepared
 from app.services.debug_links import debug_token_expiry
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.participant_state import COLUMNS, ParticipantState
+from app.services.quality import DEFAULT_MIN_MINUTES, min_minutes
 from app.services.stimuli import get_view
 from app.services.tokens import derive_token, hash_token
 from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_ID
@@ -147,21 +148,27 @@ def condition_counts(
 
 
 def completed_counts(
-    db: Session | Connection, conditions: Sequence[str] = CONDITIONS
+    db: Session | Connection,
+    conditions: Sequence[str] = CONDITIONS,
+    min_minutes: float = DEFAULT_MIN_MINUTES,
 ) -> dict[str, int]:
+    """What recruitment targets count, per condition: live, non-excluded participants who
+    completed the study and took at least ``min_minutes`` from consent to completion (the
+    speeder threshold, ``quality.min_minutes`` of the study config). Arrivals that hold a
+    slot but have not finished never count, so scripted arrivals cannot close recruitment.
+    """
     rows = db.execute(
-        select(Participant.condition, func.count())
-        .where(
+        select(Participant.condition, Participant.consent_at, Participant.completed_at).where(
             Participant.mode == "live",
             Participant.status == "completed",
             Participant.excluded.is_(False),
         )
-        .group_by(Participant.condition)
     ).all()
     counts: dict[str, int] = dict.fromkeys(conditions, 0)
-    for condition, n in rows:
-        if condition in counts:
-            counts[condition] = int(n)
+    least = timedelta(minutes=min_minutes)
+    for condition, consent_at, completed_at in rows:
+        if condition in counts and completed_at is not None and completed_at - consent_at >= least:
+            counts[condition] += 1
     return counts
 
 
@@ -179,7 +186,8 @@ def close_if_targets_met(db: Session | Connection) -> bool:
     if study is None or not study.recruitment_open or study.target_per_condition is None:
         return False
     conditions = study_conditions(study.config)
-    if min(completed_counts(db, conditions).values()) < study.target_per_condition:
+    done = completed_counts(db, conditions, min_minutes(study.config))
+    if min(done.values()) < study.target_per_condition:
         return False
     db.execute(update(Study).where(Study.id == STUDY_ID).values(recruitment_open=False))
     db.execute(insert(Event), [{"kind": "recruitment_closed", "data": {"reason": "targets met"}}])
@@ -272,7 +280,7 @@ _FIND = Prepared(
     )
 )
 _STUDY_FOR_ARRIVAL = (
-    select(Study.stimulus_set_id, Study.recruitment_open, Study.target_per_condition)
+    select(Study.stimulus_set_id, Study.recruitment_open, Study.target_per_condition, Study.config)
     .where(Study.id == STUDY_ID)
     .with_for_update()
 )
@@ -394,9 +402,14 @@ def _insert(
     if arrival.mode != "debug" and not study.recruitment_open:
         raise RecruitmentClosed()
     counts = condition_counts(db, now, active_cutoff, arrival.mode, reservation, conditions)
+    # Reservations and participants still on their way balance the conditions but never
+    # close recruitment: only completed participants do (close_if_targets_met, on the
+    # last answer, closes it for good then).
     target = study.target_per_condition
-    if arrival.mode == "live" and target is not None and min(counts.values()) >= target:
-        raise RecruitmentClosed()
+    if arrival.mode == "live" and target is not None:
+        done = completed_counts(db, conditions, min_minutes(study.config))
+        if min(done.values()) >= target:
+            raise RecruitmentClosed()
     if arrival.condition is not None:
         condition = arrival.condition
     else:

@@ -99,7 +99,8 @@ def completed_per_condition(session: Session) -> dict[str, int]:
     """Completed, live, non-excluded participants per condition of the study: what targets
     count (the participant side's own count, over the same stored conditions, so both
     sides close recruitment on the same numbers)."""
-    return completed_counts(session, study_conditions(session))
+    config = stored_study_config(session)
+    return completed_counts(session, config.conditions, quality.min_minutes(config.data))
 
 
 def targets_reached(target: int | None, counts: dict[str, int]) -> bool:

@@ -36,6 +36,9 @@ WRONG_ANSWERS = {
 }
 
 
+ADMIN = {"Authorization": "Bearer admin-token-0123456789-abcdefghijklmnop"}
+
+
 def _client(database_url: str, tmp_path: Path, bundle: Path, **overrides: Any) -> TestClient:
     settings = prepared_settings(database_url, tmp_path / "var", bundle, **overrides)
     client = client_for(settings).__enter__()
@@ -254,12 +257,10 @@ def _set(client: TestClient, **values: Any) -> None:
 
 
 def test_arrivals_that_never_answer_hold_their_slot_only_briefly(client: TestClient) -> None:
+    """Reservations balance the conditions; they never close recruitment."""
     _set(client, target_per_condition=1)
     silent = [Bot(client, f"R{i}") for i in range(3)]
-    for bot in silent:
-        bot.start()
-    # Every condition is full of arrivals that are still within their reservation.
-    assert Bot(client, "R9").start(expect=403)["detail"] == "recruitment_closed"
+    assert len({bot.start()["condition"] for bot in silent}) == 3  # one in each condition
     # One of them answers; the reservations of the other two run out.
     silent[0].call("POST", "/api/instructions", json={"answers": WRONG_ANSWERS})
     with Session(_engine(client)) as session:
@@ -278,8 +279,47 @@ def test_arrivals_that_never_answer_hold_their_slot_only_briefly(client: TestCli
     conditions = {bot.start()["condition"] for bot in late}
     assert silent[0].session["condition"] not in conditions
     assert len(conditions) == 2
-    # The one who answered still holds a slot: every condition is taken again.
-    assert Bot(client, "N9").start(expect=403)["detail"] == "recruitment_closed"
+
+
+def _complete(client: TestClient, minutes: float) -> None:
+    """Every participant completed, ``minutes`` after their consent."""
+    now = datetime.now(UTC)
+    with Session(_engine(client)) as session:
+        session.execute(
+            update(models.Participant).values(
+                status="completed",
+                consent_at=now - timedelta(minutes=minutes),
+                completed_at=now,
+            )
+        )
+        session.commit()
+
+
+def test_scripted_arrivals_that_answer_nothing_never_close_recruitment(
+    client: TestClient,
+) -> None:
+    """50 arrivals that answer nothing, at a target of 1 per condition: the next real
+    arrival still gets in. Targets count completed participants who took at least the
+    study's ``quality.min_minutes`` (5), and nothing else."""
+    _set(client, target_per_condition=1)
+    for i in range(50):
+        Bot(client, f"SCRIPT{i}").start()
+    real = Bot(client, "REAL1")
+    assert real.start()["condition"]  # 201
+    real.call("POST", "/api/instructions", json={"answers": WRONG_ANSWERS})  # one answer
+    assert Bot(client, "REAL2").start()["condition"]
+    # All of them "completed" in two minutes: speeders do not count toward the targets.
+    _complete(client, minutes=2)
+    assert Bot(client, "REAL3").start()["condition"]
+    recruitment = client.get("/api/admin/recruitment", headers=ADMIN).json()
+    assert recruitment["open"] and not recruitment["targets_reached"]
+    assert set(recruitment["completed_per_condition"].values()) == {0}
+    # In ten minutes: every condition has its target, and the next arrival is refused.
+    _complete(client, minutes=10)
+    assert Bot(client, "REAL4").start(expect=403)["detail"] == "recruitment_closed"
+    recruitment = client.get("/api/admin/recruitment", headers=ADMIN).json()
+    assert recruitment["targets_reached"]
+    assert min(recruitment["completed_per_condition"].values()) >= 1
 
 
 # -- the rate limit ---------------------------------------------------------------------------
