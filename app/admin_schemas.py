@@ -23,7 +23,8 @@ from app.services import debug_links
 from app.services.analysis import Unit
 from app.services.observations import Selection
 from app.services.review import MAX_BONUS
-from app.vocabulary import Category, Condition, Mode, Robot
+from app.services.simulated import Response
+from app.vocabulary import Category, Mode, Robot, StudyCondition
 
 __all__ = [
     "AnalysisQuery",
@@ -106,6 +107,9 @@ class PayoutsIn(BaseModel):
 class PilotIn(BaseModel):
     n: int = Field(default=30, ge=1, le=300)
     seed: int | None = Field(default=None, ge=0, lt=2**32)
+    # How the simulated participants read their belief into an estimate
+    # (app.services.simulated): threshold (b > 0.5, the planner's reader) or bernoulli.
+    response: Response = "threshold"
 
 
 class DebugLinkIn(BaseModel):
@@ -146,7 +150,7 @@ class HumanModelQuery(AnalysisQuery):
     all of them)."""
 
     robot: Literal[Robot, ""] | None = None
-    condition: Literal[Condition, ""] | None = None
+    condition: Literal[StudyCondition, ""] | None = None
 
     def robot_name(self) -> str | None:
         return self.robot or None

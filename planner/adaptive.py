@@ -161,8 +161,9 @@ def fit_probes(
     kind = planner_model.KIND
     names = humanfit.PARAMETERS[kind]
     own = {"gamma": planner_model.gamma, "weight": planner_model.weight, "d0": planner_model.d0}
-    fixed = {n: own[n] for n in names if n != "lapse" and n not in spec.fit}
-    fixed["lapse"] = spec.lapse
+    fixed = {n: own[n] for n in names if n not in ("lapse", "tau") and n not in spec.fit}
+    # the simulated person's probes are the Bernoulli reader's (probe())
+    fixed.update(lapse=spec.lapse, tau=humanfit.BERNOULLI_TAU)
     bounds: dict[str, tuple[float, float]] = {
         n: (own[n] / spec.bound_factor, own[n] * spec.bound_factor)
         for n in ("gamma", "d0")

@@ -10,11 +10,14 @@ demonstrations ``xi_1..xi_T`` a person's belief at a point x is the model's b(x)
 (:mod:`planner.belief`, with the prior b0 fixed), and their answer "reachable" at x is a
 Bernoulli draw with
 
-    p(x) = (1 - lapse) * b(x) + lapse / 2
+    p(x) = lapse / 2 + (1 - lapse) * s(logit b(x) / tau),    s = the logistic function
 
-i.e. with probability ``lapse`` the answer is a coin flip. The answers are independent
-given the parameters. For the mixture the parameters are gamma, weight, d0 and lapse; for
-the noisy-OR gamma and lapse.
+i.e. with probability ``lapse`` the answer is a coin flip, otherwise the belief read with
+the sharpness ``tau``. tau = 1 is the reader who marks x with probability b(x) exactly
+(s(logit b) = b); tau -> 0 is the planner's simulated participant, who marks {b > 0.5};
+tau > 1 reads flatter than b. The answers are independent given the parameters. For the
+mixture the parameters are gamma, weight, d0, lapse and tau; for the noisy-OR gamma,
+lapse and tau.
 
 Data come as :class:`Block` values: the normalised squared distances of the query points
 to each demonstration's path, computed once (the only geometry the likelihood needs), and,
@@ -23,12 +26,20 @@ watched the same demonstrations and answered at the same points share one block 
 answers are sufficient as counts), so a likelihood evaluation costs one pass over
 (demonstrations x distinct points), whatever the number of people.
 
-Estimates: L-BFGS-B on transformed parameters (log gamma, log d0, logit weight, logit
-lapse) within :data:`BOUNDS`, with the analytic gradient, from several starts. 95 %
-intervals: profile likelihood, the set of values whose profile log-likelihood is within
-chi2(1, 0.95) / 2 = 1.92 of the maximum; where the profile stays above that up to a
-search bound, the interval ends at the bound and :attr:`ParameterFit.open_ends` says so
-(the data do not bound the parameter on that side).
+Estimates: L-BFGS-B on transformed parameters (log gamma, log d0, log tau, logit weight,
+logit lapse) within :data:`BOUNDS`, with the analytic gradient, from several starts.
+
+95 % intervals: profile likelihood, the values whose profile log-likelihood is within
+c * chi2(1, 0.95) / 2 = c * 1.92 of the maximum. A person's answers are not independent
+draws (one person has one gamma, one lapse rate, one way of reading their belief), so
+when the blocks carry their answers person by person the factor c >= 1 of each parameter
+is its participant-level sandwich variance over the model's (the cluster-robust
+variance H^-1 J H^-1, J summing the participants' scores, over H^-1): the profile's
+shape, with the width the participants' spread implies (a robust likelihood in the sense
+of Royall and Tsou, 2003; for one parameter at a time, the adjustment of Chandler and
+Bate, 2007). Without them c = 1 and a note says so. Where the
+profile stays above the target up to a search bound, the interval ends at the bound and
+:attr:`ParameterFit.open_ends` says so (the data do not bound the parameter on that side).
 """
 
 from __future__ import annotations
@@ -52,24 +63,38 @@ if TYPE_CHECKING:
     from planner.config import Config
 
 PARAMETERS: dict[str, tuple[str, ...]] = {
-    "mixture": ("gamma", "weight", "d0", "lapse"),
-    "noisy_or": ("gamma", "lapse"),
+    "mixture": ("gamma", "weight", "d0", "lapse", "tau"),
+    "noisy_or": ("gamma", "lapse", "tau"),
 }
-"""The fitted parameters of each belief kind, in the order of the results."""
+"""The fitted parameters of each belief kind, in the order of the results: the belief
+model's, then the response's (the lapse rate and the sharpness tau)."""
+
+BERNOULLI_TAU = 1.0
+"""tau of the reader who marks each point with probability b(x) (``fixed={"tau": 1}``)."""
 
 BOUNDS: dict[str, tuple[float, float]] = {
     "gamma": (1.0, 1e5),
     "weight": (1e-4, 1.0 - 1e-6),
     "d0": (1e-5, 1.0),
     "lapse": (1e-6, 0.999),
+    "tau": (1e-2, 1e2),
 }
-"""The search box (natural units). d0 is a squared distance in workspace widths squared."""
+"""The search box (natural units). d0 is a squared distance in workspace widths squared;
+at tau = 0.01 a point whose b is 0.51 is marked 98 % of the time (the threshold reader,
+to the precision any study has)."""
 
-DEFAULTS: dict[str, float] = {"gamma": 300.0, "weight": 0.5, "d0": 0.01, "lapse": 0.05}
-"""The first start when none is given: the planner's belief model and a small lapse."""
+DEFAULTS: dict[str, float] = {
+    "gamma": 300.0,
+    "weight": 0.5,
+    "d0": 0.01,
+    "lapse": 0.05,
+    "tau": BERNOULLI_TAU,
+}
+"""The first start when none is given: the planner's belief model, a small lapse and the
+Bernoulli reader."""
 
 PROFILE_DROP = float(stats.chi2.ppf(0.95, 1) / 2.0)  # 1.9207...
-LOG_PARAMETERS = frozenset({"gamma", "d0"})  # optimised as log x; the others as logit x
+LOG_PARAMETERS = frozenset({"gamma", "d0", "tau"})  # optimised as log x; the others as logit x
 
 
 # -- data ------------------------------------------------------------------------------------
@@ -83,12 +108,18 @@ class Block:
     width^2) of each of M points to each of the T demonstrations' paths, in the order
     shown; ``selected`` and ``answered`` (M,): how many answers said "reachable" and how
     many answers there are at each point; ``participants``: who answered (for counting).
+    ``answers`` (R, M), optional: the same answers person by person (1.0 "reachable",
+    0.0 not, NaN not answered), ``rows`` naming each row's person; the participant-level
+    intervals need them (a person's answers are not independent draws), the estimates
+    only the counts.
     """
 
     distances: np.ndarray
     selected: np.ndarray
     answered: np.ndarray
     participants: frozenset[str] = frozenset()
+    answers: np.ndarray | None = None
+    rows: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         d = np.asarray(self.distances, dtype=float)
@@ -104,7 +135,28 @@ class Block:
         object.__setattr__(self, "distances", d)
         object.__setattr__(self, "selected", k)
         object.__setattr__(self, "answered", n)
-        object.__setattr__(self, "participants", frozenset(self.participants))
+        rows = tuple(str(r) for r in self.rows)
+        if self.answers is not None:
+            a = np.asarray(self.answers, dtype=float)
+            if a.ndim != 2 or a.shape[1] != m or len(rows) != a.shape[0]:
+                raise ValueError(
+                    f"answers: expected shape (len(rows), {m}) = ({len(rows)}, {m}), got {a.shape}"
+                )
+            given = ~np.isnan(a)
+            if np.any(given & (a != 0.0) & (a != 1.0)):
+                raise ValueError("answers: expected 1.0, 0.0 or NaN")
+            if not (
+                np.array_equal(given.sum(axis=0), n)
+                and np.array_equal(np.where(given, a, 0.0).sum(axis=0), k)
+            ):
+                raise ValueError("answers: their counts differ from selected and answered")
+            if len(set(rows)) != len(rows):
+                raise ValueError("rows: a person has one row per block")
+            object.__setattr__(self, "answers", a)
+        elif rows:
+            raise ValueError("rows: expected with answers only")
+        object.__setattr__(self, "rows", rows)
+        object.__setattr__(self, "participants", frozenset(self.participants) | set(rows))
 
     @property
     def n_demos(self) -> int:
@@ -124,6 +176,34 @@ def path_distances(paths: Sequence[np.ndarray], points: np.ndarray, scale: float
     return np.vstack([squared_distance_to_path(points, p) / scale**2 for p in paths])
 
 
+def block_of(
+    distances: np.ndarray,
+    answers: np.ndarray | Sequence[Sequence[bool]] | Sequence[bool],
+    participants: Iterable[str] = (),
+) -> Block:
+    """A block from ``distances`` (T, M) (:func:`path_distances`) and ``answers``: (M,) for
+    one person or (R, M) for R people who watched the same paths, True = "reachable"; a
+    NaN (float input) is a point not answered. ``participants``: one name per row of
+    ``answers`` (kept person by person for the participant-level intervals), or none."""
+    d = np.asarray(distances, dtype=float)
+    a = np.asarray(answers, dtype=float)
+    if a.ndim == 1:
+        a = a[None, :]
+    if a.ndim != 2 or d.ndim != 2 or a.shape[1] != d.shape[1]:
+        raise ValueError(f"answers: expected shape (R, {d.shape[-1]}), got {a.shape}")
+    people = tuple(str(p) for p in participants)
+    if people and len(people) != a.shape[0]:
+        raise ValueError(f"participants: expected one per row of answers ({a.shape[0]})")
+    given = ~np.isnan(a)
+    return Block(
+        distances=d,
+        selected=np.where(given, a, 0.0).sum(axis=0),
+        answered=given.sum(axis=0).astype(float),
+        answers=a if people else None,
+        rows=people,
+    )
+
+
 def observe(
     paths: Sequence[np.ndarray],
     points: np.ndarray,
@@ -132,27 +212,16 @@ def observe(
     participants: Iterable[str] = (),
 ) -> Block:
     """A block from demonstration ``paths`` (end-effector paths (K, 2), in the order shown),
-    query ``points`` (M, 2), the workspace width ``scale`` (m) and ``answers``: (M,) for one
-    person or (R, M) for R people who watched the same paths, True = "reachable"; a NaN
-    (float input) is a point not answered."""
-    d = path_distances(paths, points, scale)
-    a = np.asarray(answers, dtype=float)
-    if a.ndim == 1:
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != d.shape[1]:
-        raise ValueError(f"answers: expected shape (R, {d.shape[1]}), got {a.shape}")
-    given = ~np.isnan(a)
-    return Block(
-        distances=d,
-        selected=np.where(given, a, 0.0).sum(axis=0),
-        answered=given.sum(axis=0).astype(float),
-        participants=frozenset(participants),
-    )
+    query ``points`` (M, 2), the workspace width ``scale`` (m) and ``answers`` as in
+    :func:`block_of`."""
+    return block_of(path_distances(paths, points, scale), answers, participants)
 
 
 class _Data:
     """The blocks stacked into one (T_max, M) array with a mask (points without answers
-    dropped), so one likelihood evaluation is a handful of vectorised operations."""
+    dropped), so one likelihood evaluation is a handful of vectorised operations; and,
+    when every block has its answers person by person, those answers one by one
+    (``who``, ``column``, ``answer``), for the participant-level intervals."""
 
     def __init__(self, blocks: Sequence[Block]) -> None:
         blocks = [b for b in blocks if b.n_points > 0]
@@ -174,6 +243,31 @@ class _Data:
         self.n = np.concatenate(ns) if ns else np.zeros(0)
         self.n_points = int(self.n.sum())
         self.participants = frozenset().union(*(b.participants for b in blocks))
+        self.clusters: tuple[str, ...] = ()
+        self.who = self.column = np.zeros(0, dtype=int)
+        self.answer = np.zeros(0)
+        if blocks and all(b.answers is not None for b in blocks):
+            self._by_person(blocks)
+
+    def _by_person(self, blocks: Sequence[Block]) -> None:
+        index: dict[str, int] = {}
+        who, column, answer = [], [], []
+        offset = 0
+        for b in blocks:
+            assert b.answers is not None
+            keep = b.answered > 0
+            columns = np.full(len(keep), -1)
+            columns[keep] = offset + np.arange(int(keep.sum()))
+            offset += int(keep.sum())
+            rows, points = np.nonzero(~np.isnan(b.answers))
+            people = np.array([index.setdefault(name, len(index)) for name in b.rows], dtype=int)
+            who.append(people[rows])
+            column.append(columns[points])
+            answer.append(b.answers[rows, points])
+        self.clusters = tuple(index)
+        self.who = np.concatenate(who)
+        self.column = np.concatenate(column)
+        self.answer = np.concatenate(answer)
 
 
 # -- the likelihood --------------------------------------------------------------------------
@@ -181,39 +275,79 @@ class _Data:
 
 def _log_odds_mixture(
     data: _Data, gamma: float, weight: float, d0: float, prior: float, grad: bool
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """logit b at each point and, if ``grad``, its derivatives (3, M) with respect to
-    (log gamma, logit weight, log d0)."""
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """logit b at each point and, if ``grad``, its derivatives (M,) with respect to
+    log gamma, logit weight and log d0."""
     log_e = -gamma * (data.d - d0)
     log_w, log_1w = math.log(weight), math.log1p(-weight)
     ell = np.logaddexp(log_w + log_e, log_1w)  # log L, L = w exp(-gamma (d - d0)) + 1 - w
     x = special.logit(prior) + np.sum(ell * data.mask, axis=0)
     if not grad:
-        return x, None
+        return x, {}
     r = np.exp(log_w + log_e - ell) * data.mask  # w E / L, the share of the kernel in L
-    dx = np.vstack(
-        [
-            np.sum(-gamma * (data.d - d0) * r, axis=0),  # d/d log gamma
-            np.sum(r - weight * data.mask, axis=0),  # d/d logit w
-            np.sum(gamma * d0 * r, axis=0),  # d/d log d0
-        ]
-    )
-    return x, dx
+    return x, {
+        "gamma": np.sum(-gamma * (data.d - d0) * r, axis=0),
+        "weight": np.sum(r - weight * data.mask, axis=0),
+        "d0": np.sum(gamma * d0 * r, axis=0),
+    }
 
 
-def _log_b_noisy_or(
+LOG_2 = math.log(2.0)
+
+
+def _log_odds_noisy_or(
     data: _Data, gamma: float, grad: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """log b, log (1 - b) and, if ``grad``, d log(1 - b) / d log gamma, of shape (M,)."""
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """logit b at each point and, if ``grad``, its derivative (M,) with respect to
+    log gamma."""
     gd = np.maximum(gamma * data.d, 1e-300)
-    log_1k = np.log(-np.expm1(-gd))  # log (1 - k), k = exp(-gamma d)
+    # log (1 - k), k = exp(-gamma d), accurate at both ends (Maechler's log1mexp): a point
+    # far from every path keeps its tiny b, which tau < 1 would otherwise round to 0
+    near = gd <= LOG_2
+    log_1k = np.where(
+        near,
+        np.log(-np.expm1(-np.minimum(gd, LOG_2))),
+        np.log1p(-np.exp(-np.maximum(gd, LOG_2))),
+    )
     s = np.sum(log_1k * data.mask, axis=0)  # log (1 - b)
     log_b = np.log(-np.expm1(np.minimum(s, -1e-300)))
+    x = log_b - s
     if not grad:
-        return log_b, s, None
-    # d log(1 - k) / d log gamma = gamma d k / (1 - k)
+        return x, {}
+    # d log(1 - k) / d log gamma = gamma d k / (1 - k); with s = log(1 - b),
+    # d logit b / ds = -1 / b
     ds = np.sum(gd * np.exp(-gd) / -np.expm1(-gd) * data.mask, axis=0)
-    return log_b, s, ds
+    return x, {"gamma": -ds * np.exp(-log_b)}
+
+
+def _log_odds(
+    data: _Data, kind: str, values: Mapping[str, float], prior: float, grad: bool
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    if kind == "mixture":
+        return _log_odds_mixture(data, values["gamma"], values["weight"], values["d0"], prior, grad)
+    return _log_odds_noisy_or(data, values["gamma"], grad)
+
+
+def _points(
+    data: _Data, kind: str, values: Mapping[str, float], prior: float, grad: bool
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """log p and log (1 - p) at each point, p = lapse / 2 + (1 - lapse) s(logit b / tau),
+    and, if ``grad``, dp with respect to each parameter's transformed value, (M,) each."""
+    lapse, tau = values["lapse"], values["tau"]
+    x, dx = _log_odds(data, kind, values, prior, grad)
+    u = x / tau
+    log_s, log_1s = special.log_expit(u), special.log_expit(-u)
+    log_half_lapse, log_keep = math.log(lapse / 2.0), math.log1p(-lapse)
+    log_p = np.logaddexp(log_half_lapse, log_keep + log_s)
+    log_q = np.logaddexp(log_half_lapse, log_keep + log_1s)
+    if not grad:
+        return log_p, log_q, {}
+    dp_du = (1.0 - lapse) * np.exp(log_s + log_1s)  # (1 - lapse) s (1 - s)
+    dp = {name: dp_du * dxi / tau for name, dxi in dx.items()}
+    # d/d logit lapse = lapse (1 - lapse) (1/2 - s); d u / d log tau = -u
+    dp["lapse"] = lapse * (1.0 - lapse) * (0.5 - np.exp(log_s))
+    dp["tau"] = -dp_du * u
+    return log_p, log_q, dp
 
 
 def _evaluate(
@@ -221,37 +355,36 @@ def _evaluate(
 ) -> tuple[float, dict[str, float]]:
     """The log-likelihood and, if ``grad``, its derivatives with respect to each parameter's
     transformed value (log or logit)."""
-    lapse = values["lapse"]
-    log_half_lapse = math.log(lapse / 2.0)
-    log_keep = math.log1p(-lapse)
-    if kind == "mixture":
-        x, dx = _log_odds_mixture(
-            data, values["gamma"], values["weight"], values["d0"], prior, grad
-        )
-        log_b, log_1b = special.log_expit(x), special.log_expit(-x)
-    else:
-        log_b, log_1b, ds = _log_b_noisy_or(data, values["gamma"], grad)
-    log_p = np.logaddexp(log_half_lapse, log_keep + log_b)
-    log_q = np.logaddexp(log_half_lapse, log_keep + log_1b)
+    log_p, log_q, dp = _points(data, kind, values, prior, grad)
     k, n = data.k, data.n
     ll = float(np.sum(k * log_p + (n - k) * log_q))
     if not grad:
         return ll, {}
     dll_dp = k * np.exp(-log_p) - (n - k) * np.exp(-log_q)  # d/dp of k log p + (n-k) log(1-p)
-    out: dict[str, float] = {}
-    # p = lapse / 2 + (1 - lapse) b; d/d logit lapse = lapse (1 - lapse) (1/2 - b)
-    b = np.exp(log_b)
-    out["lapse"] = float(np.sum(dll_dp * (0.5 - b))) * lapse * (1.0 - lapse)
-    if kind == "mixture":
-        assert dx is not None
-        dp_dx = (1.0 - lapse) * np.exp(log_b + log_1b)  # (1 - lapse) b (1 - b)
-        g = np.sum(dx * (dll_dp * dp_dx), axis=1)  # not a matmul: no BLAS threads
-        out["gamma"], out["weight"], out["d0"] = (float(v) for v in g)
-    else:
-        assert ds is not None
-        # b = 1 - exp(s): db = -(1 - b) ds
-        out["gamma"] = float(np.sum(dll_dp * (1.0 - lapse) * -np.exp(log_1b) * ds))
-    return ll, out
+    # sums, not a matmul: no BLAS threads
+    return ll, {name: float(np.sum(dll_dp * d)) for name, d in dp.items()}
+
+
+def _participant_scores(
+    data: _Data, kind: str, values: Mapping[str, float], prior: float, names: Sequence[str]
+) -> np.ndarray:
+    """(P, K): each participant's score, the derivative of their own answers'
+    log-likelihood with respect to ``names`` (transformed), at ``values``."""
+    log_p, log_q, dp = _points(data, kind, values, prior, grad=True)
+    y, at = data.answer, data.column
+    per_answer = y * np.exp(-log_p[at]) - (1.0 - y) * np.exp(-log_q[at])
+    n_people = len(data.clusters)
+    return np.column_stack(
+        [
+            np.bincount(data.who, weights=per_answer * dp[name][at], minlength=n_people)
+            for name in names
+        ]
+    ).reshape(n_people, len(names))
+
+
+def _with_response(values: Mapping[str, float]) -> dict[str, float]:
+    """``values`` with the Bernoulli reader's tau = 1 where none is given."""
+    return {"tau": BERNOULLI_TAU, **values}
 
 
 def log_likelihood(
@@ -261,34 +394,21 @@ def log_likelihood(
     prior: float = 0.5,
 ) -> float:
     """The log-likelihood of the answers under the parameters ``values`` (every parameter of
-    :data:`PARAMETERS` for ``kind``)."""
+    :data:`PARAMETERS` for ``kind``; without ``tau``, the Bernoulli reader's tau = 1)."""
     _check_kind(kind)
-    return _evaluate(_Data(observations), kind, values, prior, grad=False)[0]
+    return _evaluate(_Data(observations), kind, _with_response(values), prior, grad=False)[0]
 
 
 def selection_probability(
     block: Block, values: Mapping[str, float], kind: str = "mixture", prior: float = 0.5
 ) -> np.ndarray:
-    """p(x) = (1 - lapse) b(x) + lapse / 2 at each of the block's points, (M,)."""
+    """p(x) = lapse / 2 + (1 - lapse) s(logit b(x) / tau) at each of the block's points,
+    (M,) (without ``tau`` in ``values``, tau = 1: (1 - lapse) b(x) + lapse / 2)."""
     _check_kind(kind)
-    data = _Data(
-        [
-            Block(
-                block.distances,
-                np.zeros(block.distances.shape[1]),
-                np.ones(block.distances.shape[1]),
-            )
-        ]
-    )
-    if kind == "mixture":
-        x, _ = _log_odds_mixture(
-            data, values["gamma"], values["weight"], values["d0"], prior, False
-        )
-        b = special.expit(x)
-    else:
-        b = np.exp(_log_b_noisy_or(data, values["gamma"], False)[0])
-    lapse = values["lapse"]
-    return np.asarray((1.0 - lapse) * b + lapse / 2.0)
+    m = block.distances.shape[1]
+    data = _Data([Block(block.distances, np.zeros(m), np.ones(m))])
+    log_p, _log_q, _ = _points(data, kind, _with_response(values), prior, grad=False)
+    return np.asarray(np.exp(log_p))
 
 
 # -- the fit ---------------------------------------------------------------------------------
@@ -352,7 +472,8 @@ class ParameterFit:
 
     ``ci95`` is None for a fixed parameter or when no intervals were asked for;
     ``open_ends`` names the ends ("lower", "upper") where the interval reached the search
-    bound (:data:`BOUNDS`) without the profile dropping by 1.92: unbounded by the data.
+    bound (:data:`BOUNDS`) without the profile dropping by its target (1.92, times the
+    participant-level factor): unbounded by the data.
     """
 
     estimate: float
@@ -381,16 +502,19 @@ class Fit:
     n_points: int  # answers (Bernoulli draws)
     log_likelihood: float
     converged: bool
-    intervals: str  # "profile" or "none"
+    intervals: str  # "adjusted profile", "profile" or "none"
     seconds: float
     n_evaluations: int
     notes: tuple[str, ...] = field(default_factory=tuple)
+    # per parameter, the participant-level factor on the profile's drop (empty: none)
+    interval_factors: dict[str, float] = field(default_factory=dict)
 
     def values(self) -> dict[str, float]:
         return {name: p.estimate for name, p in self.parameters.items()}
 
     def model(self) -> BeliefModel:
-        """The fitted belief model (no lapse: that is the answers' noise, not the belief)."""
+        """The fitted belief model (no lapse or tau: those are how answers are read from the
+        belief, not the belief)."""
         v = self.values()
         fields = {k: v[k] for k in ("gamma", "d0", "weight") if k in v}
         return make_model(self.kind, prior=self.prior, **fields)
@@ -407,6 +531,7 @@ class Fit:
             "intervals": self.intervals,
             "seconds": self.seconds,
             "n_evaluations": self.n_evaluations,
+            "interval_factors": dict(self.interval_factors),
             "notes": list(self.notes),
         }
 
@@ -497,6 +622,7 @@ def _starts(
         "weight": (-2.0, 2.5),
         "d0": (math.log(1e-3), math.log(0.1)),
         "lapse": (float(special.logit(0.01)), float(special.logit(0.3))),
+        "tau": (math.log(0.03), math.log(3.0)),
     }
     out = [np.array([_to_z(n, first[n]) for n in free])]
     if n_starts > 1 and free:
@@ -528,23 +654,27 @@ def fit(
     start: Mapping[str, float] | None = None,
     n_starts: int = 6,
     intervals: bool = True,
+    robust: bool = True,
     bounds: Mapping[str, tuple[float, float]] | None = None,
 ) -> Fit:
-    """Maximum-likelihood estimates of the belief model's parameters and the lapse rate.
+    """Maximum-likelihood estimates of the belief model's parameters, the lapse rate and
+    the sharpness tau.
 
     ``observations``: :class:`Block` values (see :func:`observe`). ``kind``: the belief
-    model (``"mixture"``: gamma, weight, d0, lapse; ``"noisy_or"``: gamma, lapse); ``prior``
-    (b0) is never fitted. ``fixed``: parameters held at the given values (the rest are
-    fitted). ``start``: the first start (default :data:`DEFAULTS`), followed by
-    ``n_starts - 1`` spread starts. ``intervals``: 95 % profile-likelihood intervals (the
-    slow part); the fast path, e.g. for one person's answers between demonstrations, is
-    ``intervals=False, n_starts=1, start=<the previous fit's values>``. ``bounds``:
-    replaces entries of :data:`BOUNDS`.
+    model (``"mixture"``: gamma, weight, d0; ``"noisy_or"``: gamma), with the response's
+    lapse and tau; ``prior`` (b0) is never fitted. ``fixed``: parameters held at the given
+    values (the rest are fitted; ``{"tau": 1}`` is the Bernoulli reader). ``start``: the
+    first start (default :data:`DEFAULTS`), followed by ``n_starts - 1`` spread starts.
+    ``intervals``: 95 % profile-likelihood intervals (the slow part); ``robust``: their
+    drop widened by the participant-level sandwich (module docstring) when the blocks
+    carry their answers person by person. The fast path, e.g. for one person's answers
+    between demonstrations, is ``intervals=False, n_starts=1, start=<the previous fit's
+    values>``. ``bounds``: replaces entries of :data:`BOUNDS`.
 
     Raises :class:`FitError` when there are no answers or the request is inconsistent.
     """
     with _one_blas_thread():
-        return _fit(observations, kind, prior, fixed, start, n_starts, intervals, bounds)
+        return _fit(observations, kind, prior, fixed, start, n_starts, intervals, robust, bounds)
 
 
 def _fit(
@@ -555,6 +685,7 @@ def _fit(
     start: Mapping[str, float] | None,
     n_starts: int,
     intervals: bool,
+    robust: bool,
     bounds: Mapping[str, tuple[float, float]] | None,
 ) -> Fit:
     started = time.perf_counter()
@@ -585,11 +716,23 @@ def _fit(
 
     notes: list[str] = []
     results: dict[str, ParameterFit] = {}
+    adjustment: dict[str, float] = {}
+    method = "none"
     if intervals:
         # A profile that climbs above the maximum means a start missed it: move there and
         # profile again (rarely more than once).
         for _ in range(3):
-            found, better = _profile_all(problem, free, best_z, best_ll)
+            interior, v_model, flat = _curvature(problem, free, best_z)
+            adjustment, why = (
+                _adjustment(problem, free, best_z, interior, v_model) if robust else ({}, None)
+            )
+            if adjustment and flat:
+                why = (
+                    f"{', '.join(flat)}: not adjusted for the participants (the likelihood "
+                    "is flat there at the maximum); held at the estimate for the others'"
+                )
+            steps = _wald_steps(interior, v_model, adjustment)
+            found, better = _profile_all(problem, free, best_z, best_ll, adjustment, steps)
             if better is None:
                 results = found
                 break
@@ -598,6 +741,9 @@ def _fit(
         else:
             results = found
             notes.append("the maximum moved during profiling; intervals may be approximate")
+        method = "adjusted profile" if adjustment else "profile"
+        if robust and why:
+            notes.append(why)
     estimate = problem.values(best_z, free)
     for name in names:
         if name in fixed:
@@ -614,11 +760,103 @@ def _fit(
         n_points=data.n_points,
         log_likelihood=best_ll,
         converged=converged,
-        intervals="profile" if intervals else "none",
+        intervals=method,
         seconds=time.perf_counter() - started,
         n_evaluations=problem.evaluations,
         notes=tuple(notes),
+        interval_factors=dict(adjustment),
     )
+
+
+HESSIAN_STEP = 1e-4  # central differences of the analytic gradient, transformed units
+AT_BOUND = 1e-6  # transformed units: a parameter this close to its bound is on it
+
+
+def _curvature(
+    problem: _Problem, free: Sequence[str], z_hat: np.ndarray
+) -> tuple[list[str], np.ndarray | None, list[str]]:
+    """The free parameters inside their bounds at ``z_hat`` whose observed information is
+    positive definite, its inverse over them, and those left out for it.
+
+    The information is the Hessian of -LL by central differences of the analytic
+    gradient (transformed units, the bound parameters held). Where it is singular, the
+    parameter that weighs most in its flattest direction is held at its estimate and left
+    out, until what remains is positive definite (None when nothing does)."""
+    names = [
+        name
+        for j, name in enumerate(free)
+        if problem.z_bounds[name][0] + AT_BOUND < z_hat[j] < problem.z_bounds[name][1] - AT_BOUND
+    ]
+    if not names:
+        return names, None, []
+    values = problem.values(z_hat, free)
+    objective = problem.objective(names, {n: values[n] for n in free if n not in names})
+    z = np.array([z_hat[free.index(n)] for n in names])
+    h = np.zeros((len(names), len(names)))
+    for j in range(len(names)):
+        step = np.zeros(len(names))
+        step[j] = HESSIAN_STEP
+        h[:, j] = (objective(z + step)[1] - objective(z - step)[1]) / (2.0 * HESSIAN_STEP)
+    h = 0.5 * (h + h.T)
+    kept, dropped = list(range(len(names))), []
+    while kept:
+        sub = h[np.ix_(kept, kept)]
+        try:
+            np.linalg.cholesky(sub)
+        except np.linalg.LinAlgError:
+            _w, vectors = np.linalg.eigh(sub)
+            worst = kept[int(np.argmax(np.abs(vectors[:, 0])))]
+            kept.remove(worst)
+            dropped.append(names[worst])
+            continue
+        return [names[j] for j in kept], np.linalg.inv(sub), dropped
+    return [], None, dropped
+
+
+def _adjustment(
+    problem: _Problem,
+    free: Sequence[str],
+    z_hat: np.ndarray,
+    names: Sequence[str],
+    v_model: np.ndarray | None,
+) -> tuple[dict[str, float], str | None]:
+    """Each free parameter's factor c >= 1 on the profile's drop: the participant-level
+    sandwich variance over the model's, (H^-1 J H^-1)_jj / (H^-1)_jj, with H the observed
+    information over ``names`` (``v_model`` = H^-1, :func:`_curvature`) and
+    J = P / (P - 1) sum_i s_i s_i^T over the P participants' scores s_i, in transformed
+    units; a parameter outside ``names`` (on its bound, or one the data hardly determine)
+    keeps c = 1 and is held at its estimate for the others'. Empty, with the reason,
+    when the answers are not known person by person."""
+    data = problem.data
+    if len(data.clusters) < 2:
+        return {}, (
+            "intervals not adjusted for the participants (their answers are not known "
+            "person by person, or there is only one)"
+        )
+    factors = {name: 1.0 for name in free}
+    if not names or v_model is None:
+        return factors, None
+    values = problem.values(z_hat, free)
+    scores = _participant_scores(data, problem.kind, values, problem.prior, names)
+    n = len(data.clusters)
+    v_robust = v_model @ (n / (n - 1.0) * scores.T @ scores) @ v_model
+    for j, name in enumerate(names):
+        factors[name] = max(1.0, float(v_robust[j, j] / v_model[j, j]))
+    return factors, None
+
+
+def _wald_steps(
+    names: Sequence[str], v_model: np.ndarray | None, adjustment: Mapping[str, float]
+) -> dict[str, float]:
+    """Each parameter's Wald half-width (transformed units, the adjustment applied): where
+    its profile is expected to cross the target, the first step of the search for it."""
+    if v_model is None:
+        return {}
+    z95 = math.sqrt(2.0 * PROFILE_DROP)
+    return {
+        name: z95 * math.sqrt(adjustment.get(name, 1.0) * float(v_model[j, j]))
+        for j, name in enumerate(names)
+    }
 
 
 WEAK_RATIO = 10.0  # gamma, d0: an interval wider than this factor is weak identification
@@ -643,15 +881,25 @@ def _weakness(name: str, parameter: ParameterFit) -> list[str]:
 
 
 def _profile_all(
-    problem: _Problem, free: Sequence[str], z_hat: np.ndarray, ll_hat: float
+    problem: _Problem,
+    free: Sequence[str],
+    z_hat: np.ndarray,
+    ll_hat: float,
+    adjustment: Mapping[str, float],
+    steps: Mapping[str, float],
 ) -> tuple[dict[str, ParameterFit], tuple[np.ndarray, float] | None]:
-    """Each free parameter's interval; or a better maximum (z, LL) if the profile met one."""
+    """Each free parameter's interval, where its profile has dropped by 1.92 times its
+    ``adjustment`` (1 where none), searched from its Wald half-width ``steps`` where
+    known; or a better maximum (z, LL) if the profile met one."""
     out: dict[str, ParameterFit] = {}
     for j, name in enumerate(free):
         ends: list[float] = []
         open_ends: list[str] = []
+        drop = PROFILE_DROP * adjustment.get(name, 1.0)
         for side in ("lower", "upper"):
-            end, better = _profile_end(problem, free, j, z_hat, ll_hat, side)
+            end, better = _profile_end(
+                problem, free, j, z_hat, ll_hat, side, drop, steps.get(name, 0.05)
+            )
             if better is not None:
                 return out, better
             if end is None:
@@ -667,6 +915,9 @@ def _profile_all(
     return out, None
 
 
+PROFILE_LL_TOLERANCE = 1e-3  # an interval's end: where the profile is this close to its target
+
+
 def _profile_end(
     problem: _Problem,
     free: Sequence[str],
@@ -674,17 +925,22 @@ def _profile_end(
     z_hat: np.ndarray,
     ll_hat: float,
     side: str,
+    drop: float = PROFILE_DROP,
+    first_step: float = 0.05,
     xtol: float = 1e-4,
 ) -> tuple[float | None, tuple[np.ndarray, float] | None]:
-    """Where parameter ``j``'s profile log-likelihood falls to ``ll_hat - 1.92`` on ``side``
+    """Where parameter ``j``'s profile log-likelihood falls to ``ll_hat - drop`` on ``side``
     (transformed units; None if it stays above up to the bound), or a better maximum.
 
-    Steps outward from the estimate, doubling, then bisects between the last value above
-    the target and the first below; each inner maximisation starts from the optimum of
-    the nearest value already known to be above the target (a continuation path)."""
+    Steps outward from the estimate (``first_step``, then doubling) until the profile is
+    below the target, then closes in on the crossing by false position (the Illinois
+    variant: an end kept twice has its value halved, so neither end sticks) until the
+    profile is within :data:`PROFILE_LL_TOLERANCE` of the target or the bracket is
+    narrower than ``xtol``. Each inner maximisation starts from the optimum of the
+    nearest value known to be above the target (a continuation path)."""
     name = free[j]
     others = [n for n in free if n != name]
-    target = ll_hat - PROFILE_DROP
+    target = ll_hat - drop
     sign = -1.0 if side == "lower" else 1.0
     bound = problem.z_bounds[name][0 if side == "lower" else 1]
 
@@ -695,10 +951,10 @@ def _profile_end(
     def better(zj: float, rest: np.ndarray, ll: float) -> tuple[np.ndarray, float]:
         return np.insert(rest, j, zj), ll
 
-    inside, inside_rest = float(z_hat[j]), np.delete(z_hat, j)
+    inside, inside_rest, f_inside = float(z_hat[j]), np.delete(z_hat, j), drop
     if sign * (bound - inside) <= 0:
         return None, None  # the estimate is on the bound
-    step = 0.05
+    step = max(first_step, 10.0 * xtol)
     while True:
         trial = inside + sign * step
         at_bound = sign * (trial - bound) >= 0
@@ -708,21 +964,35 @@ def _profile_end(
         if ll > ll_hat + 1e-3:
             return None, better(trial, rest, ll)
         if ll < target:
-            crossed = trial
+            crossed, f_crossed = trial, ll - target
             break
         if at_bound:
             return None, None
-        inside, inside_rest = trial, rest
+        inside, inside_rest, f_inside = trial, rest, ll - target
         step *= 2.0
+    kept = ""
     while abs(crossed - inside) > xtol:
-        middle = 0.5 * (inside + crossed)
+        middle = crossed - f_crossed * (crossed - inside) / (f_crossed - f_inside)
+        # never at (or too near) an end of the bracket
+        lo, hi = sorted((inside, crossed))
+        margin = 0.01 * (hi - lo)
+        middle = min(max(middle, lo + margin), hi - margin)
         ll, rest = profile(middle, inside_rest)
         if ll > ll_hat + 1e-3:
             return None, better(middle, rest, ll)
-        if ll >= target:
-            inside, inside_rest = middle, rest
+        f = ll - target
+        if abs(f) < PROFILE_LL_TOLERANCE:
+            return middle, None
+        if f > 0:
+            inside, inside_rest, f_inside = middle, rest, f
+            if kept == "inside":
+                f_crossed *= 0.5
+            kept = "inside"
         else:
-            crossed = middle
+            crossed, f_crossed = middle, f
+            if kept == "crossed":
+                f_inside *= 0.5
+            kept = "crossed"
     return 0.5 * (inside + crossed), None
 
 

@@ -346,6 +346,7 @@ def start_pilot(
         body.n,
         body.seed,
         settings.secret_key,
+        body.response,
     )
     return {"started": started, **pilot.RUNS.status(session)}
 

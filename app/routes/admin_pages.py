@@ -209,10 +209,11 @@ def start_pilot(
     current: CurrentBundle,
     csrf: Annotated[str, Form()] = "",
     n: Annotated[str, Form()] = "30",
+    response: Annotated[str, Form()] = "threshold",
 ) -> Response:
     _check_csrf(admin, csrf)
     try:
-        body = PilotIn.model_validate({"n": n})
+        body = PilotIn.model_validate({"n": n, "response": response})
     except ValidationError as exc:
         raise HTTPException(422, _form_error(exc)) from None
     pilot.start_pilot(
@@ -222,6 +223,7 @@ def start_pilot(
         body.n,
         None,
         settings.secret_key,
+        body.response,
     )
     return RedirectResponse("/admin", status_code=303)
 

@@ -24,7 +24,7 @@ import logging
 import multiprocessing
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -209,27 +209,38 @@ def stop() -> None:
 # -- the stored demonstrations ----------------------------------------------------------------
 
 
-def _demo_of(row: Any, fallback: Demo) -> Demo:
+def _planned_demo(row: Any) -> Demo | None:
     if row is not None and row.status == "planned" and row.demo:
         try:
             return Demo.from_json(row.demo, f"planned demo {row.demo_index}")
         except BundleError:
             log.exception("a stored planned demo cannot be read; serving the fallback")
-    return fallback
+    return None
+
+
+def was_planned(row: Any) -> bool:
+    """Whether the ``planned_demo`` row's own demonstration is the one served."""
+    return _planned_demo(row) is not None
+
+
+def demos_shown(belief: Sequence[Demo], rows: Mapping[int, Any]) -> list[Demo]:
+    """An adaptive participant's T demonstrations of a robot, from the bundle's ``belief``
+    demonstrations and the participant's ``planned_demo`` rows by demonstration index:
+    the planned ones where planned, the bundle's belief demonstrations elsewhere (the
+    first, the fallbacks, and those not reached yet)."""
+    return [belief[0], *(_planned_demo(rows.get(t)) or belief[t] for t in range(1, len(belief)))]
 
 
 def demos(db: Connection, participant: ParticipantState, robot: RobotView) -> list[Demo]:
-    """The participant's T demonstrations of ``robot``: for the adaptive condition the
-    planned ones where planned, the bundle's belief demonstrations elsewhere (the first,
-    the fallbacks, and those not reached yet); the condition's own otherwise."""
+    """The participant's T demonstrations of ``robot``: for the adaptive condition
+    :func:`demos_shown`; the condition's own otherwise."""
     if participant.condition != ADAPTIVE:
         return list(robot.stimuli.demos(participant.condition))
-    belief = list(robot.stimuli.demos("belief"))
     rows = {
         r.demo_index: r
         for r in db.execute(_ROWS, {"participant_id": participant.id, "robot": robot.name})
     }
-    return [belief[0], *(_demo_of(rows.get(t), belief[t]) for t in range(1, len(belief)))]
+    return demos_shown(robot.stimuli.demos("belief"), rows)
 
 
 def probes_of(db: Connection, participant: ParticipantState, robot: str) -> dict[int, set[int]]:

@@ -3,9 +3,13 @@
 ``python -m app fit-human``.
 
 Each participant's estimate of a robot is read from the stored estimate rows (one per
-query point, selected or not) and paired with the demonstrations of the participant's
-condition in the participant's own stimulus set; participants who watched the same
-demonstrations share one block of :mod:`planner.humanfit`. The participants are the
+query point, selected or not) and paired with the demonstrations the participant saw:
+their condition's in their own stimulus set, or, in the adaptive condition, the ones
+planned live for them (``planned_demo``; the bundle's belief demonstration where a plan
+fell back, as :func:`app.services.adaptive.demos_shown` serves them). Participants who
+watched the same demonstrations share one block of :mod:`planner.humanfit` (an adaptive
+participant has a block of their own), which keeps each person's answers for the
+participant-level intervals. The participants are the
 analysis's selection (:class:`app.services.observations.Selection`: ``?mode=`` and
 ``?include=``, excluded participants never), optionally one robot and one condition.
 The fit is memoised on the data's fingerprint, as the analysis is.
@@ -15,8 +19,8 @@ from __future__ import annotations
 
 import threading
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
@@ -24,7 +28,8 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.models import Estimate
+from app.models import Estimate, PlannedDemo
+from app.services import adaptive
 from app.services.observations import (
     IN_CHUNK,
     Selection,
@@ -32,15 +37,20 @@ from app.services.observations import (
     ground_truth,
     selected_participants,
 )
+from app.services.simulated import SimulatedEstimate
+from app.vocabulary import ADAPTIVE
 from planner import humanfit
 from planner.belief import BeliefModel
 from planner.humanfit import Block, Fit, FitError
-from planner.stimuli import RobotStimuli
+from planner.stimuli import Bundle, Demo, RobotStimuli
 
-PARAMETERS = humanfit.PARAMETERS["mixture"]  # gamma, weight, d0, lapse
+PARAMETERS = humanfit.PARAMETERS["mixture"]  # gamma, weight, d0, lapse, tau
 METHOD = (
     "maximum likelihood: each query point selected with probability "
-    "(1 - lapse) b(x) + lapse / 2; 95 % profile-likelihood intervals (a 1.92 drop)"
+    "lapse / 2 + (1 - lapse) s(logit b(x) / tau) (tau = 1: with probability b(x); "
+    "tau -> 0: where b(x) > 0.5); 95 % profile-likelihood intervals, the 1.92 drop widened "
+    "by each parameter's participant-level sandwich factor (a person's answers are not "
+    "independent draws)"
 )
 
 
@@ -60,20 +70,22 @@ class HumanModel:
 
 # -- the data --------------------------------------------------------------------------------
 
-_distances: dict[tuple[int, str, str], np.ndarray] = {}
+_distances: dict[tuple[Any, ...], np.ndarray] = {}
 _distances_lock = threading.Lock()
+_DISTANCES_MAX = 4096  # entries of (T, M) floats: 4 x 36 for A and B
 
 
-def _demo_distances(set_id: int, robot: RobotStimuli, condition: str) -> np.ndarray:
-    """(T, M): the robot's query points to the condition's demos (a stored set never
-    changes, so once per process)."""
-    key = (set_id, robot.name, condition)
+def _demo_distances(key: tuple[Any, ...], robot: RobotStimuli, demos: Sequence[Demo]) -> np.ndarray:
+    """(T, M): the robot's query points to ``demos``, remembered under ``key`` (a stored
+    set's demonstrations, and a completed participant's planned ones, never change)."""
     with _distances_lock:
         cached = _distances.get(key)
     if cached is None:
-        paths = [d.path for d in robot.demos(condition)]
+        paths = [d.path for d in demos]
         cached = humanfit.path_distances(paths, robot.query_array(), robot.workspace_width)
         with _distances_lock:
+            if len(_distances) >= _DISTANCES_MAX:
+                _distances.clear()
             _distances[key] = cached
     return cached
 
@@ -94,51 +106,123 @@ def _estimate_rows(
     return rows
 
 
+def _planned_rows(session: Session, ids: Sequence[int]) -> dict[tuple[int, str], dict[int, Any]]:
+    """The adaptive participants' planned-demonstration rows, by (participant, robot) and
+    demonstration index."""
+    out: dict[tuple[int, str], dict[int, Any]] = defaultdict(dict)
+    ordered = sorted(ids)
+    for i in range(0, len(ordered), IN_CHUNK):
+        query = select(
+            PlannedDemo.participant_id,
+            PlannedDemo.robot,
+            PlannedDemo.demo_index,
+            PlannedDemo.status,
+            PlannedDemo.demo,
+        ).where(PlannedDemo.participant_id.in_(ordered[i : i + IN_CHUNK]))
+        for row in session.execute(query):
+            out[(int(row.participant_id), str(row.robot))][int(row.demo_index)] = row
+    return out
+
+
+@dataclass
+class _Answers:
+    """Answers of the people who watched the same demonstrations of one robot."""
+
+    robot: RobotStimuli
+    demos: Sequence[Demo]
+    distances_key: tuple[Any, ...]
+    given: dict[str, dict[int, bool]] = field(default_factory=dict)  # person: {index: selected}
+
+    def block(self) -> Block:
+        distances = _demo_distances(self.distances_key, self.robot, self.demos)
+        m = distances.shape[1]
+        table = np.full((len(self.given), m), np.nan)
+        for row, chosen in enumerate(self.given.values()):
+            for index, selected in chosen.items():
+                if 0 <= index < m:
+                    table[row, index] = float(selected)
+        return humanfit.block_of(distances, table, list(self.given))
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """The selection's estimates as fitting blocks, what they came from, and what they say
+    about themselves (:attr:`notes`)."""
+
+    blocks: list[Block]
+    truth: dict[int, Any]  # the stimulus sets' robots by set id
+    notes: tuple[str, ...] = ()
+
+
 def blocks_of(
     session: Session,
     selection: Selection,
     robot: str | None = None,
     condition: str | None = None,
-) -> tuple[list[Block], dict[int, Any]]:
-    """The selection's estimates as fitting blocks (one per stimulus set x robot x
-    condition), and the stimulus sets' robots by set id."""
+) -> Blocks:
+    """The selection's estimates as fitting blocks: one per stimulus set x robot x
+    condition, each person with the demonstrations of their condition; an adaptive
+    participant's block holds them alone, with the demonstrations shown to them (the
+    planned ones, the bundle's belief demonstrations where a plan fell back)."""
     people = [
         p
         for p in selected_participants(session, selection)
         if condition is None or p.condition == condition
     ]
     if not people:
-        return [], {}
+        return Blocks([], {})
     truth = ground_truth(session, {p.stimulus_set_id for p in people})
     by_id = {p.id: p for p in people}
-    # answers[(set, robot, condition)][participant] = {query index: selected}
-    answers: dict[tuple[int, str, str], dict[str, dict[int, bool]]] = defaultdict(dict)
+    adaptive_ids = [p.id for p in people if p.condition == ADAPTIVE]
+    planned = _planned_rows(session, adaptive_ids) if adaptive_ids else {}
+    groups: dict[tuple[Any, ...], _Answers] = {}
+    n_adaptive: set[str] = set()
+    fallbacks = shown_planned = 0
     for pid, robot_name, index, selected in _estimate_rows(session, list(by_id), robot):
         p = by_id[pid]
-        key = (p.stimulus_set_id, robot_name, p.condition)
-        answers[key].setdefault(p.public_id, {})[index] = selected
-    blocks = []
-    for (set_id, robot_name, cond), given in sorted(answers.items()):
-        stimuli = truth.get(set_id, {}).get(robot_name)
+        stimuli = truth.get(p.stimulus_set_id, {}).get(robot_name)
         if stimuli is None:
             continue  # an estimate of a robot the set does not have: nothing to pair it with
-        distances = _demo_distances(set_id, stimuli, cond)
-        m = distances.shape[1]
-        table = np.full((len(given), m), np.nan)
-        for row, chosen in enumerate(given.values()):
-            for index, selected in chosen.items():
-                if 0 <= index < m:
-                    table[row, index] = float(selected)
-        present = ~np.isnan(table)
-        blocks.append(
-            Block(
-                distances=distances,
-                selected=np.where(present, table, 0.0).sum(axis=0),
-                answered=present.sum(axis=0).astype(float),
-                participants=frozenset(given),
-            )
+        if p.condition == ADAPTIVE:
+            key: tuple[Any, ...] = (p.stimulus_set_id, robot_name, p.condition, p.public_id)
+            if key not in groups:
+                rows = planned.get((pid, robot_name), {})
+                demos = adaptive.demos_shown(stimuli.demos("belief"), rows)
+                n_adaptive.add(p.public_id)
+                used = sum(1 for t in range(1, len(demos)) if adaptive.was_planned(rows.get(t)))
+                shown_planned += used
+                fallbacks += len(demos) - 1 - used
+                groups[key] = _Answers(stimuli, demos, key)
+        else:
+            key = (p.stimulus_set_id, robot_name, p.condition)
+            if key not in groups:
+                groups[key] = _Answers(stimuli, stimuli.demos(p.condition), key)
+        groups[key].given.setdefault(p.public_id, {})[index] = selected
+    notes = []
+    if n_adaptive:
+        notes.append(
+            f"{len(n_adaptive)} adaptive participants, each fitted with the demonstrations "
+            f"shown to them ({shown_planned} planned live, {fallbacks} the bundle's belief "
+            "demonstration where the plan fell back)"
         )
-    return blocks, truth
+    blocks = [groups[key].block() for key in sorted(groups)]
+    return Blocks(blocks, truth, tuple(notes))
+
+
+def blocks_of_simulated(bundle: Bundle, estimates: Iterable[SimulatedEstimate]) -> list[Block]:
+    """Simulated participants' estimates (:func:`app.services.simulated.simulate_estimates`)
+    as fitting blocks, paired with their condition's demonstrations as the stored ones are."""
+    groups: dict[tuple[Any, ...], _Answers] = {}
+    for e in estimates:
+        robot = bundle.robots[e.robot]
+        key = ("simulated", bundle.content_hash, e.robot, e.condition)
+        if key not in groups:
+            groups[key] = _Answers(robot, robot.demos(e.condition), key)
+        chosen = set(e.selected)
+        groups[key].given[e.participant_id] = {
+            i: i in chosen for i in range(len(robot.query_points))
+        }
+    return [groups[key].block() for key in sorted(groups)]
 
 
 # -- the fit ---------------------------------------------------------------------------------
@@ -154,7 +238,10 @@ def _planner_values(planned_with: Mapping[str, Any]) -> dict[str, float | None]:
     out: dict[str, float | None] = {
         name: float(belief.get(name, getattr(default, name))) for name in ("gamma", "weight", "d0")
     }
-    out["lapse"] = None  # the planner's simulated human answers b > 0.5: no lapse
+    # The planner's simulated human marks {b > 0.5}: the threshold reader, tau = 0, who
+    # has no lapse rate.
+    out["lapse"] = None
+    out["tau"] = 0.0
     return out
 
 
@@ -164,15 +251,16 @@ def fit_human_model(
     robot: str | None = None,
     condition: str | None = None,
 ) -> HumanModel:
-    """The mixture model fitted to the selection's estimates (of one robot and one
-    condition, if given); raises :class:`NoDataError` when there is nothing to fit."""
+    """The mixture model and the response model fitted to the selection's estimates (of
+    one robot and one condition, if given); raises :class:`NoDataError` when there is
+    nothing to fit."""
     key = (selection, robot, condition, data_fingerprint(session))
     with _cache_lock:
         cached = _cache.get(key)
     if cached is not None:
         return cached
-    blocks, truth = blocks_of(session, selection, robot, condition)
-    stimulus_sets = _stimulus_sets(session, truth)
+    data = blocks_of(session, selection, robot, condition)
+    stimulus_sets = _stimulus_sets(session, data.truth)
     prior = 0.5
     planned_with: dict[str, Any] = {}
     if stimulus_sets:
@@ -182,12 +270,14 @@ def fit_human_model(
         planned_with = dict(latest.hyperparameters)
         prior = float(latest.hyperparameter("belief").get("prior", prior))
     try:
-        result = humanfit.fit(blocks, kind="mixture", prior=prior)
+        result = humanfit.fit(data.blocks, kind="mixture", prior=prior)
     except FitError as exc:
         raise NoDataError(_no_data_message(selection, robot, condition, str(exc))) from None
     model = HumanModel(
         fit=result,
-        report=_report(result, selection, robot, condition, stimulus_sets, planned_with),
+        report=_report(
+            result, selection, robot, condition, stimulus_sets, planned_with, data.notes
+        ),
         stimulus_sets=tuple(stimulus_sets),
         planned_with=planned_with,
     )
@@ -233,6 +323,7 @@ def _report(
     condition: str | None,
     stimulus_sets: Sequence[Mapping[str, Any]],
     planned_with: Mapping[str, Any],
+    data_notes: Sequence[str] = (),
 ) -> dict[str, Any]:
     return {
         "parameters": {name: result.parameters[name].to_json() for name in PARAMETERS},
@@ -243,8 +334,11 @@ def _report(
         "kind": result.kind,
         "prior": result.prior,
         "method": METHOD,
+        "intervals": result.intervals,
+        # per parameter, the factor on the profile's 1.92 drop for the participants' spread
+        "interval_factors": dict(result.interval_factors),
         "converged": result.converged,
-        "notes": list(result.notes),
+        "notes": [*data_notes, *result.notes],
         "robot": robot,
         "condition": condition,
         "planner_config_version": planned_with.get("version"),

@@ -46,7 +46,7 @@ from planner.belief import prior, squared_distance_to_path
 from planner.bundle import build_planner, rounded
 from planner.config import Config, from_dict
 from planner.constraints import constraint_violation
-from planner.humanfit import FitError, fit, observe
+from planner.humanfit import BERNOULLI_TAU, FitError, fit, observe
 from planner.remp import CONSTRAINT_TOLERANCE, TERMINAL_TOLERANCE
 from planner.robot import load_robot
 from planner.taskplan import Pair, Planner
@@ -195,7 +195,9 @@ def _fit(
         observe(paths[: probe["seen"]], points, scale, np.asarray(probe["answers"], dtype=bool))
         for probe in job["probes"]
     ]
-    fixed: dict[str, float] = {"lapse": LAPSE}
+    # One person's answers read as the Bernoulli reader's (tau = 1), as before the response
+    # model had a sharpness: a few dozen answers do not identify it beside gamma.
+    fixed: dict[str, float] = {"lapse": LAPSE, "tau": BERNOULLI_TAU}
     if model.KIND == "mixture":
         fixed.update(weight=model.weight, d0=model.d0)
     summary: dict[str, Any] = {

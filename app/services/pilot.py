@@ -14,6 +14,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import httpx
@@ -25,7 +26,7 @@ from app.db import write_transaction
 from app.models import Event
 from app.participant_client import ApiError, Identity, drive, take_study
 from app.services.debug_links import make_debug_token
-from app.services.simulated import PilotModel, PilotPolicy, model_from_bundle
+from app.services.simulated import PilotModel, PilotPolicy, Response, model_from_bundle
 from planner.stimuli import Bundle
 
 __all__ = [
@@ -191,9 +192,12 @@ def start_pilot(
     n: int,
     seed: int | None,
     secret_key: str,
+    response: Response = "threshold",
 ) -> bool:
     """Start a pilot of ``n`` simulated participants against the server at ``base_url``,
-    planned for the humans the bundle was planned for, with a debug link signed by the
-    server's own key (so it runs on a production server too). False if one is running."""
+    planned for the humans the bundle was planned for and reading their estimates as
+    ``response`` says, with a debug link signed by the server's own key (so it runs on a
+    production server too). False if one is running."""
     link = make_debug_token(secret_key, 24)
-    return RUNS.start(sessionmaker, base_url, n, seed, model_from_bundle(bundle), debug_link=link)
+    model = replace(model_from_bundle(bundle), response=response)
+    return RUNS.start(sessionmaker, base_url, n, seed, model, debug_link=link)

@@ -278,6 +278,54 @@ def simulate_observations(
     return rows, people
 
 
+@dataclass(frozen=True)
+class SimulatedEstimate:
+    """One simulated participant's reachability estimate of one robot."""
+
+    participant_id: str
+    condition: str
+    robot: str
+    selected: tuple[int, ...]  # the query points' indices marked "reachable"
+
+
+def simulate_estimates(
+    bundle: Bundle,
+    n_participants: int,
+    rng: np.random.Generator,
+    model: PilotModel | None = None,
+    conditions: Sequence[str] = CONDITIONS,
+) -> list[SimulatedEstimate]:
+    """The estimates of ``n_participants`` simulated participants, as a pilot of that size
+    makes them (the same person, belief and response; the conditions as the server
+    assigns a pilot's arrivals one after another: every ``len(conditions)`` arrivals one
+    of each, in a random order), without HTTP or a database: the data for checking the
+    human-model fit against the parameters that made them. Only the bundle's conditions
+    (an adaptive participant's demonstrations are planned live)."""
+    model = model or model_from_bundle(bundle)
+    unknown = [c for c in conditions if c not in CONDITIONS]
+    if unknown:
+        raise ValueError(f"conditions: expected some of {list(CONDITIONS)}, got {unknown}")
+    distances = {
+        (name, c): [
+            squared_distance_to_path(robot.query_array(), demo.path) / robot.workspace_width**2
+            for demo in robot.demos(c)
+        ]
+        for name, robot in bundle.robots.items()
+        for c in conditions
+    }
+    order: list[str] = []
+    while len(order) < n_participants:
+        order.extend(str(c) for c in rng.permutation(list(conditions)))
+    out: list[SimulatedEstimate] = []
+    for i, condition in enumerate(order[:n_participants]):
+        person = draw_person(model, rng)
+        for name in bundle.robots:
+            belief = belief_from_distances(model, person, distances[(name, condition)])
+            chosen = choose_estimate(person, belief, rng, model.response)
+            out.append(SimulatedEstimate(f"sim{i + 1}", condition, name, tuple(chosen)))
+    return out
+
+
 _VALUE_CACHE: dict[tuple[Any, ...], dict[str, float]] = {}
 _VALUE_CACHE_MAX = 200_000
 PROBABILITY_STEP = 0.01

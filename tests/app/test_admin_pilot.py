@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -160,3 +161,38 @@ def test_pilot_model_follows_the_bundle() -> None:
     }
     model = model_from_bundle(Bundle.from_json(data))
     assert (model.belief.gamma, model.belief.weight, model.temperature) == (120.0, 0.8, 0.25)
+
+
+def test_the_pilot_route_and_form_choose_how_estimates_are_read(
+    world: dict[str, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``POST /api/admin/pilot`` and the dashboard's form take ``response`` (threshold by
+    default, or bernoulli) and the run's simulated participants read their belief so."""
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.services import pilot
+    from tests.app.admin_factory import AUTH, STRONG
+
+    started: list[Any] = []
+    monkeypatch.setattr(
+        pilot.RUNS, "start", lambda *args, **kwargs: started.append(args[4]) or True
+    )
+    with TestClient(create_app(world["settings"])) as client:
+        assert client.post("/api/admin/pilot", json={"n": 2}, headers=AUTH).status_code == 202
+        chosen = {"n": 2, "response": "bernoulli"}
+        assert client.post("/api/admin/pilot", json=chosen, headers=AUTH).status_code == 202
+        bad = client.post("/api/admin/pilot", json={"response": "coin"}, headers=AUTH)
+        assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][-1] == "response"
+        page = client.get("/admin/login")
+        token = page.text.split('name="csrf" value="')[1].split('"')[0]
+        client.post(
+            "/admin/login",
+            data={"password": STRONG["admin_password"], "csrf": token, "next": "/admin"},
+        )
+        overview = client.get("/admin").text
+        assert 'name="response"' in overview
+        csrf = overview.split('name="csrf" value="')[1].split('"')[0]
+        form = {"csrf": csrf, "n": "3", "response": "bernoulli"}
+        assert client.post("/admin/pilot", data=form, follow_redirects=False).status_code == 303
+    assert [model.response for model in started] == ["threshold", "bernoulli", "bernoulli"]

@@ -3,12 +3,14 @@ pilot participants who answer from a known model, through the real participant A
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 from scipy import stats
 
 from app.services.pilot import run_http_pilot
@@ -87,7 +89,9 @@ def test_the_fit_recovers_the_pilots_known_model(
         n_queries = sum(len(r.query_points) for r in bundle.robots.values())
         assert report["n_participants"] == N_PILOT
         assert report["n_points"] == N_PILOT * n_queries
-        assert set(report["parameters"]) == {"gamma", "weight", "d0", "lapse"}
+        assert set(report["parameters"]) == {"gamma", "weight", "d0", "lapse", "tau"}
+        assert report["intervals"] == "adjusted profile"
+        assert set(report["interval_factors"]) == set(report["parameters"])
         # The planner's values: the bundle's belief (the defaults where it names none).
         planned = {**vars(BeliefModel()), **bundle.hyperparameter("belief")}
         assert report["planner_config"] == {
@@ -95,11 +99,11 @@ def test_the_fit_recovers_the_pilots_known_model(
             "weight": planned["weight"],
             "d0": planned["d0"],
             "lapse": None,
+            "tau": 0.0,
         }
         for p in report["parameters"].values():
             lo, hi = p["ci95"]
             assert lo <= p["estimate"] <= hi
-        assert report["parameters"]["gamma"]["estimate"] == pytest.approx(TRUTH["gamma"], rel=0.5)
 
         # The same data read from the exports and fitted directly: the same fit.
         blocks = blocks_from_exports(client, auth, bundle)
@@ -109,12 +113,14 @@ def test_the_fit_recovers_the_pilots_known_model(
         for name, p in report["parameters"].items():
             assert p["estimate"] == pytest.approx(direct.values()[name], rel=1e-4)
         # The known model against the fit: the likelihood-ratio statistic 2 (LL_fit - LL_truth)
-        # is >= 0 (the fit is the maximum) and, the answers being drawn from the truth,
-        # chi2(4)-distributed: above its 1 - 1e-4 quantile (23.5) one run in 10,000. (Counting
-        # the four 95 % intervals that cover the truth is no such test: gamma's and the
-        # lapse's estimates move together, so two of them miss together in about 4 % of runs.)
-        ratio = 2.0 * (direct.log_likelihood - humanfit.log_likelihood(blocks, TRUTH))
-        assert -1e-6 <= ratio <= stats.chi2.ppf(1.0 - 1e-4, df=4), (ratio, report["parameters"])
+        # is >= 0 (the fit is the maximum) and, the answers being drawn from the truth (the
+        # Bernoulli reader: tau = 1), chi2(5)-distributed: above its 1 - 1e-4 quantile (25.7)
+        # one run in 10,000. (Counting the five 95 % intervals that cover the truth is no
+        # such test: gamma's, the weight's and tau's estimates move together, so they miss
+        # together.)
+        truth = {**TRUTH, "tau": humanfit.BERNOULLI_TAU}
+        ratio = 2.0 * (direct.log_likelihood - humanfit.log_likelihood(blocks, truth))
+        assert -1e-6 <= ratio <= stats.chi2.ppf(1.0 - 1e-4, df=5), (ratio, report["parameters"])
 
         # One robot, one condition: a subset of the data.
         one = client.get("/api/admin/human-model?mode=debug&robot=A&condition=belief", headers=auth)
@@ -170,7 +176,7 @@ def test_bad_requests_and_credentials(database_url: str, tmp_path: Path, stimulu
         assert client.get("/api/admin/human-model").status_code == 401
         wrong = {"Authorization": "Bearer not-the-token"}
         assert client.get("/api/admin/human-model", headers=wrong).status_code == 401
-        for query in ("robot=Z", "condition=adaptive", "mode=everything", "include=all"):
+        for query in ("robot=Z", "condition=guess", "mode=everything", "include=all"):
             bad = client.get(f"/api/admin/human-model?{query}", headers=auth)
             assert bad.status_code == 422, query
             assert bad.json()["detail"][0]["loc"][-1] == query.split("=")[0]
@@ -245,3 +251,155 @@ def test_the_selection_is_the_analysis_selection(world: dict[str, Any]) -> None:
     assert "lower" in completed["parameters"]["lapse"].get("open_ends", [])
     assert any("lapse" in note for note in completed["notes"])
     assert completed["parameters"]["lapse"]["ci95"][0] == humanfit.BOUNDS["lapse"][0]
+
+
+def test_adaptive_participants_are_fitted_with_the_demos_they_saw(world: dict[str, Any]) -> None:
+    """An adaptive participant's demonstrations are planned live and stored with them: the
+    fit pairs their estimate with those (the bundle's belief demonstration where a plan fell
+    back, or was never made), in a block of their own, and the route answers with them
+    counted, never a 500."""
+    from app.main import create_app
+    from app.models import PlannedDemo
+    from app.services.human_model import blocks_of, fit_human_model
+    from app.services.observations import Selection
+    from tests.app.admin_factory import AUTH, RobotAnswers, add_participant
+
+    session, stimulus_set = world["session"], world["set"]
+    bundle = Bundle.from_json(stimulus_set.bundle)
+    robot = bundle.robots["A"]
+    some = {"A": RobotAnswers(selected=[0, 3, 5, 8]), "B": RobotAnswers(selected=[1, 2])}
+    for condition in ("belief", "static", "traversal"):
+        add_participant(session, stimulus_set, condition=condition, robots=some)
+    adaptive = add_participant(session, stimulus_set, condition="adaptive", robots=some)
+    planned = stimulus_set.bundle["robots"]["A"]["conditions"]["static"]["demos"][1]
+    session.add_all(
+        [
+            PlannedDemo(
+                participant_id=adaptive.id, robot="A", demo_index=1, status="planned", demo=planned
+            ),
+            PlannedDemo(
+                participant_id=adaptive.id,
+                robot="A",
+                demo_index=2,
+                status="fallback",
+                fallback=True,
+                reason="queued past the time budget",
+            ),
+        ]
+    )
+    session.commit()
+
+    data = blocks_of(session, Selection())
+    belief = robot.demos("belief")
+    shown = [belief[0], robot.demos("static")[1], belief[2], belief[3]]
+    expected = humanfit.path_distances(
+        [d.path for d in shown], robot.query_array(), robot.workspace_width
+    )
+    mine = [b for b in data.blocks if b.rows == (adaptive.public_id,)]
+    assert len(mine) == 2  # robots A and B, each in a block of its own
+    (own,) = [b for b in mine if np.array_equal(b.distances, expected)]
+    assert own.selected.tolist() == [float(i in {0, 3, 5, 8}) for i in range(36)]
+    assert "1 adaptive participants" in data.notes[0] and "1 planned live" in data.notes[0]
+
+    report = fit_human_model(session, Selection(), condition="adaptive").report
+    assert report["n_participants"] == 1 and report["condition"] == "adaptive"
+    with TestClient(create_app(world["settings"])) as client:
+        response = client.get("/api/admin/human-model", headers=AUTH)
+        assert response.status_code == 200, response.text
+        everyone = response.json()
+        assert everyone["n_participants"] == 4
+        assert any("adaptive participants" in note for note in everyone["notes"])
+        one = client.get("/api/admin/human-model?condition=adaptive&robot=B", headers=AUTH)
+        assert one.status_code == 200, one.text
+        assert one.json()["n_points"] == len(bundle.robots["B"].query_points)
+
+
+# -- the pilots' own parameters, recovered -----------------------------------------------------
+
+COVERAGE_SEEDS = range(12)
+COVERAGE_N = 60  # simulated participants per seed, as a small pilot
+COVERED_AT_LEAST = 9
+# A 95 % interval that covers with probability 0.95 misses in 4 of 12 seeds or more with
+# probability P(Binomial(12, 0.05) >= 4) = 0.0022, so a false failure (of gamma's or the
+# weight's count) has probability <= 0.0045; at a true coverage of 0.93 (within the
+# measured range, docs/belief-model.md) <= 0.015. The seeds are fixed: what the test
+# catches is a change that makes the intervals miss, as the Bernoulli reader's unadjusted
+# fit of the threshold pilot does (it covers gamma in none of these seeds).
+
+
+def coverage(blocks_per_seed: list[list[Any]], truth: dict[str, float], **options: Any) -> dict:
+    counts = dict.fromkeys(truth, 0)
+    for blocks in blocks_per_seed:
+        result = humanfit.fit(blocks, **options)
+        for name, value in truth.items():
+            interval = result.parameters[name].ci95
+            assert interval is not None
+            counts[name] += interval[0] <= value <= interval[1]
+    return counts
+
+
+@pytest.mark.parametrize("response", ["threshold", "bernoulli"])
+def test_the_intervals_cover_the_pilots_parameters_over_seeds(
+    stimulus_bundle: Path, response: str
+) -> None:
+    """Pilots of 60 drawn as the pilot command draws them (:func:`simulate_estimates`: the
+    pilot's person, belief and estimate, each with their own gamma and lapse rate), from
+    the default pilot (the planner's own reader, b > 0.5) and from ``--response
+    bernoulli``: gamma's and the weight's 95 % intervals cover the pilot's values in at
+    least 9 of 12 seeds each."""
+    from app.services.human_model import blocks_of_simulated
+    from app.services.simulated import model_from_bundle, simulate_estimates
+
+    bundle = Bundle.from_json(json.loads(stimulus_bundle.read_text()))
+    model = dataclasses.replace(model_from_bundle(bundle), response=response)
+    truth = {"gamma": model.belief.gamma, "weight": model.belief.weight}
+    data = [
+        blocks_of_simulated(
+            bundle, simulate_estimates(bundle, COVERAGE_N, np.random.default_rng(seed), model)
+        )
+        for seed in COVERAGE_SEEDS
+    ]
+    counts = coverage(data, truth)
+    assert all(n >= COVERED_AT_LEAST for n in counts.values()), (response, counts)
+    if response == "threshold":
+        # The criterion has teeth: the Bernoulli reader (tau = 1) with unadjusted profile
+        # intervals, the fit before tau, fails it on the same data.
+        before = coverage(data, truth, fixed={"tau": humanfit.BERNOULLI_TAU}, robust=False)
+        assert before["gamma"] < COVERED_AT_LEAST, before
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_default_pilot_of_60_covers_its_gamma_and_weight(
+    database_url: str, tmp_path: Path, stimulus_bundle: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The default pilot through the participant API (the planner's simulated participant,
+    gamma 300 and weight 0.5 from the bundle): the route's intervals cover both, where the
+    Bernoulli reader's fit of the same answers put gamma far above 300. The server's own
+    draws (conditions among ties, robot order, the game's seeds) come from a seeded
+    generator here, so the run, and the test, are reproducible."""
+    import random
+
+    from app.services import assignment
+
+    monkeypatch.setattr(assignment, "_random", random.Random(60))
+    settings = prepared_settings(database_url, tmp_path, stimulus_bundle)
+    auth = auth_of(settings)
+    bundle = Bundle.from_json(json.loads(stimulus_bundle.read_text()))
+    from app.services.simulated import model_from_bundle
+
+    model = model_from_bundle(bundle)
+    truth = {"gamma": model.belief.gamma, "weight": model.belief.weight}
+    with client_for(settings) as client:
+        result = run_http_pilot("", 60, seed=1, model=model, client=client)
+        assert result["completed"] == 60, result["errors"]
+        response = client.get("/api/admin/human-model?mode=debug", headers=auth)
+        assert response.status_code == 200, response.text
+        report = response.json()
+        blocks = blocks_from_exports(client, auth, bundle)
+    assert report["n_participants"] == 60
+    for name, value in truth.items():
+        lo, hi = report["parameters"][name]["ci95"]
+        assert lo <= value <= hi, (name, report["parameters"])
+    before = humanfit.fit(blocks, fixed={"tau": humanfit.BERNOULLI_TAU}, robust=False)
+    gamma_lo, _hi = before.parameters["gamma"].ci95 or (0.0, 0.0)
+    assert gamma_lo > truth["gamma"], before.parameters["gamma"]
