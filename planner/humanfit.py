@@ -242,6 +242,7 @@ class _Data:
         self.k = np.concatenate(ks) if ks else np.zeros(0)
         self.n = np.concatenate(ns) if ns else np.zeros(0)
         self.n_points = int(self.n.sum())
+        self.full = bool(np.all(self.mask > 0))  # every point after the same number of demos
         self.participants = frozenset().union(*(b.participants for b in blocks))
         self.clusters: tuple[str, ...] = ()
         self.who = self.column = np.zeros(0, dtype=int)
@@ -273,18 +274,37 @@ class _Data:
 # -- the likelihood --------------------------------------------------------------------------
 
 
+PRODUCT_LIMIT = 600.0
+"""Below this bound on T gamma d0 the likelihood ratios L are multiplied in floating point
+(no overflow: L <= w exp(gamma d0) + 1 - w), one exp per (demonstration, point) and one log
+per point; above it, summed as logs."""
+
+
 def _log_odds_mixture(
     data: _Data, gamma: float, weight: float, d0: float, prior: float, grad: bool
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """logit b at each point and, if ``grad``, its derivatives (M,) with respect to
     log gamma, logit weight and log d0."""
     log_e = -gamma * (data.d - d0)
-    log_w, log_1w = math.log(weight), math.log1p(-weight)
-    ell = np.logaddexp(log_w + log_e, log_1w)  # log L, L = w exp(-gamma (d - d0)) + 1 - w
-    x = special.logit(prior) + np.sum(ell * data.mask, axis=0)
-    if not grad:
-        return x, {}
-    r = np.exp(log_w + log_e - ell) * data.mask  # w E / L, the share of the kernel in L
+    if data.d.shape[0] * gamma * d0 < PRODUCT_LIMIT:
+        # L = w exp(-gamma (d - d0)) + 1 - w; a padded demonstration (mask 0) has L = 1
+        kernel = weight * np.exp(log_e)
+        ratio = kernel + (1.0 - weight)
+        if not data.full:
+            ratio = np.where(data.mask > 0, ratio, 1.0)
+        x = special.logit(prior) + np.log(np.prod(ratio, axis=0))
+        if not grad:
+            return x, {}
+        r = kernel / ratio  # w E / L, the share of the kernel in L
+    else:
+        log_w, log_1w = math.log(weight), math.log1p(-weight)
+        ell = np.logaddexp(log_w + log_e, log_1w)  # log L
+        x = special.logit(prior) + np.sum(ell * data.mask, axis=0)
+        if not grad:
+            return x, {}
+        r = np.exp(log_w + log_e - ell)
+    if not data.full:
+        r = r * data.mask
     return x, {
         "gamma": np.sum(-gamma * (data.d - d0) * r, axis=0),
         "weight": np.sum(r - weight * data.mask, axis=0),
@@ -331,23 +351,30 @@ def _log_odds(
 def _points(
     data: _Data, kind: str, values: Mapping[str, float], prior: float, grad: bool
 ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """log p and log (1 - p) at each point, p = lapse / 2 + (1 - lapse) s(logit b / tau),
-    and, if ``grad``, dp with respect to each parameter's transformed value, (M,) each."""
+    """p and 1 - p at each point, p = lapse / 2 + (1 - lapse) s(logit b / tau), and, if
+    ``grad``, dp with respect to each parameter's transformed value, (M,) each.
+
+    s and 1 - s come from one exp(-|u|), each exact to its own precision (1 - s is never
+    formed as a difference), and p, 1 - p >= lapse / 2 > 0."""
     lapse, tau = values["lapse"], values["tau"]
     x, dx = _log_odds(data, kind, values, prior, grad)
     u = x / tau
-    log_s, log_1s = special.log_expit(u), special.log_expit(-u)
-    log_half_lapse, log_keep = math.log(lapse / 2.0), math.log1p(-lapse)
-    log_p = np.logaddexp(log_half_lapse, log_keep + log_s)
-    log_q = np.logaddexp(log_half_lapse, log_keep + log_1s)
+    e = np.exp(-np.abs(u))
+    small = e / (1.0 + e)  # s(-|u|)
+    large = 1.0 / (1.0 + e)  # s(|u|)
+    up = u >= 0
+    s, s1 = np.where(up, large, small), np.where(up, small, large)  # s(u), 1 - s(u)
+    half = lapse / 2.0
+    p = half + (1.0 - lapse) * s
+    q = half + (1.0 - lapse) * s1
     if not grad:
-        return log_p, log_q, {}
-    dp_du = (1.0 - lapse) * np.exp(log_s + log_1s)  # (1 - lapse) s (1 - s)
+        return p, q, {}
+    dp_du = (1.0 - lapse) * s * s1
     dp = {name: dp_du * dxi / tau for name, dxi in dx.items()}
     # d/d logit lapse = lapse (1 - lapse) (1/2 - s); d u / d log tau = -u
-    dp["lapse"] = lapse * (1.0 - lapse) * (0.5 - np.exp(log_s))
+    dp["lapse"] = lapse * (1.0 - lapse) * (0.5 - s)
     dp["tau"] = -dp_du * u
-    return log_p, log_q, dp
+    return p, q, dp
 
 
 def _evaluate(
@@ -355,12 +382,12 @@ def _evaluate(
 ) -> tuple[float, dict[str, float]]:
     """The log-likelihood and, if ``grad``, its derivatives with respect to each parameter's
     transformed value (log or logit)."""
-    log_p, log_q, dp = _points(data, kind, values, prior, grad)
+    p, q, dp = _points(data, kind, values, prior, grad)
     k, n = data.k, data.n
-    ll = float(np.sum(k * log_p + (n - k) * log_q))
+    ll = float(np.sum(k * np.log(p) + (n - k) * np.log(q)))
     if not grad:
         return ll, {}
-    dll_dp = k * np.exp(-log_p) - (n - k) * np.exp(-log_q)  # d/dp of k log p + (n-k) log(1-p)
+    dll_dp = k / p - (n - k) / q  # d/dp of k log p + (n - k) log(1 - p)
     # sums, not a matmul: no BLAS threads
     return ll, {name: float(np.sum(dll_dp * d)) for name, d in dp.items()}
 
@@ -370,9 +397,9 @@ def _participant_scores(
 ) -> np.ndarray:
     """(P, K): each participant's score, the derivative of their own answers'
     log-likelihood with respect to ``names`` (transformed), at ``values``."""
-    log_p, log_q, dp = _points(data, kind, values, prior, grad=True)
+    p, q, dp = _points(data, kind, values, prior, grad=True)
     y, at = data.answer, data.column
-    per_answer = y * np.exp(-log_p[at]) - (1.0 - y) * np.exp(-log_q[at])
+    per_answer = y / p[at] - (1.0 - y) / q[at]
     n_people = len(data.clusters)
     return np.column_stack(
         [
@@ -407,8 +434,8 @@ def selection_probability(
     _check_kind(kind)
     m = block.distances.shape[1]
     data = _Data([Block(block.distances, np.zeros(m), np.ones(m))])
-    log_p, _log_q, _ = _points(data, kind, _with_response(values), prior, grad=False)
-    return np.asarray(np.exp(log_p))
+    p, _q, _ = _points(data, kind, _with_response(values), prior, grad=False)
+    return np.asarray(p)
 
 
 # -- the fit ---------------------------------------------------------------------------------
@@ -594,9 +621,14 @@ class _Problem:
         return f
 
     def maximise(
-        self, names: Sequence[str], z0: np.ndarray, pinned: Mapping[str, float] | None = None
+        self,
+        names: Sequence[str],
+        z0: np.ndarray,
+        pinned: Mapping[str, float] | None = None,
+        tolerance: str = "tight",
     ) -> tuple[np.ndarray, float, bool]:
-        """The maximum over ``names`` from ``z0``: (z, log-likelihood, converged)."""
+        """The maximum over ``names`` from ``z0``: (z, log-likelihood, converged), to the
+        precision of ``tolerance`` (:data:`TOLERANCES`)."""
         pinned = dict(pinned or {})
         if not names:
             values = {**self.fixed, **pinned}
@@ -608,9 +640,20 @@ class _Problem:
             jac=True,
             method="L-BFGS-B",
             bounds=[self.z_bounds[n] for n in names],
-            options={"maxiter": 500, "ftol": 1e-12, "gtol": 1e-7},
+            options={"maxiter": 500, **TOLERANCES[tolerance]},
         )
         return np.asarray(result.x, dtype=float), -float(result.fun), bool(result.success)
+
+
+TOLERANCES: dict[str, dict[str, float]] = {
+    "tight": {"ftol": 1e-12, "gtol": 1e-7},  # the estimates
+    "profile": {"ftol": 1e-9, "gtol": 1e-5},  # a profile point: its LL to ~1e-5
+    "start": {"ftol": 1e-8, "gtol": 1e-5},  # a start, to find the best basin
+}
+"""L-BFGS-B's stopping rules by use (``ftol`` relative to the log-likelihood, a few
+thousand here). The profile needs its points' log-likelihoods far more precisely than its
+1e-3 target tolerance, not to 1e-12; the starts only need to find the basin the best of
+them is then polished in."""
 
 
 def _starts(
@@ -708,11 +751,16 @@ def _fit(
     first = {**DEFAULTS, **(start or {})}
     first = {n: min(max(first[n], box[n][0]), box[n][1]) for n in names}
 
-    best_z, best_ll, converged = np.zeros(len(free)), -math.inf, False
-    for z0 in _starts(free, first, max(1, n_starts), box):
-        z, ll, ok = problem.maximise(free, z0)
-        if ll > best_ll:
-            best_z, best_ll, converged = z, ll, ok
+    starts = _starts(free, first, max(1, n_starts), box)
+    if len(starts) == 1:
+        best_z, best_ll, converged = problem.maximise(free, starts[0])
+    else:
+        best_z, best_ll = starts[0], -math.inf
+        for z0 in starts:
+            z, ll, _ok = problem.maximise(free, z0, tolerance="start")
+            if ll > best_ll:
+                best_z, best_ll = z, ll
+        best_z, best_ll, converged = problem.maximise(free, best_z)  # the best one, polished
 
     notes: list[str] = []
     results: dict[str, ParameterFit] = {}
@@ -933,10 +981,11 @@ def _profile_end(
     (transformed units; None if it stays above up to the bound), or a better maximum.
 
     Steps outward from the estimate (``first_step``, then doubling) until the profile is
-    below the target, then closes in on the crossing by false position (the Illinois
-    variant: an end kept twice has its value halved, so neither end sticks) until the
-    profile is within :data:`PROFILE_LL_TOLERANCE` of the target or the bracket is
-    narrower than ``xtol``. Each inner maximisation starts from the optimum of the
+    below the target, then closes in on the crossing by false position on the signed root
+    of the drop, sqrt(2 (LL_hat - LL)), which is nearly linear in the parameter (the
+    Illinois variant: an end kept twice has its value halved, so neither end sticks),
+    until the profile is within :data:`PROFILE_LL_TOLERANCE` of the target or the bracket
+    is narrower than ``xtol``. Each inner maximisation starts from the optimum of the
     nearest value known to be above the target (a continuation path)."""
     name = free[j]
     others = [n for n in free if n != name]
@@ -945,13 +994,20 @@ def _profile_end(
     bound = problem.z_bounds[name][0 if side == "lower" else 1]
 
     def profile(zj: float, rest: np.ndarray) -> tuple[float, np.ndarray]:
-        z, ll, _ = problem.maximise(others, rest, {name: _from_z(name, zj)})
+        z, ll, _ = problem.maximise(others, rest, {name: _from_z(name, zj)}, "profile")
         return ll, z
 
     def better(zj: float, rest: np.ndarray, ll: float) -> tuple[np.ndarray, float]:
         return np.insert(rest, j, zj), ll
 
-    inside, inside_rest, f_inside = float(z_hat[j]), np.delete(z_hat, j), drop
+    root = math.sqrt(2.0 * drop)
+
+    def signed(ll: float) -> float:
+        """The signed root of the profile's drop less the target's: <= 0 inside, nearly
+        linear in the parameter where the profile is nearly quadratic."""
+        return math.sqrt(2.0 * max(ll_hat - ll, 0.0)) - root
+
+    inside, inside_rest, g_inside = float(z_hat[j]), np.delete(z_hat, j), -root
     if sign * (bound - inside) <= 0:
         return None, None  # the estimate is on the bound
     step = max(first_step, 10.0 * xtol)
@@ -964,15 +1020,15 @@ def _profile_end(
         if ll > ll_hat + 1e-3:
             return None, better(trial, rest, ll)
         if ll < target:
-            crossed, f_crossed = trial, ll - target
+            crossed, g_crossed = trial, signed(ll)
             break
         if at_bound:
             return None, None
-        inside, inside_rest, f_inside = trial, rest, ll - target
+        inside, inside_rest, g_inside = trial, rest, signed(ll)
         step *= 2.0
     kept = ""
     while abs(crossed - inside) > xtol:
-        middle = crossed - f_crossed * (crossed - inside) / (f_crossed - f_inside)
+        middle = crossed - g_crossed * (crossed - inside) / (g_crossed - g_inside)
         # never at (or too near) an end of the bracket
         lo, hi = sorted((inside, crossed))
         margin = 0.01 * (hi - lo)
@@ -980,18 +1036,18 @@ def _profile_end(
         ll, rest = profile(middle, inside_rest)
         if ll > ll_hat + 1e-3:
             return None, better(middle, rest, ll)
-        f = ll - target
-        if abs(f) < PROFILE_LL_TOLERANCE:
+        if abs(ll - target) < PROFILE_LL_TOLERANCE:
             return middle, None
-        if f > 0:
-            inside, inside_rest, f_inside = middle, rest, f
+        g = signed(ll)
+        if ll > target:
+            inside, inside_rest, g_inside = middle, rest, g
             if kept == "inside":
-                f_crossed *= 0.5
+                g_crossed *= 0.5
             kept = "inside"
         else:
-            crossed, f_crossed = middle, f
+            crossed, g_crossed = middle, g
             if kept == "crossed":
-                f_inside *= 0.5
+                g_inside *= 0.5
             kept = "crossed"
     return 0.5 * (inside + crossed), None
 
