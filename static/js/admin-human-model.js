@@ -1,8 +1,8 @@
 // The analysis page's human-model panel: the belief model fitted to the selection's
 // reachability estimates (GET /api/admin/human-model, the page's own ?mode= and
 // ?include=), its 95 % intervals beside the values the stimuli were planned with. The
-// robot and condition menus ask again for one robot or one condition.
-const NAMES = ["gamma", "weight", "d0", "lapse"];
+// robot and condition menus ask again for one robot or one condition. The parameters are
+// the report's own, in its order (the belief model's, then the lapse rate and tau).
 
 function number(value) {
   if (value === null || value === undefined) return "–";
@@ -31,8 +31,7 @@ function url(panel, form) {
 }
 
 function render(report, table, status, notes) {
-  const rows = NAMES.map((name) => {
-    const parameter = report.parameters[name];
+  const rows = Object.entries(report.parameters).map(([name, parameter]) => {
     const row = document.createElement("tr");
     row.dataset.parameter = name;
     const head = document.createElement("th");

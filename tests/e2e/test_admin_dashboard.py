@@ -126,7 +126,7 @@ def test_pilot_participant_and_analysis_pages(live_server: LiveServer, page) -> 
         f"{live_server.base_url}/api/admin/human-model?mode=debug",
         headers={"Authorization": f"Bearer {token}"},
     ).json()
-    assert page.locator("#human-model-table tbody tr").count() == 4
+    assert page.locator("#human-model-table tbody tr").count() == len(fitted["parameters"]) == 5
     status = page.locator("#human-model-status").inner_text()
     assert status.startswith(f"{fitted['n_participants']} participants, {fitted['n_points']}")
     gamma = page.locator("#human-model-table tr[data-parameter=gamma]")
@@ -137,6 +137,7 @@ def test_pilot_participant_and_analysis_pages(live_server: LiveServer, page) -> 
     assert (
         page.locator("#human-model-table tr[data-parameter=lapse] td.planner").inner_text() == "–"
     )
+    assert page.locator("#human-model-table tr[data-parameter=tau] td.planner").inner_text() == "0"
     page.select_option("#human-model-filters select[name=robot]", "A")
     page.wait_for_selector("#human-model[data-state=ready]")
     assert "robot=A" in (page.locator("#human-model-json").get_attribute("href") or "")
