@@ -319,12 +319,15 @@ def test_adaptive_participants_are_fitted_with_the_demos_they_saw(world: dict[st
 COVERAGE_SEEDS = range(12)
 COVERAGE_N = 60  # simulated participants per seed, as a small pilot
 COVERED_AT_LEAST = 9
-# A 95 % interval that covers with probability 0.95 misses in 4 of 12 seeds or more with
-# probability P(Binomial(12, 0.05) >= 4) = 0.0022, so a false failure (of gamma's or the
-# weight's count) has probability <= 0.0045; at a true coverage of 0.93 (within the
-# measured range, docs/belief-model.md) <= 0.015. The seeds are fixed: what the test
-# catches is a change that makes the intervals miss, as the Bernoulli reader's unadjusted
-# fit of the threshold pilot does (it covers gamma in none of these seeds).
+# An interval that covers with probability c misses in 4 of 12 seeds or more with
+# probability P(Binomial(12, 1 - c) >= 4): 0.0022 at c = 0.95, 0.026 at c = 0.90, the
+# lowest of the measured coverages (over 100 seeds, docs/belief-model.md: gamma and the
+# weight 95 and 93 % on the default pilot, 90 and 94 % on the Bernoulli pilot). So a
+# false failure of a count has probability <= 0.026, of the test (two counts) <= 0.05 on
+# the Bernoulli pilot and <= 0.015 on the default one. The seeds are fixed: what the test
+# catches is a change that makes the intervals miss, as the fit before tau (the Bernoulli
+# reader, intervals unadjusted) does on the default pilot: it covers gamma in none of
+# these seeds.
 
 
 def coverage(blocks_per_seed: list[list[Any]], truth: dict[str, float], **options: Any) -> dict:
