@@ -218,11 +218,6 @@ def _planned_demo(row: Any) -> Demo | None:
     return None
 
 
-def was_planned(row: Any) -> bool:
-    """Whether the ``planned_demo`` row's own demonstration is the one served."""
-    return _planned_demo(row) is not None
-
-
 def demos_shown(belief: Sequence[Demo], rows: Mapping[int, Any]) -> list[Demo]:
     """An adaptive participant's T demonstrations of a robot, from the bundle's ``belief``
     demonstrations and the participant's ``planned_demo`` rows by demonstration index:

@@ -186,10 +186,10 @@ def blocks_of(
         if p.condition == ADAPTIVE:
             key: tuple[Any, ...] = (p.stimulus_set_id, robot_name, p.condition, p.public_id)
             if key not in groups:
-                rows = planned.get((pid, robot_name), {})
-                demos = adaptive.demos_shown(stimuli.demos("belief"), rows)
+                belief = stimuli.demos("belief")
+                demos = adaptive.demos_shown(belief, planned.get((pid, robot_name), {}))
                 n_adaptive.add(p.public_id)
-                used = sum(1 for t in range(1, len(demos)) if adaptive.was_planned(rows.get(t)))
+                used = sum(1 for t in range(1, len(demos)) if demos[t] is not belief[t])
                 shown_planned += used
                 fallbacks += len(demos) - 1 - used
                 groups[key] = _Answers(stimuli, demos, key)

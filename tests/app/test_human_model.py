@@ -379,17 +379,17 @@ def test_a_default_pilot_of_60_covers_its_gamma_and_weight(
     gamma 300 and weight 0.5 from the bundle): the route's intervals cover both, where the
     Bernoulli reader's fit of the same answers put gamma far above 300. The server's own
     draws (conditions among ties, robot order, the game's seeds) come from a seeded
-    generator here, so the run, and the test, are reproducible."""
+    generator here, so the run, and the test, are reproducible: unseeded, one of the two
+    intervals would miss in about one run in eight (they cover in 95 and 93 % of seeds)."""
     import random
 
     from app.services import assignment
+    from app.services.simulated import model_from_bundle
 
     monkeypatch.setattr(assignment, "_random", random.Random(60))
     settings = prepared_settings(database_url, tmp_path, stimulus_bundle)
     auth = auth_of(settings)
     bundle = Bundle.from_json(json.loads(stimulus_bundle.read_text()))
-    from app.services.simulated import model_from_bundle
-
     model = model_from_bundle(bundle)
     truth = {"gamma": model.belief.gamma, "weight": model.belief.weight}
     with client_for(settings) as client:
