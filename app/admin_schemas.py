@@ -23,6 +23,7 @@ from app.services import debug_links
 from app.services.analysis import Unit
 from app.services.observations import Selection
 from app.services.review import MAX_BONUS
+from app.services.simulated import Response
 from app.vocabulary import Category, Mode, Robot, StudyCondition
 
 __all__ = [
@@ -106,6 +107,9 @@ class PayoutsIn(BaseModel):
 class PilotIn(BaseModel):
     n: int = Field(default=30, ge=1, le=300)
     seed: int | None = Field(default=None, ge=0, lt=2**32)
+    # How the simulated participants read their belief into an estimate
+    # (app.services.simulated): threshold (b > 0.5, the planner's reader) or bernoulli.
+    response: Response = "threshold"
 
 
 class DebugLinkIn(BaseModel):
