@@ -1,22 +1,35 @@
-"""The stimulus bundle of docs/protocol.md, section 4, generated from one config.
+"""The stimulus bundle of docs/protocol.md, sections 4 and 10, generated from one config.
 
 ``generate_bundle(config)`` plans every robot x condition and returns the
 bundle as a plain dict. Work is split into tasks (one per robot for belief and
 static together, since static demonstrates belief's pairs with the static cost;
-traversal statistics split in chunks of seeds) run on a process pool; every
-task is a pure function of its inputs, so the result does not depend on the
-number of processes or on their scheduling. Floats are rounded to 6 decimals
-before hashing and writing.
+one for the traversal pool, the ``traversal_draws`` draws participants are given, of
+seeds ``traversal.seed + k``; the reference seeds ``0 .. traversal.n_seeds - 1`` in
+chunks) run on a process pool; every task is a pure function of its inputs, so the
+result does not depend on the number of processes or on their scheduling. Floats are
+rounded to 6 decimals before hashing and writing.
+
+Every demo set a participant can see (belief, static, each draw) is measured with the
+simulated participant of ``planner simulate`` (:func:`planner.simulation.measures_after_each`):
+grid and query-point IoU and the expected reward after its T demos. The reference seeds
+are planned but never animated, and measured for their IoUs only; each draw's percentile
+among them, and whether the pool's mean lies within 2 standard errors of theirs, go into
+the bundle (a pool outside gives a warning, in ``warnings``).
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
+import os
 import sys
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
@@ -24,15 +37,27 @@ from planner import PlannerError, __version__
 from planner.animation import animate
 from planner.body import body_footprint
 from planner.config import Config, canonical_json
-from planner.reachability import cache_dir, classify_points, ground_truth, query_points
+from planner.reachability import cache_dir, ground_truth
 from planner.remp import build_remp
 from planner.robot import Robot, load_robot
-from planner.stimuli import SCHEMA, Bundle
+from planner.stimuli import MEASURES, SCHEMA, Bundle
 from planner.taskplan import Demo, Planner, on_pairs, select, start_set, target_set
-from planner.traversal import iou_curve, traversal_demos
+from planner.traversal import traversal_demos
+
+if TYPE_CHECKING:
+    from planner.simulation import Scene
 
 DECIMALS = 6
-SEED_CHUNK = 50
+SEED_CHUNK = 25  # reference seeds per task
+HEARTBEAT_S = 5.0  # most seconds between two progress lines during long work
+WITHIN_SE = 2.0  # the pool's mean must lie within this many standard errors of the reference
+
+# Progress is written from a thread while the pools fork their workers: no fork happens in
+# the middle of a write, so no child inherits the stream's lock held.
+_OUTPUT = threading.Lock()
+os.register_at_fork(
+    before=_OUTPUT.acquire, after_in_parent=_OUTPUT.release, after_in_child=_OUTPUT.release
+)
 
 
 # -- planning context per process ------------------------------------------------------
@@ -69,28 +94,55 @@ def _demo_record(demo: Demo) -> dict[str, Any]:
     }
 
 
+def draw_seeds(config: Config) -> list[int]:
+    """The seeds of the traversal pool: ``traversal.seed + k`` for draw k."""
+    return [config.traversal.seed + k for k in range(config.traversal_draws)]
+
+
 @dataclass(frozen=True)
 class Task:
-    """One unit of work. ``kinds``: the planned conditions a belief/static task yields."""
+    """One unit of work. ``kinds``: the planned conditions a belief/static task yields;
+    a traversal task plans ``seeds``: the pool's draws (``draws``, animated for the
+    participants) or reference seeds (measured only)."""
 
     robot: str
     kind: str  # "belief" | "static" | "traversal"
-    seeds: tuple[int, ...] = ()  # traversal statistics
-    draw: bool = False  # traversal: also plan the participants' draw
+    seeds: tuple[int, ...] = ()  # traversal
+    draws: bool = False  # traversal: these seeds are the participants' pool
     kinds: tuple[str, ...] = ()  # belief/static task: the conditions it plans
 
     @property
     def label(self) -> str:
         if self.kind != "traversal":
             return f"{self.robot} {'+'.join(self.kinds or (self.kind,))}"
-        part = f"seeds {self.seeds[0]}-{self.seeds[-1]}" if self.seeds else "draw"
-        return f"{self.robot} traversal {part}"
+        part = "draws" if self.draws else "reference seeds"
+        span = f"{self.seeds[0]}-{self.seeds[-1]}" if self.seeds else "none"
+        return f"{self.robot} traversal {part} {span}"
 
 
-def run_task(task: Task, config: Config) -> dict[str, Any]:
-    """Plan one task; returns plain arrays and statistics (picklable)."""
+def _measured(scene: Scene, config: Config, paths: Sequence[np.ndarray]) -> dict[str, Any]:
+    """A demo set's grid IoU after each demo (``iou_after``) and its simulated figures
+    after all of them (``simulated``), for the simulated participant of ``planner
+    simulate``."""
+    from planner.simulation import measures_after_each  # it builds on this module
+
+    each = measures_after_each(scene, config.belief, paths, config.human.temperature, rewards=False)
+    last = measures_after_each(scene, config.belief, paths, config.human.temperature, True)
+    return {
+        "iou_after": each["iou"],
+        "simulated": {key: last[key][0] for key in MEASURES},
+    }
+
+
+def run_task(task: Task, config: Config, scene: Scene | None = None) -> dict[str, Any]:
+    """Plan one task and measure it on ``scene`` (default: the robot's, built here);
+    returns plain arrays and figures (picklable)."""
+    from planner.simulation import build_scene, measures_after_each  # they build on this module
+
     t0 = time.perf_counter()
     planner = _planner(task.robot, config)
+    if scene is None:
+        scene = build_scene(planner.robot, config)
     out: dict[str, Any] = {"task": task}
     n = config.demos_per_robot
     if task.kind in ("belief", "static"):
@@ -100,47 +152,78 @@ def run_task(task: Task, config: Config) -> dict[str, Any]:
         if "static" in (task.kinds or (task.kind,)):
             plans["static"] = on_pairs(planner, belief, "static")
         out["plans"] = {
-            kind: {"demos": [_demo_record(d) for d in demos], "iou": iou_curve(planner, demos)}
+            kind: {
+                "demos": [_demo_record(d) for d in demos],
+                **_measured(scene, config, [d.path for d in demos]),
+            }
             for kind, demos in plans.items()
             if kind in (task.kinds or (task.kind,))
         }
     else:
         margin = config.taskplan.target_margin
-        out["curves"] = [
-            iou_curve(planner, traversal_demos(planner, n, s, config.traversal, margin))
-            for s in task.seeds
-        ]
-        if task.draw:
-            demos = traversal_demos(planner, n, config.traversal.seed, config.traversal, margin)
-            out["demos"] = [_demo_record(d) for d in demos]
-            out["iou"] = iou_curve(planner, demos)
+        draws = [traversal_demos(planner, n, s, config.traversal, margin) for s in task.seeds]
+        if task.draws:
+            out["draws"] = [
+                {
+                    "seed": seed,
+                    "demos": [_demo_record(d) for d in demos],
+                    **_measured(scene, config, [d.path for d in demos]),
+                }
+                for seed, demos in zip(task.seeds, draws, strict=True)
+            ]
+        else:
+            # the reference seeds: their IoUs only (no animation, no reward)
+            temperature = config.human.temperature
+            out["reference"] = [
+                measures_after_each(
+                    scene, config.belief, [d.path for d in demos], temperature, rewards=False
+                )
+                for demos in draws
+            ]
     out["failures"] = list(planner.failures)
     out["seconds"] = time.perf_counter() - t0
     return out
 
 
-def _run_task_star(args: tuple[Task, Config]) -> dict[str, Any]:
+def _run_task_star(args: tuple[Task, Config, Scene]) -> dict[str, Any]:
     return run_task(*args)
 
 
 # -- progress ------------------------------------------------------------------------------
 class Progress:
-    """A one-line bar on a terminal, plain lines otherwise (both on ``stream``)."""
+    """A one-line bar on a terminal, plain lines otherwise (both on ``stream``).
 
-    def __init__(self, total: int, stream: TextIO | None = None, enabled: bool = True):
+    Inside :meth:`working`, a line saying what is being done is written whenever
+    ``heartbeat_s`` seconds pass without one, so long work (the PR2's first ground truth,
+    a pool of long tasks) never goes quiet.
+    """
+
+    def __init__(
+        self,
+        total: int,
+        stream: TextIO | None = None,
+        enabled: bool = True,
+        heartbeat_s: float = HEARTBEAT_S,
+    ):
         self.total, self.done = total, 0
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
         self.t0 = time.perf_counter()
+        self.heartbeat_s = heartbeat_s
+        self.doing = ""
+        self._last = self.t0
+
+    def _write(self, text: str) -> None:
+        with _OUTPUT:
+            self.stream.write(text)
+            self.stream.flush()
+            self._last = time.perf_counter()
 
     def message(self, text: str) -> None:
         if not self.enabled:
             return
-        if self.tty:
-            self.stream.write("\r\033[K")
-        self.stream.write(f"{text}\n")
-        self.stream.flush()
+        self._write(("\r\033[K" if self.tty else "") + f"{text}\n")
 
     def step(self, label: str) -> None:
         self.done += 1
@@ -152,12 +235,34 @@ class Progress:
             filled = int(width * self.done / max(self.total, 1))
             bar = "#" * filled + "." * (width - filled)
             end = "\n" if self.done == self.total else ""
-            self.stream.write(
-                f"\r\033[K[{bar}] {self.done}/{self.total} {label} ({elapsed:.1f} s){end}"
-            )
+            self._write(f"\r\033[K[{bar}] {self.done}/{self.total} {label} ({elapsed:.1f} s){end}")
         else:
-            self.stream.write(f"[{self.done}/{self.total}] {label} ({elapsed:.1f} s)\n")
-        self.stream.flush()
+            self._write(f"[{self.done}/{self.total}] {label} ({elapsed:.1f} s)\n")
+
+    @contextmanager
+    def working(self, doing: str) -> Iterator[None]:
+        """While the block runs, say every ``heartbeat_s`` seconds that ``doing`` (or what
+        :attr:`doing` was changed to) is still under way."""
+        self.doing = doing
+        if not self.enabled:
+            yield
+            return
+        stop = threading.Event()
+
+        def beat() -> None:
+            while not stop.wait(min(1.0, self.heartbeat_s / 4)):
+                now = time.perf_counter()
+                if now - self._last >= self.heartbeat_s:
+                    line = f"... {self.doing} ({now - self.t0:.1f} s)"
+                    self._write(f"\r\033[K{line}" if self.tty else f"{line}\n")
+
+        thread = threading.Thread(target=beat, name="progress", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
 
 
 # -- assembly ------------------------------------------------------------------------------
@@ -223,16 +328,14 @@ def _demo_json(
     }
 
 
-def _robot_static(robot: Robot, config: Config) -> dict[str, Any]:
+def _robot_static(robot: Robot, config: Config, scene: Scene) -> dict[str, Any]:
     gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
-    qp = query_points(robot)
-    q_reach = classify_points(robot, qp)
-    objects = robot.objects
-    o_reach = classify_points(robot, np.array([[o["x"], o["y"]] for o in objects]))
-    if int(o_reach.sum()) != 2 or len(objects) != 4:
+    objects = scene.objects
+    n_reachable = sum(o.reachable for o in objects)
+    if n_reachable != 2 or len(objects) != 4:
         raise PlannerError(
             f"robot {robot.name}: expected 4 objects with exactly 2 reachable, got "
-            f"{len(objects)} with {int(o_reach.sum())} reachable"
+            f"{len(objects)} with {n_reachable} reachable"
         )
     out: dict[str, Any] = {
         "kind": robot.kind,
@@ -243,12 +346,9 @@ def _robot_static(robot: Robot, config: Config) -> dict[str, Any]:
         "grid": {"x": gt.xs, "y": gt.ys, "reachable": gt.reachable.astype(int)},
         "query_points": [
             {"index": i, "x": p[0], "y": p[1], "reachable": bool(r)}
-            for i, (p, r) in enumerate(zip(qp, q_reach, strict=True))
+            for i, (p, r) in enumerate(zip(scene.query_points, scene.query_truth, strict=True))
         ],
-        "objects": [
-            {"id": o["id"], "x": o["x"], "y": o["y"], "color": o["color"], "reachable": bool(r)}
-            for o, r in zip(objects, o_reach, strict=True)
-        ],
+        "objects": [o.to_dict() for o in objects],
     }
     footprint = body_footprint(robot)
     if footprint:
@@ -261,15 +361,16 @@ def make_tasks(config: Config) -> list[Task]:
     # the PR2 first: its tasks are the longest, so the pool finishes together
     planned = tuple(k for k in ("belief", "static") if k in config.conditions)
     for name in sorted(config.robots, key=lambda n: (load_robot(n).kind != "pr2", n)):
+        rcfg = config.for_robot(name)
         for kind in config.conditions:
             if kind != "traversal":
                 if kind == planned[0]:  # one task plans belief and static together
                     tasks.append(Task(name, kind, kinds=planned))
                 continue
-            seeds = list(range(config.for_robot(name).traversal.n_seeds))
-            chunks = [tuple(seeds[i : i + SEED_CHUNK]) for i in range(0, len(seeds), SEED_CHUNK)]
-            for k, chunk in enumerate(chunks or [()]):
-                tasks.append(Task(name, "traversal", chunk, draw=(k == 0)))
+            tasks.append(Task(name, "traversal", tuple(draw_seeds(rcfg)), draws=True))
+            seeds = list(range(rcfg.traversal.n_seeds))
+            for i in range(0, len(seeds), SEED_CHUNK):
+                tasks.append(Task(name, "traversal", tuple(seeds[i : i + SEED_CHUNK])))
     return tasks
 
 
@@ -279,12 +380,97 @@ def _task_line(out: dict[str, Any]) -> str:
     return f"{out['task'].label} ({out['seconds']:.1f} s{note})"
 
 
+def percentile_of(value: float, reference: Sequence[float]) -> float:
+    """The percentage of ``reference`` below ``value``, ties counting half (0 to 100)."""
+    ref = np.asarray(reference, dtype=float)
+    if ref.size == 0:
+        raise PlannerError("percentile_of: no reference values")
+    below = np.count_nonzero(ref < value) + 0.5 * np.count_nonzero(ref == value)
+    return float(100.0 * below / ref.size)
+
+
+def _spread(values: Sequence[float]) -> dict[str, Any]:
+    """Mean, SD (n - 1) and standard error of ``values`` (SD and SE None below 2)."""
+    a = np.asarray(values, dtype=float)
+    sd = float(a.std(ddof=1)) if a.size > 1 else None
+    return {
+        "mean": float(a.mean()),
+        "sd": sd,
+        "se": None if sd is None else sd / math.sqrt(a.size),
+        "n": int(a.size),
+    }
+
+
+def traversal_condition(
+    name: str,
+    robot: Robot,
+    config: Config,
+    draws: Sequence[dict[str, Any]],
+    reference: Sequence[dict[str, list[float]]],
+) -> tuple[dict[str, Any], list[str]]:
+    """The traversal condition of one robot's bundle entry (the pool with each draw's
+    figures and percentile, the reference seeds' figures, the pool against them) and the
+    warnings it gives."""
+    t = config.demos_per_robot
+    curves = np.array([r["iou"] for r in reference])  # (n_seeds, T)
+    at_t = {key: [r[key][-1] for r in reference] for key in ("iou", "iou_queries")}
+    pool = []
+    for record in draws:
+        demos = [
+            _demo_json(robot, rec, record["iou_after"][i], config)
+            for i, rec in enumerate(record["demos"])
+        ]
+        simulated = record["simulated"]
+        percentile = {key: percentile_of(simulated[key], at_t[key]) for key in at_t}
+        pool.append(
+            {
+                "seed": record["seed"],
+                "simulated": simulated,
+                "percentile": percentile,
+                "demos": demos,
+            }
+        )
+    ref = {key: _spread(values) for key, values in at_t.items()}
+    mine = {key: _spread([d["simulated"][key] for d in pool]) for key in MEASURES}
+    check: dict[str, Any] = {"measure": "iou", "within_se": WITHIN_SE}
+    warnings: list[str] = []
+    se = ref["iou"]["se"]
+    if se is None:
+        check |= {"deviation_se": None, "within": None, "note": "fewer than 2 reference seeds"}
+    else:
+        deviation = (mine["iou"]["mean"] - ref["iou"]["mean"]) / se if se > 0 else 0.0
+        within = abs(deviation) <= WITHIN_SE
+        check |= {"deviation_se": deviation, "within": within}
+        if not within:
+            lo, hi = ref["iou"]["mean"] - WITHIN_SE * se, ref["iou"]["mean"] + WITHIN_SE * se
+            warnings.append(
+                f"robot {name}: the traversal pool's mean grid IoU at T = {t} is "
+                f"{mine['iou']['mean']:.3f} over {len(pool)} draws, outside the "
+                f"{len(reference)} reference seeds' mean {ref['iou']['mean']:.3f} "
+                f"+- {WITHIN_SE:g} SE ({lo:.3f} to {hi:.3f}), {deviation:+.1f} SE: the draws "
+                f"participants see {'flatter' if deviation > 0 else 'understate'} traversal "
+                f"(more draws with traversal_draws, or another traversal.seed)"
+            )
+    mean, se_curve = curves.mean(axis=0), curves.std(axis=0, ddof=1) / np.sqrt(len(curves))
+    condition = {
+        "seed": config.traversal.seed,
+        "simulated_iou_mean": mean,
+        "simulated_iou_se": se_curve,
+        "reference": {"seeds": [0, len(reference) - 1], **ref},
+        "pool": {"n_draws": len(pool), **mine, "check": check},
+        "draws": pool,
+    }
+    return condition, warnings
+
+
 def generate_bundle(
     config: Config,
     workers: int | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Plan every robot x condition of ``config``; the docs/protocol.md, section 4 bundle."""
+    from planner.simulation import build_scene  # it builds on this module
+
     workers = config.workers if workers is None else workers
     t0 = time.perf_counter()
     robots = {name: load_robot(name) for name in config.robots}
@@ -293,51 +479,60 @@ def generate_bundle(
 
     # ground truth first (cached; the PR2's computation uses the pool itself)
     gt_seconds: dict[str, float] = {}
+    scenes: dict[str, Scene] = {}
     for name, robot in robots.items():
-        gt = ground_truth(robot, config.ground_truth.resolution[name], workers=workers)
+        with progress.working(f"{name} ground truth"):
+            gt = ground_truth(robot, config.ground_truth.resolution[name], workers=workers)
+            scenes[name] = build_scene(robot, config.for_robot(name))
         gt_seconds[name] = 0.0 if gt.cached else gt.seconds
         progress.step(f"{name} ground truth ({'cached' if gt.cached else f'{gt.seconds:.1f} s'})")
 
     results: dict[Task, dict[str, Any]] = {}
-    jobs = [(task, config.for_robot(task.robot)) for task in tasks]
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(_run_task_star, job): job[0] for job in jobs}
-            for fut in as_completed(futures):
-                out = fut.result()
-                results[futures[fut]] = out
+    jobs = [(task, config.for_robot(task.robot), scenes[task.robot]) for task in tasks]
+    with progress.working(f"planning: {len(jobs)} tasks left"):
+        if workers > 1:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                futures = {pool.submit(_run_task_star, job): job[0] for job in jobs}
+                pending = set(futures)
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        out = fut.result()
+                        results[futures[fut]] = out
+                        progress.step(_task_line(out))
+                    progress.doing = f"planning: {len(pending)} tasks left"
+        else:
+            for i, job in enumerate(jobs):
+                progress.doing = f"planning {job[0].label} ({len(jobs) - i} tasks left)"
+                out = run_task(*job)
+                results[job[0]] = out
                 progress.step(_task_line(out))
-    else:
-        for job in jobs:
-            out = run_task(*job)
-            results[job[0]] = out
-            progress.step(_task_line(out))
 
     bundle_robots: dict[str, Any] = {}
+    warnings: list[str] = []
     for name, robot in robots.items():
         rcfg = config.for_robot(name)
-        entry = _robot_static(robot, rcfg)
+        entry = _robot_static(robot, rcfg, scenes[name])
         conditions: dict[str, Any] = {}
         for kind in config.conditions:
             if kind == "traversal":
                 mine = [t for t in tasks if t.robot == name and t.kind == kind]
-                main = results[next(t for t in mine if t.draw)]
-            else:
-                task = next(t for t in tasks if t.robot == name and kind in t.kinds)
-                main = results[task]["plans"][kind]
-            demos = [
-                _demo_json(robot, rec, main["iou"][i], rcfg) for i, rec in enumerate(main["demos"])
-            ]
-            cond: dict[str, Any] = {"demos": demos}
-            if kind == "traversal":
-                curves = np.array([c for t in mine for c in results[t]["curves"]])
-                cond = {
-                    "seed": rcfg.traversal.seed,
-                    "simulated_iou_mean": curves.mean(axis=0),
-                    "simulated_iou_se": curves.std(axis=0, ddof=1) / np.sqrt(len(curves)),
-                    "demos": demos,
-                }
-            conditions[kind] = cond
+                draws = next(results[t]["draws"] for t in mine if t.draws)
+                reference = [r for t in mine if not t.draws for r in results[t]["reference"]]
+                conditions[kind], robot_warnings = traversal_condition(
+                    name, robot, rcfg, draws, reference
+                )
+                warnings += robot_warnings
+                continue
+            task = next(t for t in tasks if t.robot == name and kind in t.kinds)
+            main = results[task]["plans"][kind]
+            conditions[kind] = {
+                "simulated": main["simulated"],
+                "demos": [
+                    _demo_json(robot, rec, main["iou_after"][i], rcfg)
+                    for i, rec in enumerate(main["demos"])
+                ],
+            }
         entry["conditions"] = conditions
         bundle_robots[name] = entry
 
@@ -349,6 +544,7 @@ def generate_bundle(
         "hyperparameters": config.to_dict(),
         "demos_per_robot": config.demos_per_robot,
         "robots": bundle_robots,
+        "warnings": warnings,
     }
     bundle = rounded(bundle)
     bundle["content_hash"] = content_hash(bundle)

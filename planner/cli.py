@@ -48,6 +48,8 @@ def run_generate(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     progress = Progress(len(make_tasks(config)) + len(config.robots), enabled=not args.quiet)
     bundle = generate_bundle(config, workers=args.workers, progress=progress)
+    for warning in bundle["warnings"]:  # also with --quiet: a warning is not progress
+        print(f"warning: {warning}", file=sys.stderr, flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(args.out.name + ".tmp")
     tmp.write_text(json.dumps(bundle, separators=(",", ":"), sort_keys=True) + "\n")

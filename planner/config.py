@@ -41,8 +41,8 @@ class TaskPlanParams:
 
 @dataclass(frozen=True)
 class TraversalParams:
-    seed: int = 2022  # the draw participants see
-    n_seeds: int = 100  # draws behind simulated_iou_mean / _se
+    seed: int = 2022  # the pool's base seed: draw k of the pool has seed seed + k
+    n_seeds: int = 100  # reference draws (seeds 0..n_seeds-1): simulated_iou_mean / _se
     reached_radius: float = 0.1  # x workspace width: a waypoint within this of a path is reached
 
 
@@ -74,6 +74,9 @@ class Config:
     robots: tuple[str, ...] = ("A", "B", "C")  # the robot files planned (robots/*.json)
     conditions: tuple[str, ...] = CONDITIONS
     demos_per_robot: int = 4
+    # traversal draws in the bundle's pool (docs/protocol.md, section 10); each traversal
+    # participant is given one of them per robot
+    traversal_draws: int = 8
     seed: int = 0
     workers: int = 2
     belief: BeliefModel = field(default_factory=BeliefModel)
@@ -160,6 +163,9 @@ def from_dict(raw: dict[str, Any]) -> Config:
     bad = set(cfg.conditions) - set(CONDITIONS)
     if bad:
         raise PlannerError(f"config conditions: unknown {sorted(bad)}")
+    draws = cfg.traversal_draws
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise PlannerError(f"config traversal_draws: expected an integer >= 1, got {draws!r}")
     if cfg.taskplan.selector not in ("greedy", "fixed_t", "incremental"):
         raise PlannerError(
             f"config taskplan.selector: expected greedy|fixed_t|incremental, "

@@ -126,12 +126,14 @@ def measures_after_each(
     paths: Sequence[np.ndarray],
     temperature: float,
     last_only: bool = False,
+    rewards: bool = True,
 ) -> dict[str, list[float]]:
     """``iou``, ``iou_queries`` and ``reward`` after each of ``paths`` (end-effector (K, 2)).
 
     Each list has ``len(paths)`` entries: entry ``t - 1`` is after the first ``t`` demos.
     With layouts, ``reward_by_layout[t - 1]`` lists the reward of each layout.
-    ``last_only``: one entry, after all of ``paths``.
+    ``last_only``: one entry, after all of ``paths``. ``rewards=False``: the IoUs alone
+    (``reward`` stays empty; the exact reward is most of the cost).
     """
     grid_n, query_n = len(scene.grid_points), len(scene.query_points)
     obj_n = len(scene.objects)
@@ -150,6 +152,8 @@ def measures_after_each(
         out["iou"].append(iou(est[:grid_n], scene.grid_truth))
         out["iou_queries"].append(iou(est[grid_n : grid_n + query_n], scene.query_truth))
         start = grid_n + query_n
+        if not rewards:
+            continue
         out["reward"].append(
             expected_reward(scene.objects, b[start : start + obj_n].tolist(), temperature)
         )

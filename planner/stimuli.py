@@ -7,6 +7,11 @@ where and why a bundle is refused); ``Bundle.to_json`` gives back the same JSON,
 stored bundle is the file the planner wrote. The schema name and the conditions are
 defined here and nowhere else. The values are frozen; the lists inside them are the
 parsed JSON and are not to be changed either.
+
+Schema 2 gives the traversal condition a pool of draws (``draws``, each with its seed and
+its demos) instead of one, and every demo set a participant can see its simulated figures
+(``simulated``). Bundles of schema 1, stored with the participants who saw them, are still
+read: their traversal condition is a pool of its one draw, without simulated figures.
 """
 
 from __future__ import annotations
@@ -21,9 +26,16 @@ import numpy as np
 from planner import PlannerError
 from planner.game import GameObject, objects_from_dicts
 
-SCHEMA = "calib.stimuli/1"
+SCHEMA = "calib.stimuli/2"
+LEGACY_SCHEMA = "calib.stimuli/1"  # one traversal draw; read, never written
+SCHEMAS = (LEGACY_SCHEMA, SCHEMA)
 Condition = Literal["belief", "static", "traversal"]
 CONDITIONS: tuple[Condition, ...] = get_args(Condition)
+#: the condition whose stimuli are a pool of random draws
+DRAWN: Condition = "traversal"
+#: a demo set's simulated figures after its T demos, and those a draw has a percentile of
+MEASURES = ("iou", "iou_queries", "reward")
+PERCENTILE_MEASURES = ("iou", "iou_queries")
 
 
 class BundleError(PlannerError, ValueError):
@@ -150,15 +162,129 @@ class Demo:
 
 
 @dataclass(frozen=True)
-class ConditionStimuli:
-    """A condition's demos for one robot; traversal adds its simulated statistics."""
+class Simulated:
+    """A demo set's figures for the simulated participant after all of its demos: the IoU of
+    {b > 0.5} over the workspace grid (``iou``) and the query points (``iou_queries``), and
+    the expected reward of the game (``reward``)."""
 
+    iou: float
+    iou_queries: float
+    reward: float
+
+    @classmethod
+    def from_json(cls, data: Any, where: str) -> Simulated:
+        where = f"{where}, simulated"
+        values = {k: _number(_get(data, k, where), f"{where}, {k}") for k in MEASURES}
+        for key in ("iou", "iou_queries"):
+            _require(0.0 <= values[key] <= 1.0, where, f"{key} must be in [0, 1]")
+        return cls(**values)
+
+    def to_json(self) -> dict[str, float]:
+        return {"iou": self.iou, "iou_queries": self.iou_queries, "reward": self.reward}
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One draw of the traversal pool: its seed, its demos and (schema 2) its simulated
+    figures with its percentile among the reference seeds' (``percentile[measure]``, 0 to
+    100, for ``iou`` and ``iou_queries``)."""
+
+    seed: int | None
     demos: tuple[Demo, ...]
-    # Anything else the planner wrote for the condition (traversal: seed, IoU mean/se).
-    statistics: dict[str, Any]
+    simulated: Simulated | None = None
+    percentile: dict[str, float] | None = None
+
+    @classmethod
+    def from_json(cls, data: Any, where: str, demos_per_robot: int) -> Draw:
+        seed = _get(data, "seed", where)
+        _require(isinstance(seed, int) and not isinstance(seed, bool), where, "seed must be an int")
+        demos = _demos(data, where, demos_per_robot)
+        raw = _get(data, "percentile", where)
+        percentile = {
+            k: _number(_get(raw, k, f"{where}, percentile"), f"{where}, percentile {k}")
+            for k in PERCENTILE_MEASURES
+        }
+        for key, value in percentile.items():
+            _require(0.0 <= value <= 100.0, f"{where}, percentile", f"{key} must be in [0, 100]")
+        simulated = Simulated.from_json(_get(data, "simulated", where), where)
+        return cls(seed=seed, demos=demos, simulated=simulated, percentile=percentile)
 
     def to_json(self) -> dict[str, Any]:
-        return {**self.statistics, "demos": [d.to_json() for d in self.demos]}
+        assert self.simulated is not None and self.percentile is not None
+        return {
+            "seed": self.seed,
+            "simulated": self.simulated.to_json(),
+            "percentile": dict(self.percentile),
+            "demos": [d.to_json() for d in self.demos],
+        }
+
+
+def _demos(data: Mapping[str, Any], where: str, demos_per_robot: int) -> tuple[Demo, ...]:
+    demos = data.get("demos") if isinstance(data, Mapping) else None
+    _require(
+        isinstance(demos, list) and len(demos) == demos_per_robot,
+        where,
+        f"expected {demos_per_robot} demos",
+    )
+    assert isinstance(demos, list)
+    return tuple(Demo.from_json(d, f"{where}, demo {i}") for i, d in enumerate(demos))
+
+
+@dataclass(frozen=True)
+class ConditionStimuli:
+    """A condition's demos for one robot. Traversal's are a pool of ``draws`` (a schema-1
+    bundle's: its one draw), and ``demos`` is the first draw's; the rest of what the planner
+    wrote for the condition (traversal: the base seed, the reference seeds' figures, the
+    pool's) is in ``statistics``."""
+
+    demos: tuple[Demo, ...]
+    statistics: dict[str, Any]
+    simulated: Simulated | None = None
+    draws: tuple[Draw, ...] = ()
+    # whether the JSON holds the draws (schema 2) or the demos themselves (schema 1)
+    pooled: bool = False
+
+    @classmethod
+    def from_json(
+        cls, condition: str, data: Any, where: str, demos_per_robot: int, schema: str
+    ) -> ConditionStimuli:
+        _require(isinstance(data, Mapping), where, "expected an object")
+        assert isinstance(data, Mapping)
+        if schema == LEGACY_SCHEMA:
+            demos = _demos(data, where, demos_per_robot)
+            statistics = {k: v for k, v in data.items() if k != "demos"}
+            draws: tuple[Draw, ...] = ()
+            if condition == DRAWN:
+                seed = statistics.get("seed")
+                draws = (Draw(seed if isinstance(seed, int) else None, demos),)
+            return cls(demos=demos, statistics=statistics, draws=draws)
+        if condition != DRAWN:
+            return cls(
+                demos=_demos(data, where, demos_per_robot),
+                statistics={k: v for k, v in data.items() if k not in ("demos", "simulated")},
+                simulated=Simulated.from_json(_get(data, "simulated", where), where),
+            )
+        raw = _get(data, "draws", where)
+        _require(isinstance(raw, list) and len(raw) > 0, where, "expected a list of draws")
+        pool = tuple(
+            Draw.from_json(d, f"{where}, draw {i}", demos_per_robot) for i, d in enumerate(raw)
+        )
+        seeds = [d.seed for d in pool]
+        _require(len(set(seeds)) == len(seeds), where, "the draws' seeds must be distinct")
+        return cls(
+            demos=pool[0].demos,
+            statistics={k: v for k, v in data.items() if k != "draws"},
+            draws=pool,
+            pooled=True,
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        if self.pooled:
+            return {**self.statistics, "draws": [d.to_json() for d in self.draws]}
+        out = dict(self.statistics)
+        if self.simulated is not None:
+            out["simulated"] = self.simulated.to_json()
+        return {**out, "demos": [d.to_json() for d in self.demos]}
 
 
 @dataclass(frozen=True)
@@ -190,7 +316,9 @@ class RobotStimuli:
     body: list[dict[str, Any]] | None = None
 
     @classmethod
-    def from_json(cls, name: str, data: Mapping[str, Any], demos_per_robot: int) -> RobotStimuli:
+    def from_json(
+        cls, name: str, data: Mapping[str, Any], demos_per_robot: int, schema: str = SCHEMA
+    ) -> RobotStimuli:
         where = f"robot {name}"
         _require(isinstance(data, Mapping), where, "expected an object")
         workspace = _get(data, "workspace", where)
@@ -230,16 +358,8 @@ class RobotStimuli:
         for condition in CONDITIONS:
             cwhere = f"{where}, condition {condition}"
             raw = raw_conditions.get(condition) if isinstance(raw_conditions, Mapping) else None
-            demos = raw.get("demos") if isinstance(raw, Mapping) else None
-            _require(
-                isinstance(demos, list) and len(demos) == demos_per_robot,
-                cwhere,
-                f"expected {demos_per_robot} demos",
-            )
-            assert isinstance(raw, Mapping) and isinstance(demos, list)
-            conditions[condition] = ConditionStimuli(
-                demos=tuple(Demo.from_json(d, f"{cwhere}, demo {i}") for i, d in enumerate(demos)),
-                statistics={k: v for k, v in raw.items() if k != "demos"},
+            conditions[condition] = ConditionStimuli.from_json(
+                condition, raw, cwhere, demos_per_robot, schema
             )
         grid = data.get("grid")
         body = data.get("body")
@@ -273,8 +393,20 @@ class RobotStimuli:
         """The query points, of shape (n_queries, 2)."""
         return np.array([[p.x, p.y] for p in self.query_points], dtype=float)
 
-    def demos(self, condition: str) -> tuple[Demo, ...]:
-        return self.conditions[cast(Condition, condition)].demos
+    def demos(self, condition: str, draw: int | None = None) -> tuple[Demo, ...]:
+        """The demos a participant of ``condition`` sees; for traversal, those of ``draw``
+        (an index into :meth:`draws`; None: the first draw's). Raises ``IndexError`` for a
+        draw the pool does not have."""
+        stimuli = self.conditions[cast(Condition, condition)]
+        if draw is None or not stimuli.draws:
+            return stimuli.demos
+        if not 0 <= draw < len(stimuli.draws):
+            raise IndexError(f"robot {self.name} has traversal draws 0..{len(stimuli.draws) - 1}")
+        return stimuli.draws[draw].demos
+
+    def draws(self) -> tuple[Draw, ...]:
+        """The traversal condition's pool of draws (at least one)."""
+        return self.conditions[DRAWN].draws
 
     def geometry(self) -> dict[str, Any]:
         """What a participant's drawing needs of the robot (no ground truth)."""
@@ -314,12 +446,16 @@ class Bundle:
     hyperparameters: dict[str, Any]
     demos_per_robot: int
     robots: dict[str, RobotStimuli]
+    #: what ``planner generate`` warned about (None in schema 1, which had no such entry)
+    warnings: tuple[str, ...] | None = None
 
     @classmethod
     def from_json(cls, data: Any) -> Bundle:
         """Parse and check a bundle's JSON; raises :class:`BundleError` saying where."""
         _require(isinstance(data, Mapping), "top level", "expected an object")
-        _require(data.get("schema") == SCHEMA, "schema", f"expected {SCHEMA!r}")
+        schema = data.get("schema")
+        _require(schema in SCHEMAS, "schema", f"expected {SCHEMA!r} (or {LEGACY_SCHEMA!r})")
+        assert isinstance(schema, str)
         for key in ("content_hash", "config_hash", "planner_version"):
             _require(isinstance(data.get(key), str) and data[key] != "", key, "missing")
         demos_per_robot = data.get("demos_per_robot")
@@ -332,17 +468,25 @@ class Bundle:
         robots = data.get("robots")
         _require(isinstance(robots, Mapping) and len(robots) > 0, "robots", "expected robots")
         assert isinstance(robots, Mapping)
+        warnings = data.get("warnings")
+        if schema != LEGACY_SCHEMA:
+            _require(
+                isinstance(warnings, list) and all(isinstance(w, str) for w in warnings),
+                "warnings",
+                "expected a list of texts",
+            )
         return cls(
-            schema=SCHEMA,
+            schema=schema,
             config_hash=data["config_hash"],
             content_hash=data["content_hash"],
             planner_version=data["planner_version"],
             hyperparameters=dict(data.get("hyperparameters") or {}),
             demos_per_robot=demos_per_robot,
             robots={
-                str(name): RobotStimuli.from_json(str(name), robot, demos_per_robot)
+                str(name): RobotStimuli.from_json(str(name), robot, demos_per_robot, schema)
                 for name, robot in robots.items()
             },
+            warnings=None if schema == LEGACY_SCHEMA else tuple(warnings or ()),
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -354,6 +498,7 @@ class Bundle:
             "hyperparameters": self.hyperparameters,
             "demos_per_robot": self.demos_per_robot,
             "robots": {name: robot.to_json() for name, robot in self.robots.items()},
+            **({} if self.warnings is None else {"warnings": list(self.warnings)}),
         }
 
     def verify(self) -> None:

@@ -12,10 +12,20 @@ import numpy as np
 import pytest
 from helpers import assert_valid_trajectory
 
+from planner import PlannerError
 from planner import belief as bm
-from planner.bundle import content_hash, generate_bundle
+from planner.bundle import (
+    Progress,
+    content_hash,
+    draw_seeds,
+    generate_bundle,
+    percentile_of,
+    traversal_condition,
+)
 from planner.config import from_dict, load_config
 from planner.robot import load_robot
+from planner.simulation import build_scene, measures_after_each
+from planner.stimuli import MEASURES, SCHEMA
 
 ROOT = Path(__file__).resolve().parents[2]
 TOP_KEYS = {
@@ -26,6 +36,7 @@ TOP_KEYS = {
     "hyperparameters",
     "demos_per_robot",
     "robots",
+    "warnings",
 }
 ROBOT_KEYS = {
     "kind",
@@ -56,7 +67,18 @@ def reduced_raw() -> dict:
     raw["version"] = "test-reduced"
     raw["taskplan"].update(n_starts=2, n_targets=4)
     raw["traversal"].update(n_seeds=4)
+    raw["traversal_draws"] = 5
     return raw
+
+
+def demo_sets(entry: dict) -> dict[str, dict]:
+    """Every demo set a participant can see in a robot's entry: belief, static and each
+    traversal draw (``traversal/k``)."""
+    conditions = entry["conditions"]
+    out = {c: conditions[c] for c in ("belief", "static")}
+    for k, draw in enumerate(conditions["traversal"]["draws"]):
+        out[f"traversal/{k}"] = draw
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -82,25 +104,45 @@ def test_bundle_is_deterministic_across_runs_and_worker_counts(bundles):
 def test_bundle_schema(bundles):
     config, bundle, _ = bundles
     assert set(bundle) == TOP_KEYS
-    assert bundle["schema"] == "calib.stimuli/1"
+    assert bundle["schema"] == SCHEMA == "calib.stimuli/2"
     assert bundle["demos_per_robot"] == 4
+    assert isinstance(bundle["warnings"], list)
     assert set(bundle["robots"]) == {"A", "B", "C"}
     for name, robot in bundle["robots"].items():
         # the PR2's stimuli carry its body, for the drawing
         assert set(robot) == ROBOT_KEYS | ({"body"} if robot["kind"] == "pr2" else set())
         assert set(robot["conditions"]) == {"belief", "static", "traversal"}
         trav = robot["conditions"]["traversal"]
-        assert set(trav) == {"seed", "simulated_iou_mean", "simulated_iou_se", "demos"}
+        assert set(trav) == {
+            "seed",
+            "simulated_iou_mean",
+            "simulated_iou_se",
+            "reference",
+            "pool",
+            "draws",
+        }
         assert trav["seed"] == config.traversal.seed
         assert len(trav["simulated_iou_mean"]) == len(trav["simulated_iou_se"]) == 4
-        assert set(robot["conditions"]["belief"]) == {"demos"}
+        # the pool: traversal_draws draws of seeds derived from the base seed
+        assert (
+            [d["seed"] for d in trav["draws"]] == draw_seeds(config) == [2022 + k for k in range(5)]
+        )
+        assert trav["reference"]["iou"]["n"] == config.traversal.n_seeds
+        assert trav["reference"]["iou"]["mean"] == pytest.approx(trav["simulated_iou_mean"][-1])
+        assert trav["pool"]["n_draws"] == 5
+        for draw in trav["draws"]:
+            assert set(draw) == {"seed", "simulated", "percentile", "demos"}
+            assert set(draw["percentile"]) == {"iou", "iou_queries"}
+            assert all(0 <= p <= 100 for p in draw["percentile"].values())
+        assert set(robot["conditions"]["belief"]) == {"simulated", "demos"}
         grid = robot["grid"]
         assert np.array(grid["reachable"]).shape == (len(grid["x"]), len(grid["y"]))
         assert len(robot["query_points"]) == (25 if name == "C" else 36)
         assert sum(o["reachable"] for o in robot["objects"]) == 2
-        for cond in robot["conditions"].values():
-            assert len(cond["demos"]) == 4
-            for demo in cond["demos"]:
+        for demo_set in demo_sets(robot).values():
+            assert set(demo_set["simulated"]) == set(MEASURES)
+            assert len(demo_set["demos"]) == 4
+            for demo in demo_set["demos"]:
                 assert set(demo) == DEMO_KEYS
                 assert set(demo["solver"]) == {"status", "iterations", "seconds"}
                 assert demo["duration_s"] == pytest.approx((len(demo["frames"]) - 1) / demo["fps"])
@@ -115,14 +157,36 @@ def test_every_demo_is_a_valid_trajectory(bundles):
     _, bundle, _ = bundles
     for name, entry in bundle["robots"].items():
         robot = load_robot(name)
-        for cond in entry["conditions"].values():
-            for demo in cond["demos"]:
+        for demo_set in demo_sets(entry).values():
+            for demo in demo_set["demos"]:
                 q = np.array(demo["q"])
                 np.testing.assert_allclose(q[0], demo["start_q"], atol=1e-6)
                 assert_valid_trajectory(robot, q, np.array(demo["target"]), np.array(demo["ee"]))
                 frames = np.array(demo["frames"])
                 np.testing.assert_allclose(frames[-1, -1], demo["ee"][-1], atol=2e-6)
                 np.testing.assert_allclose(frames[0, -1], demo["ee"][0], atol=2e-6)
+
+
+@pytest.mark.slow
+def test_the_draws_differ_and_each_figure_is_the_simulated_participants(bundles):
+    """Each demo set's figures are ``planner simulate``'s measures of its own demos."""
+    config, bundle, _ = bundles
+    for name, entry in bundle["robots"].items():
+        rcfg = config.for_robot(name)
+        scene = build_scene(load_robot(name), rcfg)
+        sets = demo_sets(entry)
+        for label, demo_set in sets.items():
+            paths = [np.array(d["ee"]) for d in demo_set["demos"]]
+            want = measures_after_each(scene, rcfg.belief, paths, rcfg.human.temperature)
+            got = demo_set["simulated"]
+            assert got["iou"] == pytest.approx(want["iou"][-1], abs=2e-3), (name, label)
+            assert got["iou_queries"] == pytest.approx(want["iou_queries"][-1], abs=0.03)
+            assert got["reward"] == pytest.approx(want["reward"][-1], abs=1e-2), (name, label)
+            after = [d["simulated_iou_after"] for d in demo_set["demos"]]
+            np.testing.assert_allclose(after, want["iou"], atol=2e-3)
+        draws = entry["conditions"]["traversal"]["draws"]
+        targets = {tuple(tuple(d["target"]) for d in draw["demos"]) for draw in draws}
+        assert len(targets) == len(draws), name  # no two draws alike
 
 
 @pytest.mark.slow
@@ -219,3 +283,84 @@ def test_cli_reports_a_bad_config_without_a_traceback(tmp_path):
     )
     assert proc.returncode == 1
     assert "unknown field" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_draws_percentile_counts_the_reference_below_it_and_ties_half():
+    reference = [0.1, 0.2, 0.2, 0.3]
+    assert percentile_of(0.05, reference) == 0.0
+    assert percentile_of(0.2, reference) == 50.0
+    assert percentile_of(0.25, reference) == 75.0
+    assert percentile_of(0.9, reference) == 100.0
+    with pytest.raises(PlannerError):
+        percentile_of(0.5, [])
+
+
+def _pool(ious: list[float]) -> list[dict]:
+    return [
+        {
+            "seed": 100 + k,
+            "demos": [],
+            "iou_after": [],
+            "simulated": {"iou": v, "iou_queries": v, "reward": 1.0},
+        }
+        for k, v in enumerate(ious)
+    ]
+
+
+def test_a_pool_outside_the_reference_mean_gives_a_warning():
+    config = from_dict(reduced_raw())
+    rng = np.random.default_rng(0)
+    at_t = rng.normal(0.5, 0.1, 100)
+    reference = [{"iou": [v / 2, v], "iou_queries": [v / 2, v]} for v in at_t]
+    mean, se = float(at_t.mean()), float(at_t.std(ddof=1) / 10)
+    robot = load_robot("B")
+
+    fair, warnings = traversal_condition(
+        "B", robot, config, _pool([mean - se, mean + se]), reference
+    )
+    assert warnings == []
+    assert fair["pool"]["check"]["within"] is True
+    assert fair["reference"]["iou"]["mean"] == pytest.approx(mean)
+    assert fair["simulated_iou_mean"][-1] == pytest.approx(mean)
+    top = max(at_t)
+    assert fair["draws"][1]["percentile"]["iou"] == pytest.approx(100 * np.mean(at_t < mean + se))
+
+    high, warnings = traversal_condition("B", robot, config, _pool([top, mean]), reference)
+    check = high["pool"]["check"]
+    assert check["within"] is False and check["deviation_se"] > 2
+    assert high["draws"][0]["percentile"]["iou"] == pytest.approx(99.5)
+    (warning,) = warnings
+    assert warning.startswith("robot B: the traversal pool's mean grid IoU at T = 4")
+    assert "flatter" in warning
+
+
+def test_generate_says_it_is_working_at_least_every_heartbeat():
+    import io
+    import time
+
+    stream = io.StringIO()
+    progress = Progress(3, stream=stream, heartbeat_s=0.2)
+    with progress.working("C ground truth"):
+        time.sleep(0.75)
+        progress.doing = "planning: 2 tasks left"
+        time.sleep(0.5)
+    lines = stream.getvalue().splitlines()
+    assert sum("... C ground truth" in line for line in lines) >= 2
+    assert any("... planning: 2 tasks left" in line for line in lines)
+    quiet = io.StringIO()
+    with Progress(3, stream=quiet, enabled=False, heartbeat_s=0.1).working("x"):
+        time.sleep(0.3)
+    assert quiet.getvalue() == ""
+
+
+@pytest.mark.parametrize("value", [0, -1, 2.5, "8", True, None])
+def test_a_config_with_a_bad_traversal_draws_is_refused_naming_it(value):
+    raw = reduced_raw()
+    raw["traversal_draws"] = value
+    with pytest.raises(PlannerError, match="traversal_draws"):
+        from_dict(raw)
+
+
+def test_the_default_config_asks_for_a_pool_of_at_least_5():
+    assert load_config().traversal_draws == 8
+    assert draw_seeds(load_config()) == [2022 + k for k in range(8)]

@@ -1,4 +1,5 @@
-"""A small stimulus bundle in the format of docs/protocol.md, section 4, for the server's tests.
+"""A small stimulus bundle in the format of docs/protocol.md, sections 4 and 10, for the
+server's tests.
 
 The server only reads the bundle's shape, so its tests do not wait for the planner:
 this builds the same structure from plain two-link kinematics (for the PR2 a planar
@@ -14,10 +15,11 @@ import math
 from pathlib import Path
 from typing import Any
 
-from planner.stimuli import CONDITIONS, SCHEMA
+from planner.stimuli import CONDITIONS, MEASURES, SCHEMA
 
 FPS = 30.0
 DEMO_FRAMES = 46  # 1.5 s per demonstration
+DRAWS = 5  # the traversal pool's draws per robot
 
 
 def _planar_points(links: list[float], q: list[float]) -> list[list[float]]:
@@ -61,9 +63,9 @@ def _robot(name: str, kind: str, links: list[float], n_query: int, display: int)
     for obj in objects:
         obj["reachable"] = obj["id"] in ("o1", "o2")
 
-    def demo(c: int, t: int) -> dict[str, Any]:
+    def demo(c: int, t: int, draw: int = 0) -> dict[str, Any]:
         start = [1.4, -1.2] + [0.0] * (len(links) - 2)
-        goal = [0.6 + 0.5 * t + 0.1 * c, -0.5 - 0.3 * t] + [0.2] * (len(links) - 2)
+        goal = [0.6 + 0.5 * t + 0.1 * c + 0.03 * draw, -0.5 - 0.3 * t] + [0.2] * (len(links) - 2)
         q = [
             [s + (g - s) * k / (DEMO_FRAMES - 1) for s, g in zip(start, goal, strict=True)]
             for k in range(DEMO_FRAMES)
@@ -87,12 +89,35 @@ def _robot(name: str, kind: str, links: list[float], n_query: int, display: int)
             "simulated_iou_after": 0.5,
         }
 
+    def simulated(iou: float) -> dict[str, float]:
+        return {"iou": iou, "iou_queries": round(iou - 0.02, 6), "reward": round(2 * iou, 6)}
+
     conditions: dict[str, Any] = {
-        cond: {"demos": [demo(c, t) for t in range(4)]} for c, cond in enumerate(CONDITIONS)
+        cond: {"simulated": simulated(0.6 - 0.1 * c), "demos": [demo(c, t) for t in range(4)]}
+        for c, cond in enumerate(CONDITIONS)
+        if cond != "traversal"
     }
-    conditions["traversal"].update(
-        {"seed": 7, "simulated_iou_mean": [0.4] * 4, "simulated_iou_se": [0.01] * 4}
-    )
+    reference = {"mean": 0.4, "sd": 0.1, "se": 0.01, "n": 100}
+    conditions["traversal"] = {
+        "seed": 7,
+        "simulated_iou_mean": [0.4] * 4,
+        "simulated_iou_se": [0.01] * 4,
+        "reference": {"seeds": [0, 99], "iou": reference, "iou_queries": reference},
+        "pool": {
+            "n_draws": DRAWS,
+            **{m: {"mean": 0.4, "sd": 0.1, "se": 0.04, "n": DRAWS} for m in MEASURES},
+            "check": {"measure": "iou", "within_se": 2.0, "deviation_se": 0.0, "within": True},
+        },
+        "draws": [
+            {
+                "seed": 7 + k,
+                "simulated": simulated(round(0.3 + 0.05 * k, 6)),
+                "percentile": {"iou": 10.0 + 20 * k, "iou_queries": 12.5 + 20 * k},
+                "demos": [demo(2, t, k) for t in range(4)],
+            }
+            for k in range(DRAWS)
+        ],
+    }
     return {
         "kind": kind,
         "joint_names": [f"joint{i + 1}" for i in range(len(links))],
@@ -118,6 +143,7 @@ def synthetic_bundle() -> dict[str, Any]:
             "B": _robot("B", "planar", [0.13, 0.07], 6, 3),
             "C": _robot("C", "pr2", [0.4, 0.32, 0.18], 5, 8),
         },
+        "warnings": [],
     }
     text = json.dumps(bundle, sort_keys=True, separators=(",", ":"))
     bundle["content_hash"] = hashlib.sha256(text.encode()).hexdigest()
