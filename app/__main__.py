@@ -58,7 +58,11 @@ def _prepare_study(settings: Settings) -> str:
         )
     except (StimulusError, StudyConfigError) as exc:
         sys.exit(f"calib: {exc}")
-    return f"{settings.resolved_stimuli} (content hash {stimulus_set.content_hash[:12]})"
+    prepared = f"{settings.resolved_stimuli} (content hash {stimulus_set.content_hash[:12]})"
+    # what the planner warned about when it generated the bundle (an unrepresentative pool)
+    for warning in stimulus_set.bundle.get("warnings") or ():
+        prepared += f"\n  stimuli warning: {warning}"
+    return prepared
 
 
 def cmd_serve(args: argparse.Namespace) -> int:

@@ -127,6 +127,9 @@ class Participant(Base):
     # for an adaptive participant, or for anyone when the study config had probes on.
     probe_steps: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     robot_order: Mapped[list[Any]] = mapped_column(JSON)
+    # A traversal participant's draw of each robot's pool, {robot: index into the stimulus
+    # set's traversal draws} (docs/protocol.md, section 10); None for the other conditions.
+    draws: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     step_index: Mapped[int] = mapped_column(Integer, default=0)
     status: Mapped[str] = mapped_column(String(16), default="active")
     excluded: Mapped[bool] = mapped_column(Boolean, default=False)

@@ -10,13 +10,14 @@ from __future__ import annotations
 from itertools import combinations
 from typing import Literal, get_args
 
-from planner.stimuli import CONDITIONS, Condition
+from planner.stimuli import CONDITIONS, DRAWN, Condition
 
 __all__ = [
     "CATEGORIES",
     "CONDITIONS",
     "ADAPTIVE",
     "CONDITION_PAIRS",
+    "DRAWN",
     "LIKERT_ITEMS",
     "MODES",
     "ROBOTS",

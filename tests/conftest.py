@@ -102,13 +102,15 @@ def start_live_server(
     tmp_path_factory: pytest.TempPathFactory, stimulus_bundle: Path
 ) -> Iterator[Callable[..., LiveServer]]:
     """Starts servers of the test's own, like ``live_server`` on SQLite with one worker,
-    with extra settings (``env``): ``start_live_server(env={...})``, or the successor of a
-    stopped one (``start_live_server(successor_of=server)``). Every one is stopped at the
-    end of the test."""
+    with extra settings (``env``) and workers: ``start_live_server(env={...}, workers=2)``,
+    or the successor of a stopped one (``start_live_server(successor_of=server)``). Every
+    one is stopped at the end of the test."""
     servers: list[LiveServer] = []
 
     def start(
-        env: dict[str, str] | None = None, successor_of: LiveServer | None = None
+        env: dict[str, str] | None = None,
+        successor_of: LiveServer | None = None,
+        workers: int = 1,
     ) -> LiveServer:
         if successor_of is not None:
             server = successor_of.successor()
@@ -116,6 +118,7 @@ def start_live_server(
             server = LiveServer(
                 var_dir=tmp_path_factory.mktemp("own-var"),
                 env={"CALIB_STIMULI": str(stimulus_bundle), **(env or {})},
+                workers=workers,
             )
         servers.append(server)
         server.start()

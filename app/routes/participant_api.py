@@ -117,6 +117,7 @@ async def create_session(
             reservation=timedelta(minutes=settings.reservation_minutes),
             conditions=config.conditions,
             probes=config.probes,
+            traversal_draws=config.traversal_draws,
         )
     token = derive_token(settings.secret_key, participant.public_id)
     if not created:
@@ -185,7 +186,7 @@ async def get_demonstrations(robot: str, request: Request) -> Response:
     if participant.probe_steps:
         demos_json = json.dumps(await _probed_demos(call), separators=(",", ":")).encode()
     else:
-        demos_json = call.robot.demos_json[participant.condition]
+        demos_json = call.robot.public_demos_json(participant.condition, participant.draw(robot))
     viewed = answers.viewed_demos(call.db, participant, robot)
     body = b"".join(
         (
@@ -207,7 +208,7 @@ async def _probed_demos(call: ParticipantRequest) -> list[dict[str, Any]]:
     participant, robot = call.participant, call.robot
     n = answers.revealed_demos(participant, robot.name, len(robot.stimuli.demos("belief")))
     if participant.condition != ADAPTIVE:
-        return robot.demos[participant.condition][:n]
+        return robot.public_demos(participant.condition, participant.draw(robot.name))[:n]
     bundle = get_bundle(call.db, participant.stimulus_set_id)
     call.release()  # no connection held while a plan is awaited
     await adaptive.ensure(call.engine.connect, participant, robot, n, call.settings, bundle)

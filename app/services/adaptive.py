@@ -221,9 +221,10 @@ def _demo_of(row: Any, fallback: Demo) -> Demo:
 def demos(db: Connection, participant: ParticipantState, robot: RobotView) -> list[Demo]:
     """The participant's T demonstrations of ``robot``: for the adaptive condition the
     planned ones where planned, the bundle's belief demonstrations elsewhere (the first,
-    the fallbacks, and those not reached yet); the condition's own otherwise."""
+    the fallbacks, and those not reached yet); the condition's own otherwise (traversal:
+    the participant's draw)."""
     if participant.condition != ADAPTIVE:
-        return list(robot.stimuli.demos(participant.condition))
+        return list(robot.stimuli.demos(participant.condition, participant.draw(robot.name)))
     belief = list(robot.stimuli.demos("belief"))
     rows = {
         r.demo_index: r

@@ -307,7 +307,7 @@ def record_view(
     participant's own, for the adaptive condition): a view counts for its own step, and
     a demonstration whose step is still ahead is a :class:`StepConflict`."""
     if demos is None:
-        demos = robot.stimuli.demos(participant.condition)
+        demos = robot.stimuli.demos(participant.condition, participant.draw(robot.name))
     if not 0 <= demo_index < len(demos):
         raise InvalidAnswer(
             ("body", "demo_index"), f"robot {robot.name} has demos 0..{len(demos) - 1}"

@@ -2,10 +2,13 @@
 
 The rule (docs/protocol.md, section 1, study design): the condition with the fewest
 live participants, counting the completed and the active ones seen within the cutoff (not excluded;
-sandbox and debug never count), random among ties. The choice and the insert happen
+sandbox and debug never count), random among ties. A traversal participant is also given
+one draw of each robot's traversal pool (section 10) by the same rule among the traversal
+participants of the same stimulus set and mode: per robot, the draw with the fewest,
+random among ties. The choices and the insert happen
 in one write transaction (SQLite: ``BEGIN IMMEDIATE``; PostgreSQL: the study row is
 locked ``FOR UPDATE``), so simultaneous arrivals are serialised and no two can both
-take the last free slot of a condition.
+take the last free slot of a condition, or both the least shown draw.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from app.services.hit_expiry import note_recruitment_closed
 from app.services.participant_state import COLUMNS, ParticipantState
 from app.services.stimuli import get_view
 from app.services.tokens import derive_token, hash_token
-from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_ID
+from app.vocabulary import ADAPTIVE, CONDITIONS, DRAWN, STUDY_ID
 
 _random = secrets.SystemRandom()
 
@@ -163,6 +166,58 @@ def completed_counts(
         if condition in counts:
             counts[condition] = int(n)
     return counts
+
+
+def draw_counts(
+    db: Session | Connection,
+    stimulus_set_id: int,
+    robot: str,
+    n_draws: int,
+    now: datetime,
+    active_cutoff: timedelta,
+    mode: str = "live",
+    reservation: timedelta = DEFAULT_RESERVATION,
+) -> list[int]:
+    """How many traversal participants who count (as for :func:`condition_counts`) were
+    given each of ``robot``'s first ``n_draws`` draws of the stimulus set."""
+    draw = Participant.draws[robot].as_integer()
+    rows = db.execute(
+        select(draw, func.count())
+        .where(
+            Participant.mode == mode,
+            Participant.condition == DRAWN,
+            Participant.stimulus_set_id == stimulus_set_id,
+            counted(now, active_cutoff, reservation),
+        )
+        .group_by(draw)
+    ).all()
+    counts = [0] * n_draws
+    for index, n in rows:
+        if index is not None and 0 <= index < n_draws:
+            counts[index] = int(n)
+    return counts
+
+
+def choose_draws(
+    db: Session | Connection,
+    stimulus_set_id: int,
+    pool_sizes: Mapping[str, int],
+    now: datetime,
+    active_cutoff: timedelta,
+    mode: str = "live",
+    reservation: timedelta = DEFAULT_RESERVATION,
+) -> dict[str, int]:
+    """A new traversal participant's draw of each robot: the least given one, random among
+    ties (``pool_sizes``: the draws in use per robot). Inside the arrival's write
+    transaction, so two arrivals never both take the same least given draw."""
+    chosen = {}
+    for robot, n_draws in sorted(pool_sizes.items()):
+        counts = draw_counts(
+            db, stimulus_set_id, robot, n_draws, now, active_cutoff, mode, reservation
+        )
+        fewest = min(counts)
+        chosen[robot] = _random.choice([k for k, n in enumerate(counts) if n == fewest])
+    return chosen
 
 
 def study_conditions(config: Mapping[str, Any] | None) -> tuple[str, ...]:
@@ -337,6 +392,7 @@ def arrive(
     reservation: timedelta = DEFAULT_RESERVATION,
     conditions: Sequence[str] = CONDITIONS,
     probes: bool = False,
+    traversal_draws: int | None = None,
 ) -> tuple[ParticipantState, bool]:
     """Create the participant, or return the existing one; ``(participant, created)``.
     Core statements on ``db`` (the participant API's connection): one arrival per
@@ -357,6 +413,7 @@ def arrive(
                 reservation=reservation,
                 conditions=conditions,
                 probes=probes,
+                traversal_draws=traversal_draws,
             )
     except IntegrityError:
         # The same worker arrived twice at once and the other request won the insert.
@@ -381,9 +438,11 @@ def _insert(
     reservation: timedelta,
     conditions: Sequence[str] = CONDITIONS,
     probes: bool = False,
+    traversal_draws: int | None = None,
 ) -> bool:
     """Whether the new participant was inserted (False: another request created this
-    worker's run)."""
+    worker's run). ``traversal_draws``: how many of each robot's pool draws are given
+    (the first so many; None: all)."""
     study = db.execute(_STUDY_FOR_ARRIVAL).first()
     if study is None or study.stimulus_set_id is None:
         raise StudyNotReady("the study has no stimuli yet")
@@ -407,6 +466,17 @@ def _insert(
     # Probe steps per robot: an adaptive participant always has them (section 9).
     probe_steps = view.demos_per_robot - 1 if probes or condition == ADAPTIVE else 0
     _random.shuffle(robots)
+    draws = None
+    if condition == DRAWN:
+        draws = choose_draws(
+            db,
+            study.stimulus_set_id,
+            view.pool_sizes(traversal_draws),
+            now,
+            active_cutoff,
+            arrival.mode,
+            reservation,
+        )
     public_id = str(uuid.uuid4())
     participant_id = db.execute(
         _INSERT_PARTICIPANT,
@@ -421,6 +491,7 @@ def _insert(
             mode=arrival.mode,
             condition=condition,
             robot_order=robots,
+            draws=draws,
             probe_steps=probe_steps,
             step_index=0,
             status="active",
@@ -442,7 +513,12 @@ def _insert(
             dict(
                 participant_id=participant_id,
                 kind="consent",
-                data={"condition": condition, "robot_order": robots, "counts": counts},
+                data={
+                    "condition": condition,
+                    "robot_order": robots,
+                    "counts": counts,
+                    **({} if draws is None else {"draws": draws}),
+                },
                 created_at=now,
             )
         ],

@@ -31,6 +31,8 @@ class ParticipantState:
     mode: str
     condition: str
     robot_order: list[str]
+    # traversal: the pool draw of each robot, {robot: index}; None otherwise
+    draws: dict[str, int] | None
     probe_steps: int
     step_index: int
     status: str
@@ -66,6 +68,10 @@ class ParticipantState:
             if value != self._stored.get(name):
                 changed[name] = list(value) if isinstance(value, list) else value
         return changed
+
+    def draw(self, robot: str) -> int | None:
+        """The traversal draw of ``robot`` this participant is shown (None: not traversal)."""
+        return None if self.draws is None else self.draws.get(robot)
 
 
 COLUMNS = tuple(f.name for f in fields(ParticipantState) if not f.name.startswith("_"))

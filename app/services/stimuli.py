@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from app.db import build_engine, database_key
 from app.models import StimulusSet, Study
-from app.vocabulary import CONDITIONS, STUDY_ID
+from app.vocabulary import CONDITIONS, DRAWN, STUDY_ID
 from planner.game import GameObject
 from planner.stimuli import Bundle, BundleError, Demo, RobotStimuli
 
@@ -136,25 +136,45 @@ class RobotView:
 
     name: str
     geometry: dict[str, Any]
-    # condition -> demos as the participant API serves them
+    # condition -> demos as the participant API serves them (traversal: the first draw's)
     demos: dict[str, list[dict[str, Any]]]
     queries: list[dict[str, Any]]
     # Served without their reachable flags (see :meth:`public_objects`); the server's
     # game needs the flags to decide the robot's move.
     game_objects: tuple[GameObject, ...]
     stimuli: RobotStimuli
+    # traversal: each draw of the pool as the participant API serves it
+    draw_demos: tuple[list[dict[str, Any]], ...] = ()
     # The same, as JSON, serialised once: the demos are most of what a participant
     # downloads, and the page asks for them again at each of the robot's steps.
     geometry_json: bytes = b"null"
     demos_json: dict[str, bytes] = field(default_factory=dict)
+    draw_demos_json: tuple[bytes, ...] = ()
     queries_json: bytes = b"[]"
 
     @property
     def n_queries(self) -> int:
         return len(self.queries)
 
-    def demo(self, condition: str, index: int) -> Demo:
-        return self.stimuli.demos(condition)[index]
+    @property
+    def n_draws(self) -> int:
+        """The traversal pool's draws (1 for a schema-1 bundle)."""
+        return len(self.draw_demos)
+
+    def demo(self, condition: str, index: int, draw: int | None = None) -> Demo:
+        return self.stimuli.demos(condition, draw)[index]
+
+    def public_demos(self, condition: str, draw: int | None = None) -> list[dict[str, Any]]:
+        """The demos a participant of ``condition`` is served (traversal: of ``draw``)."""
+        if condition == DRAWN and draw is not None:
+            return self.draw_demos[draw]
+        return self.demos[condition]
+
+    def public_demos_json(self, condition: str, draw: int | None = None) -> bytes:
+        """:meth:`public_demos` as JSON, serialised once."""
+        if condition == DRAWN and draw is not None:
+            return self.draw_demos_json[draw]
+        return self.demos_json[condition]
 
     def public_objects(self) -> list[dict[str, Any]]:
         return [{"id": o.id, "x": o.x, "y": o.y, "color": o.color} for o in self.game_objects]
@@ -166,6 +186,14 @@ class StimuliView:
     demos_per_robot: int
     robots: dict[str, RobotView]
 
+    def pool_sizes(self, traversal_draws: int | None = None) -> dict[str, int]:
+        """The traversal draws given to participants per robot: the pool's first
+        ``traversal_draws`` (the study config's setting; None: all of them)."""
+        return {
+            name: robot.n_draws if traversal_draws is None else min(traversal_draws, robot.n_draws)
+            for name, robot in self.robots.items()
+        }
+
 
 def _robot_view(robot: RobotStimuli) -> RobotView:
     geometry = robot.geometry()
@@ -173,6 +201,7 @@ def _robot_view(robot: RobotStimuli) -> RobotView:
         condition: [demo.public(i) for i, demo in enumerate(robot.demos(condition))]
         for condition in CONDITIONS
     }
+    draws = tuple([d.public(i) for i, d in enumerate(draw.demos)] for draw in robot.draws())
     queries = [p.public() for p in robot.query_points]
     return RobotView(
         name=robot.name,
@@ -181,8 +210,10 @@ def _robot_view(robot: RobotStimuli) -> RobotView:
         queries=queries,
         game_objects=robot.objects,
         stimuli=robot,
+        draw_demos=draws,
         geometry_json=_json(geometry),
         demos_json={condition: _json(d) for condition, d in demos.items()},
+        draw_demos_json=tuple(_json(d) for d in draws),
         queries_json=_json(queries),
     )
 
@@ -244,6 +275,21 @@ def generate_bundle(path: Path, cache_dir: Path | None = None) -> None:
     os.replace(partial, path)
 
 
+def check_pool(bundle: Bundle, traversal_draws: Any) -> None:
+    """Refuse a study config whose ``traversal_draws`` asks for more draws than a robot's
+    traversal pool holds (:class:`StimulusError` naming the setting)."""
+    if traversal_draws is None:
+        return
+    for name, robot in bundle.robots.items():
+        n = len(robot.draws())
+        if traversal_draws > n:
+            raise StimulusError(
+                f"the study config's traversal_draws ({traversal_draws}) asks for more draws "
+                f"than robot {name}'s traversal pool holds ({n}); generate the bundle with "
+                f"traversal_draws >= {traversal_draws} in the planner config, or lower it"
+            )
+
+
 def prepare(
     database_url: str,
     bundle_path: Path,
@@ -255,6 +301,7 @@ def prepare(
     if not bundle_path.exists():
         generate_bundle(bundle_path, cache_dir)
     bundle = load_bundle(bundle_path)
+    check_pool(bundle, study_config.get("traversal_draws"))
     engine = build_engine(database_url)
     try:
         with Session(engine, expire_on_commit=False) as session:

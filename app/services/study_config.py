@@ -75,6 +75,13 @@ class StudyConfig:
             return max(0, demos_per_robot - 1)
         return 0
 
+    @property
+    def traversal_draws(self) -> int | None:
+        """How many of each robot's traversal pool draws participants are given: the
+        pool's first so many (section 10); None (the default): every draw of the bundle."""
+        value = self.data.get("traversal_draws")
+        return None if value is None else int(value)
+
     def design(self) -> dict[str, Any]:
         """Which design runs: the conditions balanced and whether probes are on."""
         return {"conditions": list(self.conditions), "probes": self.probes}
@@ -121,6 +128,9 @@ def _verify(data: Any, path: Path) -> None:
         fail(f"conditions must be a list of distinct names from {list(STUDY_CONDITIONS)}")
     if not isinstance(data.get("probes", False), bool):
         fail("probes must be true or false")
+    draws = data.get("traversal_draws")
+    if draws is not None and (isinstance(draws, bool) or not isinstance(draws, int) or draws < 1):
+        fail(f"traversal_draws must be an integer of at least 1 (or absent), got {draws!r}")
     quality = data.get("quality", {})
     if not isinstance(quality, dict):
         fail("quality must be an object")
