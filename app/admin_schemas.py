@@ -133,6 +133,8 @@ class AnalysisQuery(BaseModel):
     mode: Mode | None = None
     # The unit of analysis: pooled (default: each participant x robot) or participant.
     unit: Unit | None = None
+    # ``draw``: also traversal grouped by the draw of its pool each participant saw
+    by: Literal["draw"] | None = None
 
     def selection(self) -> Selection:
         return Selection(mode=self.mode or "live", include_partial=self.include == "partial")

@@ -207,7 +207,10 @@ def analysis(
     report = observations.analysis_report(session, query.selection(), query.analysis_unit())
     # Which design runs: the server's study config (conditions, probes on or off).
     design = load_study_config(settings.study_config).design()
-    return JSONResponse({**report, "design": design})
+    extra = {}
+    if query.by == "draw":
+        extra["by_draw"] = observations.draw_report(session, query.selection())
+    return JSONResponse({**report, "design": design, **extra})
 
 
 @router.get("/analysis/figures/{name}.{fmt}", responses=_content(200, "image/png", "image/svg+xml"))

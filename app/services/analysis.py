@@ -29,7 +29,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy import stats
 
-from app.vocabulary import ADAPTIVE, CONDITIONS, LIKERT_ITEMS, ROBOTS
+from app.vocabulary import ADAPTIVE, CONDITIONS, DRAWN, LIKERT_ITEMS, ROBOTS
 from app.vocabulary import CONDITION_PAIRS as PAIRS
 
 MEASURES = ("iou", "reward", *LIKERT_ITEMS)
@@ -170,6 +170,45 @@ def analyse(
         "tests_by_robot": {r: _tests(data.subset(data.robot == r), conditions) for r in robots},
         "demographics": summarise_demographics(demographics),
     }
+
+
+# -- traversal by draw (docs/protocol.md, section 10) ----------------------------------------
+
+
+def by_draw(
+    observations: Iterable[Mapping[str, Any]],
+    pools: Mapping[tuple[Any, str], Sequence[Mapping[str, Any]]] | None = None,
+) -> dict[str, Any]:
+    """Traversal's observations of each robot grouped by the draw of its pool each
+    participant saw: per group (``stimulus_set_id``, ``draw``) the summaries of
+    ``by_robot_condition`` and, from ``pools`` (``{(stimulus set id, robot): [per draw
+    {"seed", "simulated", "percentile"}]}``), the draw's own simulated figures; and per
+    measure a Kruskal-Wallis test across the robot's draws (whether the stimulus, rather
+    than the condition, moves it). The observations need ``draw`` and ``stimulus_set_id``.
+    """
+    rows = [r for r in observations if r.get("condition") == DRAWN and r.get("draw") is not None]
+    out: dict[str, Any] = {}
+    for robot in sorted({str(r["robot"]) for r in rows}):
+        groups: dict[tuple[Any, int], list[Mapping[str, Any]]] = {}
+        for r in rows:
+            if str(r["robot"]) == robot:
+                groups.setdefault((r.get("stimulus_set_id"), int(r["draw"])), []).append(r)
+        entries, columns = [], {}
+        for (set_id, draw), members in sorted(
+            groups.items(), key=lambda g: (str(g[0][0]), g[0][1])
+        ):
+            data = Columns(members)
+            entry: dict[str, Any] = {"stimulus_set_id": set_id, "draw": draw, "n": data.n}
+            pool = (pools or {}).get((set_id, robot)) or ()
+            entry["stimulus"] = dict(pool[draw]) if 0 <= draw < len(pool) else None
+            entries.append(entry | _summaries(data))
+            columns[f"set {set_id}, draw {draw}"] = data
+        tests = {}
+        for m in MEASURES:
+            samples = {k: c.values[m][~np.isnan(c.values[m])] for k, c in columns.items()}
+            tests[m] = kruskal(samples, m)
+        out[robot] = {"draws": entries, "tests": tests}
+    return out
 
 
 # -- what n counts --------------------------------------------------------------------------

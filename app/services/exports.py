@@ -65,6 +65,13 @@ def _c(name: str, type_: str, description: str) -> Column:
 
 PID = _c("participant_id", "string", "the participant's public id (never the worker id)")
 ROBOT = _c("robot", "string", "robot name: A, B (planar arms) or C (PR2)")
+DRAW = _c(
+    "draw",
+    "integer",
+    "the traversal draw of this robot the participant saw: an index into the stimulus set's "
+    "traversal pool, from 0 (its seed and simulated figures are on the dashboard's stimuli "
+    "page); empty for the other conditions",
+)
 
 DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
     "participants": (
@@ -92,6 +99,13 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
                 "robot_order",
                 "string",
                 "the robots in the order the participant met them, e.g. BAC",
+            ),
+            _c(
+                "draw",
+                "json",
+                "traversal: the draw of each robot's traversal pool the participant saw, e.g. "
+                '{"A": 3, "B": 0, "C": 5} (indices from 0, as in the estimates table\'s draw); '
+                "empty for the other conditions",
             ),
             _c("status", "string", "active, completed or abandoned, as stored"),
             _c("excluded", "boolean", "excluded from the analysis by the researcher"),
@@ -129,6 +143,8 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             ROBOT,
             _c("robot_position", "integer", "1, 2 or 3: when the participant met this robot"),
             _c("condition", "string", "belief, static or traversal"),
+            _c("stimulus_set_id", "integer", "the stimulus set the participant saw"),
+            DRAW,
             _c("mode", "string", "live, sandbox or debug"),
             _c("status", "string", "the participant's stored status"),
             _c("excluded", "boolean", "the participant is excluded"),
@@ -167,6 +183,7 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
         (
             PID,
             ROBOT,
+            DRAW,
             _c("query_index", "integer", "the query point's index in the stimulus set"),
             _c("x", "number", "query point x (m, workspace frame)"),
             _c("y", "number", "query point y (m)"),
@@ -182,6 +199,7 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
         (
             PID,
             ROBOT,
+            DRAW,
             _c("probe", "integer", "the probe's number t, from 1 (demonstration t follows it)"),
             _c("query_index", "integer", "the query point's index in the stimulus set"),
             _c("x", "number", "query point x (m, workspace frame)"),
@@ -368,6 +386,7 @@ def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
                 "condition": p.condition,
                 "probe_steps": p.probe_steps,
                 "robot_order": "".join(p.robot_order or []),
+                "draw": p.draws,
                 "status": p.status,
                 "excluded": bool(p.excluded),
                 "exclusion_reason": p.exclusion_reason,
@@ -410,6 +429,7 @@ def _point_answers(
         select(
             Participant.public_id,
             Participant.stimulus_set_id,
+            Participant.draws,
             table.robot,
             probe,
             table.query_index,
@@ -420,12 +440,16 @@ def _point_answers(
         .where(_where(o))
         .order_by(*order, table.query_index)
     )
-    for public_id, set_id, robot, t, index, selected, created_at in session.execute(
+    for public_id, set_id, draws, robot, t, index, selected, created_at in session.execute(
         query, execution_options={"yield_per": 10_000}
     ):
         point = points.get((set_id, robot, index), {})
         reachable = point.get("reachable")
-        row: dict[str, Any] = {"participant_id": public_id, "robot": robot}
+        row: dict[str, Any] = {
+            "participant_id": public_id,
+            "robot": robot,
+            "draw": None if draws is None else draws.get(robot),
+        }
         if table is Probe:
             row["probe"] = t
         row |= {

@@ -87,6 +87,8 @@ OBSERVATION_COLUMNS = (
     "robot",
     "robot_position",
     "condition",
+    "stimulus_set_id",
+    "draw",
     "mode",
     "status",
     "excluded",
@@ -101,7 +103,7 @@ OBSERVATION_COLUMNS = (
 
 def selected_participants(session: Session, selection: Selection) -> list[Any]:
     """The selection's participants (rows with ``id``, ``public_id``, ``condition``, ``mode``,
-    ``status``, ``excluded``, ``robot_order``, ``stimulus_set_id``), by id."""
+    ``status``, ``excluded``, ``robot_order``, ``stimulus_set_id``, ``draws``), by id."""
     return _participants(session, selection)
 
 
@@ -115,6 +117,7 @@ def _participants(session: Session, selection: Selection) -> list[Any]:
         Participant.excluded,
         Participant.robot_order,
         Participant.stimulus_set_id,
+        Participant.draws,
     ).where(and_(*selection.where()))
     return list(session.execute(query.order_by(Participant.id)).all())
 
@@ -281,6 +284,8 @@ def observations(session: Session, selection: Selection | None = None) -> list[d
                 "robot": robot,
                 "robot_position": position + 1,
                 "condition": p.condition,
+                "stimulus_set_id": p.stimulus_set_id,
+                "draw": None if p.draws is None else p.draws.get(robot),
                 "mode": p.mode,
                 "status": p.status,
                 "excluded": bool(p.excluded),
@@ -345,6 +350,28 @@ def analysis_report(
         "excluded": "left out",
     }
     return result
+
+
+def draw_report(session: Session, selection: Selection) -> dict[str, Any]:
+    """Traversal grouped by draw (:func:`app.services.analysis.by_draw`) for the
+    selection, each draw with its simulated figures from its stimulus set."""
+    from app.services.analysis import by_draw
+
+    rows = observations(session, selection)
+    set_ids = {r["stimulus_set_id"] for r in rows if r["draw"] is not None}
+    pools = {
+        (set_id, name): [
+            {
+                "seed": d.seed,
+                "simulated": None if d.simulated is None else d.simulated.to_json(),
+                "percentile": d.percentile,
+            }
+            for d in robot.draws()
+        ]
+        for set_id, robots in ground_truth(session, set_ids).items()
+        for name, robot in robots.items()
+    }
+    return by_draw(rows, pools)
 
 
 def design(session: Session) -> dict[str, Any]:

@@ -1,9 +1,10 @@
 """The traversal pool on the server (docs/protocol.md, section 10): each traversal
-participant is given one draw per robot, balanced, stored and served; a study config
-asking for a bad number of draws is refused at start."""
+participant is given one draw per robot, balanced, stored, served, exported and analysed by
+draw; a study config asking for a bad number of draws is refused at start."""
 
 from __future__ import annotations
 
+import io
 import json
 import threading
 from collections import Counter
@@ -13,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pandas as pd
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
@@ -129,6 +131,69 @@ def test_live_arrivals_balance_conditions_and_draws_together(client: TestClient)
         Bot(client, f"D{i}", mode="debug", condition="traversal").start()
     live = [d for pid, d in stored_draws(client.database_url).items() if d]  # type: ignore[attr-defined]
     assert len(live) == 13
+
+
+def test_a_traversal_participant_completes_and_exports_carry_the_draw(client: TestClient) -> None:
+    bot = Bot(client, "X1", mode="debug", condition="traversal")
+    bot.run()
+    mine = stored_draws(client.database_url)[bot.session["participant_id"]]  # type: ignore[attr-defined]
+    assert mine is not None
+    other = Bot(client, "X2", mode="debug", condition="static")
+    other.run()
+
+    def table(name: str, fmt: str) -> pd.DataFrame:
+        response = client.get(
+            f"/api/admin/export?table={name}&format={fmt}&mode=debug", headers=ADMIN
+        )
+        assert response.status_code == 200, response.text
+        if fmt == "csv":
+            return pd.read_csv(io.StringIO(response.text))
+        return pd.read_json(io.StringIO(response.text), orient="records")
+
+    for fmt in ("csv", "json"):
+        people = table("participants", fmt).set_index("participant_id")
+        assert "draw" in people.columns
+        cell = people.loc[bot.session["participant_id"], "draw"]
+        assert (json.loads(cell) if isinstance(cell, str) else cell) == mine
+        assert pd.isna(people.loc[other.session["participant_id"], "draw"])
+        for name in ("estimates", "observations"):
+            rows = table(name, fmt)
+            assert "draw" in rows.columns
+            own = rows[rows.participant_id == bot.session["participant_id"]]
+            assert len(own) > 0
+            assert {r: int(d) for r, d in zip(own.robot, own.draw, strict=True)} == mine
+            assert rows[rows.participant_id == other.session["participant_id"]].draw.isna().all()
+    dictionary = client.get("/api/admin/export/dictionary", headers=ADMIN).json()
+    for name in ("participants", "estimates", "observations"):
+        assert "draw" in [c["name"] for c in dictionary[name]["columns"]]
+
+
+def test_the_analysis_groups_traversal_by_draw_and_stays_the_same_without(
+    client: TestClient,
+) -> None:
+    bots = [Bot(client, f"A{i}", mode="debug", condition="traversal") for i in range(3)]
+    bots.append(Bot(client, "A-belief", mode="debug", condition="belief"))
+    for bot in bots:
+        bot.run()
+    plain = client.get("/api/admin/analysis?mode=debug", headers=ADMIN).json()
+    grouped = client.get("/api/admin/analysis?mode=debug&by=draw", headers=ADMIN).json()
+    assert "by_draw" not in plain
+    assert {k: v for k, v in grouped.items() if k != "by_draw"} == plain
+    stored = stored_draws(client.database_url)  # type: ignore[attr-defined]
+    bundle = client.bundle  # type: ignore[attr-defined]
+    by_draw = grouped["by_draw"]
+    assert set(by_draw) == {"A", "B", "C"}
+    for robot, entry in by_draw.items():
+        seen = Counter(stored[b.session["participant_id"]][robot] for b in bots[:3])  # type: ignore[index]
+        assert {g["draw"]: g["n"] for g in entry["draws"]} == dict(seen)
+        for group in entry["draws"]:
+            draw = bundle.robots[robot].draws()[group["draw"]]
+            assert group["stimulus"]["seed"] == draw.seed
+            assert group["stimulus"]["simulated"]["iou"] == draw.simulated.iou
+            assert group["iou"]["n"] == group["n"]
+        assert set(entry["tests"]) >= {"iou", "reward"}
+    bad = client.get("/api/admin/analysis?by=robot", headers=ADMIN)
+    assert bad.status_code == 422
 
 
 # -- the study config's traversal_draws --------------------------------------------------
