@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -35,13 +35,21 @@ from app.services.assignment import close_if_targets_met, completed_counts
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.observations import effective_status, ground_truth
 from app.services.simulated import model_from_bundle
-from app.vocabulary import ADAPTIVE, CATEGORIES, CONDITIONS, LIKERT_ITEMS, MODES, STUDY_ID
+from app.vocabulary import (
+    ADAPTIVE,
+    CATEGORIES,
+    CONDITIONS,
+    DRAWN,
+    LIKERT_ITEMS,
+    MODES,
+    STUDY_ID,
+)
 from planner.belief import BeliefModel
 from planner.belief import prior as belief_prior
 from planner.belief import update as belief_update
 from planner.game import from_moves
 from planner.metrics import iou, iou_of_indices
-from planner.stimuli import Bundle, BundleError, Demo, RobotStimuli
+from planner.stimuli import MEASURES, Bundle, BundleError, Demo, RobotStimuli, Simulated
 
 MAX_PER_PAGE = 200
 # Far past any study (200 a page), and small enough that the offset fits every database's
@@ -478,7 +486,8 @@ def participant_detail(
         planned = planned_view(
             [r for r in planned_rows if r.robot == robot], robot_probes, known, p.condition
         )
-        shown = shown_demos(known, p.condition, planned) if known is not None else []
+        draw = None if p.draws is None else p.draws.get(robot)
+        shown = shown_demos(known, p.condition, planned, draw) if known is not None else []
         robot_estimates = [e for e in estimates if e.robot == robot]
         selected = sorted(e.query_index for e in robot_estimates if e.selected)
         played = [(m.human_object, m.robot_object) for m in moves if m.robot == robot]
@@ -487,6 +496,11 @@ def participant_detail(
             {
                 "robot": robot,
                 "position": position + 1,
+                # traversal: the draw of the robot's pool shown, and its seed
+                "draw": draw,
+                "draw_seed": known.draws()[draw].seed
+                if (known is not None and draw is not None and draw < len(known.draws()))
+                else None,
                 "selected": selected,
                 "reachable_queries": sorted(known.reachable_queries) if known else None,
                 "n_queries": len(known.query_points) if known else None,
@@ -604,12 +618,16 @@ def planned_view(
 
 
 def shown_demos(
-    known: RobotStimuli, condition: str, planned: Sequence[dict[str, Any]]
+    known: RobotStimuli,
+    condition: str,
+    planned: Sequence[dict[str, Any]],
+    draw: int | None = None,
 ) -> list[dict[str, Any]]:
-    """The demonstrations the participant's board drew: the condition's own, or for the
-    adaptive condition the bundle's belief demonstrations with the planned ones in place."""
+    """The demonstrations the participant's board drew: the condition's own (traversal: of
+    the participant's ``draw``), or for the adaptive condition the bundle's belief
+    demonstrations with the planned ones in place."""
     if condition != ADAPTIVE:
-        return [d.public(i) for i, d in enumerate(known.demos(condition))]
+        return [d.public(i) for i, d in enumerate(known.demos(condition, draw))]
     shown = [d.public(i) for i, d in enumerate(known.demos("belief"))]
     for entry in planned:
         t = entry["demo_index"]
@@ -690,38 +708,44 @@ def truth_view(robot: RobotStimuli) -> dict[str, Any]:
 
 def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[str, Any]:
     """Per robot x condition: the demos, the true reachable grid and the simulated belief on
-    that grid after each demo (planner.belief, the project's one belief model)."""
+    that grid after each demo (planner.belief, the project's one belief model); for
+    traversal the same for every draw of its pool. ``figures`` lists every demo set a
+    participant can see with the simulated figures the bundle records for it (IoU over the
+    grid and the query points, expected reward; a draw's percentile among the reference
+    seeds): researchers' numbers, never a participant's."""
     if model is None:
         model = model_from_bundle(bundle).belief
     robots: dict[str, Any] = {}
     for name, robot in bundle.robots.items():
         gx, gy, reach = _coarse_grid(robot)
-        xx, yy = np.meshgrid(gx, gy, indexing="ij")
-        points = np.column_stack([xx.ravel(), yy.ravel()])
-        width = robot.workspace_width
-        truth = reach.ravel() > 0.5
         conditions = {}
+        figures = []
         for condition in CONDITIONS:
             stimuli = robot.conditions[condition]
-            belief = belief_prior(model, len(points))
-            beliefs, ious = [], []
-            for demo in stimuli.demos:
-                belief = belief_update(model, belief, points, demo.path, width)
-                beliefs.append(np.round(belief, 3).reshape(gx.size, gy.size).tolist())
-                ious.append(iou(belief > 0.5, truth))
             conditions[condition] = {
-                "demos": [
-                    {
-                        **demo.public(i),
-                        "target": demo.target,
-                        "simulated_iou_after": demo.simulated_iou_after,
-                    }
-                    for i, demo in enumerate(stimuli.demos)
-                ],
-                "beliefs": beliefs,
-                "grid_iou_after": ious,
+                **_played(model, robot, stimuli.demos),
                 "seed": stimuli.statistics.get("seed"),
+                "simulated": None if stimuli.simulated is None else stimuli.simulated.to_json(),
             }
+            if condition != DRAWN:
+                figures.append(_figures(condition, None, None, stimuli.simulated, None))
+                continue
+            conditions[condition]["draws"] = [
+                {
+                    "draw": k,
+                    "seed": draw.seed,
+                    "simulated": None if draw.simulated is None else draw.simulated.to_json(),
+                    "percentile": draw.percentile,
+                    **_played(model, robot, draw.demos),
+                }
+                for k, draw in enumerate(stimuli.draws)
+            ]
+            for key in ("reference", "pool", "simulated_iou_mean", "simulated_iou_se"):
+                conditions[condition][key] = stimuli.statistics.get(key)
+            figures += [
+                _figures(condition, k, d.seed, d.simulated, d.percentile)
+                for k, d in enumerate(stimuli.draws)
+            ]
         robots[name] = {
             "kind": robot.kind,
             "workspace": robot.workspace,
@@ -729,9 +753,12 @@ def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[s
             "query_points": [p.to_json() for p in robot.query_points],
             "objects": [o.to_dict() for o in robot.objects],
             "conditions": conditions,
+            "figures": figures,
         }
     return {
         "content_hash": bundle.content_hash,
+        "schema": bundle.schema,
+        "warnings": list(bundle.warnings or ()),
         "belief_model": {
             "kind": model.KIND,
             "gamma": model.gamma,
@@ -740,4 +767,50 @@ def stimuli_overview(bundle: Bundle, model: BeliefModel | None = None) -> dict[s
             "prior": model.prior,
         },
         "robots": robots,
+    }
+
+
+def _played(model: BeliefModel, robot: RobotStimuli, demos: Sequence[Demo]) -> dict[str, Any]:
+    """A demo set on the stimuli page: its demos, and the simulated belief on the robot's
+    coarse grid with its grid IoU after each of them."""
+    gx, gy, reach = _coarse_grid(robot)
+    xx, yy = np.meshgrid(gx, gy, indexing="ij")
+    points = np.column_stack([xx.ravel(), yy.ravel()])
+    truth = reach.ravel() > 0.5
+    belief = belief_prior(model, len(points))
+    beliefs, ious = [], []
+    for demo in demos:
+        belief = belief_update(model, belief, points, demo.path, robot.workspace_width)
+        beliefs.append(np.round(belief, 3).reshape(gx.size, gy.size).tolist())
+        ious.append(iou(belief > 0.5, truth))
+    return {
+        "demos": [
+            {
+                **demo.public(i),
+                "target": demo.target,
+                "simulated_iou_after": demo.simulated_iou_after,
+            }
+            for i, demo in enumerate(demos)
+        ],
+        "beliefs": beliefs,
+        "grid_iou_after": ious,
+    }
+
+
+def _figures(
+    condition: str,
+    draw: int | None,
+    seed: int | None,
+    simulated: Simulated | None,
+    percentile: Mapping[str, float] | None,
+) -> dict[str, Any]:
+    """One row of the stimuli page's table: a demo set and its simulated figures (None
+    where a schema-1 bundle has none)."""
+    return {
+        "condition": condition,
+        "draw": draw,
+        "seed": seed,
+        **(dict.fromkeys(MEASURES) if simulated is None else simulated.to_json()),
+        "percentile_iou": None if percentile is None else percentile["iou"],
+        "percentile_iou_queries": None if percentile is None else percentile["iou_queries"],
     }

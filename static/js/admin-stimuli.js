@@ -1,6 +1,7 @@
-// The stimuli page: per robot x condition, each demonstration animated as the participant's
-// player shows it (the same drawing and the same pose at each moment, timed by the rAF
-// timestamp) over the true reachable workspace, and the simulated belief after it.
+// The stimuli page: per robot x condition (traversal: per draw of its pool), each
+// demonstration animated as the participant's player shows it (the same drawing and the
+// same pose at each moment, timed by the rAF timestamp) over the true reachable workspace,
+// and the simulated belief after it; a table of every demo set's simulated figures.
 import { poseAt } from "./player.js";
 import { drawGrid, drawRobot, drawTable, drawTrace, makeView, setupCanvas } from "./scene.js";
 
@@ -40,12 +41,76 @@ function drawScene(canvas, robot, demos, options) {
 
 let animation = null;
 
-function render(data, robotName, condition) {
+// The demo set shown: the condition's, or for traversal the chosen draw of its pool.
+function demoSet(robot, condition, draw) {
+  const entry = robot.conditions[condition];
+  return entry.draws && entry.draws[draw] ? entry.draws[draw] : entry;
+}
+
+function fixed(value, digits) {
+  return value === null || value === undefined ? "–" : value.toFixed(digits);
+}
+
+function renderFigures(data, robotName) {
+  const robot = data.robots[robotName];
+  const body = document.querySelector("#stim-figures tbody");
+  body.replaceChildren(
+    ...robot.figures.map((f) => {
+      const row = document.createElement("tr");
+      row.dataset.condition = f.condition;
+      if (f.draw !== null) row.dataset.draw = String(f.draw);
+      const cells = [
+        f.condition,
+        f.draw === null ? "–" : String(f.draw),
+        f.seed === null ? "–" : String(f.seed),
+        fixed(f.iou, 3),
+        fixed(f.iou_queries, 3),
+        fixed(f.reward, 3),
+        fixed(f.percentile_iou, 1),
+        fixed(f.percentile_iou_queries, 1),
+      ];
+      for (const [k, text] of cells.entries()) {
+        const cell = document.createElement("td");
+        cell.className = ["condition", "draw", "seed", "iou", "iou_queries", "reward", "percentile_iou", "percentile_iou_queries"][k];
+        cell.textContent = text;
+        row.append(cell);
+      }
+      return row;
+    }),
+  );
+  const traversal = robot.conditions.traversal;
+  const pool = document.getElementById("stim-pool");
+  const ref = traversal.reference && traversal.reference.iou;
+  if (traversal.pool && ref && ref.se !== null) {
+    const within = traversal.pool.check.within ? "within" : "outside";
+    pool.textContent =
+      `Traversal pool of ${traversal.pool.n_draws} draws: mean grid IoU ${fixed(traversal.pool.iou.mean, 3)}, ` +
+      `${within} the ${ref.n} reference seeds' ${fixed(ref.mean, 3)} ± 2 SE (SE ${fixed(ref.se, 3)}, SD ${fixed(ref.sd, 3)}).`;
+  } else {
+    pool.textContent = "This stimulus set has one traversal draw (schema 1): no pool figures.";
+  }
+}
+
+function fillDraws(data, robotName) {
+  const select = document.getElementById("stim-draw");
+  const draws = data.robots[robotName].conditions.traversal.draws || [];
+  select.replaceChildren(
+    ...draws.map((d) => {
+      const option = document.createElement("option");
+      option.value = String(d.draw);
+      option.textContent = `${d.draw} (seed ${d.seed})`;
+      return option;
+    }),
+  );
+}
+
+function render(data, robotName, condition, draw) {
   const container = document.getElementById("stim-panels");
   container.replaceChildren();
   if (animation) cancelAnimationFrame(animation);
   const robot = data.robots[robotName];
-  const entry = robot.conditions[condition];
+  const entry = demoSet(robot, condition, draw);
+  document.getElementById("stim-draw-label").hidden = condition !== "traversal";
   const panels = entry.demos.map((demo, k) => {
     const iou = entry.grid_iou_after[k];
     const p = panel(container, `after demo ${k + 1}: simulated IoU ${iou.toFixed(2)} (grid)`);
@@ -109,18 +174,36 @@ async function start() {
   }
   const robotSelect = document.getElementById("stim-robot");
   const conditionSelect = document.getElementById("stim-condition");
+  const drawSelect = document.getElementById("stim-draw");
   for (const name of Object.keys(data.robots)) {
     const option = document.createElement("option");
     option.value = name;
     option.textContent = name;
     robotSelect.append(option);
   }
-  let state = render(data, robotSelect.value, conditionSelect.value);
+  const warnings = document.getElementById("stim-warnings");
+  warnings.replaceChildren(
+    ...data.warnings.map((text) => {
+      const item = document.createElement("li");
+      item.textContent = text;
+      return item;
+    }),
+  );
+  warnings.hidden = data.warnings.length === 0;
+  const chosen = () => render(data, robotSelect.value, conditionSelect.value, Number(drawSelect.value || 0));
+  fillDraws(data, robotSelect.value);
+  renderFigures(data, robotSelect.value);
+  let state = chosen();
   const update = () => {
-    state = render(data, robotSelect.value, conditionSelect.value);
+    state = chosen();
   };
-  robotSelect.addEventListener("change", update);
+  robotSelect.addEventListener("change", () => {
+    fillDraws(data, robotSelect.value);
+    renderFigures(data, robotSelect.value);
+    update();
+  });
   conditionSelect.addEventListener("change", update);
+  drawSelect.addEventListener("change", update);
   document.getElementById("stim-play").addEventListener("click", () => {
     update();
     play(state);

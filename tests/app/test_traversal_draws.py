@@ -196,6 +196,33 @@ def test_the_analysis_groups_traversal_by_draw_and_stays_the_same_without(
     assert bad.status_code == 422
 
 
+def test_the_stimuli_api_shows_every_demo_sets_figures(client: TestClient) -> None:
+    data = client.get("/api/admin/stimuli", headers=ADMIN).json()
+    bundle = client.bundle  # type: ignore[attr-defined]
+    assert data["warnings"] == list(bundle.warnings)
+    for name, robot in bundle.robots.items():
+        figures = data["robots"][name]["figures"]
+        assert [(f["condition"], f["draw"]) for f in figures] == [
+            ("belief", None),
+            ("static", None),
+            *(("traversal", k) for k in range(len(robot.draws()))),
+        ]
+        for f in figures[2:]:
+            draw = robot.draws()[f["draw"]]
+            assert f["seed"] == draw.seed
+            assert (f["iou"], f["iou_queries"], f["reward"]) == (
+                draw.simulated.iou,
+                draw.simulated.iou_queries,
+                draw.simulated.reward,
+            )
+            assert f["percentile_iou"] == draw.percentile["iou"]
+        assert figures[0]["iou"] == robot.conditions["belief"].simulated.iou
+        traversal = data["robots"][name]["conditions"]["traversal"]
+        assert len(traversal["draws"]) == len(robot.draws())
+        assert len(traversal["draws"][1]["beliefs"]) == bundle.demos_per_robot
+        assert traversal["pool"]["n_draws"] == len(robot.draws())
+
+
 # -- the study config's traversal_draws --------------------------------------------------
 
 
@@ -334,3 +361,17 @@ def test_the_migration_gives_earlier_traversal_participants_draw_0_and_reverses(
     finally:
         engine.dispose()
     assert stored == {"traversal": {"A": 0, "B": 0, "C": 0}, "belief": None}
+
+
+def test_the_participant_page_replays_their_own_draw(client: TestClient) -> None:
+    bot = Bot(client, "R1", mode="debug", condition="traversal")
+    bot.run()
+    mine = stored_draws(client.database_url)[bot.session["participant_id"]]  # type: ignore[attr-defined]
+    assert mine is not None
+    detail = client.get(f"/api/admin/participants/{bot.session['participant_id']}", headers=ADMIN)
+    bundle = client.bundle  # type: ignore[attr-defined]
+    for robot in detail.json()["robots"]:
+        name = robot["robot"]
+        own = bundle.robots[name].draws()[mine[name]]
+        assert (robot["draw"], robot["draw_seed"]) == (mine[name], own.seed)
+        assert robot["game"]["demos"] == [d.public(i) for i, d in enumerate(own.demos)]
