@@ -12,9 +12,10 @@ rounded to 6 decimals before hashing and writing.
 Every demo set a participant can see (belief, static, each draw) is measured with the
 simulated participant of ``planner simulate`` (:func:`planner.simulation.measures_after_each`):
 grid and query-point IoU and the expected reward after its T demos. The reference seeds
-are planned but never animated, and measured for their IoUs only; each draw's percentile
-among them, and whether the pool's mean lies within 2 standard errors of theirs, go into
-the bundle (a pool outside gives a warning, in ``warnings``).
+are planned but never animated, and measured the same way (the reward at T only); each
+draw's percentiles among them, and whether the pool's means lie within 2 standard errors
+of theirs, go into the bundle (a pool whose grid IoU lies outside gives a warning, in
+``warnings``).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ DECIMALS = 6
 SEED_CHUNK = 25  # reference seeds per task
 HEARTBEAT_S = 5.0  # most seconds between two progress lines during long work
 WITHIN_SE = 2.0  # the pool's mean must lie within this many standard errors of the reference
+WARNED_MEASURE = "iou"  # the measure whose check warns (the others are recorded beside it)
 
 # Progress is written from a thread while the pools fork their workers: no fork happens in
 # the middle of a write, so no child inherits the stream's lock held.
@@ -137,7 +139,7 @@ def _measured(scene: Scene, config: Config, paths: Sequence[np.ndarray]) -> dict
 def run_task(task: Task, config: Config, scene: Scene | None = None) -> dict[str, Any]:
     """Plan one task and measure it on ``scene`` (default: the robot's, built here);
     returns plain arrays and figures (picklable)."""
-    from planner.simulation import build_scene, measures_after_each  # they build on this module
+    from planner.simulation import build_scene  # it builds on this module
 
     t0 = time.perf_counter()
     planner = _planner(task.robot, config)
@@ -172,13 +174,9 @@ def run_task(task: Task, config: Config, scene: Scene | None = None) -> dict[str
                 for seed, demos in zip(task.seeds, draws, strict=True)
             ]
         else:
-            # the reference seeds: their IoUs only (no animation, no reward)
-            temperature = config.human.temperature
+            # the reference seeds: measured only (no animation; the reward at T alone)
             out["reference"] = [
-                measures_after_each(
-                    scene, config.belief, [d.path for d in demos], temperature, rewards=False
-                )
-                for demos in draws
+                _measured(scene, config, [d.path for d in demos]) for demos in draws
             ]
     out["failures"] = list(planner.failures)
     out["seconds"] = time.perf_counter() - t0
@@ -406,14 +404,14 @@ def traversal_condition(
     robot: Robot,
     config: Config,
     draws: Sequence[dict[str, Any]],
-    reference: Sequence[dict[str, list[float]]],
+    reference: Sequence[dict[str, Any]],
 ) -> tuple[dict[str, Any], list[str]]:
     """The traversal condition of one robot's bundle entry (the pool with each draw's
     figures and percentile, the reference seeds' figures, the pool against them) and the
     warnings it gives."""
     t = config.demos_per_robot
-    curves = np.array([r["iou"] for r in reference])  # (n_seeds, T)
-    at_t = {key: [r[key][-1] for r in reference] for key in ("iou", "iou_queries")}
+    curves = np.array([r["iou_after"] for r in reference])  # (n_seeds, T)
+    at_t = {key: [r["simulated"][key] for r in reference] for key in MEASURES}
     pool = []
     for record in draws:
         demos = [
@@ -432,25 +430,27 @@ def traversal_condition(
         )
     ref = {key: _spread(values) for key, values in at_t.items()}
     mine = {key: _spread([d["simulated"][key] for d in pool]) for key in MEASURES}
-    check: dict[str, Any] = {"measure": "iou", "within_se": WITHIN_SE}
+    check: dict[str, Any] = {"within_se": WITHIN_SE, "warned_measure": WARNED_MEASURE}
+    for key in MEASURES:
+        se = ref[key]["se"]
+        if se is None:
+            check[key] = {"deviation_se": None, "within": None, "note": "fewer than 2 seeds"}
+            continue
+        deviation = (mine[key]["mean"] - ref[key]["mean"]) / se if se > 0 else 0.0
+        check[key] = {"deviation_se": deviation, "within": abs(deviation) <= WITHIN_SE}
     warnings: list[str] = []
-    se = ref["iou"]["se"]
-    if se is None:
-        check |= {"deviation_se": None, "within": None, "note": "fewer than 2 reference seeds"}
-    else:
-        deviation = (mine["iou"]["mean"] - ref["iou"]["mean"]) / se if se > 0 else 0.0
-        within = abs(deviation) <= WITHIN_SE
-        check |= {"deviation_se": deviation, "within": within}
-        if not within:
-            lo, hi = ref["iou"]["mean"] - WITHIN_SE * se, ref["iou"]["mean"] + WITHIN_SE * se
-            warnings.append(
-                f"robot {name}: the traversal pool's mean grid IoU at T = {t} is "
-                f"{mine['iou']['mean']:.3f} over {len(pool)} draws, outside the "
-                f"{len(reference)} reference seeds' mean {ref['iou']['mean']:.3f} "
-                f"+- {WITHIN_SE:g} SE ({lo:.3f} to {hi:.3f}), {deviation:+.1f} SE: the draws "
-                f"participants see {'flatter' if deviation > 0 else 'understate'} traversal "
-                f"(more draws with traversal_draws, or another traversal.seed)"
-            )
+    if check[WARNED_MEASURE]["within"] is False:
+        deviation, se = check[WARNED_MEASURE]["deviation_se"], ref[WARNED_MEASURE]["se"]
+        theirs = ref[WARNED_MEASURE]["mean"]
+        warnings.append(
+            f"robot {name}: the traversal pool's mean grid IoU at T = {t} is "
+            f"{mine[WARNED_MEASURE]['mean']:.3f} over {len(pool)} draws, outside the "
+            f"{len(reference)} reference seeds' mean {theirs:.3f} +- {WITHIN_SE:g} SE "
+            f"({theirs - WITHIN_SE * se:.3f} to {theirs + WITHIN_SE * se:.3f}), "
+            f"{deviation:+.1f} SE: the draws participants see "
+            f"{'flatter' if deviation > 0 else 'understate'} traversal (more draws with "
+            f"traversal_draws, or another traversal.seed)"
+        )
     mean, se_curve = curves.mean(axis=0), curves.std(axis=0, ddof=1) / np.sqrt(len(curves))
     condition = {
         "seed": config.traversal.seed,

@@ -33,9 +33,8 @@ Condition = Literal["belief", "static", "traversal"]
 CONDITIONS: tuple[Condition, ...] = get_args(Condition)
 #: the condition whose stimuli are a pool of random draws
 DRAWN: Condition = "traversal"
-#: a demo set's simulated figures after its T demos, and those a draw has a percentile of
+#: a demo set's simulated figures after its T demos (a draw has a percentile of each)
 MEASURES = ("iou", "iou_queries", "reward")
-PERCENTILE_MEASURES = ("iou", "iou_queries")
 
 
 class BundleError(PlannerError, ValueError):
@@ -187,7 +186,7 @@ class Simulated:
 class Draw:
     """One draw of the traversal pool: its seed, its demos and (schema 2) its simulated
     figures with its percentile among the reference seeds' (``percentile[measure]``, 0 to
-    100, for ``iou`` and ``iou_queries``)."""
+    100, for each of :data:`MEASURES`)."""
 
     seed: int | None
     demos: tuple[Demo, ...]
@@ -202,7 +201,7 @@ class Draw:
         raw = _get(data, "percentile", where)
         percentile = {
             k: _number(_get(raw, k, f"{where}, percentile"), f"{where}, percentile {k}")
-            for k in PERCENTILE_MEASURES
+            for k in MEASURES
         }
         for key, value in percentile.items():
             _require(0.0 <= value <= 100.0, f"{where}, percentile", f"{key} must be in [0, 100]")

@@ -811,6 +811,5 @@ def _figures(
         "draw": draw,
         "seed": seed,
         **(dict.fromkeys(MEASURES) if simulated is None else simulated.to_json()),
-        "percentile_iou": None if percentile is None else percentile["iou"],
-        "percentile_iou_queries": None if percentile is None else percentile["iou_queries"],
+        **{f"percentile_{m}": None if percentile is None else percentile.get(m) for m in MEASURES},
     }

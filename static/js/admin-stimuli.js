@@ -51,6 +51,19 @@ function fixed(value, digits) {
   return value === null || value === undefined ? "–" : value.toFixed(digits);
 }
 
+const COLUMNS = [
+  "condition",
+  "draw",
+  "seed",
+  "iou",
+  "iou_queries",
+  "reward",
+  "percentile_iou",
+  "percentile_iou_queries",
+  "percentile_reward",
+];
+const MEASURE_NAMES = { iou: "grid IoU", iou_queries: "query-point IoU", reward: "expected reward" };
+
 function renderFigures(data, robotName) {
   const robot = data.robots[robotName];
   const body = document.querySelector("#stim-figures tbody");
@@ -68,10 +81,11 @@ function renderFigures(data, robotName) {
         fixed(f.reward, 3),
         fixed(f.percentile_iou, 1),
         fixed(f.percentile_iou_queries, 1),
+        fixed(f.percentile_reward, 1),
       ];
       for (const [k, text] of cells.entries()) {
         const cell = document.createElement("td");
-        cell.className = ["condition", "draw", "seed", "iou", "iou_queries", "reward", "percentile_iou", "percentile_iou_queries"][k];
+        cell.className = COLUMNS[k];
         cell.textContent = text;
         row.append(cell);
       }
@@ -82,10 +96,19 @@ function renderFigures(data, robotName) {
   const pool = document.getElementById("stim-pool");
   const ref = traversal.reference && traversal.reference.iou;
   if (traversal.pool && ref && ref.se !== null) {
-    const within = traversal.pool.check.within ? "within" : "outside";
+    const check = traversal.pool.check;
+    const parts = Object.entries(MEASURE_NAMES).map(([key, label]) => {
+      const mine = traversal.pool[key];
+      const theirs = traversal.reference[key];
+      const where = check[key].within ? "within" : "outside";
+      return (
+        `${label} ${fixed(mine.mean, 3)} against ${fixed(theirs.mean, 3)} ` +
+        `(${check[key].deviation_se >= 0 ? "+" : ""}${fixed(check[key].deviation_se, 1)} SE, ${where})`
+      );
+    });
     pool.textContent =
-      `Traversal pool of ${traversal.pool.n_draws} draws: mean grid IoU ${fixed(traversal.pool.iou.mean, 3)}, ` +
-      `${within} the ${ref.n} reference seeds' ${fixed(ref.mean, 3)} ± 2 SE (SE ${fixed(ref.se, 3)}, SD ${fixed(ref.sd, 3)}).`;
+      `Traversal pool of ${traversal.pool.n_draws} draws against its ${ref.n} reference seeds ` +
+      `(means; ± 2 SE of the reference is "within"; only the grid IoU warns): ${parts.join("; ")}.`;
   } else {
     pool.textContent = "This stimulus set has one traversal draw (schema 1): no pool figures.";
   }

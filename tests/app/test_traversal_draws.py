@@ -216,6 +216,7 @@ def test_the_stimuli_api_shows_every_demo_sets_figures(client: TestClient) -> No
                 draw.simulated.reward,
             )
             assert f["percentile_iou"] == draw.percentile["iou"]
+            assert f["percentile_reward"] == draw.percentile["reward"]
         assert figures[0]["iou"] == robot.conditions["belief"].simulated.iou
         traversal = data["robots"][name]["conditions"]["traversal"]
         assert len(traversal["draws"]) == len(robot.draws())

@@ -37,9 +37,11 @@ def test_the_stimuli_page_shows_each_demo_sets_figures_and_plays_a_draw(
         assert float(row.locator("td.reward").inner_text()) == pytest.approx(f["reward"], abs=5e-4)
         if f["draw"] is not None:
             assert row.locator("td.seed").inner_text() == str(f["seed"])
-            shown = float(row.locator("td.percentile_iou").inner_text())
-            assert shown == pytest.approx(f["percentile_iou"], abs=0.05)
-    assert "reference seeds" in page.locator("#stim-pool").inner_text()
+            for m in ("iou", "iou_queries", "reward"):
+                shown = float(row.locator(f"td.percentile_{m}").inner_text())
+                assert shown == pytest.approx(f[f"percentile_{m}"], abs=0.05)
+    pool = page.locator("#stim-pool").inner_text()
+    assert "reference seeds" in pool and "expected reward" in pool
 
     # the draw chooser appears for traversal only, and a draw plays its own demonstrations
     assert page.locator("#stim-draw-label").is_hidden()

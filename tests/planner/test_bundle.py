@@ -130,9 +130,12 @@ def test_bundle_schema(bundles):
         assert trav["reference"]["iou"]["n"] == config.traversal.n_seeds
         assert trav["reference"]["iou"]["mean"] == pytest.approx(trav["simulated_iou_mean"][-1])
         assert trav["pool"]["n_draws"] == 5
+        assert set(trav["reference"]) == {"seeds", *MEASURES}
+        assert trav["pool"]["check"]["warned_measure"] == "iou"
+        assert all(set(trav["pool"]["check"][m]) == {"deviation_se", "within"} for m in MEASURES)
         for draw in trav["draws"]:
             assert set(draw) == {"seed", "simulated", "percentile", "demos"}
-            assert set(draw["percentile"]) == {"iou", "iou_queries"}
+            assert set(draw["percentile"]) == set(MEASURES)
             assert all(0 <= p <= 100 for p in draw["percentile"].values())
         assert set(robot["conditions"]["belief"]) == {"simulated", "demos"}
         grid = robot["grid"]
@@ -301,7 +304,7 @@ def _pool(ious: list[float]) -> list[dict]:
             "seed": 100 + k,
             "demos": [],
             "iou_after": [],
-            "simulated": {"iou": v, "iou_queries": v, "reward": 1.0},
+            "simulated": {"iou": v, "iou_queries": v, "reward": 2 * v},
         }
         for k, v in enumerate(ious)
     ]
@@ -311,7 +314,10 @@ def test_a_pool_outside_the_reference_mean_gives_a_warning():
     config = from_dict(reduced_raw())
     rng = np.random.default_rng(0)
     at_t = rng.normal(0.5, 0.1, 100)
-    reference = [{"iou": [v / 2, v], "iou_queries": [v / 2, v]} for v in at_t]
+    reference = [
+        {"iou_after": [v / 2, v], "simulated": {"iou": v, "iou_queries": v, "reward": 2 * v}}
+        for v in at_t
+    ]
     mean, se = float(at_t.mean()), float(at_t.std(ddof=1) / 10)
     robot = load_robot("B")
 
@@ -319,7 +325,7 @@ def test_a_pool_outside_the_reference_mean_gives_a_warning():
         "B", robot, config, _pool([mean - se, mean + se]), reference
     )
     assert warnings == []
-    assert fair["pool"]["check"]["within"] is True
+    assert fair["pool"]["check"]["iou"]["within"] is True
     assert fair["reference"]["iou"]["mean"] == pytest.approx(mean)
     assert fair["simulated_iou_mean"][-1] == pytest.approx(mean)
     top = max(at_t)
@@ -327,7 +333,10 @@ def test_a_pool_outside_the_reference_mean_gives_a_warning():
 
     high, warnings = traversal_condition("B", robot, config, _pool([top, mean]), reference)
     check = high["pool"]["check"]
-    assert check["within"] is False and check["deviation_se"] > 2
+    assert check["iou"]["within"] is False and check["iou"]["deviation_se"] > 2
+    # the other measures are checked and recorded, but only the grid IoU warns
+    assert check["reward"]["within"] is False
+    assert high["draws"][0]["percentile"]["reward"] == pytest.approx(99.5)
     assert high["draws"][0]["percentile"]["iou"] == pytest.approx(99.5)
     (warning,) = warnings
     assert warning.startswith("robot B: the traversal pool's mean grid IoU at T = 4")

@@ -50,7 +50,7 @@ def test_the_bundle_holds_a_pool_of_at_least_5_traversal_draws(stimulus_bundle: 
             assert len(draw.demos) == bundle.demos_per_robot
             assert robot.demos("traversal", k) == draw.demos
             assert draw.simulated is not None and draw.percentile is not None
-            assert all(0.0 <= draw.percentile[m] <= 100.0 for m in ("iou", "iou_queries"))
+            assert all(0.0 <= draw.percentile[m] <= 100.0 for m in MEASURES)
         assert robot.demos("traversal") == draws[0].demos
         for condition in ("belief", "static"):
             simulated = robot.conditions[condition].simulated

@@ -102,17 +102,22 @@ def _robot(name: str, kind: str, links: list[float], n_query: int, display: int)
         "seed": 7,
         "simulated_iou_mean": [0.4] * 4,
         "simulated_iou_se": [0.01] * 4,
-        "reference": {"seeds": [0, 99], "iou": reference, "iou_queries": reference},
+        "reference": {"seeds": [0, 99], **dict.fromkeys(MEASURES, reference)},
         "pool": {
             "n_draws": DRAWS,
             **{m: {"mean": 0.4, "sd": 0.1, "se": 0.04, "n": DRAWS} for m in MEASURES},
-            "check": {"measure": "iou", "within_se": 2.0, "deviation_se": 0.0, "within": True},
+            "check": {
+                "within_se": 2.0,
+                "warned_measure": "iou",
+                **{m: {"deviation_se": 0.0, "within": True} for m in MEASURES},
+            },
         },
         "draws": [
             {
                 "seed": 7 + k,
                 "simulated": simulated(round(0.3 + 0.05 * k, 6)),
-                "percentile": {"iou": 10.0 + 20 * k, "iou_queries": 12.5 + 20 * k},
+                "percentile": {"iou": 10.0 + 20 * k, "iou_queries": 12.5 + 20 * k}
+                | {"reward": 15.0 + 20 * k},
                 "demos": [demo(2, t, k) for t in range(4)],
             }
             for k in range(DRAWS)
