@@ -207,10 +207,12 @@ def analysis(
     _admin: AdminUser, session: SessionDep, query: Annotated[AnalysisQuery, Query()]
 ) -> JSONResponse:
     """The analysis over the study's conditions, with the design it runs (``design``: the
-    conditions and whether probes are on, from the study config stored with the study)."""
-    return JSONResponse(
-        observations.analysis_report(session, query.selection(), query.analysis_unit())
-    )
+    conditions and whether probes are on, from the study config stored with the study);
+    ``?by=draw`` adds traversal grouped by the draw each participant saw."""
+    report = observations.analysis_report(session, query.selection(), query.analysis_unit())
+    if query.by == "draw":
+        report = {**report, "by_draw": observations.draw_report(session, query.selection())}
+    return JSONResponse(report)
 
 
 @router.get("/analysis/figures/{name}.{fmt}", responses=_content(200, "image/png", "image/svg+xml"))

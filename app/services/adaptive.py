@@ -228,9 +228,10 @@ def demos_shown(belief: Sequence[Demo], rows: Mapping[int, Any]) -> list[Demo]:
 
 def demos(db: Connection, participant: ParticipantState, robot: RobotView) -> list[Demo]:
     """The participant's T demonstrations of ``robot``: for the adaptive condition
-    :func:`demos_shown`; the condition's own otherwise."""
+    :func:`demos_shown`; the condition's own otherwise (traversal: the participant's
+    draw)."""
     if participant.condition != ADAPTIVE:
-        return list(robot.stimuli.demos(participant.condition))
+        return list(robot.stimuli.demos(participant.condition, participant.draw(robot.name)))
     rows = {
         r.demo_index: r
         for r in db.execute(_ROWS, {"participant_id": participant.id, "robot": robot.name})

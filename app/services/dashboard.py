@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -41,6 +41,7 @@ from app.vocabulary import (
     ADAPTIVE,
     CATEGORIES,
     CONDITIONS,
+    DRAWN,
     LIKERT_ITEMS,
     MODES,
     STUDY_ID,
@@ -51,7 +52,7 @@ from planner.belief import prior as belief_prior
 from planner.belief import update as belief_update
 from planner.game import from_moves
 from planner.metrics import iou, iou_of_indices
-from planner.stimuli import Bundle, BundleError, ConditionStimuli, Demo, RobotStimuli
+from planner.stimuli import MEASURES, Bundle, BundleError, Demo, RobotStimuli, Simulated
 
 MAX_PER_PAGE = 200
 # Far past any study (200 a page), and small enough that the offset fits every database's
@@ -502,7 +503,8 @@ def participant_detail(
         planned = planned_view(
             [r for r in planned_rows if r.robot == robot], robot_probes, known, p.condition
         )
-        shown = shown_demos(known, p.condition, planned) if known is not None else []
+        draw = None if p.draws is None else p.draws.get(robot)
+        shown = shown_demos(known, p.condition, planned, draw) if known is not None else []
         robot_estimates = [e for e in estimates if e.robot == robot]
         selected = sorted(e.query_index for e in robot_estimates if e.selected)
         played = [(m.human_object, m.robot_object) for m in moves if m.robot == robot]
@@ -511,6 +513,11 @@ def participant_detail(
             {
                 "robot": robot,
                 "position": position + 1,
+                # traversal: the draw of the robot's pool shown, and its seed
+                "draw": draw,
+                "draw_seed": known.draws()[draw].seed
+                if (known is not None and draw is not None and draw < len(known.draws()))
+                else None,
                 "selected": selected,
                 "reachable_queries": sorted(known.reachable_queries) if known else None,
                 "n_queries": len(known.query_points) if known else None,
@@ -628,12 +635,16 @@ def planned_view(
 
 
 def shown_demos(
-    known: RobotStimuli, condition: str, planned: Sequence[dict[str, Any]]
+    known: RobotStimuli,
+    condition: str,
+    planned: Sequence[dict[str, Any]],
+    draw: int | None = None,
 ) -> list[dict[str, Any]]:
-    """The demonstrations the participant's board drew: the condition's own, or for the
-    adaptive condition the bundle's belief demonstrations with the planned ones in place."""
+    """The demonstrations the participant's board drew: the condition's own (traversal: of
+    the participant's ``draw``), or for the adaptive condition the bundle's belief
+    demonstrations with the planned ones in place."""
     if condition != ADAPTIVE:
-        return [d.public(i) for i, d in enumerate(known.demos(condition))]
+        return [d.public(i) for i, d in enumerate(known.demos(condition, draw))]
     shown = [d.public(i) for i, d in enumerate(known.demos("belief"))]
     for entry in planned:
         t = entry["demo_index"]
@@ -728,34 +739,55 @@ def stimuli_overview(
 ) -> dict[str, Any]:
     """Per robot x condition of the study (``conditions``): the demos, the true reachable
     grid and the simulated belief on that grid after each demo (planner.belief, the
-    project's one belief model). The adaptive condition has no demos of its own in the
-    bundle: its entry is belief's, with ``shown_as`` and a ``note`` that say so."""
+    project's one belief model); for traversal the same for every draw of its pool. The
+    adaptive condition has no demos of its own in the bundle: its entry is belief's, with
+    ``shown_as`` and a ``note`` that say so. ``figures`` lists every demo set a
+    participant can see with the simulated figures the bundle records for it (IoU over the
+    grid and the query points, expected reward; a draw's percentile among the reference
+    seeds): researchers' numbers, never a participant's."""
     if model is None:
         model = model_from_bundle(bundle).belief
     robots: dict[str, Any] = {}
     for name, robot in bundle.robots.items():
         gx, gy, reach = _coarse_grid(robot)
-        xx, yy = np.meshgrid(gx, gy, indexing="ij")
-        points = np.column_stack([xx.ravel(), yy.ravel()])
-        shape, width = (gx.size, gy.size), robot.workspace_width
-        truth = reach.ravel() > 0.5
+        shown: dict[str, Any] = {}
+        figures = []
         # Each of the bundle's conditions drawn once, the adaptive one as belief's.
         drawn = {*conditions, *([ADAPTIVE_SHOWN_AS] if ADAPTIVE in conditions else [])}
-        simulated: dict[str, dict[str, Any]] = {
-            c: _simulated_beliefs(model, robot.conditions[c], points, shape, width, truth)
-            for c in CONDITIONS
-            if c in drawn
-        }
-        shown = {
-            c: {
-                **simulated[ADAPTIVE_SHOWN_AS],
+        for condition in (c for c in CONDITIONS if c in drawn):
+            stimuli = robot.conditions[condition]
+            shown[condition] = {
+                **_played(model, robot, stimuli.demos),
+                "seed": stimuli.statistics.get("seed"),
+                "simulated": None if stimuli.simulated is None else stimuli.simulated.to_json(),
+            }
+            if condition != DRAWN:
+                if condition in conditions:
+                    figures.append(_figures(condition, None, None, stimuli.simulated, None))
+                continue
+            shown[condition]["draws"] = [
+                {
+                    "draw": k,
+                    "seed": draw.seed,
+                    "simulated": None if draw.simulated is None else draw.simulated.to_json(),
+                    "percentile": draw.percentile,
+                    **_played(model, robot, draw.demos),
+                }
+                for k, draw in enumerate(stimuli.draws)
+            ]
+            for key in ("reference", "pool", "simulated_iou_mean", "simulated_iou_se"):
+                shown[condition][key] = stimuli.statistics.get(key)
+            figures += [
+                _figures(condition, k, d.seed, d.simulated, d.percentile)
+                for k, d in enumerate(stimuli.draws)
+            ]
+        if ADAPTIVE in conditions:
+            shown[ADAPTIVE] = {
+                **shown[ADAPTIVE_SHOWN_AS],
                 "shown_as": ADAPTIVE_SHOWN_AS,
                 "note": ADAPTIVE_NOTE,
             }
-            if c == ADAPTIVE
-            else simulated[c]
-            for c in conditions
-        }
+        shown = {c: shown[c] for c in conditions}
         robots[name] = {
             "kind": robot.kind,
             "workspace": robot.workspace,
@@ -763,9 +795,12 @@ def stimuli_overview(
             "query_points": [p.to_json() for p in robot.query_points],
             "objects": [o.to_dict() for o in robot.objects],
             "conditions": shown,
+            "figures": figures,
         }
     return {
         "content_hash": bundle.content_hash,
+        "schema": bundle.schema,
+        "warnings": list(bundle.warnings or ()),
         "belief_model": {
             "kind": model.KIND,
             "gamma": model.gamma,
@@ -777,22 +812,18 @@ def stimuli_overview(
     }
 
 
-def _simulated_beliefs(
-    model: BeliefModel,
-    stimuli: ConditionStimuli,
-    points: np.ndarray,
-    shape: tuple[int, int],
-    width: float,
-    truth: np.ndarray,
-) -> dict[str, Any]:
-    """One condition's demos and the simulated belief after each on the grid ``points``
-    (of shape (nx * ny, 2), ``shape`` (nx, ny)), with its IoU against ``truth`` (of shape
-    (nx * ny,)); ``width``: the robot's workspace width, the belief update's scale."""
+def _played(model: BeliefModel, robot: RobotStimuli, demos: Sequence[Demo]) -> dict[str, Any]:
+    """A demo set on the stimuli page: its demos, and the simulated belief on the robot's
+    coarse grid with its grid IoU after each of them."""
+    gx, gy, reach = _coarse_grid(robot)
+    xx, yy = np.meshgrid(gx, gy, indexing="ij")
+    points = np.column_stack([xx.ravel(), yy.ravel()])
+    truth = reach.ravel() > 0.5
     belief = belief_prior(model, len(points))
     beliefs, ious = [], []
-    for demo in stimuli.demos:
-        belief = belief_update(model, belief, points, demo.path, width)
-        beliefs.append(np.round(belief, 3).reshape(shape).tolist())
+    for demo in demos:
+        belief = belief_update(model, belief, points, demo.path, robot.workspace_width)
+        beliefs.append(np.round(belief, 3).reshape(gx.size, gy.size).tolist())
         ious.append(iou(belief > 0.5, truth))
     return {
         "demos": [
@@ -801,9 +832,26 @@ def _simulated_beliefs(
                 "target": demo.target,
                 "simulated_iou_after": demo.simulated_iou_after,
             }
-            for i, demo in enumerate(stimuli.demos)
+            for i, demo in enumerate(demos)
         ],
         "beliefs": beliefs,
         "grid_iou_after": ious,
-        "seed": stimuli.statistics.get("seed"),
+    }
+
+
+def _figures(
+    condition: str,
+    draw: int | None,
+    seed: int | None,
+    simulated: Simulated | None,
+    percentile: Mapping[str, float] | None,
+) -> dict[str, Any]:
+    """One row of the stimuli page's table: a demo set and its simulated figures (None
+    where a schema-1 bundle has none)."""
+    return {
+        "condition": condition,
+        "draw": draw,
+        "seed": seed,
+        **(dict.fromkeys(MEASURES) if simulated is None else simulated.to_json()),
+        **{f"percentile_{m}": None if percentile is None else percentile.get(m) for m in MEASURES},
     }
