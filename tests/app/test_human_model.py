@@ -109,7 +109,9 @@ def test_the_fit_recovers_the_pilots_known_model(
         blocks = blocks_from_exports(client, auth, bundle)
         direct = humanfit.fit(blocks)
         assert direct.n_points == report["n_points"]
-        assert direct.log_likelihood == pytest.approx(report["log_likelihood"], rel=1e-9)
+        # Two maximisations of the same answers, their blocks in another order: the same
+        # maximum to the optimiser's tolerance (3e-6 of -819 seen on PostgreSQL).
+        assert direct.log_likelihood == pytest.approx(report["log_likelihood"], abs=1e-4)
         for name, p in report["parameters"].items():
             assert p["estimate"] == pytest.approx(direct.values()[name], rel=1e-4)
         # The known model against the fit: the likelihood-ratio statistic 2 (LL_fit - LL_truth)
