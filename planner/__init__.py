@@ -5,7 +5,7 @@ animation, stimulus bundle) with a command line in :mod:`planner.cli`.
 It never imports the web application.
 """
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"
 
 
 class PlannerError(Exception):

@@ -6,7 +6,10 @@
   tool plane, approach horizontal, links above the table and outside the
   body, soft joint limits) brings the tool within 0.1 mm of it from one of
   several seeds: the solution of the previous grid cell (a continuation scan)
-  and two seeds with the shoulder pan turned toward the point.
+  and two seeds with the shoulder pan turned toward the point. The scan's seeds miss
+  some cells at the rim (the elbow near full extension), so every unreachable cell
+  next to a reachable one is tried again from :data:`RIM_RESTARTS` random
+  configurations within the joint limits (a generator seeded by the cell).
 
 The grid is cached as ``.npz`` under the cache directory (``CALIB_CACHE_DIR``,
 default ``var/cache/planner`` relative to the working directory), keyed by the
@@ -26,7 +29,8 @@ import numpy as np
 
 from planner.robot import Robot, load_robot
 
-METHOD_VERSION = "gt-2"  # gt-2: the PR2 as a body (planner.body)
+METHOD_VERSION = "gt-3"  # gt-2: the PR2 as a body (planner.body); gt-3: rim restarts
+RIM_RESTARTS = 24  # random IK seeds for each unreachable PR2 cell next to a reachable one
 LIMIT_SLACK = 1e-9  # rad: a configuration on its limit, recovered by IK with rounding, counts
 
 
@@ -172,6 +176,47 @@ def _pr2_columns(args: tuple[str, np.ndarray, np.ndarray]) -> tuple[np.ndarray, 
     return reach, q_ik
 
 
+def random_seeds(robot: Robot, n: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """``n`` configurations drawn uniformly within the joint limits (continuous joints
+    over one turn), the fixed joints at their values."""
+    lo, hi = robot.limit_arrays()
+    lo = np.where(np.isfinite(lo), lo, -np.pi)
+    hi = np.where(np.isfinite(hi), hi, np.pi)
+    return [rng.uniform(lo, hi) for _ in range(n)]
+
+
+def rim_cells(reachable: np.ndarray) -> np.ndarray:
+    """Unreachable cells with a reachable 8-neighbour; (K, 2) indices, in scan order."""
+    padded = np.pad(reachable, 1)
+    near = np.zeros_like(reachable)
+    nx, ny = reachable.shape
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            near |= padded[1 + di : 1 + di + nx, 1 + dj : 1 + dj + ny]
+    return np.argwhere(near & ~reachable)
+
+
+def _pr2_restarts(
+    args: tuple[str, np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Random-seed IK at the rim cells ``cells`` (K, 2) of the grid ``xs``, ``ys``:
+    (reached (K,), q (K, n_q))."""
+    robot_path, xs, ys, cells = args
+    from planner.ik import ik_solver
+
+    robot = load_robot(robot_path)
+    ik = ik_solver(robot)
+    reached = np.zeros(len(cells), dtype=bool)
+    q = np.full((len(cells), robot.n_q), np.nan)
+    for k, (i, j) in enumerate(cells):
+        rng = np.random.default_rng([int(i), int(j), len(xs), len(ys)])
+        point = np.array([xs[i], ys[j]])
+        res = ik.solve_multi(point, random_seeds(robot, RIM_RESTARTS, rng))
+        if res.reached:
+            reached[k], q[k] = True, res.q
+    return reached, q
+
+
 def classify_points(robot: Robot, points: np.ndarray) -> np.ndarray:
     """Ground truth at arbitrary points (M, 2), independent of any grid; bool (M,)."""
     points = np.atleast_2d(np.asarray(points, dtype=float))
@@ -222,6 +267,27 @@ def compute_ground_truth(robot: Robot, resolution: float, workers: int = 1) -> G
             parts = [_pr2_columns(job) for job in jobs]
         reachable = np.concatenate([p[0] for p in parts], axis=0)
         q_ik = np.concatenate([p[1] for p in parts], axis=0)
+        # the rim, again from random seeds, until no new cell is reached (each cell is
+        # tried once: its seeds are its own)
+        tried = np.zeros_like(reachable)
+        while True:
+            cells = rim_cells(reachable)
+            cells = cells[~tried[cells[:, 0], cells[:, 1]]]
+            if not len(cells):
+                break
+            tried[cells[:, 0], cells[:, 1]] = True
+            jobs2 = [(str(robot.path), xs, ys, b) for b in np.array_split(cells, 4) if len(b)]
+            if workers > 1:
+                with ProcessPoolExecutor(max_workers=workers) as pool:
+                    found = list(pool.map(_pr2_restarts, jobs2))
+            else:
+                found = [_pr2_restarts(job) for job in jobs2]
+            hit = np.concatenate([f[0] for f in found])
+            if not hit.any():
+                break
+            got = cells[hit]
+            reachable[got[:, 0], got[:, 1]] = True
+            q_ik[got[:, 0], got[:, 1]] = np.concatenate([f[1] for f in found])[hit]
     return GroundTruth(xs, ys, reachable, q_ik, time.perf_counter() - t0, cached=False)
 
 

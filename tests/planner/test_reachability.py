@@ -14,6 +14,8 @@ from planner.reachability import (
     compute_ground_truth,
     ground_truth,
     query_points,
+    random_seeds,
+    rim_cells,
 )
 from planner.robot import load_robot
 
@@ -126,3 +128,28 @@ def test_pr2_ground_truth_does_not_depend_on_the_number_of_workers():
     one = compute_ground_truth(robot, 0.1, workers=1)
     two = compute_ground_truth(robot, 0.1, workers=2)
     np.testing.assert_array_equal(one.reachable, two.reachable)
+
+
+def test_pr2_rim_cells_stay_unreachable_from_other_random_seeds():
+    """The rim restarts leave no cell at the rim that other random seeds reach: the
+    ground truth's outer boundary is not an artefact of the scan's seeds."""
+    robot = load_robot("C")
+    gt = ground_truth(robot, RES["C"], workers=2)
+    ik = IkSolver(robot)
+    rng = np.random.default_rng(7)  # not any cell's own generator
+    rim = rim_cells(gt.reachable)
+    assert len(rim) > 20
+    reached = [
+        (int(i), int(j))
+        for i, j in rim
+        if ik.solve_multi(np.array([gt.xs[i], gt.ys[j]]), random_seeds(robot, 16, rng)).reached
+    ]
+    assert not reached, f"rim cells reachable from other seeds: {reached}"
+
+
+def test_rim_cells_are_the_unreachable_neighbours_of_reachable_cells():
+    reach = np.zeros((5, 5), dtype=bool)
+    reach[2, 2] = True
+    cells = {tuple(c) for c in rim_cells(reach)}
+    assert cells == {(i, j) for i in (1, 2, 3) for j in (1, 2, 3)} - {(2, 2)}
+    assert not len(rim_cells(np.ones((3, 3), dtype=bool)))
