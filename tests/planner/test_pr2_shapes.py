@@ -85,3 +85,13 @@ def test_a_missing_link_or_mesh_is_named(urdf, tmp_path):
         collision_vertices(broken, "a")
     with pytest.raises(MeshError, match="no_such_description"):
         description_dir("no_such_description")
+
+
+@pytest.mark.parametrize("name", ["A", "B", "C"])
+def test_the_neutral_configuration_satisfies_the_robots_constraints(name):
+    """Every demonstration starts there: a neutral configuration off the tool plane or in
+    the body's way makes every solve from it infeasible."""
+    from planner.constraints import constraint_violation
+
+    robot = load_robot(name)
+    assert np.all(constraint_violation(robot, robot.neutral_q) < 1e-8)
