@@ -19,8 +19,10 @@ IN_LEFT_SHOULDER = [0.259, -0.004, -1.362, -1.79, 0.73, -0.286, 2.404]
 IN_HEAD = [0.227, -0.34, -0.509, -1.972, -1.9, -0.569, -0.753]
 # two configurations that both clear everything, the upper arm rolling between them
 # through the head
-ROLL_A = [0.227, -0.34, -1.034, -1.972, -1.9, -0.569, -0.753]
-ROLL_B = [0.227, -0.34, 0.316, -1.972, -1.9, -0.569, -0.753]
+# Two configurations that differ only in the upper arm's roll: both keep the clearance,
+# the roll between them takes the forearm through the head.
+ROLL_A = [-0.253, -0.354, -0.888, -2.099, -1.919, -0.548, -0.529]
+ROLL_B = [-0.253, -0.354, 0.65, -2.099, -1.919, -0.548, -0.529]
 
 
 def without_body(tmp_path, keep: tuple[str, ...] = ()):
@@ -31,6 +33,22 @@ def without_body(tmp_path, keep: tuple[str, ...] = ()):
     col["body"] = [b for b in col["body"] if b["name"] in keep]
     col.pop("tucked_left_arm")
     path = tmp_path / "C-no-body.json"
+    path.write_text(json.dumps(data))
+    return load_robot(path)
+
+
+def thin_arm(tmp_path):
+    """Robot C with the thinner arm of planner 0.4 (capsules 5 / 4 / 4 cm, tool plane at
+    0.755): a geometry in which a played curve and its joint-space line part ways around
+    the head (THIN_A, CURVE_MID, THIN_B below)."""
+    robot = load_robot("C")
+    data = json.loads(robot.path.read_text())
+    for link, radius in zip(data["collision"]["arm_links"], (0.05, 0.04, 0.04), strict=True):
+        link["radius"] = radius
+    data["tool_plane"]["z"] = 0.755
+    data["neutral_q"] = [-0.505010936, 0.263800119, -1.646660383, -1.475137133, -0.065905316,
+                         -0.478077705, 0.0]  # fmt: skip
+    path = tmp_path / "C-thin-arm.json"
     path.write_text(json.dumps(data))
     return load_robot(path)
 
@@ -125,6 +143,8 @@ def test_the_dense_check_subdivides_by_the_lipschitz_bound():
 # A third waypoint between ROLL_A and ROLL_B (found by a seeded search) with which the
 # joint-space polyline keeps more than the clearance from the head everywhere but the
 # PCHIP curve the animation plays through the same waypoints goes into the head
+THIN_A = [0.227, -0.34, -1.034, -1.972, -1.9, -0.569, -0.753]
+THIN_B = [0.227, -0.34, 0.316, -1.972, -1.9, -0.569, -0.753]
 CURVE_MID = [0.269, 0.289, -0.491, -2.027, -1.401, -0.712, -0.91]
 
 
@@ -133,14 +153,14 @@ def _line(q: np.ndarray, n: int = 2000) -> np.ndarray:
     return np.concatenate([q[i] + t * (q[i + 1] - q[i]) for i in range(len(q) - 1)])
 
 
-def test_the_dense_check_follows_the_curve_the_animation_plays():
+def test_the_dense_check_follows_the_curve_the_animation_plays(tmp_path):
     from planner.animation import animate, minimum_jerk
     from planner.config import AnimationParams
     from planner.curve import joint_curve
 
-    robot = load_robot("C")
+    robot = thin_arm(tmp_path)
     c = collision_model(robot).clearance
-    q = np.array([ROLL_A, CURVE_MID, ROLL_B])
+    q = np.array([THIN_A, CURVE_MID, THIN_B])
     # every waypoint, and the joint-space line between them, keeps the whole clearance:
     # a check along the line passes
     assert configuration_gap(robot, q).min() > c

@@ -63,6 +63,7 @@ def test_a_and_b_look_different():
     assert (a & b).sum() / (a | b).sum() < 0.5
 
 
+@pytest.mark.timeout(1800)  # the PR2's two grids with their rim restarts: minutes each
 @pytest.mark.parametrize(
     "name, coarse, fine", [("A", 0.005, 0.0025), ("B", 0.005, 0.0025), ("C", 0.05, 0.025)]
 )
@@ -95,6 +96,7 @@ def test_objects_two_of_four_reachable_away_from_the_boundary(name):
         assert (classify_points(robot, ring) == f).all()
 
 
+@pytest.mark.timeout(1800)
 def test_pr2_reachable_points_have_a_feasible_ik_and_far_points_do_not():
     robot = load_robot("C")
     ik = IkSolver(robot)
@@ -130,6 +132,7 @@ def test_pr2_ground_truth_does_not_depend_on_the_number_of_workers():
     np.testing.assert_array_equal(one.reachable, two.reachable)
 
 
+@pytest.mark.timeout(1800)
 def test_pr2_rim_cells_stay_unreachable_from_other_random_seeds():
     """The rim restarts leave no cell at the rim that other random seeds reach: the
     ground truth's outer boundary is not an artefact of the scan's seeds."""
