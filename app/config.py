@@ -79,12 +79,13 @@ class Settings(BaseSettings):
     log_level: str = "info"
     # The adaptive condition's live planning (docs/protocol.md, section 9): processes of
     # warm solvers, the time a demonstration may take before the pre-generated one is
-    # served instead, how many candidate pairs get a REMP solve, how long after the probe
-    # a candidate after the first may still be solved, and the planner config (unset: the
-    # active bundle's own hyperparameters).
+    # served instead, how many candidate pairs get a REMP solve (unset: the live planner's
+    # own default, planner.live.LiveSettings, which the simulation runs with too), how long
+    # after the probe a candidate after the first may still be solved, and the planner
+    # config (unset: the active bundle's own hyperparameters).
     adaptive_workers: int = Field(default=2, ge=1)
     adaptive_budget_s: float = Field(default=1.0, gt=0)
-    adaptive_candidates: int = Field(default=3, ge=0)
+    adaptive_candidates: int | None = Field(default=None, ge=0)
     adaptive_search_s: float = Field(default=0.15, ge=0)
     adaptive_config: Path | None = None
     # Compile REMP's NLP functions to machine code in the solver processes' background

@@ -45,6 +45,7 @@ sys.path.insert(0, str(ROOT))
 
 from app.services import live_planner  # noqa: E402
 from planner.config import from_dict  # noqa: E402
+from planner.live import LiveSettings  # noqa: E402
 from planner.reachability import cache_dir  # noqa: E402
 
 
@@ -68,7 +69,7 @@ def jobs_for(robot: str, data: dict, config: dict, n: int, candidates: int) -> l
                     "shown": [(d["start_q"], d["target"]) for d in demos[:t]],
                     "points": points,
                     "probes": list(probes),
-                    "candidates": candidates,
+                    "settings": {"candidates": candidates},
                     "deadline": time.time() + 3600.0,
                 }
             )
@@ -80,7 +81,12 @@ def main() -> int:
     parser.add_argument("--stimuli", type=Path, default=ROOT / "var" / "stimuli.json")
     parser.add_argument("--robots", help="comma-separated robot names (default: the bundle's)")
     parser.add_argument("--participants", type=int, default=20)
-    parser.add_argument("--candidates", type=int, default=3, help="CALIB_ADAPTIVE_CANDIDATES")
+    parser.add_argument(
+        "--candidates",
+        type=int,
+        default=LiveSettings().candidates,
+        help="CALIB_ADAPTIVE_CANDIDATES (default: the live planner's)",
+    )
     parser.add_argument(
         "--interpreted",
         action="store_true",
@@ -108,7 +114,7 @@ def main() -> int:
     for robot in robots:
         config = base.for_robot(robot).to_dict()
         warm = live_planner.warm(robot, config)
-        remp = live_planner.planner_for(robot, config)[0].remp
+        remp = live_planner.planner_for(robot, config)[0].planner.remp
         if args.both:
             remp.compile(cache_dir())  # where the cache has no library yet
             modes = ["interpreted", "compiled"]

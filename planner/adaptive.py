@@ -6,26 +6,29 @@ control). Three ways of choosing the T demonstrations are shown to that same per
 
 - ``belief``: the pre-planned belief condition, greedy REMP-T under the planner's model
   (:mod:`planner.taskplan`), the same for everyone;
-- ``adaptive``: demonstration 1 is belief's first; after each demonstration t = 1..T-1 the
-  person answers a probe, marking the query points they believe reachable (independent
-  Bernoulli draws, "reachable" with probability ``(1 - lapse) b(x) + lapse / 2`` from their
-  *true* belief b after the demonstrations so far); the planner fits the belief model to
-  all of this person's probes so far (:func:`planner.humanfit.fit`, its fast path: the
-  parameters of ``fit`` free, the others fixed at the planner's, the lapse fixed at the
-  simulated one, one start from the previous fit), then chooses the next (start, target)
-  pair by the same greedy selection and plans demonstration t + 1 with REMP, both under
-  the fitted model;
-- ``oracle``: the same as adaptive but the planner is told the person's true model (no
-  probes, no fit): the best that adapting the model can do with this selection.
+- ``adaptive``: the deployed live planner itself (:meth:`planner.live.LivePlanner.plan`,
+  the function the study server's solver processes run, with its fit, its screened
+  candidates, its checks and the same :class:`planner.live.LiveSettings`). Demonstration
+  1 is belief's first; after each demonstration t = 1..T-1 the person answers a probe as
+  they answer the estimate: the query points of {b > 0.5} of their *true* belief b after
+  the demonstrations so far, each answer flipped with probability ``lapse``
+  (:func:`planner.belief.estimate_with_lapses`); the live planner plans demonstration
+  t + 1 from this person's probes so far. Where a plan fails, the person is shown
+  belief's demonstration t + 1, as the server's fallback does. No clock limits the
+  search (every screened candidate is solved): the server's time budget is the
+  candidate count and this fallback, so the results depend on the seed alone;
+- ``oracle``: the same live planner told the person's true model (no probes, no fit):
+  the most that correcting the model can give this planner.
 
 Measures (:func:`planner.simulation.measures_after_each`, of the person's *true* belief):
-IoU over the grid and over the query points and the exact expected team reward after each
-t, and with ``layouts`` the reward over seeded object layouts. Belief and oracle are
-deterministic; adaptive is random through the probes: one run per seed (the probes of seed
-s are drawn from ``numpy.random.default_rng([s, crc32(robot), crc32(case)])``), reported as
-the mean over seeds with its standard error and, against belief, the per-seed difference's
-mean with a 95 % t interval. Every seed's result depends on the seed alone, so the output
-does not depend on the number of processes.
+IoU over the query points (what participants are scored on) and over the grid, and the
+exact expected team reward after each t, and with ``layouts`` the reward over seeded
+object layouts. Belief and oracle are deterministic; adaptive is random through the
+probes: one run per seed (the probes of seed s are drawn from
+``numpy.random.default_rng([s, crc32(robot), crc32(case)])``), reported as the mean over
+seeds with its standard error and, against belief, the per-seed difference's mean with a
+95 % t interval. Every seed's result depends on the seed alone, so the output does not
+depend on the number of processes.
 """
 
 from __future__ import annotations
@@ -45,9 +48,10 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from planner import PlannerError, __version__, humanfit
+from planner import PlannerError, __version__
 from planner import belief as bm
 from planner.config import Config
+from planner.live import LivePlanner, LiveRequest, LiveSettings, ProbeAnswers
 from planner.reachability import ground_truth
 from planner.robot import load_robot
 from planner.simulation import (
@@ -60,7 +64,7 @@ from planner.simulation import (
     run_tasks,
     write_atomic,
 )
-from planner.taskplan import Pair, Planner, greedy_step, select
+from planner.taskplan import Pair, select
 
 __all__ = [
     "CASES",
@@ -68,8 +72,6 @@ __all__ = [
     "FULL_SEEDS",
     "AdaptiveSpec",
     "cases",
-    "fit_probes",
-    "greedy_step",
     "markdown",
     "probe",
     "run_adaptive",
@@ -82,7 +84,7 @@ CASES = ("control", "gamma/2", "2gamma", "weight=0.9")
 
 DEFAULT_SEEDS = 8  # the reduced default run
 FULL_SEEDS = 30  # --full
-MEASURES = ("iou", "iou_queries", "reward")
+MEASURES = ("iou_queries", "iou", "reward")
 
 
 def cases(base: bm.BeliefModel, labels: Sequence[str] = CASES) -> dict[str, bm.BeliefModel]:
@@ -112,29 +114,19 @@ def cases(base: bm.BeliefModel, labels: Sequence[str] = CASES) -> dict[str, bm.B
 
 @dataclass(frozen=True)
 class AdaptiveSpec:
-    """How the adaptive planner fits and how the simulated person answers.
+    """The simulated person's answers and the live planner's settings.
 
-    ``fit``: the belief parameters fitted to the probes (the others fixed at the
-    planner's); ``lapse``: the person's lapse rate (a coin flip with this probability),
-    which the fit holds fixed; ``bound_factor``: gamma and d0 are searched within this
-    factor of the planner's value (the probes of one person after one demonstration
-    cannot bound them otherwise).
+    ``lapse``: the person's lapse rate (each probe answer flipped with this probability;
+    the live planner does not know it and fits with its own ``live.lapse``); ``live``:
+    the deployed planner's settings (default: the server's).
     """
 
-    fit: tuple[str, ...] = ("gamma", "weight")
     lapse: float = 0.05
-    bound_factor: float = 10.0
+    live: LiveSettings = LiveSettings()
 
     def __post_init__(self) -> None:
-        if not self.fit:
-            raise PlannerError("fit: expected at least one parameter")
-        bad = set(self.fit) - {"gamma", "weight", "d0"}
-        if bad:
-            raise PlannerError(f"fit: unknown parameter(s) {sorted(bad)}; use gamma, weight, d0")
-        if not 0.0 < self.lapse < 1.0:
-            raise PlannerError(f"lapse: expected in (0, 1), got {self.lapse}")
-        if self.bound_factor <= 1.0:
-            raise PlannerError(f"bound_factor: expected > 1, got {self.bound_factor}")
+        if not 0.0 <= self.lapse < 0.5:
+            raise PlannerError(f"lapse: expected in [0, 0.5), got {self.lapse}")
 
 
 # -- one person ------------------------------------------------------------------------------
@@ -146,44 +138,25 @@ def probe(
     scale: float,
     lapse: float,
 ) -> np.ndarray:
-    """The person's marks at ``points`` after ``paths``: True = "reachable", (M,) bool."""
+    """The person's marks at ``points`` after ``paths``, as they mark the estimate:
+    {b > 0.5} of their belief, each flipped with probability ``lapse``; (M,) bool."""
     b = bm.belief_after(human, points, paths, scale)
-    return rng.random(len(points)) < (1.0 - lapse) * b + lapse / 2.0
+    return bm.estimate_with_lapses(b, rng, lapse)
 
 
-def fit_probes(
-    blocks: Sequence[humanfit.Block],
-    planner_model: bm.BeliefModel,
-    spec: AdaptiveSpec,
-    start: Mapping[str, float] | None = None,
-) -> humanfit.Fit:
-    """The fast-path fit of one person's probes: ``spec.fit`` free, the rest at the planner's."""
-    kind = planner_model.KIND
-    names = humanfit.PARAMETERS[kind]
-    own = {"gamma": planner_model.gamma, "weight": planner_model.weight, "d0": planner_model.d0}
-    fixed = {n: own[n] for n in names if n != "lapse" and n not in spec.fit}
-    fixed["lapse"] = spec.lapse
-    bounds: dict[str, tuple[float, float]] = {
-        n: (own[n] / spec.bound_factor, own[n] * spec.bound_factor)
-        for n in ("gamma", "d0")
-        if n in spec.fit
-    }
-    first = {**own, "lapse": spec.lapse, **(start or {})}
-    return humanfit.fit(
-        blocks,
-        kind=kind,
-        prior=planner_model.prior,
-        fixed=fixed,
-        start=first,
-        n_starts=1,
-        intervals=False,
-        bounds=bounds,
-    )
+@dataclass(frozen=True)
+class Shown:
+    """A demonstration shown: its pair, end-effector path (K, 2), start and target."""
+
+    pair: Pair
+    path: np.ndarray
+    start_q: np.ndarray
+    target: np.ndarray
 
 
 def run_sequence(
-    planner: Planner,
-    first: tuple[Pair, np.ndarray],
+    live: LivePlanner,
+    belief: Sequence[Shown],
     n_demos: int,
     human: bm.BeliefModel,
     query_points: np.ndarray,
@@ -192,48 +165,73 @@ def run_sequence(
 ) -> dict[str, Any]:
     """One person's adaptive demonstrations (or the oracle's when ``rng`` is None).
 
-    ``first``: belief's first demonstration (pair, end-effector path). Returns ``{"pairs",
-    "paths", "fits": [fitted values after probe t, t = 1..T-1], "fit_seconds",
-    "failures"}``. ``planner.model`` is restored afterwards.
+    ``belief``: belief's pre-planned demonstrations (the first opens the sequence, and
+    demonstration t replaces a plan that fails). Returns ``{"pairs", "paths", "fits":
+    [fitted values after probe t, t = 1..T-1], "fit_seconds", "plans": [each plan's
+    pair, sigma, candidates solved and seconds], "fallbacks": [t, reason]}``.
     """
-    own = planner.model
-    scale = planner.robot.workspace_scale
-    planner.begin()
-    pair, path = first
-    pairs: list[Pair] = [pair]
-    paths: list[np.ndarray] = [np.asarray(path, dtype=float)]
-    blocks: list[humanfit.Block] = []
+    if len(belief) < n_demos:
+        raise PlannerError(f"belief has {len(belief)} demonstrations, {n_demos} needed")
+    scale = live.planner.robot.workspace_scale
+    shown: list[Shown] = [belief[0]]
+    probes: list[ProbeAnswers] = []
     fits: list[dict[str, float]] = []
+    plans: list[dict[str, Any]] = []
+    fallbacks: list[list[Any]] = []
     fit_seconds = 0.0
-    start: dict[str, float] | None = None
-    try:
-        for _ in range(1, n_demos):
-            if rng is None:
-                planner.model = human
-            else:
-                marks = probe(rng, human, paths, query_points, scale, spec.lapse)
-                blocks.append(humanfit.observe(paths, query_points, scale, marks))
-                result = fit_probes(blocks, own, spec, start)
-                fit_seconds += result.seconds
-                start = result.values()
-                fits.append({k: start[k] for k in spec.fit})
-                planner.model = result.model()
-            demo = greedy_step(planner, paths, set(pairs))
-            assert demo.pair is not None
-            pairs.append(demo.pair)
-            paths.append(demo.path)
-    finally:
-        planner.model = own
+    for t in range(1, n_demos):
+        paths = [d.path for d in shown]
+        if rng is not None:
+            marks = probe(rng, human, paths, query_points, scale, spec.lapse)
+            probes.append(ProbeAnswers(seen=t, answers=marks))
+        request = LiveRequest(
+            paths=paths,
+            shown=[(d.start_q, d.target) for d in shown],
+            points=query_points,
+            probes=list(probes),
+        )
+        result = live.plan(request, spec.live, model=human if rng is None else None)
+        if rng is not None:
+            fit_seconds += float(result.belief.get("seconds", 0.0))
+            fits.append({k: float(getattr(result.model, k)) for k in spec.live.fit})
+        plans.append(
+            {
+                "pair": result.plan.get("pair"),
+                "sigma": result.plan.get("sigma"),
+                "solved": len(result.plan["solved"]),
+                "seconds": round(result.seconds, 4),
+            }
+        )
+        d = result.demo
+        if result.ok and d is not None and d.pair is not None:
+            shown.append(Shown(d.pair, d.path, d.start_q, d.target))
+        else:
+            fallbacks.append([t, result.reason])
+            shown.append(belief[t])
     return {
-        "pairs": pairs,
-        "paths": paths,
+        "pairs": [d.pair for d in shown],
+        "paths": [d.path for d in shown],
         "fits": fits,
         "fit_seconds": fit_seconds,
-        "failures": list(planner.failures),
+        "plans": plans,
+        "fallbacks": fallbacks,
     }
 
 
 # -- jobs (one process each) -----------------------------------------------------------------
+_LIVE: dict[str, LivePlanner] = {}
+
+
+def _live(name: str, cfg: Config, layouts: Layouts) -> tuple[LivePlanner, Any]:
+    """This process's live planner of the robot (built once, over the simulation's planner)
+    and the scene."""
+    planner, scene = _context(name, cfg, layouts)
+    key = f"{name}:{cfg.hash()}"
+    if key not in _LIVE or _LIVE[key].planner is not planner:
+        _LIVE[key] = LivePlanner(planner)
+    return _LIVE[key], scene
+
+
 def _seed_rng(seed: int, robot: str, case: str) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(robot.encode()), zlib.crc32(case.encode())])
 
@@ -244,16 +242,18 @@ def _belief_job(name: str, cfg: Config, n_demos: int, layouts: Layouts) -> dict[
     return {
         "pairs": [d.pair for d in demos],
         "paths": [d.path for d in demos],
+        "starts": [d.start_q for d in demos],
+        "targets": [d.target for d in demos],
         "failures": list(planner.failures),
     }
 
 
 def _sequence_job(job: tuple) -> dict[str, Any]:
-    name, cfg, n_demos, layouts, case, human, seed, first, spec = job
+    name, cfg, n_demos, layouts, case, human, seed, belief, spec = job
     t0 = time.perf_counter()
-    planner, scene = _context(name, cfg, layouts)
+    live, scene = _live(name, cfg, layouts)
     rng = None if seed is None else _seed_rng(seed, name, case)
-    out = run_sequence(planner, first, n_demos, human, scene.query_points, spec, rng)
+    out = run_sequence(live, belief, n_demos, human, scene.query_points, spec, rng)
     m = measures_after_each(scene, human, out["paths"], cfg.human.temperature)
     m["sigma"] = _sigma(scene, human, out["paths"])
     return {
@@ -264,7 +264,8 @@ def _sequence_job(job: tuple) -> dict[str, Any]:
         "pairs": [list(p) for p in out["pairs"]],
         "fits": out["fits"],
         "fit_seconds": out["fit_seconds"],
-        "failures": out["failures"],
+        "plans": out["plans"],
+        "fallbacks": out["fallbacks"],
         "seconds": time.perf_counter() - t0,
     }
 
@@ -355,13 +356,19 @@ def simulate_adaptive(
     }
     jobs = []
     for name in robots:
-        first = (belief[name]["pairs"][0], belief[name]["paths"][0])
+        got = belief[name]
+        shown = [
+            Shown(tuple(pair), np.asarray(path), np.asarray(start), np.asarray(target))
+            for pair, path, start, target in zip(
+                got["pairs"], got["paths"], got["starts"], got["targets"], strict=True
+            )
+        ]
         for case, human in models[name].items():
             seeds: list[int | None] = list(range(n_seeds))
             if oracle:
                 seeds.append(None)
             for seed in seeds:
-                job = (name, configs[name], max_demos, drawn[name], case, human, seed, first, spec)
+                job = (name, configs[name], max_demos, drawn[name], case, human, seed, shown, spec)
                 jobs.append(("sequence", job))
     done = [0]
 
@@ -371,10 +378,11 @@ def simulate_adaptive(
         fitted = ""
         if r["fits"]:
             fitted = ", fitted " + ", ".join(f"{k} {v:.3g}" for k, v in r["fits"][-1].items())
-        failed = f", {len(r['failures'])} failed solve(s) skipped" if r["failures"] else ""
+        fell = f", {len(r['fallbacks'])} fallback(s)" if r["fallbacks"] else ""
         log(
-            f"[{done[0]}/{len(jobs)}] {r['robot']} {r['case']} {who}: IoU@T "
-            f"{r['measures']['iou'][-1]:.3f} ({r['seconds']:.1f} s{fitted}{failed})"
+            f"[{done[0]}/{len(jobs)}] {r['robot']} {r['case']} {who}: query IoU@T "
+            f"{r['measures']['iou_queries'][-1]:.3f}, grid IoU@T "
+            f"{r['measures']['iou'][-1]:.3f} ({r['seconds']:.1f} s{fitted}{fell})"
         )
 
     results = run_tasks(jobs, workers, _job, on_done)
@@ -409,7 +417,7 @@ def simulate_adaptive(
                     "losses": [int(np.sum(diffs[:, t] < -1e-9)) for t in range(max_demos)],
                 }
             fitted: dict[str, Any] = {}
-            for k in spec.fit:
+            for k in spec.live.fit:
                 values = np.array([[f[k] for f in r["fits"]] for r in runs])  # (n_seeds, T-1)
                 fitted[k] = {
                     "planner": float(getattr(configs[name].belief, k)),
@@ -427,16 +435,27 @@ def simulate_adaptive(
                 }
             adaptive["fitted"] = fitted
             adaptive["per_seed"] = [
-                s | {"seed": r["seed"], "pairs": r["pairs"], "fits": r["fits"]}
+                s
+                | {
+                    "seed": r["seed"],
+                    "pairs": r["pairs"],
+                    "fits": r["fits"],
+                    "plans": r["plans"],
+                    "fallbacks": r["fallbacks"],
+                }
                 for s, r in zip(per_seed, runs, strict=True)
             ]
             adaptive["fit_seconds_mean"] = float(np.mean([r["fit_seconds"] for r in runs]))
-            adaptive["failures"] = sum(len(r["failures"]) for r in runs)
+            adaptive["plan_seconds_max"] = max(p["seconds"] for r in runs for p in r["plans"])
+            adaptive["fallbacks"] = sum(len(r["fallbacks"]) for r in runs)
             rec["adaptive"] = adaptive
             rec["difference"] = difference
             orc = [r for r in mine if r["seed"] is None]
             if orc:
-                rec["oracle"] = _series(orc[0]["measures"]) | {"pairs": orc[0]["pairs"]}
+                rec["oracle"] = _series(orc[0]["measures"]) | {
+                    "pairs": orc[0]["pairs"],
+                    "fallbacks": len(orc[0]["fallbacks"]),
+                }
             entry[case] = rec
         out["robots"][name] = entry
     out["meta"] = {
@@ -446,9 +465,10 @@ def simulate_adaptive(
         "max_demos": max_demos,
         "n_seeds": n_seeds,
         "cases": list(case_labels),
-        "fit": list(spec.fit),
+        "fit": list(spec.live.fit),
+        "live": spec.live.to_dict(),
+        "probes": "threshold: {b > 0.5} of the true belief, each answer flipped with the lapse",
         "lapse": spec.lapse,
-        "bound_factor": spec.bound_factor,
         "oracle": oracle,
         "planner_belief": {
             n: dataclasses.asdict(configs[n].belief) | {"kind": configs[n].belief.KIND}
@@ -480,9 +500,11 @@ def verdict(ci: Sequence[float], lower_is_better: bool = False) -> str:
 
 def markdown(results: Mapping[str, Any]) -> str:
     """At T: per robot and case, belief, adaptive (mean ± SE), oracle, the difference with
-    its 95 % interval and verdict, for IoU (grid) and reward; then the fitted gamma."""
+    its 95 % interval and verdict, for IoU over the query points (the headline: what
+    participants are scored on), IoU over the grid, reward and sigma; then the fitted
+    parameters."""
     T = results["meta"]["max_demos"]
-    keys = [("iou", 3), ("iou_queries", 3), ("reward", 2), ("sigma", 0)]
+    keys = [("iou_queries", 3), ("iou", 3), ("reward", 2), ("sigma", 0)]
     first = next(iter(next(iter(results["robots"].values())).values()))
     if "reward_layouts" in first["belief"]:
         keys.append(("reward_layouts", 2))
@@ -656,7 +678,10 @@ def command_line(args: argparse.Namespace) -> str:
     parts.append(f"--cases {args.cases}")
     parts.append(f"--max-demos {args.max_demos}")
     parts.append(f"--seeds {args.seeds}")
-    parts.append(f"--fit {args.fit}")
+    if args.fit is not None:
+        parts.append(f"--fit {args.fit}")
+    if args.candidates is not None:
+        parts.append(f"--candidates {args.candidates}")
     parts.append(f"--lapse {args.lapse:g}")
     if args.layouts:
         parts.append(f"--layouts {args.layouts}")
@@ -686,9 +711,12 @@ def run_adaptive(args: argparse.Namespace) -> int:
         args.max_demos = config.demos_per_robot
     if args.cases is None:
         args.cases = ",".join(CASES)
-    spec = AdaptiveSpec(
-        fit=tuple(s.strip() for s in args.fit.split(",") if s.strip()), lapse=args.lapse
-    )
+    live: dict[str, Any] = {}  # the live planner's own settings, unless overridden
+    if args.fit is not None:
+        live["fit"] = tuple(s.strip() for s in args.fit.split(",") if s.strip())
+    if args.candidates is not None:
+        live["candidates"] = args.candidates
+    spec = AdaptiveSpec(lapse=args.lapse, live=replace(LiveSettings(), **live))
     command = command_line(args)
     if log:
         log(f"command: {command}")

@@ -132,12 +132,18 @@ def update(
     if belief.shape != (len(points),):
         raise ValueError(f"belief: expected shape ({len(points)},), got {belief.shape}")
     d = squared_distance_to_path(points, path) / scale**2
+    return update_from_distances(model, belief, d)
+
+
+def update_from_distances(model: BeliefModel, belief: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """:func:`update` from the points' normalised squared distances ``d`` (M,) to the path
+    (squared distance / workspace width^2), for callers that compute them once."""
     if model.KIND == "noisy_or":
-        return belief + (1.0 - belief) * kernel(model, d)
+        return np.asarray(belief + (1.0 - belief) * kernel(model, d))
     # L = w exp(-gamma (d - d0)) + 1 - w, evaluated without overflow at d ~ 0
     ratio = model.weight * np.exp(-model.gamma * (d - model.d0)) + (1.0 - model.weight)
     num = belief * ratio
-    return num / (num + (1.0 - belief))
+    return np.asarray(num / (num + (1.0 - belief)))
 
 
 def belief_after(
@@ -158,3 +164,11 @@ def calibration_error(belief: np.ndarray, truth: np.ndarray) -> float:
 def estimate(belief: np.ndarray) -> np.ndarray:
     """The simulated participant's estimate {x : b(x) > 0.5}, bool of the belief's shape."""
     return np.asarray(belief) > 0.5
+
+
+def estimate_with_lapses(belief: np.ndarray, rng: np.random.Generator, lapse: float) -> np.ndarray:
+    """The estimate a simulated person marks: :func:`estimate`, each point's answer then
+    flipped with probability ``lapse`` (one uniform draw per point from ``rng``, in the
+    belief's order); bool of the belief's shape."""
+    flips = rng.random(np.shape(belief)) < lapse
+    return np.asarray(estimate(belief) ^ flips)

@@ -532,8 +532,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "and the expected collaboration reward after 1..max-demos demonstrations "
         "(traversal: mean and standard error over its seeds). With the mode 'adaptive': "
         "a simulated person whose true belief model differs from the planner's (--cases) "
-        "answers a probe after each demonstration; the adaptive planner fits the belief "
-        "model to those probes (--fit) and plans the next demonstration under the fit; "
+        "answers a probe after each demonstration; the deployed live planner "
+        "(planner.live, the server's) fits the belief model to those probes and plans the "
+        "next demonstration under the fit; "
         "compared with the pre-planned belief demos shown to the same person and with an "
         "oracle told the true model, over --seeds simulated people (default 8, --full 30).",
     )
@@ -616,15 +617,23 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     a.add_argument(
         "--fit",
-        default="gamma,weight",
-        help="belief parameters fitted to the probes, the rest fixed at the planner's "
-        "(default gamma,weight)",
+        default=None,
+        help="belief parameters the live planner fits to the probes, the rest fixed at the "
+        "planner's (default: the deployed planner's, planner.live.LiveSettings)",
+    )
+    a.add_argument(
+        "--candidates",
+        type=int,
+        default=None,
+        help="candidate pairs the live planner solves per plan, 0: all (default: the "
+        "deployed planner's, as CALIB_ADAPTIVE_CANDIDATES)",
     )
     a.add_argument(
         "--lapse",
         type=float,
         default=0.05,
-        help="the simulated person's lapse rate, held fixed by the fit (default 0.05)",
+        help="the simulated person's lapse rate: each probe answer of {b > 0.5} flipped "
+        "with this probability (default 0.05)",
     )
     a.add_argument("--full", action="store_true", help="the full run: 30 seeds (default 8)")
     a.add_argument("--no-oracle", action="store_true", help="skip the oracle (true model) rows")

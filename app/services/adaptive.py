@@ -43,6 +43,7 @@ from app.services.stimuli import RobotView
 from app.vocabulary import ADAPTIVE
 from planner import PlannerError
 from planner.config import Config, from_dict, load_config
+from planner.live import LiveSettings
 from planner.robot import robot_names
 from planner.stimuli import Bundle, BundleError, Demo
 
@@ -112,6 +113,14 @@ def live_config(settings: Settings, robot: RobotView, bundle: Bundle) -> LiveCon
         found = LiveConfig(robot.name, None, "", f"the planner config cannot be used: {exc}")
     _configs[key] = found
     return found
+
+
+def live_settings(settings: Settings) -> LiveSettings:
+    """The live planner's settings: its own defaults (the simulation's too), with what the
+    server's settings set (``CALIB_ADAPTIVE_CANDIDATES``)."""
+    if settings.adaptive_candidates is None:
+        return LiveSettings()
+    return LiveSettings(candidates=settings.adaptive_candidates)
 
 
 # -- the pool ----------------------------------------------------------------------------
@@ -286,7 +295,7 @@ def _job(
             for k, chosen in sorted(probes.items())
             if k <= t
         ],
-        "candidates": settings.adaptive_candidates,
+        "settings": live_settings(settings).to_dict(),
         # wall-clock times (the solver process compares them with its own clock)
         "deadline": asked + settings.adaptive_budget_s,
         "search_until": asked + settings.adaptive_search_s,

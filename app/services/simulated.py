@@ -37,7 +37,13 @@ import numpy as np
 
 from app.participant_client import RobotContext
 from app.vocabulary import ADAPTIVE, CONDITIONS, LIKERT_ITEMS
-from planner.belief import BeliefModel, belief_after, make_model, squared_distance_to_path
+from planner.belief import (
+    BeliefModel,
+    belief_after,
+    estimate_with_lapses,
+    make_model,
+    squared_distance_to_path,
+)
 from planner.game import (
     GameObject,
     GameState,
@@ -162,13 +168,11 @@ def choose_estimate(
     response: Response = "threshold",
 ) -> list[int]:
     """The indices of the points the person selects as reachable (module docstring)."""
-    draws = rng.random(np.shape(belief))
     if response == "bernoulli":
         p = (1.0 - person.lapse) * np.asarray(belief) + person.lapse / 2.0
-        return [int(i) for i in np.flatnonzero(draws < p)]
-    selected = belief > 0.5
-    flips = draws < person.lapse
-    return [int(i) for i in np.flatnonzero(selected ^ flips)]
+        return [int(i) for i in np.flatnonzero(rng.random(np.shape(belief)) < p)]
+    # the simulation's participant (planner.belief): {b > 0.5}, with lapses
+    return [int(i) for i in np.flatnonzero(estimate_with_lapses(belief, rng, person.lapse))]
 
 
 def confidence(belief: np.ndarray) -> float:

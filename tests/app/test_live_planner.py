@@ -23,7 +23,8 @@ LIVE_CONFIG = Path(__file__).resolve().parents[1] / "support" / "adaptive-config
 @pytest.fixture(scope="module")
 def job() -> dict[str, Any]:
     config = load_config(LIVE_CONFIG).for_robot("A").to_dict()
-    planner, _ = live_planner.planner_for("A", config)
+    live, _ = live_planner.planner_for("A", config)
+    planner = live.planner
     shown = planner.static_for((0, 0))
     points = planner.gt.points[::97]
     truth = planner.gt.flat[::97].astype(bool)
@@ -34,7 +35,7 @@ def job() -> dict[str, Any]:
         "shown": [(planner.starts[0].tolist(), planner.targets[0].tolist())],
         "points": points.tolist(),
         "probes": [{"seen": 1, "answers": truth.tolist()}],
-        "candidates": 3,
+        "settings": {"candidates": 3},
     }
 
 
@@ -68,18 +69,19 @@ def test_a_plan_past_its_deadline_is_dropped_without_solving(job: dict[str, Any]
 def test_cached_path_distances_are_the_computed_ones_and_the_cache_is_bounded(
     job: dict[str, Any],
 ) -> None:
-    planner, _ = live_planner.planner_for("A", job["config"])
+    live, _ = live_planner.planner_for("A", job["config"])
+    planner = live.planner
     rng = np.random.default_rng(5)
     scale = planner.robot.workspace_scale
-    paths = [rng.uniform(-1, 1, size=(8, 2)) * scale for _ in range(live_planner.PATH_CACHE + 3)]
+    paths = [rng.uniform(-1, 1, size=(8, 2)) * scale for _ in range(live.path_cache + 3)]
     for path in paths:
-        got = live_planner._distances(planner, path)
-        again = live_planner._distances(planner, path.copy())
+        got = live.distances(path)
+        again = live.distances(path.copy())
         assert again is got  # the second look-up is the cache's
         expected = squared_distance_to_path(planner.gt.points, path) / scale**2
         np.testing.assert_array_equal(got, expected)
         assert not got.flags.writeable  # no plan can change a cached entry
-    assert len(live_planner._PATH_D) <= live_planner.PATH_CACHE
+    assert len(live._path_d) <= live.path_cache
 
 
 def test_a_solver_process_compiles_its_planners_nlp_and_plans_the_same_after(
@@ -90,7 +92,7 @@ def test_a_solver_process_compiles_its_planners_nlp_and_plans_the_same_after(
     record says which NLPs ran compiled."""
     if compiled.compiler() is None:
         unavailable("no C compiler (cc): scripts/test-deps.sh installs gcc")
-    planner, _ = live_planner.planner_for("A", job["config"])
+    planner = live_planner.planner_for("A", job["config"])[0].planner
     planner.remp.unload_compiled()
     now = time.time()
     before = live_planner.plan({**job, "deadline": now + 60.0, "search_until": now + 60.0})

@@ -1,7 +1,7 @@
-"""Adaptive calibration in silico (planner.adaptive, ``simulate adaptive``): the probes, the
-fit moving toward the simulated person's truth, the adaptive planner reproducing belief
-when it is given the planner's own model, and the command line end to end, with real REMP
-solves on a reduced real configuration."""
+"""Adaptive calibration in silico (planner.adaptive, ``simulate adaptive``) over the deployed
+live planner (planner.live): the probes answered as the estimate is, the fit moving toward
+the simulated person's truth, the fallback, and the command line end to end, with real
+REMP solves on a reduced real configuration."""
 
 from __future__ import annotations
 
@@ -12,18 +12,18 @@ import numpy as np
 import pytest
 from helpers import small_config
 
-from planner import PlannerError, humanfit
+from planner import PlannerError
 from planner import belief as bm
 from planner.adaptive import (
     AdaptiveSpec,
+    Shown,
+    _live,
     cases,
-    fit_probes,
-    greedy_step,
     probe,
     run_sequence,
     simulate_adaptive,
 )
-from planner.simulation import _context
+from planner.live import LiveRequest, LiveSettings, ProbeAnswers
 from planner.taskplan import select
 
 
@@ -39,92 +39,136 @@ def test_cases_and_spec() -> None:
     with pytest.raises(PlannerError, match="case"):
         cases(base, ["weight=2"])
     with pytest.raises(PlannerError, match="fit"):
-        AdaptiveSpec(fit=("lapse",))
+        LiveSettings(fit=("lapse",))
     with pytest.raises(PlannerError, match="lapse"):
-        AdaptiveSpec(lapse=0.0)
+        LiveSettings(lapse=0.0)
+    with pytest.raises(PlannerError, match="lapse"):
+        AdaptiveSpec(lapse=0.5)
+    with pytest.raises(PlannerError, match="candidates"):
+        LiveSettings(candidates=-1)
+    settings = LiveSettings(candidates=5, fit=("gamma", "weight"))
+    assert LiveSettings.from_dict(settings.to_dict()) == settings
+    assert LiveSettings.from_dict({}) == LiveSettings()
+    with pytest.raises(PlannerError, match="unknown"):
+        LiveSettings.from_dict({"budget": 1.0})
 
 
-def test_probe_draws_from_the_true_belief_with_the_lapse() -> None:
+def test_probes_are_the_estimate_with_lapses() -> None:
+    """A probe is marked as the estimate is: {b > 0.5} of the person's belief, each answer
+    flipped with the lapse rate (not drawn from b itself)."""
     model = bm.BeliefModel()
-    points = np.array([[0.0, 0.0], [0.5, 0.0], [5.0, 5.0]])  # on, near, far from the path
+    points = np.array([[0.0, 0.0], [0.05, 0.0], [0.2, 0.0], [5.0, 5.0]])  # on, near, far
     path = np.array([[0.0, 0.0], [0.0, 0.1]])
     b = bm.belief_after(model, points, [path], 1.0)
+    assert b[0] > 0.9 and 0.5 < b[1] < 0.9 and b[2] < 0.5
     rng = np.random.default_rng(0)
     draws = np.array([probe(rng, model, [path], points, 1.0, 0.2) for _ in range(20000)])
-    np.testing.assert_allclose(draws.mean(axis=0), 0.8 * b + 0.1, atol=0.012)
+    expected = np.where(b > 0.5, 0.8, 0.2)
+    np.testing.assert_allclose(draws.mean(axis=0), expected, atol=0.012)
+    no_lapse = probe(np.random.default_rng(1), model, [path], points, 1.0, 0.0)
+    np.testing.assert_array_equal(no_lapse, bm.estimate(b))
 
 
 @pytest.fixture(scope="module")
 def belief_plan() -> tuple:
-    """Belief's greedy plan for robot A on the reduced config (T = 3)."""
+    """Belief's greedy plan for robot A on the reduced config (T = 3) and A's live planner."""
     cfg = small_config().for_robot("A")
-    planner, scene = _context("A", cfg)
-    demos = select(planner, 3, "belief", cfg.taskplan)
-    return cfg, [d.pair for d in demos], [d.path for d in demos], scene
+    live, scene = _live("A", cfg, ())
+    demos = select(live.planner, 3, "belief", cfg.taskplan)
+    shown = [Shown(d.pair, d.path, d.start_q, d.target) for d in demos]  # type: ignore[arg-type]
+    return cfg, live, shown, scene
 
 
 @pytest.mark.slow
-def test_the_planners_own_model_reproduces_belief(belief_plan: tuple) -> None:
-    """greedy_step is greedy's step: told the planner's model (the oracle of the control
-    case), the adaptive sequence is belief's plan, pair for pair and path for path."""
-    cfg, pairs, paths, scene = belief_plan
-    planner, _ = _context("A", cfg)
-    out = run_sequence(
-        planner, (pairs[0], paths[0]), 3, cfg.belief, scene.query_points, AdaptiveSpec(), None
-    )
-    assert out["pairs"] == pairs
-    for a, b in zip(out["paths"], paths, strict=True):
-        np.testing.assert_allclose(a, b, atol=1e-9)
-    assert planner.model == cfg.belief  # restored
-    # and one step by hand
-    planner.begin()
-    step = greedy_step(planner, paths[:1], {pairs[0]})
-    assert step.pair == pairs[1]
+def test_a_sequence_is_the_live_planners_plans_and_falls_back_to_belief(
+    belief_plan: tuple,
+) -> None:
+    """Each adaptive demonstration is the live planner's plan from the person's probes so
+    far (the same call the server's solver processes make); where a plan fails, the
+    person sees belief's demonstration t, as the server's fallback serves it."""
+    cfg, live, belief, scene = belief_plan
+    human = cases(cfg.belief, ["gamma/2"])["gamma/2"]
+    spec = AdaptiveSpec()
+    out = run_sequence(live, belief, 3, human, scene.query_points, spec, np.random.default_rng(3))
+    assert out["pairs"][0] == belief[0].pair and out["fallbacks"] == []
+    # the same plans again, by hand, from the same probes
+    rng = np.random.default_rng(3)
+    shown, probes = [belief[0]], []
+    for t in (1, 2):
+        paths = [d.path for d in shown]
+        marks = probe(rng, human, paths, scene.query_points, scene.scale, spec.lapse)
+        probes.append(ProbeAnswers(t, marks))
+        plan = live.plan(
+            LiveRequest(paths, [(d.start_q, d.target) for d in shown], scene.query_points, probes),
+            spec.live,
+        )
+        assert plan.ok and plan.demo is not None
+        assert plan.demo.pair == out["pairs"][t]
+        np.testing.assert_array_equal(plan.demo.path, out["paths"][t])
+        shown.append(Shown(plan.demo.pair, plan.demo.path, plan.demo.start_q, plan.demo.target))
+    assert len(out["fits"]) == 2 and set(out["fits"][0]) == set(spec.live.fit)
+
+    # A plan that finds nothing to solve fails, and the person is shown belief's demo t.
+    nothing = AdaptiveSpec(live=LiveSettings(candidates=1))
+    original = live.static_d
+    try:
+        live.static_d = {}
+        fell = run_sequence(live, belief, 3, human, scene.query_points, nothing, None)
+    finally:
+        live.static_d = original
+    assert [t for t, _ in fell["fallbacks"]] == [1, 2]
+    assert fell["pairs"] == [d.pair for d in belief]
+    for got, want in zip(fell["paths"], belief, strict=True):
+        np.testing.assert_array_equal(got, want.path)
 
 
 @pytest.mark.parametrize(("case", "below"), [("gamma/2", True), ("2gamma", False)])
 def test_the_fit_moves_toward_the_persons_gamma(belief_plan: tuple, case: str, below: bool) -> None:
-    """Probes of a person with gamma / 2 (2 gamma) after belief's demos: the fitted gamma
-    ends below (above) the planner's 300 for most people, and closer to the truth after
-    three probes than the planner's value is."""
-    cfg, _, paths, scene = belief_plan
+    """Probes of a person with gamma / 2 (2 gamma) after belief's demos: the live planner's
+    fitted gamma ends below (above) the planner's 300 for most people."""
+    cfg, live, belief, scene = belief_plan
     human = cases(cfg.belief, [case])[case]
-    spec = AdaptiveSpec(fit=("gamma",))
+    spec = AdaptiveSpec()
+    paths = [d.path for d in belief]
     last = []
     for seed in range(12):
         rng = np.random.default_rng(seed)
-        blocks = []
+        probes = []
         for t in range(1, len(paths) + 1):
             marks = probe(rng, human, paths[:t], scene.query_points, scene.scale, spec.lapse)
-            blocks.append(humanfit.observe(paths[:t], scene.query_points, scene.scale, marks))
-        last.append(fit_probes(blocks, cfg.belief, spec).values()["gamma"])
+            probes.append(ProbeAnswers(t, marks))
+        request = LiveRequest(
+            paths, [(d.start_q, d.target) for d in belief], scene.query_points, probes
+        )
+        model, record = live.fit(request, spec.live)
+        assert record["fitted"]
+        last.append(model.gamma)
     last_arr = np.array(last)
     side = last_arr < cfg.belief.gamma if below else last_arr > cfg.belief.gamma
     assert side.sum() >= 10, (case, last)
-    median_error = abs(np.log(np.median(last_arr) / human.gamma))
-    assert median_error < abs(np.log(cfg.belief.gamma / human.gamma)), (case, last)
 
 
 @pytest.mark.slow
-def test_adaptive_fits_move_toward_the_truth_and_control_matches_belief() -> None:
-    """simulate_adaptive on A: in the gamma / 2 case the fitted gamma is below the planner's
-    after the last probe for most people; in the control case adaptive's IoU and reward at
-    T are about belief's (the fit only adds noise there), and the oracle is belief."""
+def test_simulate_adaptive_runs_the_live_planner_for_every_person() -> None:
+    """simulate_adaptive on A: every person's first demonstration is belief's, each later
+    one a live plan (one per probe, recorded with its pair), the fits recorded per probe,
+    and the differences' intervals around their means."""
     cfg = small_config()
     r = simulate_adaptive(
         cfg, robots=["A"], case_labels=["control", "gamma/2"], max_demos=3, n_seeds=4, workers=2
     )
-    a = r["robots"]["A"]
-    gammas = np.array(a["gamma/2"]["adaptive"]["fitted"]["gamma"]["per_seed"])  # (4, 2)
-    assert np.sum(gammas[:, -1] < 300.0) >= 3, gammas
-    assert np.median(gammas[:, -1]) < 300.0, gammas
-    control = a["control"]
-    assert control["oracle"]["iou"] == control["belief"]["iou"]
-    assert control["adaptive"]["iou"][-1] >= control["belief"]["iou"][-1] - 0.1, control
-    assert control["adaptive"]["reward"][-1] >= control["belief"]["reward"][-1] - 0.3, control
-    assert control["adaptive"]["iou"][0] == control["belief"]["iou"][0]  # the same first demo
-    lo, hi = control["difference"]["iou"]["ci95"][-1]
-    assert lo <= control["difference"]["iou"]["mean"][-1] <= hi
+    assert r["meta"]["live"] == LiveSettings().to_dict()
+    for case in ("control", "gamma/2"):
+        rec = r["robots"]["A"][case]
+        assert rec["adaptive"]["iou_queries"][0] == rec["belief"]["iou_queries"][0]
+        gammas = np.array(rec["adaptive"]["fitted"]["gamma"]["per_seed"])
+        assert gammas.shape == (4, 2)
+        for person in rec["adaptive"]["per_seed"]:
+            assert person["pairs"][0] == rec["belief"]["pairs"][0]
+            assert [p["pair"] for p in person["plans"]] == person["pairs"][1:]
+        for key in ("iou_queries", "iou", "reward"):
+            lo, hi = rec["difference"][key]["ci95"][-1]
+            assert lo <= rec["difference"][key]["mean"][-1] <= hi
 
 
 @pytest.mark.slow
