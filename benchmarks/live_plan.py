@@ -5,15 +5,18 @@
                                    [--interpreted | --both]
 
 For each robot, builds the live planner from the bundle's own hyperparameters (as the
-server's solver processes do), then plans demonstrations 2..T for ``--participants``
-simulated probers. Prober k shows the bundle's belief demonstrations, and answers each
-probe with the ground truth at the query points, each answer flipped with probability
-0.1 * (k mod 4). Each job has no deadline (a budget of an hour). Prints per robot:
+server's solver processes do: with its pre-planned candidates), then plans
+demonstrations 2..T for ``--participants`` simulated probers with the live planner's own
+settings (planner.live.LiveSettings). Prober k shows the bundle's belief demonstrations,
+and answers each probe with the ground truth at the query points, each answer flipped
+with probability 0.1 * (k mod 4). Each job has the bundle's belief demonstration of its
+step as its fallback candidate, and no deadline (a budget of an hour). Prints per robot:
 - the wall time of a plan: median, p95 and max;
 - its CPU time, median;
 - the share of that time spent in REMP's solves;
-- the REMP solves themselves (each a belief-cost solve from its pair's static solution):
-  count, median and p95;
+- the REMP solves themselves (each a belief-cost solve warm-started from its pair's
+  pre-planned trajectory): count, median and p95;
+- how many plans chose a pre-planned trajectory (no solve of theirs won);
 - how many plans failed;
 - which NLPs ran over compiled functions (planner.compiled, found in the cache as the
   server's processes find them; ``--interpreted``: none).
@@ -61,6 +64,7 @@ def jobs_for(robot: str, data: dict, config: dict, n: int, candidates: int) -> l
         for t in range(1, len(demos)):
             answers = truth ^ (rng.random(len(truth)) < flip)
             probes.append({"seen": t, "answers": answers.tolist()})
+            planned = demos[t]
             out.append(
                 {
                     "robot": robot,
@@ -69,7 +73,8 @@ def jobs_for(robot: str, data: dict, config: dict, n: int, candidates: int) -> l
                     "shown": [(d["start_q"], d["target"]) for d in demos[:t]],
                     "points": points,
                     "probes": list(probes),
-                    "settings": {"candidates": candidates},
+                    "planned": {k: planned[k] for k in ("ee", "q", "start_q", "target")},
+                    "settings": {**LiveSettings().to_dict(), "candidates": candidates},
                     "deadline": time.time() + 3600.0,
                 }
             )
@@ -108,8 +113,8 @@ def main() -> int:
     print(f"bundle planner version {bundle['planner_version']}")
     print(f"machine: {os.cpu_count()} cores, load average before: {os.getloadavg()}")
     print(
-        "robot  plans  wall med    p95    max  cpu med  solves     n    med    p95  failed  warm-up"
-        "  compiled"
+        "robot  plans  wall med    p95    max  cpu med  solves     n    med    p95  failed  pre-pl."
+        "  warm-up  compiled"
     )
     for robot in robots:
         config = base.for_robot(robot).to_dict()
@@ -123,7 +128,8 @@ def main() -> int:
                 remp.unload_compiled()
             modes = ["as found"]
         rows = {
-            m: {"walls": [], "cpus": [], "solver": [], "solves": [], "failed": 0} for m in modes
+            m: {"walls": [], "cpus": [], "solver": [], "solves": [], "failed": 0, "pre": 0}
+            for m in modes
         }
         same = 0
         jobs = jobs_for(robot, bundle["robots"][robot], config, args.participants, args.candidates)
@@ -144,6 +150,7 @@ def main() -> int:
                 row["solver"].append(float(result.get("solver_seconds") or 0.0))
                 row["solves"] += [c["seconds"] for c in result["plan"]["solved"] if "seconds" in c]
                 row["failed"] += not result["ok"]
+                row["pre"] += bool(result["plan"].get("chose_pre_planned"))
                 row["compiled"] = ",".join(result["plan"]["compiled"]) or "none"
                 plans[mode] = (result["ok"], result.get("demo", {}).get("q"))
             same += len(set(map(repr, plans.values()))) == 1
@@ -155,14 +162,16 @@ def main() -> int:
                 f"{robot:5s} {len(wall):6d} {np.median(wall):8.1f} {np.percentile(wall, 95):6.1f} "
                 f"{wall.max():6.1f} {1000 * np.median(row['cpus']):8.1f} {100 * share:6.0f}% "
                 f"{len(solve):5d} {np.median(solve):6.1f} {np.percentile(solve, 95):6.1f} "
-                f"{row['failed']:7d} {warm:7.1f} s  {row['compiled']}"
+                f"{row['failed']:7d} {row['pre']:8d} {warm:7.1f} s  {row['compiled']}"
             )
         if args.both:
             print(f"      the same plan both ways (pair and joint path): {same} of {len(jobs)}")
     print(
         "(ms; 'solves': the share of the wall time in REMP's solves; 'n', 'med', 'p95': the"
-        " plans' REMP solves, each from its pair's static solution; 'compiled': the NLPs"
-        " solved over compiled functions, found in the cache: python -m planner compile)"
+        " plans' REMP solves, each from its pair's pre-planned trajectory; 'pre-pl.': plans"
+        " that chose a pre-planned trajectory; 'warm-up': building the live planner, its"
+        " pre-planned candidates included; 'compiled': the NLPs solved over compiled"
+        " functions, found in the cache: python -m planner compile)"
     )
     print(f"load average after: {os.getloadavg()}")
     return 0

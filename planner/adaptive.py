@@ -51,7 +51,14 @@ from scipy import stats
 from planner import PlannerError, __version__
 from planner import belief as bm
 from planner.config import Config
-from planner.live import LivePlanner, LiveRequest, LiveSettings, ProbeAnswers
+from planner.live import (
+    PREPLANNED,
+    LivePlanner,
+    LiveRequest,
+    LiveSettings,
+    PrePlanned,
+    ProbeAnswers,
+)
 from planner.reachability import ground_truth
 from planner.robot import load_robot
 from planner.simulation import (
@@ -146,12 +153,14 @@ def probe(
 
 @dataclass(frozen=True)
 class Shown:
-    """A demonstration shown: its pair, end-effector path (K, 2), start and target."""
+    """A demonstration shown: its pair, end-effector path (K, 2), start, target and joint
+    path (K, n_q)."""
 
     pair: Pair
     path: np.ndarray
     start_q: np.ndarray
     target: np.ndarray
+    q: np.ndarray
 
 
 def run_sequence(
@@ -184,11 +193,13 @@ def run_sequence(
         if rng is not None:
             marks = probe(rng, human, paths, query_points, scale, spec.lapse)
             probes.append(ProbeAnswers(seen=t, answers=marks))
+        fallback = belief[t]
         request = LiveRequest(
             paths=paths,
             shown=[(d.start_q, d.target) for d in shown],
             points=query_points,
             probes=list(probes),
+            planned=PrePlanned(fallback.path, fallback.q, fallback.start_q, fallback.target),
         )
         result = live.plan(request, spec.live, model=human if rng is None else None)
         if rng is not None:
@@ -197,17 +208,20 @@ def run_sequence(
         plans.append(
             {
                 "pair": result.plan.get("pair"),
+                "pre_planned": bool(result.plan.get("chose_pre_planned")),
                 "sigma": result.plan.get("sigma"),
                 "solved": len(result.plan["solved"]),
                 "seconds": round(result.seconds, 4),
             }
         )
         d = result.demo
-        if result.ok and d is not None and d.pair is not None:
-            shown.append(Shown(d.pair, d.path, d.start_q, d.target))
+        if result.ok and d is not None and d.result.status == PREPLANNED:
+            shown.append(fallback)
+        elif result.ok and d is not None and d.pair is not None:
+            shown.append(Shown(d.pair, d.path, d.start_q, d.target, d.result.q))
         else:
             fallbacks.append([t, result.reason])
-            shown.append(belief[t])
+            shown.append(fallback)
     return {
         "pairs": [d.pair for d in shown],
         "paths": [d.path for d in shown],
@@ -222,13 +236,18 @@ def run_sequence(
 _LIVE: dict[str, LivePlanner] = {}
 
 
-def _live(name: str, cfg: Config, layouts: Layouts) -> tuple[LivePlanner, Any]:
+def _live(
+    name: str, cfg: Config, layouts: Layouts, steps: int | None = None
+) -> tuple[LivePlanner, Any]:
     """This process's live planner of the robot (built once, over the simulation's planner)
-    and the scene."""
+    and the scene. ``steps``: the pre-planned steps (default, as the server's: the config's
+    demos_per_robot; the greedy plan is incremental, so fewer steps are the same first
+    steps)."""
     planner, scene = _context(name, cfg, layouts)
-    key = f"{name}:{cfg.hash()}"
+    steps = cfg.demos_per_robot if steps is None else steps
+    key = f"{name}:{cfg.hash()}:{steps}"
     if key not in _LIVE or _LIVE[key].planner is not planner:
-        _LIVE[key] = LivePlanner(planner)
+        _LIVE[key] = LivePlanner(planner, steps=steps)
     return _LIVE[key], scene
 
 
@@ -244,6 +263,7 @@ def _belief_job(name: str, cfg: Config, n_demos: int, layouts: Layouts) -> dict[
         "paths": [d.path for d in demos],
         "starts": [d.start_q for d in demos],
         "targets": [d.target for d in demos],
+        "qs": [d.result.q for d in demos],
         "failures": list(planner.failures),
     }
 
@@ -251,7 +271,7 @@ def _belief_job(name: str, cfg: Config, n_demos: int, layouts: Layouts) -> dict[
 def _sequence_job(job: tuple) -> dict[str, Any]:
     name, cfg, n_demos, layouts, case, human, seed, belief, spec = job
     t0 = time.perf_counter()
-    live, scene = _live(name, cfg, layouts)
+    live, scene = _live(name, cfg, layouts, n_demos)
     rng = None if seed is None else _seed_rng(seed, name, case)
     out = run_sequence(live, belief, n_demos, human, scene.query_points, spec, rng)
     m = measures_after_each(scene, human, out["paths"], cfg.human.temperature)
@@ -358,9 +378,9 @@ def simulate_adaptive(
     for name in robots:
         got = belief[name]
         shown = [
-            Shown(tuple(pair), np.asarray(path), np.asarray(start), np.asarray(target))
-            for pair, path, start, target in zip(
-                got["pairs"], got["paths"], got["starts"], got["targets"], strict=True
+            Shown(tuple(pair), np.asarray(path), np.asarray(start), np.asarray(target), q)
+            for pair, path, start, target, q in zip(
+                got["pairs"], got["paths"], got["starts"], got["targets"], got["qs"], strict=True
             )
         ]
         for case, human in models[name].items():
@@ -502,13 +522,18 @@ def markdown(results: Mapping[str, Any]) -> str:
     """At T: per robot and case, belief, adaptive (mean ± SE), oracle, the difference with
     its 95 % interval and verdict, for IoU over the query points (the headline: what
     participants are scored on), IoU over the grid, reward and sigma; then the fitted
-    parameters."""
+    parameters. A robot in ``meta.previous_by_robot`` (entries kept from an earlier run)
+    is marked with an asterisk, and a note above the tables says what it is."""
     T = results["meta"]["max_demos"]
+    previous: Mapping[str, str] = results["meta"].get("previous_by_robot") or {}
+    label = {robot: f"{robot}*" if robot in previous else robot for robot in results["robots"]}
     keys = [("iou_queries", 3), ("iou", 3), ("reward", 2), ("sigma", 0)]
     first = next(iter(next(iter(results["robots"].values())).values()))
     if "reward_layouts" in first["belief"]:
         keys.append(("reward_layouts", 2))
     lines = []
+    for robot, what in previous.items():
+        lines += [f"\\* Robot {robot}: {what}", ""]
     for key, digits in keys:
         if key not in first["belief"]:
             continue
@@ -525,7 +550,7 @@ def markdown(results: Mapping[str, Any]) -> str:
                 a, d = rec["adaptive"], rec["difference"][key]
                 oracle = rec.get("oracle", {}).get(key)
                 lines.append(
-                    f"| {robot} | {case} | {rec['belief'][key][-1]:.{digits}f} | "
+                    f"| {label[robot]} | {case} | {rec['belief'][key][-1]:.{digits}f} | "
                     f"{a[key][-1]:.{digits}f} ± {a[key + '_se'][-1]:.{digits}f} | "
                     f"{'' if oracle is None else f'{oracle[-1]:.{digits}f}'} | "
                     f"{d['mean'][-1]:+.{digits}f} {_fmt_ci(d['ci95'][-1], digits)} | "
@@ -545,9 +570,11 @@ def markdown(results: Mapping[str, Any]) -> str:
     for robot, entry in results["robots"].items():
         for case, rec in entry.items():
             for k in fit_keys:
+                if k not in rec["adaptive"]["fitted"]:
+                    continue
                 f = rec["adaptive"]["fitted"][k]
                 lines.append(
-                    f"| {robot} | {case} | {k} | {f['planner']:.3g} | {f['truth']:.3g} | "
+                    f"| {label[robot]} | {case} | {k} | {f['planner']:.3g} | {f['truth']:.3g} | "
                     + " | ".join(f"{v:.3g}" for v in f["median"])
                     + " |"
                 )
@@ -556,7 +583,7 @@ def markdown(results: Mapping[str, Any]) -> str:
 
 _STYLE = {
     "belief": {"color": "#1f77b4", "marker": "o", "label": "belief (pre-planned)"},
-    "adaptive": {"color": "#d62728", "marker": "D", "label": "adaptive (fitted to probes)"},
+    "adaptive": {"color": "#d62728", "marker": "D", "label": "adaptive (the live planner)"},
     "oracle": {
         "color": "#7f7f7f",
         "marker": "x",
@@ -577,7 +604,9 @@ def plot_adaptive(
     results: Mapping[str, Any], out_dir: str | Path, stem: str = "adaptive"
 ) -> list[Path]:
     """``{stem}_{measure}.png/.svg`` (rows: cases, columns: robots; adaptive's SE as a band)
-    and ``{stem}_fitted.png/.svg`` (the fitted parameters' median and quartiles against t)."""
+    and ``{stem}_fitted_{parameter}.png/.svg`` (the fitted parameters' median and quartiles
+    against t). A robot in ``meta.previous_by_robot`` is titled as the previous
+    simulation's."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -590,6 +619,10 @@ def plot_adaptive(
     T = results["meta"]["max_demos"]
     xs = list(range(1, T + 1))
     written: list[Path] = []
+    previous = results["meta"].get("previous_by_robot") or {}
+    title = {
+        r: f"Robot {r} (previous simulation)" if r in previous else f"Robot {r}" for r in robots
+    }
     measures = [k for k in _YLABEL if k in results["robots"][robots[0]][case_labels[0]]["belief"]]
 
     def save(fig: Any, name: str) -> None:
@@ -625,7 +658,7 @@ def plot_adaptive(
                 ax.grid(True, alpha=0.3)
                 ax.set_xticks(xs)
                 if i == 0:
-                    ax.set_title(f"Robot {robot}", fontsize=11)
+                    ax.set_title(title[robot], fontsize=11)
                 if j == 0:
                     ax.set_ylabel(f"{case}\n{_YLABEL[measure]}", fontsize=9)
                 if i == len(case_labels) - 1:
@@ -659,7 +692,7 @@ def plot_adaptive(
             ax.axhline(f["planner"], color="black", linestyle="--", linewidth=1, label="planner's")
             if k in ("gamma", "d0"):
                 ax.set_yscale("log")
-            ax.set_title(f"Robot {robot}", fontsize=11)
+            ax.set_title(title[robot], fontsize=11)
             ax.set_xlabel("Probes answered (t)", fontsize=10)
             ax.set_xticks(list(range(1, T)))
             ax.grid(True, alpha=0.3)
@@ -682,6 +715,12 @@ def command_line(args: argparse.Namespace) -> str:
         parts.append(f"--fit {args.fit}")
     if args.candidates is not None:
         parts.append(f"--candidates {args.candidates}")
+    if args.response is not None:
+        parts.append(f"--response {args.response}")
+    if args.prior_sd is not None:
+        parts.append(f"--prior-sd {args.prior_sd:g}")
+    if args.no_preplanned:
+        parts.append("--no-preplanned")
     parts.append(f"--lapse {args.lapse:g}")
     if args.layouts:
         parts.append(f"--layouts {args.layouts}")
@@ -716,6 +755,12 @@ def run_adaptive(args: argparse.Namespace) -> int:
         live["fit"] = tuple(s.strip() for s in args.fit.split(",") if s.strip())
     if args.candidates is not None:
         live["candidates"] = args.candidates
+    if args.response is not None:
+        live["response"] = args.response
+    if args.prior_sd is not None:
+        live["prior_sd"] = args.prior_sd
+    if args.no_preplanned:
+        live["preplanned"] = False
     spec = AdaptiveSpec(lapse=args.lapse, live=replace(LiveSettings(), **live))
     command = command_line(args)
     if log:

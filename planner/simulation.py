@@ -629,6 +629,26 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "deployed planner's, as CALIB_ADAPTIVE_CANDIDATES)",
     )
     a.add_argument(
+        "--response",
+        choices=("threshold", "bernoulli"),
+        default=None,
+        help="how the live planner's fit reads a probe answer (default: the deployed "
+        "planner's, threshold)",
+    )
+    a.add_argument(
+        "--prior-sd",
+        type=float,
+        default=None,
+        help="the live planner's fit prior's standard deviation on the fitted parameters' "
+        "log or logit scale (default: the deployed planner's, 0.7)",
+    )
+    a.add_argument(
+        "--no-preplanned",
+        action="store_true",
+        help="the live planner without its pre-planned candidates: static trajectories "
+        "screen the pairs and start their solves",
+    )
+    a.add_argument(
         "--lapse",
         type=float,
         default=0.05,

@@ -234,11 +234,15 @@ def remp_t(planner: Planner, pairs: Sequence[Pair], cost: str) -> list[Demo]:
 
 
 def greedy_step(
-    planner: Planner, paths: Sequence[np.ndarray], used: set[Pair], cost: str = "belief"
+    planner: Planner,
+    paths: Sequence[np.ndarray],
+    used: set[Pair],
+    cost: str = "belief",
+    trials: dict[Pair, Demo] | None = None,
 ) -> Demo:
     """One step of :func:`greedy` after ``paths``: the unused pair whose trajectory leaves
-    the lowest sigma under ``planner.model`` (ties: first). The adaptive planner takes
-    its steps one at a time with this."""
+    the lowest sigma under ``planner.model`` (ties: first). ``trials``, if given, receives
+    every pair's trajectory of this step (the live planner keeps them)."""
     paths = list(paths)
     best: tuple[float, Demo] | None = None
     for pair in planner.pairs:
@@ -247,6 +251,8 @@ def greedy_step(
         demo = planner.demo(pair, paths, cost)
         if demo is None:
             continue
+        if trials is not None:
+            trials[pair] = demo
         sigma = planner.sigma(paths + [demo.path])
         if best is None or sigma < best[0]:
             best = (sigma, demo)
@@ -259,13 +265,19 @@ def greedy_step(
     return best[1]
 
 
-def greedy(planner: Planner, n_demos: int, cost: str) -> list[Demo]:
-    """At each t the unused pair whose trajectory leaves the lowest sigma (ties: first)."""
+def greedy(
+    planner: Planner, n_demos: int, cost: str, trials: list[dict[Pair, Demo]] | None = None
+) -> list[Demo]:
+    """At each t the unused pair whose trajectory leaves the lowest sigma (ties: first).
+    ``trials``, if given, receives each step's trajectories of every pair tried."""
     planner.begin()
     demos: list[Demo] = []
     used: set[Pair] = set()
     for _ in range(n_demos):
-        demo = greedy_step(planner, [d.path for d in demos], used, cost)
+        step: dict[Pair, Demo] = {}
+        if trials is not None:
+            trials.append(step)
+        demo = greedy_step(planner, [d.path for d in demos], used, cost, step)
         demos.append(demo)
         assert demo.pair is not None
         used.add(demo.pair)

@@ -24,7 +24,7 @@ import logging
 import multiprocessing
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -280,25 +280,61 @@ def _job(
     settings: Settings,
     asked: float,
 ) -> dict[str, Any]:
-    shown = demos(db, participant, robot)[:t]
-    probes = probes_of(db, participant, robot.name)
-    n = robot.n_queries
+    every = demos(db, participant, robot)
+    belief = list(robot.stimuli.demos("belief"))
+    return job_for(
+        robot.name,
+        cfg.config,
+        shown=every[:t],
+        probes=probes_of(db, participant, robot.name),
+        points=[[p.x, p.y] for p in robot.stimuli.query_points],
+        planned=belief[t] if t < len(belief) else None,
+        settings=live_settings(settings),
+        deadline=asked + settings.adaptive_budget_s,
+        search_until=asked + settings.adaptive_search_s,
+    )
+
+
+def job_for(
+    robot: str,
+    config: dict[str, Any] | None,
+    shown: Sequence[Demo],
+    probes: Mapping[int, Collection[int]],
+    points: Sequence[Sequence[float]],
+    planned: Demo | None,
+    settings: LiveSettings,
+    deadline: float,
+    search_until: float,
+) -> dict[str, Any]:
+    """The solver process's job for the demonstration after ``shown``: plain data only.
+    ``probes``: each probe's selected query points by probe number (probe k is answered
+    after demonstrations 0..k-1); ``planned``: the pre-planned belief demonstration of
+    this step (the fallback, a candidate of the plan); ``deadline`` and ``search_until``:
+    wall-clock times (the solver process compares them with its own clock)."""
+    t = len(shown)
+    n = len(points)
     return {
-        "robot": robot.name,
-        "config": cfg.config,
+        "robot": robot,
+        "config": config,
         "paths": [d.ee for d in shown],
         "shown": [(d.start_q, d.target) for d in shown],
-        "points": [[p.x, p.y] for p in robot.stimuli.query_points],
-        # probe k is answered after demonstrations 0..k-1
+        "points": [list(p) for p in points],
         "probes": [
             {"seen": k, "answers": [i in chosen for i in range(n)]}
             for k, chosen in sorted(probes.items())
             if k <= t
         ],
-        "settings": live_settings(settings).to_dict(),
-        # wall-clock times (the solver process compares them with its own clock)
-        "deadline": asked + settings.adaptive_budget_s,
-        "search_until": asked + settings.adaptive_search_s,
+        "planned": None
+        if planned is None
+        else {
+            "ee": planned.ee,
+            "q": planned.q,
+            "start_q": planned.start_q,
+            "target": planned.target,
+        },
+        "settings": settings.to_dict(),
+        "deadline": deadline,
+        "search_until": search_until,
     }
 
 

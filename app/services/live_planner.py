@@ -33,7 +33,7 @@ from planner import compiled, reachability
 from planner.animation import animate
 from planner.bundle import build_planner, rounded
 from planner.config import Config, from_dict
-from planner.live import LivePlanner, LiveRequest, LiveSettings, ProbeAnswers
+from planner.live import LivePlanner, LiveRequest, LiveSettings, PrePlanned, ProbeAnswers
 from planner.robot import load_robot
 
 _PLANNERS: dict[tuple[str, str], tuple[LivePlanner, Config]] = {}
@@ -100,7 +100,8 @@ def planner_for(robot: str, config: dict[str, Any]) -> tuple[LivePlanner, Config
     cfg = from_dict(config)
     key = (robot, cfg.hash())
     if key not in _PLANNERS:
-        _PLANNERS[key] = (LivePlanner(build_planner(load_robot(robot), cfg)), cfg)
+        planner = build_planner(load_robot(robot), cfg)
+        _PLANNERS[key] = (LivePlanner(planner, steps=cfg.demos_per_robot), cfg)
     return _PLANNERS[key]
 
 
@@ -113,6 +114,7 @@ def warm(robot: str, config: dict[str, Any]) -> float:
 
 def request_of(job: dict[str, Any]) -> LiveRequest:
     """The live planner's request from a job's plain data."""
+    planned = job.get("planned")
     return LiveRequest(
         paths=[np.asarray(p, dtype=float) for p in job["paths"]],
         shown=[(np.asarray(s, dtype=float), np.asarray(g, dtype=float)) for s, g in job["shown"]],
@@ -121,6 +123,14 @@ def request_of(job: dict[str, Any]) -> LiveRequest:
             ProbeAnswers(int(p["seen"]), np.asarray(p["answers"], dtype=bool))
             for p in job["probes"]
         ],
+        planned=None
+        if planned is None
+        else PrePlanned(
+            ee=np.asarray(planned["ee"], dtype=float),
+            q=np.asarray(planned["q"], dtype=float),
+            start_q=np.asarray(planned["start_q"], dtype=float),
+            target=np.asarray(planned["target"], dtype=float),
+        ),
     )
 
 

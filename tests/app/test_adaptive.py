@@ -109,8 +109,12 @@ def test_an_adaptive_participant_gets_probes_and_demos_planned_from_them(
                     assert row.solver_status and row.seconds > 0
     for t in (1, 2, 3):
         assert by[(first, "C", t)].fallback and "no live planner" in by[(first, "C", t)].reason
-    # The two probers' fitted beliefs differ, and so do the demonstrations they were shown.
-    gammas = {pid: by[(pid, "A", 1)].belief["parameters"]["gamma"] for pid in (first, second)}
+    # One probe after one demonstration cannot tell gamma apart (the thresholded belief is
+    # {d < d0} whatever gamma is): both fits are the planner's. After three probes the
+    # two probers' fitted beliefs differ, and so do the demonstrations they were shown.
+    for pid in (first, second):
+        assert by[(pid, "A", 1)].belief["parameters"]["gamma"] == pytest.approx(300.0)
+    gammas = {pid: by[(pid, "A", 3)].belief["parameters"]["gamma"] for pid in (first, second)}
     assert gammas[first] != pytest.approx(gammas[second], rel=0.05)
     shown_few = [d["ee"] for d in few.robots["A"].demos] + [d["ee"] for d in few.robots["B"].demos]
     shown_many = [d["ee"] for d in many.robots["A"].demos] + [

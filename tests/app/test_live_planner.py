@@ -1,6 +1,6 @@
 """The solver processes' job (app.services.live_planner), run in this process with the
-real planner: the search over candidates and its time limit, the distance cache and the
-compiled NLP."""
+real planner: the search over candidates and its time limit, the same plans as the
+simulation's, the distance cache and the compiled NLP."""
 
 from __future__ import annotations
 
@@ -11,10 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.services import live_planner
+from app.config import Settings
+from app.services import adaptive, live_planner
 from planner import compiled
+from planner.adaptive import AdaptiveSpec, Shown, cases, probe, run_sequence
 from planner.belief import squared_distance_to_path
 from planner.config import load_config
+from planner.live import SIGMA_GAIN
+from planner.stimuli import Demo
 from tests.support.requirements import unavailable
 
 LIVE_CONFIG = Path(__file__).resolve().parents[1] / "support" / "adaptive-config.json"
@@ -47,18 +51,94 @@ def test_a_plan_solves_its_candidates_in_screening_order_until_its_search_time(
     assert full["ok"], full.get("reason")
     assert full["plan"]["screened"] == 3 and full["plan"]["stopped"] is None
     assert len(full["plan"]["solved"]) == 3
-    sigmas = [c["sigma"] for c in full["plan"]["solved"]]
-    assert full["plan"]["sigma"] == min(sigmas)
+    # the pre-planned trajectories compete at no solve: here the best-screened one
+    assert [c["source"] for c in full["plan"]["pre_planned"]] == ["pre-planned trajectory"]
+    assert full["plan"]["pre_planned"][0]["pair"] == full["plan"]["solved"][0]["pair"]
+    sigmas = [c["sigma"] for c in full["plan"]["solved"] + full["plan"]["pre_planned"]]
+    assert min(sigmas) <= full["plan"]["sigma"] <= min(sigmas) + SIGMA_GAIN
 
-    # A plan that starts after its search time (it waited in the queue) keeps the first
-    # candidate it solves, and says so.
+    # A plan that starts after its search time (it waited in the queue) keeps the best
+    # candidate it has at no solve, and says so.
     now = time.time()
     late = live_planner.plan({**job, "deadline": now + 60.0, "search_until": now - 1.0})
     assert late["ok"], late.get("reason")
-    assert late["plan"]["stopped"] == "search time"
-    assert [c["pair"] for c in late["plan"]["solved"]] == [full["plan"]["solved"][0]["pair"]]
-    assert late["plan"]["pair"] == full["plan"]["solved"][0]["pair"]
-    assert late["checks"]["passed"]
+    assert late["plan"]["stopped"] == "search time" and late["plan"]["solved"] == []
+    assert late["plan"]["chose_pre_planned"]
+    assert late["plan"]["pair"] == full["plan"]["pre_planned"][0]["pair"]
+    assert late["checks"]["passed"] and late["demo"]["frames"]
+
+    # Without pre-planned candidates (static screening), it keeps the first it solves.
+    static = {**job, "settings": {"candidates": 3, "preplanned": False}}
+    now = time.time()
+    first = live_planner.plan({**static, "deadline": now + 60.0, "search_until": now + 60.0})
+    late = live_planner.plan({**static, "deadline": now + 60.0, "search_until": now - 1.0})
+    assert late["ok"] and late["plan"]["stopped"] == "search time"
+    assert [c["pair"] for c in late["plan"]["solved"]] == [first["plan"]["solved"][0]["pair"]]
+    assert late["plan"]["pair"] == first["plan"]["solved"][0]["pair"]
+
+
+def test_the_server_plans_what_the_simulation_plans(job: dict[str, Any]) -> None:
+    """The deployed function, both ways: a simulated person of ``simulate adaptive``
+    (planner.adaptive.run_sequence) over the server's own warm planner, and the same
+    person's probes sent as the server sends them (app.services.adaptive.job_for, with the
+    server's live settings, through the solver process's ``plan``): the same plans."""
+    live, cfg = live_planner.planner_for("A", job["config"])
+    belief = []
+    for t, pair in enumerate(live.table_pairs):
+        demo = live.table[t][pair]
+        belief.append(Shown(pair, demo.path, demo.start_q, demo.target, demo.result.q))
+    human = cases(cfg.belief, ["gamma/2"])["gamma/2"]
+    points = np.asarray(job["points"])
+    settings = adaptive.live_settings(Settings())
+    spec = AdaptiveSpec(live=settings)
+    out = run_sequence(live, belief, 4, human, points, spec, np.random.default_rng(0))
+    assert out["fallbacks"] == []
+
+    rng = np.random.default_rng(0)
+    shown: list[Demo] = [as_demo(belief[0])]
+    probes: dict[int, set[int]] = {}
+    for t in range(1, 4):
+        marks = probe(
+            rng,
+            human,
+            [np.asarray(d.ee) for d in shown],
+            points,
+            live.planner.robot.workspace_scale,
+            spec.lapse,
+        )
+        probes[t] = {int(i) for i in np.flatnonzero(marks)}
+        now = time.time()
+        sent = adaptive.job_for(
+            "A",
+            job["config"],
+            shown=shown,
+            probes=probes,
+            points=job["points"],
+            planned=as_demo(belief[t]),
+            settings=settings,
+            deadline=now + 60.0,
+            search_until=now + 60.0,
+        )
+        got = live_planner.plan(sent)
+        assert got["ok"], got.get("reason")
+        assert got["plan"]["pair"] == list(out["pairs"][t])
+        np.testing.assert_allclose(got["demo"]["ee"], out["paths"][t], atol=1e-6)
+        shown.append(Demo.from_json(got["demo"], f"demo {t}"))
+
+
+def as_demo(shown: Shown) -> Demo:
+    """A simulated demonstration as the bundle stores one (frames are not planned with)."""
+    return Demo(
+        start_q=shown.start_q.tolist(),
+        target=shown.target.tolist(),
+        q=shown.q.tolist(),
+        ee=shown.path.tolist(),
+        frames=[],
+        fps=30.0,
+        duration_s=0.0,
+        solver={},
+        simulated_iou_after=None,
+    )
 
 
 def test_a_plan_past_its_deadline_is_dropped_without_solving(job: dict[str, Any]) -> None:

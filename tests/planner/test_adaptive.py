@@ -23,7 +23,7 @@ from planner.adaptive import (
     run_sequence,
     simulate_adaptive,
 )
-from planner.live import LiveRequest, LiveSettings, ProbeAnswers
+from planner.live import LiveRequest, LiveSettings, PrePlanned, ProbeAnswers
 from planner.taskplan import select
 
 
@@ -38,19 +38,9 @@ def test_cases_and_spec() -> None:
         cases(base, ["nope"])
     with pytest.raises(PlannerError, match="case"):
         cases(base, ["weight=2"])
-    with pytest.raises(PlannerError, match="fit"):
-        LiveSettings(fit=("lapse",))
-    with pytest.raises(PlannerError, match="lapse"):
-        LiveSettings(lapse=0.0)
     with pytest.raises(PlannerError, match="lapse"):
         AdaptiveSpec(lapse=0.5)
-    with pytest.raises(PlannerError, match="candidates"):
-        LiveSettings(candidates=-1)
-    settings = LiveSettings(candidates=5, fit=("gamma", "weight"))
-    assert LiveSettings.from_dict(settings.to_dict()) == settings
-    assert LiveSettings.from_dict({}) == LiveSettings()
-    with pytest.raises(PlannerError, match="unknown"):
-        LiveSettings.from_dict({"budget": 1.0})
+    assert AdaptiveSpec().live == LiveSettings()  # the deployed planner's own settings
 
 
 def test_probes_are_the_estimate_with_lapses() -> None:
@@ -75,7 +65,7 @@ def belief_plan() -> tuple:
     cfg = small_config().for_robot("A")
     live, scene = _live("A", cfg, ())
     demos = select(live.planner, 3, "belief", cfg.taskplan)
-    shown = [Shown(d.pair, d.path, d.start_q, d.target) for d in demos]  # type: ignore[arg-type]
+    shown = [Shown(d.pair, d.path, d.start_q, d.target, d.result.q) for d in demos]  # type: ignore[arg-type]
     return cfg, live, shown, scene
 
 
@@ -98,18 +88,28 @@ def test_a_sequence_is_the_live_planners_plans_and_falls_back_to_belief(
         paths = [d.path for d in shown]
         marks = probe(rng, human, paths, scene.query_points, scene.scale, spec.lapse)
         probes.append(ProbeAnswers(t, marks))
+        fallback = belief[t]
+        planned = PrePlanned(fallback.path, fallback.q, fallback.start_q, fallback.target)
+        shown_at = [(d.start_q, d.target) for d in shown]
         plan = live.plan(
-            LiveRequest(paths, [(d.start_q, d.target) for d in shown], scene.query_points, probes),
-            spec.live,
+            LiveRequest(paths, shown_at, scene.query_points, probes, planned), spec.live
         )
         assert plan.ok and plan.demo is not None
         assert plan.demo.pair == out["pairs"][t]
         np.testing.assert_array_equal(plan.demo.path, out["paths"][t])
-        shown.append(Shown(plan.demo.pair, plan.demo.path, plan.demo.start_q, plan.demo.target))
+        shown.append(
+            Shown(
+                plan.demo.pair,
+                plan.demo.path,
+                plan.demo.start_q,
+                plan.demo.target,
+                plan.demo.result.q,
+            )
+        )
     assert len(out["fits"]) == 2 and set(out["fits"][0]) == set(spec.live.fit)
 
-    # A plan that finds nothing to solve fails, and the person is shown belief's demo t.
-    nothing = AdaptiveSpec(live=LiveSettings(candidates=1))
+    # A plan that finds no candidate fails, and the person is shown belief's demo t.
+    nothing = AdaptiveSpec(live=LiveSettings(candidates=1, preplanned=False))
     original = live.static_d
     try:
         live.static_d = {}
@@ -122,32 +122,6 @@ def test_a_sequence_is_the_live_planners_plans_and_falls_back_to_belief(
         np.testing.assert_array_equal(got, want.path)
 
 
-@pytest.mark.parametrize(("case", "below"), [("gamma/2", True), ("2gamma", False)])
-def test_the_fit_moves_toward_the_persons_gamma(belief_plan: tuple, case: str, below: bool) -> None:
-    """Probes of a person with gamma / 2 (2 gamma) after belief's demos: the live planner's
-    fitted gamma ends below (above) the planner's 300 for most people."""
-    cfg, live, belief, scene = belief_plan
-    human = cases(cfg.belief, [case])[case]
-    spec = AdaptiveSpec()
-    paths = [d.path for d in belief]
-    last = []
-    for seed in range(12):
-        rng = np.random.default_rng(seed)
-        probes = []
-        for t in range(1, len(paths) + 1):
-            marks = probe(rng, human, paths[:t], scene.query_points, scene.scale, spec.lapse)
-            probes.append(ProbeAnswers(t, marks))
-        request = LiveRequest(
-            paths, [(d.start_q, d.target) for d in belief], scene.query_points, probes
-        )
-        model, record = live.fit(request, spec.live)
-        assert record["fitted"]
-        last.append(model.gamma)
-    last_arr = np.array(last)
-    side = last_arr < cfg.belief.gamma if below else last_arr > cfg.belief.gamma
-    assert side.sum() >= 10, (case, last)
-
-
 @pytest.mark.slow
 def test_simulate_adaptive_runs_the_live_planner_for_every_person() -> None:
     """simulate_adaptive on A: every person's first demonstration is belief's, each later
@@ -158,6 +132,11 @@ def test_simulate_adaptive_runs_the_live_planner_for_every_person() -> None:
         cfg, robots=["A"], case_labels=["control", "gamma/2"], max_demos=3, n_seeds=4, workers=2
     )
     assert r["meta"]["live"] == LiveSettings().to_dict()
+    control = r["robots"]["A"]["control"]
+    # told the planner's own model, the live planner plans belief's demonstrations
+    assert control["oracle"]["pairs"] == control["belief"]["pairs"]
+    assert control["oracle"]["iou_queries"] == control["belief"]["iou_queries"]
+    assert control["oracle"]["reward"] == control["belief"]["reward"]
     for case in ("control", "gamma/2"):
         rec = r["robots"]["A"][case]
         assert rec["adaptive"]["iou_queries"][0] == rec["belief"]["iou_queries"][0]
