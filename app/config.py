@@ -81,8 +81,8 @@ class Settings(BaseSettings):
     # warm solvers, the time a demonstration may take before the pre-generated one is
     # served instead, how many candidate pairs get a REMP solve (unset: the live planner's
     # own default, planner.live.LiveSettings, which the simulation runs with too), how long
-    # after the probe a candidate after the first may still be solved, and the planner
-    # config (unset: the active bundle's own hyperparameters).
+    # after the probe a solve may still start once the plan has a candidate, and the
+    # planner config (unset: the active bundle's own hyperparameters).
     adaptive_workers: int = Field(default=2, ge=1)
     adaptive_budget_s: float = Field(default=1.0, gt=0)
     adaptive_candidates: int | None = Field(default=None, ge=0)

@@ -260,8 +260,6 @@ def check(planner: Planner, q: np.ndarray, ee: np.ndarray, target: np.ndarray) -
 
 # -- the fit ------------------------------------------------------------------------------
 
-RESPONSES = ("threshold", "bernoulli")
-
 # Each fitted parameter is searched on its transformed scale (log gamma, log d0, logit
 # weight): a coarse grid over the whole box, then a fine one around the coarse maximum.
 _COARSE, _FINE = 0.25, 0.05
@@ -319,7 +317,8 @@ def _log_odds(
         return np.asarray(np.log(-np.expm1(np.minimum(s, -1e-300))) - s)
     w = values["weight"][:, None, None]
     d0 = values["d0"][:, None, None]
-    ell = np.logaddexp(np.log(w) - gamma * (d - d0), np.log1p(-w))
+    with np.errstate(divide="ignore"):  # w = 1: log(1 - w) = -inf, the paper's update
+        ell = np.logaddexp(np.log(w) - gamma * (d - d0), np.log1p(-w))
     return np.asarray(math.log(prior_b / (1.0 - prior_b)) + np.sum(ell * a.mask[None], axis=1))
 
 
@@ -438,8 +437,10 @@ class LivePlanner:
             summary.update(fitted=False, note="no answers to fit")
             return model, summary
         box = {"gamma": settings.gamma_bounds, **_BOXES}
-        z_own = {k: float(_to_z(k, own[k])) for k in free}
         z_box = {k: (float(_to_z(k, box[k][0])), float(_to_z(k, box[k][1]))) for k in free}
+        # the grid's anchor and the prior's centre: the planner's value, or the box's
+        # nearest edge for a value outside it (a weight of 1)
+        z_own = {k: float(_to_z(k, min(max(own[k], box[k][0]), box[k][1]))) for k in free}
 
         def score(axes: Mapping[str, np.ndarray]) -> tuple[dict[str, float], float, float]:
             mesh = np.meshgrid(*(axes[k] for k in free), indexing="ij")

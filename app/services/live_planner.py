@@ -4,14 +4,14 @@ planned from their own answers (docs/protocol.md, section 9).
 This module runs in the processes of the server's pool (:mod:`app.services.adaptive`)
 and knows nothing of the database or the web: a job is a plain dict in, a plain dict
 out. Each process builds every robot's live planner once (:class:`planner.live.LivePlanner`:
-ground truth, REMP's NLP, the start and target sets, the static solution of every pair)
-and keeps it warm.
+ground truth, REMP's NLP, the start and target sets, the static solution of every pair
+and the pre-planned candidates) and keeps it warm.
 
 A job, for demonstration t of one robot, is planned by :meth:`planner.live.LivePlanner.plan`
 (the fit, the screened candidates and the checks: the same function that
 ``python -m planner simulate adaptive`` runs), with the job's settings and its wall-clock
 limits: the deadline (the probe's time plus the budget) and ``search_until`` (the probe's
-time plus the search time; a candidate after the first solved one is started only before
+time plus the search time; once the plan has a candidate, a solve is started only before
 it). A plan that passes its checks is animated as the bundle's demonstrations are.
 
 A job that finds its deadline passed before it starts (it waited in the queue) returns

@@ -187,3 +187,26 @@ def test_without_pre_planned_candidates_the_static_trajectories_screen(world: tu
     assert plan.ok and plan.plan["pre_planned"] == []
     assert len(plan.plan["solved"]) == settings.candidates
     assert not plan.plan["chose_pre_planned"]
+
+
+def test_a_planner_weight_of_one_is_fitted_from_the_box_edge(world: tuple) -> None:
+    """A weight of 1 (the paper's update) is outside the fit's box for the weight: the grid
+    is anchored at the box's edge, and with nothing to tell values apart the fit keeps
+    the planner's own model."""
+    cfg, live, belief, scene = world
+    own = live.planner.model
+    try:
+        live.planner.model = dataclasses.replace(own, weight=1.0)
+        settings = LiveSettings(fit=("gamma", "weight"))
+        marks = probe(
+            np.random.default_rng(0),
+            live.planner.model,
+            [belief[0].path],
+            scene.query_points,
+            scene.scale,
+            0.0,
+        )
+        model, record = live.fit(request(belief, 1, scene, [ProbeAnswers(1, marks)]), settings)
+        assert record["fitted"] and model == live.planner.model
+    finally:
+        live.planner.model = own
