@@ -42,7 +42,6 @@ from app.prepared import Prepared
 from app.services.debug_links import debug_token_expiry
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.participant_state import COLUMNS, ParticipantState
-from app.services.quality import DEFAULT_MIN_MINUTES, min_minutes
 from app.services.stimuli import get_view
 from app.services.tokens import derive_token, hash_token
 from app.vocabulary import ADAPTIVE, CONDITIONS, DRAWN, STUDY_ID
@@ -153,13 +152,12 @@ def condition_counts(
 def completed_counts(
     db: Session | Connection,
     conditions: Sequence[str] = CONDITIONS,
-    min_minutes: float = DEFAULT_MIN_MINUTES,
+    min_minutes: float = 0.0,
 ) -> dict[str, int]:
     """What recruitment targets count, per condition: live, non-excluded participants who
-    completed the study and took at least ``min_minutes`` from consent to completion (the
-    speeder threshold, ``quality.min_minutes`` of the study config). Arrivals that hold a
-    slot but have not finished never count, so scripted arrivals cannot close recruitment.
-    """
+    completed the study (and took at least ``min_minutes`` from consent to completion,
+    none by default). Arrivals that hold a slot but have not finished never count, so
+    scripted arrivals cannot close recruitment."""
     rows = db.execute(
         select(Participant.condition, Participant.consent_at, Participant.completed_at).where(
             Participant.mode == "live",
@@ -241,7 +239,7 @@ def close_if_targets_met(db: Session | Connection) -> bool:
     if study is None or not study.recruitment_open or study.target_per_condition is None:
         return False
     conditions = study_conditions(study.config)
-    done = completed_counts(db, conditions, min_minutes(study.config))
+    done = completed_counts(db, conditions)
     if min(done.values()) < study.target_per_condition:
         return False
     db.execute(update(Study).where(Study.id == STUDY_ID).values(recruitment_open=False))
@@ -466,7 +464,7 @@ def _insert(
     # last answer, closes it for good then).
     target = study.target_per_condition
     if arrival.mode == "live" and target is not None:
-        done = completed_counts(db, conditions, min_minutes(study.config))
+        done = completed_counts(db, conditions)
         if min(done.values()) >= target:
             raise RecruitmentClosed()
     if arrival.condition is not None:

@@ -101,7 +101,7 @@ def completed_per_condition(session: Session) -> dict[str, int]:
     count (the participant side's own count, over the same stored conditions, so both
     sides close recruitment on the same numbers)."""
     config = stored_study_config(session)
-    return completed_counts(session, config.conditions, quality.min_minutes(config.data))
+    return completed_counts(session, config.conditions)
 
 
 def targets_reached(target: int | None, counts: dict[str, int]) -> bool:

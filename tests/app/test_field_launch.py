@@ -299,8 +299,7 @@ def test_scripted_arrivals_that_answer_nothing_never_close_recruitment(
     client: TestClient,
 ) -> None:
     """50 arrivals that answer nothing, at a target of 1 per condition: the next real
-    arrival still gets in. Targets count completed participants who took at least the
-    study's ``quality.min_minutes`` (5), and nothing else."""
+    arrival still gets in. Targets count completed participants, and nothing else."""
     _set(client, target_per_condition=1)
     for i in range(50):
         Bot(client, f"SCRIPT{i}").start()
@@ -308,13 +307,10 @@ def test_scripted_arrivals_that_answer_nothing_never_close_recruitment(
     assert real.start()["condition"]  # 201
     real.call("POST", "/api/instructions", json={"answers": WRONG_ANSWERS})  # one answer
     assert Bot(client, "REAL2").start()["condition"]
-    # All of them "completed" in two minutes: speeders do not count toward the targets.
-    _complete(client, minutes=2)
-    assert Bot(client, "REAL3").start()["condition"]
     recruitment = client.get("/api/admin/recruitment", headers=ADMIN).json()
     assert recruitment["open"] and not recruitment["targets_reached"]
     assert set(recruitment["completed_per_condition"].values()) == {0}
-    # In ten minutes: every condition has its target, and the next arrival is refused.
+    # Once they complete, every condition has its target: the next arrival is refused.
     _complete(client, minutes=10)
     assert Bot(client, "REAL4").start(expect=403)["detail"] == "recruitment_closed"
     recruitment = client.get("/api/admin/recruitment", headers=ADMIN).json()
