@@ -194,9 +194,11 @@ def blocks_of(
                 fallbacks += len(demos) - 1 - used
                 groups[key] = _Answers(stimuli, demos, key)
         else:
-            key = (p.stimulus_set_id, robot_name, p.condition)
+            # a traversal participant saw their own draw of the robot's pool
+            draw = (p.draws or {}).get(robot_name)
+            key = (p.stimulus_set_id, robot_name, p.condition, -1 if draw is None else draw)
             if key not in groups:
-                groups[key] = _Answers(stimuli, stimuli.demos(p.condition), key)
+                groups[key] = _Answers(stimuli, stimuli.demos(p.condition, draw), key)
         groups[key].given.setdefault(p.public_id, {})[index] = selected
     notes = []
     if n_adaptive:

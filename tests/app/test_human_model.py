@@ -44,20 +44,21 @@ def blocks_from_exports(client: Any, auth: dict[str, str], bundle: Bundle) -> li
         "/api/admin/export?table=estimates&format=json&mode=debug", headers=auth
     ).json()
     condition = {p["participant_id"]: p["condition"] for p in people if p["status"] == "completed"}
-    answers: dict[tuple[str, str], dict[str, dict[int, bool]]] = {}
+    answers: dict[tuple[str, str, Any], dict[str, dict[int, bool]]] = {}
     for r in rows:
         if r["participant_id"] in condition:
-            key = (r["robot"], condition[r["participant_id"]])
+            # a traversal participant's draw of the robot's pool (the export's column)
+            key = (r["robot"], condition[r["participant_id"]], r.get("draw"))
             answers.setdefault(key, {}).setdefault(r["participant_id"], {})[r["query_index"]] = r[
                 "selected"
             ]
     blocks = []
-    for (robot, cond), given in answers.items():
+    for (robot, cond, draw), given in answers.items():
         stimuli = bundle.robots[robot]
         table = np.array(
             [[float(a[i]) for i in range(len(stimuli.query_points))] for a in given.values()]
         )
-        paths = [d.path for d in stimuli.demos(cond)]
+        paths = [d.path for d in stimuli.demos(cond, None if draw is None else int(draw))]
         blocks.append(
             humanfit.observe(paths, stimuli.query_array(), stimuli.workspace_width, table, given)
         )
