@@ -111,10 +111,11 @@ def test_the_fit_recovers_the_pilots_known_model(
         direct = humanfit.fit(blocks)
         assert direct.n_points == report["n_points"]
         # Two maximisations of the same answers, their blocks in another order: the same
-        # maximum to the optimiser's tolerance (3e-6 of -819 seen on PostgreSQL).
+        # maximum to the optimiser's tolerance (3e-6 of -819 seen on PostgreSQL), and the same
+        # estimates to 2e-3 (1.1e-4 seen along a flat direction of the likelihood).
         assert direct.log_likelihood == pytest.approx(report["log_likelihood"], abs=1e-4)
         for name, p in report["parameters"].items():
-            assert p["estimate"] == pytest.approx(direct.values()[name], rel=1e-4)
+            assert p["estimate"] == pytest.approx(direct.values()[name], rel=2e-3)
         # The known model against the fit: the likelihood-ratio statistic 2 (LL_fit - LL_truth)
         # is >= 0 (the fit is the maximum) and, the answers being drawn from the truth (the
         # Bernoulli reader: tau = 1), chi2(5)-distributed: above its 1 - 1e-4 quantile (25.7)
