@@ -92,8 +92,11 @@ function renderFigures(data, robotName) {
       return row;
     }),
   );
+  // (A study without the traversal condition has no pool to place.)
   const traversal = robot.conditions.traversal;
   const pool = document.getElementById("stim-pool");
+  pool.hidden = !traversal;
+  if (!traversal) return;
   const ref = traversal.reference && traversal.reference.iou;
   if (traversal.pool && ref && ref.se !== null) {
     const check = traversal.pool.check;
@@ -116,7 +119,8 @@ function renderFigures(data, robotName) {
 
 function fillDraws(data, robotName) {
   const select = document.getElementById("stim-draw");
-  const draws = data.robots[robotName].conditions.traversal.draws || [];
+  const traversal = data.robots[robotName].conditions.traversal;
+  const draws = (traversal && traversal.draws) || [];
   select.replaceChildren(
     ...draws.map((d) => {
       const option = document.createElement("option");

@@ -296,6 +296,7 @@ def test_an_adaptive_participants_page_shows_and_plays_its_planned_demos(
     expect(page.locator("#stim-note")).to_be_visible()
     assert page.locator("#stim-note").inner_text().startswith("Planned live")
     assert page.locator("#stim-panels figure").count() == 4  # belief's four demonstrations
+    expect(page.locator("#stim-pool")).to_be_hidden()  # no traversal pool in this study
     assert page.js_errors == []
     # (The analysis page's human-model panel asks for its own fit, not checked here.)
     page.goto(f"{server.base_url}/admin/analysis?mode=debug")

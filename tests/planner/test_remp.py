@@ -18,6 +18,9 @@ CFG = Config()
 _CACHE: dict = {}
 
 
+# (A PR2 solve goes toward the IK solutions solved from its start, the solve's default, not
+# the ground truth's cached one, which can lie on another arm branch than the start's:
+# tests/planner/test_static_retry.py covers the planner's retry for that case.)
 def setup(name):
     if name not in _CACHE:
         robot = load_robot(name)
@@ -29,21 +32,17 @@ def setup(name):
     return _CACHE[name]
 
 
-def goals(robot, target_q):
-    return [target_q] if robot.kind == "pr2" else None
-
-
 @pytest.mark.parametrize("name", ["A", "B", "C"])
 def test_static_and_belief_solutions_are_valid_and_differ(name):
     robot, remp, starts, targets, target_q = setup(name)
     b0 = np.full(remp.belief_shape, 0.5)
-    first = remp.solve(starts[0], targets[0], b0, goals=goals(robot, target_q[0]))
+    first = remp.solve(starts[0], targets[0], b0)
     assert first.success and first.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     assert_valid_trajectory(robot, first.q, targets[0], first.ee)
     np.testing.assert_allclose(first.q[0], starts[0])
     belief = bm.belief_after(CFG.belief, remp.belief_points, [first.ee], robot.workspace_scale)
     belief = belief.reshape(remp.belief_shape)
-    static = remp.solve(starts[0], targets[1], b0, goals=goals(robot, target_q[1]))
+    static = remp.solve(starts[0], targets[1], b0)
     expressive = remp.solve(starts[0], targets[1], belief, init=static.q)
     for res in (static, expressive):
         assert_valid_trajectory(robot, res.q, targets[1], res.ee)
@@ -142,12 +141,12 @@ def test_a_solve_from_a_guess_near_the_solution_reaches_the_cold_optimum_in_fewe
     # same optimum, in more iterations.
     robot, remp, starts, targets, target_q = setup(name)
     b0 = np.full(remp.belief_shape, 0.5)
-    first = remp.solve(starts[0], targets[0], b0, goals=goals(robot, target_q[0]))
+    first = remp.solve(starts[0], targets[0], b0)
     belief = bm.belief_after(CFG.belief, remp.belief_points, [first.ee], robot.workspace_scale)
     belief = belief.reshape(remp.belief_shape)
     near_iterations, cold_iterations = 0, 0
     for g in (1, 2):
-        static = remp.solve(starts[0], targets[g], b0, goals=goals(robot, target_q[g]))
+        static = remp.solve(starts[0], targets[g], b0)
         near = remp.solve(starts[0], targets[g], belief, init=static.q)
         p = np.concatenate([starts[0], targets[g], belief.ravel(order="F")])
         cold = remp._run("base", p, static.q[1:].ravel(), starts[0], targets[g], False)

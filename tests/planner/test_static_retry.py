@@ -28,10 +28,13 @@ def test_a_failed_static_solve_is_retried_toward_the_ik_solution_from_its_start(
     config = load_config().for_robot("C")
     robot = load_robot("C")
     remp = build_remp(robot, config.remp)
-    # the start as printed, put back onto the tool plane (IK at its own hand position)
+    # the start as printed (found on an earlier model of the arm), put onto the tool plane by
+    # IK at its own hand position: the same hand position, a nearby arm pose
     rounded = np.array(START)
-    start = ik_solver(robot).solve(robot.ee_np(rounded[None])[0], rounded).q
-    assert np.abs(start - rounded).max() < 1e-3
+    hand = robot.ee_np(rounded[None])[0]
+    start = ik_solver(robot).solve(hand, rounded).q
+    np.testing.assert_allclose(robot.ee_np(start[None])[0], hand, atol=1e-4)
+    assert np.abs(start - rounded).max() < 0.1
     target, cached = np.array(TARGET), np.array(CACHED_IK)
     planner = Planner(robot, remp, None, config.belief, start[None], target[None], cached[None])
     b0 = np.full(remp.belief_shape, config.belief.prior)
