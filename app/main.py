@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import asyncio
 import gc
 import logging
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+import signal
+import threading
+from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager, contextmanager
+from types import FrameType
 from typing import Any
 
 import psycopg
@@ -59,11 +63,43 @@ def _start_live_planning(app: FastAPI) -> list[Any]:
         return []
 
 
+@contextmanager
+def _told_to_stop(stopping: asyncio.Event) -> Iterator[None]:
+    """Sets ``stopping`` on SIGTERM or SIGINT, then hands the signal on to the handler in
+    place (uvicorn's, which stops the server once its start-up is done): so that a start-up
+    step that waits (the solvers' warm-up) can end at once. Only the main thread can
+    listen to signals; elsewhere (an app in a test's thread) nothing is set."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    loop = asyncio.get_running_loop()
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+    def handler(sig: int, frame: FrameType | None) -> None:
+        loop.call_soon_threadsafe(stopping.set)
+        before = previous[signal.Signals(sig)]
+        if callable(before):
+            before(sig, frame)
+        elif before == signal.SIG_DFL:  # no server's handler: the signal's own action
+            signal.signal(sig, signal.SIG_DFL)
+            signal.raise_signal(sig)
+
+    for sig in previous:
+        signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, before in previous.items():
+            signal.signal(sig, before)
+
+
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     from app.services import adaptive
 
-    app.state.warm_solvers = await adaptive.wait_warm(_start_live_planning(app))
+    stopping = asyncio.Event()
+    with _told_to_stop(stopping):
+        app.state.warm_solvers = await adaptive.wait_warm(_start_live_planning(app), stopping)
     # What start-up built (modules, routes, the stimuli's views) lives as long as the
     # server: frozen out of the garbage collector's generations, it is no longer walked by
     # each full collection that requests' short-lived objects set off.

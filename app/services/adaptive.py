@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import logging
 import multiprocessing
+import os
 import threading
 import time
 from collections.abc import Callable, Collection, Mapping, Sequence
@@ -153,23 +155,48 @@ class _Pool:
                     max_workers=settings.adaptive_workers,
                     mp_context=context,
                     initializer=live_planner.initialize,
-                    initargs=(str(cache), self.warm, self.barrier, settings.adaptive_compile),
+                    initargs=(
+                        str(cache),
+                        self.warm,
+                        self.barrier,
+                        settings.adaptive_compile,
+                        os.getpid(),
+                    ),
                 )
                 self.key = key
             return self.executor
 
     def reset(self) -> None:
+        """Stop the pool and its processes now: the queued jobs are cancelled, and a
+        process busy with a solve or still warming is terminated (killed after a grace
+        period) rather than left to finish on its own."""
         with self.lock:
-            if self.executor is not None:
-                self.executor.shutdown(wait=False, cancel_futures=True)
-            self.executor = None
+            executor, self.executor = self.executor, None
             self.key = None
             self.barrier = None
+        if executor is None:
+            return
+        # (The executor keeps its processes in ``_processes``; it has no public way to
+        # stop a process that is busy.)
+        processes = list((getattr(executor, "_processes", None) or {}).values())
+        executor.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.terminate()
+        deadline = time.monotonic() + STOP_GRACE_S
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.join(max(0.0, deadline - time.monotonic()))
+                if process.is_alive():
+                    process.kill()
+                    process.join(1.0)
 
 
 pool = _Pool()
 # How long the server's start waits for its solver processes to be warm.
 WARM_TIMEOUT_S = 600.0
+# How long a solver process is given to end on SIGTERM before it is killed.
+STOP_GRACE_S = 3.0
 
 
 def start(
@@ -192,18 +219,37 @@ def start(
     ]
 
 
-async def wait_warm(futures: Sequence[concurrent.futures.Future[int]]) -> set[int]:
+async def wait_warm(
+    futures: Sequence[concurrent.futures.Future[int]], stopping: asyncio.Event | None = None
+) -> set[int]:
     """Wait for the pool's processes to be warm: the server takes no participant before,
     so that none gets the fallback because the solvers were still being built. Returns
-    the process ids that reported warm (none when it timed out or failed)."""
+    the process ids that reported warm (none when it timed out or failed). When
+    ``stopping`` is set meanwhile (the server was told to stop), it returns at once with
+    none, and the server's shutdown stops the pool."""
     if not futures:
         return set()
     t0 = time.perf_counter()
     log.info("building the live planners in %d solver processes", len(futures))
+    warm = asyncio.ensure_future(asyncio.gather(*(asyncio.wrap_future(f) for f in futures)))
+    waits: set[asyncio.Future[Any]] = {warm}
+    if stopping is not None:
+        waits.add(asyncio.ensure_future(stopping.wait()))
+    done, _ = await asyncio.wait(waits, timeout=WARM_TIMEOUT_S, return_when="FIRST_COMPLETED")
+    for other in waits - {warm}:
+        other.cancel()
+    if warm not in done:
+        warm.cancel()
+        if stopping is not None and stopping.is_set():
+            log.info("stopping during the live planners' warm-up")
+        else:
+            log.error(
+                "the live planners were not ready in %.0f s; serving, with fallbacks meanwhile",
+                WARM_TIMEOUT_S,
+            )
+        return set()
     try:
-        pids = await asyncio.wait_for(
-            asyncio.gather(*(asyncio.wrap_future(f) for f in futures)), WARM_TIMEOUT_S
-        )
+        pids = warm.result()
     except Exception:  # noqa: BLE001 - the server serves anyway; plans fall back meanwhile
         log.exception("the live planners were not ready; serving, with fallbacks meanwhile")
         return set()
@@ -212,7 +258,20 @@ async def wait_warm(futures: Sequence[concurrent.futures.Future[int]]) -> set[in
 
 
 def stop() -> None:
+    """The server's end: the pool's processes, then the forkserver and the resource
+    tracker that the pool started (each is started again if a pool is made later, as in
+    tests that make several apps in one process)."""
     pool.reset()
+    from multiprocessing import forkserver, resource_tracker
+
+    # (Private, present since Python 3.8; each is stopped only by the process that started
+    # it: a server worker spawned by uvicorn's supervisor shares the supervisor's tracker.)
+    server: Any = forkserver._forkserver
+    tracker: Any = resource_tracker._resource_tracker
+    for helper, pid in ((server, "_forkserver_pid"), (tracker, "_pid")):
+        if getattr(helper, pid, None) is not None:
+            with contextlib.suppress(Exception):
+                helper._stop()
 
 
 # -- the stored demonstrations ----------------------------------------------------------------

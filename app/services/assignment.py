@@ -42,6 +42,7 @@ from app.prepared import Prepared
 from app.services.debug_links import debug_token_expiry
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.participant_state import COLUMNS, ParticipantState
+from app.services.quality import min_minutes
 from app.services.stimuli import get_view
 from app.services.tokens import derive_token, hash_token
 from app.vocabulary import ADAPTIVE, CONDITIONS, DRAWN, STUDY_ID
@@ -156,8 +157,9 @@ def completed_counts(
 ) -> dict[str, int]:
     """What recruitment targets count, per condition: live, non-excluded participants who
     completed the study (and took at least ``min_minutes`` from consent to completion,
-    none by default). Arrivals that hold a slot but have not finished never count, so
-    scripted arrivals cannot close recruitment."""
+    none by default; the study's targets use :func:`target_minutes`). Arrivals that hold
+    a slot but have not finished never count, so scripted arrivals cannot close
+    recruitment."""
     rows = db.execute(
         select(Participant.condition, Participant.consent_at, Participant.completed_at).where(
             Participant.mode == "live",
@@ -171,6 +173,13 @@ def completed_counts(
         if condition in counts and completed_at is not None and completed_at - consent_at >= least:
             counts[condition] += 1
     return counts
+
+
+def target_minutes(config: Mapping[str, Any] | None) -> float:
+    """The least time from consent to completion for a participant to count toward a
+    target: the study config's speeder threshold (``quality.min_minutes``, default 5), so
+    that scripted runs that click through in seconds do not close recruitment."""
+    return min_minutes(config)
 
 
 def draw_counts(
@@ -239,7 +248,7 @@ def close_if_targets_met(db: Session | Connection) -> bool:
     if study is None or not study.recruitment_open or study.target_per_condition is None:
         return False
     conditions = study_conditions(study.config)
-    done = completed_counts(db, conditions)
+    done = completed_counts(db, conditions, target_minutes(study.config))
     if min(done.values()) < study.target_per_condition:
         return False
     db.execute(update(Study).where(Study.id == STUDY_ID).values(recruitment_open=False))
@@ -464,7 +473,7 @@ def _insert(
     # last answer, closes it for good then).
     target = study.target_per_condition
     if arrival.mode == "live" and target is not None:
-        done = completed_counts(db, conditions)
+        done = completed_counts(db, conditions, target_minutes(study.config))
         if min(done.values()) >= target:
             raise RecruitmentClosed()
     if arrival.condition is not None:

@@ -31,7 +31,7 @@ from app.models import (
     Study,
 )
 from app.services import quality
-from app.services.assignment import close_if_targets_met, completed_counts
+from app.services.assignment import close_if_targets_met, completed_counts, target_minutes
 from app.services.flow import total_steps
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.observations import effective_status, ground_truth
@@ -97,11 +97,15 @@ def study_conditions(session: Session) -> tuple[str, ...]:
 
 
 def completed_per_condition(session: Session) -> dict[str, int]:
-    """Completed, live, non-excluded participants per condition of the study: what targets
-    count (the participant side's own count, over the same stored conditions, so both
-    sides close recruitment on the same numbers)."""
+    """Completed, live, non-excluded participants per condition of the study who took at
+    least the speeder threshold: what targets count (the participant side's own count,
+    over the same stored conditions, so both sides close recruitment on the same
+    numbers)."""
     config = stored_study_config(session)
-    return completed_counts(session, config.conditions)
+    study = session.get(Study, STUDY_ID)
+    return completed_counts(
+        session, config.conditions, target_minutes(study.config if study else None)
+    )
 
 
 def targets_reached(target: int | None, counts: dict[str, int]) -> bool:
@@ -370,6 +374,9 @@ def list_participants(
 def summary(p: Participant, abandon_after_minutes: float, now: datetime) -> dict[str, Any]:
     started, ended = p.consent_at, p.completed_at
     return {
+        # (``id`` is the earlier name of ``participant_id``, as the exports and the monitor
+        # call it; kept as an alias)
+        "participant_id": p.public_id,
         "id": p.public_id,
         "worker_id": p.worker_id,
         "assignment_id": p.assignment_id,

@@ -24,6 +24,7 @@ import zipfile
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from decimal import Decimal
 from itertools import groupby
 from typing import IO, Any
 
@@ -125,7 +126,13 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             _c("consent_at", "datetime", "consent time (UTC)"),
             _c("last_seen_at", "datetime", "time of the last request (UTC)"),
             _c("completed_at", "datetime", "completion time (UTC), empty if not completed"),
-            _c("duration_minutes", "number", "completed_at - consent_at in minutes"),
+            _c(
+                "duration_minutes",
+                "number",
+                "completed_at - consent_at in minutes, empty if not completed: an alias of "
+                "minutes for completed participants, kept for scripts written against earlier "
+                "exports (use minutes)",
+            ),
             _c(
                 "minutes",
                 "number",
@@ -144,6 +151,19 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
                 "the code the participant was given at the end (TEST-... for sandbox and debug "
                 "runs), empty if not completed",
             ),
+            _c(
+                "review",
+                "string",
+                "the researcher's review: approve or reject, empty if not reviewed",
+            ),
+            _c("review_reason", "string", "the reason given with the review, if any"),
+            _c(
+                "bonus",
+                "number",
+                "the bonus of an approved participant, two decimals, in the study config's "
+                "bonus.currency (0.00 for a rejection; empty if not reviewed)",
+            ),
+            _c("reviewed_at", "datetime", "when the review was last set (UTC)"),
         ),
     ),
     "observations": (
@@ -392,7 +412,16 @@ def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
     people = session.scalars(select(Participant).where(_where(o)).order_by(Participant.id)).all()
     study = session.get(Study, STUDY_ID)
     assessed = assess(session, people, min_minutes(study.config if study else None))
+    reviews = {
+        r.participant_id: r
+        for r in session.scalars(
+            select(Review)
+            .join(Participant, Participant.id == Review.participant_id)
+            .where(_where(o))
+        )
+    }
     for p in people:
+        r = reviews.get(p.id)
         start, end = p.consent_at, p.completed_at
         q = assessed[p.id]
         rows.append(
@@ -423,6 +452,10 @@ def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
                 "minutes": q.minutes,
                 "flags": ";".join(q.names),
                 "completion_code": p.completion_code,
+                "review": r.decision if r else None,
+                "review_reason": r.reason if r else None,
+                "bonus": money(r.bonus_cents) if r else None,
+                "reviewed_at": _iso(r.reviewed_at) if r else None,
             }
         )
     return rows
@@ -680,7 +713,7 @@ def _bonuses(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
             "platform": p.source,
             "worker_id": _identified(o, p.worker_id),
             "assignment_id": _identified(o, p.assignment_id),
-            "amount": r.bonus_cents / 100,
+            "amount": money(r.bonus_cents),
             "reason": reason,
         }
         for p, r in _reviews(
@@ -734,6 +767,18 @@ def columns_of(table: str) -> list[str]:
 FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 
 
+def money(cents: int) -> Decimal:
+    """An amount of cents as a number with two decimals: ``0.50`` in CSV (``str`` of a
+    Decimal keeps its exponent), the number 0.5 in JSON."""
+    return Decimal(int(cents)).scaleb(-2)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, Decimal):
+        return float(value)
+    raise TypeError(f"cannot write {type(value).__name__} as JSON")
+
+
 def csv_text(text: str) -> str:
     """A text cell that a spreadsheet cannot run: ``'`` before a formula's first character."""
     return "'" + text if text.startswith(FORMULA_STARTS) else text
@@ -784,7 +829,7 @@ def json_chunks(table: str, rows: Iterable[Mapping[str, Any]], batch: int = 5_00
     first = True
     buffer: list[str] = []
     for row in rows:
-        record = json.dumps({n: row.get(n) for n in names}, allow_nan=False)
+        record = json.dumps({n: row.get(n) for n in names}, allow_nan=False, default=_json_default)
         buffer.append(record if first else "," + record)
         first = False
         if len(buffer) >= batch:

@@ -25,6 +25,7 @@ import os
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,11 +48,18 @@ def initialize(
     warm: list[tuple[str, dict[str, Any]]],
     barrier: Any = None,
     compile_nlp: bool = False,
+    server_pid: int | None = None,
 ) -> None:
     """The pool's initializer: one BLAS thread, the ground-truth cache, warm planners; with
     ``compile_nlp``, REMP's NLP functions compiled in the background where the cache has
-    none yet (planner.compiled: the same solutions, faster), used as each is ready."""
+    none yet (planner.compiled: the same solutions, faster), used as each is ready. With
+    ``server_pid``, the process ends itself once that server process is gone (killed
+    without the chance to stop its pool)."""
     global _BARRIER
+    if server_pid is not None:
+        threading.Thread(
+            target=_end_with, args=(server_pid,), name="end-with-server", daemon=True
+        ).start()
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
     if cache_dir:
@@ -63,6 +71,27 @@ def initialize(
             planner_for(robot, config)
     if compile_nlp:
         threading.Thread(target=_compile_all, name="compile-nlp", daemon=True).start()
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead and not yet reaped, does not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: the signal check alone
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _end_with(server_pid: int, every_s: float = 0.5) -> None:
+    while _alive(server_pid):
+        time.sleep(every_s)
+    os._exit(0)
 
 
 def _compile_all() -> None:

@@ -234,6 +234,8 @@ def test_exclusion_flow_keeps_the_history(world: dict[str, Any]) -> None:
         assert client.get("/api/admin/analysis", headers=AUTH).json()["n_participants"] == 9
         listed = client.get("/api/admin/participants?status=excluded", headers=AUTH).json()
         assert [i["id"] for i in listed["items"]] == [p.public_id]
+        # one name for the participant's id, as the exports and the monitor give it
+        assert [i["participant_id"] for i in listed["items"]] == [p.public_id]
         back = client.post(f"{url}/include", json={"reason": "checked by hand"}, headers=AUTH)
         assert back.json()["excluded"] is False
         assert client.get("/api/admin/analysis", headers=AUTH).json()["n_participants"] == 10

@@ -310,7 +310,13 @@ def test_scripted_arrivals_that_answer_nothing_never_close_recruitment(
     recruitment = client.get("/api/admin/recruitment", headers=ADMIN).json()
     assert recruitment["open"] and not recruitment["targets_reached"]
     assert set(recruitment["completed_per_condition"].values()) == {0}
-    # Once they complete, every condition has its target: the next arrival is refused.
+    # Completed in a minute (under quality.min_minutes, 5): still no target counts them.
+    _complete(client, minutes=1)
+    assert Bot(client, "REAL3").start()["condition"]
+    recruitment = client.get("/api/admin/recruitment", headers=ADMIN).json()
+    assert recruitment["open"] and set(recruitment["completed_per_condition"].values()) == {0}
+    # Once they complete in 10 minutes, every condition has its target: the next arrival
+    # is refused.
     _complete(client, minutes=10)
     assert Bot(client, "REAL4").start(expect=403)["detail"] == "recruitment_closed"
     recruitment = client.get("/api/admin/recruitment", headers=ADMIN).json()

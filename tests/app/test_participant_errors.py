@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app import models
@@ -245,12 +245,29 @@ def test_recruitment_closed_is_403(client: TestClient) -> None:
 
 
 def test_target_reached_closes_recruitment(client: TestClient) -> None:
+    """Targets count completed participants who took at least the study config's
+    quality.min_minutes (5): three runs that click through in seconds do not close
+    recruitment; once they took 10 minutes, the next completion does."""
     engine = build_engine(client.database_url)  # type: ignore[attr-defined]
     with Session(engine) as session:
         session.execute(update(models.Study).values(target_per_condition=1))
         session.commit()
     for i in range(3):
         Bot(client, f"T{i}").run()
+    with Session(engine) as session:
+        assert session.get(models.Study, 1).recruitment_open is True  # type: ignore[union-attr]
+    last = Bot(client, "T3")
+    last.start()  # 201: the fast runs left recruitment open
+    with Session(engine) as session:
+        done = session.scalars(
+            select(models.Participant).where(models.Participant.status == "completed")
+        ).all()
+        assert len(done) == 3
+        for p in done:
+            assert p.completed_at is not None
+            p.consent_at = p.completed_at - timedelta(minutes=10)
+        session.commit()
+    last.run()
     with Session(engine) as session:
         assert session.get(models.Study, 1).recruitment_open is False  # type: ignore[union-attr]
     engine.dispose()

@@ -5,6 +5,7 @@ recording a call and its answer), and the HIT expiring when recruitment closes."
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import os
@@ -247,7 +248,25 @@ def test_review_and_bonus_exports(world: dict[str, Any], prolific: ProlificStand
         }
         assert set(bonuses["reason"]) == {"Team bonus"}
         assert bonuses["amount"].dtype == float
-        assert len(get("bonuses", "json").json()) == 3
+        # amounts with two decimals as written (0.60, not 0.6), numbers in JSON
+        amounts = [line.split(",")[3] for line in get("bonuses", "csv").text.splitlines()[1:]]
+        assert sorted(amounts) == ["0.30", "0.50", "0.60"]
+        assert sorted(r["amount"] for r in get("bonuses", "json").json()) == [0.3, 0.5, 0.6]
+
+        # The participants export carries each review and its bonus.
+        people = pd.read_csv(io.StringIO(get("participants", "csv").text))
+        by_worker = {r.worker: r for r in people.itertuples()}
+        assert (by_worker["WAPPROVED"].review, by_worker["WAPPROVED"].bonus) == ("approve", 0.6)
+        assert by_worker["WREJECTED"].review == "reject"
+        assert by_worker["WREJECTED"].review_reason == "'=HYPERLINK(bad) answers"
+        assert by_worker["WREJECTED"].bonus == 0.0
+        assert pd.isna(by_worker["WUNREVIEWED"].review) and pd.isna(by_worker["WUNREVIEWED"].bonus)
+        assert people["bonus"].dtype == float
+        written = {r["bonus"] for r in csv.DictReader(io.StringIO(get("participants", "csv").text))}
+        assert {"0.60", "0.30", "0.00", ""} <= written
+        records = {r["worker"]: r for r in get("participants", "json").json()}
+        assert records["WGIVEN"]["bonus"] == 0.3 and records["WGIVEN"]["review"] == "approve"
+        assert records["WUNREVIEWED"]["bonus"] is None
 
         # Pseudonymised unless identify=true, like every other export.
         hidden = pd.read_csv(io.StringIO(get("mturk_review", "csv", identify=False).text))

@@ -38,7 +38,8 @@ class LiveServer:
     def log_path(self) -> Path:
         return self.var_dir / "server.log"
 
-    def start(self, timeout: float = 120.0) -> None:
+    def start(self, timeout: float = 120.0, wait: bool = True) -> None:
+        """Start the server and (``wait``) wait until it answers ``/healthz``."""
         env = {
             **os.environ,
             "CALIB_VAR_DIR": str(self.var_dir),
@@ -66,6 +67,8 @@ class LiveServer:
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
+        if not wait:
+            return
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
@@ -126,6 +129,24 @@ class LiveServer:
         for connection in found.values():
             connection.close()
         raise AssertionError(f"{tries} connections reached {len(found)} worker(s), not {n}")
+
+    def group(self) -> list[tuple[int, str]]:
+        """Every live process of the server's process group (the server, its workers and
+        whatever they started: solver pools, the forkserver, the resource tracker), as
+        (pid, command line), from Linux's /proc."""
+        assert self.process is not None
+        found = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                text = stat.read_text()
+                cmdline = (stat.parent / "cmdline").read_bytes()
+            except OSError:  # gone meanwhile
+                continue
+            # pid (comm) state ppid pgrp ...: comm may hold spaces, so split after its ")"
+            state, _ppid, pgrp = text.rsplit(")", 1)[1].split()[:3]
+            if int(pgrp) == self.process.pid and state != "Z":
+                found.append((int(stat.parent.name), cmdline.replace(b"\0", b" ").decode()))
+        return found
 
     def kill(self) -> None:
         """SIGKILL the whole process group: a crash, with no chance to clean up."""
