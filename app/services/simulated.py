@@ -36,7 +36,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from app.participant_client import RobotContext
-from app.vocabulary import ADAPTIVE, CONDITIONS, LIKERT_ITEMS
+from app.vocabulary import ADAPTIVE, CONDITIONS, DRAWN, LIKERT_ITEMS
 from planner.belief import (
     BeliefModel,
     belief_after,
@@ -218,6 +218,14 @@ def _width(workspace: Mapping[str, Any]) -> float:
 # -- in process (power) ----------------------------------------------------------------------
 
 
+def _demo_sets(robot: Any, condition: str) -> list[Sequence[Any]]:
+    """The demo sets a participant of ``condition`` can be shown: the condition's own, or
+    for traversal each draw of the pool (an ``adaptive`` participant: belief's)."""
+    if condition == DRAWN:
+        return [robot.demos(condition, d) for d in range(len(robot.draws()))]
+    return [robot.demos("belief" if condition == ADAPTIVE else condition)]
+
+
 def simulate_observations(
     bundle: Bundle,
     n_per_condition: int,
@@ -226,7 +234,9 @@ def simulate_observations(
     conditions: Sequence[str] = CONDITIONS,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Observations and demographics of simulated participants, without HTTP or a database.
-    An ``adaptive`` condition is shown belief's demonstrations (no live planning here).
+    An ``adaptive`` condition is shown belief's demonstrations (no live planning here);
+    traversal participants are shown the draws of the pool in turn, as the server's
+    balanced assignment shows them.
 
     Scores use the bundle's ground truth exactly as the server's observation table does.
     """
@@ -242,10 +252,12 @@ def simulate_observations(
             points,
             robot.reachable_queries,
             objects,
+            # per condition, the distances to each demo set a participant can be shown:
+            # one, or for traversal one per draw of the pool
             {
                 c: [
-                    squared_distance_to_path(at, demo.path) / width**2
-                    for demo in robot.demos("belief" if c == ADAPTIVE else c)
+                    [squared_distance_to_path(at, demo.path) / width**2 for demo in demos]
+                    for demos in _demo_sets(robot, c)
                 ]
                 for c in conditions
             },
@@ -254,7 +266,7 @@ def simulate_observations(
     people: list[dict[str, Any]] = []
     pid = 0
     for condition in conditions:
-        for _ in range(n_per_condition):
+        for k in range(n_per_condition):
             pid += 1
             person = draw_person(model, rng)
             people.append(
@@ -262,7 +274,9 @@ def simulate_observations(
             )
             seed = int(rng.integers(0, 2**62))
             for name, (points, truth, objects, distances) in prepared.items():
-                belief = belief_from_distances(model, person, distances[condition])
+                # the server's balanced assignment: the k-th of a condition sees set k mod n
+                sets = distances[condition]
+                belief = belief_from_distances(model, person, sets[k % len(sets)])
                 at_queries, at_objects = belief[: len(points)], belief[len(points) :]
                 selected = set(choose_estimate(person, at_queries, rng, model.response))
                 score = iou_of_indices(selected, truth)

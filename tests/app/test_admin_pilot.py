@@ -73,6 +73,26 @@ def test_simulated_observations_use_ground_truth() -> None:
     assert all(result["tests"][m]["kruskal"]["df"] == 2 for m in MEASURES)
 
 
+def test_simulated_traversal_participants_see_the_pool_in_turn() -> None:
+    # Noise off: a participant's estimate is the threshold of the belief after the demo set
+    # shown, so traversal participants k and k + n_draws (one draw) score alike, and the
+    # draws of the pool differ, not one draw standing for the condition.
+    from app.services.simulated import PilotModel
+    from tests.support.bundle import DRAWS
+
+    bundle = Bundle.from_json(synthetic_bundle())
+    model = PilotModel(gamma_sd=0.0, lapse=0.0, bias_sd=0.0, noise_sd=0.0)
+    rows, _ = simulate_observations(
+        bundle, 2 * DRAWS, np.random.default_rng(3), model, conditions=("traversal",)
+    )
+    iou: dict[str, list[float]] = {}
+    for r in rows:  # participants in order, robots in order
+        iou.setdefault(r["robot"], []).append(r["iou"])
+    for robot, scores in iou.items():
+        assert scores[:DRAWS] == scores[DRAWS:], robot
+    assert any(len(set(scores[:DRAWS])) > 1 for scores in iou.values())
+
+
 def test_power_is_a_share_of_runs() -> None:
     bundle = Bundle.from_json(synthetic_bundle())
     result = estimate_power(bundle, 6, runs=4, seed=2)
