@@ -12,6 +12,7 @@ import pytest
 
 from app.services import figures
 from app.services.analysis import CONDITIONS, LIKERT_ITEMS, ROBOTS, analyse
+from tests.support.observations import observation_rows
 
 
 def significant(n_per_condition: int = 40, seed: int = 11) -> list[dict[str, Any]]:
@@ -100,22 +101,9 @@ def test_the_per_participant_figures_add_the_all_robot_group() -> None:
 
 
 def _reward_rows(reward: Any, n: int = 12, seed: int = 3) -> list[dict[str, Any]]:
-    rng = np.random.default_rng(seed)
-    rows = []
-    for c in CONDITIONS:
-        for k in range(n):
-            for robot in ROBOTS:
-                row: dict[str, Any] = {
-                    "participant_id": f"{c}-{k}",
-                    "robot": robot,
-                    "condition": c,
-                    "iou": 0.5,
-                    "reward": float(reward(rng, c)),
-                }
-                for item in LIKERT_ITEMS:
-                    row[item] = 4
-                rows.append(row)
-    return rows
+    return observation_rows(
+        CONDITIONS, n, iou=lambda rng, c: 0.5, reward=reward, likert=lambda rng, c: 4, seed=seed
+    )
 
 
 @pytest.mark.parametrize("unit", ["pooled", "participant"])

@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 from app.main import create_app
 from app.models import Participant, Study
 from app.services import figures
-from app.services.analysis import LIKERT_ITEMS, ROBOTS, analyse
+from app.services.analysis import ROBOTS, analyse
 from app.services.study_config import load_study_config
 from tests.app.admin_factory import (
     AUTH,
@@ -29,6 +29,7 @@ from tests.app.admin_factory import (
     reachable_queries,
 )
 from tests.app.test_admin_api import _log_in
+from tests.support.observations import observation_rows
 
 PAPER = ["belief", "static", "traversal"]
 FOUR = [*PAPER, "adaptive"]
@@ -153,23 +154,15 @@ def test_a_config_that_lists_the_conditions_in_another_order_names_the_pairs_as_
 
 def four_conditions(n: int = 30, seed: int = 3) -> list[dict[str, Any]]:
     """Observations where every pair of the four conditions differs on every measure."""
-    rng = np.random.default_rng(seed)
     level = {"belief": 2, "static": 0, "traversal": 1, "adaptive": 3}
-    rows = []
-    for c in FOUR:
-        for k in range(n):
-            for robot in ROBOTS:
-                row: dict[str, Any] = {
-                    "participant_id": f"{c}-{k}",
-                    "robot": robot,
-                    "condition": c,
-                    "iou": float(np.clip(rng.normal(0.15 + 0.22 * level[c], 0.05), 0, 1)),
-                    "reward": float(rng.normal(-1.5 + 1.4 * level[c], 0.4)),
-                }
-                for item in LIKERT_ITEMS:
-                    row[item] = int(np.clip(round(1.5 + 1.6 * level[c] + rng.normal(0, 0.4)), 1, 7))
-                rows.append(row)
-    return rows
+    return observation_rows(
+        FOUR,
+        n,
+        iou=lambda rng, c: np.clip(rng.normal(0.15 + 0.22 * level[c], 0.05), 0, 1),
+        reward=lambda rng, c: rng.normal(-1.5 + 1.4 * level[c], 0.4),
+        likert=lambda rng, c: np.clip(round(1.5 + 1.6 * level[c] + rng.normal(0, 0.4)), 1, 7),
+        seed=seed,
+    )
 
 
 @pytest.mark.parametrize("unit", ["pooled", "participant"])
