@@ -240,6 +240,8 @@ async def wait_warm(
         other.cancel()
     if warm not in done:
         warm.cancel()
+        with contextlib.suppress(BaseException):  # (its cancellation, retrieved)
+            await warm
         if stopping is not None and stopping.is_set():
             log.info("stopping during the live planners' warm-up")
         else:

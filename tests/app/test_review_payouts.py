@@ -700,7 +700,7 @@ def test_reaching_the_targets_expires_the_hit_after_the_answer(
 ) -> None:
     """The participant whose completion closes recruitment gets the completion at once; the
     HIT expires after that answer's commit, in the background."""
-    from tests.support.participant import Bot, prepared_settings
+    from tests.support.participant import Bot, backdate_consents, prepared_settings
 
     client_, stubber = stubbed
     settings = prepared_settings(database_url, tmp_path, stimulus_bundle)
@@ -712,8 +712,12 @@ def test_reaching_the_targets_expires_the_hit_after_the_answer(
         headers = {"Authorization": f"Bearer {settings.admin_token}"}
         body = {"open": True, "target_per_condition": 1}
         assert client.post("/api/admin/recruitment", json=body, headers=headers).status_code == 200
-        for k in range(3):
-            Bot(client, f"WTARGET{k}").run()
+        bots = [Bot(client, f"WTARGET{k}") for k in range(3)]
+        for bot in bots:
+            bot.start()
+        backdate_consents(settings.resolved_database_url)  # targets count 5 minutes and more
+        for bot in bots:
+            bot.run()
         hit_expiry.wait()
         stubber.assert_no_pending_responses()
         assert client.get("/api/admin/recruitment", headers=headers).json()["open"] is False
@@ -722,7 +726,7 @@ def test_reaching_the_targets_expires_the_hit_after_the_answer(
 def test_a_failed_expiry_never_fails_the_participant(
     database_url: str, tmp_path: Path, stimulus_bundle: Path, stubbed: tuple[Any, Stubber]
 ) -> None:
-    from tests.support.participant import Bot, prepared_settings
+    from tests.support.participant import Bot, backdate_consents, prepared_settings
 
     client_, stubber = stubbed
     settings = prepared_settings(database_url, tmp_path, stimulus_bundle)
@@ -731,8 +735,12 @@ def test_a_failed_expiry_never_fails_the_participant(
         headers = {"Authorization": f"Bearer {settings.admin_token}"}
         body = {"open": True, "target_per_condition": 1}
         client.post("/api/admin/recruitment", json=body, headers=headers)
-        for k in range(3):
-            assert Bot(client, f"WFAIL{k}").run()["completion_code"]
+        bots = [Bot(client, f"WFAIL{k}") for k in range(3)]
+        for bot in bots:
+            bot.start()
+        backdate_consents(settings.resolved_database_url)
+        for bot in bots:
+            assert bot.run()["completion_code"]
         hit_expiry.wait()
         stubber.assert_no_pending_responses()
         status = client.get("/api/admin/payouts", headers=headers).json()["status"]

@@ -188,3 +188,20 @@ class Bot:
         step = self.walk(picks, until="demographics").session["step"]
         assert step["kind"] == "demographics", step
         return dict(step)
+
+
+def backdate_consents(database_url: str, minutes: float = 10.0) -> None:
+    """Every participant's consent moved ``minutes`` earlier, as if each had been at the
+    study that long: recruitment targets count only completions that took at least the
+    study config's ``quality.min_minutes``, and a bot takes seconds."""
+    from datetime import timedelta
+
+    engine = build_engine(database_url)
+    try:
+        with Session(engine) as session:
+            for p in session.scalars(select(models.Participant)):
+                if p.consent_at is not None:
+                    p.consent_at = p.consent_at - timedelta(minutes=minutes)
+            session.commit()
+    finally:
+        engine.dispose()
