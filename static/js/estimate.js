@@ -52,6 +52,13 @@ export class EstimateBoard {
     }
   }
 
+  // Marks restored (kept from before a reload): only points of this board, no onChange.
+  restore(indices) {
+    const known = new Set(this.points.map((point) => point.index));
+    this.selected = new Set(indices.filter((index) => known.has(index)));
+    this.draw();
+  }
+
   toggle(index) {
     if (this.selected.has(index)) this.selected.delete(index);
     else this.selected.add(index);

@@ -36,6 +36,6 @@ function kept(name) {
 }
 
 // This tab's (the session token) and this browser's (the direct participant's id, the
-// consent already given).
+// consent already given, the marks of an estimate or probe not yet acknowledged).
 export const tabStorage = kept("sessionStorage");
 export const browserStorage = kept("localStorage");

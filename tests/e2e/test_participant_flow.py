@@ -95,16 +95,18 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
         chosen = [p["index"] for p in targets(page, "#estimate-canvas") if p["selected"]]
         assert chosen == [p["index"] for p in points[4::4]]
         if round_number == 0:
-            # A reload and the back button land on the same stored step.
+            # A reload and the back button land on the same stored step, marks and all.
             page.reload()
             assert wait_step(page, "estimate") == step_of(page)
+            assert [p["index"] for p in targets(page, "#estimate-canvas") if p["selected"]] == (
+                chosen
+            )
             page.go_back()
             wait_step(page, "estimate")
+            assert [p["index"] for p in targets(page, "#estimate-canvas") if p["selected"]] == (
+                chosen
+            )
             token = page.evaluate("Object.values(sessionStorage)[0]")
-            for point in points[4::4]:
-                page.locator("#estimate-canvas").click(
-                    position={"x": point["px"], "y": point["py"]}
-                )
         shot(f"robot-{robot}-estimate")
         page.click("#estimate-submit")
 
