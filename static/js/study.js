@@ -159,7 +159,11 @@ function failed(error, action, retry) {
     showError(error.message, "Try again", action);
   } else if (error.status >= 400 && error.status < 500 && error.status !== 429) {
     // Refused (a step conflict from a stale tab, an object no longer on the table, ...):
-    // sending it again would be refused again, so the way on is the server's step.
+    // sending it again would be refused again, so the way on is the server's step. A 409
+    // says this tab is behind the server (another tab or a newer step moved on): its
+    // step's buttons are disabled until the server's step is shown.
+    const tooSoon = error.detail && error.detail.message === "too_soon";
+    if (error.status === 409 && !tooSoon) disableStaleStep();
     showError(
       `${error.message} Press the button to go to your current step.`,
       "Go to my current step",
@@ -167,6 +171,26 @@ function failed(error, action, retry) {
     );
   } else {
     showError(error.message, "Try again", retry || retryOnStep(action, session.step.index));
+  }
+}
+
+// The buttons of the step on screen, once the server has said the tab is stale: pressed,
+// they could only be refused again. The next render enables them again.
+function disableStaleStep() {
+  const screen = visibleScreen();
+  if (!screen) return;
+  for (const button of screen.querySelectorAll(".actions button, .demo-buttons button")) {
+    if (button.id === "error-retry" || button.disabled) continue;
+    button.disabled = true;
+    button.dataset.stale = "1";
+  }
+  if (active && "enabled" in active) active.enabled = false;
+}
+
+function enableAfterStale() {
+  for (const button of root.querySelectorAll("button[data-stale]")) {
+    button.disabled = false;
+    delete button.dataset.stale;
   }
 }
 
@@ -302,6 +326,7 @@ function render(step) {
   const gen = generation;
   if (active && active.destroy) active.destroy();
   active = null;
+  enableAfterStale();
   session.step = step;
   progress(step);
   if (!history.state || history.state.index !== step.index) {

@@ -135,6 +135,8 @@ def test_a_stale_second_tab_goes_to_the_servers_step(live_server: LiveServer, br
     mark_points(second, every=5)
     second.click("#estimate-submit")
     assert error_in_view(second) == "Go to my current step"
+    # The stale tab's Submit, which could only be refused again, is disabled.
+    assert second.locator("#estimate-submit").is_disabled()
     second.screenshot(path=str(SHOTS / "stale-tab.png"))
     second.click("#error-retry")
     wait_step(second, "collaboration")
@@ -142,6 +144,10 @@ def test_a_stale_second_tab_goes_to_the_servers_step(live_server: LiveServer, br
     assert second.locator("#error").is_hidden()
     # The refused answer was never sent again.
     assert len(estimates) == 1
+
+    # The server's step shown, the buttons are enabled again (the next robot's estimate).
+    assert second.locator("button[data-stale]").count() == 0
+    assert not second.locator("#estimate-submit").is_disabled()
     context.close()
 
 
