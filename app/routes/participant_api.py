@@ -159,7 +159,15 @@ async def get_session(request: Request) -> dict[str, Any]:
 @router.get("/instructions")
 async def get_instructions(request: Request) -> dict[str, Any]:
     call = current(request)
-    return {"questions": call.study_config.questions}
+    return {"questions": call.study_config.questions, "screened_out": _screen_out(call)}
+
+
+def _screen_out(call: ParticipantRequest) -> dict[str, Any] | None:
+    """The screen-out of a participant who failed the comprehension check as often as it
+    is offered (``{"code", "url"}``), else None."""
+    if not answers.screened_out(call.db, call.participant):
+        return None
+    return answers.screen_out(call.participant, call.study_config)
 
 
 @router.post("/instructions")
@@ -168,7 +176,12 @@ async def post_instructions(body: InstructionsAnswer, request: Request) -> dict[
     passed, wrong = answers.submit_instructions(
         call.db, call.participant, call.study_config, body.answers, _now()
     )
-    return {"passed": passed, "wrong": wrong, "step": _step(call.participant)}
+    return {
+        "passed": passed,
+        "wrong": wrong,
+        "step": _step(call.participant),
+        "screened_out": None if passed else _screen_out(call),
+    }
 
 
 # Answered from JSON serialised once per robot (most of a participant's download); the

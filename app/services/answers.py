@@ -653,6 +653,27 @@ def submit_demographics(
         _advance(db, participant, now, config)
 
 
+def screened_out(db: Connection, participant: ParticipantState) -> bool:
+    """Whether the participant is screened out: still at the instructions with as many
+    failed comprehension attempts as the study accepts (:data:`MAX_INSTRUCTION_ATTEMPTS`;
+    a passed attempt would have moved them on). The study ends there for them."""
+    if participant.step_index != 0:
+        return False
+    attempts = _ATTEMPTS.scalar(db, {"participant_id": participant.id}) or 0
+    return attempts >= MAX_INSTRUCTION_ATTEMPTS
+
+
+def screen_out(participant: ParticipantState, config: StudyConfig) -> dict[str, Any]:
+    """What a screened-out participant is given: the study config's Prolific screen-out
+    code and its completion URL, for live Prolific participants of a study that has one
+    (``prolific.screen_out_code``); otherwise neither (sandbox and debug runs never get a
+    study's code)."""
+    code = config.prolific_screen_out_code
+    if participant.source != "prolific" or participant.mode != "live" or code is None:
+        return {"code": None, "url": None}
+    return {"code": code, "url": config.prolific_url(code)}
+
+
 def completion(participant: ParticipantState, config: StudyConfig) -> dict[str, Any]:
     step = current_step(participant)
     if step.kind != "done":

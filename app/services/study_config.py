@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
@@ -25,6 +26,8 @@ from app.models import Study
 from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_CONDITIONS, STUDY_ID, StudyCondition
 
 DEFAULT_STUDY_CONFIG = Path(__file__).resolve().parent.parent / "study_config.json"
+# A Prolific code as it goes into the completion URL's query.
+PROLIFIC_CODE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
 class StudyConfigError(ValueError):
@@ -60,6 +63,13 @@ class StudyConfig:
         """Whether the Prolific completion code is still the shipped config's example: a
         code anyone can read here, which Prolific would accept as proof of completion."""
         return self.prolific_code == load_study_config(None).prolific_code
+
+    @property
+    def prolific_screen_out_code(self) -> str | None:
+        """The code a participant screened out (the comprehension check failed as often as
+        it is offered) returns to Prolific with; None: the study has none."""
+        code = self.data.get("prolific", {}).get("screen_out_code")
+        return None if code is None else str(code)
 
     def prolific_url(self, code: str) -> str:
         return str(self.data["prolific"]["completion_url"]).replace("{code}", code)
@@ -139,6 +149,15 @@ def _verify(data: Any, path: Path) -> None:
     for key in ("completion_code", "completion_url"):
         if not data["prolific"].get(key):
             fail(f"prolific.{key} is missing")
+    screen_out = data["prolific"].get("screen_out_code")
+    if screen_out is not None:
+        if not isinstance(screen_out, str) or not PROLIFIC_CODE.fullmatch(screen_out):
+            fail(
+                "prolific.screen_out_code must be 1 to 64 letters, digits, '_' or '-' "
+                f"(or absent), got {screen_out!r}"
+            )
+        if screen_out == data["prolific"]["completion_code"]:
+            fail("prolific.screen_out_code must differ from prolific.completion_code")
     conditions = data.get("conditions", list(CONDITIONS))
     if (
         not isinstance(conditions, list)

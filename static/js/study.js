@@ -355,8 +355,12 @@ function render(step) {
 // step checks it before it touches the page.
 
 async function instructions(step, stale) {
-  const { questions } = await api.get("/api/instructions");
+  const { questions, screened_out: screened } = await api.get("/api/instructions");
   if (stale()) return;
+  if (screened) {
+    screenedOut(screened);
+    return;
+  }
   const form = $("quiz");
   form.replaceChildren();
   form.onchange = (event) => {
@@ -398,6 +402,10 @@ async function instructions(step, stale) {
         const result = await api.post("/api/instructions", { answers });
         if (result.passed) {
           render(result.step);
+          return;
+        }
+        if (result.screened_out) {
+          screenedOut(result.screened_out);
           return;
         }
         for (const fieldset of form.querySelectorAll("fieldset")) {
@@ -817,8 +825,44 @@ async function done() {
     tick();
   }
   if (entry.source === "prolific" && result.completion_url) {
-    $("prolific-link").href = result.completion_url;
+    backToProlific(result.completion_url, $("prolific-link"), $("prolific-countdown"));
     $("prolific-line").hidden = false;
+  }
+}
+
+const PROLIFIC_SECONDS = 5;
+
+// Prolific's completion URL: the page goes there by itself after a visible countdown, and
+// the link stays for a browser that blocks the redirect.
+function backToProlific(url, link, countdown) {
+  link.href = url;
+  let seconds = PROLIFIC_SECONDS;
+  const tick = () => {
+    if (seconds <= 0) {
+      countdown.textContent = "Returning to Prolific…";
+      window.location.assign(url);
+      return;
+    }
+    countdown.textContent = `Returning to Prolific in ${seconds} s.`;
+    seconds -= 1;
+    setTimeout(tick, 1000);
+  };
+  tick();
+}
+
+// Screened out (the comprehension check failed as often as it is offered): the study ends
+// here, with the study's screen-out code for Prolific when it has one.
+function screenedOut(info) {
+  show("screened-out");
+  settleFocus();
+  root.dataset.screenedOut = "1";
+  const hasCode = Boolean(info && info.code);
+  $("screened-code-line").hidden = !hasCode;
+  if (hasCode) $("screened-code").textContent = info.code;
+  if (entry.source === "prolific" && info && info.url) {
+    $("screened-return").hidden = true;
+    backToProlific(info.url, $("screened-prolific-link"), $("screened-countdown"));
+    $("screened-prolific-line").hidden = false;
   }
 }
 

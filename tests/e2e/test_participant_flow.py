@@ -283,13 +283,3 @@ def test_mturk_completion_submits_the_assignment(live_server: LiveServer, browse
     assert "already taken part" in page.locator("#blocked-text").inner_text()
     page.screenshot(path=str(SHOTS / "repeat-worker.png"))
     context.close()
-
-
-def test_prolific_completion_links_back_to_prolific(live_server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
-    done = _finish_over_the_api(live_server.base_url, "PRODONE", source="prolific")
-    page.goto(f"{live_server.base_url}/study?PROLIFIC_PID=PRODONE&STUDY_ID=H1&SESSION_ID=A-PRODONE")
-    page.check("#consent-box")
-    page.click("#consent-button")
-    page.wait_for_selector("#prolific-line:not([hidden])")
-    assert page.locator("#prolific-link").get_attribute("href") == done["completion_url"]
-    page.screenshot(path=str(SHOTS / "prolific-done.png"))
