@@ -124,6 +124,19 @@ class DebugLinkOut(BaseModel):
     expires_at: datetime
 
 
+class PreviewLinkOut(BaseModel):
+    condition: StudyCondition
+    url: str
+
+
+class PreviewLinksOut(BaseModel):
+    """One signed preview link per condition of the study (its stored config's), all
+    valid until ``expires_at``."""
+
+    links: list[PreviewLinkOut]
+    expires_at: datetime
+
+
 # ``?include=partial`` also counts incomplete participants; an empty value is the default.
 Include = Literal["", "partial"]
 

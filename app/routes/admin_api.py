@@ -3,6 +3,7 @@ dashboard's session (with its CSRF header for changes)."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
@@ -19,6 +20,8 @@ from app.admin_schemas import (
     ParticipantSort,
     PayoutsIn,
     PilotIn,
+    PreviewLinkOut,
+    PreviewLinksOut,
     ReasonIn,
     RecruitmentIn,
     ReviewIn,
@@ -46,6 +49,7 @@ from app.services import (
 from app.services import human_model as human_model_service
 from app.services import monitor as monitor_service
 from app.services import power as power_service
+from app.services.study_config import stored_study_config
 from app.vocabulary import Mode, StudyCondition
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
@@ -372,6 +376,26 @@ async def make_debug_link(
     expiry = debug_links.debug_token_expiry(settings.secret_key, token, now=0)
     assert expiry is not None
     return DebugLinkOut(url=f"/study?debug={token}", expires_at=datetime.fromtimestamp(expiry, UTC))
+
+
+@router.post("/preview-links")
+def make_preview_links(
+    body: DebugLinkIn, _admin: AdminUser, settings: SettingsDep, session: SessionDep
+) -> PreviewLinksOut:
+    """One signed preview link per condition of the study: each opens the study in mode
+    ``debug`` (never counted among live data, a ``TEST-`` code) directly in its condition,
+    also in production, until it expires."""
+    now = time.time()
+    links = [
+        PreviewLinkOut(
+            condition=condition,
+            url="/study?debug="
+            + debug_links.make_debug_token(settings.secret_key, body.hours, now, condition),
+        )
+        for condition in stored_study_config(session).conditions
+    ]
+    expiry = int(now + body.hours * 3600)
+    return PreviewLinksOut(links=links, expires_at=datetime.fromtimestamp(expiry, UTC))
 
 
 @router.get("/power")

@@ -10,7 +10,7 @@ from app.config import Settings
 from app.deps import SettingsDep
 from app.participant_deps import StudyConfigDep
 from app.participant_schemas import PREVIEW_ASSIGNMENT
-from app.services.debug_links import debug_token_expiry
+from app.services.debug_links import debug_token_condition, debug_token_expiry
 from app.templating import templates
 
 router = APIRouter(include_in_schema=False)
@@ -60,6 +60,8 @@ def _entry(request: Request, settings: Settings) -> dict[str, Any]:
         "turk_submit_to": turk_submit_to[:500] if source == "mturk" else "",
         "mode": mode,
         "debug_link": debug_link,
+        # A preview link's condition (shown on the page; the API takes it from the link).
+        "condition": debug_token_condition(settings.secret_key, debug_link) or "",
         "preview": assignment == PREVIEW_ASSIGNMENT,
     }
 

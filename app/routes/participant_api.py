@@ -58,7 +58,9 @@ from app.services.assignment import (
     arrive,
     mode_allowed,
 )
+from app.services.debug_links import debug_token_condition
 from app.services.stimuli import get_bundle
+from app.services.study_config import StudyConfig
 from app.services.tokens import derive_token
 from app.vocabulary import ADAPTIVE
 
@@ -94,6 +96,7 @@ async def create_session(
         production=settings.is_production,
     ):
         raise ModeNotAllowed()
+    condition = _preview_condition(body, settings.secret_key, config) or body.condition
     arrival = Arrival(
         worker_id=body.worker_id,
         assignment_id=body.assignment_id,
@@ -102,7 +105,7 @@ async def create_session(
         mode=body.mode,
         user_agent=request.headers.get("user-agent", ""),
         turk_submit_to=body.turk_submit_to,
-        condition=body.condition,
+        condition=condition,
     )
     # A Core connection, as the session's own requests have (see app.participant_deps).
     with request.app.state.participant_engine.connect() as db:
@@ -139,6 +142,27 @@ async def create_session(
         "robot_order": participant.robot_order,
         "step": _step(participant),
     }
+
+
+def _preview_condition(body: SessionCreate, secret_key: str, config: StudyConfig) -> str | None:
+    """The condition a preview link gives its debug participant (None: not a preview
+    link); 422 when the body asks for another or the study no longer runs it."""
+    if body.mode != "debug":
+        return None
+    condition = debug_token_condition(secret_key, body.debug_link)
+    if condition is None:
+        return None
+    if body.condition is not None and body.condition != condition:
+        raise InvalidAnswer(
+            ("body", "condition"), f"the preview link is for condition {condition!r}"
+        )
+    if condition not in config.conditions:
+        raise InvalidAnswer(
+            ("body", "debug_link"),
+            f"the preview link's condition {condition!r} is not one of this study's "
+            f"conditions {list(config.conditions)}",
+        )
+    return condition
 
 
 @router.get("/session")

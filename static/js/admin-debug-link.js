@@ -1,5 +1,6 @@
-// The overview's debug link: asks the admin API for a signed link (with the session's
-// CSRF token in its header) and shows it, as an absolute URL of this server.
+// The overview's debug link and preview links (one per condition): asks the admin API for
+// signed links (with the session's CSRF token in its header) and shows them, as absolute
+// URLs of this server.
 const form = document.getElementById("debug-link-form");
 const result = document.getElementById("debug-link-result");
 const link = document.getElementById("debug-link-url");
@@ -12,21 +13,28 @@ function problem(body, status) {
   return typeof detail === "string" ? detail : `the server answered ${status}`;
 }
 
+async function ask(path, hours) {
+  const response = await fetch(path, {
+    method: "POST",
+    credentials: "same-origin",
+    headers: { "Content-Type": "application/json", "X-CSRF-Token": document.body.dataset.csrf },
+    body: JSON.stringify({ hours }),
+  });
+  const body = await response.json().catch(() => null);
+  if (!response.ok) throw new Error(problem(body, response.status));
+  return body;
+}
+
+const absolute = (url) => new URL(url, window.location.origin).href;
+
 form.addEventListener("submit", async (event) => {
   event.preventDefault();
   result.hidden = true;
   error.hidden = true;
   const hours = Number(form.elements.hours.value);
   try {
-    const response = await fetch("/api/admin/debug-links", {
-      method: "POST",
-      credentials: "same-origin",
-      headers: { "Content-Type": "application/json", "X-CSRF-Token": document.body.dataset.csrf },
-      body: JSON.stringify({ hours }),
-    });
-    const body = await response.json().catch(() => null);
-    if (!response.ok) throw new Error(problem(body, response.status));
-    const url = new URL(body.url, window.location.origin).href;
+    const body = await ask("/api/admin/debug-links", hours);
+    const url = absolute(body.url);
     link.href = url;
     link.textContent = url;
     expiry.textContent = `valid until ${new Date(body.expires_at).toLocaleString()}`;
@@ -35,5 +43,39 @@ form.addEventListener("submit", async (event) => {
   } catch (exc) {
     error.textContent = `No link: ${exc.message}`;
     error.hidden = false;
+  }
+});
+
+const previewForm = document.getElementById("preview-links-form");
+const previewResult = document.getElementById("preview-links-result");
+const previewList = document.getElementById("preview-links");
+const previewExpiry = document.getElementById("preview-links-expiry");
+const previewError = document.getElementById("preview-links-error");
+
+previewForm.addEventListener("submit", async (event) => {
+  event.preventDefault();
+  previewResult.hidden = true;
+  previewError.hidden = true;
+  try {
+    const body = await ask("/api/admin/preview-links", Number(previewForm.elements.hours.value));
+    previewList.replaceChildren(
+      ...body.links.map(({ condition, url }) => {
+        const item = document.createElement("li");
+        const link = document.createElement("a");
+        link.href = absolute(url);
+        link.textContent = absolute(url);
+        link.target = "_blank";
+        link.rel = "noopener";
+        link.dataset.condition = condition;
+        item.append(`${condition}: `, link);
+        return item;
+      }),
+    );
+    previewExpiry.textContent = `valid until ${new Date(body.expires_at).toLocaleString()}`;
+    previewExpiry.dataset.expiresAt = body.expires_at;
+    previewResult.hidden = false;
+  } catch (exc) {
+    previewError.textContent = `No links: ${exc.message}`;
+    previewError.hidden = false;
   }
 });

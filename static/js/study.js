@@ -42,10 +42,12 @@ function randomId() {
   return Array.from(bytes, (b) => b.toString(16).padStart(2, "0")).join("");
 }
 
-// Direct participants get a random id kept in this browser, so a reload resumes.
+// Direct participants get a random id kept in this browser, so a reload resumes; a
+// preview link's, one per condition, so each condition's link starts its own run.
 function identity() {
   if (entry.source === "direct") {
-    const key = `calib:direct-worker:${entry.mode}`;
+    const preview = entry.condition ? `:${entry.condition}` : "";
+    const key = `calib:direct-worker:${entry.mode}${preview}`;
     let id = browserStorage.get(key);
     if (!id) {
       id = `direct-${randomId()}`;

@@ -13,7 +13,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.main import create_app
-from app.services.debug_links import debug_token_expiry
+from app.services.debug_links import debug_token_condition, debug_token_expiry
 from tests.app.admin_factory import AUTH, STRONG, session_for, settings_for, store_bundle
 from tests.app.test_admin_auth import log_in
 from tests.support.server import LiveServer
@@ -137,3 +137,50 @@ def test_the_overview_form_makes_a_link_in_the_browser(live_server: LiveServer, 
     assert "168" in page.locator("#debug-link-error").inner_text()
     assert page.locator("#debug-link-result").is_hidden()
     assert [e for e in page.js_errors if "422" not in e] == []
+
+
+@pytest.mark.browser
+def test_a_preview_link_of_each_condition_lands_in_that_condition(  # type: ignore[no-untyped-def]
+    live_server: LiveServer, page
+) -> None:
+    from tests.e2e.walk import consent, wait_step
+
+    secrets = json.loads((live_server.var_dir / "secrets.json").read_text())
+    page.goto(f"{live_server.base_url}/admin")
+    page.fill("input[name=password]", secrets["admin_password"])
+    page.click("button[type=submit]")
+    page.wait_for_url(f"{live_server.base_url}/admin")
+    page.fill("#preview-links-form input[name=hours]", "2")
+    page.click("#make-preview-links")
+    page.wait_for_selector("#preview-links-result:not([hidden])")
+    links = page.locator("#preview-links a")
+    previews = {
+        str(links.nth(i).get_attribute("data-condition")): str(links.nth(i).get_attribute("href"))
+        for i in range(links.count())
+    }
+    assert sorted(previews) == ["belief", "static", "traversal"]
+    for condition, url in previews.items():
+        assert url.startswith(f"{live_server.base_url}/study?debug=")
+        assert debug_token_condition(secrets["secret_key"], token_of_absolute(url)) == condition
+    # Each link in a tab of the same browser: each starts its own run, in its condition.
+    participants = set()
+    for condition, url in previews.items():
+        tab = page.context.new_page()
+        tab.goto(url)
+        assert tab.locator("#preview-badge").get_attribute("data-condition") == condition
+        consent(tab)
+        wait_step(tab, "instructions")
+        session = tab.evaluate(
+            """async () => (await fetch('/api/session', {headers: {Authorization:
+                 'Bearer ' + Object.values(sessionStorage)[0]}})).json()"""
+        )
+        assert session["condition"] == condition
+        participants.add(session["participant_id"])
+        tab.close()
+    assert len(participants) == len(previews)
+    assert page.js_errors == []
+
+
+def token_of_absolute(url: str) -> str:
+    (token,) = parse_qs(urlsplit(url).query)["debug"]
+    return token
