@@ -833,11 +833,14 @@ async function done() {
 }
 
 const PROLIFIC_SECONDS = 5;
+// The countdown running (one at a time: the step shown again starts it afresh).
+let prolificTimer = null;
 
 // Prolific's completion URL: the page goes there by itself after a visible countdown, and
 // the link stays for a browser that blocks the redirect.
 function backToProlific(url, link, countdown) {
   link.href = url;
+  clearTimeout(prolificTimer);
   let seconds = PROLIFIC_SECONDS;
   const tick = () => {
     if (seconds <= 0) {
@@ -847,7 +850,7 @@ function backToProlific(url, link, countdown) {
     }
     countdown.textContent = `Returning to Prolific in ${seconds} s.`;
     seconds -= 1;
-    setTimeout(tick, 1000);
+    prolificTimer = setTimeout(tick, 1000);
   };
   tick();
 }
