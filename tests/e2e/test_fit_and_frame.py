@@ -20,6 +20,7 @@ from tests.e2e.walk import (
     finish,
     out_of_view,
     pass_instructions,
+    targets,
     walk_robots,
 )
 from tests.support.server import LiveServer, ParentPage
@@ -90,6 +91,7 @@ def test_every_robot_step_fits_without_scrolling(
         scope = frame
     SHOTS.mkdir(parents=True, exist_ok=True)
     problems: list[str] = []
+    confirmed: list[str] = []
 
     def check(kind: str, robot: str) -> None:
         page.screenshot(path=str(SHOTS / f"{where}-robot-{robot}-{kind}.png"))
@@ -97,6 +99,23 @@ def test_every_robot_step_fits_without_scrolling(
         if where == "frame":
             box = page.locator("#study-frame").bounding_box()
             assert box and box["y"] + box["height"] <= LAPTOP_WINDOW["height"]
+        if kind == "estimate" and not confirmed:
+            confirmed.append(robot)
+            empty_estimate_fits(robot)
+
+    def empty_estimate_fits(robot: str) -> None:
+        """The empty estimate's confirmation fits too: the marks taken off, Submit asks."""
+        marked = [p for p in targets(scope, "#estimate-canvas") if p["selected"]]
+        for point in marked:
+            scope.locator("#estimate-canvas").click(position={"x": point["px"], "y": point["py"]})
+        scope.locator("#estimate-submit").click()
+        scope.locator("#estimate-empty:not([hidden])").wait_for()
+        page.screenshot(path=str(SHOTS / f"{where}-robot-{robot}-estimate-empty.png"))
+        selectors = ["#estimate-canvas", "#estimate-empty-back", "#estimate-empty-confirm"]
+        problems.extend(f"robot {robot} empty estimate: {p}" for p in out_of_view(scope, selectors))
+        scope.locator("#estimate-empty-back").click()
+        for point in marked:
+            scope.locator("#estimate-canvas").click(position={"x": point["px"], "y": point["py"]})
 
     consent(scope)
     pass_instructions(scope)
