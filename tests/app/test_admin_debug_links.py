@@ -110,13 +110,19 @@ def test_the_overview_form_shows_a_link(tmp_path: Path) -> None:
     assert 'src="/static/js/admin-debug-link.js"' in page
 
 
-@pytest.mark.browser
-def test_the_overview_form_makes_a_link_in_the_browser(live_server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
-    secrets = json.loads((live_server.var_dir / "secrets.json").read_text())
-    page.goto(f"{live_server.base_url}/admin")
+def log_in_page(server: LiveServer, page: Any) -> dict[str, str]:
+    """The dashboard's log-in, in the browser; returns the server's generated secrets."""
+    secrets: dict[str, str] = json.loads((server.var_dir / "secrets.json").read_text())
+    page.goto(f"{server.base_url}/admin")
     page.fill("input[name=password]", secrets["admin_password"])
     page.click("button[type=submit]")
-    page.wait_for_url(f"{live_server.base_url}/admin")
+    page.wait_for_url(f"{server.base_url}/admin")
+    return secrets
+
+
+@pytest.mark.browser
+def test_the_overview_form_makes_a_link_in_the_browser(live_server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
+    secrets = log_in_page(live_server, page)
     page.fill("#debug-link-form input[name=hours]", "2")
     page.click("#make-debug-link")
     page.wait_for_selector("#debug-link-result:not([hidden])")
@@ -145,11 +151,7 @@ def test_a_preview_link_of_each_condition_lands_in_that_condition(  # type: igno
 ) -> None:
     from tests.e2e.walk import consent, wait_step
 
-    secrets = json.loads((live_server.var_dir / "secrets.json").read_text())
-    page.goto(f"{live_server.base_url}/admin")
-    page.fill("input[name=password]", secrets["admin_password"])
-    page.click("button[type=submit]")
-    page.wait_for_url(f"{live_server.base_url}/admin")
+    secrets = log_in_page(live_server, page)
     page.fill("#preview-links-form input[name=hours]", "2")
     page.click("#make-preview-links")
     page.wait_for_selector("#preview-links-result:not([hidden])")

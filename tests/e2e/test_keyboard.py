@@ -6,7 +6,6 @@ marks stay through a reload and the back button."""
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import pytest
@@ -14,6 +13,7 @@ import pytest
 from tests.e2e.walk import (
     consent,
     pass_instructions,
+    posts,
     step_of,
     targets,
     wait_round,
@@ -32,18 +32,6 @@ def focused(page: Any) -> str:
             " && `demo-${el.dataset.demo}` || el.tagName; })()"
         )
     )
-
-
-def sent(page: Any, fragment: str) -> list[dict[str, Any]]:
-    """The bodies of the POST requests whose URL contains ``fragment``, from now on."""
-    bodies: list[dict[str, Any]] = []
-
-    def seen(request: Any) -> None:
-        if request.method == "POST" and fragment in request.url:
-            bodies.append(json.loads(request.post_data or "{}"))
-
-    page.on("request", seen)
-    return bodies
 
 
 def marked(page: Any) -> list[int]:
@@ -84,7 +72,7 @@ def test_focus_stays_on_the_control_used(live_server: LiveServer, browser: Any) 
 
     # Submitting no point asks first, with the focus on the way back: a second Space goes
     # back to the board, and nothing is sent.
-    estimates = sent(page, "/estimate")
+    estimates = posts(page, "/estimate")
     page.keyboard.press("Space")
     assert page.locator("#estimate-empty").is_visible()
     assert focused(page) == "estimate-empty-back"
@@ -116,7 +104,7 @@ def test_focus_stays_on_the_control_used(live_server: LiveServer, browser: Any) 
     page.go_back()
     wait_step(page, "estimate")
     assert marked(page) == chosen
-    estimates = sent(page, "/estimate")
+    estimates = posts(page, "/estimate")
     page.locator("#estimate-submit").focus()
     page.keyboard.press("Enter")
     wait_step(page, "collaboration")

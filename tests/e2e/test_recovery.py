@@ -17,6 +17,7 @@ from tests.e2e.walk import (
     out_of_view,
     pass_instructions,
     play_demo,
+    posts,
     step_of,
     targets,
     wait_round,
@@ -38,18 +39,6 @@ def _shots() -> None:
 
 def study_url(server: LiveServer, worker: str) -> str:
     return f"{server.base_url}/study?workerId={worker}&assignmentId=A-{worker}&hitId=H-REC"
-
-
-def posts(page: Any, fragment: str) -> list[dict[str, Any]]:
-    """The bodies of the POST requests whose URL contains ``fragment``, as they are sent."""
-    bodies: list[dict[str, Any]] = []
-
-    def seen(request: Any) -> None:
-        if request.method == "POST" and fragment in request.url:
-            bodies.append(json.loads(request.post_data or "{}"))
-
-    page.on("request", seen)
-    return bodies
 
 
 def error_in_view(page: Any) -> str:

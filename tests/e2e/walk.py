@@ -112,6 +112,18 @@ def mark_points(scope: Any, every: int = 4, kind: str = "estimate") -> list[int]
     return [p["index"] for p in points[::every]]
 
 
+def posts(page: Any, fragment: str) -> list[dict[str, Any]]:
+    """The bodies of the POST requests whose URL contains ``fragment``, as they are sent."""
+    bodies: list[dict[str, Any]] = []
+
+    def seen(request: Any) -> None:
+        if request.method == "POST" and fragment in request.url:
+            bodies.append(json.loads(request.post_data or "{}"))
+
+    page.on("request", seen)
+    return bodies
+
+
 def wait_round(scope: Any, before: str) -> None:
     """Until the round begun with the status line ``before`` is over: the next round's
     prompt, or the end of the game."""
