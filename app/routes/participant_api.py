@@ -58,7 +58,9 @@ from app.services.assignment import (
     arrive,
     mode_allowed,
 )
+from app.services.debug_links import debug_token_condition
 from app.services.stimuli import get_bundle
+from app.services.study_config import StudyConfig
 from app.services.tokens import derive_token
 from app.vocabulary import ADAPTIVE
 
@@ -94,6 +96,7 @@ async def create_session(
         production=settings.is_production,
     ):
         raise ModeNotAllowed()
+    condition = _preview_condition(body, settings.secret_key, config) or body.condition
     arrival = Arrival(
         worker_id=body.worker_id,
         assignment_id=body.assignment_id,
@@ -102,7 +105,7 @@ async def create_session(
         mode=body.mode,
         user_agent=request.headers.get("user-agent", ""),
         turk_submit_to=body.turk_submit_to,
-        condition=body.condition,
+        condition=condition,
     )
     # A Core connection, as the session's own requests have (see app.participant_deps).
     with request.app.state.participant_engine.connect() as db:
@@ -141,6 +144,27 @@ async def create_session(
     }
 
 
+def _preview_condition(body: SessionCreate, secret_key: str, config: StudyConfig) -> str | None:
+    """The condition a preview link gives its debug participant (None: not a preview
+    link); 422 when the body asks for another or the study no longer runs it."""
+    if body.mode != "debug":
+        return None
+    condition = debug_token_condition(secret_key, body.debug_link)
+    if condition is None:
+        return None
+    if body.condition is not None and body.condition != condition:
+        raise InvalidAnswer(
+            ("body", "condition"), f"the preview link is for condition {condition!r}"
+        )
+    if condition not in config.conditions:
+        raise InvalidAnswer(
+            ("body", "debug_link"),
+            f"the preview link's condition {condition!r} is not one of this study's "
+            f"conditions {list(config.conditions)}",
+        )
+    return condition
+
+
 @router.get("/session")
 async def get_session(request: Request) -> dict[str, Any]:
     call = current(request)
@@ -159,7 +183,15 @@ async def get_session(request: Request) -> dict[str, Any]:
 @router.get("/instructions")
 async def get_instructions(request: Request) -> dict[str, Any]:
     call = current(request)
-    return {"questions": call.study_config.questions}
+    return {"questions": call.study_config.questions, "screened_out": _screen_out(call)}
+
+
+def _screen_out(call: ParticipantRequest) -> dict[str, Any] | None:
+    """The screen-out of a participant who failed the comprehension check as often as it
+    is offered (``{"code", "url"}``), else None."""
+    if not answers.screened_out(call.db, call.participant):
+        return None
+    return answers.screen_out(call.participant, call.study_config)
 
 
 @router.post("/instructions")
@@ -168,7 +200,12 @@ async def post_instructions(body: InstructionsAnswer, request: Request) -> dict[
     passed, wrong = answers.submit_instructions(
         call.db, call.participant, call.study_config, body.answers, _now()
     )
-    return {"passed": passed, "wrong": wrong, "step": _step(call.participant)}
+    return {
+        "passed": passed,
+        "wrong": wrong,
+        "step": _step(call.participant),
+        "screened_out": None if passed else _screen_out(call),
+    }
 
 
 # Answered from JSON serialised once per robot (most of a participant's download); the

@@ -42,10 +42,12 @@ function randomId() {
   return Array.from(bytes, (b) => b.toString(16).padStart(2, "0")).join("");
 }
 
-// Direct participants get a random id kept in this browser, so a reload resumes.
+// Direct participants get a random id kept in this browser, so a reload resumes; a
+// preview link's, one per condition, so each condition's link starts its own run.
 function identity() {
   if (entry.source === "direct") {
-    const key = `calib:direct-worker:${entry.mode}`;
+    const preview = entry.condition ? `:${entry.condition}` : "";
+    const key = `calib:direct-worker:${entry.mode}${preview}`;
     let id = browserStorage.get(key);
     if (!id) {
       id = `direct-${randomId()}`;
@@ -159,7 +161,11 @@ function failed(error, action, retry) {
     showError(error.message, "Try again", action);
   } else if (error.status >= 400 && error.status < 500 && error.status !== 429) {
     // Refused (a step conflict from a stale tab, an object no longer on the table, ...):
-    // sending it again would be refused again, so the way on is the server's step.
+    // sending it again would be refused again, so the way on is the server's step. A 409
+    // says this tab is behind the server (another tab or a newer step moved on): its
+    // step's buttons are disabled until the server's step is shown.
+    const tooSoon = error.detail && error.detail.message === "too_soon";
+    if (error.status === 409 && !tooSoon) disableStaleStep();
     showError(
       `${error.message} Press the button to go to your current step.`,
       "Go to my current step",
@@ -167,6 +173,26 @@ function failed(error, action, retry) {
     );
   } else {
     showError(error.message, "Try again", retry || retryOnStep(action, session.step.index));
+  }
+}
+
+// The buttons of the step on screen, once the server has said the tab is stale: pressed,
+// they could only be refused again. The next render enables them again.
+function disableStaleStep() {
+  const screen = visibleScreen();
+  if (!screen) return;
+  for (const button of screen.querySelectorAll(".actions button, .demo-buttons button")) {
+    if (button.id === "error-retry" || button.disabled) continue;
+    button.disabled = true;
+    button.dataset.stale = "1";
+  }
+  if (active && "enabled" in active) active.enabled = false;
+}
+
+function enableAfterStale() {
+  for (const button of root.querySelectorAll("button[data-stale]")) {
+    button.disabled = false;
+    delete button.dataset.stale;
   }
 }
 
@@ -302,6 +328,7 @@ function render(step) {
   const gen = generation;
   if (active && active.destroy) active.destroy();
   active = null;
+  enableAfterStale();
   session.step = step;
   progress(step);
   if (!history.state || history.state.index !== step.index) {
@@ -330,8 +357,12 @@ function render(step) {
 // step checks it before it touches the page.
 
 async function instructions(step, stale) {
-  const { questions } = await api.get("/api/instructions");
+  const { questions, screened_out: screened } = await api.get("/api/instructions");
   if (stale()) return;
+  if (screened) {
+    screenedOut(screened);
+    return;
+  }
   const form = $("quiz");
   form.replaceChildren();
   form.onchange = (event) => {
@@ -373,6 +404,10 @@ async function instructions(step, stale) {
         const result = await api.post("/api/instructions", { answers });
         if (result.passed) {
           render(result.step);
+          return;
+        }
+        if (result.screened_out) {
+          screenedOut(result.screened_out);
           return;
         }
         for (const fieldset of form.querySelectorAll("fieldset")) {
@@ -546,14 +581,45 @@ async function probe(step, stale) {
   return markPoints(step, stale, "probe");
 }
 
+// The marks of the estimate or probe on screen, kept in this browser until the server has
+// acknowledged the answer, so a reload or the back button finds them again. One entry per
+// participant, for the step it was made on: another step's marks are not restored.
+const marksKey = () => `${storageKey()}:marks`;
+
+function keptMarks(step, kind) {
+  try {
+    const kept = JSON.parse(browserStorage.get(marksKey()) || "null");
+    if (kept && kept.index === step.index && kept.kind === kind && Array.isArray(kept.selected)) {
+      return kept.selected.filter((index) => Number.isInteger(index));
+    }
+  } catch {
+    // Unreadable: nothing to restore.
+  }
+  return [];
+}
+
+function keepMarks(step, kind, selected) {
+  browserStorage.set(marksKey(), JSON.stringify({ index: step.index, kind, selected }));
+}
+
 async function markPoints(step, stale, kind) {
   const robot = step.robot;
   const count = $(`${kind}-count`);
   const button = $(`${kind}-submit`);
+  const empty = $(`${kind}-empty`);
+  const back = $(`${kind}-empty-back`);
+  const confirm = $(`${kind}-empty-confirm`);
+  const canvas = $(`${kind}-canvas`);
   // The board before (the previous probe's, the previous robot's) is not submitted again
   // as this one while this one comes, or when it could not be fetched.
   button.onclick = null;
+  confirm.onclick = null;
   count.textContent = "";
+  const closeConfirm = () => {
+    empty.hidden = true;
+    button.hidden = false;
+  };
+  closeConfirm();
   const [demos, queries] = await Promise.all([
     demonstrations(robot, kind === "probe"),
     api.get(`/api/robots/${robot}/queries`),
@@ -562,29 +628,18 @@ async function markPoints(step, stale, kind) {
   const describe = (selection) => {
     count.textContent = `${selection.length} of ${queries.points.length} points selected.`;
   };
-  let confirmEmpty = false;
-  const board = new EstimateBoard(
-    $(`${kind}-canvas`),
-    demos.robot,
-    demos.demos,
-    queries.points,
-    (selection) => {
-      confirmEmpty = false;
-      describe(selection);
-    },
-  );
+  const board = new EstimateBoard(canvas, demos.robot, demos.demos, queries.points, (selection) => {
+    if (!empty.hidden) closeConfirm();
+    keepMarks(step, kind, selection);
+    describe(selection);
+  });
   active = board;
-  describe([]);
-  onPress(button, () =>
+  board.restore(keptMarks(step, kind));
+  describe(board.selection());
+
+  const send = (selected) =>
     guard(
       async () => {
-        const selected = board.selection();
-        if (!selected.length && !confirmEmpty) {
-          confirmEmpty = true;
-          count.textContent =
-            "You have not selected any point. Press the button again to submit an empty estimate.";
-          return;
-        }
         // A probe's answer comes once the next demonstration is planned (or has fallen back).
         if (kind === "probe") count.textContent = "Preparing the next demonstration…";
         let result;
@@ -594,11 +649,32 @@ async function markPoints(step, stale, kind) {
           if (!stale()) describe(selected);
           throw error;
         }
+        browserStorage.remove(marksKey());
         render(result.step);
       },
-      { button },
-    ),
-  );
+      { button: selected.length ? button : confirm },
+    );
+
+  // An empty answer is a choice of its own: the focus goes to the way back, so a second
+  // Space or Enter (or click where the button was) does not submit it.
+  onPress(button, () => {
+    const selected = board.selection();
+    if (selected.length) {
+      send(selected);
+      return;
+    }
+    hideError();
+    button.hidden = true;
+    empty.hidden = false;
+    back.focus();
+  });
+  onPress(back, () => {
+    closeConfirm();
+    canvas.focus();
+  });
+  onPress(confirm, () => {
+    if (!board.selection().length) send([]);
+  });
 }
 
 const OBJECT_POINTS = 1.5;
@@ -751,8 +827,47 @@ async function done() {
     tick();
   }
   if (entry.source === "prolific" && result.completion_url) {
-    $("prolific-link").href = result.completion_url;
+    backToProlific(result.completion_url, $("prolific-link"), $("prolific-countdown"));
     $("prolific-line").hidden = false;
+  }
+}
+
+const PROLIFIC_SECONDS = 5;
+// The countdown running (one at a time: the step shown again starts it afresh).
+let prolificTimer = null;
+
+// Prolific's completion URL: the page goes there by itself after a visible countdown, and
+// the link stays for a browser that blocks the redirect.
+function backToProlific(url, link, countdown) {
+  link.href = url;
+  clearTimeout(prolificTimer);
+  let seconds = PROLIFIC_SECONDS;
+  const tick = () => {
+    if (seconds <= 0) {
+      countdown.textContent = "Returning to Prolific…";
+      window.location.assign(url);
+      return;
+    }
+    countdown.textContent = `Returning to Prolific in ${seconds} s.`;
+    seconds -= 1;
+    prolificTimer = setTimeout(tick, 1000);
+  };
+  tick();
+}
+
+// Screened out (the comprehension check failed as often as it is offered): the study ends
+// here, with the study's screen-out code for Prolific when it has one.
+function screenedOut(info) {
+  show("screened-out");
+  settleFocus();
+  root.dataset.screenedOut = "1";
+  const hasCode = Boolean(info && info.code);
+  $("screened-code-line").hidden = !hasCode;
+  if (hasCode) $("screened-code").textContent = info.code;
+  if (entry.source === "prolific" && info && info.url) {
+    $("screened-return").hidden = true;
+    backToProlific(info.url, $("screened-prolific-link"), $("screened-countdown"));
+    $("screened-prolific-line").hidden = false;
   }
 }
 

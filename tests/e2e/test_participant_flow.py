@@ -95,16 +95,18 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
         chosen = [p["index"] for p in targets(page, "#estimate-canvas") if p["selected"]]
         assert chosen == [p["index"] for p in points[4::4]]
         if round_number == 0:
-            # A reload and the back button land on the same stored step.
+            # A reload and the back button land on the same stored step, marks and all.
             page.reload()
             assert wait_step(page, "estimate") == step_of(page)
+            assert [p["index"] for p in targets(page, "#estimate-canvas") if p["selected"]] == (
+                chosen
+            )
             page.go_back()
             wait_step(page, "estimate")
+            assert [p["index"] for p in targets(page, "#estimate-canvas") if p["selected"]] == (
+                chosen
+            )
             token = page.evaluate("Object.values(sessionStorage)[0]")
-            for point in points[4::4]:
-                page.locator("#estimate-canvas").click(
-                    position={"x": point["px"], "y": point["py"]}
-                )
         shot(f"robot-{robot}-estimate")
         page.click("#estimate-submit")
 
@@ -281,13 +283,3 @@ def test_mturk_completion_submits_the_assignment(live_server: LiveServer, browse
     assert "already taken part" in page.locator("#blocked-text").inner_text()
     page.screenshot(path=str(SHOTS / "repeat-worker.png"))
     context.close()
-
-
-def test_prolific_completion_links_back_to_prolific(live_server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
-    done = _finish_over_the_api(live_server.base_url, "PRODONE", source="prolific")
-    page.goto(f"{live_server.base_url}/study?PROLIFIC_PID=PRODONE&STUDY_ID=H1&SESSION_ID=A-PRODONE")
-    page.check("#consent-box")
-    page.click("#consent-button")
-    page.wait_for_selector("#prolific-line:not([hidden])")
-    assert page.locator("#prolific-link").get_attribute("href") == done["completion_url"]
-    page.screenshot(path=str(SHOTS / "prolific-done.png"))

@@ -17,6 +17,7 @@ from tests.e2e.walk import (
     out_of_view,
     pass_instructions,
     play_demo,
+    posts,
     step_of,
     targets,
     wait_round,
@@ -38,18 +39,6 @@ def _shots() -> None:
 
 def study_url(server: LiveServer, worker: str) -> str:
     return f"{server.base_url}/study?workerId={worker}&assignmentId=A-{worker}&hitId=H-REC"
-
-
-def posts(page: Any, fragment: str) -> list[dict[str, Any]]:
-    """The bodies of the POST requests whose URL contains ``fragment``, as they are sent."""
-    bodies: list[dict[str, Any]] = []
-
-    def seen(request: Any) -> None:
-        if request.method == "POST" and fragment in request.url:
-            bodies.append(json.loads(request.post_data or "{}"))
-
-    page.on("request", seen)
-    return bodies
 
 
 def error_in_view(page: Any) -> str:
@@ -135,6 +124,8 @@ def test_a_stale_second_tab_goes_to_the_servers_step(live_server: LiveServer, br
     mark_points(second, every=5)
     second.click("#estimate-submit")
     assert error_in_view(second) == "Go to my current step"
+    # The stale tab's Submit, which could only be refused again, is disabled.
+    assert second.locator("#estimate-submit").is_disabled()
     second.screenshot(path=str(SHOTS / "stale-tab.png"))
     second.click("#error-retry")
     wait_step(second, "collaboration")
@@ -142,6 +133,10 @@ def test_a_stale_second_tab_goes_to_the_servers_step(live_server: LiveServer, br
     assert second.locator("#error").is_hidden()
     # The refused answer was never sent again.
     assert len(estimates) == 1
+
+    # The server's step shown, the buttons are enabled again (the next robot's estimate).
+    assert second.locator("button[data-stale]").count() == 0
+    assert not second.locator("#estimate-submit").is_disabled()
     context.close()
 
 
