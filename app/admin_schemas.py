@@ -22,13 +22,15 @@ from app.participant_schemas import storable
 from app.services import debug_links
 from app.services.analysis import Unit
 from app.services.observations import Selection
-from app.services.review import MAX_BONUS
+from app.services.review import MAX_BONUS, MAX_BULK
 from app.services.simulated import Response
 from app.vocabulary import Category, Mode, Robot, StudyCondition
 
 __all__ = [
     "AnalysisQuery",
+    "BulkReviewIn",
     "Category",
+    "DeletionIn",
     "DebugLinkIn",
     "DebugLinkOut",
     "HumanModelQuery",
@@ -93,6 +95,32 @@ class ReviewIn(BaseModel):
         if value and info.data.get("decision") == "reject":
             raise ValueError("a rejected participant is paid no bonus")
         return value
+
+
+# A participant's public id as a body gives it: printable and short (as the path's).
+PublicId = Annotated[
+    str, StringConstraints(min_length=1, max_length=64, pattern=r"^[^\x00-\x1f\x7f]+$")
+]
+
+
+class BulkReviewIn(ReviewIn):
+    """The same decision on many finished participants, all or none (``dry_run``: checked
+    and weighed, nothing stored; ``send``: the batch's calls sent to the platforms once
+    the decisions are stored)."""
+
+    participant_ids: Annotated[list[PublicId], Field(min_length=1, max_length=MAX_BULK)]
+    dry_run: bool = Field(default=False, strict=True)
+    send: bool = Field(default=False, strict=True)
+
+
+class DeletionIn(BaseModel):
+    """A worker's request to have their data deleted, by the ID they took part with."""
+
+    worker_id: Annotated[
+        str,
+        StringConstraints(strip_whitespace=True, min_length=1, max_length=200),
+        AfterValidator(storable),
+    ]
 
 
 class PayoutsIn(BaseModel):

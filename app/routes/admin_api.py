@@ -12,6 +12,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from app.admin_schemas import (
     AnalysisQuery,
+    BulkReviewIn,
     Category,
     DebugLinkIn,
     DebugLinkOut,
@@ -159,6 +160,67 @@ def review_participant(
         raise HTTPException(
             422, [{"loc": ["body", exc.field], "msg": exc.message, "type": "value_error"}]
         ) from None
+
+
+@router.post("/review")
+def review_many(
+    body: BulkReviewIn, admin: AdminUser, request: Request, session: SessionDep
+) -> dict[str, Any]:
+    """The same decision on many finished participants, by the single review's rules, all
+    or none: 422 naming every id that cannot take it, and nothing stored. With ``send``
+    the batch's calls go out through the payouts' machinery once every decision is
+    stored; each id's ``calls`` say how each went (a call that failed is sent again by
+    the next run)."""
+    try:
+        items = review.set_reviews(
+            session,
+            body.participant_ids,
+            body.decision,
+            body.reason,
+            body.bonus,
+            by=admin,
+            dry_run=body.dry_run,
+        )
+    except review.ReviewRefused as exc:
+        raise HTTPException(
+            422, [{"loc": ["body", exc.field], "msg": exc.message, "type": "value_error"}]
+        ) from None
+    except review.BulkRefused as exc:
+        raise HTTPException(
+            422,
+            [
+                {
+                    "loc": ["body", "participant_ids", index],
+                    "msg": why,
+                    "type": "unknown_participant" if why == "unknown participant" else "review",
+                    "input": public_id,
+                }
+                for index, public_id, why in exc.problems
+            ],
+        ) from None
+    platforms = request.app.state.platforms
+    rule = review.study_bonus_rule(session)
+    results = [item.result for item in items]
+    answer: dict[str, Any] = {
+        "results": results,
+        "totals": review.bulk_totals(items, rule),
+        "dry_run": body.dry_run,
+        "sent": False,
+    }
+    if body.dry_run:
+        return answer
+    batch = [item.participant_id for item in items]
+    if body.send:
+        calls = payouts.send(session, platforms, only=batch)["calls"]
+        answer["sent"] = True
+    else:
+        calls = payouts.summary(payouts.plan(session, platforms, only=batch))["calls"]
+    by_id: dict[str, list[dict[str, Any]]] = {}
+    for call in calls:
+        by_id.setdefault(call["participant_id"], []).append(call)
+    for result in results:
+        result["calls"] = by_id.get(result["id"], [])
+    return answer
 
 
 @router.get("/payouts")

@@ -35,7 +35,7 @@ sandbox on, live MTurk participants wait).
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable
 from contextlib import suppress
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime, timedelta
@@ -164,13 +164,14 @@ class _Item:
     token: str
 
 
-def _items(session: Session, platforms: Platforms, now: datetime) -> list[_Item]:
+def _items(
+    session: Session, platforms: Platforms, now: datetime, only: Collection[int] | None = None
+) -> list[_Item]:
     rule = study_bonus_rule(session)
-    rows = session.execute(
-        select(Participant, Review)
-        .join(Review, Review.participant_id == Participant.id)
-        .order_by(Participant.id)
-    ).all()
+    query = select(Participant, Review).join(Review, Review.participant_id == Participant.id)
+    if only is not None:
+        query = query.where(Participant.id.in_(list(only)))
+    rows = session.execute(query.order_by(Participant.id)).all()
     calls: dict[tuple[int, str], list[PayoutCall]] = {}
     ids = [p.id for p, _r in rows]
     for chunk in (ids[i : i + 500] for i in range(0, len(ids), 500)):
@@ -244,9 +245,15 @@ def _sent_note(call: PayoutCall) -> str:
     return f"sent {when}{extra}"
 
 
-def plan(session: Session, platforms: Platforms, now: datetime | None = None) -> list[Planned]:
-    """What a run would do, without sending or storing anything."""
-    return [item.planned for item in _items(session, platforms, now or datetime.now(UTC))]
+def plan(
+    session: Session,
+    platforms: Platforms,
+    now: datetime | None = None,
+    only: Collection[int] | None = None,
+) -> list[Planned]:
+    """What a run would do, without sending or storing anything (``only``: for these
+    participants, by internal id)."""
+    return [item.planned for item in _items(session, platforms, now or datetime.now(UTC), only)]
 
 
 # -- sending ---------------------------------------------------------------------------------
@@ -420,15 +427,17 @@ def send(
     *,
     repay_unconfirmed: bool = False,
     now: datetime | None = None,
+    only: Collection[int] | None = None,
 ) -> dict[str, Any]:
     """Send every call not yet sent that no other run is sending (see the module's
-    docstring); the plan with each call's outcome, and counts."""
+    docstring); the plan with each call's outcome, and counts. ``only``: the calls of
+    these participants (by internal id), as a bulk review sends its batch's."""
 
     def clock() -> datetime:
         return now or datetime.now(UTC)
 
     owner = leases.new_owner()
-    items = _items(session, platforms, clock())
+    items = _items(session, platforms, clock(), only)
     decided: dict[str, bool] = {}
     results: list[Planned] = []
     for item in items:

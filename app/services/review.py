@@ -51,6 +51,10 @@ class BonusRule:
     currency: str
     max: Decimal
     reason: str
+    # The base reward of an approved participant (the HIT's or the study's reward, which
+    # the platform pays on approval): the study config's ``bonus.reward``, 0 if absent.
+    # Only the bulk review's total shows it; nothing here sends it.
+    reward: Decimal = Decimal(0)
 
     def cents(self, reward: float | None) -> int:
         """The rule's bonus for a total game reward, in cents."""
@@ -65,6 +69,7 @@ class BonusRule:
             "currency": self.currency,
             "max": float(self.max),
             "reason": self.reason,
+            "reward": float(self.reward),
         }
 
 
@@ -88,6 +93,7 @@ def bonus_rule(config: Mapping[str, Any] | None) -> BonusRule:
         currency=str(block.get("currency", "USD")),
         max=max(ceiling, Decimal(0)),
         reason=str(block.get("reason") or DEFAULT_BONUS_REASON),
+        reward=max(Decimal(str(block.get("reward", 0))), Decimal(0)),
     )
 
 
@@ -154,6 +160,120 @@ def review_of(session: Session, public_id: str) -> dict[str, Any]:
     return result
 
 
+def check_values(decision: str, reason: str | None, bonus: Decimal | None, rule: BonusRule) -> None:
+    """Refuse a decision's values (:class:`ReviewRefused`) before anything is looked up."""
+    if decision not in DECISIONS:
+        raise ReviewRefused("decision", "must be approve or reject")
+    if decision == "reject" and not (reason and reason.strip()):
+        raise ReviewRefused("reason", "a rejection needs a reason (the worker is shown it)")
+    if decision == "reject" and bonus is not None and bonus != 0:
+        raise ReviewRefused("bonus", "a rejected participant is paid no bonus")
+    if bonus is not None and (bonus < 0 or bonus > rule.max):
+        raise ReviewRefused(
+            "bonus", f"must be from 0 to {rule.max:.2f} (the study config's bonus.max)"
+        )
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    """What a decision on one participant stores: the bonus in cents and whether the rule
+    gave it; ``unchanged``: the stored review is this decision already."""
+
+    review: Review | None
+    cents: int
+    from_rule: bool
+    unchanged: bool
+
+
+def _weigh(
+    session: Session,
+    participant: Participant,
+    decision: str,
+    reason: str | None,
+    bonus: Decimal | None,
+    rule: BonusRule,
+    repeat_ok: bool,
+) -> _Outcome:
+    """The decision's bonus on ``participant``, or :class:`ReviewConflict` (not finished,
+    or a different decision already sent). ``repeat_ok``: the very decision already sent
+    is no conflict but ``unchanged`` (a bulk review sent again)."""
+    if participant.status != "completed":
+        raise ReviewConflict(
+            f"The participant has not finished the study (status {participant.status}); "
+            "only finished participants are reviewed."
+        )
+    if decision == "reject":
+        cents, from_rule = 0, bonus is None
+    elif bonus is None:
+        reward = quality.assess(session, [participant])[participant.id].reward
+        cents, from_rule = rule.cents(reward), True
+    else:
+        cents, from_rule = to_cents(bonus), False
+    review = session.scalars(select(Review).where(Review.participant_id == participant.id)).first()
+    stripped = reason.strip() if reason else None
+    same = (
+        review is not None
+        and (review.decision, review.reason, review.bonus_cents) == (decision, stripped, cents)
+        and bool(review.bonus_from_rule) == from_rule
+    )
+    call = binding_call(session, participant.id)
+    if call is not None and not (repeat_ok and same):
+        when = call.sent_at or call.attempted_at or call.created_at
+        raise ReviewConflict(
+            f"The decision was already sent to {call.platform} ({call.action}, "
+            f"{call.status}, {when.isoformat()}); it can no longer change."
+        )
+    return _Outcome(review, cents, from_rule, unchanged=same and repeat_ok)
+
+
+def _record(
+    session: Session,
+    participant: Participant,
+    decision: str,
+    reason: str | None,
+    outcome: _Outcome,
+    by: str,
+) -> Review:
+    """Store the decision weighed by :func:`_weigh`, in the caller's write transaction."""
+    review = outcome.review
+    previous = None if review is None else review.decision
+    if review is None:
+        review = Review(participant_id=participant.id)
+        session.add(review)
+    review.decision = decision
+    review.reason = reason.strip() if reason else None
+    review.bonus_cents = outcome.cents
+    review.bonus_from_rule = outcome.from_rule
+    review.reviewed_by = by
+    review.reviewed_at = datetime.now(UTC)
+    # Calls of an earlier decision that the platform refused are dropped: the new
+    # decision gets calls of its own.
+    for failed in session.scalars(
+        select(PayoutCall).where(
+            PayoutCall.participant_id == participant.id,
+            PayoutCall.action.in_(DECISION_ACTIONS),
+            PayoutCall.status == "failed",
+        )
+    ):
+        failed.status = "cancelled"
+    session.add(
+        Event(
+            participant_id=participant.id,
+            kind="reviewed",
+            data={
+                "decision": decision,
+                "reason": review.reason,
+                "bonus": amount_text(outcome.cents),
+                "bonus_from_rule": outcome.from_rule,
+                "by": by,
+                "previous": previous,
+            },
+        )
+    )
+    session.flush()
+    return review
+
+
 def set_review(
     session: Session,
     public_id: str,
@@ -165,76 +285,154 @@ def set_review(
     """Record (or change) the decision on a finished participant. ``bonus`` ``None``: the
     study config's rule. Raises :class:`ReviewConflict` (not finished, already sent),
     :class:`ReviewRefused` (a value out of bounds) or :class:`NotFound`."""
-    if decision not in DECISIONS:
-        raise ReviewRefused("decision", "must be approve or reject")
-    if decision == "reject" and not (reason and reason.strip()):
-        raise ReviewRefused("reason", "a rejection needs a reason (the worker is shown it)")
-    if decision == "reject" and bonus is not None and bonus != 0:
-        raise ReviewRefused("bonus", "a rejected participant is paid no bonus")
     rule = study_bonus_rule(session)
-    if bonus is not None and (bonus < 0 or bonus > rule.max):
-        raise ReviewRefused(
-            "bonus", f"must be from 0 to {rule.max:.2f} (the study config's bonus.max)"
-        )
+    check_values(decision, reason, bonus, rule)
     with write_transaction(session):
         participant = _participant(session, public_id, lock=True)
-        if participant.status != "completed":
-            raise ReviewConflict(
-                f"The participant has not finished the study (status {participant.status}); "
-                "only finished participants are reviewed."
-            )
-        call = binding_call(session, participant.id)
-        if call is not None:
-            when = call.sent_at or call.attempted_at or call.created_at
-            raise ReviewConflict(
-                f"The decision was already sent to {call.platform} ({call.action}, "
-                f"{call.status}, {when.isoformat()}); it can no longer change."
-            )
-        if decision == "reject":
-            cents, from_rule = 0, bonus is None
-        elif bonus is None:
-            reward = quality.assess(session, [participant])[participant.id].reward
-            cents, from_rule = rule.cents(reward), True
-        else:
-            cents, from_rule = to_cents(bonus), False
-        review = session.scalars(
-            select(Review).where(Review.participant_id == participant.id)
-        ).first()
-        previous = None if review is None else review.decision
-        if review is None:
-            review = Review(participant_id=participant.id)
-            session.add(review)
-        review.decision = decision
-        review.reason = reason.strip() if reason else None
-        review.bonus_cents = cents
-        review.bonus_from_rule = from_rule
-        review.reviewed_by = by
-        review.reviewed_at = datetime.now(UTC)
-        # Calls of an earlier decision that the platform refused are dropped: the new
-        # decision gets calls of its own.
-        for failed in session.scalars(
-            select(PayoutCall).where(
-                PayoutCall.participant_id == participant.id,
-                PayoutCall.action.in_(DECISION_ACTIONS),
-                PayoutCall.status == "failed",
-            )
+        outcome = _weigh(session, participant, decision, reason, bonus, rule, repeat_ok=False)
+        stored = _record(session, participant, decision, reason, outcome, by)
+        result = review_dict(stored, rule, None)
+    result["id"] = public_id
+    return result
+
+
+# -- many at once ----------------------------------------------------------------------------
+
+# The most participants one bulk review takes (the participants list shows 200 a page).
+MAX_BULK = 1000
+
+
+class BulkRefused(Exception):
+    """Some of a bulk review's participants cannot take the decision: none is stored.
+    ``problems``: (position in the list, public id, why), in the list's order."""
+
+    def __init__(self, problems: list[tuple[int, str, str]]) -> None:
+        super().__init__("; ".join(f"{pid}: {why}" for _i, pid, why in problems))
+        self.problems = problems
+
+
+@dataclass(frozen=True)
+class BulkItem:
+    """One participant of a bulk review: its internal id (for the payouts of the batch)
+    and what the review answers for it."""
+
+    participant_id: int
+    result: dict[str, Any]
+
+
+def _duplicates(public_ids: list[str]) -> list[tuple[int, str, str]]:
+    seen: set[str] = set()
+    problems = []
+    for index, public_id in enumerate(public_ids):
+        if public_id in seen:
+            problems.append((index, public_id, "listed more than once"))
+        seen.add(public_id)
+    return problems
+
+
+def set_reviews(
+    session: Session,
+    public_ids: list[str],
+    decision: str,
+    reason: str | None,
+    bonus: Decimal | None,
+    by: str = "admin",
+    *,
+    dry_run: bool = False,
+) -> list[BulkItem]:
+    """The same decision on every participant listed, each by the rules of
+    :func:`set_review`, all or none: one that cannot take it (unknown, not finished, a
+    different decision already sent) raises :class:`BulkRefused` naming every such one,
+    and nothing is stored. The very decision already sent to a participant is
+    ``unchanged`` (a bulk review repeated changes nothing). ``dry_run``: checked and
+    weighed the same way, nothing stored (what the confirmation shows)."""
+    rule = study_bonus_rule(session)
+    check_values(decision, reason, bonus, rule)
+    if problems := _duplicates(public_ids):
+        raise BulkRefused(problems)
+    if dry_run:
+        # Read only; a decision stored meanwhile is weighed again when the real one comes.
+        return _bulk(session, public_ids, decision, reason, bonus, rule, by, store=False)
+    with write_transaction(session):
+        return _bulk(session, public_ids, decision, reason, bonus, rule, by, store=True)
+
+
+def _bulk(
+    session: Session,
+    public_ids: list[str],
+    decision: str,
+    reason: str | None,
+    bonus: Decimal | None,
+    rule: BonusRule,
+    by: str,
+    *,
+    store: bool,
+) -> list[BulkItem]:
+    found: dict[str, Participant] = {}
+    for chunk in (public_ids[i : i + 500] for i in range(0, len(public_ids), 500)):
+        query = select(Participant).where(Participant.public_id.in_(chunk))
+        # Locked in id order (as a payout run locks each one to claim its call).
+        for p in session.scalars(
+            (query.with_for_update() if store else query).order_by(Participant.id)
         ):
-            failed.status = "cancelled"
-        session.add(
-            Event(
-                participant_id=participant.id,
-                kind="reviewed",
-                data={
+            found[p.public_id] = p
+    reward_cents = to_cents(rule.reward)
+    problems: list[tuple[int, str, str]] = []
+    items: list[BulkItem] = []
+    for index, public_id in enumerate(public_ids):
+        participant = found.get(public_id)
+        if participant is None:
+            problems.append((index, public_id, "unknown participant"))
+            continue
+        try:
+            outcome = _weigh(session, participant, decision, reason, bonus, rule, repeat_ok=True)
+        except ReviewConflict as exc:
+            problems.append((index, public_id, str(exc)))
+            continue
+        if problems:
+            continue  # nothing is stored: the others are only checked
+        locked = binding_call(session, participant.id) is not None
+        if store and not outcome.unchanged:
+            _record(session, participant, decision, reason, outcome, by)
+        # What the decision still pays (nothing once it was sent, or for a rejection).
+        due = 0 if (locked or decision == "reject") else reward_cents + outcome.cents
+        items.append(
+            BulkItem(
+                participant.id,
+                {
+                    "id": public_id,
+                    "worker_id": participant.worker_id,
+                    "source": participant.source,
+                    "mode": participant.mode,
+                    "state": "unchanged" if outcome.unchanged else "recorded",
                     "decision": decision,
-                    "reason": review.reason,
-                    "bonus": amount_text(cents),
-                    "bonus_from_rule": from_rule,
-                    "by": by,
-                    "previous": previous,
+                    "bonus": amount_text(outcome.cents),
+                    "bonus_cents": outcome.cents,
+                    "bonus_from_rule": outcome.from_rule,
+                    "reward": amount_text(reward_cents if decision == "approve" else 0),
+                    "due": amount_text(due),
+                    "due_cents": due,
+                    "locked": locked,
                 },
             )
         )
-        session.flush()
-        result = review_dict(review, rule, None)
-    result["id"] = public_id
-    return result
+    if problems:
+        # Raised inside the write transaction: it rolls back, and nothing is stored.
+        raise BulkRefused(problems)
+    return items
+
+
+def bulk_totals(items: list[BulkItem], rule: BonusRule) -> dict[str, Any]:
+    """What a bulk review pays in all: rewards, bonuses, and their sum, of the decisions
+    not yet sent."""
+    rows = [i.result for i in items if i.result["due_cents"] > 0]
+    reward = sum(to_cents(Decimal(r["reward"])) for r in rows)
+    bonus = sum(r["bonus_cents"] for r in rows)
+    return {
+        "participants": len(items),
+        "to_pay": len(rows),
+        "reward": amount_text(reward),
+        "bonus": amount_text(bonus),
+        "total": amount_text(reward + bonus),
+        "currency": rule.currency,
+    }

@@ -161,7 +161,7 @@ def _verify(data: Any, path: Path) -> None:
     bonus = data.get("bonus", {})
     if not isinstance(bonus, dict):
         fail("bonus must be an object")
-    for key in ("per_point", "max"):
+    for key in ("per_point", "max", "reward"):
         value = bonus.get(key, 0)
         if key == "max" and value is None:
             continue
