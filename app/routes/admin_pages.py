@@ -287,6 +287,8 @@ def participants(
         categories=CATEGORIES,
         conditions=conditions,
         modes=MODES,
+        rule=review.study_bonus_rule(session).to_dict(),
+        max_bulk=review.MAX_BULK,
     )
 
 
