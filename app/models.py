@@ -312,6 +312,9 @@ class PayoutCall(Base):
     # The run sending the call now, and until when it may (both empty: nobody is).
     lease_owner: Mapped[str | None] = mapped_column(String(64), nullable=True)
     lease_expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    # The deletion that removed the call's participant: the call stays, as a record of
+    # money sent, with the participant's identifiers taken out of it.
+    deletion_id: Mapped[int | None] = mapped_column(ForeignKey("deletion.id"), nullable=True)
 
 
 class Probe(Base):
@@ -362,3 +365,30 @@ class PlannedDemo(Base):
     attempts: Mapped[int] = mapped_column(Integer, default=1)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     planned_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+
+class Deletion(Base):
+    """A participant deleted at their request (the consent promises it): when, a keyed
+    hash of the worker ID (HMAC-SHA256 under the server's secret key), so that the same
+    worker arriving again is still refused, what kind of run it was, and how many rows
+    went. Nothing in it names the worker; their payout calls point here
+    (``payout_call.deletion_id``)."""
+
+    __tablename__ = "deletion"
+    __table_args__ = (Index("ix_deletion_worker", "mode", "worker_hash"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    deleted_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    worker_hash: Mapped[str] = mapped_column(String(64))
+    mode: Mapped[str] = mapped_column(String(16))
+    source: Mapped[str] = mapped_column(String(16))
+    # The study the run belonged to (the HIT, or Prolific's study), and its condition.
+    hit_id: Mapped[str] = mapped_column(String(200), default="")
+    condition: Mapped[str] = mapped_column(String(16))
+    status: Mapped[str] = mapped_column(String(16))  # the run's status when it was deleted
+    # How the request named the run: "participant" (its id) or "worker_id".
+    requested_by: Mapped[str] = mapped_column(String(16))
+    deleted_by: Mapped[str] = mapped_column(String(16), default="")  # token | session
+    rows_removed: Mapped[int] = mapped_column(Integer)
+    # Rows removed per table, and the payout calls kept without identifiers.
+    rows: Mapped[dict[str, Any]] = mapped_column(JSON)

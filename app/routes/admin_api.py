@@ -16,6 +16,7 @@ from app.admin_schemas import (
     Category,
     DebugLinkIn,
     DebugLinkOut,
+    DeletionIn,
     HumanModelQuery,
     ParticipantSort,
     PayoutsIn,
@@ -37,6 +38,7 @@ from app.deps import (
 from app.services import (
     dashboard,
     debug_links,
+    deletion,
     exports,
     figures,
     observations,
@@ -160,6 +162,44 @@ def review_participant(
         raise HTTPException(
             422, [{"loc": ["body", exc.field], "msg": exc.message, "type": "value_error"}]
         ) from None
+
+
+@router.delete("/participants/{participant_id}")
+def delete_participant(
+    participant_id: KnownParticipant, admin: AdminUser, session: SessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    """Delete the participant's rows at their request (docs/admin.md, "Deletion on
+    request"); the audit row keeps when and a keyed hash of the worker ID. 409 while one
+    of their payout calls is being sent."""
+    try:
+        removed = deletion.delete_participant(session, participant_id, settings.secret_key, admin)
+    except deletion.DeletionConflict as exc:
+        raise HTTPException(409, str(exc)) from None
+    return {"deleted": [removed]}
+
+
+@router.post("/deletions")
+def delete_worker(
+    body: DeletionIn, admin: AdminUser, session: SessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    """Delete every run of the worker ID (compared casefolded); 404 naming it when no
+    participant took part with it, and nothing is deleted."""
+    try:
+        removed = deletion.delete_worker(session, body.worker_id, settings.secret_key, admin)
+    except deletion.UnknownWorker:
+        raise HTTPException(
+            404, f"no participant took part with worker ID {body.worker_id!r}"
+        ) from None
+    except deletion.DeletionConflict as exc:
+        raise HTTPException(409, str(exc)) from None
+    return {"deleted": removed}
+
+
+@router.get("/deletions")
+def deletions(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
+    """The deletions' audit, latest first (when, the run's mode, source, condition and
+    status, and how many rows went; never a worker ID)."""
+    return deletion.recent(session)
 
 
 @router.post("/review")

@@ -37,13 +37,13 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.db import connection_write_transaction, database_key
-from app.models import Event, Participant, Study, utcnow
+from app.models import Deletion, Event, Participant, Study, utcnow
 from app.prepared import Prepared
 from app.services.debug_links import debug_token_expiry
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.participant_state import COLUMNS, ParticipantState
 from app.services.stimuli import get_view
-from app.services.tokens import derive_token, hash_token
+from app.services.tokens import deleted_worker_hash, derive_token, hash_token
 from app.vocabulary import ADAPTIVE, CONDITIONS, DRAWN, STUDY_ID
 
 _random = secrets.SystemRandom()
@@ -55,6 +55,12 @@ class RecruitmentClosed(Exception):
 
 class RepeatWorker(Exception):
     """The worker already has a run under another assignment (in this mode)."""
+
+
+REPEAT_MESSAGE = (
+    "You have already taken part in this study under another assignment; "
+    "each worker can take part only once."
+)
 
 
 class ModeNotAllowed(Exception):
@@ -349,6 +355,14 @@ class Found:
     token_hash: str
 
 
+def was_deleted(db: Connection, mode: str, worker_id: str, secret_key: str) -> bool:
+    """Whether a run of this worker in this mode was deleted at their request
+    (app/services/deletion.py): the audit keeps a keyed hash of the worker ID."""
+    hashed = deleted_worker_hash(secret_key, worker_id)
+    query = select(Deletion.id).where(Deletion.mode == mode, Deletion.worker_hash == hashed)
+    return db.execute(query.limit(1)).first() is not None
+
+
 def find_participant(db: Connection, mode: str, worker_id: str) -> Found | None:
     row = _FIND.first(db, {"mode": mode, "worker_key": worker_key(worker_id)})
     if row is None:
@@ -359,10 +373,7 @@ def find_participant(db: Connection, mode: str, worker_id: str) -> Found | None:
 
 def _resume(db: Connection, existing: Found, arrival: Arrival, secret_key: str) -> ParticipantState:
     if existing.assignment_id != arrival.assignment_id:
-        raise RepeatWorker(
-            "You have already taken part in this study under another assignment; "
-            "each worker can take part only once."
-        )
+        raise RepeatWorker(REPEAT_MESSAGE)
     participant = existing.participant
     token_hash = hash_token(derive_token(secret_key, participant.public_id))
     if existing.token_hash != token_hash:
@@ -456,6 +467,9 @@ def _insert(
         mark_abandoned(db, now, abandon_after)
     if find_participant(db, arrival.mode, arrival.worker_id) is not None:
         return False
+    if was_deleted(db, arrival.mode, arrival.worker_id, secret_key):
+        # The worker took part and had their data deleted: still one run per worker.
+        raise RepeatWorker(REPEAT_MESSAGE)
     if arrival.mode != "debug" and not study.recruitment_open:
         raise RecruitmentClosed()
     counts = condition_counts(db, now, active_cutoff, arrival.mode, reservation, conditions)

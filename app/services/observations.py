@@ -223,6 +223,12 @@ def _load_answers(
     return out
 
 
+def forget(public_id: str) -> None:
+    """Drop a participant's cached answers (they were deleted)."""
+    with _answers_lock:
+        _answers_cache.pop(public_id, None)
+
+
 def answers_of(
     session: Session, people: Sequence[Any], truth: Mapping[int, Mapping[str, RobotStimuli]]
 ) -> dict[int, dict[str, RobotAnswers]]:

@@ -5,6 +5,10 @@ unguessable without the server's secret key, and derivable again from the partic
 public id, so a resume (same worker, assignment and mode) gets the very same token and
 the participant's other open tabs keep working. Only the token's sha256 is stored
 (``participant.token_hash``), so the database alone does not give a session away.
+
+A deleted worker is remembered by ``HMAC-SHA256(secret_key, "calib-deleted-worker:" +
+worker ID casefolded)`` (:func:`deleted_worker_hash`), in hex: the same worker arriving
+again is recognised, and the database alone does not name them.
 """
 
 from __future__ import annotations
@@ -23,3 +27,9 @@ def derive_token(secret_key: str, public_id: str) -> str:
 
 def hash_token(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
+
+
+def deleted_worker_hash(secret_key: str, worker_id: str) -> str:
+    """The keyed hash a deletion keeps of a worker ID, casefolded as workers are compared."""
+    message = f"calib-deleted-worker:{worker_id.casefold()}".encode()
+    return hmac.new(secret_key.encode(), message, hashlib.sha256).hexdigest()
