@@ -22,7 +22,17 @@ from app.deps import (
     SettingsDep,
 )
 from app.services import analysis as analysis_service
-from app.services import auth, dashboard, exports, observations, payouts, pilot, quality, review
+from app.services import (
+    auth,
+    dashboard,
+    deletion,
+    exports,
+    observations,
+    payouts,
+    pilot,
+    quality,
+    review,
+)
 from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.services.stimuli import get_bundle
@@ -289,6 +299,8 @@ def participants(
         modes=MODES,
         rule=review.study_bonus_rule(session).to_dict(),
         max_bulk=review.MAX_BULK,
+        deletions=deletion.recent(session, limit=0),
+        deleted=request.query_params.get("deleted"),
     )
 
 

@@ -104,3 +104,42 @@ def test_select_all_matching_confirm_the_total_and_approve(server: LiveServer, p
         other_review = client.get(f"/api/admin/participants/{other['items'][0]['id']}").json()
         assert other_review["review"]["decision"] is None
     assert page.js_errors == []
+
+
+def test_the_delete_button_asks_first_then_deletes(server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
+    tag = f"DEL{uuid.uuid4().hex[:6].upper()}"
+    doomed, spared = seed(server, [f"{tag}-GONE", f"{tag}-STAYS"])
+    login(page, server)
+    page.goto(f"{server.base_url}/admin/participants/{doomed}")
+    dialog = page.locator("#delete-confirm")
+    page.click("#delete-participant")
+    expect(dialog).to_be_visible()
+    expect(dialog).to_contain_text(f"{tag}-GONE")
+    page.screenshot(path=str(ARTIFACTS / "admin-delete-confirm.png"), full_page=True)
+    with api(server) as client:
+        # Cancelled: nothing is deleted.
+        page.click("#delete-cancel")
+        expect(dialog).to_be_hidden()
+        assert client.get(f"/api/admin/participants/{doomed}").status_code == 200
+
+        page.click("#delete-participant")
+        page.click("#delete-yes")
+        page.wait_for_url(f"{server.base_url}/admin/participants?deleted={doomed}")
+        expect(page.locator("#deleted-notice")).to_contain_text(doomed)
+        assert client.get(f"/api/admin/participants/{doomed}").status_code == 404
+        assert client.get(f"/api/admin/participants/{spared}").status_code == 200
+        assert client.get("/api/admin/deletions").json()["total"] == 1
+
+        # By worker ID: an unknown one is named, and nothing goes; then the real one.
+        page.fill("#deletion-form input[name=worker_id]", "NOBODY-AT-ALL")
+        page.click("#deletion-submit")
+        page.click("#deletion-yes")
+        expect(page.locator("#deletion-error")).to_contain_text("NOBODY-AT-ALL")
+        page.fill("#deletion-form input[name=worker_id]", f"{tag}-stays".lower())
+        page.click("#deletion-submit")
+        expect(page.locator("#deletion-confirm")).to_be_visible()
+        page.click("#deletion-yes")
+        expect(page.locator("#deletion-done")).to_contain_text("Deleted 1 run")
+        assert client.get(f"/api/admin/participants/{spared}").status_code == 404
+        assert client.get("/api/admin/deletions").json()["total"] == 2
+    assert [e for e in page.js_errors if "404" not in e] == []
