@@ -247,17 +247,12 @@ def review_many(
         "dry_run": body.dry_run,
         "sent": False,
     }
-    if body.dry_run:
-        return answer
-    batch = [item.participant_id for item in items]
-    if body.send:
-        calls = payouts.send(session, platforms, only=batch)["calls"]
-        answer["sent"] = True
-    else:
-        calls = payouts.summary(payouts.plan(session, platforms, only=batch))["calls"]
-    by_id: dict[str, list[dict[str, Any]]] = {}
-    for call in calls:
-        by_id.setdefault(call["participant_id"], []).append(call)
+    by_id = {}
+    if not body.dry_run:
+        by_id = payouts.batch_calls(
+            session, platforms, [item.participant_id for item in items], send_now=body.send
+        )
+        answer["sent"] = body.send
     for result in results:
         result["calls"] = by_id.get(result["id"], [])
     return answer

@@ -505,6 +505,21 @@ def send(
     return summary(results)
 
 
+def batch_calls(
+    session: Session, platforms: Platforms, participant_ids: Collection[int], *, send_now: bool
+) -> dict[str, list[dict[str, Any]]]:
+    """The calls of a batch of reviewed participants (a bulk review's) by public id: sent
+    now (``send_now``, by :func:`send`), or as a run would send them."""
+    if send_now:
+        calls = send(session, platforms, only=participant_ids)["calls"]
+    else:
+        calls = summary(plan(session, platforms, only=participant_ids))["calls"]
+    by_id: dict[str, list[dict[str, Any]]] = {}
+    for call in calls:
+        by_id.setdefault(call["participant_id"], []).append(call)
+    return by_id
+
+
 def summary(entries: Iterable[Planned]) -> dict[str, Any]:
     rows = [e.to_dict() for e in entries]
     counts: dict[str, int] = {}

@@ -109,6 +109,7 @@ def test_bulk_approval_pays_each_once(
             "currency": "USD",
         }
         assert [r["id"] for r in preview.json()["results"]] == ids
+        assert all(r["calls"] == [] for r in preview.json()["results"])
         assert stored(world) == {"reviews": 0, "calls": 0, "reviewed_events": 0}
         assert mturk.operations == [] and prolific.requests == []
 
