@@ -247,7 +247,7 @@ def review_many(
         "dry_run": body.dry_run,
         "sent": False,
     }
-    by_id = {}
+    by_id: dict[str, list[dict[str, Any]]] = {}
     if not body.dry_run:
         by_id = payouts.batch_calls(
             session, platforms, [item.participant_id for item in items], send_now=body.send

@@ -4,6 +4,7 @@ Prolific over real HTTP, sent once however often the batch is sent again."""
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from fastapi.testclient import TestClient
@@ -273,3 +274,30 @@ def test_without_send_the_batch_waits_for_the_payouts_run(
         assert out.status_code == 200 and out.json()["results"][0]["state"] == "recorded"
         detail = client.get(f"/api/admin/participants/{people[0].public_id}", headers=AUTH)
         assert detail.json()["review"]["decision"] == "reject"
+
+
+def test_two_clicks_at_once_pay_each_once(
+    world: dict[str, Any], mturk: MTurkStandIn, prolific: ProlificStandIn
+) -> None:
+    """The same batch sent twice at once, through two apps (two server workers) on one
+    database, to a slow MTurk: every approval and bonus is sent once."""
+    set_money_rule(world)
+    people = [on_mturk(world, mturk, f"WTWICE{i}") for i in range(3)]
+    ids = [p.public_id for p in people]
+    mturk.delay = 0.2
+    apps = [
+        create_app(world["settings"], platforms=platforms_of(mturk, prolific)) for _ in range(2)
+    ]
+    with TestClient(apps[0]) as first, TestClient(apps[1]) as second:
+        with ThreadPoolExecutor(2) as pool:
+            answers = list(
+                pool.map(lambda c: bulk(c, ids, decision="approve", send=True), (first, second))
+            )
+        assert [a.status_code for a in answers] == [200, 200], [a.text for a in answers]
+        # Afterwards, a run finishes whatever either click left to the other.
+        assert bulk(first, ids, decision="approve", send=True).status_code == 200
+    approvals = [b["AssignmentId"] for b in mturk.calls("ApproveAssignment")]
+    assert sorted(approvals) == sorted(p.assignment_id for p in people)
+    assert sorted(b["WorkerId"] for b in mturk.bonuses) == [f"WTWICE{i}" for i in range(3)]
+    assert set(mturk.assignments.values()) == {"Approved"}
+    assert stored(world) == {"reviews": 3, "calls": 6, "reviewed_events": 3}
