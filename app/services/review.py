@@ -193,10 +193,12 @@ def _weigh(
     bonus: Decimal | None,
     rule: BonusRule,
     repeat_ok: bool,
+    rewards: Mapping[int, float | None] | None = None,
 ) -> _Outcome:
     """The decision's bonus on ``participant``, or :class:`ReviewConflict` (not finished,
     or a different decision already sent). ``repeat_ok``: the very decision already sent
-    is no conflict but ``unchanged`` (a bulk review sent again)."""
+    is no conflict but ``unchanged`` (a bulk review sent again). ``rewards``: the game
+    rewards by participant id, if already assessed (a batch's, at once)."""
     if participant.status != "completed":
         raise ReviewConflict(
             f"The participant has not finished the study (status {participant.status}); "
@@ -205,8 +207,11 @@ def _weigh(
     if decision == "reject":
         cents, from_rule = 0, bonus is None
     elif bonus is None:
-        reward = quality.assess(session, [participant])[participant.id].reward
-        cents, from_rule = rule.cents(reward), True
+        if rewards is None or participant.id not in rewards:
+            rewards = {
+                participant.id: quality.assess(session, [participant])[participant.id].reward
+            }
+        cents, from_rule = rule.cents(rewards[participant.id]), True
     else:
         cents, from_rule = to_cents(bonus), False
     review = session.scalars(select(Review).where(Review.participant_id == participant.id)).first()
@@ -377,6 +382,11 @@ def _bulk(
         ):
             found[p.public_id] = p
     reward_cents = to_cents(rule.reward)
+    rewards: dict[int, float | None] = {}
+    if decision == "approve" and bonus is None:
+        # The rule's bonus needs each one's game reward: assessed for the batch at once.
+        finished = [p for p in found.values() if p.status == "completed"]
+        rewards = {pid: q.reward for pid, q in quality.assess(session, finished).items()}
     problems: list[tuple[int, str, str]] = []
     items: list[BulkItem] = []
     for index, public_id in enumerate(public_ids):
@@ -385,7 +395,9 @@ def _bulk(
             problems.append((index, public_id, "unknown participant"))
             continue
         try:
-            outcome = _weigh(session, participant, decision, reason, bonus, rule, repeat_ok=True)
+            outcome = _weigh(
+                session, participant, decision, reason, bonus, rule, repeat_ok=True, rewards=rewards
+            )
         except ReviewConflict as exc:
             problems.append((index, public_id, str(exc)))
             continue
