@@ -29,7 +29,7 @@ platform's answer must not be written back into a scrubbed call.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Mapping
 from datetime import UTC, datetime
 from typing import Any
 
@@ -71,6 +71,10 @@ PARTICIPANT_TABLES: tuple[type[Any], ...] = (
     Event,
 )
 REDACTED = "[deleted]"
+# An identifier shorter than this is redacted only where it is the whole text, never
+# inside one (a short ID inside "0.60" would be a digit of the amount). Platforms' IDs,
+# the only ones in payout calls, are far longer.
+MIN_INNER = 6
 
 
 class UnknownWorker(LookupError):
@@ -81,12 +85,15 @@ class DeletionConflict(Exception):
     """The deletion cannot be made now (409): a payout call of the run is being sent."""
 
 
-def _redact(value: Any, identifiers: Iterable[str]) -> Any:
+def _redact(value: Any, identifiers: Collection[str]) -> Any:
     """``value`` with every identifier replaced by ``[deleted]``, inside texts too (a
     Prolific bonus's CSV line, an MTurk error naming the assignment)."""
     if isinstance(value, str):
+        if value in identifiers:
+            return REDACTED
         for identifier in identifiers:
-            value = value.replace(identifier, REDACTED)
+            if len(identifier) >= MIN_INNER:
+                value = value.replace(identifier, REDACTED)
         return value
     if isinstance(value, Mapping):
         return {k: _redact(v, identifiers) for k, v in value.items()}

@@ -281,3 +281,21 @@ def test_a_call_being_sent_holds_the_deletion_back(client: TestClient) -> None:
         session.commit()
     out = client.delete(f"/api/admin/participants/{bot.session['participant_id']}", headers=ADMIN)
     assert out.status_code == 200, out.text
+
+
+def test_a_kept_call_loses_the_identifiers_and_keeps_the_amounts() -> None:
+    from app.services.deletion import _redact
+
+    worker, submission = "5f1e2d3c4b5a69788796a5b4", "SUB-65a1b2c3d4"
+    call = {
+        "study_id": "STUDY1",
+        "csv_bonuses": f"{worker},0.61\n",
+        "answer": [{"id": submission, "status": "APPROVED"}, 1.5, None],
+    }
+    assert _redact(call, [worker, submission, "1"]) == {
+        "study_id": "STUDY1",
+        "csv_bonuses": "[deleted],0.61\n",
+        "answer": [{"id": "[deleted]", "status": "APPROVED"}, 1.5, None],
+    }
+    # A short ID goes where it is the whole text, never from inside another.
+    assert _redact(["1", "0.61", "A1"], ["1"]) == ["[deleted]", "0.61", "A1"]
