@@ -1,30 +1,10 @@
 // The participants list's bulk review: select rows (or every participant the filter
 // matches), choose a decision, see what it pays (the server's dry run: its bonus rule,
 // its totals) in a confirmation, and only then store and send it through the admin API.
+import { adminCall as call } from "./admin-api.js";
+
 const bar = document.getElementById("bulk");
 const MAX_PER_PAGE = 200;
-
-function problem(body, status) {
-  const detail = body && body.detail;
-  if (Array.isArray(detail)) {
-    return detail
-      .map((d) => (d.input !== undefined ? `${d.input}: ${d.msg}` : `${(d.loc || []).slice(1).join(".")}: ${d.msg}`))
-      .join("; ");
-  }
-  return typeof detail === "string" ? detail : `the server answered ${status}`;
-}
-
-async function call(method, url, body) {
-  const response = await fetch(url, {
-    method,
-    credentials: "same-origin",
-    headers: { "Content-Type": "application/json", "X-CSRF-Token": document.body.dataset.csrf },
-    body: body === undefined ? undefined : JSON.stringify(body),
-  });
-  const answer = await response.json().catch(() => null);
-  if (!response.ok) throw new Error(problem(answer, response.status));
-  return answer;
-}
 
 if (bar) {
   const form = document.getElementById("bulk-form");

@@ -1,25 +1,7 @@
 // Deletion on request: the participant page's Delete button and the participants list's
 // form by worker ID. Each asks for a confirmation in a dialog, then calls the admin API
 // (with the session's CSRF token) and says what went, or why nothing did.
-function problem(body, status) {
-  const detail = body && body.detail;
-  if (Array.isArray(detail)) {
-    return detail.map((d) => `${(d.loc || []).slice(1).join(".")}: ${d.msg}`).join("; ");
-  }
-  return typeof detail === "string" ? detail : `the server answered ${status}`;
-}
-
-async function send(method, url, body) {
-  const response = await fetch(url, {
-    method,
-    credentials: "same-origin",
-    headers: { "Content-Type": "application/json", "X-CSRF-Token": document.body.dataset.csrf },
-    body: body === undefined ? undefined : JSON.stringify(body),
-  });
-  const answer = await response.json().catch(() => null);
-  if (!response.ok) throw new Error(problem(answer, response.status));
-  return answer;
-}
+import { adminCall as send } from "./admin-api.js";
 
 // Opens the dialog; resolves true when its confirming button (value ``yes``) closed it.
 function confirmed(dialog, yes) {

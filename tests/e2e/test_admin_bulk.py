@@ -143,3 +143,19 @@ def test_the_delete_button_asks_first_then_deletes(server: LiveServer, page) -> 
         assert client.get(f"/api/admin/participants/{spared}").status_code == 404
         assert client.get("/api/admin/deletions").json()["total"] == 2
     assert [e for e in page.js_errors if "404" not in e] == []
+
+
+def test_the_single_review_form_shares_the_admin_calls(server: LiveServer, page) -> None:  # type: ignore[no-untyped-def]
+    (pid,) = seed(server, [f"ONE{uuid.uuid4().hex[:6].upper()}"])
+    login(page, server)
+    page.goto(f"{server.base_url}/admin/participants/{pid}")
+    page.check("#review-form input[value=reject]")
+    page.click("#review-save")
+    # The server's refusal, naming the field.
+    expect(page.locator("#review-error")).to_contain_text("reason:")
+    page.check("#review-form input[value=approve]")
+    page.fill("#review-form input[name=bonus]", "0.10")
+    page.click("#review-save")
+    expect(page.locator("#review-state")).to_contain_text("approve")
+    expect(page.locator("#review-state")).to_contain_text("0.10")
+    assert [e for e in page.js_errors if "422" not in e] == []
