@@ -49,7 +49,7 @@ from app.db import write_transaction
 from app.models import Participant, PayoutCall, Review
 from app.services import leases
 from app.services.platforms import Outcome, Platforms
-from app.services.review import amount_text, study_bonus_rule
+from app.services.review import DECISION_ACTIONS, amount_text, study_bonus_rule
 
 log = logging.getLogger("calib.payouts")
 
@@ -531,7 +531,9 @@ def summary(entries: Iterable[Planned]) -> dict[str, Any]:
 def status(session: Session) -> dict[str, Any]:
     """What the dashboard shows: calls by action and status, and the latest HIT expiries."""
     counts: dict[str, dict[str, int]] = {}
-    for call in session.scalars(select(PayoutCall).where(PayoutCall.participant_id.is_not(None))):
+    # A deleted participant's calls stay counted: they are the record of money sent.
+    decisions = select(PayoutCall).where(PayoutCall.action.in_(DECISION_ACTIONS))
+    for call in session.scalars(decisions):
         by_status = counts.setdefault(call.action, {})
         by_status[call.status] = by_status.get(call.status, 0) + 1
     expiries = session.scalars(

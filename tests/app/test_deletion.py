@@ -172,9 +172,10 @@ def test_deleting_a_participant_removes_them_everywhere(client: TestClient) -> N
         assert holding(texts, kept[0].worker_id if identify else kept[0].session["participant_id"])
     # The analysis counts one fewer.
     assert n_participants(client) == 2
-    # The payouts have nothing of theirs to send.
+    # The payouts have nothing of theirs to send; the bonus sent stays counted.
     plan = client.get("/api/admin/payouts", headers=ADMIN).json()
     assert all(c["participant_id"] != public_id for c in plan["calls"])
+    assert plan["status"]["calls"] == {"bonus": {"sent": 1}}
 
     with db(client) as session:
         audit = session.scalars(select(Deletion)).one()
