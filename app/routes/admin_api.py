@@ -13,9 +13,11 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from app.admin_schemas import (
     AnalysisQuery,
+    BulkReviewIn,
     Category,
     DebugLinkIn,
     DebugLinkOut,
+    DeletionIn,
     HumanModelQuery,
     ParticipantSort,
     PayoutsIn,
@@ -39,6 +41,7 @@ from app.deps import (
 from app.services import (
     dashboard,
     debug_links,
+    deletion,
     exports,
     figures,
     observations,
@@ -163,6 +166,100 @@ def review_participant(
         raise HTTPException(
             422, [{"loc": ["body", exc.field], "msg": exc.message, "type": "value_error"}]
         ) from None
+
+
+@router.delete("/participants/{participant_id}")
+def delete_participant(
+    participant_id: KnownParticipant, admin: AdminUser, session: SessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    """Delete the participant's rows at their request (docs/admin.md, "Deletion on
+    request"); the audit row keeps when and a keyed hash of the worker ID. 409 while one
+    of their payout calls is being sent."""
+    try:
+        removed = deletion.delete_participant(session, participant_id, settings.secret_key, admin)
+    except deletion.DeletionConflict as exc:
+        raise HTTPException(409, str(exc)) from None
+    return {"deleted": [removed]}
+
+
+@router.post("/deletions")
+def delete_worker(
+    body: DeletionIn, admin: AdminUser, session: SessionDep, settings: SettingsDep
+) -> dict[str, Any]:
+    """Delete every run of the worker ID (compared casefolded); 404 naming it when no
+    participant took part with it, and nothing is deleted."""
+    try:
+        removed = deletion.delete_worker(session, body.worker_id, settings.secret_key, admin)
+    except deletion.UnknownWorker:
+        raise HTTPException(
+            404, f"no participant took part with worker ID {body.worker_id!r}"
+        ) from None
+    except deletion.DeletionConflict as exc:
+        raise HTTPException(409, str(exc)) from None
+    return {"deleted": removed}
+
+
+@router.get("/deletions")
+def deletions(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
+    """The deletions' audit, latest first (when, the run's mode, source, condition and
+    status, and how many rows went; never a worker ID)."""
+    return deletion.recent(session)
+
+
+@router.post("/review")
+def review_many(
+    body: BulkReviewIn, admin: AdminUser, request: Request, session: SessionDep
+) -> dict[str, Any]:
+    """The same decision on many finished participants, by the single review's rules, all
+    or none: 422 naming every id that cannot take it, and nothing stored. With ``send``
+    the batch's calls go out through the payouts' machinery once every decision is
+    stored; each id's ``calls`` say how each went (a call that failed is sent again by
+    the next run)."""
+    try:
+        items = review.set_reviews(
+            session,
+            body.participant_ids,
+            body.decision,
+            body.reason,
+            body.bonus,
+            by=admin,
+            dry_run=body.dry_run,
+        )
+    except review.ReviewRefused as exc:
+        raise HTTPException(
+            422, [{"loc": ["body", exc.field], "msg": exc.message, "type": "value_error"}]
+        ) from None
+    except review.BulkRefused as exc:
+        raise HTTPException(
+            422,
+            [
+                {
+                    "loc": ["body", "participant_ids", index],
+                    "msg": why,
+                    "type": "unknown_participant" if why == "unknown participant" else "review",
+                    "input": public_id,
+                }
+                for index, public_id, why in exc.problems
+            ],
+        ) from None
+    platforms = request.app.state.platforms
+    rule = review.study_bonus_rule(session)
+    results = [item.result for item in items]
+    answer: dict[str, Any] = {
+        "results": results,
+        "totals": review.bulk_totals(items, rule),
+        "dry_run": body.dry_run,
+        "sent": False,
+    }
+    by_id: dict[str, list[dict[str, Any]]] = {}
+    if not body.dry_run:
+        by_id = payouts.batch_calls(
+            session, platforms, [item.participant_id for item in items], send_now=body.send
+        )
+        answer["sent"] = body.send
+    for result in results:
+        result["calls"] = by_id.get(result["id"], [])
+    return answer
 
 
 @router.get("/payouts")

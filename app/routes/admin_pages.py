@@ -22,7 +22,17 @@ from app.deps import (
     SettingsDep,
 )
 from app.services import analysis as analysis_service
-from app.services import auth, dashboard, exports, observations, payouts, pilot, quality, review
+from app.services import (
+    auth,
+    dashboard,
+    deletion,
+    exports,
+    observations,
+    payouts,
+    pilot,
+    quality,
+    review,
+)
 from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.services.stimuli import get_bundle
@@ -287,6 +297,10 @@ def participants(
         categories=CATEGORIES,
         conditions=conditions,
         modes=MODES,
+        rule=review.study_bonus_rule(session).to_dict(),
+        max_bulk=review.MAX_BULK,
+        deletions=deletion.recent(session, limit=0),
+        deleted=request.query_params.get("deleted"),
     )
 
 
