@@ -1,5 +1,5 @@
 """``python -m app``: serve the study, apply migrations, run a pilot, fit the human model,
-pay participants."""
+create and manage the MTurk HITs, pay participants."""
 
 from __future__ import annotations
 
@@ -387,6 +387,306 @@ def cmd_payouts(args: argparse.Namespace) -> int:
     return 1 if args.send and failed else 0
 
 
+HIT_COLUMNS = (
+    ("hit_id", "HIT"),
+    ("title", "title"),
+    ("status", "status"),
+    ("available", "available"),
+    ("pending", "pending"),
+    ("completed", "completed"),
+    ("expiration", "expiration"),
+    ("endpoint", "endpoint"),
+)
+# The create options' flags, to name a refused value as the command line gave it.
+HIT_FLAGS = {
+    "reward": "--reward",
+    "assignments": "--assignments",
+    "lifetime_hours": "--lifetime-hours",
+    "url": "--url",
+    "title": "--title",
+    "description": "--description",
+    "keywords": "--keywords",
+    "duration_minutes": "--duration-minutes",
+    "auto_approve_hours": "--auto-approve-hours",
+    "min_approval_rate": "--min-approval-rate",
+    "locales": "--locale",
+    "add_assignments": "--assignments",
+    "extend_hours": "--hours",
+}
+
+
+def hit_table(hits: list[dict[str, Any]]) -> str:
+    """The HITs as a plain text table, one a line."""
+
+    def cell(hit: dict[str, Any], key: str) -> str:
+        if key == "endpoint":
+            return ("sandbox" if hit["sandbox"] else "live") + ("" if hit["recorded"] else " *")
+        value = hit[key]
+        if key == "expiration" and value:
+            return str(value)[:16].replace("T", " ")
+        if key == "title" and value and len(value) > 40:
+            return value[:39] + "…"
+        return "-" if value is None else str(value)
+
+    rows = [[title for _key, title in HIT_COLUMNS]]
+    rows += [[cell(h, key) for key, _t in HIT_COLUMNS] for h in hits]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(HIT_COLUMNS))]
+    return "\n".join(
+        "  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip() for row in rows
+    )
+
+
+def _refused(exc: Any) -> str:
+    """A pydantic refusal of the HIT options, naming the flag."""
+    error = exc.errors()[0]
+    name = str(error["loc"][0]) if error["loc"] else "options"
+    message = str(error["msg"]).removeprefix("Value error, ")
+    return f"calib: {HIT_FLAGS.get(name, name)}: {message}"
+
+
+def _hit_session(settings: Settings) -> Any:
+    from sqlalchemy.orm import Session
+
+    from app.db import build_engine
+    from app.migrate import is_up_to_date
+
+    url = settings.resolved_database_url
+    if not is_up_to_date(url):
+        sys.exit("calib: the database is not migrated; run python -m app migrate first")
+    return Session(build_engine(url), expire_on_commit=False)
+
+
+def _endpoint(args: argparse.Namespace, settings: Settings) -> bool:
+    """Whether the sandbox is meant: --sandbox or --live, else CALIB_MTURK_SANDBOX."""
+    return settings.mturk_sandbox if args.sandbox is None else bool(args.sandbox)
+
+
+def cmd_hits_create(args: argparse.Namespace) -> int:
+    import json
+
+    from pydantic import ValidationError
+
+    from app.admin_schemas import HitCreateIn
+    from app.services import hits
+    from app.services.platforms import MTurk
+
+    settings = _load_settings()
+    try:
+        body = HitCreateIn.model_validate(
+            {
+                k: v
+                for k, v in {
+                    "sandbox": bool(args.sandbox),
+                    "reward": args.reward,
+                    "assignments": args.assignments,
+                    "lifetime_hours": args.lifetime_hours,
+                    "exclude_previous": args.exclude_previous,
+                    "url": args.url,
+                    "title": args.title,
+                    "description": args.description,
+                    "keywords": args.keywords,
+                    "duration_minutes": args.duration_minutes,
+                    "auto_approve_hours": args.auto_approve_hours,
+                    "min_approval_rate": args.min_approval_rate,
+                    "locales": args.locale,
+                }.items()
+                if v is not None
+            }
+        )
+    except ValidationError as exc:
+        sys.exit(_refused(exc))
+    spec = body.spec()
+    endpoint = "sandbox" if spec.sandbox else "LIVE"
+    try:
+        url = hits.study_url(spec, settings)
+        mturk = hits.require(MTurk.from_settings(settings, spec.sandbox))
+    except hits.HitError as exc:
+        sys.exit(f"calib: {exc}")
+    with _hit_session(settings) as session:
+        excluded = len(hits.previous_workers(session, spec.sandbox))
+        price = hits.cost(spec.reward, spec.assignments)
+        # With --json the summary and the question go to stderr, the HIT alone to stdout.
+        out = sys.stderr if args.json else sys.stdout
+        summary = [
+            f"HIT on MTurk's {endpoint} endpoint: {spec.title}",
+            f"  study URL:   {url}",
+            f"  {spec.assignments} assignments x {price.reward} USD = {price.rewards} USD"
+            f" + MTurk's fee {int(price.fee_rate * 100)} % ({price.fee_per_assignment} USD"
+            f" each) = {price.fees} USD",
+            f"  total:       {price.total} USD (bonuses, if any, are paid later)",
+            f"  lifetime:    {spec.lifetime_hours:g} h; {spec.duration_minutes} min per worker",
+            f"  workers:     approval rate >= {spec.min_approval_rate} %, "
+            f"locale {', '.join(spec.locales) or 'any'}"
+            + (f"; {excluded} earlier participants kept out" if spec.exclude_previous else ""),
+        ]
+        print("\n".join(summary), file=out)
+        if not args.yes:
+            print(f"Create this HIT for {price.total} USD? [y/N] ", end="", file=out, flush=True)
+            if sys.stdin.readline().strip().lower() not in ("y", "yes"):
+                print("\nnot created (answer y, or pass --yes)", file=sys.stderr)
+                return 1
+        try:
+            created = hits.create(session, mturk, spec, url)
+        except hits.HitError as exc:
+            sys.exit(f"calib: {exc}")
+    view = hits.hit_view(created.hit, spec.sandbox, recorded=True)
+    if args.json:
+        print(json.dumps({"hit": view, "note": created.note}, indent=2, default=str))
+        return 0
+    if created.note:
+        print(f"note: {created.note}")
+    print(f"created HIT {view['hit_id']} ({endpoint}), expires {view['expiration']}")
+    site = "workersandbox" if spec.sandbox else "worker"
+    group = created.hit.get("HITGroupId", "")
+    print(f"  workers see it at https://{site}.mturk.com/projects/{group}/tasks")
+    return 0
+
+
+def cmd_hits_list(args: argparse.Namespace) -> int:
+    import json
+
+    from app.services import hits
+    from app.services.platforms import MTurk
+
+    settings = _load_settings()
+    sandbox = _endpoint(args, settings)
+    with _hit_session(settings) as session:
+        result = hits.list_hits(session, MTurk.from_settings(settings, sandbox), sandbox)
+    if args.json:
+        print(json.dumps(result, indent=2, default=str))
+    else:
+        print(hit_table(result["hits"]))
+        where = "sandbox" if sandbox else "live"
+        print(f"\n{len(result['hits'])} HITs on MTurk's {where} endpoint (* not created here)")
+        if not result["credentials"]:
+            print("no MTurk credentials: only the HITs stored by this server are listed")
+    if result["error"]:
+        print(f"calib: {result['error']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _hit_change(args: argparse.Namespace, change: str) -> int:
+    import json
+
+    from pydantic import ValidationError
+
+    from app.admin_schemas import HitExtendIn
+    from app.services import hits
+    from app.services.platforms import MTurk
+
+    settings = _load_settings()
+    if change == "extend":
+        try:
+            body = HitExtendIn(add_assignments=args.assignments or 0, extend_hours=args.hours or 0)
+        except ValidationError as exc:
+            sys.exit(_refused(exc))
+    with _hit_session(settings) as session:
+        stored = hits.sandbox_of(session, args.hit_id)
+        sandbox = (
+            stored if stored is not None and args.sandbox is None else _endpoint(args, settings)
+        )
+        try:
+            mturk = hits.require(MTurk.from_settings(settings, sandbox))
+            if change == "extend":
+                view = hits.extend(
+                    session, mturk, args.hit_id, body.add_assignments, body.extend_hours
+                )
+            else:
+                view = hits.expire(session, mturk, args.hit_id)
+        except hits.HitError as exc:
+            sys.exit(f"calib: {exc}")
+    if args.json:
+        print(json.dumps(view, indent=2, default=str))
+    else:
+        print(hit_table([view]))
+    return 0
+
+
+def cmd_hits_extend(args: argparse.Namespace) -> int:
+    return _hit_change(args, "extend")
+
+
+def cmd_hits_expire(args: argparse.Namespace) -> int:
+    return _hit_change(args, "expire")
+
+
+def _add_endpoint(parser: argparse.ArgumentParser, required: bool, help_default: str) -> None:
+    group = parser.add_mutually_exclusive_group(required=required)
+    group.add_argument(
+        "--sandbox", dest="sandbox", action="store_const", const=True, help="MTurk's sandbox"
+    )
+    group.add_argument(
+        "--live", dest="sandbox", action="store_const", const=False, help="MTurk's live site"
+    )
+    parser.set_defaults(sandbox=None)
+    if help_default:
+        parser.epilog = help_default
+
+
+def add_hits_parser(sub: Any) -> None:
+    hits = sub.add_parser(
+        "hits",
+        help="create, list, extend and expire the study's HITs on MTurk",
+        description="HITs on MTurk through its requester API (the MTurk credentials of the "
+        "payouts, CALIB_MTURK_ACCESS_KEY_ID and CALIB_MTURK_SECRET_ACCESS_KEY).",
+    )
+    actions = hits.add_subparsers(dest="hits_command", required=True)
+    create = actions.add_parser(
+        "create",
+        help="create a HIT whose ExternalQuestion is the study (asks first, with its cost)",
+        description="Shows what the HIT costs (reward x assignments + MTurk's fee: 20 %%, 40 "
+        "%% for 10 or more assignments) and asks before creating it.",
+    )
+    _add_endpoint(create, required=True, help_default="")
+    create.add_argument("--reward", required=True, help="USD per assignment (at least 0.01)")
+    create.add_argument("--assignments", type=int, required=True, help="workers wanted")
+    create.add_argument(
+        "--lifetime-hours", type=float, required=True, help="hours the HIT can be taken"
+    )
+    create.add_argument(
+        "--exclude-previous",
+        action="store_true",
+        help="keep out every worker who took part in an earlier study of this server",
+    )
+    create.add_argument("--url", help="the study's page (default: CALIB_PUBLIC_URL's /study)")
+    create.add_argument("--title")
+    create.add_argument("--description")
+    create.add_argument("--keywords")
+    create.add_argument("--duration-minutes", type=int, help="time per worker (default 60)")
+    create.add_argument("--auto-approve-hours", type=float, help="default 72")
+    create.add_argument(
+        "--min-approval-rate", type=int, help="workers' approval rate in %% (default 95; 0: any)"
+    )
+    create.add_argument(
+        "--locale",
+        action="append",
+        help="a country the workers live in (ISO code, default US; repeat for more)",
+    )
+    create.add_argument("--yes", action="store_true", help="create without asking")
+    create.add_argument("--json", action="store_true", help="print the HIT as JSON")
+    create.set_defaults(func=cmd_hits_create)
+
+    listing = actions.add_parser("list", help="the HITs of an endpoint and their assignments")
+    _add_endpoint(listing, required=False, help_default="Default endpoint: CALIB_MTURK_SANDBOX.")
+    listing.add_argument("--json", action="store_true")
+    listing.set_defaults(func=cmd_hits_list)
+
+    extend = actions.add_parser("extend", help="add assignments and/or push the expiration")
+    extend.add_argument("hit_id")
+    extend.add_argument("--assignments", type=int, help="assignments to add")
+    extend.add_argument("--hours", type=float, help="hours to add to the expiration")
+    _add_endpoint(extend, required=False, help_default="")
+    extend.add_argument("--json", action="store_true")
+    extend.set_defaults(func=cmd_hits_extend)
+
+    expire = actions.add_parser("expire", help="expire a HIT now (workers at work may finish)")
+    expire.add_argument("hit_id")
+    _add_endpoint(expire, required=False, help_default="")
+    expire.add_argument("--json", action="store_true")
+    expire.set_defaults(func=cmd_hits_expire)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m app", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -481,6 +781,8 @@ def main(argv: list[str] | None = None) -> int:
         "(check on Prolific first that they were not paid)",
     )
     payout.set_defaults(func=cmd_payouts)
+
+    add_hits_parser(sub)
 
     args = parser.parse_args(argv)
     result: int = args.func(args)

@@ -100,6 +100,9 @@ class Settings(BaseSettings):
     mturk_sandbox: bool = False
     # HIT ids to expire when recruitment closes, besides those seen among participants.
     mturk_hit_id: str = ""
+    # The server's address as participants reach it (``https://study.example.org``): a HIT's
+    # ExternalQuestion points to its /study. Unset, ``hits create`` needs ``--url``.
+    public_url: str = ""
     prolific_token: str = ""
     prolific_api_url: str = "https://api.prolific.com"
     # The Prolific study bonuses are paid in, for a participant without a STUDY_ID.
@@ -159,6 +162,18 @@ class Settings(BaseSettings):
         if not value.startswith(("https://", "http://")):
             raise ValueError(f"CALIB_PROLIFIC_API_URL: {value!r} is not an http(s) URL")
         return value.rstrip("/")
+
+    @field_validator("public_url")
+    @classmethod
+    def _check_public_url(cls, value: str) -> str:
+        if value and not value.startswith(("https://", "http://")):
+            raise ValueError(f"CALIB_PUBLIC_URL: {value!r} is not an http(s) URL")
+        return value.rstrip("/")
+
+    @property
+    def study_url(self) -> str | None:
+        """The participants' link, ``CALIB_PUBLIC_URL`` + ``/study``; None if unset."""
+        return f"{self.public_url}/study" if self.public_url else None
 
     @field_validator("frame_ancestors")
     @classmethod

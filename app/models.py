@@ -362,3 +362,47 @@ class PlannedDemo(Base):
     attempts: Mapped[int] = mapped_column(Integer, default=1)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     planned_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+
+
+class MTurkHit(Base):
+    """A HIT this server created on MTurk (``python -m app hits create`` or the dashboard),
+    stored before CreateHIT is sent with its ``unique_token`` (MTurk's UniqueRequestToken):
+    a create that got no answer stays ``pending`` and is retried with the same token, so it
+    never makes two HITs. ``status``: pending | created | failed."""
+
+    __tablename__ = "mturk_hit"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    # MTurk's ids, once it answered.
+    hit_id: Mapped[str | None] = mapped_column(String(64), unique=True, nullable=True)
+    hit_type_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    # MTurk's sandbox endpoint rather than the live one.
+    sandbox: Mapped[bool] = mapped_column(Boolean, default=False)
+    status: Mapped[str] = mapped_column(String(16), default="pending")
+    title: Mapped[str] = mapped_column(String(200))
+    url: Mapped[str] = mapped_column(String(2000))
+    reward: Mapped[str] = mapped_column(String(16))  # USD, as MTurk takes it: "1.50"
+    max_assignments: Mapped[int] = mapped_column(Integer)
+    # The workers of earlier studies kept out (0 without --exclude-previous).
+    exclude_previous: Mapped[bool] = mapped_column(Boolean, default=False)
+    excluded_workers: Mapped[int] = mapped_column(Integer, default=0)
+    # CreateHIT's parameters as sent (the token included).
+    request: Mapped[dict[str, Any]] = mapped_column(JSON)
+    unique_token: Mapped[str] = mapped_column(String(64), unique=True)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
+
+
+class MTurkQualification(Base):
+    """The qualification that keeps the workers of earlier studies out of a HIT (created
+    once per endpoint, live or sandbox, and required ``DoesNotExist``)."""
+
+    __tablename__ = "mturk_qualification"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    sandbox: Mapped[bool] = mapped_column(Boolean, unique=True)
+    qualification_type_id: Mapped[str] = mapped_column(String(64), unique=True)
+    name: Mapped[str] = mapped_column(String(200))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from app.admin_schemas import (
@@ -15,6 +15,14 @@ from app.admin_schemas import (
     Category,
     DebugLinkIn,
     DebugLinkOut,
+    HitCost,
+    HitCreatedOut,
+    HitCreateIn,
+    HitExpireIn,
+    HitExtendIn,
+    HitListOut,
+    HitOut,
+    HitQuoteOut,
     HumanModelQuery,
     ParticipantSort,
     PayoutsIn,
@@ -24,6 +32,7 @@ from app.admin_schemas import (
     ReviewIn,
     SortOrder,
 )
+from app.config import Settings
 from app.deps import (
     AdminUser,
     CurrentBundle,
@@ -38,6 +47,7 @@ from app.services import (
     debug_links,
     exports,
     figures,
+    hits,
     observations,
     payouts,
     pilot,
@@ -402,3 +412,126 @@ def power(
         seed=seed,
         conditions=dashboard.study_conditions(session),
     )
+
+
+# -- HITs ------------------------------------------------------------------------------------
+
+# What each kind of HitError answers: this server cannot call (409), MTurk refused (502),
+# MTurk did not answer (504: it may have acted).
+HIT_ERROR_STATUS = {"config": 409, "refused": 502, "failed": 502, "unknown": 504}
+HitId = Annotated[str, Path(pattern=r"^[A-Za-z0-9]{1,64}$")]
+
+
+def _hit_error(exc: hits.HitError) -> HTTPException:
+    return HTTPException(HIT_ERROR_STATUS.get(exc.kind, 502), str(exc))
+
+
+@router.get("/hits")
+def list_hits(
+    _admin: AdminUser,
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+    sandbox: bool | None = None,
+) -> HitListOut:
+    """The HITs of an endpoint (default: ``CALIB_MTURK_SANDBOX``'s), MTurk's and this
+    server's own."""
+    wanted = settings.mturk_sandbox if sandbox is None else sandbox
+    mturk = hits.client_for(request.app.state.platforms, settings, wanted)
+    return HitListOut.model_validate(hits.list_hits(session, mturk, wanted))
+
+
+@router.post("/hits/quote")
+def quote_hit(
+    body: HitCreateIn, _admin: AdminUser, session: SessionDep, settings: SettingsDep
+) -> HitQuoteOut:
+    """What creating this HIT would cost and send; nothing is sent."""
+    spec = body.spec()
+    try:
+        url, url_error = hits.study_url(spec, settings), None
+    except hits.HitError as exc:
+        url, url_error = None, str(exc)
+    return HitQuoteOut(
+        cost=HitCost.model_validate(hits.cost(spec.reward, spec.assignments).as_dict()),
+        url=url,
+        url_error=url_error,
+        sandbox=spec.sandbox,
+        exclude_previous=spec.exclude_previous,
+        excluded_workers=len(hits.previous_workers(session, spec.sandbox))
+        if spec.exclude_previous
+        else 0,
+        qualifications=hits.qualification_requirements(
+            spec, "(earlier participants)" if spec.exclude_previous else None
+        ),
+    )
+
+
+@router.post("/hits")
+def create_hit(
+    body: HitCreateIn,
+    _admin: AdminUser,
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+) -> HitCreatedOut:
+    """Create the HIT on MTurk (with a UniqueRequestToken; stored first). 422 names a value
+    out of MTurk's bounds, before any call; 409 without credentials or a study URL."""
+    spec = body.spec()
+    try:
+        url = hits.study_url(spec, settings)
+        mturk = hits.require(hits.client_for(request.app.state.platforms, settings, spec.sandbox))
+        created = hits.create(session, mturk, spec, url)
+    except hits.HitError as exc:
+        raise _hit_error(exc) from None
+    return HitCreatedOut(
+        hit=HitOut.model_validate(hits.hit_view(created.hit, spec.sandbox, recorded=True)),
+        cost=HitCost.model_validate(hits.cost(spec.reward, spec.assignments).as_dict()),
+        note=created.note,
+        excluded_workers=created.record.excluded_workers,
+    )
+
+
+def _hit_client(
+    request: Request, session: SessionDep, settings: Settings, hit_id: str, sandbox: bool | None
+) -> Any:
+    stored = hits.sandbox_of(session, hit_id)
+    wanted = stored if stored is not None and sandbox is None else sandbox
+    if wanted is None:
+        wanted = settings.mturk_sandbox
+    return hits.require(hits.client_for(request.app.state.platforms, settings, wanted))
+
+
+@router.post("/hits/{hit_id}/extend")
+def extend_hit(
+    hit_id: HitId,
+    body: HitExtendIn,
+    _admin: AdminUser,
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+) -> HitOut:
+    """Add assignments and/or push the expiration back by some hours."""
+    try:
+        mturk = _hit_client(request, session, settings, hit_id, body.sandbox)
+        view = hits.extend(session, mturk, hit_id, body.add_assignments, body.extend_hours)
+    except hits.HitError as exc:
+        raise _hit_error(exc) from None
+    return HitOut.model_validate(view)
+
+
+@router.post("/hits/{hit_id}/expire")
+def expire_hit(
+    hit_id: HitId,
+    body: HitExpireIn,
+    _admin: AdminUser,
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+) -> HitOut:
+    """Expire the HIT now (workers already at work may still submit)."""
+    try:
+        mturk = _hit_client(request, session, settings, hit_id, body.sandbox)
+        view = hits.expire(session, mturk, hit_id)
+    except hits.HitError as exc:
+        raise _hit_error(exc) from None
+    return HitOut.model_validate(view)

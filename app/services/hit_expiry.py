@@ -5,7 +5,8 @@ thread of its own, which waits until the closing transaction has committed (it r
 study row until recruitment shows closed; a transaction rolled back leaves it open, and
 then nothing is done), then calls MTurk's ``UpdateExpirationForHIT`` with a moment in
 the past for every HIT id seen among the MTurk participants of the endpoint's mode
-(live, or sandbox with ``CALIB_MTURK_SANDBOX``) and each of ``CALIB_MTURK_HIT_ID``. The
+(live, or sandbox with ``CALIB_MTURK_SANDBOX``), every HIT this server created on that
+endpoint (``python -m app hits create``) and each of ``CALIB_MTURK_HIT_ID``. The
 request that closed recruitment (a participant's last answer, on the participant API's
 Core connection, or the researcher's switch, on an ORM session) neither waits for MTurk
 nor fails with it: each call is stored in ``payout_call`` (action ``expire_hit``) before
@@ -27,7 +28,7 @@ from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
 
 from app.db import database_key, write_transaction
-from app.models import Participant, PayoutCall, Study
+from app.models import MTurkHit, Participant, PayoutCall, Study
 from app.services.platforms import Outcome, Platforms
 from app.vocabulary import STUDY_ID
 
@@ -68,7 +69,18 @@ def hit_ids(session: Session, platforms: Platforms) -> list[str]:
         .where(Participant.source == "mturk", Participant.mode == mode, Participant.hit_id != "")
         .distinct()
     ).all()
-    return list(dict.fromkeys([*platforms.mturk_hit_ids, *sorted(seen)]))
+    # The HITs this server created on the endpoint (python -m app hits create), whether or
+    # not anyone arrived through them yet.
+    created = session.scalars(
+        select(MTurkHit.hit_id).where(
+            MTurkHit.sandbox == platforms.mturk_sandbox,
+            MTurkHit.status == "created",
+            MTurkHit.hit_id.is_not(None),
+        )
+    ).all()
+    return list(
+        dict.fromkeys([*platforms.mturk_hit_ids, *sorted({*seen, *(h for h in created if h)})])
+    )
 
 
 def expire_hits(engine: Engine, platforms: Platforms) -> list[dict[str, Any]]:

@@ -18,6 +18,7 @@ import httpx
 from app.config import Settings
 
 MTURK_REGION = "us-east-1"
+MTURK_LIVE_ENDPOINT = "https://mturk-requester.us-east-1.amazonaws.com"
 MTURK_SANDBOX_ENDPOINT = "https://mturk-requester-sandbox.us-east-1.amazonaws.com"
 # What UpdateExpirationForHIT is given to expire a HIT at once: a moment in the past.
 HIT_EXPIRED_AT = datetime(2015, 1, 1, tzinfo=UTC)
@@ -60,25 +61,35 @@ class MTurk:
         self.sandbox = sandbox
 
     @classmethod
-    def from_settings(cls, settings: Settings) -> MTurk | None:
+    def from_settings(cls, settings: Settings, sandbox: bool | None = None) -> MTurk | None:
+        """The client of the settings' credentials, of the sandbox (``sandbox``, default
+        ``CALIB_MTURK_SANDBOX``) or the live endpoint. An endpoint configured for boto3
+        (``AWS_ENDPOINT_URL_MTURK``, or a profile's ``endpoint_url``) wins over both."""
         if not settings.has_mturk:
             return None
         import boto3
         from botocore.config import Config
 
-        client = boto3.client(
-            "mturk",
-            region_name=MTURK_REGION,
-            aws_access_key_id=settings.mturk_access_key_id,
-            aws_secret_access_key=settings.mturk_secret_access_key,
-            endpoint_url=MTURK_SANDBOX_ENDPOINT if settings.mturk_sandbox else None,
-            config=Config(
-                connect_timeout=MTURK_CONNECT_TIMEOUT_S,
-                read_timeout=MTURK_READ_TIMEOUT_S,
-                retries={"mode": "standard", "max_attempts": MTURK_ATTEMPTS},
-            ),
-        )
-        return cls(client, settings.mturk_sandbox)
+        sandbox = settings.mturk_sandbox if sandbox is None else sandbox
+
+        def client(endpoint_url: str | None) -> Any:
+            return boto3.client(
+                "mturk",
+                region_name=MTURK_REGION,
+                aws_access_key_id=settings.mturk_access_key_id,
+                aws_secret_access_key=settings.mturk_secret_access_key,
+                endpoint_url=endpoint_url,
+                config=Config(
+                    connect_timeout=MTURK_CONNECT_TIMEOUT_S,
+                    read_timeout=MTURK_READ_TIMEOUT_S,
+                    retries={"mode": "standard", "max_attempts": MTURK_ATTEMPTS},
+                ),
+            )
+
+        made = client(None)
+        if sandbox and made.meta.endpoint_url == MTURK_LIVE_ENDPOINT:
+            made = client(MTURK_SANDBOX_ENDPOINT)
+        return cls(made, sandbox)
 
     def _call(self, operation: str, params: dict[str, Any]) -> tuple[Outcome, str]:
         """The outcome, and the platform's error code ("" if none)."""
@@ -98,6 +109,11 @@ class MTurk:
             not_sent = isinstance(exc, EndpointConnectionError)
             return Outcome("unknown", error=f"{type(exc).__name__}: {exc}", not_sent=not_sent), ""
         return Outcome("sent", response=_jsonable(response)), ""
+
+    def call(self, operation: str, params: dict[str, Any]) -> tuple[Outcome, str]:
+        """Any operation of the requester API (boto3's name, ``create_hit``): its outcome and
+        MTurk's error code ("" if none)."""
+        return self._call(operation, params)
 
     def _assignment_status(self, assignment_id: str) -> str | None:
         outcome, _code = self._call("get_assignment", {"AssignmentId": assignment_id})
