@@ -635,8 +635,8 @@ def add_hits_parser(sub: Any) -> None:
     create = actions.add_parser(
         "create",
         help="create a HIT whose ExternalQuestion is the study (asks first, with its cost)",
-        description="Shows what the HIT costs (reward x assignments + MTurk's fee: 20 %%, 40 "
-        "%% for 10 or more assignments) and asks before creating it.",
+        description="Shows what the HIT costs (reward x assignments + MTurk's fee) and asks "
+        "before creating it.",
     )
     _add_endpoint(create, required=True, help_default="")
     create.add_argument("--reward", required=True, help="USD per assignment (at least 0.01)")

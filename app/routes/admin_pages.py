@@ -22,7 +22,17 @@ from app.deps import (
     SettingsDep,
 )
 from app.services import analysis as analysis_service
-from app.services import auth, dashboard, exports, observations, payouts, pilot, quality, review
+from app.services import (
+    auth,
+    dashboard,
+    exports,
+    hits,
+    observations,
+    payouts,
+    pilot,
+    quality,
+    review,
+)
 from app.services import monitor as monitor_service
 from app.services import power as power_service
 from app.services.stimuli import get_bundle
@@ -436,6 +446,22 @@ def exports_page(request: Request, admin: AdminPage, session: SessionDep) -> HTM
         admin,
         title="Exports",
         tables=exports.dictionary(dashboard.study_conditions(session)),
+    )
+
+
+@router.get("/hits")
+def hits_page(request: Request, admin: AdminPage, settings: SettingsDep) -> HTMLResponse:
+    """The HITs and the create form; the list is read from the API by the page's script."""
+    return _page(
+        request,
+        "hits.html",
+        admin,
+        title="HITs",
+        sandbox=settings.mturk_sandbox,
+        has_mturk=settings.has_mturk,
+        study_url=settings.study_url,
+        default_title=hits.DEFAULT_TITLE,
+        fee_rule=hits.fee_rule(),
     )
 
 

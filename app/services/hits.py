@@ -117,6 +117,14 @@ class Cost:
         }
 
 
+def fee_rule() -> str:
+    """MTurk's fee in words, for the page and the command's help."""
+    return (
+        f"{FEE_RATE * 100:.0f} %, {LARGE_BATCH_FEE_RATE * 100:.0f} % for {LARGE_BATCH} or more "
+        f"assignments, at least {MIN_FEE} USD an assignment"
+    )
+
+
 def cost(reward: Decimal, assignments: int) -> Cost:
     """What MTurk charges for the assignments' rewards (see the module's docstring)."""
     rate = LARGE_BATCH_FEE_RATE if assignments >= LARGE_BATCH else FEE_RATE

@@ -144,6 +144,7 @@ def test_the_researcher_side_is_never_cached(settings: Any) -> None:
                 "/admin/analysis",
                 "/admin/stimuli",
                 "/admin/power",
+                "/admin/hits",
                 "/admin/exports",
             )
         ]

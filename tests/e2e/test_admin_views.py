@@ -29,9 +29,10 @@ ADMIN_PAGES = (
     "/admin/stimuli",
     "/admin/analysis",
     "/admin/power",
+    "/admin/hits",
     "/admin/exports",
 )
-NAV = ("Overview", "Participants", "Stimuli", "Analysis", "Power", "Exports")
+NAV = ("Overview", "Participants", "Stimuli", "Analysis", "Power", "HITs", "Exports")
 
 
 def completed_participant(live_server: LiveServer) -> str:
