@@ -611,17 +611,20 @@ def cmd_hits_expire(args: argparse.Namespace) -> int:
     return _hit_change(args, "expire")
 
 
-def _add_endpoint(parser: argparse.ArgumentParser, required: bool, help_default: str) -> None:
+def _add_endpoint(parser: argparse.ArgumentParser, required: bool) -> None:
     group = parser.add_mutually_exclusive_group(required=required)
     group.add_argument(
         "--sandbox", dest="sandbox", action="store_const", const=True, help="MTurk's sandbox"
     )
     group.add_argument(
-        "--live", dest="sandbox", action="store_const", const=False, help="MTurk's live site"
+        "--live",
+        dest="sandbox",
+        action="store_const",
+        const=False,
+        help="MTurk's live site"
+        + ("" if required else " (default: CALIB_MTURK_SANDBOX's, or the HIT's own)"),
     )
     parser.set_defaults(sandbox=None)
-    if help_default:
-        parser.epilog = help_default
 
 
 def add_hits_parser(sub: Any) -> None:
@@ -638,7 +641,7 @@ def add_hits_parser(sub: Any) -> None:
         description="Shows what the HIT costs (reward x assignments + MTurk's fee) and asks "
         "before creating it.",
     )
-    _add_endpoint(create, required=True, help_default="")
+    _add_endpoint(create, required=True)
     create.add_argument("--reward", required=True, help="USD per assignment (at least 0.01)")
     create.add_argument("--assignments", type=int, required=True, help="workers wanted")
     create.add_argument(
@@ -668,7 +671,7 @@ def add_hits_parser(sub: Any) -> None:
     create.set_defaults(func=cmd_hits_create)
 
     listing = actions.add_parser("list", help="the HITs of an endpoint and their assignments")
-    _add_endpoint(listing, required=False, help_default="Default endpoint: CALIB_MTURK_SANDBOX.")
+    _add_endpoint(listing, required=False)
     listing.add_argument("--json", action="store_true")
     listing.set_defaults(func=cmd_hits_list)
 
@@ -676,13 +679,13 @@ def add_hits_parser(sub: Any) -> None:
     extend.add_argument("hit_id")
     extend.add_argument("--assignments", type=int, help="assignments to add")
     extend.add_argument("--hours", type=float, help="hours to add to the expiration")
-    _add_endpoint(extend, required=False, help_default="")
+    _add_endpoint(extend, required=False)
     extend.add_argument("--json", action="store_true")
     extend.set_defaults(func=cmd_hits_extend)
 
     expire = actions.add_parser("expire", help="expire a HIT now (workers at work may finish)")
     expire.add_argument("hit_id")
-    _add_endpoint(expire, required=False, help_default="")
+    _add_endpoint(expire, required=False)
     expire.add_argument("--json", action="store_true")
     expire.set_defaults(func=cmd_hits_expire)
 

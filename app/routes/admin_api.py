@@ -56,6 +56,7 @@ from app.services import (
 from app.services import human_model as human_model_service
 from app.services import monitor as monitor_service
 from app.services import power as power_service
+from app.services.platforms import MTurk
 from app.vocabulary import Mode, StudyCondition
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
@@ -493,7 +494,9 @@ def create_hit(
 
 def _hit_client(
     request: Request, session: SessionDep, settings: Settings, hit_id: str, sandbox: bool | None
-) -> Any:
+) -> MTurk:
+    """The client of a HIT's endpoint: a HIT this server created knows its own; another is on
+    the one asked for, else ``CALIB_MTURK_SANDBOX``'s."""
     stored = hits.sandbox_of(session, hit_id)
     wanted = stored if stored is not None and sandbox is None else sandbox
     if wanted is None:

@@ -160,6 +160,27 @@ def test_the_stand_in_refuses_a_reused_token_naming_the_hit(mturk: MTurkStandIn)
     assert listed["NumResults"] == 1 and listed["NextToken"]
 
 
+def test_the_endpoint_variable_wins_for_the_sandbox_too(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """``AWS_ENDPOINT_URL_MTURK`` (boto3's own variable) points the client at a local MTurk
+    whether the sandbox or the live endpoint is asked for; unset, each is MTurk's own."""
+    from app.config import Settings
+
+    keys = {"mturk_access_key_id": "AKIATEST", "mturk_secret_access_key": "s"}
+    settings = Settings(var_dir=tmp_path, **keys)
+    sandbox = MTurk.from_settings(settings, sandbox=True)
+    assert sandbox is not None and sandbox.sandbox is True
+    assert sandbox.client.meta.endpoint_url == (
+        "https://mturk-requester-sandbox.us-east-1.amazonaws.com"
+    )
+    monkeypatch.setenv("AWS_ENDPOINT_URL_MTURK", "http://127.0.0.1:9")
+    for wanted in (True, False):
+        made = MTurk.from_settings(settings, sandbox=wanted)
+        assert made is not None and made.sandbox is wanted
+        assert made.client.meta.endpoint_url == "http://127.0.0.1:9"
+
+
 # -- excluding earlier participants ----------------------------------------------------------
 
 
