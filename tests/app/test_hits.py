@@ -351,6 +351,38 @@ def test_without_credentials_nothing_is_created(world: dict[str, Any]) -> None:
     out = run_cli(world, None, "create", "--live", *CREATE, "--url", URL, "--yes")
     assert out.returncode != 0 and "no MTurk credentials" in out.stderr
     assert records(world) == []
+    # The list is the HITs this server stored, and says why.
+    world["session"].add(
+        MTurkHit(
+            hit_id="3STOREDHIT",
+            title="stored",
+            url=URL,
+            reward="0.50",
+            max_assignments=3,
+            request={},
+            unique_token="stored-token",
+            status="created",
+        )
+    )
+    world["session"].commit()
+    listed = run_cli(world, None, "list", "--live")
+    assert listed.returncode == 0, listed.stderr
+    assert "only the HITs stored by this server are listed" in listed.stdout
+    row = next(line for line in listed.stdout.splitlines() if line.startswith("3STOREDHIT"))
+    assert "not listed by MTurk" in row
+
+
+def test_the_command_keeps_earlier_workers_out(world: dict[str, Any], mturk: MTurkStandIn) -> None:
+    for worker in ("WBEFORE1", "WBEFORE2"):
+        add_participant(world["session"], world["set"], worker_id=worker)
+    out = run_cli(
+        world, mturk, "create", "--live", *CREATE, "--url", URL, "--exclude-previous", "--yes"
+    )
+    assert out.returncode == 0, out.stderr
+    assert "; 2 earlier participants kept out" in out.stdout
+    assert sorted(w for (_t, w) in mturk.worker_qualifications) == ["WBEFORE1", "WBEFORE2"]
+    [hit] = mturk.hits.values()
+    assert hit["QualificationRequirements"][-1]["Comparator"] == "DoesNotExist"
 
 
 def test_a_create_whose_answer_was_lost_makes_one_hit(
