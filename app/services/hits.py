@@ -291,10 +291,14 @@ class Created:
     cost: Cost | None = field(default=None)
 
 
-def _already_made(message: str, token: str) -> str | None:
-    """The HIT id in MTurk's refusal of a used UniqueRequestToken, if it is one."""
-    if token not in message and "alreadyexists" not in message.lower().replace(" ", ""):
-        return None
+def _token_used(message: str, token: str) -> bool:
+    """Whether MTurk's refusal is that of a used UniqueRequestToken (HitAlreadyExists)."""
+    return token in message or "alreadyexists" in message.lower().replace(" ", "")
+
+
+def _hit_id_in(message: str, token: str) -> str | None:
+    """The HIT id MTurk's refusal of a used token names (MTurk's ids: 30 capitals and
+    digits)."""
     ids = [m for m in re.findall(r"\b[A-Z0-9]{20,64}\b", message) if m != token]
     return ids[-1] if ids else None
 
@@ -350,9 +354,16 @@ def create(session: Session, mturk: MTurk, spec: HitSpec, url: str) -> Created:
     note = ""
     if outcome.status == "sent" and outcome.response is not None:
         hit = outcome.response["HIT"]
-    elif code == "RequestError" and (
-        made := _already_made(outcome.error or "", record.unique_token)
-    ):
+    elif code == "RequestError" and _token_used(outcome.error or "", record.unique_token):
+        made = _hit_id_in(outcome.error or "", record.unique_token)
+        if made is None:
+            record.error = outcome.error
+            session.commit()
+            raise HitError(
+                f"MTurk says a HIT already exists for this request ({outcome.error}): an "
+                "earlier attempt made it, and it is not created twice; python -m app hits "
+                "list shows it"
+            )
         found, _code = mturk.call("get_hit", {"HITId": made})
         hit = (found.response or {}).get("HIT") or {"HITId": made}
         note = (

@@ -141,6 +141,21 @@ def test_a_refused_create_is_stored_as_failed(world: dict[str, Any]) -> None:
     assert "insufficient" in (record.error or "")
 
 
+def test_a_used_token_refused_without_the_hit_id_is_not_a_failure(world: dict[str, Any]) -> None:
+    """MTurk's refusal of a used token means the HIT exists: without its id in the message it
+    stays pending (never failed, never created again), and the message says where to look."""
+    client = mturk_client()
+    with Stubber(client) as stubber:
+        stubber.add_client_error(
+            "create_hit", "RequestError", "AWS.MechanicalTurk.HitAlreadyExists: duplicate request"
+        )
+        with pytest.raises(hits.HitError, match="not created twice") as refused:
+            hits.create(world["session"], MTurk(client, sandbox=False), spec(), URL)
+    assert "hits list" in str(refused.value)
+    [record] = records(world)
+    assert (record.status, record.hit_id) == ("pending", None)
+
+
 # -- the stand-in ----------------------------------------------------------------------------
 
 
