@@ -166,6 +166,12 @@ def test_the_dashboard_fits_a_phone(live_server: LiveServer, browser) -> None:  
             # (A phone's browser widens the layout to fit what overflows: innerWidth too.)
             width = page.evaluate("[document.documentElement.scrollWidth, window.innerWidth]")
             assert width[0] <= width[1] == 390, (path, width)
+            # What is hidden stays hidden at a phone's width (its tables are display: block).
+            shown = page.evaluate(
+                "[...document.querySelectorAll('[hidden]')]"
+                ".filter((e) => getComputedStyle(e).display !== 'none').map((e) => e.id)"
+            )
+            assert shown == [], (path, shown)
             for name in NAV:
                 link = page.locator(".admin-bar nav a", has_text=name)
                 assert link.is_visible(), (path, name)
