@@ -27,6 +27,7 @@ from app.services import (
     dashboard,
     deletion,
     exports,
+    hits,
     observations,
     payouts,
     pilot,
@@ -450,6 +451,22 @@ def exports_page(request: Request, admin: AdminPage, session: SessionDep) -> HTM
         admin,
         title="Exports",
         tables=exports.dictionary(dashboard.study_conditions(session)),
+    )
+
+
+@router.get("/hits")
+def hits_page(request: Request, admin: AdminPage, settings: SettingsDep) -> HTMLResponse:
+    """The HITs and the create form; the list is read from the API by the page's script."""
+    return _page(
+        request,
+        "hits.html",
+        admin,
+        title="HITs",
+        sandbox=settings.mturk_sandbox,
+        has_mturk=settings.has_mturk,
+        study_url=settings.study_url,
+        default_title=hits.DEFAULT_TITLE,
+        fee_rule=hits.fee_rule(),
     )
 
 

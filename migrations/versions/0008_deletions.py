@@ -1,7 +1,7 @@
 """deletions: a participant deleted at their request leaves an audit row
 
 Revision ID: 0008
-Revises: 0006
+Revises: 0007
 Create Date: 2026-12-20 20:00:00
 
 The participant's rows go; the audit row keeps when, a keyed hash of the worker ID (so
@@ -16,7 +16,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0008"
-down_revision: str | None = "0006"
+down_revision: str | None = "0007"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
