@@ -277,7 +277,9 @@ async def post_probe(robot: str, body: EstimateAnswer, request: Request) -> dict
     next demonstration is planned before the answer returns (or falls back)."""
     call = current(request)
     participant = call.participant
-    t, new = answers.submit_probe(call.db, participant, call.robot, body.selected, _now())
+    t, new = await adaptive.off_loop(
+        answers.submit_probe, call.db, participant, call.robot, body.selected, _now()
+    )
     if participant.condition == ADAPTIVE:
         bundle = get_bundle(call.db, participant.stimulus_set_id)
         call.release()  # no connection held while a plan is awaited

@@ -453,6 +453,21 @@ def _finish(
         )
 
 
+# A plan's own reads and writes (the job: the participant's demonstrations and probes; the
+# result: the demonstration and its checks, some tens of kB of JSON) run in these threads,
+# two at a time, not on the event loop: a burst of probes, each with its plan's work queued
+# at once, would otherwise hold the loop for every other participant's request meanwhile
+# (benchmarks/probe_burst.py).
+_PLAN_IO = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="plan-io")
+
+
+async def off_loop(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` in the plan threads: a probe's own write (its answer and the pending
+    row) and a plan's reads and writes, so that a burst of probes waits there, not on the
+    event loop that every other participant's request needs."""
+    return await asyncio.get_running_loop().run_in_executor(_PLAN_IO, fn, *args)
+
+
 # Opens a connection of the participant API's engine (``engine.connect``). The planning
 # below holds none while it awaits the solver or another request's plan: a connection is
 # taken for each step that reads or writes and given back before the next wait, so that
@@ -475,9 +490,13 @@ async def _plan(
     if cfg.config is None:
         result: dict[str, Any] = {"ok": False, "reason": cfg.problem}
     else:
-        with connect() as db:
-            job = _job(db, participant, robot, t, cfg, settings, asked)
+
+        def build() -> dict[str, Any]:
+            with connect() as db:
+                return _job(db, participant, robot, t, cfg, settings, asked)
+
         loop = asyncio.get_running_loop()
+        job = await off_loop(build)
         future = None
         try:
             executor = pool.get(settings)
@@ -492,8 +511,13 @@ async def _plan(
         except Exception as exc:  # noqa: BLE001 - any failure falls back, and says why
             log.exception("live planning failed")
             result = {"ok": False, "reason": f"{type(exc).__name__}: {exc}"}
-    with connect() as db:
-        _finish(db, participant, robot.name, t, result, cfg, time.perf_counter() - started)
+    seconds = time.perf_counter() - started
+
+    def store() -> None:
+        with connect() as db:
+            _finish(db, participant, robot.name, t, result, cfg, seconds)
+
+    await off_loop(store)
 
 
 async def plan_now(

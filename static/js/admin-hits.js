@@ -1,6 +1,8 @@
 // The HITs page: lists an endpoint's HITs (GET /api/admin/hits), extends and expires one,
 // and creates one after showing its cost (POST /api/admin/hits/quote, then a confirmation,
 // then POST /api/admin/hits), all with the session cookie and its CSRF token.
+import { adminCall as call } from "./admin-api.js";
+
 const card = document.getElementById("hits");
 const listEndpoint = document.getElementById("hits-list-endpoint");
 const table = document.getElementById("hits-table");
@@ -12,26 +14,6 @@ const createButton = document.getElementById("hit-create-button");
 const costLine = document.getElementById("hit-cost");
 const createdLine = document.getElementById("hit-created");
 const createError = document.getElementById("hit-error");
-
-function problem(body, code) {
-  const detail = body && body.detail;
-  if (Array.isArray(detail)) {
-    return detail.map((d) => `${(d.loc || []).slice(1).join(".")}: ${d.msg}`).join("; ");
-  }
-  return typeof detail === "string" ? detail : `the server answered ${code}`;
-}
-
-async function call(method, path, body) {
-  const response = await fetch(path, {
-    method,
-    credentials: "same-origin",
-    headers: { "Content-Type": "application/json", "X-CSRF-Token": document.body.dataset.csrf },
-    body: body === undefined ? undefined : JSON.stringify(body),
-  });
-  const answer = await response.json().catch(() => null);
-  if (!response.ok) throw new Error(problem(answer, response.status));
-  return answer;
-}
 
 function show(element, text) {
   element.textContent = text;
