@@ -67,7 +67,9 @@ def _fuzz(
             @given(case=strategy)
             @settings(max_examples=n, deadline=None, suppress_health_check=list(HealthCheck))
             def check(case: Any) -> None:
-                response = case.call(headers=headers_for(case))
+                # (No read timeout of the transport's: a power estimate at a large N
+                # takes several seconds, and the fuzz is about input, not speed.)
+                response = case.call(headers=headers_for(case), timeout=120)
                 statuses[response.status_code] += 1
                 label = f"{case.method} {case.formatted_path} {case.query!r} {case.body!r}"[:300]
                 if response.status_code >= 500:
