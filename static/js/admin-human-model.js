@@ -8,7 +8,10 @@ function number(value) {
   if (value === null || value === undefined) return "–";
   const magnitude = Math.abs(value);
   if (magnitude !== 0 && (magnitude < 0.001 || magnitude >= 10000)) return value.toExponential(2);
-  return value.toPrecision(4).replace(/\.?0+$/, "");
+  // Four significant digits, trailing zeros after the decimal point dropped (1140 stays
+  // 1140, 0.5000 reads 0.5, 300.0 reads 300).
+  const text = value.toPrecision(4);
+  return text.includes(".") ? text.replace(/0+$/, "").replace(/\.$/, "") : text;
 }
 
 function interval(parameter) {
