@@ -449,6 +449,35 @@ def adaptive_env(args: argparse.Namespace, var_dir: Path) -> dict[str, str]:
     return env
 
 
+def start_study_server(
+    args: argparse.Namespace, prefix: str, timeout: float
+) -> tuple[LiveServer, PostgresServer | None, str]:
+    """A server of its own (``python -m app serve``) on a fresh database: a SQLite file, or
+    with ``args.database == "postgresql"`` a throwaway PostgreSQL server; ``args`` gives
+    the workers, the stimuli and the adaptive settings. Returns the started server, the
+    PostgreSQL server (or None) and the database URL."""
+    var_dir = Path(tempfile.mkdtemp(prefix=prefix))
+    postgres: PostgresServer | None = None
+    if args.database == "postgresql":
+        postgres = start_server()
+        database_url = postgres.create_database()
+    else:
+        database_url = f"sqlite:///{(var_dir / 'calib.sqlite3').as_posix()}"
+    server = LiveServer(
+        var_dir=var_dir,
+        workers=args.workers,
+        env={
+            "CALIB_DATABASE_URL": database_url,
+            "CALIB_STIMULI": str(args.stimuli),
+            # Bots report each demo at once; the view clock is for real participants.
+            "CALIB_VIEW_CLOCK": "off",
+            **adaptive_env(args, var_dir),
+        },
+    )
+    server.start(timeout=timeout)
+    return server, postgres, database_url
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
@@ -484,24 +513,7 @@ def main() -> int:
     if args.url:
         base_url, database_url = args.url, args.database_url
     else:
-        var_dir = Path(tempfile.mkdtemp(prefix="calib-load-"))
-        if args.database == "postgresql":
-            postgres = start_server()
-            database_url = postgres.create_database()
-        else:
-            database_url = f"sqlite:///{(var_dir / 'calib.sqlite3').as_posix()}"
-        server = LiveServer(
-            var_dir=var_dir,
-            workers=args.workers,
-            env={
-                "CALIB_DATABASE_URL": database_url,
-                "CALIB_STIMULI": str(args.stimuli),
-                # Bots report each demo at once; the view clock is for real participants.
-                "CALIB_VIEW_CLOCK": "off",
-                **adaptive_env(args, var_dir),
-            },
-        )
-        server.start(timeout=300)
+        server, postgres, database_url = start_study_server(args, "calib-load-", 300)
         base_url = server.base_url
     print(
         f"server: {base_url} ({args.database}, {args.workers} worker(s)); "

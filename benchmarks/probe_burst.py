@@ -30,7 +30,6 @@ import os
 import random
 import shlex
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -45,15 +44,13 @@ from load import (  # noqa: E402
     Bot,
     RandomPolicy,
     Stats,
-    adaptive_env,
     bot_client,
     comprehension_answers,
     report_live_planning,
+    start_study_server,
 )
 
 from app.participant_client import Call, drive_async, take_study  # noqa: E402
-from tests.support.postgres import PostgresServer, start_server  # noqa: E402
-from tests.support.server import LiveServer  # noqa: E402
 
 POLL_S = 0.05
 
@@ -173,24 +170,7 @@ def main() -> int:
         "command: python benchmarks/probe_burst.py "
         + " ".join(shlex.quote(a) for a in sys.argv[1:])
     )
-    var_dir = Path(tempfile.mkdtemp(prefix="calib-burst-"))
-    postgres: PostgresServer | None = None
-    if args.database == "postgresql":
-        postgres = start_server()
-        database_url = postgres.create_database()
-    else:
-        database_url = f"sqlite:///{(var_dir / 'calib.sqlite3').as_posix()}"
-    server = LiveServer(
-        var_dir=var_dir,
-        workers=args.workers,
-        env={
-            "CALIB_DATABASE_URL": database_url,
-            "CALIB_STIMULI": str(args.stimuli),
-            "CALIB_VIEW_CLOCK": "off",
-            **adaptive_env(args, var_dir),
-        },
-    )
-    server.start(timeout=600)
+    server, postgres, database_url = start_study_server(args, "calib-burst-", 600)
     prefix = f"burst-{int(time.time())}-"
     try:
         asyncio.run(burst(args, server.base_url, prefix))

@@ -163,7 +163,9 @@ def completed_counts(
 ) -> dict[str, int]:
     """What recruitment targets count, per condition: live, non-excluded participants who
     completed the study (and took at least ``min_minutes`` from consent to completion,
-    none by default; the study's targets use :func:`target_minutes`). Arrivals that hold
+    none by default; the study's targets pass the study config's speeder threshold,
+    ``quality.min_minutes``, so that scripted runs that click through in seconds do not
+    close recruitment). Arrivals that hold
     a slot but have not finished never count, so scripted arrivals cannot close
     recruitment."""
     rows = db.execute(
@@ -179,13 +181,6 @@ def completed_counts(
         if condition in counts and completed_at is not None and completed_at - consent_at >= least:
             counts[condition] += 1
     return counts
-
-
-def target_minutes(config: Mapping[str, Any] | None) -> float:
-    """The least time from consent to completion for a participant to count toward a
-    target: the study config's speeder threshold (``quality.min_minutes``, default 5), so
-    that scripted runs that click through in seconds do not close recruitment."""
-    return min_minutes(config)
 
 
 def draw_counts(
@@ -254,7 +249,7 @@ def close_if_targets_met(db: Session | Connection) -> bool:
     if study is None or not study.recruitment_open or study.target_per_condition is None:
         return False
     conditions = study_conditions(study.config)
-    done = completed_counts(db, conditions, target_minutes(study.config))
+    done = completed_counts(db, conditions, min_minutes(study.config))
     if min(done.values()) < study.target_per_condition:
         return False
     db.execute(update(Study).where(Study.id == STUDY_ID).values(recruitment_open=False))
@@ -487,7 +482,7 @@ def _insert(
     # last answer, closes it for good then).
     target = study.target_per_condition
     if arrival.mode == "live" and target is not None:
-        done = completed_counts(db, conditions, target_minutes(study.config))
+        done = completed_counts(db, conditions, min_minutes(study.config))
         if min(done.values()) >= target:
             raise RecruitmentClosed()
     if arrival.condition is not None:

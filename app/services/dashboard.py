@@ -31,7 +31,7 @@ from app.models import (
     Study,
 )
 from app.services import quality
-from app.services.assignment import close_if_targets_met, completed_counts, target_minutes
+from app.services.assignment import close_if_targets_met, completed_counts
 from app.services.flow import total_steps
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.observations import effective_status, ground_truth
@@ -104,7 +104,7 @@ def completed_per_condition(session: Session) -> dict[str, int]:
     config = stored_study_config(session)
     study = session.get(Study, STUDY_ID)
     return completed_counts(
-        session, config.conditions, target_minutes(study.config if study else None)
+        session, config.conditions, quality.min_minutes(study.config if study else None)
     )
 
 
