@@ -29,7 +29,7 @@ from app.db import (
 )
 from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import BodyLimit, SecurityHeadersMiddleware
-from app.services import hit_expiry
+from app.services import hit_expiry, prolific_returns
 from app.services.platforms import Platforms
 
 logger = logging.getLogger("uvicorn.error")
@@ -135,6 +135,8 @@ def create_app(settings: Settings | None = None, platforms: Platforms | None = N
     app.state.platforms = platforms or Platforms.from_settings(settings)
     # Closing recruitment on this database expires the MTurk HIT (MTurk credentials only).
     hit_expiry.install(app.state.engine, app.state.platforms)
+    # Live arrivals check Prolific's returned submissions (Prolific credentials only).
+    prolific_returns.install(app.state.engine, app.state.platforms)
     # The largest real body (an estimate, a page event, the demographics' feedback) is a
     # few KiB; anything far beyond is refused with 413 before it is read into memory.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

@@ -57,6 +57,7 @@ from app.services import (
     observations,
     payouts,
     pilot,
+    prolific_returns,
     review,
 )
 from app.services import human_model as human_model_service
@@ -586,6 +587,20 @@ def quote_hit(
             spec, "(earlier participants)" if spec.exclude_previous else None
         ),
     )
+
+
+@router.post("/prolific/returns")
+def check_prolific_returns(_admin: AdminUser, request: Request) -> dict[str, Any]:
+    """Ask Prolific now for the study's returned and timed-out submissions and free their
+    participants' slots (what live arrivals start at most once a minute): the studies
+    asked about, what Prolific listed, the participants marked and any error. 409 without
+    Prolific credentials."""
+    platforms = request.app.state.platforms
+    if platforms.prolific is None:
+        raise HTTPException(
+            409, "Prolific is not configured: set CALIB_PROLIFIC_TOKEN to check submissions"
+        )
+    return prolific_returns.check(request.app.state.engine, platforms).as_dict()
 
 
 @router.post("/hits")

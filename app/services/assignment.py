@@ -42,6 +42,7 @@ from app.prepared import Prepared
 from app.services.debug_links import debug_token_expiry
 from app.services.hit_expiry import note_recruitment_closed
 from app.services.participant_state import COLUMNS, ParticipantState
+from app.services.prolific_returns import note_arrival
 from app.services.quality import min_minutes
 from app.services.stimuli import get_view
 from app.services.tokens import deleted_worker_hash, derive_token, hash_token
@@ -117,18 +118,22 @@ def counted(
     """The participants who count for assignment (within one mode): the completed, and
     the active seen within the cutoff; an arrival that has not answered anything since
     consent holds its slot only for ``reservation`` after it arrived, so arrivals that
-    never answer (a bot, a worker who closes the tab) cannot fill a condition."""
+    never answer (a bot, a worker who closes the tab) cannot fill a condition. A run the
+    platform says was given up (a returned or timed-out Prolific submission,
+    app/services/prolific_returns.py) holds no slot unless it completed."""
     return and_(
         Participant.excluded.is_(False),
         or_(
             Participant.status == "completed",
             and_(
                 Participant.status == "active",
+                Participant.platform_status.is_(None),
                 Participant.first_answer_at.is_not(None),
                 Participant.last_seen_at >= now - active_cutoff,
             ),
             and_(
                 Participant.status == "active",
+                Participant.platform_status.is_(None),
                 Participant.first_answer_at.is_(None),
                 Participant.created_at >= now - min(reservation, active_cutoff),
             ),
@@ -439,6 +444,8 @@ def arrive(
     except IntegrityError:
         # The same worker arrived twice at once and the other request won the insert.
         created = False
+    if arrival.mode == "live":
+        note_arrival(db)  # returned Prolific submissions free their slot (in the background)
     existing = find_participant(db, arrival.mode, arrival.worker_id)
     if existing is None:
         raise RuntimeError("a participant that raced this arrival vanished")

@@ -119,6 +119,13 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
                 "empty for the other conditions",
             ),
             _c("status", "string", "active, completed or abandoned, as stored"),
+            _c(
+                "platform_status",
+                "string",
+                "Prolific's RETURNED or TIMED-OUT when the participant's submission was "
+                "returned or timed out there (the run then held no condition slot); empty "
+                "otherwise",
+            ),
             _c("excluded", "boolean", "excluded from the analysis by the researcher"),
             _c("exclusion_reason", "string", "the researcher's reason, when excluded"),
             _c("step_index", "integer", f"the step reached, {STEP_INDEX}"),
@@ -439,6 +446,7 @@ def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
                 "robot_order": "".join(p.robot_order or []),
                 "draw": p.draws,
                 "status": p.status,
+                "platform_status": p.platform_status,
                 "excluded": bool(p.excluded),
                 "exclusion_reason": p.exclusion_reason,
                 "step_index": p.step_index,

@@ -193,10 +193,16 @@ class Prolific:
             transport=self.transport,
         )
 
-    def _request(self, method: str, path: str, body: dict[str, Any] | None = None) -> Outcome:
+    def _request(
+        self,
+        method: str,
+        path: str,
+        body: dict[str, Any] | None = None,
+        params: dict[str, Any] | None = None,
+    ) -> Outcome:
         try:
             with self._client() as client:
-                response = client.request(method, path, json=body)
+                response = client.request(method, path, json=body, params=params)
         except httpx.ConnectError as exc:
             return Outcome("unknown", error=f"cannot connect: {exc}", not_sent=True)
         except httpx.HTTPError as exc:
@@ -219,6 +225,11 @@ class Prolific:
             return None
         status = outcome.response.get("status")
         return str(status) if status else None
+
+    def list_submissions(self, study_id: str, status: str, page: int, page_size: int) -> Outcome:
+        """One page of the study's submissions with that status (``results``)."""
+        params = {"study": study_id, "status": status, "page": page, "page_size": page_size}
+        return self._request("GET", "/api/v1/submissions/", params=params)
 
     def transition(
         self, submission_id: str, body: dict[str, Any], recheck: bool = False

@@ -8,6 +8,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
+from urllib.parse import parse_qs, urlencode, urlsplit
 
 from tests.support.stand_in import JSONHandler, StandIn
 
@@ -23,7 +24,8 @@ class Recorded:
 @dataclass
 class ProlificStandIn(StandIn):
     token: str = "prolific-test-token"
-    # submission id -> status (AWAITING REVIEW, APPROVED, REJECTED)
+    # submission id -> status (ACTIVE, RETURNED, TIMED-OUT, AWAITING REVIEW, APPROVED,
+    # REJECTED)
     submissions: dict[str, str] = field(default_factory=dict)
     bulks: dict[str, dict[str, Any]] = field(default_factory=dict)
     # bulk id -> times it was paid
@@ -33,6 +35,13 @@ class ProlificStandIn(StandIn):
     pay_failures: list[int] = field(default_factory=list)
     # Seconds each request waits before Prolific acts on it and answers.
     delay: float = 0.0
+    # submission id -> (Prolific participant id, study id), for the study's listing
+    people: dict[str, tuple[str, str]] = field(default_factory=dict)
+    # The listing answers every submission of the study, whatever status was asked for
+    # (a filter Prolific ignored: the server must check each status itself).
+    ignore_status_filter: bool = False
+    # What the next listing requests answer instead: a list of HTTP statuses.
+    list_failures: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
@@ -61,8 +70,16 @@ class ProlificStandIn(StandIn):
         self.serve(Handler)
         return self
 
+    def add_submission(self, submission: str, participant: str, study: str, status: str) -> None:
+        with self._lock:
+            self.submissions[submission] = status
+            self.people[submission] = (participant, study)
+
     def route(self, method: str, path: str, body: Any) -> tuple[int, Any]:
-        parts = [p for p in path.split("/") if p]
+        split = urlsplit(path)
+        parts = [p for p in split.path.split("/") if p]
+        if parts == ["api", "v1", "submissions"] and method == "GET":
+            return self._list(parse_qs(split.query))
         # /api/v1/submissions/{id}/ and /api/v1/submissions/{id}/transition/
         if parts[:3] == ["api", "v1", "submissions"] and len(parts) >= 4:
             if parts[3] == "bonus-payments" and method == "POST":
@@ -87,6 +104,28 @@ class ProlificStandIn(StandIn):
             self.paid[bulk] = self.paid.get(bulk, 0) + 1
             return 202, {}
         return 404, {"error": f"no route {method} {path}"}
+
+    def _list(self, query: dict[str, list[str]]) -> tuple[int, Any]:
+        """GET /api/v1/submissions/?study=&status=&page=&page_size= as Prolific pages it."""
+        if self.list_failures:
+            return self.list_failures.pop(0), {"error": "unavailable"}
+        study = query.get("study", [""])[0]
+        wanted = query.get("status", [""])[0].upper()
+        page, size = int(query.get("page", ["1"])[0]), int(query.get("page_size", ["20"])[0])
+        found = [
+            {"id": sub, "participant_id": who, "study_id": on, "status": self.submissions[sub]}
+            for sub, (who, on) in sorted(self.people.items())
+            if on == study and (self.ignore_status_filter or self.submissions[sub] == wanted)
+        ]
+        results = found[(page - 1) * size : page * size]
+        more = page * size < len(found)
+        query_next = {"study": study, "status": wanted, "page": page + 1, "page_size": size}
+        following = f"{self.url}/api/v1/submissions/?{urlencode(query_next)}" if more else None
+        return 200, {
+            "results": results,
+            "_links": {"next": {"href": following}},
+            "meta": {"count": len(found)},
+        }
 
     def _create_bulk(self, body: Any) -> tuple[int, Any]:
         lines = [line for line in body["csv_bonuses"].splitlines() if line]
