@@ -132,9 +132,10 @@ class Participant(Base):
     draws: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     step_index: Mapped[int] = mapped_column(Integer, default=0)
     status: Mapped[str] = mapped_column(String(16), default="active")
-    # What the recruiting platform says of the run, when it says the participant left:
-    # Prolific's RETURNED or TIMED-OUT (app/services/prolific_returns.py); None otherwise.
-    platform_status: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    # Why the run gave up its condition slot before completing, if it did: RETURNED or
+    # TIMED-OUT (its Prolific submission's status, app/services/prolific_returns.py) or
+    # SCREENED-OUT (the comprehension cap, app/services/answers.py); None otherwise.
+    slot_freed: Mapped[str | None] = mapped_column(String(16), nullable=True)
     excluded: Mapped[bool] = mapped_column(Boolean, default=False)
     exclusion_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
     stimulus_set_id: Mapped[int] = mapped_column(ForeignKey("stimulus_set.id"))

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from datetime import datetime, timedelta
 from typing import Any, Protocol
 
-from sqlalchemy import Connection, Table, bindparam, func, insert, select
+from sqlalchemy import Connection, Table, bindparam, func, insert, select, update
 
 from app.db import connection_write_transaction
 from app.models import (
@@ -31,6 +31,7 @@ from app.models import (
     Event,
     GameMove,
     InstructionAttempt,
+    Participant,
     PlannedDemo,
     Probe,
     Rating,
@@ -271,13 +272,27 @@ def submit_instructions(
         )
         if not wrong:
             _advance(db, participant, now)
+        elif attempts + 1 >= MAX_INSTRUCTION_ATTEMPTS:
+            # Screened out: the study ends here for them, and their condition slot goes to
+            # the next arrival (assignment.counted), whatever they do next.
+            _SCREENED_OUT.execute(db, {"participant_id": participant.id})
+            _insert(
+                db, Event, dict(participant_id=participant.id, kind="screened_out", created_at=now)
+            )
     return not wrong, wrong
 
 
 # A person needs a handful of attempts and views; rows beyond these caps would only be a
 # script filling the database.
 MAX_INSTRUCTION_ATTEMPTS = 20
+# What ``participant.slot_freed`` says of a participant screened out by that cap.
+SCREENED_OUT = "SCREENED-OUT"
 MAX_VIEWS_PER_ROBOT = 60
+_SCREENED_OUT = Prepared(
+    update(Participant)
+    .where(Participant.id == bindparam("participant_id"), Participant.slot_freed.is_(None))
+    .values(slot_freed=SCREENED_OUT)
+)
 _ATTEMPTS = Prepared(
     select(func.count())
     .select_from(InstructionAttempt)

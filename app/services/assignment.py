@@ -118,22 +118,23 @@ def counted(
     """The participants who count for assignment (within one mode): the completed, and
     the active seen within the cutoff; an arrival that has not answered anything since
     consent holds its slot only for ``reservation`` after it arrived, so arrivals that
-    never answer (a bot, a worker who closes the tab) cannot fill a condition. A run the
-    platform says was given up (a returned or timed-out Prolific submission,
-    app/services/prolific_returns.py) holds no slot unless it completed."""
+    never answer (a bot, a worker who closes the tab) cannot fill a condition. A run that
+    gave up its slot (``slot_freed``: a returned or timed-out Prolific submission,
+    app/services/prolific_returns.py, or a participant screened out by the comprehension
+    cap) holds none, unless it completed."""
     return and_(
         Participant.excluded.is_(False),
         or_(
             Participant.status == "completed",
             and_(
                 Participant.status == "active",
-                Participant.platform_status.is_(None),
+                Participant.slot_freed.is_(None),
                 Participant.first_answer_at.is_not(None),
                 Participant.last_seen_at >= now - active_cutoff,
             ),
             and_(
                 Participant.status == "active",
-                Participant.platform_status.is_(None),
+                Participant.slot_freed.is_(None),
                 Participant.first_answer_at.is_(None),
                 Participant.created_at >= now - min(reservation, active_cutoff),
             ),

@@ -387,8 +387,8 @@ def summary(p: Participant, abandon_after_minutes: float, now: datetime) -> dict
         "robot_order": list(p.robot_order or []),
         "status": effective_status(p.status, p.last_seen_at, abandon_after_minutes, now),
         "stored_status": p.status,
-        # Prolific's RETURNED or TIMED-OUT for a submission given up there, else None.
-        "platform_status": p.platform_status,
+        # RETURNED, TIMED-OUT (on Prolific) or SCREENED-OUT: the run holds no slot.
+        "slot_freed": p.slot_freed,
         "excluded": bool(p.excluded),
         "exclusion_reason": p.exclusion_reason,
         "step_index": p.step_index,

@@ -120,11 +120,12 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             ),
             _c("status", "string", "active, completed or abandoned, as stored"),
             _c(
-                "platform_status",
+                "slot_freed",
                 "string",
-                "Prolific's RETURNED or TIMED-OUT when the participant's submission was "
-                "returned or timed out there (the run then held no condition slot); empty "
-                "otherwise",
+                "why the run gave up its condition slot before completing: RETURNED or "
+                "TIMED-OUT (the participant's Prolific submission was returned or timed out "
+                "there), SCREENED-OUT (the comprehension check failed as often as the study "
+                "accepts); empty otherwise",
             ),
             _c("excluded", "boolean", "excluded from the analysis by the researcher"),
             _c("exclusion_reason", "string", "the researcher's reason, when excluded"),
@@ -446,7 +447,7 @@ def _participants(session: Session, o: ExportOptions) -> list[dict[str, Any]]:
                 "robot_order": "".join(p.robot_order or []),
                 "draw": p.draws,
                 "status": p.status,
-                "platform_status": p.platform_status,
+                "slot_freed": p.slot_freed,
                 "excluded": bool(p.excluded),
                 "exclusion_reason": p.exclusion_reason,
                 "step_index": p.step_index,

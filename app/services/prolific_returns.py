@@ -6,7 +6,7 @@ else. With Prolific credentials set, the server asks Prolific for the study's su
 with status RETURNED or TIMED-OUT (``GET /api/v1/submissions/?study=...&status=...``,
 every page) and marks each matching participant: a live Prolific run, not completed,
 whose submission (the arrival's ``SESSION_ID``) and Prolific ID both match. The mark is
-``platform_status`` (the submission's status), the status ``abandoned`` and an event
+``slot_freed`` (the submission's status), the status ``abandoned`` and an event
 ``prolific_left``. From then on the participant does not count for assignment
 (assignment.counted), so the condition's slot goes to the next arrival. Nothing they
 answered is removed; if they come back their answers are still taken (the status goes back
@@ -65,7 +65,7 @@ class Check:
         return {
             "studies": self.studies,
             "listed": self.listed,
-            "freed": [{"participant_id": p, "platform_status": s} for p, s in self.freed],
+            "freed": [{"participant_id": p, "slot_freed": s} for p, s in self.freed],
             "errors": self.errors,
         }
 
@@ -125,7 +125,7 @@ def _unfinished(session: Session) -> list[tuple[int, str, str, str, str]]:
             Participant.source == "prolific",
             Participant.mode == "live",
             Participant.status != "completed",
-            Participant.platform_status.is_(None),
+            Participant.slot_freed.is_(None),
             Participant.assignment_id != "",
         )
     ).all()
@@ -179,10 +179,10 @@ def _mark(session: Session, pid: int, status: str, now: datetime) -> bool:
             update(Participant)
             .where(
                 Participant.id == pid,
-                Participant.platform_status.is_(None),
+                Participant.slot_freed.is_(None),
                 Participant.status != "completed",
             )
-            .values(platform_status=status, status="abandoned")
+            .values(slot_freed=status, status="abandoned")
             .execution_options(synchronize_session=False)
         )
         marked = result.rowcount == 1  # type: ignore[attr-defined]

@@ -110,14 +110,14 @@ def test_a_returned_submission_frees_its_slot_for_the_next_arrival(
     found = check_now(client)
     assert found["studies"] == [STUDY]
     assert found["listed"] == {"RETURNED": 1, "TIMED-OUT": 1}
-    freed = {f["platform_status"]: f["participant_id"] for f in found["freed"]}
+    freed = {f["slot_freed"]: f["participant_id"] for f in found["freed"]}
     after = rows(database_url)
     assert freed == {
         "RETURNED": after[gone[0]].public_id,
         "TIMED-OUT": after[gone[1]].public_id,
     }
     for worker, status in zip(gone, ("RETURNED", "TIMED-OUT"), strict=True):
-        assert (after[worker].status, after[worker].platform_status) == ("abandoned", status)
+        assert (after[worker].status, after[worker].slot_freed) == ("abandoned", status)
     assert sorted(e.data["submission_status"] for e in events(database_url, "prolific_left")) == [
         "RETURNED",
         "TIMED-OUT",
@@ -148,7 +148,7 @@ def test_a_participant_who_comes_back_is_still_heard_but_holds_no_slot(
     session = bots[gone[0]].call("GET", "/api/session")
     assert session["status"] == "active" and session["step"]["kind"] == "instructions"
     back = rows(database_url)[gone[0]]
-    assert (back.status, back.platform_status) == ("active", "RETURNED")
+    assert (back.status, back.slot_freed) == ("active", "RETURNED")
     assert [e.participant_id for e in events(database_url, "resumed")] == [back.id]
     # Their condition counts no one: the next arrival goes there (with both still holding
     # slots it would go to one of the other two).
@@ -172,7 +172,7 @@ def test_only_what_prolific_says_has_left_is_marked(
     found = check_now(client)
     assert found["freed"] == [], found
     after = rows(database_url)
-    assert {w: (p.status, p.platform_status) for w, p in after.items()} == {
+    assert {w: (p.status, p.slot_freed) for w, p in after.items()} == {
         "PIDSTAYS": ("active", None),
         "PIDOTHER": ("active", None),
         "PIDDONE": ("completed", None),
@@ -196,7 +196,7 @@ def test_every_page_of_the_listing_is_read(
         r.path for r in prolific.requests[before:] if r.path.startswith("/api/v1/submissions/?")
     ]
     assert sum("status=RETURNED" in p for p in listings) == 3  # pages of 2, 2 and 1
-    assert all(p.platform_status == "RETURNED" for p in rows(database_url).values())
+    assert all(p.slot_freed == "RETURNED" for p in rows(database_url).values())
 
 
 def test_a_failed_listing_is_reported_and_marks_nothing(
@@ -208,7 +208,7 @@ def test_a_failed_listing_is_reported_and_marks_nothing(
     found = check_now(client)
     assert found["freed"] == [] and len(found["errors"]) == 2, found
     assert "HTTP 503" in found["errors"][0] and "RETURNED" in found["errors"][0]
-    assert rows(database_url)["PIDWAIT"].platform_status is None
+    assert rows(database_url)["PIDWAIT"].slot_freed is None
     # Once Prolific answers again, the next check frees the slot.
     assert len(check_now(client)["freed"]) == 1
 
@@ -224,11 +224,11 @@ def test_live_arrivals_start_the_check_in_the_background(
     prolific.submissions["A-PIDFIRST"] = "TIMED-OUT"
     arrive(client, prolific, "PIDSECOND")  # this arrival's check sees the timed-out one
     deadline = time.monotonic() + 20
-    while rows(database_url)["PIDFIRST"].platform_status is None:
+    while rows(database_url)["PIDFIRST"].slot_freed is None:
         assert time.monotonic() < deadline, "the background check never marked PIDFIRST"
         time.sleep(0.05)
     assert rows(database_url)["PIDFIRST"].status == "abandoned"
-    assert rows(database_url)["PIDSECOND"].platform_status is None
+    assert rows(database_url)["PIDSECOND"].slot_freed is None
 
 
 def test_checks_are_at_most_once_a_minute_and_only_for_live_arrivals(
