@@ -20,6 +20,7 @@ $0.01 an assignment, rounded half up to the cent. Bonuses pay the 20 % fee again
 
 from __future__ import annotations
 
+import concurrent.futures
 import re
 import uuid
 from dataclasses import dataclass, field
@@ -254,12 +255,19 @@ def exclusion_qualification(session: Session, mturk: MTurk) -> str:
     return type_id
 
 
+# AssociateQualificationWithWorker calls under way at once: one call per earlier worker,
+# so a server with a thousand of them would otherwise make a HIT's create wait minutes.
+# Few enough to stay within MTurk's request rate (botocore retries a throttled call).
+ASSOCIATE_AT_ONCE = 8
+
+
 def exclude_previous_workers(session: Session, mturk: MTurk, type_id: str) -> int:
     """Give every earlier participant the qualification (again: MTurk keeps one value per
-    worker, so repeating it is harmless). Returns how many; any refusal stops the create."""
+    worker, so repeating it is harmless), :data:`ASSOCIATE_AT_ONCE` calls at a time.
+    Returns how many; any refusal stops the create."""
     workers = previous_workers(session, mturk.sandbox)
-    failed = []
-    for worker in workers:
+
+    def associate(worker: str) -> str | None:
         outcome, _code = mturk.call(
             "associate_qualification_with_worker",
             {
@@ -269,8 +277,12 @@ def exclude_previous_workers(session: Session, mturk: MTurk, type_id: str) -> in
                 "SendNotification": False,
             },
         )
-        if outcome.status != "sent":
-            failed.append(f"{worker}: {outcome.error}")
+        return None if outcome.status == "sent" else f"{worker}: {outcome.error}"
+
+    with concurrent.futures.ThreadPoolExecutor(
+        max_workers=ASSOCIATE_AT_ONCE, thread_name_prefix="mturk-qualify"
+    ) as calls:
+        failed = [error for error in calls.map(associate, workers) if error]
     if failed:
         raise HitError(
             f"{len(failed)} of {len(workers)} earlier workers could not be given the exclusion "
