@@ -70,7 +70,7 @@ RobotStepKind = Literal["calibration", "estimate", "collaboration", "survey"]
 ROBOT_STEP_KINDS: tuple[RobotStepKind, ...] = get_args(RobotStepKind)
 # With probes (the adaptive condition, or ``probes: true``) a robot's calibration is split:
 # one calibration step per demonstration, each after the first preceded by a probe.
-PROBE = "probe"
+PROBE: Literal["probe"] = "probe"
 StepKind = Literal["instructions", RobotStepKind, "probe", "demographics", "done"]
 
 # The pairwise comparisons of the analysis, in the order of the paper's tables.

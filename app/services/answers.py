@@ -42,7 +42,7 @@ from app.services.flow import Step, index_of, step_at
 from app.services.participant_state import ParticipantState, claim, save
 from app.services.stimuli import RobotView
 from app.services.study_config import StudyConfig
-from app.vocabulary import ADAPTIVE, LIKERT_ITEMS, PROBE
+from app.vocabulary import ADAPTIVE, LIKERT_ITEMS, PROBE, StepKind
 from planner.game import GameError, GameState, from_moves, play_round
 from planner.stimuli import Demo
 
@@ -154,7 +154,10 @@ def _answering(
 
 
 def _position(
-    participant: ParticipantState, kind: str, robot: str | None = None, demo: int | None = None
+    participant: ParticipantState,
+    kind: StepKind,
+    robot: str | None = None,
+    demo: int | None = None,
 ) -> str:
     """``"current"``, ``"past"``, or a :class:`StepConflict` when the step is still ahead
     (``demo``: which of a robot's calibration or probe steps, with probes)."""

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
-from app.vocabulary import PROBE
+from app.vocabulary import PROBE, StepKind
 from app.vocabulary import ROBOT_STEP_KINDS as ROBOT_KINDS
 
 
@@ -27,7 +27,7 @@ from app.vocabulary import ROBOT_STEP_KINDS as ROBOT_KINDS
 class Step:
     index: int
     total: int
-    kind: str
+    kind: StepKind
     robot: str | None
     # With probes: the demonstration a calibration step shows, or a probe step precedes.
     demo: int | None = None
@@ -45,11 +45,11 @@ class Step:
 
 
 @lru_cache(maxsize=8)
-def robot_kinds(probes: int = 0) -> tuple[tuple[str, int | None], ...]:
+def robot_kinds(probes: int = 0) -> tuple[tuple[StepKind, int | None], ...]:
     """One robot's steps as (kind, demo) pairs."""
     if probes <= 0:
         return tuple((kind, None) for kind in ROBOT_KINDS)
-    split: list[tuple[str, int | None]] = [("calibration", 0)]
+    split: list[tuple[StepKind, int | None]] = [("calibration", 0)]
     for t in range(1, probes + 1):
         split += [(PROBE, t), ("calibration", t)]
     return (*split, *((kind, None) for kind in ROBOT_KINDS[1:]))
@@ -77,7 +77,7 @@ def step_at(robot_order: Sequence[str], index: int, probes: int = 0) -> Step:
 
 def index_of(
     robot_order: Sequence[str],
-    kind: str,
+    kind: StepKind,
     robot: str | None = None,
     probes: int = 0,
     demo: int | None = None,
