@@ -19,6 +19,7 @@ __all__ = [
     "CONDITION_PAIRS",
     "DRAWN",
     "LIKERT_ITEMS",
+    "LIKERT_STATEMENTS",
     "MODES",
     "ROBOTS",
     "PROBE",
@@ -51,6 +52,14 @@ ROBOTS: tuple[Robot, ...] = get_args(Robot)
 # The four statements each participant rates about each robot, 1-7.
 LikertItem = Literal["reachability", "predictability", "reliability", "trust"]
 LIKERT_ITEMS: tuple[LikertItem, ...] = get_args(LikertItem)
+# Their wording, as the page shows it (it gets them from the server) and the exports'
+# data dictionary describes their columns.
+LIKERT_STATEMENTS: dict[LikertItem, str] = {
+    "reachability": "It is easy to tell where the robot's hand can reach.",
+    "predictability": "The robot behaves in a predictable manner.",
+    "reliability": "I can rely on the robot to function properly despite its limited capability.",
+    "trust": "I trust the robot.",
+}
 
 # live: counts; sandbox: MTurk's sandbox; debug: a researcher's or the pilot's run.
 Mode = Literal["live", "sandbox", "debug"]

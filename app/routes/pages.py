@@ -12,6 +12,8 @@ from app.participant_deps import StudyConfigDep
 from app.participant_schemas import PREVIEW_ASSIGNMENT
 from app.services.debug_links import debug_token_condition, debug_token_expiry
 from app.templating import templates
+from app.vocabulary import LIKERT_ITEMS, LIKERT_STATEMENTS
+from planner.game import OBJECT_REWARD, ROUND_PENALTY
 
 router = APIRouter(include_in_schema=False)
 
@@ -66,6 +68,14 @@ def _entry(request: Request, settings: Settings) -> dict[str, Any]:
     }
 
 
+# What the page shows that the server owns: the Likert statements and the game's reward
+# rule (planner/game.py), written once there and handed to the page's scripts.
+PAGE_FACTS = {
+    "likert": [[item, LIKERT_STATEMENTS[item]] for item in LIKERT_ITEMS],
+    "game": {"object_reward": OBJECT_REWARD, "round_penalty": ROUND_PENALTY},
+}
+
+
 @router.get("/study", response_class=HTMLResponse)
 async def study(request: Request, settings: SettingsDep, config: StudyConfigDep) -> HTMLResponse:
     """The participant's page. A HIT preview shows the description only and stores nothing;
@@ -82,6 +92,7 @@ async def study(request: Request, settings: SettingsDep, config: StudyConfigDep)
             "config": config.data,
             "min_window": config.min_window,
             "entry": entry,
+            "facts": PAGE_FACTS,
         },
     )
 

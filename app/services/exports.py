@@ -49,7 +49,8 @@ from app.services.observations import Selection, ground_truth, observations
 from app.services.quality import FLAGS, assess, min_minutes, step_times
 from app.services.review import bonus_rule
 from app.services.study_config import stored_study_config
-from app.vocabulary import CONDITIONS, STUDY_ID
+from app.vocabulary import CONDITIONS, LIKERT_STATEMENTS, STUDY_ID
+from planner.game import OBJECT_REWARD, ROUND_PENALTY
 
 PSEUDONYM_HEX = 16
 
@@ -194,26 +195,14 @@ DICTIONARY: dict[str, tuple[str, tuple[Column, ...]]] = {
             _c(
                 "reward",
                 "number",
-                "team reward 1.5 * objects - 2 * rounds, once the table is clear",
+                f"team reward {OBJECT_REWARD:g} * objects - {ROUND_PENALTY:g} * rounds, once "
+                "the table is clear",
             ),
             _c("rounds", "integer", "game rounds played"),
-            _c(
-                "reachability",
-                "integer",
-                "Likert 1-7: It is easy to tell where the robot's hand can reach.",
+            *(
+                _c(item, "integer", f"Likert 1-7: {statement}")
+                for item, statement in LIKERT_STATEMENTS.items()
             ),
-            _c(
-                "predictability",
-                "integer",
-                "Likert 1-7: The robot behaves in a predictable manner.",
-            ),
-            _c(
-                "reliability",
-                "integer",
-                "Likert 1-7: I can rely on the robot to function properly despite its limited "
-                "capability.",
-            ),
-            _c("trust", "integer", "Likert 1-7: I trust the robot."),
         ),
     ),
     "estimates": (

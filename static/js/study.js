@@ -11,6 +11,8 @@ import { buildSurvey, readSurvey } from "./survey.js";
 
 const root = document.getElementById("study");
 const entry = { ...root.dataset };
+// What the server owns and the page shows: the Likert statements, the game's reward rule.
+const FACTS = JSON.parse(document.getElementById("study-facts").textContent);
 const api = new Api();
 const $ = (id) => document.getElementById(id);
 const MTURK_HOSTS = new Set(["www.mturk.com", "workersandbox.mturk.com"]);
@@ -677,8 +679,8 @@ async function markPoints(step, stale, kind) {
   });
 }
 
-const OBJECT_POINTS = 1.5;
-const ROUND_POINTS = -2;
+const OBJECT_POINTS = FACTS.game.object_reward;
+const ROUND_POINTS = -FACTS.game.round_penalty;
 
 async function collaboration(step, stale) {
   const robot = step.robot;
@@ -696,8 +698,8 @@ async function collaboration(step, stale) {
     const cleared = total - remaining;
     const points = OBJECT_POINTS * cleared + ROUND_POINTS * rounds;
     $("game-score").textContent =
-      `Team score: ${points} (${cleared} object${cleared === 1 ? "" : "s"} × 1.5, ` +
-      `${rounds} round${rounds === 1 ? "" : "s"} × −2)`;
+      `Team score: ${points} (${cleared} object${cleared === 1 ? "" : "s"} × ${OBJECT_POINTS}, ` +
+      `${rounds} round${rounds === 1 ? "" : "s"} × −${FACTS.game.round_penalty})`;
   };
   const finished = (rounds, reward) => {
     status.textContent = `The table is clear after ${rounds} round${rounds === 1 ? "" : "s"}. Team reward: ${reward} points.`;
@@ -747,7 +749,7 @@ async function collaboration(step, stale) {
 async function survey(step) {
   const robot = step.robot;
   const form = $("survey-form");
-  buildSurvey(form, robot);
+  buildSurvey(form, robot, FACTS.likert);
   $("survey-feedback").textContent = "";
   const button = $("survey-submit");
   onPress(button, () =>

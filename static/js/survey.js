@@ -1,20 +1,15 @@
-// The four Likert statements, 7 points each, all required.
+// The Likert statements, 7 points each, all required: [[item, statement], ...] as the
+// server gives them (the page's study-facts, from app/vocabulary.py).
 
-export const STATEMENTS = [
-  ["reachability", "It is easy to tell where the robot's hand can reach."],
-  ["predictability", "The robot behaves in a predictable manner."],
-  ["reliability", "I can rely on the robot to function properly despite its limited capability."],
-  ["trust", "I trust the robot."],
-];
-
-export function buildSurvey(form, robot) {
+export function buildSurvey(form, robot, statements) {
   form.replaceChildren();
   // An answered statement is no longer marked as missing.
   form.onchange = (event) => {
     const fieldset = event.target.closest("fieldset");
     if (fieldset) fieldset.classList.remove("missing");
   };
-  for (const [item, text] of STATEMENTS) {
+  form.dataset.items = statements.map(([item]) => item).join(" ");
+  for (const [item, text] of statements) {
     const fieldset = document.createElement("fieldset");
     fieldset.dataset.item = item;
     const legend = document.createElement("legend");
@@ -48,7 +43,7 @@ export function buildSurvey(form, robot) {
 export function readSurvey(form) {
   const ratings = {};
   const missing = [];
-  for (const [item] of STATEMENTS) {
+  for (const item of form.dataset.items.split(" ")) {
     const chosen = form.querySelector(`fieldset[data-item="${item}"] input:checked`);
     if (chosen) ratings[item] = Number(chosen.value);
     else missing.push(item);

@@ -10,6 +10,8 @@ from typing import Any
 import httpx
 import pytest
 
+from app.vocabulary import LIKERT_STATEMENTS
+from planner.game import OBJECT_REWARD, ROUND_PENALTY
 from tests.conftest import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS
 from tests.e2e.walk import COMPLETION_CODE, step_of, targets, wait_round, wait_step
 from tests.support.participant import CORRECT_ANSWERS
@@ -126,12 +128,19 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
                 page.locator("#game-canvas").click(position={"x": last["px"], "y": last["py"]})
             wait_round(page, before)
         assert re.search(r"Team reward: -?\d", page.locator("#game-status").inner_text())
+        # The running score states the rule the server scores by (planner/game.py).
+        score = page.locator("#game-score").inner_text()
+        assert f"× {OBJECT_REWARD:g}," in score and f"× −{ROUND_PENALTY:g})" in score, score
         shot(f"robot-{robot}-collaboration-done")
         page.click("#game-next")
 
         wait_step(page, "survey")
         page.click("#survey-submit")
         assert page.locator("fieldset.missing").count() == 4
+        # The statements, in order and word for word, are the server's (app/vocabulary.py).
+        assert page.locator("#survey-form legend").all_inner_texts() == list(
+            LIKERT_STATEMENTS.values()
+        )
         for i, item in enumerate(("reachability", "predictability", "reliability", "trust")):
             page.locator(f'fieldset[data-item="{item}"] input[value="{i + 3}"]').check()
         shot(f"robot-{robot}-survey")
