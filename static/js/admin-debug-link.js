@@ -1,29 +1,15 @@
 // The overview's debug link and preview links (one per condition): asks the admin API for
 // signed links (with the session's CSRF token in its header) and shows them, as absolute
 // URLs of this server.
+import { adminCall } from "./admin-api.js";
+
 const form = document.getElementById("debug-link-form");
 const result = document.getElementById("debug-link-result");
 const link = document.getElementById("debug-link-url");
 const expiry = document.getElementById("debug-link-expiry");
 const error = document.getElementById("debug-link-error");
 
-function problem(body, status) {
-  const detail = body && body.detail;
-  if (Array.isArray(detail)) return detail.map((d) => d.msg).join("; ");
-  return typeof detail === "string" ? detail : `the server answered ${status}`;
-}
-
-async function ask(path, hours) {
-  const response = await fetch(path, {
-    method: "POST",
-    credentials: "same-origin",
-    headers: { "Content-Type": "application/json", "X-CSRF-Token": document.body.dataset.csrf },
-    body: JSON.stringify({ hours }),
-  });
-  const body = await response.json().catch(() => null);
-  if (!response.ok) throw new Error(problem(body, response.status));
-  return body;
-}
+const ask = (path, hours) => adminCall("POST", path, { hours });
 
 const absolute = (url) => new URL(url, window.location.origin).href;
 

@@ -3,6 +3,7 @@
 // ?include=), its 95 % intervals beside the values the stimuli were planned with. The
 // robot and condition menus ask again for one robot or one condition. The parameters are
 // the report's own, in its order (the belief model's, then the lapse rate and tau).
+import { adminCall } from "./admin-api.js";
 
 function number(value) {
   if (value === null || value === undefined) return "–";
@@ -75,20 +76,18 @@ async function load(panel) {
   status.textContent = "Fitting…";
   panel.dataset.state = "loading";
   try {
-    const response = await fetch(target, { credentials: "same-origin", cache: "no-store" });
-    const body = await response.json();
-    if (!response.ok) {
-      table.hidden = true;
-      notes.replaceChildren();
-      status.textContent =
-        typeof body.detail === "string" ? body.detail : `No fit (${response.status}).`;
-      panel.dataset.state = "empty";
-      return;
-    }
+    const body = await adminCall("GET", target);
     render(body, table, status, notes);
     panel.dataset.state = "ready";
   } catch (error) {
     table.hidden = true;
+    if (error.status >= 400 && error.status < 500) {
+      // Nothing to fit in this selection (409) or a filter the server refused: say why.
+      notes.replaceChildren();
+      status.textContent = error.message;
+      panel.dataset.state = "empty";
+      return;
+    }
     status.textContent = `The fit could not be loaded: ${error.message}`;
     panel.dataset.state = "error";
   }

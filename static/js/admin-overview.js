@@ -1,13 +1,11 @@
 // The overview keeps its live parts current without a reload: every 3 s it reads the
 // admin API (same origin, with the session cookie) and updates the counters, the monitor
 // of the participants taking the study now, and the pilot's progress and participants.
+import { adminCall } from "./admin-api.js";
+
 const PERIOD_MS = 3000;
 
-async function getJson(url) {
-  const response = await fetch(url, { credentials: "same-origin", cache: "no-store" });
-  if (!response.ok) throw new Error(`${url}: ${response.status}`);
-  return response.json();
-}
+const getJson = (url) => adminCall("GET", url);
 
 function clock(seconds) {
   const s = Math.max(0, Math.floor(seconds));

@@ -1,17 +1,14 @@
 // The overview's "Review and pay" card: previews what would be sent to MTurk and Prolific
 // and, after a confirmation, sends it (POST /api/admin/payouts with the session's CSRF
 // token), then shows each call's outcome.
+import { adminCall } from "./admin-api.js";
+
 const preview = document.getElementById("payouts-preview");
 const send = document.getElementById("payouts-send");
 const result = document.getElementById("payouts-result");
 const error = document.getElementById("payouts-error");
 const table = document.getElementById("payouts-table");
 
-function problem(body, status) {
-  const detail = body && body.detail;
-  if (Array.isArray(detail)) return detail.map((d) => d.msg).join("; ");
-  return typeof detail === "string" ? detail : `the server answered ${status}`;
-}
 
 function counts(body) {
   const parts = Object.entries(body.counts).map(([state, n]) => `${n} ${state.replace("_", " ")}`);
@@ -44,14 +41,7 @@ async function run(sending) {
   preview.disabled = send.disabled = true;
   result.textContent = sending ? "Sending…" : "";
   try {
-    const response = await fetch("/api/admin/payouts", {
-      method: "POST",
-      credentials: "same-origin",
-      headers: { "Content-Type": "application/json", "X-CSRF-Token": document.body.dataset.csrf },
-      body: JSON.stringify({ send: sending }),
-    });
-    const body = await response.json().catch(() => null);
-    if (!response.ok) throw new Error(problem(body, response.status));
+    const body = await adminCall("POST", "/api/admin/payouts", { send: sending });
     render(body);
     result.textContent = sending ? `Done: ${counts(body)}.` : `Would send: ${counts(body)}.`;
     return body;

@@ -2,6 +2,7 @@
 // demonstration animated as the participant's player shows it (the same drawing and the
 // same pose at each moment, timed by the rAF timestamp) over the true reachable workspace,
 // and the simulated belief after it; a table of every demo set's simulated figures.
+import { adminCall } from "./admin-api.js";
 import { poseAt } from "./player.js";
 import { drawGrid, drawRobot, drawTable, drawTrace, makeView, setupCanvas } from "./scene.js";
 
@@ -196,9 +197,7 @@ async function start() {
   const error = document.getElementById("stim-error");
   let data;
   try {
-    const response = await fetch(root.dataset.src, { credentials: "same-origin" });
-    if (!response.ok) throw new Error(`${response.status} ${(await response.json()).detail}`);
-    data = await response.json();
+    data = await adminCall("GET", root.dataset.src);
   } catch (exc) {
     error.hidden = false;
     error.textContent = `Could not load the stimuli: ${exc.message}`;
