@@ -8,6 +8,8 @@ WORKERS ?= 1
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# ESLint for the pages' scripts (package.json, package-lock.json; no build step).
+NODE_STAMP := node_modules/.installed
 
 export HOST PORT
 
@@ -26,23 +28,29 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
+$(NODE_STAMP): package.json package-lock.json
+	npm ci --no-audit --no-fund --loglevel=error
+	@touch $(NODE_STAMP)
+
 serve: $(STAMP)
 	$(PY) -m app serve --host $(HOST) --port $(PORT) --workers $(WORKERS)
 
-lint: $(STAMP)
+lint: $(STAMP) $(NODE_STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
+	npx --no-install eslint static/js tests/js eslint.config.js
 
 test-deps:
 	@bash scripts/test-deps.sh
 
 # Every test, then the ones that drive the real server again on PostgreSQL with 4 workers.
 pytest: $(STAMP)
+	node --test tests/js
 	$(PY) -m pytest $(PYTEST_ARGS)
 	TEST_LIVE_DATABASE=postgresql $(PY) -m pytest -m live $(PYTEST_ARGS)
 
 test: $(STAMP) test-deps lint pytest
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache test-artifacts
+	rm -rf $(VENV) node_modules .pytest_cache .mypy_cache .ruff_cache test-artifacts

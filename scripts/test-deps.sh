@@ -16,6 +16,9 @@ command -v Rscript >/dev/null 2>&1 || missing+=(r-base-core)
 command -v cc >/dev/null 2>&1 || missing+=(gcc libc6-dev)
 # runuser runs PostgreSQL as an unprivileged user when the tests run as root.
 command -v runuser >/dev/null 2>&1 || missing+=(util-linux)
+# Node.js and npm: ESLint for the pages' scripts and the unit tests of their logic modules.
+command -v node >/dev/null 2>&1 || missing+=(nodejs)
+command -v npm >/dev/null 2>&1 || missing+=(npm)
 
 if [ ${#missing[@]} -eq 0 ]; then
   exit 0
@@ -27,7 +30,7 @@ if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
   apt-get update -qq
   apt-get install -y -qq --no-install-recommends "${missing[@]}" fonts-dejavu-core >/dev/null
 else
-  echo "the browser, database, R and compiled-NLP tests need: ${missing[*]} (Debian: sudo apt-get install ${missing[*]})" >&2
+  echo "the browser, database, R, compiled-NLP and page-script tests need: ${missing[*]} (Debian: sudo apt-get install ${missing[*]})" >&2
   if [ "${CI:-}" = "true" ]; then
     exit 1
   fi
