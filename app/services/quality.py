@@ -22,6 +22,7 @@ from sqlalchemy.orm import Session
 from app.models import Event, GameMove, InstructionAttempt
 from app.services.flow import step_at
 from app.services.observations import answers_of, game_reward, ground_truth
+from app.services.study_config import DEFAULT_MIN_MINUTES, StudyConfig
 from app.vocabulary import LIKERT_ITEMS, ROBOTS
 from planner.metrics import iou_from_counts
 
@@ -84,7 +85,6 @@ def step_times(
 
 # -- quality flags ---------------------------------------------------------------------------
 
-DEFAULT_MIN_MINUTES = 5.0
 MAX_FAILED_ATTEMPTS = 2
 MAX_HIDDEN_S = 10.0
 MIN_GAME_S = 5.0
@@ -106,12 +106,9 @@ IN_CHUNK = 500
 
 
 def min_minutes(study_config: Mapping[str, Any] | None) -> float:
-    """The speeder threshold: the study config's ``quality.min_minutes``, else 5."""
-    quality = (study_config or {}).get("quality") or {}
-    value = quality.get("min_minutes") if isinstance(quality, Mapping) else None
-    if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
-        return float(value)
-    return DEFAULT_MIN_MINUTES
+    """The speeder threshold of a stored study config (:attr:`StudyConfig.min_minutes`:
+    ``quality.min_minutes``, else 5)."""
+    return StudyConfig(data=dict(study_config or {}), hash="").min_minutes
 
 
 @dataclass(frozen=True)

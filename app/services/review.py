@@ -22,6 +22,7 @@ from app.db import write_transaction
 from app.models import Event, Participant, PayoutCall, Review, Study
 from app.services import quality
 from app.services.dashboard import NotFound
+from app.services.study_config import StudyConfig
 from app.vocabulary import STUDY_ID
 
 # No bonus above this, whatever the study config says (a typo must not pay a fortune).
@@ -84,16 +85,15 @@ def amount_text(cents: int) -> str:
 
 def bonus_rule(config: Mapping[str, Any] | None) -> BonusRule:
     """The rule of a study config (no ``bonus`` block: no bonus)."""
-    block = (config or {}).get("bonus") or {}
-    per_point = Decimal(str(block.get("per_point", 0)))
-    top = block.get("max")
-    ceiling = MAX_BONUS if top is None else min(Decimal(str(top)), MAX_BONUS)
+    block = StudyConfig(data=dict(config or {}), hash="").bonus
+    per_point = Decimal(str(block.per_point))
+    ceiling = MAX_BONUS if block.max is None else min(Decimal(str(block.max)), MAX_BONUS)
     return BonusRule(
         per_point=max(per_point, Decimal(0)),
-        currency=str(block.get("currency", "USD")),
+        currency=block.currency,
         max=max(ceiling, Decimal(0)),
-        reason=str(block.get("reason") or DEFAULT_BONUS_REASON),
-        reward=max(Decimal(str(block.get("reward", 0))), Decimal(0)),
+        reason=block.reason or DEFAULT_BONUS_REASON,
+        reward=max(Decimal(str(block.reward)), Decimal(0)),
     )
 
 

@@ -30,8 +30,24 @@ DEFAULT_STUDY_CONFIG = Path(__file__).resolve().parent.parent / "study_config.js
 PROLIFIC_CODE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
+# The speeder threshold when the config has no ``quality.min_minutes``.
+DEFAULT_MIN_MINUTES = 5.0
+
+
 class StudyConfigError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class BonusBlock:
+    """The config's ``bonus`` block as given (checked by :func:`_verify`); what it pays is
+    the review's rule (app/services/review.py)."""
+
+    per_point: float = 0.0
+    max: float | None = None
+    reward: float = 0.0
+    currency: str = "USD"
+    reason: str | None = None
 
 
 @dataclass(frozen=True)
@@ -106,6 +122,30 @@ class StudyConfig:
     def design(self) -> dict[str, Any]:
         """Which design runs: the conditions balanced and whether probes are on."""
         return {"conditions": list(self.conditions), "probes": self.probes}
+
+    @property
+    def min_minutes(self) -> float:
+        """The speeder threshold (``quality.min_minutes``, minutes from consent to
+        completion): quality flags, recruitment targets and the dashboard use it."""
+        quality = self.data.get("quality") or {}
+        value = quality.get("min_minutes") if isinstance(quality, Mapping) else None
+        if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
+            return float(value)
+        return DEFAULT_MIN_MINUTES
+
+    @property
+    def bonus(self) -> BonusBlock:
+        block = self.data.get("bonus") or {}
+        if not isinstance(block, Mapping):
+            return BonusBlock()
+        top = block.get("max")
+        return BonusBlock(
+            per_point=float(block.get("per_point", 0) or 0),
+            max=None if top is None else float(top),
+            reward=float(block.get("reward", 0) or 0),
+            currency=str(block.get("currency", "USD")),
+            reason=str(block["reason"]) if block.get("reason") else None,
+        )
 
     @property
     def min_window(self) -> dict[str, int]:
