@@ -357,7 +357,7 @@ def simulate_adaptive(
     drawn: dict[str, Layouts] = {}
     for name in robots:
         ground_truth(load_robot(name), configs[name].ground_truth.resolution[name], workers)
-        drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts)
+        drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts, progress)
 
     def log(message: str) -> None:
         if progress:

@@ -29,6 +29,8 @@ is rejected:
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from planner import PlannerError
@@ -141,8 +143,11 @@ def sample_layouts(
     n_reachable: int = 2,
     n_unreachable: int = 2,
     min_separation: float = 0.03,
+    progress: Callable[[int], None] | None = None,
 ) -> list[tuple[GameObject, ...]]:
     """``n_layouts`` seeded layouts; each a tuple of objects, reachable ones first.
+    ``progress(k)`` is called once layout ``k`` of ``n_layouts`` is drawn (for the PR2 each
+    object is classified by IK with its body, seconds a layout).
 
     Layout ``k`` is drawn from ``numpy.random.default_rng([seed, k])``, so it
     depends on ``seed`` and ``k`` alone. Raises :class:`PlannerError` when the
@@ -206,4 +211,6 @@ def sample_layouts(
                 for i, ((x, y), r) in enumerate(zip(xy, expected, strict=True))
             )
         )
+        if progress is not None:
+            progress(k + 1)
     return layouts

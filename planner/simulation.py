@@ -193,12 +193,35 @@ class LayoutSpec:
 Layouts = tuple[tuple[GameObject, ...], ...]
 
 
-def resolve_layouts(robot: Robot, config: Config, spec: LayoutSpec | None) -> Layouts:
-    """The layouts of ``spec`` for ``robot`` (empty when ``spec`` is None or n = 0)."""
+# Drawing the layouts says how far it got at least this often (the PR2's take minutes).
+LAYOUT_PROGRESS_S = 10.0
+
+
+def resolve_layouts(
+    robot: Robot,
+    config: Config,
+    spec: LayoutSpec | None,
+    progress: Callable[[str], None] | None = None,
+) -> Layouts:
+    """The layouts of ``spec`` for ``robot`` (empty when ``spec`` is None or n = 0);
+    ``progress`` hears how many are drawn, at least every :data:`LAYOUT_PROGRESS_S`."""
     if spec is None or spec.n <= 0:
         return ()
     gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
-    return tuple(sample_layouts(robot, gt, spec.n, spec.seed, spec.min_distance))
+    if progress is None:
+        return tuple(sample_layouts(robot, gt, spec.n, spec.seed, spec.min_distance))
+    say = progress
+    t0 = time.perf_counter()
+    last = [t0]
+    say(f"{robot.name}: drawing {spec.n} object layouts {spec.min_distance} m from the boundary")
+
+    def drawn(k: int) -> None:
+        now = time.perf_counter()
+        if now - last[0] >= LAYOUT_PROGRESS_S or k == spec.n:
+            last[0] = now
+            say(f"{robot.name}: {k}/{spec.n} layouts drawn ({now - t0:.1f} s)")
+
+    return tuple(sample_layouts(robot, gt, spec.n, spec.seed, spec.min_distance, progress=drawn))
 
 
 def build_scene(robot: Robot, config: Config, layouts: LayoutSpec | Layouts | None = None) -> Scene:
@@ -447,7 +470,7 @@ def simulate(
     drawn: dict[str, Layouts] = {}
     for name in robots:
         ground_truth(load_robot(name), configs[name].ground_truth.resolution[name], workers)
-        drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts)
+        drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts, progress)
     jobs = []
     for task in tasks:
         cfg = configs[task.robot]

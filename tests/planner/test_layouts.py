@@ -10,7 +10,7 @@ from planner import PlannerError
 from planner.layouts import boundary_distance, sample_layouts
 from planner.reachability import classify_points, ground_truth
 from planner.robot import load_robot
-from planner.simulation import LayoutSpec, build_scene, simulate
+from planner.simulation import LayoutSpec, build_scene, resolve_layouts, simulate
 
 
 # -- seeded object layouts -----------------------------------------------------------------
@@ -73,6 +73,20 @@ def test_layouts_refuse_an_impossible_distance():
     assert boundary_distance(gt).max() < 1.0
     with pytest.raises(PlannerError, match="from the boundary"):
         sample_layouts(robot, gt, 1, min_distance=1.0)
+
+
+def test_drawing_layouts_says_how_far_it_got_and_draws_the_same():
+    robot = load_robot("A")
+    gt = ground_truth(robot, 0.01)
+    heard: list[int] = []
+    told = sample_layouts(robot, gt, 5, seed=3, progress=heard.append)
+    assert heard == [1, 2, 3, 4, 5]
+    assert told == sample_layouts(robot, gt, 5, seed=3)  # progress changes nothing drawn
+    lines: list[str] = []
+    resolve_layouts(robot, small_config(), LayoutSpec(n=4, seed=3), lines.append)
+    assert lines[0].startswith("A: drawing 4 object layouts") and lines[-1].startswith(
+        "A: 4/4 layouts drawn"
+    )
 
 
 def test_simulation_reports_the_reward_over_layouts():
