@@ -15,13 +15,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from planner.bundle import build_planner
+from planner.bundle import Progress, build_planner
 from planner.config import Config, load_config
 from planner.robot import load_robot
 from planner.taskplan import Demo, enumeration_size, fixed_t, greedy
@@ -46,29 +47,56 @@ def _record(planner: Any, demos: list[Demo], sigma: float | None = None) -> dict
     }
 
 
-def compare(name: str, config: Config, max_demos: int) -> dict[str, Any]:
+def compare(name: str, config: Config, max_demos: int, quiet: bool = True) -> dict[str, Any]:
     """Greedy and Algorithm 3 for T = 1..``max_demos`` on robot ``name`` under ``config``.
 
     Returns ``{"greedy": [per T], "exact": [per T], "solves", "seconds", ...}``; each
     entry has the pairs, sigma and the grid IoU after the T demos. Algorithm 3 for
     every T shares one cache of planned prefixes (a T-sequence's prefixes are the
-    (T - 1)-sequences), so T = 1..max_demos costs the tree of T = max_demos.
+    (T - 1)-sequences), so T = 1..max_demos costs the tree of T = max_demos. Unless
+    ``quiet``, stderr hears each stage as it ends and, at least every 10 s, how many
+    REMP solves the search has made of the tree's nodes.
     """
     cfg = config.for_robot(name)
     planner = build_planner(load_robot(name), cfg)
+    progress = Progress(max_demos + 1, enabled=not quiet)
     t0 = time.perf_counter()
-    g = greedy(planner, max_demos, "belief")
+    with progress.working(f"{name}: greedy"):
+        g = greedy(planner, max_demos, "belief")
     greedy_rows = [_record(planner, g[:t]) for t in range(1, max_demos + 1)]
     greedy_s = time.perf_counter() - t0
     greedy_solves = planner.solves
+    progress.step(f"{name}: greedy, {greedy_solves} solves")
 
     t1 = time.perf_counter()
     planner.begin()
     cache: dict = {}
     exact_rows = []
-    for t in range(1, max_demos + 1):
-        demos, sigma = fixed_t(planner, t, "belief", cfg.taskplan.budget, _cache=cache)
-        exact_rows.append(_record(planner, demos, sigma))
+    nodes = enumeration_size(len(planner.pairs), max_demos)
+    at = [1]
+    stop = threading.Event()
+
+    def count() -> None:  # what the heartbeat says: the solves so far of the tree's nodes
+        while not stop.wait(1.0):
+            progress.doing = (
+                f"{name}: Algorithm 3, T = {at[0]}, "
+                f"{planner.solves - greedy_solves} of {nodes} tree nodes solved"
+            )
+
+    counter = threading.Thread(target=count, name="exact-progress", daemon=True)
+    if not quiet:
+        counter.start()
+    try:
+        with progress.working(f"{name}: Algorithm 3"):
+            for t in range(1, max_demos + 1):
+                at[0] = t
+                demos, sigma = fixed_t(planner, t, "belief", cfg.taskplan.budget, _cache=cache)
+                exact_rows.append(_record(planner, demos, sigma))
+                progress.step(f"{name}: Algorithm 3, T = {t}, sigma {sigma:.1f}")
+    finally:
+        stop.set()
+        if counter.is_alive():
+            counter.join()
     return {
         "robot": name,
         "n_starts": len(planner.starts),
@@ -85,7 +113,7 @@ def compare(name: str, config: Config, max_demos: int) -> dict[str, Any]:
     }
 
 
-def _compare_star(args: tuple[str, Config, int]) -> dict[str, Any]:
+def _compare_star(args: tuple[str, Config, int, bool]) -> dict[str, Any]:
     return compare(*args)
 
 
@@ -104,6 +132,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, default=None, help="config JSON (default: tuned)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: config's)")
     p.add_argument("--json", type=Path, default=None, help="results JSON file to write")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run_exact)
 
 
@@ -113,7 +142,7 @@ def run_exact(args: argparse.Namespace) -> int:
     config = reduced(load_config(args.config), args.starts, args.targets)
     robots = [r.strip() for r in args.robots.split(",") if r.strip()]
     workers = config.workers if args.workers is None else args.workers
-    jobs = [(name, config, args.max_demos) for name in robots]
+    jobs = [(name, config, args.max_demos, args.quiet) for name in robots]
     t0 = time.perf_counter()
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:

@@ -26,3 +26,15 @@ def test_algorithm_3_finds_an_objective_at_least_as_good_as_greedy():
     pairs = [tuple(x) for x in out["exact"][1]["pairs"]]
     demos = remp_t(p, pairs, "belief")
     assert p.sigma([d.path for d in demos]) == pytest.approx(out["exact"][1]["sigma"], rel=1e-6)
+
+
+def test_the_search_says_each_stage_as_it_ends_and_finds_the_same(capsys):
+    cfg = reduced(small_config(), n_starts=1, n_targets=3)
+    told = compare("A", cfg, max_demos=2, quiet=False)
+    lines = capsys.readouterr().err.splitlines()
+    assert any("A: greedy, " in line and " solves" in line for line in lines), lines
+    for t in (1, 2):
+        assert any(f"A: Algorithm 3, T = {t}, sigma" in line for line in lines), lines
+    quiet = compare("A", cfg, max_demos=2)
+    assert [e["pairs"] for e in told["exact"]] == [e["pairs"] for e in quiet["exact"]]
+    assert capsys.readouterr().err == ""
