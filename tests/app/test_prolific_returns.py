@@ -13,13 +13,15 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import select
-from sqlalchemy.orm import Session
 
-from app.db import build_engine
-from app.models import Event, Participant
 from app.services import prolific_returns
-from tests.support.participant import Bot, client_for, prepared_settings
+from tests.support.participant import (
+    Bot,
+    client_for,
+    events_of,
+    participants_by_worker,
+    prepared_settings,
+)
 from tests.support.prolific import ProlificStandIn
 
 AUTH = {"Authorization": "Bearer admin-token-0123456789-abcdefghijklmnop"}
@@ -66,24 +68,6 @@ def arrive(client: TestClient, prolific: ProlificStandIn, worker: str) -> Bot:
     return bot
 
 
-def rows(database_url: str) -> dict[str, Participant]:
-    engine = build_engine(database_url)
-    try:
-        with Session(engine) as session:
-            return {p.worker_id: p for p in session.scalars(select(Participant))}
-    finally:
-        engine.dispose()
-
-
-def events(database_url: str, kind: str) -> list[Event]:
-    engine = build_engine(database_url)
-    try:
-        with Session(engine) as session:
-            return list(session.scalars(select(Event).where(Event.kind == kind)))
-    finally:
-        engine.dispose()
-
-
 def check_now(client: TestClient) -> dict[str, Any]:
     response = client.post("/api/admin/prolific/returns", headers=AUTH)
     assert response.status_code == 200, response.text
@@ -96,7 +80,7 @@ def test_a_returned_submission_frees_its_slot_for_the_next_arrival(
     # Five arrivals over three conditions: two, two and one.
     for k in range(5):
         arrive(client, prolific, f"PID{k}")
-    by_worker = rows(database_url)
+    by_worker = participants_by_worker(database_url)
     conditions = [p.condition for p in by_worker.values()]
     counts = {c: conditions.count(c) for c in set(conditions)}
     assert sorted(counts.values()) == [1, 2, 2], counts
@@ -111,32 +95,34 @@ def test_a_returned_submission_frees_its_slot_for_the_next_arrival(
     assert found["studies"] == [STUDY]
     assert found["listed"] == {"RETURNED": 1, "TIMED-OUT": 1}
     freed = {f["slot_freed"]: f["participant_id"] for f in found["freed"]}
-    after = rows(database_url)
+    after = participants_by_worker(database_url)
     assert freed == {
         "RETURNED": after[gone[0]].public_id,
         "TIMED-OUT": after[gone[1]].public_id,
     }
     for worker, status in zip(gone, ("RETURNED", "TIMED-OUT"), strict=True):
         assert (after[worker].status, after[worker].slot_freed) == ("abandoned", status)
-    assert sorted(e.data["submission_status"] for e in events(database_url, "prolific_left")) == [
+    assert sorted(
+        e.data["submission_status"] for e in events_of(database_url, "prolific_left")
+    ) == [
         "RETURNED",
         "TIMED-OUT",
     ]
     # The freed condition now has no one: the next arrival goes there, not to the one
     # that had a single participant (where it would go if the two still held their slots).
     arrive(client, prolific, "PIDNEXT")
-    assert rows(database_url)["PIDNEXT"].condition == full != fewest
+    assert participants_by_worker(database_url)["PIDNEXT"].condition == full != fewest
 
     # Checking again marks no one twice.
     again = check_now(client)
-    assert again["freed"] == [] and len(events(database_url, "prolific_left")) == 2
+    assert again["freed"] == [] and len(events_of(database_url, "prolific_left")) == 2
 
 
 def test_a_participant_who_comes_back_is_still_heard_but_holds_no_slot(
     client: TestClient, prolific: ProlificStandIn, database_url: str
 ) -> None:
     bots = {f"PIDB{k}": arrive(client, prolific, f"PIDB{k}") for k in range(4)}
-    by_worker = rows(database_url)
+    by_worker = participants_by_worker(database_url)
     conditions = [p.condition for p in by_worker.values()]
     full = next(c for c in conditions if conditions.count(c) == 2)
     gone = sorted(w for w, p in by_worker.items() if p.condition == full)
@@ -147,13 +133,13 @@ def test_a_participant_who_comes_back_is_still_heard_but_holds_no_slot(
     # marked; nothing they stored is gone.
     session = bots[gone[0]].call("GET", "/api/session")
     assert session["status"] == "active" and session["step"]["kind"] == "instructions"
-    back = rows(database_url)[gone[0]]
+    back = participants_by_worker(database_url)[gone[0]]
     assert (back.status, back.slot_freed) == ("active", "RETURNED")
-    assert [e.participant_id for e in events(database_url, "resumed")] == [back.id]
+    assert [e.participant_id for e in events_of(database_url, "resumed")] == [back.id]
     # Their condition counts no one: the next arrival goes there (with both still holding
     # slots it would go to one of the other two).
     arrive(client, prolific, "PIDAFTER")
-    assert rows(database_url)["PIDAFTER"].condition == full
+    assert participants_by_worker(database_url)["PIDAFTER"].condition == full
 
 
 def test_only_what_prolific_says_has_left_is_marked(
@@ -171,7 +157,7 @@ def test_only_what_prolific_says_has_left_is_marked(
     prolific.submissions["A-PIDOTHER"] = "RETURNED"
     found = check_now(client)
     assert found["freed"] == [], found
-    after = rows(database_url)
+    after = participants_by_worker(database_url)
     assert {w: (p.status, p.slot_freed) for w, p in after.items()} == {
         "PIDSTAYS": ("active", None),
         "PIDOTHER": ("active", None),
@@ -196,7 +182,7 @@ def test_every_page_of_the_listing_is_read(
         r.path for r in prolific.requests[before:] if r.path.startswith("/api/v1/submissions/?")
     ]
     assert sum("status=RETURNED" in p for p in listings) == 3  # pages of 2, 2 and 1
-    assert all(p.slot_freed == "RETURNED" for p in rows(database_url).values())
+    assert all(p.slot_freed == "RETURNED" for p in participants_by_worker(database_url).values())
 
 
 def test_a_failed_listing_is_reported_and_marks_nothing(
@@ -208,7 +194,7 @@ def test_a_failed_listing_is_reported_and_marks_nothing(
     found = check_now(client)
     assert found["freed"] == [] and len(found["errors"]) == 2, found
     assert "HTTP 503" in found["errors"][0] and "RETURNED" in found["errors"][0]
-    assert rows(database_url)["PIDWAIT"].slot_freed is None
+    assert participants_by_worker(database_url)["PIDWAIT"].slot_freed is None
     # Once Prolific answers again, the next check frees the slot.
     assert len(check_now(client)["freed"]) == 1
 
@@ -224,11 +210,11 @@ def test_live_arrivals_start_the_check_in_the_background(
     prolific.submissions["A-PIDFIRST"] = "TIMED-OUT"
     arrive(client, prolific, "PIDSECOND")  # this arrival's check sees the timed-out one
     deadline = time.monotonic() + 20
-    while rows(database_url)["PIDFIRST"].slot_freed is None:
+    while participants_by_worker(database_url)["PIDFIRST"].slot_freed is None:
         assert time.monotonic() < deadline, "the background check never marked PIDFIRST"
         time.sleep(0.05)
-    assert rows(database_url)["PIDFIRST"].status == "abandoned"
-    assert rows(database_url)["PIDSECOND"].slot_freed is None
+    assert participants_by_worker(database_url)["PIDFIRST"].status == "abandoned"
+    assert participants_by_worker(database_url)["PIDSECOND"].slot_freed is None
 
 
 def test_checks_are_at_most_once_a_minute_and_only_for_live_arrivals(

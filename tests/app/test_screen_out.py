@@ -11,14 +11,17 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import select
-from sqlalchemy.orm import Session
 
-from app.db import build_engine
-from app.models import Event, Participant
 from app.services.answers import MAX_INSTRUCTION_ATTEMPTS, SCREENED_OUT
 from app.services.study_config import DEFAULT_STUDY_CONFIG, StudyConfigError, load_study_config
-from tests.support.participant import CORRECT_ANSWERS, Bot, client_for, prepared_settings
+from tests.support.participant import (
+    CORRECT_ANSWERS,
+    Bot,
+    client_for,
+    events_of,
+    participants_by_worker,
+    prepared_settings,
+)
 
 SCREEN_OUT = "SCREENED1"
 URL = f"https://app.prolific.com/submissions/complete?cc={SCREEN_OUT}"
@@ -40,24 +43,6 @@ def client(database_url: str, tmp_path: Path, stimulus_bundle: Path) -> Iterator
     )
     with client_for(settings) as client:
         yield client
-
-
-def participants(database_url: str) -> dict[str, Participant]:
-    engine = build_engine(database_url)
-    try:
-        with Session(engine) as session:
-            return {p.worker_id: p for p in session.scalars(select(Participant))}
-    finally:
-        engine.dispose()
-
-
-def screened_out_events(database_url: str) -> list[Event]:
-    engine = build_engine(database_url)
-    try:
-        with Session(engine) as session:
-            return list(session.scalars(select(Event).where(Event.kind == "screened_out")))
-    finally:
-        engine.dispose()
 
 
 def wrong_answers() -> dict[str, str]:
@@ -111,25 +96,25 @@ def test_a_screened_out_participant_gives_their_condition_slot_to_the_next_arriv
     bots = {f"SLOT{k}": Bot(client, f"SLOT{k}", source="prolific") for k in range(4)}
     for bot in bots.values():
         bot.start()
-    by_worker = participants(database_url)
+    by_worker = participants_by_worker(database_url)
     conditions = [p.condition for p in by_worker.values()]
     full = next(c for c in conditions if conditions.count(c) == 2)  # two, one and one
     out = sorted(w for w, p in by_worker.items() if p.condition == full)
     for worker in out:
         fail_quiz(bots[worker], MAX_INSTRUCTION_ATTEMPTS - 1)
-        assert participants(database_url)[worker].slot_freed is None  # not yet at the cap
+        assert participants_by_worker(database_url)[worker].slot_freed is None  # not yet at the cap
         fail_quiz(bots[worker], 1)
         # And the page keeps asking (a reload): still screened out, still no slot.
         assert bots[worker].call("GET", "/api/instructions")["screened_out"] is not None
-    after = participants(database_url)
+    after = participants_by_worker(database_url)
     assert {w: after[w].slot_freed for w in out} == dict.fromkeys(out, SCREENED_OUT)
-    assert sorted(e.participant_id for e in screened_out_events(database_url)) == sorted(
+    assert sorted(e.participant_id for e in events_of(database_url, "screened_out")) == sorted(
         after[w].id for w in out
     )
     # Their condition now counts no one: the next arrival goes there (while they held
     # their slots it would go to one of the other two).
     Bot(client, "SLOTNEXT", source="prolific").start()
-    assert participants(database_url)["SLOTNEXT"].condition == full
+    assert participants_by_worker(database_url)["SLOTNEXT"].condition == full
 
 
 @pytest.mark.parametrize(

@@ -205,3 +205,24 @@ def backdate_consents(database_url: str, minutes: float = 10.0) -> None:
             session.commit()
     finally:
         engine.dispose()
+
+
+def participants_by_worker(database_url: str) -> dict[str, models.Participant]:
+    """Every participant row, by worker ID (detached: read their columns)."""
+    engine = build_engine(database_url)
+    try:
+        with Session(engine) as session:
+            return {p.worker_id: p for p in session.scalars(select(models.Participant))}
+    finally:
+        engine.dispose()
+
+
+def events_of(database_url: str, kind: str) -> list[models.Event]:
+    """Every event of that kind, oldest first."""
+    engine = build_engine(database_url)
+    try:
+        with Session(engine) as session:
+            query = select(models.Event).where(models.Event.kind == kind).order_by(models.Event.id)
+            return list(session.scalars(query))
+    finally:
+        engine.dispose()
