@@ -27,5 +27,7 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("participant") as batch:
+    # In place, as 0006 does: a batch that copies the table would have to drop the
+    # participant table, which the answer tables' foreign keys refuse on SQLite.
+    with op.batch_alter_table("participant", recreate="never") as batch:
         batch.drop_column("slot_freed")
