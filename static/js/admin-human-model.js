@@ -8,9 +8,10 @@ import { adminCall } from "./admin-api.js";
 function number(value) {
   if (value === null || value === undefined) return "–";
   const magnitude = Math.abs(value);
-  if (magnitude !== 0 && (magnitude < 0.001 || magnitude >= 10000)) return value.toExponential(2);
-  // Four significant digits, trailing zeros after the decimal point dropped (1140 stays
-  // 1140, 0.5000 reads 0.5, 300.0 reads 300).
+  // Four significant digits everywhere: 11364.7 reads 1.136e+4, not 1.14e+4 (a fit of a
+  // small pilot can end that high); below, trailing zeros after the decimal point dropped
+  // (1140 stays 1140, 0.5000 reads 0.5, 300.0 reads 300).
+  if (magnitude !== 0 && (magnitude < 0.001 || magnitude >= 10000)) return value.toExponential(3);
   const text = value.toPrecision(4);
   return text.includes(".") ? text.replace(/0+$/, "").replace(/\.$/, "") : text;
 }
