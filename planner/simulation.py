@@ -210,16 +210,15 @@ def resolve_layouts(
     gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
     if progress is None:
         return tuple(sample_layouts(robot, gt, spec.n, spec.seed, spec.min_distance))
-    say = progress
     t0 = time.perf_counter()
     last = [t0]
-    say(f"{robot.name}: drawing {spec.n} object layouts {spec.min_distance} m from the boundary")
+    progress(f"{robot.name}: drawing {spec.n} object layouts {spec.min_distance} m from the edge")
 
     def drawn(k: int) -> None:
         now = time.perf_counter()
         if now - last[0] >= LAYOUT_PROGRESS_S or k == spec.n:
             last[0] = now
-            say(f"{robot.name}: {k}/{spec.n} layouts drawn ({now - t0:.1f} s)")
+            progress(f"{robot.name}: {k}/{spec.n} layouts drawn ({now - t0:.1f} s)")
 
     return tuple(sample_layouts(robot, gt, spec.n, spec.seed, spec.min_distance, progress=drawn))
 
