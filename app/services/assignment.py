@@ -129,14 +129,16 @@ def counted(
             and_(
                 Participant.status == "active",
                 Participant.slot_freed.is_(None),
-                Participant.first_answer_at.is_not(None),
-                Participant.last_seen_at >= now - active_cutoff,
-            ),
-            and_(
-                Participant.status == "active",
-                Participant.slot_freed.is_(None),
-                Participant.first_answer_at.is_(None),
-                Participant.created_at >= now - min(reservation, active_cutoff),
+                or_(
+                    and_(
+                        Participant.first_answer_at.is_not(None),
+                        Participant.last_seen_at >= now - active_cutoff,
+                    ),
+                    and_(
+                        Participant.first_answer_at.is_(None),
+                        Participant.created_at >= now - min(reservation, active_cutoff),
+                    ),
+                ),
             ),
         ),
     )
