@@ -16,7 +16,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args, get_origin, get_type_hints
 
 from planner import PlannerError
 from planner.belief import BeliefModel, make_model
@@ -129,11 +129,50 @@ SECTIONS = {
 }
 
 
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _type_error(hint: Any, value: Any) -> str | None:
+    """What is wrong with ``value`` for a field annotated ``hint`` (None: nothing)."""
+    origin, args = get_origin(hint), get_args(hint)
+    if hint is bool:
+        ok, want = isinstance(value, bool), "true or false"
+    elif hint is int:
+        ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif hint is float:
+        ok, want = _number(value), "a number"
+    elif hint is str:
+        ok, want = isinstance(value, str), "a string"
+    elif origin is tuple and args[:1] == (str,):
+        ok = isinstance(value, list | tuple) and all(isinstance(v, str) for v in value)
+        want = "a list of strings"
+    elif origin is dict and args == (str, float):
+        ok = isinstance(value, dict) and all(_number(v) for v in value.values())
+        want = "an object of numbers"
+    elif origin is dict:
+        ok, want = isinstance(value, dict), "an object"
+    else:
+        return None
+    return None if ok else f"expected {want}, got {value!r}"
+
+
 def _checked(cls: type, values: dict[str, Any], where: str) -> dict[str, Any]:
+    """``values`` for ``cls``, refused with the field's name when a field is unknown or
+    of the wrong type (``{"taskplan": {"n_starts": "three"}}`` would fail later, deep in
+    the planner, or not at all)."""
+    if not isinstance(values, dict):
+        raise PlannerError(f"config {where}: expected an object, got {values!r}")
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = set(values) - known
     if unknown:
         raise PlannerError(f"config {where}: unknown field(s) {sorted(unknown)}")
+    hints = get_type_hints(cls)
+    for name, value in values.items():
+        problem = _type_error(hints[name], value)
+        if problem is not None:
+            field_name = name if where == "top level" else f"{where}.{name}"
+            raise PlannerError(f"config {field_name}: {problem}")
     return values
 
 
@@ -156,6 +195,9 @@ def from_dict(raw: dict[str, Any]) -> Config:
         elif key in SECTIONS:
             kwargs[key] = _build(SECTIONS[key], value, key)
         elif key in ("robots", "conditions"):
+            problem = _type_error(tuple[str, ...], value)
+            if problem is not None:
+                raise PlannerError(f"config {key}: {problem}")
             kwargs[key] = tuple(value)
         else:
             kwargs[key] = value

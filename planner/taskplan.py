@@ -372,7 +372,10 @@ def on_pairs(planner: Planner, demos: Sequence[Demo], cost: str) -> list[Demo]:
     return out
 
 
-CONDITIONS = ("belief", "static", "static_own")
+# The methods the planner can plan demonstrations with. Not the study's conditions
+# (planner.stimuli.CONDITIONS, app.vocabulary.CONDITIONS): static_own is planned for the
+# simulations only, and traversal and adaptive are not planned here.
+PLANNED_METHODS = ("belief", "static", "static_own")
 
 
 def plan_condition(
@@ -382,7 +385,7 @@ def plan_condition(
     params: TaskPlanParams,
     belief_demos: Sequence[Demo] | None = None,
 ) -> list[Demo]:
-    """The demonstrations of condition ``kind`` (one of :data:`CONDITIONS`).
+    """The demonstrations of method ``kind`` (one of :data:`PLANNED_METHODS`).
 
     ``belief``: the configured selection with the belief cost. ``static``: belief's
     pairs in belief's order with the static cost (``belief_demos`` if given, else
@@ -396,7 +399,7 @@ def plan_condition(
         return on_pairs(planner, belief_demos, "static")
     if kind == "static_own":
         return select(planner, n_demos, "static", params)
-    raise PlannerError(f"unknown condition {kind!r}; expected one of {list(CONDITIONS)}")
+    raise PlannerError(f"unknown method {kind!r}; expected one of {list(PLANNED_METHODS)}")
 
 
 def select(planner: Planner, n_demos: int, cost: str, params: TaskPlanParams) -> list[Demo]:

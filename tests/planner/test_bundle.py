@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -286,6 +287,35 @@ def test_cli_reports_a_bad_config_without_a_traceback(tmp_path):
     )
     assert proc.returncode == 1
     assert "unknown field" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("raw", "named"),
+    [
+        ({"taskplan": {"n_starts": "three"}}, "taskplan.n_starts: expected an integer"),
+        ({"taskplan": {"n_starts": 2.5}}, "taskplan.n_starts: expected an integer"),
+        ({"remp": {"alpha": "1"}}, "remp.alpha: expected a number"),
+        ({"belief": {"gamma": None}}, "belief.gamma: expected a number"),
+        ({"workers": True}, "workers: expected an integer"),
+        ({"robots": "AB"}, "robots: expected a list of strings"),
+        ({"taskplan": "greedy"}, "taskplan: expected an object"),
+        ({"ground_truth": {"resolution": {"A": "fine"}}}, "ground_truth.resolution"),
+    ],
+)
+def test_a_config_field_of_the_wrong_type_is_refused_by_its_name(raw, named):
+    with pytest.raises(PlannerError, match=re.escape(named)):
+        from_dict({"version": "x", **raw})
+
+
+def test_a_per_robot_override_of_the_wrong_type_is_refused_by_its_name():
+    cfg = from_dict({"version": "x", "overrides": {"C": {"remp": {"max_iter": 2.5}}}})
+    with pytest.raises(PlannerError, match=re.escape("remp.max_iter: expected an integer")):
+        cfg.for_robot("C")
+
+
+def test_the_shipped_configs_pass_the_type_checks():
+    for path in sorted((ROOT / "planner" / "configs").glob("*.json")):
+        assert load_config(path).version, path
 
 
 def test_a_draws_percentile_counts_the_reference_below_it_and_ties_half():

@@ -42,7 +42,7 @@ def test_static_uses_beliefs_pairs_in_beliefs_order_and_differs_only_in_trajecto
         np.concatenate([d.path for d in own]),
         np.concatenate([d.path for d in greedy(p, 3, "static")]),
     )
-    with pytest.raises(PlannerError, match="unknown condition"):
+    with pytest.raises(PlannerError, match="unknown method"):
         plan_condition(p, "nope", 1, params)
 
 
