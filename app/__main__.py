@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from app.config import Settings, SettingsError, ensure_development_secrets
+from app.config import ServeSettings, Settings, SettingsError, ensure_development_secrets
 
 if TYPE_CHECKING:
     from app.services.simulated import PilotModel
@@ -72,13 +72,24 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from app.migrate import upgrade
 
     settings = _load_settings()
+    try:
+        listen = ServeSettings()
+    except ValueError as exc:  # pydantic's validation error names the variable
+        sys.exit(f"calib: invalid settings: {exc}")
+    host = listen.host if args.host is None else args.host
+    port = listen.port if args.port is None else args.port
+    workers = listen.workers if args.workers is None else args.workers
+    if not 1 <= port <= 65535:
+        sys.exit(f"calib: --port: expected 1-65535, got {port}")
+    if workers < 1:
+        sys.exit(f"calib: --workers: expected at least 1, got {workers}")
     generated = ensure_development_secrets(settings)
     # Everything that must happen once happens here, before the workers start.
     upgrade(settings.resolved_database_url)
     prepared = _prepare_study(settings)
 
-    base = f"http://{args.host}:{args.port}"
-    print(f"calib serving on {base} ({settings.env.value}, {args.workers} worker(s))")
+    base = f"http://{host}:{port}"
+    print(f"calib serving on {base} ({settings.env.value}, {workers} worker(s))")
     print(f"  participant link: {base}/study")
     if not settings.is_production:
         print(f"  try it yourself:  {base}/study?debug=1  (debug mode: never counted)")
@@ -101,9 +112,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     uvicorn.run(
         "app.main:create_app",
         factory=True,
-        host=args.host,
-        port=args.port,
-        workers=args.workers,
+        host=host,
+        port=port,
+        workers=workers,
         log_level=settings.log_level,
         log_config=uvicorn_log_config(),
         # X-Forwarded-For and -Proto are believed only from the listed proxies (uvicorn's
@@ -695,9 +706,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
 
     serve = sub.add_parser("serve", help="migrate, prepare the stimuli and serve the study")
-    serve.add_argument("--host", default=os.environ.get("HOST", "127.0.0.1"))
-    serve.add_argument("--port", type=int, default=int(os.environ.get("PORT", "8000")))
-    serve.add_argument("--workers", type=int, default=int(os.environ.get("WORKERS", "1")))
+    serve.add_argument("--host", default=None, help="default: HOST, else 127.0.0.1")
+    serve.add_argument("--port", type=int, default=None, help="default: PORT, else 8000")
+    serve.add_argument("--workers", type=int, default=None, help="default: WORKERS, else 1")
     serve.set_defaults(func=cmd_serve)
 
     migrate = sub.add_parser("migrate", help="apply the database migrations and exit")
@@ -767,7 +778,7 @@ def main(argv: list[str] | None = None) -> int:
     power.add_argument(
         "--adaptive", action="store_true", help="a four-condition design (section 9)"
     )
-    power.add_argument("--bundle", default=os.environ.get("CALIB_STIMULI"), help="bundle JSON")
+    power.add_argument("--bundle", default=None, help="bundle JSON (default: CALIB_STIMULI's)")
     power.set_defaults(func=cmd_power)
 
     payout = sub.add_parser(

@@ -274,6 +274,18 @@ def ensure_development_secrets(settings: Settings) -> dict[str, str]:
     return used
 
 
+class ServeSettings(BaseSettings):
+    """Where ``python -m app serve`` listens and with how many workers: ``HOST``, ``PORT``
+    and ``WORKERS``, without the ``CALIB_`` prefix, as container platforms and the
+    Makefile set them. The command line's ``--host``, ``--port`` and ``--workers`` win."""
+
+    model_config = SettingsConfigDict(extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=1, le=65535)
+    workers: int = Field(default=1, ge=1)
+
+
 @lru_cache
 def get_settings() -> Settings:
     settings = Settings()

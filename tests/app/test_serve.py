@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import httpx
+import pytest
 
-from tests.support.server import LiveServer
+from tests.support.server import PROJECT_ROOT, LiveServer
 
 
 def test_serve_prints_links_and_answers(live_server: LiveServer) -> None:
@@ -67,3 +71,41 @@ def test_the_access_log_holds_no_worker_id(tmp_path: Path, stimulus_bundle: Path
         assert value not in log
     secrets = json.loads((server.var_dir / "secrets.json").read_text())
     assert secrets["secret_key"] not in log
+
+
+@pytest.mark.parametrize(
+    ("env", "named"),
+    [
+        ({"PORT": "eighty"}, "port"),
+        ({"PORT": "70000"}, "port"),
+        ({"WORKERS": "0"}, "workers"),
+    ],
+)
+def test_a_bad_listen_setting_is_refused_by_its_name_before_anything_runs(
+    tmp_path: Path, env: dict[str, str], named: str
+) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "app", "serve"],
+        cwd=PROJECT_ROOT,
+        env={**os.environ, "CALIB_VAR_DIR": str(tmp_path / "var"), **env},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode != 0
+    assert "calib: invalid settings" in proc.stderr and named in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "var" / "calib.sqlite3").exists()  # nothing migrated
+
+
+def test_the_command_line_refuses_a_port_out_of_range(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "app", "serve", "--port", "0"],
+        cwd=PROJECT_ROOT,
+        env={**os.environ, "CALIB_VAR_DIR": str(tmp_path / "var")},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode != 0 and "--port: expected 1-65535, got 0" in proc.stderr
+    assert not (tmp_path / "var" / "calib.sqlite3").exists()
