@@ -1,6 +1,7 @@
 """What researchers send, checked once for the admin API and the dashboard's forms alike:
 the API reads these models from JSON or the query, the pages from their forms, so both
-accept and refuse the same values with the same messages."""
+accept and refuse the same values with the same messages. And what the admin API answers:
+each JSON route's response model, the contract its OpenAPI schema publishes."""
 
 from __future__ import annotations
 
@@ -13,8 +14,12 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    RootModel,
     StringConstraints,
     ValidationInfo,
+    ValidatorFunctionWrapHandler,
+    WithJsonSchema,
+    WrapValidator,
     field_validator,
 )
 
@@ -142,6 +147,32 @@ class PilotIn(BaseModel):
     response: Response = "threshold"
 
 
+# -- responses -------------------------------------------------------------------------------
+#
+# What each admin route answers, as its OpenAPI schema gives it. The services build plain
+# dicts; each route validates its dict against its model here, serialised without the
+# optional keys the service left out (``response_model_exclude_unset``), so the JSON is the
+# service's own. A key a service adds without its model is refused (a 500 in the tests),
+# never dropped.
+
+
+def _keep(value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+    # An int stays an int (a float field would write 2 as 2.0).
+    return value if type(value) in (int, float) else handler(value)
+
+
+Number = Annotated[int | float, WrapValidator(_keep), WithJsonSchema({"type": "number"})]
+# An instant as the services write it: ISO 8601 text (``datetime.isoformat``), UTC.
+Instant = Annotated[str, WithJsonSchema({"type": "string", "format": "date-time"})]
+# JSON stored as given (an event's data, a planned demonstration's fit and checks, the
+# stimulus bundle's statistics): its keys are the writer's, not this API's.
+Stored = dict[str, Any]
+
+
+class Out(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
 class DebugLinkIn(BaseModel):
     # A JSON number (strict: not "24", not true), more than 0 and at most a week.
     hours: Annotated[
@@ -149,17 +180,17 @@ class DebugLinkIn(BaseModel):
     ]
 
 
-class DebugLinkOut(BaseModel):
+class DebugLinkOut(Out):
     url: str
     expires_at: datetime
 
 
-class PreviewLinkOut(BaseModel):
+class PreviewLinkOut(Out):
     condition: StudyCondition
     url: str
 
 
-class PreviewLinksOut(BaseModel):
+class PreviewLinksOut(Out):
     """One signed preview link per condition of the study (its stored config's), all
     valid until ``expires_at``."""
 
@@ -291,7 +322,7 @@ class HitExpireIn(BaseModel):
     sandbox: bool | None = Field(default=None, strict=True)
 
 
-class HitCost(BaseModel):
+class HitCost(Out):
     reward: str
     assignments: int
     fee_rate: str
@@ -301,7 +332,19 @@ class HitCost(BaseModel):
     total: str
 
 
-class HitQuoteOut(BaseModel):
+class Locale(Out):
+    Country: str
+
+
+class Qualification(Out):
+    QualificationTypeId: str
+    Comparator: str
+    IntegerValues: list[int] | None = None
+    LocaleValues: list[Locale] | None = None
+    ActionsGuarded: str
+
+
+class HitQuoteOut(Out):
     """What a create would send and cost, nothing sent."""
 
     cost: HitCost
@@ -309,12 +352,15 @@ class HitQuoteOut(BaseModel):
     url_error: str | None
     sandbox: bool
     exclude_previous: bool
-    # How many earlier workers would get the exclusion qualification.
-    excluded_workers: int
-    qualifications: list[dict[str, Any]]
+    excluded_workers: int = Field(
+        description="How many earlier workers would get the exclusion qualification."
+    )
+    qualifications: list[Qualification] = Field(
+        description="The HIT's QualificationRequirements, as CreateHIT would send them."
+    )
 
 
-class HitOut(BaseModel):
+class HitOut(Out):
     hit_id: str
     title: str
     status: str
@@ -331,15 +377,767 @@ class HitOut(BaseModel):
     error: str | None
 
 
-class HitCreatedOut(BaseModel):
+class HitCreatedOut(Out):
     hit: HitOut
     cost: HitCost
     note: str
     excluded_workers: int
 
 
-class HitListOut(BaseModel):
+class HitListOut(Out):
     sandbox: bool
     credentials: bool
     error: str | None
     hits: list[HitOut]
+
+
+# -- participants ----------------------------------------------------------------------------
+
+
+class StatusCounts(Out):
+    """Participants by status (``abandoned``: active but silent longer than
+    ``CALIB_ABANDON_AFTER_MINUTES``; ``excluded`` whatever their status)."""
+
+    active: int
+    completed: int
+    abandoned: int
+    excluded: int
+
+
+class RecruitmentOut(Out):
+    open: bool
+    target_per_condition: int | None = Field(
+        description="Completed, live, non-excluded participants wanted per condition."
+    )
+    completed_per_condition: dict[str, int] = Field(
+        description="Every condition of the study: its completed, live, non-excluded participants."
+    )
+    targets_reached: bool
+
+
+class OverviewOut(Out):
+    mode: Mode
+    n_participants: int
+    by_status: StatusCounts
+    by_condition: dict[str, StatusCounts] = Field(
+        description="Every condition of the study (and any other participants were assigned)."
+    )
+    live_now: int = Field(description="Active within CALIB_ACTIVE_CUTOFF_MINUTES.")
+    completion_rate: Number | None = Field(description="completed / (completed + abandoned).")
+    completion_rate_note: str | None = Field(description="Why there is no completion rate.")
+    median_duration_minutes: Number | None = Field(description="Consent to completion.")
+    recruitment: RecruitmentOut
+    modes: dict[str, int] = Field(description="Participants per mode, every mode.")
+
+
+class ParticipantSummary(Out):
+    participant_id: str = Field(description="The public id (as ``id``).")
+    id: str
+    worker_id: str
+    assignment_id: str
+    hit_id: str
+    source: str
+    mode: Mode
+    condition: str
+    robot_order: list[str]
+    status: str = Field(description="active, completed, abandoned (active but silent).")
+    stored_status: str
+    slot_freed: str | None = Field(
+        description="Why the condition slot was given back (Prolific's RETURNED, TIMED-OUT)."
+    )
+    excluded: bool
+    exclusion_reason: str | None
+    step_index: int
+    step_total: int = Field(description="The steps of the participant's own study.")
+    consent_at: Instant | None
+    last_seen_at: Instant | None
+    completed_at: Instant | None
+    duration_minutes: Number | None = Field(description="Consent to completion.")
+
+
+class ParticipantItem(ParticipantSummary):
+    flags: list[str] = Field(description="The quality flags that fired, by name.")
+    minutes: Number | None = Field(
+        description="Consent to completion, or to the last request for one not completed."
+    )
+    iou: Number | None = Field(description="The mean over the robots with an estimate.")
+    reward: Number | None = Field(description="The sum over the robots whose game is over.")
+
+
+class ParticipantsOut(Out):
+    items: list[ParticipantItem]
+    total: int
+    page: int
+    per_page: int
+    pages: int
+    sort: ParticipantSort
+    order: SortOrder
+    flagged: bool | None
+
+
+class MonitorStep(Out):
+    index: int
+    total: int
+    kind: str
+    robot: str | None
+    demo: int | None = Field(
+        default=None, description="With probes: the demonstration the step shows or follows."
+    )
+
+
+class MonitorParticipant(Out):
+    participant_id: str
+    condition: str
+    mode: Mode
+    step: MonitorStep
+    seconds_on_step: Number
+    last_seen: Instant
+    stalled: bool = Field(description="No request for 10 minutes.")
+
+
+class MonitorOut(Out):
+    now: Instant
+    participants: list[MonitorParticipant]
+
+
+class Flag(Out):
+    name: str
+    reason: str = Field(description="Why the flag fired.")
+
+
+class StepTime(Out):
+    index: int
+    kind: str
+    robot: str | None
+    started_at: Instant = Field(description="On the server's clock.")
+    finished_at: Instant | None
+    seconds: Number | None
+
+
+class QueryPoint(Out):
+    index: int
+    x: Number
+    y: Number
+    reachable: bool
+
+
+class Grid(Out):
+    """The true reachable workspace on a coarse grid (at most 80 cells an axis)."""
+
+    x: list[Number]
+    y: list[Number]
+    reachable: list[list[int]] = Field(description="1: reachable, by x then y.")
+
+
+class Truth(Out):
+    query_points: list[QueryPoint]
+    grid: Grid
+
+
+class GameObject(Out):
+    id: str
+    x: Number
+    y: Number
+    color: str
+    reachable: bool
+
+
+class GameMove(Out):
+    round: int
+    human: str
+    robot: str | None
+
+
+class Workspace(Out):
+    x: list[Number]
+    y: list[Number]
+
+
+class Link(Out):
+    name: str
+    length: Number
+
+
+class Geometry(Out):
+    """What the participant's board drew of the robot."""
+
+    name: str
+    kind: str
+    joint_names: list[str]
+    links: list[Link]
+    workspace: Workspace
+    body: Stored | None = None
+
+
+class PlayedDemo(Out):
+    """A demonstration in the participant's player's shape."""
+
+    index: int
+    frames: list[list[list[Number]]] = Field(description="Per frame, the arm's drawn points.")
+    ee: list[list[Number]] = Field(description="The hand's path.")
+    fps: Number
+    duration_s: Number
+
+
+class Game(Out):
+    objects: list[GameObject]
+    moves: list[GameMove]
+    remaining: list[str]
+    done: bool
+    geometry: Geometry | None
+    demos: list[PlayedDemo] = Field(description="The demonstrations the participant was served.")
+
+
+class ProbeAnswer(Out):
+    probe: int
+    selected: list[int]
+    at: Instant | None
+
+
+class PlannedDemoOut(Out):
+    """One demonstration planned live for an adaptive participant."""
+
+    demo_index: int
+    status: str
+    fallback: bool = Field(description="Belief's demonstration was served instead.")
+    reason: str | None
+    belief: Stored | None = Field(description="The fitted belief model it was planned from.")
+    plan: Stored | None
+    checks: Stored | None
+    solver_status: str | None
+    seconds: Number | None = Field(description="Wall time from the probe's answer.")
+    solver_seconds: Number | None
+    config_hash: str | None
+    attempts: int | None
+    created_at: Instant | None
+    planned_at: Instant | None
+    probe: ProbeAnswer | None = Field(description="The probe it followed.")
+    demo: PlayedDemo | None = Field(description="The demonstration served.")
+
+
+class RobotDetail(Out):
+    robot: str
+    position: int = Field(description="1 for the participant's first robot.")
+    draw: int | None = Field(description="Traversal: the draw of the robot's pool shown.")
+    draw_seed: int | None
+    selected: list[int] = Field(description="The query points the estimate selected.")
+    reachable_queries: list[int] | None
+    n_queries: int | None
+    iou: Number | None
+    reward: Number | None
+    truth: Truth | None = Field(description="The ground truth of the participant's stimulus set.")
+    game: Game
+    probes: list[ProbeAnswer]
+    planned_demos: list[PlannedDemoOut] = Field(description="Adaptive participants only.")
+    ratings: dict[str, int] = Field(description="The Likert answers by item.")
+    views: int = Field(description="Demonstration views.")
+
+
+class TimelineEntry(Out):
+    at: Instant | None
+    kind: str
+    robot: str | None
+    data: Stored = Field(description="What was stored with it; its keys depend on ``kind``.")
+
+
+class DemographicsOut(Out):
+    age: int | None
+    gender: str | None
+    feedback: str | None
+
+
+class ExclusionEntry(Out):
+    """An ``excluded`` or ``included`` event."""
+
+    at: Instant | None
+    kind: str
+    reason: str | None = None
+    by: str | None = None
+    previously_excluded: bool | None = None
+
+
+class BonusRuleOut(Out):
+    per_point: Number
+    currency: str
+    max: Number
+    reason: str
+    reward: Number = Field(description="The study's base reward.")
+
+
+class SentDecision(Out):
+    action: str
+    status: str
+    platform: str
+
+
+class ReviewOut(Out):
+    """A participant's review; without one, only ``decision`` (null), ``rule``, ``locked``."""
+
+    decision: Literal["approve", "reject"] | None
+    reason: str | None = None
+    bonus: str | None = Field(default=None, description="An amount, as text.")
+    bonus_cents: int | None = None
+    bonus_from_rule: bool | None = None
+    currency: str | None = None
+    reviewed_at: Instant | None = None
+    reviewed_by: str | None = None
+    rule: BonusRuleOut
+    rule_bonus: str | None = Field(
+        default=None, description="A finished participant: what the study's rule pays them."
+    )
+    reward: Number | None = Field(default=None, description="A finished participant's reward.")
+    locked: bool = Field(description="The decision was sent and can no longer change.")
+    sent: SentDecision | None = None
+
+
+class ReviewSetOut(ReviewOut):
+    id: str
+
+
+class ParticipantDetailOut(Out):
+    participant: ParticipantSummary
+    flags: list[Flag]
+    minutes: Number | None
+    iou: Number | None
+    reward: Number | None
+    steps: list[StepTime]
+    completion_code: str | None
+    user_agent: str | None
+    stimulus_set_id: int | None
+    robots: list[RobotDetail]
+    demographics: DemographicsOut | None
+    instruction_attempts: int
+    timeline: list[TimelineEntry]
+    exclusions: list[ExclusionEntry]
+    review: ReviewOut
+
+
+class ExclusionOut(Out):
+    id: str
+    excluded: bool
+    exclusion_reason: str | None
+    history: list[ExclusionEntry]
+
+
+# -- review and payouts ----------------------------------------------------------------------
+
+
+class PayoutCallOut(Out):
+    """One call a payouts run makes (or a participant it leaves out, with why)."""
+
+    participant_id: str
+    platform: str
+    action: str
+    worker_id: str
+    assignment_id: str
+    amount: str | None
+    state: str = Field(
+        description="to_send, retry, sent, unconfirmed, in_progress, skipped; once sent "
+        "failed or pending."
+    )
+    note: str
+    call_id: int | None
+    mode: Mode
+
+
+class BulkResult(Out):
+    id: str
+    worker_id: str
+    source: str
+    mode: Mode
+    state: Literal["recorded", "unchanged"]
+    decision: Literal["approve", "reject"]
+    bonus: str
+    bonus_cents: int
+    bonus_from_rule: bool
+    reward: str
+    due: str = Field(description="Reward and bonus due.")
+    due_cents: int
+    locked: bool
+    calls: list[PayoutCallOut]
+
+
+class BulkTotals(Out):
+    participants: int
+    to_pay: int
+    reward: str
+    bonus: str
+    total: str
+    currency: str
+
+
+class BulkReviewOut(Out):
+    results: list[BulkResult]
+    totals: BulkTotals
+    dry_run: bool
+    sent: bool
+
+
+class HitExpiry(Out):
+    hit_id: str | None
+    status: str
+    sandbox: bool | None
+    error: str | None
+    at: Instant
+
+
+class PayoutStatus(Out):
+    reviewed: dict[str, int] = Field(description="Decisions stored, approve and reject.")
+    calls: dict[str, dict[str, int]] = Field(description="Calls by action, then status.")
+    hit_expiry: list[HitExpiry] = Field(description="The latest HIT expiries.")
+
+
+class PayoutsOut(Out):
+    calls: list[PayoutCallOut]
+    counts: dict[str, int] = Field(description="Calls by state.")
+    status: PayoutStatus
+    sent: bool | None = Field(default=None, description="POST only: whether it sent.")
+
+
+class FreedSlot(Out):
+    participant_id: str
+    slot_freed: str
+
+
+class ProlificReturnsOut(Out):
+    studies: list[str] = Field(description="The Prolific studies asked about.")
+    listed: dict[str, int] = Field(description="Submissions listed, RETURNED and TIMED-OUT.")
+    freed: list[FreedSlot]
+    errors: list[str]
+
+
+# -- deletions -------------------------------------------------------------------------------
+
+
+class DeletedRun(Out):
+    id: str
+    deletion_id: int
+    deleted_at: Instant
+    mode: Mode
+    rows_removed: int
+    rows: dict[str, int] = Field(
+        description="Rows removed per table, and ``payout_call_kept`` (calls kept, unlinked)."
+    )
+
+
+class DeletedOut(Out):
+    deleted: list[DeletedRun]
+
+
+class DeletionAudit(Out):
+    deletion_id: int
+    deleted_at: Instant
+    mode: str
+    source: str | None
+    condition: str | None
+    status: str | None
+    requested_by: str = Field(description="participant or worker_id.")
+    rows_removed: int
+
+
+class DeletionsOut(Out):
+    total: int
+    latest: list[DeletionAudit]
+
+
+# -- analysis --------------------------------------------------------------------------------
+
+
+class Described(Out):
+    n: int
+    mean: Number | None
+    se: Number | None
+    sd: Number | None
+    median: Number | None
+    note: str | None = None
+
+
+class Summaries(Out):
+    iou: Described
+    reward: Described
+    likert: dict[str, Described]
+
+
+class Counted(Out):
+    unit: str
+    samples: int = Field(description="What the tests count: pairs, or participants.")
+    participants: int
+    observations: int = Field(description="Participant x robot pairs.")
+    label: str
+
+
+class ConditionSummaries(Summaries):
+    n: Counted
+
+
+class Kruskal(Out):
+    H: Number | None
+    p: Number | None
+    df: int
+    n: int
+    epsilon_squared: Number | None
+    note: str | None = None
+    apa: str | None = None
+
+
+class MannWhitney(Out):
+    U: Number | None
+    p: Number | None
+    p_holm: Number | None
+    n1: int
+    n2: int
+    rank_biserial: Number | None
+    groups: list[str]
+    median_x: Number | None = None
+    median_y: Number | None = None
+    note: str | None = None
+    apa: str | None = None
+
+
+class Compared(Out):
+    kruskal: Kruskal
+    pairwise: dict[str, MannWhitney] = Field(description="By ``a_vs_b``.")
+
+
+class Correlation(Out):
+    r: Number | None
+    p: Number | None
+    n: int
+    df: int | None = None
+    note: str | None = None
+    apa: str | None = None
+
+
+class AgeSummary(Out):
+    median: Number | None
+    min: Number | None
+    max: Number | None
+    n: int
+    note: str | None = None
+
+
+class DemographicsSummary(Out):
+    n: int
+    gender: dict[str, int]
+    age: AgeSummary
+    apa: str | None = Field(description="The APA sentence; null without participants.")
+
+
+class Design(Out):
+    conditions: list[str]
+    probes: bool = Field(description="Every condition has the probe steps.")
+
+
+class SelectionOut(Out):
+    mode: Mode
+    include_partial: bool
+    excluded: str
+
+
+class SimulatedFigures(Out):
+    iou: Number | None
+    iou_queries: Number | None
+    reward: Number | None
+
+
+class DrawStimulus(Out):
+    seed: int | None
+    simulated: SimulatedFigures | None
+    percentile: dict[str, Number] | None = Field(description="Among the reference seeds'.")
+
+
+class DrawGroup(Summaries):
+    stimulus_set_id: int | None
+    draw: int
+    n: int
+    stimulus: DrawStimulus | None
+
+
+class DrawReport(Out):
+    draws: list[DrawGroup]
+    tests: dict[str, Kruskal] = Field(description="Per measure, across the robot's draws.")
+
+
+class AnalysisOut(Out):
+    n_participants: int
+    n_observations: int
+    unit: Unit
+    n: Counted
+    by_condition: dict[str, ConditionSummaries]
+    by_robot_condition: dict[str, dict[str, Summaries]]
+    conditions: list[str]
+    tests: dict[str, Compared] = Field(description="Per measure, across the conditions.")
+    correlations: dict[str, Correlation]
+    tests_by_robot: dict[str, dict[str, Compared]]
+    demographics: DemographicsSummary
+    design: Design
+    selection: SelectionOut
+    by_draw: dict[str, DrawReport] | None = Field(
+        default=None, description="``?by=draw``: traversal grouped by the draw seen, per robot."
+    )
+
+
+class FittedParameter(Out):
+    estimate: Number | None
+    ci95: list[Number] | None
+    fixed: bool | None = None
+    open_ends: list[str] | None = Field(
+        default=None, description="Interval ends that reached the search's bound."
+    )
+
+
+class StimulusSetRef(Out):
+    id: int
+    content_hash: str
+    planner_version: str | None
+
+
+class HumanModelOut(Out):
+    parameters: dict[str, FittedParameter] = Field(description="gamma, weight, d0, lapse, tau.")
+    planner_config: dict[str, Number | None] = Field(
+        description="The values the stimuli were planned with."
+    )
+    n_participants: int
+    n_points: int
+    log_likelihood: Number | None
+    kind: str
+    prior: Number
+    method: str
+    intervals: str
+    interval_factors: dict[str, Number]
+    converged: bool
+    notes: list[str]
+    robot: str | None
+    condition: str | None
+    planner_config_version: str | int | None
+    stimulus_sets: list[StimulusSetRef]
+    selection: SelectionOut
+
+
+class PowerOut(Out):
+    n_per_condition: int
+    runs: int
+    alpha: Number
+    seed: int
+    conditions: list[str]
+    power: dict[str, Number] = Field(description="Per test (``measure.test``).")
+    monte_carlo_se: dict[str, Number]
+    seconds: Number
+
+
+# -- exports, stimuli, pilot -----------------------------------------------------------------
+
+
+class DictionaryColumn(Out):
+    name: str
+    type: str
+    description: str
+
+
+class DictionaryTable(Out):
+    description: str
+    columns: list[DictionaryColumn]
+
+
+class StimulusDemo(PlayedDemo):
+    target: list[Number] | None
+    simulated_iou_after: Number | None
+
+
+class Played(Out):
+    demos: list[StimulusDemo]
+    beliefs: list[list[list[Number]]] = Field(
+        description="The simulated belief on the coarse grid after each demonstration."
+    )
+    grid_iou_after: list[Number]
+
+
+class StimulusDraw(Played):
+    draw: int
+    seed: int | None
+    simulated: SimulatedFigures | None
+    percentile: dict[str, Number] | None
+
+
+class ShownCondition(Played):
+    seed: int | None
+    simulated: SimulatedFigures | None
+    draws: list[StimulusDraw] | None = None
+    reference: Stored | None = Field(default=None, description="The reference seeds' figures.")
+    pool: Stored | None = Field(default=None, description="The pool's figures and its check.")
+    simulated_iou_mean: list[Number] | None = None
+    simulated_iou_se: list[Number] | None = None
+    shown_as: str | None = Field(default=None, description="Adaptive: the condition shown.")
+    note: str | None = None
+
+
+class FigureRow(Out):
+    condition: str
+    draw: int | None
+    seed: int | None
+    iou: Number | None
+    iou_queries: Number | None
+    reward: Number | None
+    percentile_iou: Number | None
+    percentile_iou_queries: Number | None
+    percentile_reward: Number | None
+
+
+class StimulusRobot(Out):
+    kind: str
+    workspace: Workspace
+    grid: Grid
+    query_points: list[QueryPoint]
+    objects: list[GameObject]
+    conditions: dict[str, ShownCondition]
+    figures: list[FigureRow]
+
+
+class BeliefModelOut(Out):
+    kind: str
+    gamma: Number
+    d0: Number
+    weight: Number
+    prior: Number
+
+
+class StimuliOut(Out):
+    content_hash: str
+    schema_: str = Field(alias="schema")
+    warnings: list[str]
+    belief_model: BeliefModelOut
+    robots: dict[str, StimulusRobot]
+    stimulus_set_id: int
+
+
+class PilotResult(Out):
+    """A finished run's result; or, ``stale``, the state of a run that stopped reporting."""
+
+    requested: int | None = None
+    completed: int | None = None
+    errors: list[str] | None = None
+    n_errors: int | None = None
+    seconds: Number | None = None
+    seed: int | None = None
+    stale: bool | None = None
+    running: bool | None = None
+    done: int | None = None
+    started_at: Number | None = None
+    updated_at: Number | None = None
+
+
+class PilotStatusOut(Out):
+    running: bool
+    done: int | None = None
+    requested: int | None = None
+    started_at: Number | None = Field(default=None, description="Unix seconds.")
+    updated_at: Number | None = None
+    last: PilotResult | None = Field(default=None, description="The last run's result.")
+
+
+class PilotStartedOut(PilotStatusOut):
+    started: bool = Field(description="False: a pilot was running already.")
+
+
+class DictionaryOut(RootModel[dict[str, DictionaryTable]]):
+    """The data dictionary: per export table, its description and columns."""

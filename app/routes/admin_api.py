@@ -12,12 +12,18 @@ from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Req
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from app.admin_schemas import (
+    AnalysisOut,
     AnalysisQuery,
     BulkReviewIn,
+    BulkReviewOut,
     Category,
     DebugLinkIn,
     DebugLinkOut,
+    DeletedOut,
     DeletionIn,
+    DeletionsOut,
+    DictionaryOut,
+    ExclusionOut,
     HitCost,
     HitCreatedOut,
     HitCreateIn,
@@ -26,16 +32,30 @@ from app.admin_schemas import (
     HitListOut,
     HitOut,
     HitQuoteOut,
+    HumanModelOut,
     HumanModelQuery,
+    MonitorOut,
+    OverviewOut,
+    ParticipantDetailOut,
     ParticipantSort,
+    ParticipantsOut,
     PayoutsIn,
+    PayoutsOut,
     PilotIn,
+    PilotStartedOut,
+    PilotStatusOut,
+    PowerOut,
     PreviewLinkOut,
     PreviewLinksOut,
+    ProlificReturnsOut,
+    Qualification,
     ReasonIn,
     RecruitmentIn,
+    RecruitmentOut,
     ReviewIn,
+    ReviewSetOut,
     SortOrder,
+    StimuliOut,
 )
 from app.config import Settings
 from app.deps import (
@@ -70,9 +90,28 @@ from app.vocabulary import Mode, StudyCondition
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
 
 
+FILE: dict[str, Any] = {"type": "string", "format": "binary"}
+# An exported table as JSON: one object per row, the table's columns (its dictionary's).
+ROWS: dict[str, Any] = {
+    "type": "array",
+    "items": {
+        "type": "object",
+        "description": "A row: the table's columns (GET /api/admin/export/dictionary).",
+    },
+}
+
+
 def _content(status: int, *media_types: str) -> dict[int | str, dict[str, Any]]:
-    """The OpenAPI description of a response that is not JSON."""
-    return {status: {"content": {media: {} for media in media_types}}}
+    """The OpenAPI description of a response that is not JSON (``application/json``: an
+    exported table's rows)."""
+    return {
+        status: {
+            "content": {
+                media: {"schema": ROWS if media == "application/json" else FILE}
+                for media in media_types
+            }
+        }
+    }
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -83,7 +122,7 @@ def install_error_handlers(app: FastAPI) -> None:
         return JSONResponse({"detail": "unknown participant"}, 404)
 
 
-@router.get("/overview")
+@router.get("/overview", response_model=OverviewOut, response_model_exclude_unset=True)
 def overview(
     _admin: AdminUser, session: SessionDep, settings: SettingsDep, mode: Mode = "live"
 ) -> dict[str, Any]:
@@ -94,7 +133,7 @@ def overview(
     return result
 
 
-@router.get("/participants")
+@router.get("/participants", response_model=ParticipantsOut, response_model_exclude_unset=True)
 def participants(
     _admin: AdminUser,
     session: SessionDep,
@@ -124,14 +163,18 @@ def participants(
     )
 
 
-@router.get("/monitor")
+@router.get("/monitor", response_model=MonitorOut, response_model_exclude_unset=True)
 def monitor(_admin: AdminUser, session: SessionDep, settings: SettingsDep) -> dict[str, Any]:
     """The active participants, their step and time on it; ``stalled`` after 10 minutes
     without a request."""
     return monitor_service.monitor(session, settings.abandon_after_minutes)
 
 
-@router.get("/participants/{participant_id}")
+@router.get(
+    "/participants/{participant_id}",
+    response_model=ParticipantDetailOut,
+    response_model_exclude_unset=True,
+)
 def participant(
     participant_id: KnownParticipant, _admin: AdminUser, session: SessionDep, settings: SettingsDep
 ) -> dict[str, Any]:
@@ -149,21 +192,33 @@ def _set_excluded(
     return result
 
 
-@router.post("/participants/{participant_id}/exclude")
+@router.post(
+    "/participants/{participant_id}/exclude",
+    response_model=ExclusionOut,
+    response_model_exclude_unset=True,
+)
 def exclude(
     participant_id: KnownParticipant, body: ReasonIn, admin: AdminUser, session: SessionDep
 ) -> dict[str, Any]:
     return _set_excluded(session, participant_id, True, body.reason, admin)
 
 
-@router.post("/participants/{participant_id}/include")
+@router.post(
+    "/participants/{participant_id}/include",
+    response_model=ExclusionOut,
+    response_model_exclude_unset=True,
+)
 def include(
     participant_id: KnownParticipant, body: ReasonIn, admin: AdminUser, session: SessionDep
 ) -> dict[str, Any]:
     return _set_excluded(session, participant_id, False, body.reason, admin)
 
 
-@router.post("/participants/{participant_id}/review")
+@router.post(
+    "/participants/{participant_id}/review",
+    response_model=ReviewSetOut,
+    response_model_exclude_unset=True,
+)
 def review_participant(
     participant_id: KnownParticipant, body: ReviewIn, admin: AdminUser, session: SessionDep
 ) -> dict[str, Any]:
@@ -180,7 +235,11 @@ def review_participant(
         ) from None
 
 
-@router.delete("/participants/{participant_id}")
+@router.delete(
+    "/participants/{participant_id}",
+    response_model=DeletedOut,
+    response_model_exclude_unset=True,
+)
 def delete_participant(
     participant_id: KnownParticipant, admin: AdminUser, session: SessionDep, settings: SettingsDep
 ) -> dict[str, Any]:
@@ -194,7 +253,7 @@ def delete_participant(
     return {"deleted": [removed]}
 
 
-@router.post("/deletions")
+@router.post("/deletions", response_model=DeletedOut, response_model_exclude_unset=True)
 def delete_worker(
     body: DeletionIn, admin: AdminUser, session: SessionDep, settings: SettingsDep
 ) -> dict[str, Any]:
@@ -211,14 +270,14 @@ def delete_worker(
     return {"deleted": removed}
 
 
-@router.get("/deletions")
+@router.get("/deletions", response_model=DeletionsOut, response_model_exclude_unset=True)
 def deletions(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     """The deletions' audit, latest first (when, the run's mode, source, condition and
     status, and how many rows went; never a worker ID)."""
     return deletion.recent(session)
 
 
-@router.post("/review")
+@router.post("/review", response_model=BulkReviewOut, response_model_exclude_unset=True)
 def review_many(
     body: BulkReviewIn, admin: AdminUser, request: Request, session: SessionDep
 ) -> dict[str, Any]:
@@ -274,7 +333,7 @@ def review_many(
     return answer
 
 
-@router.get("/payouts")
+@router.get("/payouts", response_model=PayoutsOut, response_model_exclude_unset=True)
 def payouts_plan(_admin: AdminUser, request: Request, session: SessionDep) -> dict[str, Any]:
     """What a run would send, and what was sent so far."""
     result = payouts.summary(payouts.plan(session, request.app.state.platforms))
@@ -282,7 +341,7 @@ def payouts_plan(_admin: AdminUser, request: Request, session: SessionDep) -> di
     return result
 
 
-@router.post("/payouts")
+@router.post("/payouts", response_model=PayoutsOut, response_model_exclude_unset=True)
 def payouts_run(
     body: PayoutsIn, _admin: AdminUser, request: Request, session: SessionDep
 ) -> dict[str, Any]:
@@ -299,13 +358,13 @@ def payouts_run(
     return result
 
 
-@router.get("/recruitment")
+@router.get("/recruitment", response_model=RecruitmentOut, response_model_exclude_unset=True)
 def get_recruitment(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     dashboard.close_if_targets_reached(session)
     return dashboard.recruitment(session)
 
 
-@router.post("/recruitment")
+@router.post("/recruitment", response_model=RecruitmentOut, response_model_exclude_unset=True)
 def post_recruitment(body: RecruitmentIn, _admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     return dashboard.set_recruitment(
         session,
@@ -315,20 +374,24 @@ def post_recruitment(body: RecruitmentIn, _admin: AdminUser, session: SessionDep
     )
 
 
-@router.get("/analysis")
+@router.get("/analysis", response_model=AnalysisOut, response_model_exclude_unset=True)
 def analysis(
     _admin: AdminUser, session: SessionDep, query: Annotated[AnalysisQuery, Query()]
-) -> JSONResponse:
+) -> dict[str, Any]:
     """The analysis over the study's conditions, with the design it runs (``design``: the
     conditions and whether probes are on, from the study config stored with the study);
     ``?by=draw`` adds traversal grouped by the draw each participant saw."""
     report = observations.analysis_report(session, query.selection(), query.analysis_unit())
     if query.by == "draw":
         report = {**report, "by_draw": observations.draw_report(session, query.selection())}
-    return JSONResponse(report)
+    return report
 
 
-@router.get("/analysis/figures/{name}.{fmt}", responses=_content(200, "image/png", "image/svg+xml"))
+@router.get(
+    "/analysis/figures/{name}.{fmt}",
+    response_class=Response,
+    responses=_content(200, "image/png", "image/svg+xml"),
+)
 def figure(
     name: str,
     fmt: str,
@@ -348,10 +411,10 @@ def figure(
     )
 
 
-@router.get("/human-model")
+@router.get("/human-model", response_model=HumanModelOut, response_model_exclude_unset=True)
 def human_model(
     _admin: AdminUser, session: SessionDep, query: Annotated[HumanModelQuery, Query()]
-) -> JSONResponse:
+) -> dict[str, Any]:
     """The belief model and a lapse rate fitted to the selection's reachability estimates
     (docs/protocol.md, section 8); 409 when the selection has none."""
     try:
@@ -360,7 +423,7 @@ def human_model(
         )
     except human_model_service.NoDataError as exc:
         raise HTTPException(409, str(exc)) from None
-    return JSONResponse(model.report)
+    return model.report
 
 
 ExportMode = Literal["live", "sandbox", "debug", "all"]
@@ -372,7 +435,11 @@ def _export_options(secret_key: str, identify: bool, mode: ExportMode) -> export
     )
 
 
-@router.get("/export", responses=_content(200, "text/csv", "application/json"))
+@router.get(
+    "/export",
+    response_class=StreamingResponse,
+    responses=_content(200, "text/csv", "application/json"),
+)
 def export(
     request: Request,
     _admin: AdminUser,
@@ -413,7 +480,11 @@ def export(
     )
 
 
-@router.get("/export/archive", responses=_content(200, "application/zip"))
+@router.get(
+    "/export/archive",
+    response_class=StreamingResponse,
+    responses=_content(200, "application/zip"),
+)
 def export_archive(
     _admin: AdminUser,
     session: SessionDep,
@@ -436,19 +507,24 @@ def export_archive(
     )
 
 
-@router.get("/export/dictionary")
+@router.get("/export/dictionary", response_model=DictionaryOut, response_model_exclude_unset=True)
 def export_dictionary(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     return exports.dictionary_json(dashboard.study_conditions(session))
 
 
-@router.get("/stimuli")
+@router.get("/stimuli", response_model=StimuliOut, response_model_exclude_unset=True)
 def stimuli(_admin: AdminUser, session: SessionDep, current: CurrentBundle) -> dict[str, Any]:
     result = dashboard.stimuli_overview(current.bundle, dashboard.study_conditions(session))
     result["stimulus_set_id"] = current.stimulus_set_id
     return result
 
 
-@router.post("/pilot", status_code=202)
+@router.post(
+    "/pilot",
+    status_code=202,
+    response_model=PilotStartedOut,
+    response_model_exclude_unset=True,
+)
 def start_pilot(
     body: PilotIn,
     request: Request,
@@ -469,7 +545,7 @@ def start_pilot(
     return {"started": started, **pilot.RUNS.status(session)}
 
 
-@router.get("/pilot")
+@router.get("/pilot", response_model=PilotStatusOut, response_model_exclude_unset=True)
 def pilot_status(_admin: AdminUser, session: SessionDep) -> dict[str, Any]:
     return pilot.RUNS.status(session)
 
@@ -507,7 +583,7 @@ def make_preview_links(
     return PreviewLinksOut(links=links, expires_at=datetime.fromtimestamp(expiry, UTC))
 
 
-@router.get("/power")
+@router.get("/power", response_model=PowerOut, response_model_exclude_unset=True)
 def power(
     _admin: AdminUser,
     session: SessionDep,
@@ -564,7 +640,7 @@ def list_hits(
     return HitListOut.model_validate(hits.list_hits(session, mturk, wanted))
 
 
-@router.post("/hits/quote")
+@router.post("/hits/quote", response_model_exclude_unset=True)
 def quote_hit(
     body: HitCreateIn, _admin: AdminUser, session: SessionDep, settings: SettingsDep
 ) -> HitQuoteOut:
@@ -583,13 +659,20 @@ def quote_hit(
         excluded_workers=len(hits.previous_workers(session, spec.sandbox))
         if spec.exclude_previous
         else 0,
-        qualifications=hits.qualification_requirements(
-            spec, "(earlier participants)" if spec.exclude_previous else None
-        ),
+        qualifications=[
+            Qualification.model_validate(q)
+            for q in hits.qualification_requirements(
+                spec, "(earlier participants)" if spec.exclude_previous else None
+            )
+        ],
     )
 
 
-@router.post("/prolific/returns")
+@router.post(
+    "/prolific/returns",
+    response_model=ProlificReturnsOut,
+    response_model_exclude_unset=True,
+)
 def check_prolific_returns(_admin: AdminUser, request: Request) -> dict[str, Any]:
     """Ask Prolific now for the study's returned and timed-out submissions and free their
     participants' slots (what live arrivals start at most once a minute): the studies
