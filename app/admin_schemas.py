@@ -17,9 +17,7 @@ from pydantic import (
     RootModel,
     StringConstraints,
     ValidationInfo,
-    ValidatorFunctionWrapHandler,
     WithJsonSchema,
-    WrapValidator,
     field_validator,
 )
 
@@ -152,16 +150,13 @@ class PilotIn(BaseModel):
 # What each admin route answers, as its OpenAPI schema gives it. The services build plain
 # dicts; each route validates its dict against its model here, serialised without the
 # optional keys the service left out (``response_model_exclude_unset``), so the JSON is the
-# service's own. A key a service adds without its model is refused (a 500 in the tests),
-# never dropped.
+# service's own. A key a service adds without its model is refused (a 500, which fails the
+# tests), never dropped.
 
 
-def _keep(value: Any, handler: ValidatorFunctionWrapHandler) -> Any:
-    # An int stays an int (a float field would write 2 as 2.0).
-    return value if type(value) in (int, float) else handler(value)
-
-
-Number = Annotated[int | float, WrapValidator(_keep), WithJsonSchema({"type": "number"})]
+# A number as the service computed it: int | float keeps an int an int (a float field would
+# write 2 as 2.0); JSON Schema's "number" covers both.
+Number = Annotated[int | float, WithJsonSchema({"type": "number"})]
 # An instant as the services write it: ISO 8601 text (``datetime.isoformat``), UTC.
 Instant = Annotated[str, WithJsonSchema({"type": "string", "format": "date-time"})]
 # JSON stored as given (an event's data, a planned demonstration's fit and checks, the
