@@ -165,7 +165,11 @@ Stored = dict[str, Any]
 
 
 class Out(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """An admin answer. A key that a service returns and its model does not declare is
+    kept in the answer (a researcher's page never fails on it) and fails
+    tests/app/test_admin_schemas.py, which checks every answer against its schema."""
+
+    model_config = ConfigDict(extra="allow")
 
 
 class DebugLinkIn(BaseModel):

@@ -255,6 +255,10 @@ def undeclared(value: Any, schema: dict[str, Any], doc: dict[str, Any], where: s
     if isinstance(value, dict):
         properties = schema.get("properties", {})
         extra = schema.get("additionalProperties", not properties)
+        if properties and extra is True:
+            # an answer's model lets a service's new key through (the page never fails
+            # on it), but the contract is the declared keys: an undeclared one is named
+            extra = False
         problems += [
             f"{where}: required key {key!r} missing"
             for key in schema.get("required", [])
@@ -339,8 +343,6 @@ def test_every_admin_route_declares_a_typed_success_response(world: dict[str, An
                     schema.get("additionalProperties"), dict
                 )
                 assert typed, (method, path, "an untyped object")
-                if schema.get("properties"):
-                    assert schema.get("additionalProperties") is False, (method, path)
 
 
 def test_every_answer_is_what_its_schema_declares(
@@ -365,14 +367,19 @@ def test_every_answer_is_what_its_schema_declares(
         assert problems == [], problems
 
 
-def test_a_key_a_service_adds_without_its_model_fails(
+def test_a_key_a_service_adds_without_its_model_is_kept_and_fails_the_check(
     world: dict[str, Any], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Never dropped from the answer: refused, so that this file's tests fail."""
+    """Never dropped from the answer, and never a failed page: kept, and the schema check
+    (what this file's other tests run on every route) names it."""
     from app.services import dashboard
 
     recruitment = dashboard.recruitment
     monkeypatch.setattr(dashboard, "recruitment", lambda s: {**recruitment(s), "new": 1})
     with TestClient(create_app(world["settings"])) as client:
         response = client.get("/api/admin/recruitment", headers=AUTH)
-    assert response.status_code == 500
+        doc = client.get("/openapi.json").json()
+    assert response.status_code == 200 and response.json()["new"] == 1
+    schema = doc["paths"]["/api/admin/recruitment"]["get"]["responses"]["200"]["content"]
+    problems = undeclared(response.json(), schema["application/json"]["schema"], doc, "GET")
+    assert any("new" in problem for problem in problems), problems
