@@ -341,9 +341,11 @@ def simulate_adaptive(
     layouts: LayoutSpec | None = None,
     oracle: bool = True,
     progress: Callable[[str], None] | None = None,
+    ray: str | None = None,
 ) -> dict[str, Any]:
     """Belief, adaptive (``n_seeds`` simulated people per case) and oracle, per robot and
-    case; the JSON of docs/simulation.md, "Adaptive calibration in silico"."""
+    case; the JSON of docs/simulation.md, "Adaptive calibration in silico". ``ray``: on Ray
+    (:func:`planner.parallel.executor`)."""
     spec = spec or AdaptiveSpec()
     robots = list(config.robots if robots is None else robots)
     if max_demos < 2:
@@ -356,7 +358,9 @@ def simulate_adaptive(
     models = {name: cases(configs[name].belief, case_labels) for name in robots}
     drawn: dict[str, Layouts] = {}
     for name in robots:
-        ground_truth(load_robot(name), configs[name].ground_truth.resolution[name], workers)
+        ground_truth(
+            load_robot(name), configs[name].ground_truth.resolution[name], workers, ray=ray
+        )
         drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts, progress)
 
     def log(message: str) -> None:
@@ -372,6 +376,7 @@ def simulate_adaptive(
             workers,
             _job,
             lambda r: log(f"belief {r['robot']} planned ({r['seconds']:.1f} s)"),
+            ray=ray,
         )
     }
     jobs = []
@@ -405,7 +410,7 @@ def simulate_adaptive(
             f"{r['measures']['iou'][-1]:.3f} ({r['seconds']:.1f} s{fitted}{fell})"
         )
 
-    results = run_tasks(jobs, workers, _job, on_done)
+    results = run_tasks(jobs, workers, _job, on_done, ray=ray)
 
     out: dict[str, Any] = {"robots": {}}
     for name in robots:
@@ -776,6 +781,7 @@ def run_adaptive(args: argparse.Namespace) -> int:
         layouts=LayoutSpec(args.layouts, args.layout_seed, args.layout_distance),
         oracle=not args.no_oracle,
         progress=log,
+        ray=args.ray,
     )
     results["meta"]["command"] = command
     text = json.dumps(results, indent=1) + "\n"

@@ -27,7 +27,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TextIO
@@ -38,6 +38,7 @@ from planner import PlannerError, __version__
 from planner.animation import animate
 from planner.body import body_footprint
 from planner.config import Config, canonical_json
+from planner.parallel import executor, uses_pool
 from planner.reachability import cache_dir, ground_truth
 from planner.remp import build_remp
 from planner.robot import Robot, load_robot
@@ -467,8 +468,10 @@ def generate_bundle(
     config: Config,
     workers: int | None = None,
     progress: Progress | None = None,
+    ray: str | None = None,
 ) -> dict[str, Any]:
-    """Plan every robot x condition of ``config``; the docs/protocol.md, section 4 bundle."""
+    """Plan every robot x condition of ``config``; the docs/protocol.md, section 4 bundle.
+    ``ray``: the tasks on Ray (:func:`planner.parallel.executor`), the same bundle."""
     from planner.simulation import build_scene  # it builds on this module
 
     workers = config.workers if workers is None else workers
@@ -482,7 +485,7 @@ def generate_bundle(
     scenes: dict[str, Scene] = {}
     for name, robot in robots.items():
         with progress.working(f"{name} ground truth"):
-            gt = ground_truth(robot, config.ground_truth.resolution[name], workers=workers)
+            gt = ground_truth(robot, config.ground_truth.resolution[name], workers=workers, ray=ray)
             scenes[name] = build_scene(robot, config.for_robot(name))
         gt_seconds[name] = 0.0 if gt.cached else gt.seconds
         progress.step(f"{name} ground truth ({'cached' if gt.cached else f'{gt.seconds:.1f} s'})")
@@ -490,8 +493,8 @@ def generate_bundle(
     results: dict[Task, dict[str, Any]] = {}
     jobs = [(task, config.for_robot(task.robot), scenes[task.robot]) for task in tasks]
     with progress.working(f"planning: {len(jobs)} tasks left"):
-        if workers > 1:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+        if uses_pool(workers, ray, len(jobs)):
+            with executor(workers, ray) as pool:
                 futures = {pool.submit(_run_task_star, job): job[0] for job in jobs}
                 pending = set(futures)
                 while pending:

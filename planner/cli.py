@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from planner import PlannerError, __version__
+from planner.parallel import add_ray_argument, check_ray
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -37,6 +38,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="processes to use (default: the config's 'workers')",
     )
+    add_ray_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run_generate)
 
@@ -47,7 +49,7 @@ def run_generate(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     progress = Progress(len(make_tasks(config)) + len(config.robots), enabled=not args.quiet)
-    bundle = generate_bundle(config, workers=args.workers, progress=progress)
+    bundle = generate_bundle(config, workers=args.workers, progress=progress, ray=args.ray)
     for warning in bundle["warnings"]:  # also with --quiet: a warning is not progress
         print(f"warning: {warning}", file=sys.stderr, flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -145,6 +147,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_ray(getattr(args, "ray", None))  # before any work
         return int(args.func(args))
     except PlannerError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -17,13 +17,13 @@ import json
 import sys
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from planner.bundle import Progress, build_planner
 from planner.config import Config, load_config
+from planner.parallel import add_ray_argument, executor, uses_pool
 from planner.robot import load_robot
 from planner.taskplan import Demo, enumeration_size, fixed_t, greedy
 from planner.traversal import iou_curve
@@ -131,6 +131,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-demos", type=int, default=4, help="T up to (default 4)")
     p.add_argument("--config", type=Path, default=None, help="config JSON (default: tuned)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: config's)")
+    add_ray_argument(p)
     p.add_argument("--json", type=Path, default=None, help="results JSON file to write")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run_exact)
@@ -144,8 +145,8 @@ def run_exact(args: argparse.Namespace) -> int:
     workers = config.workers if args.workers is None else args.workers
     jobs = [(name, config, args.max_demos, args.quiet) for name in robots]
     t0 = time.perf_counter()
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+    if uses_pool(workers, args.ray, len(jobs)):
+        with executor(workers, args.ray) as pool:
             rows = list(pool.map(_compare_star, jobs))
     else:
         rows = [compare(*job) for job in jobs]

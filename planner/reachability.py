@@ -21,12 +21,12 @@ from __future__ import annotations
 
 import hashlib
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from planner.parallel import executor, uses_pool
 from planner.robot import Robot, load_robot
 
 METHOD_VERSION = "gt-3"  # gt-2: the PR2 as a body (planner.body); gt-3: rim restarts
@@ -242,11 +242,13 @@ def cache_key(robot: Robot, resolution: float) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
-def compute_ground_truth(robot: Robot, resolution: float, workers: int = 1) -> GroundTruth:
+def compute_ground_truth(
+    robot: Robot, resolution: float, workers: int = 1, ray: str | None = None
+) -> GroundTruth:
     """Compute f on the grid (no cache). PR2 columns are split in fixed chunks.
 
     The chunking is fixed (not tied to ``workers``) so the result is the same
-    for any number of processes.
+    for any number of processes, local or on Ray (``ray``: :func:`planner.parallel.executor`).
     """
     import time
 
@@ -260,8 +262,8 @@ def compute_ground_truth(robot: Robot, resolution: float, workers: int = 1) -> G
     else:
         chunks = np.array_split(np.arange(len(xs)), 4)
         jobs = [(str(robot.path), xs[c], ys) for c in chunks]
-        if workers > 1:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+        if uses_pool(workers, ray, len(jobs)):
+            with executor(workers, ray) as pool:
                 parts = list(pool.map(_pr2_columns, jobs))
         else:
             parts = [_pr2_columns(job) for job in jobs]
@@ -277,8 +279,8 @@ def compute_ground_truth(robot: Robot, resolution: float, workers: int = 1) -> G
                 break
             tried[cells[:, 0], cells[:, 1]] = True
             jobs2 = [(str(robot.path), xs, ys, b) for b in np.array_split(cells, 4) if len(b)]
-            if workers > 1:
-                with ProcessPoolExecutor(max_workers=workers) as pool:
+            if uses_pool(workers, ray, len(jobs2)):
+                with executor(workers, ray) as pool:
                     found = list(pool.map(_pr2_restarts, jobs2))
             else:
                 found = [_pr2_restarts(job) for job in jobs2]
@@ -292,7 +294,11 @@ def compute_ground_truth(robot: Robot, resolution: float, workers: int = 1) -> G
 
 
 def ground_truth(
-    robot: Robot, resolution: float, workers: int = 1, directory: Path | None = None
+    robot: Robot,
+    resolution: float,
+    workers: int = 1,
+    directory: Path | None = None,
+    ray: str | None = None,
 ) -> GroundTruth:
     """f on the grid, from the cache when present (computed and stored otherwise)."""
     directory = cache_dir() if directory is None else Path(directory)
@@ -307,7 +313,7 @@ def ground_truth(
                 float(data["seconds"]),
                 cached=True,
             )
-    gt = compute_ground_truth(robot, resolution, workers)
+    gt = compute_ground_truth(robot, resolution, workers, ray)
     directory.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
     np.savez_compressed(

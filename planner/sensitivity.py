@@ -35,6 +35,7 @@ import numpy as np
 from planner import __version__
 from planner import belief as bm
 from planner.config import Config, load_config
+from planner.parallel import add_ray_argument
 from planner.robot import load_robot
 from planner.simulation import (
     TRAVERSAL_CHUNK,
@@ -134,8 +135,10 @@ def sensitivity(
     workers: int = 2,
     layouts: LayoutSpec | None = None,
     progress: Any = None,
+    ray: str | None = None,
 ) -> dict[str, Any]:
-    """Rows ``{mode, setting, robot, belief, static, traversal, verdicts}`` (see module)."""
+    """Rows ``{mode, setting, robot, belief, static, traversal, verdicts}`` (see module);
+    ``ray``: the jobs on Ray (:func:`planner.parallel.executor`), the same rows."""
     t0 = time.perf_counter()
     cfgs = {name: config.for_robot(name) for name in robots}
     models = {name: settings(cfgs[name].belief) for name in robots}
@@ -158,7 +161,7 @@ def sensitivity(
                 f"[{done[0]}/{len(jobs)}] {out['robot']} {out['label']} ({out['seconds']:.1f} s)"
             )
 
-    results = run_tasks(jobs, workers, _run_job, on_done)
+    results = run_tasks(jobs, workers, _run_job, on_done, ray=ray)
     rows = []
     for name in robots:
         cfg = cfgs[name]
@@ -253,6 +256,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=int, default=100, help="traversal seeds (default 100)")
     p.add_argument("--config", type=Path, default=None, help="config JSON (default: tuned)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: config's)")
+    add_ray_argument(p)
     p.add_argument("--layouts", type=int, default=0, help="also the reward over N layouts")
     p.add_argument("--layout-distance", type=float, default=0.05, help="m (default 0.05)")
     p.add_argument("--json", type=Path, default=None, help="results JSON file to write")
@@ -272,6 +276,7 @@ def run_sensitivity(args: argparse.Namespace) -> int:
         workers=config.workers if args.workers is None else args.workers,
         layouts=LayoutSpec(args.layouts, 0, args.layout_distance),
         progress=log,
+        ray=args.ray,
     )
     text = json.dumps(results, indent=1) + "\n"
     if args.json is not None:

@@ -33,7 +33,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -48,6 +48,7 @@ from planner.game import GameObject, objects_from_dicts
 from planner.human import expected_reward
 from planner.layouts import sample_layouts
 from planner.metrics import iou
+from planner.parallel import add_ray_argument, executor, uses_pool
 from planner.reachability import classify_points, ground_truth, query_points
 from planner.robot import Robot, load_robot
 from planner.taskplan import Planner, on_pairs, select
@@ -412,11 +413,13 @@ def run_tasks(
     workers: int,
     func: Callable[[tuple], dict[str, Any]],
     on_done: Callable[[dict[str, Any]], None] | None = None,
+    ray: str | None = None,
 ) -> list[dict[str, Any]]:
-    """``func(job)`` for every job, on ``workers`` processes; results in the jobs' order."""
+    """``func(job)`` for every job, on ``workers`` processes (or on Ray: ``ray``, see
+    :func:`planner.parallel.executor`); results in the jobs' order."""
     results: list[dict[str, Any] | None] = [None] * len(jobs)
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+    if uses_pool(workers, ray, len(jobs)):
+        with executor(workers, ray) as pool:
             futures = {pool.submit(func, job): i for i, job in enumerate(jobs)}
             for fut in as_completed(futures):
                 out = fut.result()
@@ -443,8 +446,12 @@ def simulate(
     progress: Callable[[str], None] | None = None,
     layouts: LayoutSpec | None = None,
     human: belief_model.BeliefModel | None = None,
+    ray: str | None = None,
 ) -> dict[str, Any]:
     """The simulation results in docs/protocol.md, section 2's shape, plus a ``"meta"`` entry.
+
+    ``ray`` runs the tasks (and a ground truth not cached) on Ray
+    (:func:`planner.parallel.executor`); the results are the same.
 
     ``human_gamma`` changes the simulated participant's gamma only; the planner
     keeps ``config.belief`` (the sensitivity runs at gamma / 2 and 2 gamma).
@@ -468,7 +475,9 @@ def simulate(
     # ground truth first, in this process (cached on disk for the workers); layouts too
     drawn: dict[str, Layouts] = {}
     for name in robots:
-        ground_truth(load_robot(name), configs[name].ground_truth.resolution[name], workers)
+        ground_truth(
+            load_robot(name), configs[name].ground_truth.resolution[name], workers, ray=ray
+        )
         drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts, progress)
     jobs = []
     for task in tasks:
@@ -489,7 +498,7 @@ def simulate(
             failed = f", {len(out['failures'])} failed solve(s) skipped" if out["failures"] else ""
             progress(f"[{done[0]}/{len(jobs)}] {what} ({out['seconds']:.1f} s{failed})")
 
-    results = run_tasks(jobs, workers, _run_star, on_done)
+    results = run_tasks(jobs, workers, _run_star, on_done, ray=ray)
 
     out: dict[str, Any] = {"robots": {}}
     for name in robots:
@@ -614,6 +623,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--workers", type=int, default=None, help="processes (default: the config's 'workers')"
     )
+    add_ray_argument(p)
     p.add_argument(
         "--human-gamma",
         type=float,
@@ -710,6 +720,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         human_gamma=args.human_gamma,
         progress=log,
         layouts=LayoutSpec(args.layouts, args.layout_seed, args.layout_distance),
+        ray=args.ray,
     )
     text = json.dumps(results, indent=1) + "\n"
     if args.json is not None:

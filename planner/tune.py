@@ -31,6 +31,7 @@ from typing import Any
 
 from planner import PlannerError, simulation
 from planner.config import Config, canonical_json, from_dict, load_config
+from planner.parallel import add_ray_argument
 from planner.simulation import SimTask, run_sim_task, run_tasks, write_atomic
 
 __all__ = [
@@ -209,8 +210,10 @@ def tune(
     robots: Sequence[str] | None = None,
     workers: int = 2,
     progress: Callable[[str], None] | None = None,
+    ray: str | None = None,
 ) -> tuple[Mapping[str, Any], list[dict[str, Any]]]:
-    """Run (or resume) the search; returns the winning record and all records in grid order."""
+    """Run (or resume) the search; returns the winning record and all records in grid order.
+    ``ray``: the points on Ray (:func:`planner.parallel.executor`), the same records."""
     robots = list(base.robots if robots is None else robots)
     points = grid_points(grid)
     results_dir.mkdir(parents=True, exist_ok=True)
@@ -225,7 +228,8 @@ def tune(
     if progress:
         progress(
             f"grid of {len(points)} points over {', '.join(robots)}: "
-            f"{len(points) - len(todo)} done already, {len(todo)} to run on {workers} process(es)"
+            f"{len(points) - len(todo)} done already, {len(todo)} to run on "
+            + (f"{workers} process(es)" if ray is None else f"Ray ({ray})")
         )
     t0 = time.perf_counter()
     finished = [0]
@@ -250,7 +254,7 @@ def tune(
             )
 
     jobs = [(p, base, robots, T_OBJECTIVE, key) for p in todo]
-    run_tasks(jobs, workers, _evaluate_star, on_done)
+    run_tasks(jobs, workers, _evaluate_star, on_done, ray=ray)
     done = load_done(log_path, key)
     records = [done[point_key(p)] for p in points]
     return best_point(records), records
@@ -340,6 +344,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--robots", default=None, help="comma-separated (default: the config's)")
     p.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    add_ray_argument(p)
     p.add_argument("--dry-run", action="store_true", help="print the grid and exit")
     p.set_defaults(func=run_tune)
 
@@ -356,7 +361,7 @@ def run_tune(args: argparse.Namespace) -> int:
     def log(message: str) -> None:
         print(message, file=sys.stderr, flush=True)
 
-    winner, records = tune(base, grid, args.results, robots, args.workers, log)
+    winner, records = tune(base, grid, args.results, robots, args.workers, log, ray=args.ray)
     raw = tuned_config(base, winner, grid, args.config_version, robots, len(records))
     write_atomic(args.out, json.dumps(raw, indent=2) + "\n")
     log(
