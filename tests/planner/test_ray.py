@@ -60,6 +60,7 @@ def test_ground_truth_on_ray_is_the_local_pools(ray_session: Any) -> None:
     with executor(2, RAY_LOCAL) as pool:
         assert isinstance(pool, RayExecutor)
         got = list(pool.map(_pr2_columns, jobs))
+    assert any(r.any() for r, _ in want)  # the cells hold reachable ones
     for (r1, q1), (r2, q2) in zip(want, got, strict=True):
         np.testing.assert_array_equal(r1, r2)
         np.testing.assert_array_equal(q1, q2)
@@ -81,7 +82,6 @@ def test_simulate_on_ray_writes_the_local_pools_json(ray_session: Any, tmp_path:
     assert out["ray"]["robots"]["A"]["traversal"]["n_seeds"] == 12
 
 
-@pytest.mark.slow
 def test_tune_grid_on_ray_gives_the_local_pools_records(ray_session: Any, tmp_path: Path) -> None:
     base = small_base()
     grid = {"remp.alpha": [0.5, 2.0], "remp.beta": [5.0], "remp.lam": [1.0]}
@@ -91,7 +91,9 @@ def test_tune_grid_on_ray_gives_the_local_pools_records(ray_session: Any, tmp_pa
         _, recs = tune(base, grid, directory, ["A"], workers=2, ray=ray)
         return [{k: v for k, v in r.items() if k not in drop} for r in recs]
 
-    assert records(tmp_path / "ray", RAY_LOCAL) == records(tmp_path / "local", None)
+    on_ray = records(tmp_path / "ray", RAY_LOCAL)
+    assert on_ray == records(tmp_path / "local", None)
+    assert len(on_ray) == 2 and all(r["objective"] is not None for r in on_ray)
 
 
 def test_ray_missing_is_one_line_and_a_nonzero_exit() -> None:
