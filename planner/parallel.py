@@ -9,9 +9,11 @@ CPU) and returns the ``concurrent.futures.Future`` Ray gives for its result
 unchanged. Every task is a pure function of its arguments, so the results are the same
 on either, for the same seeds.
 
-``ray`` is :data:`RAY_LOCAL` (``--ray`` alone: ``ray.init()``, which starts a local
-cluster) or an address passed to ``ray.init(address=...)``: ``auto`` (the cluster this
-machine belongs to), ``host:6379`` or ``ray://host:10001`` (Ray Client). Ray is joined
+``ray`` is :data:`RAY_LOCAL` (``--ray`` alone: ``ray.init()``, which joins the cluster
+of ``RAY_ADDRESS`` or the one last started here with ``ray start``, and otherwise starts a
+local cluster for the process) or an address passed to ``ray.init(address=...)``:
+``auto`` (the cluster this machine belongs to), ``host:6379`` or ``ray://host:10001``
+(Ray Client). Ray is joined
 once per process (a session already started, as in the tests, is used as it is) and left
 at exit. On Ray the cluster's CPUs bound how many tasks run at once; ``workers`` does not.
 
