@@ -108,3 +108,12 @@ def test_ray_missing_is_one_line_and_a_nonzero_exit() -> None:
     assert done.returncode != 0
     assert done.stderr.strip().splitlines() == [f"error: {RAY_MISSING}"]
     assert "Traceback" not in done.stderr and done.stdout == ""
+
+
+def test_ray_missing_in_the_library_is_a_planner_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    from planner import PlannerError
+    from planner.simulation import simulate
+
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(PlannerError, match="--ray needs Ray"):
+        simulate(reduced_config(), robots=["A"], methods=["traversal"], n_seeds=12, ray="auto")
