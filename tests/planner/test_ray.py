@@ -23,6 +23,15 @@ from tests.planner.test_tune import small_base
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def untimed(data: Any) -> Any:
+    """The results without what differs between any two runs: timings and the command."""
+    if isinstance(data, dict):
+        return {k: untimed(v) for k, v in data.items() if "seconds" not in k and k != "command"}
+    if isinstance(data, list):
+        return [untimed(v) for v in data]
+    return data
+
+
 @pytest.fixture(scope="module")
 def ray_session() -> Iterator[Any]:
     """One local Ray session for the module (its start costs about 10 s)."""
@@ -74,10 +83,7 @@ def test_simulate_on_ray_writes_the_local_pools_json(ray_session: Any, tmp_path:
     for name, extra in (("local", []), ("ray", ["--ray"])):
         path = tmp_path / f"{name}.json"
         assert main([*args.split(), "--config", str(cfg_path), "--json", str(path), *extra]) == 0
-        out[name] = json.loads(path.read_text())
-    for data in out.values():
-        data["meta"].pop("seconds", None)
-        data["meta"].pop("command", None)
+        out[name] = untimed(json.loads(path.read_text()))
     assert out["ray"] == out["local"]
     assert out["ray"]["robots"]["A"]["traversal"]["n_seeds"] == 12
 
@@ -117,3 +123,20 @@ def test_ray_missing_in_the_library_is_a_planner_error(monkeypatch: pytest.Monke
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(PlannerError, match="--ray needs Ray"):
         simulate(reduced_config(), robots=["A"], methods=["traversal"], n_seeds=12, ray="auto")
+
+
+def test_adaptive_simulate_on_ray_writes_the_local_pools_json(
+    ray_session: Any, tmp_path: Path
+) -> None:
+    from tests.planner.test_adaptive import small_config
+
+    cfg_path = tmp_path / "config.json"
+    cfg_path.write_text(json.dumps(small_config().to_dict()))
+    argv = "simulate adaptive --robots A --cases control --max-demos 2 --seeds 2 --fit gamma"
+    out: dict[str, Any] = {}
+    for name, extra in (("local", []), ("ray", ["--ray"])):
+        path = tmp_path / f"{name}.json"
+        args = [*argv.split(), "--workers", "2", "--config", str(cfg_path), "--quiet"]
+        assert main([*args, "--json", str(path), *extra]) == 0
+        out[name] = untimed(json.loads(path.read_text()))
+    assert out["ray"] == out["local"]
