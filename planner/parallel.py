@@ -82,10 +82,13 @@ class RayExecutor(Executor):
 
         self._ray = _ray()
         if not self._ray.is_initialized():
-            if address == RAY_LOCAL:
-                self._ray.init()
-            else:
-                self._ray.init(address=address)
+            try:
+                if address == RAY_LOCAL:
+                    self._ray.init()
+                else:
+                    self._ray.init(address=address)
+            except (ConnectionError, ValueError, RuntimeError) as exc:  # no cluster there
+                raise PlannerError(f"--ray {address}: {exc}") from None
         self._options = {
             "num_cpus": 1,
             "runtime_env": {"env_vars": {"CALIB_CACHE_DIR": str(cache_dir().absolute())}},

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import types
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -140,3 +141,17 @@ def test_adaptive_simulate_on_ray_writes_the_local_pools_json(
         assert main([*args, "--json", str(path), *extra]) == 0
         out[name] = untimed(json.loads(path.read_text()))
     assert out["ray"] == out["local"]
+
+
+def test_no_cluster_at_the_address_is_one_line_and_a_nonzero_exit(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def init(address: str | None = None) -> None:  # what ray.init says with no cluster there
+        raise ConnectionError("Could not find any running Ray instance.")
+
+    fake = types.SimpleNamespace(is_initialized=lambda: False, init=init)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    argv = ["simulate", "--robots", "A", "--methods", "traversal", "--seeds", "12", "--quiet"]
+    assert main([*argv, "--ray", "auto"]) == 1
+    err = capsys.readouterr().err
+    assert err == "error: --ray auto: Could not find any running Ray instance.\n"
