@@ -74,6 +74,11 @@ def uses_pool(workers: int, ray: str | None, n_jobs: int = 2) -> bool:
     return n_jobs > 1 and (ray is not None or workers > 1)
 
 
+def _call(fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
+    """One job in a Ray worker (any picklable callable: functions, builtins, partials)."""
+    return fn(*args, **kwargs)
+
+
 class RayExecutor(Executor):
     """``submit``/``map`` on a Ray cluster; each call is a one-CPU Ray task."""
 
@@ -89,17 +94,11 @@ class RayExecutor(Executor):
                     self._ray.init(address=address)
             except (ConnectionError, ValueError, RuntimeError) as exc:  # no cluster there
                 raise PlannerError(f"--ray {address}: {exc}") from None
-        self._options = {
-            "num_cpus": 1,
-            "runtime_env": {"env_vars": {"CALIB_CACHE_DIR": str(cache_dir().absolute())}},
-        }
-        self._remote: dict[Callable[..., Any], Any] = {}
+        env = {"env_vars": {"CALIB_CACHE_DIR": str(cache_dir().absolute())}}
+        self._task = self._ray.remote(_call).options(num_cpus=1, runtime_env=env)
 
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
-        task = self._remote.get(fn)
-        if task is None:
-            task = self._remote[fn] = self._ray.remote(fn).options(**self._options)
-        return task.remote(*args, **kwargs).future()
+        return self._task.remote(fn, args, kwargs).future()
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         # The Ray session outlives the executor: joining a cluster costs seconds, and a

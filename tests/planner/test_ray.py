@@ -7,6 +7,7 @@ import subprocess
 import sys
 import types
 from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, as_completed, wait
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ import pytest
 
 from planner.cli import build_parser, main
 from planner.parallel import RAY_LOCAL, RAY_MISSING, RayExecutor, executor, uses_pool
-from planner.reachability import _pr2_columns, compute_ground_truth, grid_axes
+from planner.reachability import _pr2_columns, cache_dir, compute_ground_truth, grid_axes
 from planner.robot import load_robot
 from planner.tune import tune
 from tests.planner.test_simulation import reduced_config
@@ -52,6 +53,23 @@ def test_the_flag_and_the_choice_of_executor() -> None:
     assert not uses_pool(2, "auto", 1)
     with executor(2) as pool:  # without --ray: today's pool
         assert type(pool).__name__ == "ProcessPoolExecutor"
+
+
+def test_the_ray_executor_is_a_pool_for_the_call_sites(
+    ray_session: Any, planner_cache: Path
+) -> None:
+    with executor(2, RAY_LOCAL) as pool:
+        # bundle.py: submit + wait(FIRST_COMPLETED); simulation.py: submit + as_completed
+        futures = {pool.submit(abs, -i): i for i in range(4)}
+        pending, got = set(futures), {}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            got.update({futures[f]: f.result() for f in done})
+        assert got == {i: i for i in range(4)}
+        assert sorted(f.result() for f in as_completed([pool.submit(abs, -5)])) == [5]
+        assert list(pool.map(abs, [-1, -2, -3])) == [1, 2, 3]  # reachability.py, exact.py
+        # the workers' cache directory is this process's, absolute (CALIB_CACHE_DIR)
+        assert pool.submit(cache_dir).result() == planner_cache.absolute()
 
 
 def test_ground_truth_on_ray_is_the_local_pools(ray_session: Any) -> None:
