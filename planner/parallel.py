@@ -34,7 +34,7 @@ from typing import Any
 
 from planner import PlannerError
 
-RAY_LOCAL = "local"  # --ray without an address: ray.init() starts a local cluster
+RAY_LOCAL = "local"  # --ray without an address: ray.init(), Ray's default (see above)
 RAY_MISSING = "--ray needs Ray: pip install 'calib[ray]'"
 
 
