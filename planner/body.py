@@ -12,8 +12,17 @@ Everything here comes from the robot file's ``collision`` section (data, not cod
   its ``shapes`` (spheres at a chain element, capsules between two) are placed by
   forward kinematics at load time.
 - ``table``: a half-space at ``top_z``, checked at the links' end points (a
-  half-space's minimum over a segment is at an end).
+  half-space's minimum over a segment is at an end); optional.
 - ``clearance``: the gap (m) every check demands beyond touching.
+
+A robot imported from its URDF (``python -m planner robot import``, docs/planner.md)
+uses the same sections in a generic form: an ``arm_links`` capsule may end at the
+robot file's ``points`` (fixed in a chain element's frame, so a capsule lies along its
+link's mesh rather than between two joints; ``from == to`` is a sphere), ``body`` holds
+capsules (``a``, ``b``, ``radius``) and spheres (``center``, ``radius``) besides boxes,
+and ``ignore`` lists ``[arm link, body shape]`` pairs never checked (links that touch
+by construction: a link and its parent, or shapes that overlap at the zero
+configuration).
 
 A configuration is collision-free when every sample sphere clears every shape, and
 every link end point clears the table, by ``clearance``. Between waypoints
@@ -126,11 +135,19 @@ def _chain_lengths(robot_chain) -> np.ndarray:
 
 def _rho(robot: Robot, i0: int, i1: int, fraction: float) -> np.ndarray:
     """Per joint: the largest speed of the point per unit joint speed (distance to the axis
-    bounded by the chain length from the joint to the point)."""
+    bounded by the chain length from the joint to the point; for a point attached to a
+    chain element's frame, the length to that element plus the point's offset)."""
     lengths = _chain_lengths(robot.chain)
     moving = [k for k, el in enumerate(robot.chain) if el.type in MOVING_TYPES]
+    n = len(robot.chain)
 
     def reach(e: int, k: int) -> float:
+        if k >= n:
+            point = robot.attached[k - n]
+            if point.index < e:
+                return 0.0
+            extra = float(np.linalg.norm(point.offset))
+            return float(lengths[e + 1 : point.index + 1].sum()) + extra
         return float(lengths[e + 1 : k + 1].sum()) if k > e else 0.0
 
     return np.array([(1 - fraction) * reach(e, i0) + fraction * reach(e, i1) for e in moving])
@@ -156,13 +173,20 @@ NUMPY_FK = SimpleNamespace(cos=np.cos, sin=np.sin)
 
 
 def body_shapes(robot: Robot) -> list[Shape]:
-    """Every fixed obstacle of the robot's body (boxes, then the tucked arm's shapes)."""
+    """Every fixed obstacle of the robot's body (boxes, capsules and spheres, then the
+    tucked arm's shapes)."""
     col = robot.data.get("collision") or {}
     out = []
     for s in col.get("body", []):
-        if s["type"] != "box":
+        if s["type"] == "box":
+            a, b, radius, kind = s["min"], s["max"], 0.0, "box"
+        elif s["type"] == "capsule":
+            a, b, radius, kind = s["a"], s["b"], s["radius"], "capsule"
+        elif s["type"] == "sphere":
+            a, b, radius, kind = s["center"], s["center"], s["radius"], "capsule"
+        else:
             raise ValueError(f"body shape {s['name']!r}: unknown type {s['type']!r}")
-        out.append(Shape(s["name"], "box", np.array(s["min"], float), np.array(s["max"], float)))
+        out.append(Shape(s["name"], kind, np.array(a, float), np.array(b, float), float(radius)))
     if "tucked_left_arm" in col:
         out.extend(_tucked_shapes(col["tucked_left_arm"]))
     return out
@@ -179,32 +203,57 @@ def collision_model(robot: Robot) -> CollisionModel | None:
     return _MODELS[key]
 
 
+def _link_length(robot: Robot, i0: int, i1: int) -> float:
+    """A capsule's length: along the chain between two chain elements, or the distance
+    between its ends when one is an attached point (both fixed in one frame)."""
+    n = len(robot.chain)
+    if i0 < n and i1 < n:
+        return float(np.linalg.norm(_chain_lengths(robot.chain)[i0 + 1 : i1 + 1].sum()))
+    pts = robot.points_np(np.zeros(robot.n_q))
+    return float(np.linalg.norm(pts[i1] - pts[i0]))
+
+
 def _build(robot: Robot) -> CollisionModel:
     col = robot.data["collision"]
-    names = [el.name for el in robot.chain]
+    names = robot.point_names
     table_points: list[Point] = []
     samples: list[Point] = []
+    owner: list[str] = []  # the arm link of each sample
+    table = col.get("table")
     for link in col["arm_links"]:
         i0, i1 = names.index(link["from"]), names.index(link["to"])
         r = float(link["radius"])
         start, n = float(link.get("start", 0.0)), int(link["samples"])
-        length = float(np.linalg.norm(_chain_lengths(robot.chain)[i0 + 1 : i1 + 1].sum()))
+        length = _link_length(robot, i0, i1)
         spacing = length * (1.0 - start) / n
         for k in range(n):
             f = start + (1.0 - start) * (k + 0.5) / n
             samples.append(
                 Point(f"{link['name']}@{f:.3f}", i0, i1, f, r + spacing / 2, _rho(robot, i0, i1, f))
             )
+            owner.append(link["name"])
+        if table is None:
+            continue
         # the table: a half-space, so the link's end points (its start is the previous
         # link's end, or the fixed shoulder) bound the whole link
         table_points.append(Point(f"{link['name']}@end", i1, i1, 0.0, r, _rho(robot, i1, i1, 0.0)))
     shapes = body_shapes(robot)
     clearance = float(col["clearance"])
-    all_pairs = np.array([(i, j) for i in range(len(samples)) for j in range(len(shapes))], int)
-    pairs = _prune(robot, samples, shapes, clearance, float(col["table"]["top_z"]))
+    ignore = {(a, b) for a, b in col.get("ignore", [])}
+    all_pairs = np.array(
+        [
+            (i, j)
+            for i in range(len(samples))
+            for j in range(len(shapes))
+            if (owner[i], shapes[j].name) not in ignore
+        ],
+        int,
+    ).reshape(-1, 2)
+    top = -np.inf if table is None else float(table["top_z"])
+    pairs = _prune(robot, samples, shapes, clearance, top, all_pairs)
     return CollisionModel(
         clearance=clearance,
-        table_top=float(col["table"]["top_z"]),
+        table_top=top,
         table_points=table_points,
         samples=samples,
         shapes=shapes,
@@ -217,7 +266,12 @@ PRUNE_DISTANCE = 0.15  # m: a pair farther apart than this in every probe config
 
 
 def _prune(
-    robot: Robot, samples: list[Point], shapes: list[Shape], clearance: float, top: float
+    robot: Robot,
+    samples: list[Point],
+    shapes: list[Shape],
+    clearance: float,
+    top: float,
+    candidates: np.ndarray,
 ) -> np.ndarray:
     """The (sample, shape) pairs the NLP carries: those that come within
     :data:`PRUNE_DISTANCE` of touching in some of a fixed set of probe configurations
@@ -236,14 +290,20 @@ def _prune(
     keep = np.ones(len(q), dtype=bool)
     if plane is not None:
         keep &= np.abs(pts[:, -1, 2] - plane) < 0.05
-    names = [el.name for el in robot.chain]
+    names = robot.point_names
     for link in robot.data["collision"]["arm_links"]:
         keep &= pts[:, names.index(link["to"]), 2] >= top + float(link["radius"])
     pts = pts[keep]
     out = []
+    wanted: dict[int, list[int]] = {}
+    for i, j in candidates:
+        wanted.setdefault(int(i), []).append(int(j))
     for i, s in enumerate(samples):
+        if i not in wanted:
+            continue
         p = [pts[:, s.i0, k] + s.fraction * (pts[:, s.i1, k] - pts[:, s.i0, k]) for k in range(3)]
-        for j, shape in enumerate(shapes):
+        for j in wanted[i]:
+            shape = shapes[j]
             gap = np.sqrt(squared_clearance(NP, p, shape)) - shape.radius - s.radius - clearance
             if len(gap) == 0 or gap.min() < PRUNE_DISTANCE:
                 out.append((i, j))

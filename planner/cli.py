@@ -1,4 +1,4 @@
-"""Command line: ``python -m planner {generate,simulate,tune,exact,sensitivity,compile} ...``.
+"""Command line: ``python -m planner {generate,simulate,tune,exact,sensitivity,compile,robot}``.
 
 Each command's module exposes ``add_parser(subparsers)``, which adds its parser and sets
 ``func`` (called with the parsed arguments, returning an exit code); ``generate`` and
@@ -122,12 +122,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"planner {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
-    from planner import exact, sensitivity, simulation, tune
+    from planner import exact, robot_import, sensitivity, simulation, tune
 
     add_parser(subparsers)
     for module in (simulation, tune, exact, sensitivity):
         module.add_parser(subparsers)
     add_compile_parser(subparsers)
+    robot_import.add_parser(subparsers)
     # ``simulate`` has two modes; the adaptive one lives in planner.adaptive, which builds
     # on the simulation (so the simulation does not import it back).
     subparsers.choices["simulate"].set_defaults(func=run_simulate)

@@ -58,7 +58,7 @@ def _raw_constraints(
         return []
     model = collision_model(robot)
     assert model is not None
-    tool = points[-1]
+    tool = points[robot.tool_index]
     rows: list[tuple] = [
         (tool[2] - robot.tool_plane_z, 0.0, 0.0, "tool_plane"),
         (rot[2][0], 0.0, 0.0, "approach_horizontal"),

@@ -73,8 +73,6 @@ class LinkMesh:
 def collision_vertices(urdf: Path, link: str) -> LinkMesh:
     """Every collision mesh vertex of ``link`` in its frame (the collision origins
     applied; the PR2's and most arms' collision origins are the identity)."""
-    import trimesh  # optional dependency (calib[robots])
-
     try:
         root = ET.parse(urdf).getroot()
     except (OSError, ET.ParseError) as exc:
@@ -87,17 +85,76 @@ def collision_vertices(urdf: Path, link: str) -> LinkMesh:
         mesh = collision.find("geometry/mesh")
         if mesh is None:
             continue
-        path = _resolve(urdf, mesh.get("filename", ""))
-        if not path.is_file():
-            raise MeshError(f"link {link!r}: mesh file {path} is missing")
-        loaded: Any = trimesh.load(path, force="mesh")
-        vertices = np.array(loaded.vertices, dtype=np.float64)
         scale = np.array([float(s) for s in (mesh.get("scale") or "1 1 1").split()])
-        parts.append(_place(vertices * scale, collision.find("origin")))
+        path, vertices = mesh_vertices(urdf, link, mesh.get("filename", ""), scale)
+        parts.append(_place(vertices, collision.find("origin")))
         files.append(path)
     if not parts:
         raise MeshError(f"link {link!r} has no collision mesh")
     return LinkMesh(link, tuple(files), np.concatenate(parts))
+
+
+def mesh_vertices(
+    urdf: Path, link: str, filename: str, scale: np.ndarray | float | None = None
+) -> tuple[Path, np.ndarray]:
+    """The file and the (scaled) vertices (N, 3) of one of ``link``'s meshes, named
+    as the URDF names it (``package://``, ``file://`` or relative to the URDF)."""
+    import trimesh  # optional dependency (calib[robots])
+
+    path = _resolve(urdf, filename)
+    if not path.is_file():
+        raise MeshError(f"link {link!r}: mesh file {path} is missing")
+    try:
+        loaded: Any = trimesh.load(path, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds on a broken file
+        raise MeshError(f"link {link!r}: mesh file {path} cannot be read: {exc}") from exc
+    vertices = np.array(loaded.vertices, dtype=np.float64).reshape(-1, 3)
+    if len(vertices) == 0:
+        raise MeshError(f"link {link!r}: mesh file {path} has no vertices")
+    factor = np.ones(3) if scale is None else np.broadcast_to(np.asarray(scale, float), (3,))
+    return path, vertices * factor
+
+
+PRIMITIVE_SIDES = 32  # a cylinder's rims as polygons of this many sides
+
+
+def primitive_vertices(kind: str, size: tuple[float, ...]) -> np.ndarray:
+    """Points (N, 3) whose convex hull contains a URDF primitive centred at the origin:
+    a box's corners (``size`` = its three sides), a cylinder's rims as circumscribed
+    polygons (``size`` = radius, length; axis z), a sphere's circumscribed polyhedron
+    (``size`` = radius: an icosphere grown until each face's plane is a radius from the
+    centre). A capsule or sphere that contains these points (it is convex) contains the
+    primitive."""
+    if kind == "box":
+        h = np.asarray(size, float) / 2
+        return np.array(
+            [
+                [sx * h[0], sy * h[1], sz * h[2]]
+                for sx in (-1, 1)
+                for sy in (-1, 1)
+                for sz in (-1, 1)
+            ]
+        )
+    n = PRIMITIVE_SIDES
+    angles = 2 * np.pi * np.arange(n) / n
+    grow = 1.0 / math.cos(math.pi / n)  # a circumscribed polygon's vertex radius
+    if kind == "cylinder":
+        r, length = (float(v) for v in size)
+        ring = np.stack([r * grow * np.cos(angles), r * grow * np.sin(angles)], axis=1)
+        return np.concatenate(
+            [np.column_stack([ring, np.full(n, z)]) for z in (-length / 2, length / 2)]
+        )
+    if kind == "sphere":
+        import trimesh  # optional dependency (calib[robots])
+
+        (r,) = (float(v) for v in size)
+        ico = trimesh.creation.icosphere(subdivisions=2)
+        v = np.asarray(ico.vertices, float)
+        # every face's plane at least r from the centre: the hull contains the sphere
+        normals = np.asarray(ico.face_normals, float)
+        nearest = float(np.abs(np.einsum("ij,ij->i", normals, v[ico.faces[:, 0]])).min())
+        return v * (r / nearest)
+    raise MeshError(f"unknown primitive {kind!r}")
 
 
 def _resolve(urdf: Path, filename: str) -> Path:

@@ -2,7 +2,12 @@
 
 A robot file (``planner/robots/*.json``) holds a serial chain: each element is
 a joint (``revolute``, ``continuous``, ``prismatic`` held at ``fixed_value``, or
-``fixed``) with its URDF origin (translation, rpy = 0) and axis. Forward
+``fixed``) with its URDF origin (translation, and an ``rpy`` rotation, zero when
+absent) and axis. A file may also name ``points`` fixed in a chain element's frame
+(``{"name", "frame", "offset"}``, the frame after that element's own motion; an
+imported robot's moving collision shapes end at them): their base-frame positions
+follow the chain elements' in :meth:`Robot.points_np` and :meth:`Robot.points_ca`.
+Forward
 kinematics is written once, in :func:`chain_frames`, against an array
 namespace (NumPy or CasADi), so the NumPy and the CasADi models cannot drift
 apart.
@@ -12,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -36,6 +42,16 @@ class ChainElement:
     axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     limits: tuple[float | None, float | None] = (None, None)
     fixed_value: float = 0.0
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class AttachedPoint:
+    """A point fixed in the frame of chain element ``index`` (after its own motion)."""
+
+    name: str
+    index: int
+    offset: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -48,6 +64,7 @@ class Robot:
     sha256: str
     data: dict[str, Any] = field(repr=False)
     chain: tuple[ChainElement, ...] = field(repr=False)
+    attached: tuple[AttachedPoint, ...] = field(repr=False, default=())
 
     # -- description -----------------------------------------------------
     @property
@@ -96,6 +113,16 @@ class Robot:
         return [dict(o) for o in self.data["objects"]]
 
     @property
+    def point_names(self) -> list[str]:
+        """Names of the rows of :meth:`points_np`: the chain elements, then the points."""
+        return [el.name for el in self.chain] + [p.name for p in self.attached]
+
+    @property
+    def tool_index(self) -> int:
+        """Row of the tool (the last chain element) in :meth:`points_np`."""
+        return len(self.chain) - 1
+
+    @property
     def display_indices(self) -> list[int]:
         names = [el.name for el in self.chain]
         return [names.index(n) for n in self.data["display_points"]]
@@ -115,10 +142,11 @@ class Robot:
         if q.shape[-1] != self.n_q:
             raise ValueError(f"q: expected shape (..., {self.n_q}), got {q.shape}")
         cols = [q[..., i] for i in range(self.n_q)]
-        return chain_frames(NUMPY, self.chain, cols)
+        return chain_frames(NUMPY, self.chain, cols, self.attached)
 
     def points_np(self, q: np.ndarray) -> np.ndarray:
-        """Base-frame positions of every chain element, shape (..., n_elements, 3)."""
+        """Base-frame positions of every chain element (then of the attached points),
+        shape (..., n_elements + n_points, 3)."""
         q = np.asarray(q, dtype=float)
         pts, _ = self.frames_np(q)
         lead = q.shape[:-1]
@@ -134,7 +162,7 @@ class Robot:
 
     def ee_np(self, q: np.ndarray) -> np.ndarray:
         """Tool position in the workspace plane, shape (..., 2) for q of shape (..., n_q)."""
-        return self.to_workspace(self.points_np(q)[..., -1, :])
+        return self.to_workspace(self.points_np(q)[..., self.tool_index, :])
 
     def display_np(self, q: np.ndarray) -> np.ndarray:
         """Display joints (base to tool) in the workspace plane, shape (..., n_display, 2)."""
@@ -144,7 +172,7 @@ class Robot:
         """CasADi version of :meth:`frames_np` for a column ``q`` of length n_q."""
         if q.shape != (self.n_q, 1):
             raise ValueError(f"q: expected shape ({self.n_q}, 1), got {q.shape}")
-        return chain_frames(CASADI, self.chain, [q[i] for i in range(self.n_q)])
+        return chain_frames(CASADI, self.chain, [q[i] for i in range(self.n_q)], self.attached)
 
     def points_ca(self, q: ca.SX | ca.MX) -> list[Any]:
         """Base-frame positions of every chain element as CasADi 3-vectors."""
@@ -155,7 +183,7 @@ class Robot:
         """Tool position in the workspace plane as a CasADi 2-vector."""
         m = np.asarray(self.data["workspace_from_base"], dtype=float)
         o = np.asarray(self.data["workspace_origin"], dtype=float)
-        return ca.mtimes(ca.DM(m), self.points_ca(q)[-1]) + ca.DM(o)
+        return ca.mtimes(ca.DM(m), self.points_ca(q)[self.tool_index]) + ca.DM(o)
 
     def ee_function(self) -> ca.Function:
         q = ca.SX.sym("q", self.n_q)
@@ -222,25 +250,50 @@ def _axis_rotation(xp: Any, axis: tuple[float, float, float], angle: Any) -> lis
     return rows
 
 
+def rpy_matrix(rpy: tuple[float, float, float] | list[float]) -> list[list[float]]:
+    """URDF's fixed-axis roll-pitch-yaw rotation Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
+    return [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+
+
 def chain_frames(
-    xp: Any, chain: tuple[ChainElement, ...], q: list[Any]
+    xp: Any,
+    chain: tuple[ChainElement, ...],
+    q: list[Any],
+    attached: tuple[AttachedPoint, ...] = (),
 ) -> tuple[list[list[Any]], list[list[Any]]]:
     """Forward kinematics of a serial chain, generic over the array namespace.
 
     ``xp`` provides ``cos`` and ``sin`` (NumPy or CasADi); ``q`` is a list of
     n_q scalars (floats, arrays of one shape, or CasADi scalars). Returns the
     base-frame position (list of 3 scalars) of every chain element, taken
-    after its origin offset and before its own rotation, and the rotation of
-    the last frame (3 x 3 nested lists).
+    after its origin offset and before its own rotation (then, for each
+    ``attached`` point, its position in the frame after its element's motion),
+    and the rotation of the last frame (3 x 3 nested lists).
     """
     rot: list[list[Any]] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
     pos: list[Any] = [0.0, 0.0, 0.0]
     points = []
+    extra: list[list[Any]] = [[] for _ in attached]
     i = 0
-    for el in chain:
+    for index, el in enumerate(chain):
         offset = _matvec(rot, el.origin)
         pos = [_add(p, o) for p, o in zip(pos, offset, strict=True)]
         points.append(list(pos))
+        if any(el.rpy):
+            rot = _matmul(rot, rpy_matrix(el.rpy))
         if el.type in MOVING_TYPES:
             rot = _matmul(rot, _axis_rotation(xp, el.axis, q[i]))
             i += 1
@@ -250,9 +303,13 @@ def chain_frames(
             points[-1] = list(pos)
         elif el.type != "fixed":
             raise PlannerError(f"chain element {el.name!r}: unknown type {el.type!r}")
+        for k, point in enumerate(attached):
+            if point.index == index:
+                at = _matvec(rot, point.offset)
+                extra[k] = [_add(p, o) for p, o in zip(pos, at, strict=True)]
     if i != len(q):
         raise ValueError(f"q: expected {i} joint values, got {len(q)}")
-    return points, rot
+    return points + extra, rot
 
 
 NUMPY = SimpleNamespace(cos=np.cos, sin=np.sin)
@@ -274,8 +331,20 @@ def _parse_chain(raw: list[dict[str, Any]]) -> tuple[ChainElement, ...]:
                     None if limits[1] is None else float(limits[1]),
                 ),
                 fixed_value=float(el.get("fixed_value", 0.0)),
+                rpy=tuple(float(v) for v in el.get("rpy", (0, 0, 0))),  # type: ignore[arg-type]
             )
         )
+    return tuple(out)
+
+
+def _parse_points(raw: list[dict[str, Any]], chain: tuple[ChainElement, ...]):
+    names = [el.name for el in chain]
+    out = []
+    for p in raw:
+        if p["frame"] not in names:
+            raise PlannerError(f"point {p['name']!r}: no chain element {p['frame']!r}")
+        offset = tuple(float(v) for v in p["offset"])
+        out.append(AttachedPoint(p["name"], names.index(p["frame"]), offset))  # type: ignore[arg-type]
     return tuple(out)
 
 
@@ -292,13 +361,15 @@ def load_robot(name_or_path: str | Path) -> Robot:
         raise PlannerError(f"robot file not found: {path} (known: {', '.join(robot_names())})")
     raw_bytes = path.read_bytes()
     data = json.loads(raw_bytes)
+    chain = _parse_chain(data["chain"])
     robot = Robot(
         name=data["name"],
         kind=data["kind"],
         path=path,
         sha256=hashlib.sha256(raw_bytes).hexdigest(),
         data=data,
-        chain=_parse_chain(data["chain"]),
+        chain=chain,
+        attached=_parse_points(data.get("points", []), chain),
     )
     if robot.neutral_q.shape != (robot.n_q,):
         raise PlannerError(
