@@ -30,6 +30,7 @@ import argparse
 import json
 import math
 import sys
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,13 @@ def load_urdf(path: Path) -> Any:
         ) from exc
     if not Path(path).is_file():
         raise RobotImportError(f"URDF {path}: no such file")
+    # well-formed XML first: yourdfpy recovers from a broken file (and logs it)
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise RobotImportError(f"URDF {path} does not parse: {exc}") from exc
+    if root.tag != "robot":
+        raise RobotImportError(f"URDF {path} does not parse: root <{root.tag}>, not <robot>")
     try:
         model = yourdfpy.URDF.load(
             str(path),
