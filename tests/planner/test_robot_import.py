@@ -99,6 +99,24 @@ def test_pr2_chain_is_c_chain(pr2):
     assert data["tool_plane"] == {"z": 0.78}
 
 
+def test_pr2_collision_model(pr2):
+    data, robot = pr2
+    model = collision_model(robot)
+    assert model is not None and model.table_points == []
+    body = {s["name"] for s in data["collision"]["body"]}
+    # the fixed body: the base, torso, head and the tucked left arm; the right arm moves
+    assert {"base_link", "torso_lift_link", "head_tilt_link", "l_forearm_link"} <= body
+    assert not any(name.startswith("r_") for name in body)
+    moving = {s["name"] for s in data["collision"]["arm_links"]}
+    assert {"r_upper_arm_link", "r_forearm_link", "r_gripper_palm_link"} <= moving
+    # pairs that overlap at the zero configuration are not checked, so it is clear
+    assert configuration_gap(robot, robot.neutral_q)[0] > 0.0
+    assert len(model.all_pairs) == len(model.samples) * len(model.shapes) - sum(
+        sum(1 for s in model.samples if s.label.split("@")[0] == a)
+        for a, _ in data["collision"]["ignore"]
+    )
+
+
 # -- forward kinematics against Pinocchio's --------------------------------------------------
 def _pin_frames(urdf: Path, robot, base: str, values: dict[str, float]) -> dict[str, np.ndarray]:
     """Every chain element's child-link pose in the base frame (Pinocchio, 4 x 4)."""
