@@ -432,3 +432,18 @@ def test_cli_writes_a_loadable_file(tmp_path, capsys):
     assert robot.name == "panda" and robot.kind == "urdf" and robot.n_q == 7
     assert robot.tool_plane_z == 0.3
     assert "wrote" in capsys.readouterr().err
+
+
+def test_casadi_kinematics_match_numpy(panda):
+    """The rotated origins and the attached points, in the CasADi model as in NumPy."""
+    import casadi as ca
+
+    _, robot = panda
+    q = ca.SX.sym("q", robot.n_q)
+    f = ca.Function("pts", [q], [ca.horzcat(*robot.points_ca(q)).T, robot.ee_ca(q)])
+    rng = np.random.default_rng(5)
+    for qv in rng.uniform(-1.0, 1.0, size=(5, robot.n_q)):
+        pts, ee = f(qv)
+        assert np.asarray(pts).shape == (len(robot.point_names), 3)
+        np.testing.assert_allclose(np.asarray(pts), robot.points_np(qv), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(ee).ravel(), robot.ee_np(qv), rtol=0, atol=1e-12)
