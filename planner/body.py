@@ -289,7 +289,7 @@ def _prune(
     plane = robot.tool_plane_z
     keep = np.ones(len(q), dtype=bool)
     if plane is not None:
-        keep &= np.abs(pts[:, -1, 2] - plane) < 0.05
+        keep &= np.abs(pts[:, robot.tool_index, 2] - plane) < 0.05
     names = robot.point_names
     for link in robot.data["collision"]["arm_links"]:
         keep &= pts[:, names.index(link["to"]), 2] >= top + float(link["radius"])

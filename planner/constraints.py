@@ -1,12 +1,16 @@
 """Per-configuration constraints shared by IK, ground truth and REMP.
 
-For a planar arm there are none beyond joint limits. For the PR2 every
-configuration keeps the tool frame on the horizontal tool plane with its
-approach axis horizontal, and its arm clear of the table and of its own body
+For a planar arm there are none beyond joint limits. For the PR2 (and any robot
+on a plane, :attr:`planner.robot.Robot.on_plane`: an imported arm given a tool plane)
+every configuration keeps the tool frame on the horizontal tool plane with its
+approach axis held, and its arm clear of the table and of its own body
 (base, torso, head, the tucked left arm: :mod:`planner.body`):
 
 - tool plane:   z_tool - z_plane = 0
-- approach:     R[2, 0] = 0 (tool x-axis has no vertical component)
+- approach:     R[2, 0] = 0 (the PR2's: tool x-axis has no vertical component; in
+                general ``tool_plane.approach = "horizontal"``, R[2, k] = 0 for the
+                tool axis k), or ``"down"``: R[0, k] = R[1, k] = 0 and R[2, k] <= -1/2
+                (tool axis k along -z: the Panda's hand reaching down onto a table)
 - table:        z_p - (top_z + r_p + c) >= 0 at every link's end point p
 - body:         d(s, O)^2 - (R_O + r_s + c)^2 >= 0 for every sample sphere s on the
                 links and every body shape O (d: distance to the box, or to the
@@ -54,19 +58,29 @@ def _raw_constraints(
     ``pairs``: ``"all"`` (sample, shape) pairs, ``"nlp"``: those the NLPs carry
     (:attr:`planner.body.CollisionModel.pairs`), or ``"none"`` (the table only).
     """
-    if robot.kind != "pr2":
+    if not robot.on_plane:
         return []
     model = collision_model(robot)
     assert model is not None
     tool = points[robot.tool_index]
-    rows: list[tuple] = [
-        (tool[2] - robot.tool_plane_z, 0.0, 0.0, "tool_plane"),
-        (rot[2][0], 0.0, 0.0, "approach_horizontal"),
-    ]
+    rows: list[tuple] = [(tool[2] - robot.tool_plane_z, 0.0, 0.0, "tool_plane")]
+    rows += approach_rows(robot, rot)
     chosen = {"all": model.all_pairs, "nlp": model.pairs, "none": model.all_pairs[:0]}[pairs]
     for expr, label in collision_rows(xp, model, points, chosen):
         rows.append((expr, 0.0, np.inf, label))
     return rows
+
+
+def approach_rows(robot: Robot, rot: list[list[Any]]) -> list[tuple]:
+    """(expression, lo, hi, label) holding the tool axis (:attr:`Robot.approach`)."""
+    mode, k = robot.approach
+    if mode == "horizontal":
+        return [(rot[2][k], 0.0, 0.0, "approach_horizontal")]
+    return [
+        (rot[0][k], 0.0, 0.0, "approach_down_x"),
+        (rot[1][k], 0.0, 0.0, "approach_down_y"),
+        (rot[2][k], -np.inf, -0.5, "approach_down"),
+    ]
 
 
 def configuration_constraints(robot: Robot, q: Any, pairs: str = "all") -> ConstraintSet:
@@ -91,7 +105,7 @@ def constraint_violation(robot: Robot, q: np.ndarray) -> np.ndarray:
     q = np.atleast_2d(np.asarray(q, dtype=float))
     lo, hi = robot.limit_arrays()
     worst = np.maximum(np.max(lo - q, axis=1), np.max(q - hi, axis=1)).clip(min=0.0)
-    if robot.kind != "pr2":
+    if not robot.on_plane:
         return worst
     pts, rot = robot.frames_np(q)
     arrays = [

@@ -2,8 +2,9 @@
 
 - Planar 2-link arms: closed-form IK (both elbow branches) checked against the
   joint limits, exact at every point.
-- PR2: a point is reachable when the IK of :mod:`planner.ik` (tool on the
-  tool plane, approach horizontal, links above the table and outside the
+- PR2 (and any other robot on a plane, :attr:`planner.robot.Robot.on_plane`, with
+  :func:`turn_seeds` for the pan seeds): a point is reachable when the IK of
+  :mod:`planner.ik` (tool on the tool plane, approach held, links above the table and outside the
   body, soft joint limits) brings the tool within 0.1 mm of it from one of
   several seeds: the solution of the previous grid cell (a continuation scan)
   and two seeds with the shoulder pan turned toward the point. The scan's seeds miss
@@ -136,7 +137,11 @@ def planar_ik_all(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
 
 # -- PR2: numerical IK ----------------------------------------------------------
 def pan_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
-    """Seeds with the shoulder pan turned toward ``point`` (2,), elbow bent two ways."""
+    """Seeds with the shoulder pan turned toward ``point`` (2,), elbow bent two ways.
+
+    Another robot on a plane (an imported arm): :func:`turn_seeds`."""
+    if robot.kind != "pr2":
+        return turn_seeds(robot, point)
     lo, hi = robot.limit_arrays()
     pan = robot.chain[2].origin  # the pan axis offset from the torso (URDF)
     torso = robot.chain[1].origin
@@ -151,6 +156,29 @@ def pan_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
         s[3] = elbow
         seeds.append(s)
     return seeds
+
+
+def turn_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
+    """The neutral configuration with its first joint turned (by a whole turn either
+    way too, within the limits) so the tool's bearing from that joint is ``point``'s
+    (2,): for an arm whose first joint turns about the vertical (the Panda's)."""
+    lo, hi = robot.limit_arrays()
+    first = next(k for k, el in enumerate(robot.chain) if el.type in ("revolute", "continuous"))
+    pts = robot.points_np(robot.neutral_q)
+    m = np.asarray(robot.data["workspace_from_base"], dtype=float)[:, :2]
+    bx, by = np.linalg.solve(m, np.asarray(point) - np.asarray(robot.data["workspace_origin"]))
+    d_point = np.array([bx, by]) - pts[first, :2]
+    d_tool = pts[robot.tool_index, :2] - pts[first, :2]
+    turn = float(np.arctan2(d_point[1], d_point[0]) - np.arctan2(d_tool[1], d_tool[0]))
+    turn *= float(np.sign(robot.chain[first].axis[2]) or 1.0)
+    seeds = []
+    for k in (0, -1, 1):
+        angle = robot.neutral_q[0] + np.angle(np.exp(1j * turn)) + 2 * np.pi * k
+        if lo[0] <= angle <= hi[0]:
+            s = robot.neutral_q.copy()
+            s[0] = angle
+            seeds.append(s)
+    return seeds or [robot.neutral_q.copy()]
 
 
 def _pr2_columns(args: tuple[str, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

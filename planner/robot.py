@@ -30,6 +30,7 @@ from planner import PlannerError
 
 ROBOTS_DIR = Path(__file__).parent / "robots"
 MOVING_TYPES = ("revolute", "continuous")
+APPROACHES = ("horizontal", "down")
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,30 @@ class Robot:
     def tool_plane_z(self) -> float | None:
         plane = self.data.get("tool_plane")
         return None if plane is None else float(plane["z"])
+
+    @property
+    def on_plane(self) -> bool:
+        """The tool is held on the horizontal plane ``tool_plane.z`` with its approach
+        constrained (the PR2, or an imported arm given a plane): the configuration
+        constraints of :mod:`planner.constraints` apply and IK gives the ground truth."""
+        return self.kind != "planar" and self.tool_plane_z is not None
+
+    @property
+    def approach(self) -> tuple[str, int]:
+        """``(mode, k)``: the tool frame's axis ``k`` (0, 1, 2: x, y, z) is held
+        ``"horizontal"`` (no vertical component: the PR2's x-axis, the default) or
+        ``"down"`` (along -z: an arm reaching down onto a table, the Panda's z-axis),
+        from ``tool_plane.approach`` and ``tool_plane.tool_axis``."""
+        plane = self.data.get("tool_plane") or {}
+        mode = str(plane.get("approach", "horizontal"))
+        if mode not in APPROACHES:
+            raise PlannerError(
+                f"robot {self.name}: tool_plane.approach {mode!r} not in {APPROACHES}"
+            )
+        axis = str(plane.get("tool_axis", "x" if mode == "horizontal" else "z"))
+        if axis not in ("x", "y", "z"):
+            raise PlannerError(f"robot {self.name}: tool_plane.tool_axis {axis!r} not x, y or z")
+        return mode, "xyz".index(axis)
 
     # -- kinematics ------------------------------------------------------
     def frames_np(self, q: np.ndarray) -> tuple[list[list[Any]], list[list[Any]]]:
@@ -360,13 +385,20 @@ def load_robot(name_or_path: str | Path) -> Robot:
     if not path.is_file():
         raise PlannerError(f"robot file not found: {path} (known: {', '.join(robot_names())})")
     raw_bytes = path.read_bytes()
-    data = json.loads(raw_bytes)
+    return robot_from_data(json.loads(raw_bytes), path, hashlib.sha256(raw_bytes).hexdigest())
+
+
+def robot_from_data(data: dict[str, Any], path: Path, sha256: str | None = None) -> Robot:
+    """A :class:`Robot` from a robot file's contents (``sha256`` by default that of
+    their JSON text: a robot not yet written, as ``robot import`` checks it)."""
+    if sha256 is None:
+        sha256 = hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
     chain = _parse_chain(data["chain"])
     robot = Robot(
         name=data["name"],
         kind=data["kind"],
-        path=path,
-        sha256=hashlib.sha256(raw_bytes).hexdigest(),
+        path=Path(path),
+        sha256=sha256,
         data=data,
         chain=chain,
         attached=_parse_points(data.get("points", []), chain),

@@ -42,7 +42,7 @@ def start_set(robot: Robot, params: TaskPlanParams, seed: int) -> np.ndarray:
     lo, hi = robot.limit_arrays()
     out = [robot.neutral_q.copy()]
     ik = None
-    if robot.kind == "pr2":
+    if robot.on_plane:
         from planner.ik import ik_solver
 
         ik = ik_solver(robot)
