@@ -344,8 +344,20 @@ def import_robot(
     fixed: dict[str, float] | None = None,
     name: str | None = None,
     plane: float | None = None,
+    approach: str = "horizontal",
+    tool_axis: str | None = None,
+    workspace: tuple[float, float, float, float] | None = None,
+    neutral_at: tuple[float, float] | None = None,
+    table: float | None = None,
+    objects: list[tuple[float, float]] | None = None,
 ) -> dict[str, Any]:
-    """The robot file (a dict, as JSON writes it) of the chain ``base`` .. ``tip``."""
+    """The robot file (a dict, as JSON writes it) of the chain ``base`` .. ``tip``.
+
+    With a ``plane``, the tool is held on it with its ``approach``
+    (:attr:`planner.robot.Robot.approach`). With a ``workspace`` too (``x0, x1, y0,
+    y1``, m, on the plane) the study fields: :func:`study_fields`. A ``table`` top
+    (m) keeps every moving link's end above it (:mod:`planner.body`'s table).
+    """
     urdf = Path(urdf)
     fixed = dict(fixed or {})
     model = load_urdf(urdf)
@@ -494,9 +506,110 @@ def import_robot(
             "ignore": ignore,
         },
     }
+    if table is not None:
+        if plane is not None and plane <= table:
+            raise RobotImportError(f"--table {table:g}: expected below --plane {plane:g}")
+        data["collision"]["table"] = {"top_z": float(table)}
     if plane is not None:
         data["tool_plane"] = {"z": float(plane)}
+        if approach != "horizontal" or tool_axis is not None:
+            data["tool_plane"]["approach"] = approach
+        if tool_axis is not None:
+            data["tool_plane"]["tool_axis"] = tool_axis
+    if workspace is not None:
+        if plane is None:
+            raise RobotImportError("--workspace: needs --plane (the workspace lies on it)")
+        data.update(study_fields(data, workspace, neutral_at, objects))
+    elif objects:
+        raise RobotImportError("--object: needs --workspace")
     return data
+
+
+#: C's objects at fractions (x, y) of its workspace, the layout an imported robot's repeat
+OBJECT_FRACTIONS = (
+    ("o1", 0.5, 0.2, "red"),
+    ("o2", 0.1875, 0.35, "blue"),
+    ("o3", 0.8125, 0.85, "green"),
+    ("o4", 0.25, 0.85, "orange"),
+)
+GT_CELLS, GT_STEP = 32, 0.005  # the ground truth's default grid: ~32 cells across, in 5 mm
+NEUTRAL_SEEDS = 64  # random IK seeds (generator seeded 0) for the neutral configuration
+
+
+def study_fields(
+    data: dict[str, Any],
+    workspace: tuple[float, float, float, float],
+    neutral_at: tuple[float, float] | None = None,
+    objects: list[tuple[float, float]] | None = None,
+) -> dict[str, Any]:
+    """The fields a study robot needs, for a robot on a plane facing the workspace:
+
+    - ``workspace_from_base`` as C's: the base's x-axis (the arm's front) is the
+      workspace's +y, its y-axis the workspace's -x; ``workspace`` the box
+      ``x0 .. x1`` by ``y0 .. y1`` on the plane;
+    - ``neutral_q``: the IK solution (every configuration constraint: the plane, the
+      approach, the collision model) with the tool at ``neutral_at`` (default the
+      box's middle) farthest from the joint limits (as a
+      fraction of each joint's range) over the solutions from the clipped zero
+      configuration and :data:`NEUTRAL_SEEDS` random ones;
+    - ``ground_truth.resolution``: the grid spacing a config without an entry for the
+      robot uses (:meth:`planner.config.GroundTruthParams.for_robot`), the workspace's
+      width in :data:`GT_CELLS` cells, rounded down to :data:`GT_STEP`;
+    - ``objects``: at ``objects`` (x, y) when given (ids ``o1``, ``o2``, ... and
+      C's colours), else four at C's fractions of the box (:data:`OBJECT_FRACTIONS`).
+    """
+    from planner.ik import ik_solver
+    from planner.reachability import random_seeds
+    from planner.robot import robot_from_data
+
+    x0, x1, y0, y1 = (float(v) for v in workspace)
+    if not (x0 < x1 and y0 < y1):
+        raise RobotImportError(f"--workspace {x0:g},{x1:g},{y0:g},{y1:g}: expected x0<x1, y0<y1")
+    point = np.array(
+        neutral_at if neutral_at is not None else (0.5 * (x0 + x1), y0 + 0.5 * (y1 - y0))
+    )
+    out: dict[str, Any] = {
+        "workspace_from_base": [[0, -1, 0], [1, 0, 0]],
+        "workspace_origin": [0.0, 0.0],
+        "workspace": {"x": [x0, x1], "y": [y0, y1]},
+        "ground_truth": {
+            "resolution": GT_STEP * max(1, math.floor((x1 - x0) / GT_CELLS / GT_STEP))
+        },
+    }
+    if objects:
+        colors = [c for *_, c in OBJECT_FRACTIONS] + ["purple", "brown"]
+        if len(objects) > len(colors):
+            raise RobotImportError(f"--object: at most {len(colors)} objects")
+        spots = [(f"o{k + 1}", float(x), float(y), colors[k]) for k, (x, y) in enumerate(objects)]
+    else:
+        spots = [
+            (oid, x0 + fx * (x1 - x0), y0 + fy * (y1 - y0), c)
+            for oid, fx, fy, c in OBJECT_FRACTIONS
+        ]
+    for _, x, y, _ in spots:
+        if not (x0 <= x <= x1 and y0 <= y <= y1):
+            raise RobotImportError(f"--object {x:g},{y:g}: outside the workspace")
+    out["objects"] = [
+        {"id": oid, "x": round(x, 4), "y": round(y, 4), "color": c} for oid, x, y, c in spots
+    ]
+    robot = robot_from_data({**data, **out}, Path(f"<{data['name']}>"))
+    seeds = [robot.neutral_q] + random_seeds(robot, NEUTRAL_SEEDS, np.random.default_rng(0))
+    ik = ik_solver(robot)
+    lo, hi = robot.limit_arrays()
+    span = np.where(np.isfinite(hi - lo), hi - lo, np.inf)
+    best, margin = None, -np.inf
+    for seed in seeds:
+        res = ik.solve(point, seed)
+        # the solution farthest from its joint limits (as a fraction of each range)
+        m = float(np.min(np.minimum(res.q - lo, hi - res.q) / span)) if res.reached else -np.inf
+        if m > margin:
+            best, margin = res, m
+    if best is None:
+        raise RobotImportError(
+            f"--neutral-at {point[0]:g},{point[1]:g}: no configuration on the plane reaches it"
+        )
+    out["neutral_q"] = [round(float(v), 9) for v in best.q]
+    return out
 
 
 def _moving(el: Any) -> bool:
@@ -554,6 +667,19 @@ def _fixed_value(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"expected JOINT=VALUE, got {text!r}") from None
 
 
+def _floats(n: int) -> Any:
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            values = ()
+        if len(values) != n:
+            raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
+        return values
+
+    return parse
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """The ``robot`` subcommand (``robot import``)."""
     p = subparsers.add_parser("robot", help="robot files (import one from a URDF)")
@@ -582,6 +708,49 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     imp.add_argument(
         "--plane", type=float, default=None, metavar="HEIGHT", help="tool plane height (m)"
     )
+    imp.add_argument(
+        "--approach",
+        choices=("horizontal", "down"),
+        default="horizontal",
+        help="the tool axis on the plane: horizontal (the PR2's) or pointing down",
+    )
+    imp.add_argument(
+        "--tool-axis",
+        choices=("x", "y", "z"),
+        default=None,
+        help="the tool frame's approach axis (default: x if horizontal, z if down)",
+    )
+    imp.add_argument(
+        "--table",
+        type=float,
+        default=None,
+        metavar="HEIGHT",
+        help="a table top (m, below the plane) every moving link stays above",
+    )
+    imp.add_argument(
+        "--workspace",
+        type=_floats(4),
+        default=None,
+        metavar="X0,X1,Y0,Y1",
+        help="the study's workspace box on the plane (m): also writes the neutral "
+        "configuration (by IK) and the objects",
+    )
+    imp.add_argument(
+        "--neutral-at",
+        type=_floats(2),
+        default=None,
+        metavar="X,Y",
+        help="the neutral configuration's tool point (default: the workspace's middle)",
+    )
+    imp.add_argument(
+        "--object",
+        type=_floats(2),
+        action="append",
+        default=[],
+        metavar="X,Y",
+        help="a study object on the plane (repeatable; default: four at C's fractions "
+        "of the workspace)",
+    )
     imp.add_argument("--out", type=Path, default=None, help="file to write (default: stdout)")
     imp.set_defaults(func=run_import)
 
@@ -592,7 +761,24 @@ def run_import(args: argparse.Namespace) -> int:
         if name in fixed:
             raise RobotImportError(f"--fixed {name}: given twice")
         fixed[name] = value
-    data = import_robot(args.urdf, args.base, args.tip, fixed, args.name, args.plane)
+    if (args.approach != "horizontal" or args.tool_axis) and args.plane is None:
+        raise RobotImportError("--approach/--tool-axis: need --plane")
+    if args.neutral_at is not None and args.workspace is None:
+        raise RobotImportError("--neutral-at: needs --workspace")
+    data = import_robot(
+        args.urdf,
+        args.base,
+        args.tip,
+        fixed,
+        args.name,
+        args.plane,
+        approach=args.approach,
+        tool_axis=args.tool_axis,
+        workspace=args.workspace,
+        neutral_at=args.neutral_at,
+        table=args.table,
+        objects=args.object,
+    )
     if args.out is None:
         sys.stdout.write(json.dumps(data, indent=2) + "\n")
         return 0

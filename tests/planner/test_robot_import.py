@@ -355,6 +355,14 @@ def _cli_error(capsys, tmp_path: Path, argv: list[str]) -> str:
         ("fixed_name", ["--base", "base", "--tip", "tool", "--fixed", "jx=0"], "--fixed jx"),
         ("fixed_value", ["--base", "base", "--tip", "tool", "--fixed", "j2=2"], "--fixed j2=2"),
         ("fixed_kind", ["--base", "base", "--tip", "tool", "--fixed", "j3=0"], "--fixed j3"),
+        ("approach", ["--base", "base", "--tip", "tool", "--approach", "down"], "need --plane"),
+        ("workspace", ["--base", "base", "--tip", "tool", "--workspace=0,1,0,1"], "--plane"),
+        ("neutral", ["--base", "base", "--tip", "tool", "--neutral-at", "0,0"], "--workspace"),
+        (
+            "table",
+            ["--base", "base", "--tip", "tool", "--plane", "0", "--table", "0.1"],
+            "--table 0.1",
+        ),
     ],
 )
 def test_bad_input(case, argv, needle, tmp_path, capsys):
