@@ -356,7 +356,8 @@ def simulate_adaptive(
     models = {name: cases(configs[name].belief, case_labels) for name in robots}
     drawn: dict[str, Layouts] = {}
     for name in robots:
-        ground_truth(load_robot(name), configs[name].ground_truth.resolution[name], workers)
+        robot = load_robot(name)
+        ground_truth(robot, configs[name].ground_truth.for_robot(robot), workers)
         drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts, progress)
 
     def log(message: str) -> None:

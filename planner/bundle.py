@@ -69,7 +69,7 @@ _PLANNERS: dict[str, Planner] = {}
 def build_planner(robot: Robot, config: Config) -> Planner:
     """Ground truth (cached), REMP, S and G for one robot under its config. REMP's compiled
     NLP functions are used where the cache has them (planner.compiled: the same solutions)."""
-    gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
+    gt = ground_truth(robot, config.ground_truth.for_robot(robot))
     remp = build_remp(robot, config.remp)
     remp.load_compiled(cache_dir())
     starts = start_set(robot, config.taskplan, config.seed)
@@ -327,7 +327,7 @@ def _demo_json(
 
 
 def _robot_static(robot: Robot, config: Config, scene: Scene) -> dict[str, Any]:
-    gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
+    gt = ground_truth(robot, config.ground_truth.for_robot(robot))
     objects = scene.objects
     n_reachable = sum(o.reachable for o in objects)
     if n_reachable != 2 or len(objects) != 4:
@@ -474,6 +474,13 @@ def generate_bundle(
     workers = config.workers if workers is None else workers
     t0 = time.perf_counter()
     robots = {name: load_robot(name) for name in config.robots}
+    named: dict[str, str] = {}
+    for name, robot in robots.items():  # a robots entry may be a file: the bundle names it
+        if robot.name in named:
+            raise PlannerError(
+                f"config robots: {named[robot.name]!r} and {name!r} are both robot {robot.name}"
+            )
+        named[robot.name] = name
     tasks = make_tasks(config)
     progress = progress or Progress(len(tasks) + len(robots), enabled=False)
 
@@ -482,7 +489,7 @@ def generate_bundle(
     scenes: dict[str, Scene] = {}
     for name, robot in robots.items():
         with progress.working(f"{name} ground truth"):
-            gt = ground_truth(robot, config.ground_truth.resolution[name], workers=workers)
+            gt = ground_truth(robot, config.ground_truth.for_robot(robot), workers=workers)
             scenes[name] = build_scene(robot, config.for_robot(name))
         gt_seconds[name] = 0.0 if gt.cached else gt.seconds
         progress.step(f"{name} ground truth ({'cached' if gt.cached else f'{gt.seconds:.1f} s'})")
@@ -534,7 +541,7 @@ def generate_bundle(
                 ],
             }
         entry["conditions"] = conditions
-        bundle_robots[name] = entry
+        bundle_robots[robot.name] = entry
 
     bundle: dict[str, Any] = {
         "schema": SCHEMA,

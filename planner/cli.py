@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from planner import PlannerError, __version__
 
@@ -37,6 +38,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="processes to use (default: the config's 'workers')",
     )
+    p.add_argument(
+        "--robot",
+        action="append",
+        default=[],
+        type=Path,
+        metavar="FILE",
+        help="a robot file to plan besides the config's robots (repeatable)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run_generate)
 
@@ -45,7 +54,7 @@ def run_generate(args: argparse.Namespace) -> int:
     from planner.bundle import Progress, generate_bundle, make_tasks
     from planner.config import load_config
 
-    config = load_config(args.config)
+    config = with_robot_files(load_config(args.config), args.robot)
     progress = Progress(len(make_tasks(config)) + len(config.robots), enabled=not args.quiet)
     bundle = generate_bundle(config, workers=args.workers, progress=progress)
     for warning in bundle["warnings"]:  # also with --quiet: a warning is not progress
@@ -56,6 +65,29 @@ def run_generate(args: argparse.Namespace) -> int:
     tmp.replace(args.out)
     progress.message(f"wrote {args.out} (content_hash {bundle['content_hash']})")
     return 0
+
+
+def with_robot_files(config: Any, files: list[Path]) -> Any:
+    """``config`` with the robot ``files`` added to its ``robots`` (``generate --robot``;
+    a robot the config already plans, by name or file, is refused)."""
+    import dataclasses
+
+    from planner.config import robot_name
+    from planner.robot import load_robot
+
+    if not files:
+        return config
+    have = {robot_name(entry): entry for entry in config.robots}
+    added = []
+    for path in files:
+        robot = load_robot(path)  # a missing or bad file fails here, by its path
+        if robot.name in have:
+            raise PlannerError(
+                f"--robot {path}: robot {robot.name} is already planned ({have[robot.name]!r})"
+            )
+        have[robot.name] = str(path)
+        added.append(str(path))
+    return dataclasses.replace(config, robots=(*config.robots, *added))
 
 
 def add_compile_parser(subparsers: argparse._SubParsersAction) -> None:

@@ -67,11 +67,26 @@ class GroundTruthParams:
         default_factory=lambda: {"A": 0.005, "B": 0.005, "C": 0.025}
     )
 
+    def for_robot(self, robot: Any) -> float:
+        """The grid spacing (m) for ``robot`` (a :class:`planner.robot.Robot`): the
+        config's entry for its name, else the robot file's ``ground_truth.resolution``
+        (an imported robot's, ``robot import --workspace``)."""
+        if robot.name in self.resolution:
+            return float(self.resolution[robot.name])
+        own = (robot.data.get("ground_truth") or {}).get("resolution")
+        if own is None:
+            raise PlannerError(
+                f"robot {robot.name}: no ground_truth.resolution in the config "
+                f"(it has {sorted(self.resolution)}) nor in its robot file"
+            )
+        return float(own)
+
 
 @dataclass(frozen=True)
 class Config:
     version: str = "0"
-    robots: tuple[str, ...] = ("A", "B", "C")  # the robot files planned (robots/*.json)
+    # the robot files planned: names (robots/*.json) or robot file paths
+    robots: tuple[str, ...] = ("A", "B", "C")
     conditions: tuple[str, ...] = CONDITIONS
     demos_per_robot: int = 4
     # traversal draws in the bundle's pool (docs/protocol.md, section 10); each traversal
@@ -92,9 +107,12 @@ class Config:
     fitted_from: dict[str, Any] = field(default_factory=dict)
 
     def for_robot(self, name: str) -> Config:
-        """This config with the robot's overrides applied (and no overrides left)."""
+        """This config with the robot's overrides applied (and no overrides left).
+
+        ``name``: a robot's name or a robot file's path (a ``robots`` entry; its
+        overrides are under the robot's name)."""
         raw = self.to_dict()
-        for section, values in self.overrides.get(name, {}).items():
+        for section, values in self.overrides.get(robot_name(name), {}).items():
             if section not in raw or not isinstance(raw[section], dict):
                 raise PlannerError(f"overrides.{name}: unknown section {section!r}")
             raw[section].update(values)
@@ -127,6 +145,16 @@ SECTIONS = {
     "ground_truth": GroundTruthParams,
     "human": HumanParams,
 }
+
+
+def robot_name(entry: str) -> str:
+    """The robot's name for a ``robots`` entry: a name, or a robot file's path (one with a
+    suffix, as :func:`planner.robot.load_robot` reads it), whose ``name`` it is."""
+    if not Path(entry).suffix:
+        return entry
+    from planner.robot import load_robot
+
+    return load_robot(entry).name
 
 
 def _checked(cls: type, values: dict[str, Any], where: str) -> dict[str, Any]:

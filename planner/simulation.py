@@ -207,7 +207,7 @@ def resolve_layouts(
     ``progress`` hears how many are drawn, at least every :data:`LAYOUT_PROGRESS_S`."""
     if spec is None or spec.n <= 0:
         return ()
-    gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
+    gt = ground_truth(robot, config.ground_truth.for_robot(robot))
     if progress is None:
         return tuple(sample_layouts(robot, gt, spec.n, spec.seed, spec.min_distance))
     t0 = time.perf_counter()
@@ -228,7 +228,7 @@ def build_scene(robot: Robot, config: Config, layouts: LayoutSpec | Layouts | No
 
     ``layouts``: a :class:`LayoutSpec` to draw, or layouts already drawn.
     """
-    gt = ground_truth(robot, config.ground_truth.resolution[robot.name])
+    gt = ground_truth(robot, config.ground_truth.for_robot(robot))
     qp = query_points(robot)
     raw = robot.objects
     opts = np.array([[o["x"], o["y"]] for o in raw], dtype=float).reshape(-1, 2)
@@ -468,7 +468,8 @@ def simulate(
     # ground truth first, in this process (cached on disk for the workers); layouts too
     drawn: dict[str, Layouts] = {}
     for name in robots:
-        ground_truth(load_robot(name), configs[name].ground_truth.resolution[name], workers)
+        robot = load_robot(name)
+        ground_truth(robot, configs[name].ground_truth.for_robot(robot), workers)
         drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts, progress)
     jobs = []
     for task in tasks:

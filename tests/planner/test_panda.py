@@ -1,6 +1,6 @@
 """The Franka Panda (``planner/robots/panda.json``), a robot imported from its URDF, on a
-table plane: the documented import, its plane and approach, its ground truth and a REMP
-solve."""
+table plane: the documented import, its plane and approach, its ground truth, a REMP
+solve, and a bundle with it by file (``generate --robot``, a config naming a path)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from helpers import assert_valid_trajectory
 
-from planner.config import Config
+from planner.config import Config, from_dict, load_config
 from planner.constraints import configuration_constraints, constraint_violation
 from planner.ik import IkSolver
 from planner.meshes import description_dir
@@ -139,3 +139,52 @@ def test_a_remp_solve_keeps_the_tool_on_the_plane(gt):
         _tool_axis(robot, res.q), np.tile([0, 0, -1], (len(res.q), 1)), atol=1e-5
     )
     assert np.linalg.norm(res.ee[-1] - res.ee[0]) > 0.05  # it moved
+
+
+def _tiny_raw(robots: list[str]) -> dict:
+    raw = load_config().to_dict()
+    raw["version"] = "test-panda"
+    raw["robots"] = robots
+    raw["demos_per_robot"] = 1
+    raw["traversal_draws"] = 1
+    raw["taskplan"].update(n_starts=2, n_targets=3)
+    raw["traversal"].update(n_seeds=2)
+    raw["remp"].update(n_waypoints=10)
+    raw["ground_truth"]["resolution"] = {"A": 0.02, "panda": COARSE}
+    return raw
+
+
+def test_a_config_may_name_a_robot_file_and_generate_adds_robot_files(tmp_path):
+    from planner.bundle import generate_bundle
+    from planner.cli import main, with_robot_files
+    from planner.stimuli import Bundle
+
+    # a config's robots may name a file: the bundle names the robot
+    config = from_dict(_tiny_raw(["A", str(PANDA_FILE)]))
+    assert config.for_robot(str(PANDA_FILE)).ground_truth.for_robot(load_robot("panda")) == COARSE
+    bundle = generate_bundle(config, workers=2)
+    assert set(bundle["robots"]) == {"A", "panda"}
+    Bundle.from_json(bundle)  # the study's contract reads it
+    entry = bundle["robots"]["panda"]
+    assert entry["kind"] == "urdf" and len(entry["objects"]) == 4
+    for kind in ("belief", "static"):
+        assert len(entry["conditions"][kind]["demos"]) == 1
+    robot = load_robot("panda")
+    for demo in entry["conditions"]["belief"]["demos"]:
+        pts = robot.points_np(np.asarray(demo["q"]))
+        np.testing.assert_allclose(pts[:, robot.tool_index, 2], robot.tool_plane_z, atol=1e-5)
+
+    # generate --robot FILE adds the file to the config's robots (the same bundle)
+    cfg = tmp_path / "tiny.json"
+    cfg.write_text(json.dumps(_tiny_raw(["A"])))
+    assert with_robot_files(load_config(cfg), [PANDA_FILE]).robots == ("A", str(PANDA_FILE))
+    out = tmp_path / "stimuli.json"
+    code = main(
+        ["generate", "--config", str(cfg), "--robot", str(PANDA_FILE), "--out", str(out), "--quiet"]
+    )
+    assert code == 0
+    written = json.loads(out.read_text())
+    assert written["content_hash"] == bundle["content_hash"]  # all but the solver's seconds
+    # a robot planned twice is refused
+    with pytest.raises(Exception, match="already planned"):
+        with_robot_files(load_config(cfg), [PANDA_FILE, PANDA_FILE])
