@@ -1,4 +1,4 @@
-"""Command line: ``python -m planner {generate,simulate,tune,exact,sensitivity,compile} ...``.
+"""Command line: ``python -m planner {generate,simulate,tune,exact,sensitivity,compile,robot}``.
 
 Each command's module exposes ``add_parser(subparsers)``, which adds its parser and sets
 ``func`` (called with the parsed arguments, returning an exit code); ``generate`` and
@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from planner import PlannerError, __version__
 from planner.parallel import add_ray_argument, check_ray
@@ -39,6 +40,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="processes to use (default: the config's 'workers')",
     )
     add_ray_argument(p)
+    p.add_argument(
+        "--robot",
+        action="append",
+        default=[],
+        type=Path,
+        metavar="FILE",
+        help="a robot file to plan besides the config's robots (repeatable)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run_generate)
 
@@ -47,7 +56,7 @@ def run_generate(args: argparse.Namespace) -> int:
     from planner.bundle import Progress, generate_bundle, make_tasks
     from planner.config import load_config
 
-    config = load_config(args.config)
+    config = with_robot_files(load_config(args.config), args.robot)
     progress = Progress(len(make_tasks(config)) + len(config.robots), enabled=not args.quiet)
     bundle = generate_bundle(config, workers=args.workers, progress=progress, ray=args.ray)
     for warning in bundle["warnings"]:  # also with --quiet: a warning is not progress
@@ -58,6 +67,29 @@ def run_generate(args: argparse.Namespace) -> int:
     tmp.replace(args.out)
     progress.message(f"wrote {args.out} (content_hash {bundle['content_hash']})")
     return 0
+
+
+def with_robot_files(config: Any, files: list[Path]) -> Any:
+    """``config`` with the robot ``files`` added to its ``robots`` (``generate --robot``;
+    a robot the config already plans, by name or file, is refused)."""
+    import dataclasses
+
+    from planner.config import robot_name
+    from planner.robot import load_robot
+
+    if not files:
+        return config
+    have = {robot_name(entry): entry for entry in config.robots}
+    added = []
+    for path in files:
+        robot = load_robot(path)  # a missing or bad file fails here, by its path
+        if robot.name in have:
+            raise PlannerError(
+                f"--robot {path}: robot {robot.name} is already planned ({have[robot.name]!r})"
+            )
+        have[robot.name] = str(path)
+        added.append(str(path))
+    return dataclasses.replace(config, robots=(*config.robots, *added))
 
 
 def add_compile_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -124,12 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"planner {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
-    from planner import exact, sensitivity, simulation, tune
+    from planner import exact, robot_import, sensitivity, simulation, tune
 
     add_parser(subparsers)
     for module in (simulation, tune, exact, sensitivity):
         module.add_parser(subparsers)
     add_compile_parser(subparsers)
+    robot_import.add_parser(subparsers)
     # ``simulate`` has two modes; the adaptive one lives in planner.adaptive, which builds
     # on the simulation (so the simulation does not import it back).
     subparsers.choices["simulate"].set_defaults(func=run_simulate)
