@@ -11,28 +11,16 @@ from typing import Any
 
 import pytest
 
-from planner.bundle import generate_bundle
-from planner.cli import with_robot_files
-from planner.config import from_dict, load_config
 from tests.support.participant import Bot, client_for, prepared_settings
+from tests.support.robots import write_panda_bundle
 
-PANDA_FILE = Path(__file__).parents[2] / "planner" / "robots" / "panda.json"
 ADMIN = {"Authorization": "Bearer admin-token-0123456789-abcdefghijklmnop"}
 
 
 @pytest.fixture(scope="module")
 def panda_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small bundle of robots A and the Panda (coarse grids, one demonstration each)."""
-    raw = load_config().to_dict()
-    raw.update(version="test-fourth-robot", robots=["A"], demos_per_robot=1, traversal_draws=2)
-    raw["taskplan"].update(n_starts=2, n_targets=3)
-    raw["traversal"].update(n_seeds=2)
-    raw["remp"].update(n_waypoints=10)
-    raw["ground_truth"]["resolution"] = {"A": 0.02, "panda": 0.15}
-    config = with_robot_files(from_dict(raw), [PANDA_FILE])
-    path = tmp_path_factory.mktemp("panda") / "stimuli.json"
-    path.write_text(json.dumps(generate_bundle(config, workers=2)))
-    return path
+    return write_panda_bundle(tmp_path_factory.mktemp("panda") / "stimuli.json", ["A"])
 
 
 def test_participants_of_every_condition_take_the_study_with_the_panda_and_it_is_analysed(
