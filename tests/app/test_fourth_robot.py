@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from app.services.pilot import run_http_pilot
 from tests.support.participant import Bot, client_for, prepared_settings
 from tests.support.robots import write_panda_bundle
 
@@ -57,3 +58,19 @@ def test_participants_of_every_condition_take_the_study_with_the_panda_and_it_is
             assert 0.0 <= panda[condition]["iou"]["mean"] <= 1.0
         stimuli = client.get("/api/admin/stimuli", headers=ADMIN)
         assert stimuli.status_code == 200 and "panda" in json.dumps(stimuli.json())
+
+
+def test_a_pilot_of_simulated_participants_takes_the_panda_and_is_analysed(
+    panda_bundle: Path, tmp_path: Path
+) -> None:
+    url = f"sqlite:///{(tmp_path / 'pilot.sqlite3').as_posix()}"
+    settings = prepared_settings(url, tmp_path / "var", panda_bundle)
+    with client_for(settings) as client:
+        result = run_http_pilot("", 6, seed=2, client=client)
+        assert result["completed"] == 6, result
+        pilot = client.get("/api/admin/analysis?mode=debug", headers=ADMIN).json()
+        assert pilot["n_participants"] == 6 and pilot["n_observations"] == 12
+        by_condition = pilot["by_robot_condition"]["panda"]
+        assert sum(by_condition[c]["iou"]["n"] for c in by_condition) == 6
+        fit = client.get("/api/admin/human-model?mode=debug", headers=ADMIN)
+        assert fit.status_code == 200, fit.text
