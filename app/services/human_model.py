@@ -172,6 +172,12 @@ def blocks_of(
     if not people:
         return Blocks([], {})
     truth = ground_truth(session, {p.stimulus_set_id for p in people})
+    # Groups, and the distances remembered for them across calls, are keyed by the set's
+    # content: a set's id is the database's own, and another database (a reset study, a
+    # second app in the process) gives the same id to other demonstrations.
+    from app.services.stimuli import get_bundle
+
+    content = {set_id: get_bundle(session, set_id).content_hash for set_id in truth}
     by_id = {p.id: p for p in people}
     adaptive_ids = [p.id for p in people if p.condition == ADAPTIVE]
     planned = _planned_rows(session, adaptive_ids) if adaptive_ids else {}
@@ -184,7 +190,12 @@ def blocks_of(
         if stimuli is None:
             continue  # an estimate of a robot the set does not have: nothing to pair it with
         if p.condition == ADAPTIVE:
-            key: tuple[Any, ...] = (p.stimulus_set_id, robot_name, p.condition, p.public_id)
+            key: tuple[Any, ...] = (
+                content[p.stimulus_set_id],
+                robot_name,
+                p.condition,
+                p.public_id,
+            )
             if key not in groups:
                 belief = stimuli.demos("belief")
                 demos = adaptive.demos_shown(belief, planned.get((pid, robot_name), {}))
@@ -196,7 +207,8 @@ def blocks_of(
         else:
             # a traversal participant saw their own draw of the robot's pool
             draw = (p.draws or {}).get(robot_name)
-            key = (p.stimulus_set_id, robot_name, p.condition, -1 if draw is None else draw)
+            shown = -1 if draw is None else draw
+            key = (content[p.stimulus_set_id], robot_name, p.condition, shown)
             if key not in groups:
                 groups[key] = _Answers(stimuli, stimuli.demos(p.condition, draw), key)
         groups[key].given.setdefault(p.public_id, {})[index] = selected

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 from sqlalchemy import Select, and_, case, func, literal, or_, select
 from sqlalchemy.orm import Session
 
+from app.db import database_key
 from app.models import Demographics, Estimate, Event, GameMove, Participant, Rating, StimulusSet
 from app.services.stimuli import get_bundle
 from app.services.study_config import stored_study_config
@@ -328,7 +329,8 @@ _analysis_lock = threading.Lock()
 
 def data_fingerprint(session: Session) -> tuple[Any, ...]:
     """Changes whenever an answer, a participant's status or exclusion, or an event changes:
-    the largest id of every answer table and the participants' counts and last activity."""
+    the database, the largest id of every answer table and the participants' counts and
+    last activity (the database first: two databases can hold the same counts and ids)."""
     people = session.execute(
         select(
             func.count(),
@@ -341,7 +343,7 @@ def data_fingerprint(session: Session) -> tuple[Any, ...]:
     ).one()
     tables = (Estimate, GameMove, Rating, Demographics, Event, StimulusSet)
     ids = [session.execute(select(func.max(t.id))).scalar_one() for t in tables]
-    return (*people, *ids)
+    return (database_key(session), *people, *ids)
 
 
 def analysis_report(

@@ -410,3 +410,46 @@ def test_a_default_pilot_of_60_covers_its_gamma_and_weight(
     before = humanfit.fit(blocks, fixed={"tau": humanfit.BERNOULLI_TAU}, robust=False)
     gamma_lo, _hi = before.parameters["gamma"].ci95 or (0.0, 0.0)
     assert gamma_lo > truth["gamma"], before.parameters["gamma"]
+
+
+def test_a_second_database_with_the_same_set_id_is_fitted_on_its_own_demonstrations(
+    tmp_path: Path,
+) -> None:
+    """The demonstrations' distances are remembered across fits: by the set's content, not
+    its id, which another database (a reset study, a second app in the process) gives to
+    other demonstrations."""
+    from app.services import human_model
+    from app.services.observations import Selection
+    from tests.app.admin_factory import (
+        RobotAnswers,
+        add_participant,
+        session_for,
+        settings_for,
+        store_bundle,
+    )
+    from tests.support.bundle import synthetic_bundle
+
+    moved = synthetic_bundle()
+    for demo in moved["robots"]["A"]["conditions"]["belief"]["demos"]:
+        demo["ee"] = [[x * 0.5, y * 0.5] for x, y in demo["ee"]]  # other paths, same id
+    moved["content_hash"] = "moved-" + moved["content_hash"][6:]
+
+    def blocks(name: str, bundle: dict[str, Any] | None) -> list[humanfit.Block]:
+        url = f"sqlite:///{(tmp_path / f'{name}.sqlite3').as_posix()}"
+        session = session_for(settings_for(url, tmp_path / name))
+        stimulus_set = store_bundle(session, bundle)
+        assert stimulus_set.id == 1
+        answers = {"A": RobotAnswers(selected=[0, 3, 7])}
+        add_participant(session, stimulus_set, condition="belief", robots=answers)
+        try:
+            return human_model.blocks_of(session, Selection(), robot="A").blocks
+        finally:
+            session.close()
+
+    human_model._distances.clear()
+    alone = blocks("alone", moved)
+    human_model._distances.clear()
+    blocks("first", None)  # the synthetic set, id 1, fitted first
+    after = blocks("second", moved)
+    assert len(after) == len(alone) == 1
+    np.testing.assert_array_equal(after[0].distances, alone[0].distances)
