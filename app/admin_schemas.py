@@ -565,7 +565,9 @@ class Geometry(Out):
     joint_names: list[str]
     links: list[Link]
     workspace: Workspace
-    body: Stored | None = None
+    body: list[Stored] | None = Field(
+        default=None, description="The fixed body's shapes seen from above."
+    )
 
 
 class PlayedDemo(Out):
