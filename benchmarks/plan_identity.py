@@ -19,6 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+# This folder's planner.py (the speed benchmark) is not the planner package: the package is
+# the one PYTHONPATH names, else the installed one.
+HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != HERE]
+
 
 def save(path: Path, robots: list[str]) -> int:
     from planner.bundle import build_planner
