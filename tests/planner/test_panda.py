@@ -18,6 +18,7 @@ from planner.ik import IkSolver
 from planner.meshes import description_dir
 from planner.reachability import classify_points, ground_truth, turn_seeds
 from planner.robot import load_robot
+from tests.support.requirements import require_module
 
 PANDA_FILE = Path(__file__).parents[2] / "planner" / "robots" / "panda.json"
 COARSE = 0.15  # m: the tests' ground-truth grid (the robot file's is 0.05)
@@ -46,7 +47,7 @@ def _tool_axis(robot, q: np.ndarray) -> np.ndarray:
 
 
 def test_the_shipped_file_is_the_documented_import():
-    pytest.importorskip("yourdfpy")
+    require_module("yourdfpy")
     from planner.robot_import import import_robot
 
     urdf = description_dir("panda_description") / "urdf" / "panda.urdf"

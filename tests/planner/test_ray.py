@@ -21,6 +21,7 @@ from planner.robot import load_robot
 from planner.tune import tune
 from tests.planner.test_simulation import reduced_config
 from tests.planner.test_tune import small_base
+from tests.support.requirements import require_module
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -37,7 +38,7 @@ def untimed(data: Any) -> Any:
 @pytest.fixture(scope="module")
 def ray_session() -> Iterator[Any]:
     """One local Ray session for the module (its start costs about 10 s)."""
-    ray = pytest.importorskip("ray")
+    ray = require_module("ray")
     ray.init(num_cpus=2, include_dashboard=False)
     yield ray
     ray.shutdown()

@@ -18,8 +18,9 @@ from planner.cli import main
 from planner.meshes import description_dir, outside
 from planner.robot import load_robot
 from planner.robot_import import RobotImportError, import_robot, link_vertices, load_urdf
+from tests.support.requirements import require_module
 
-pin = pytest.importorskip("pinocchio")
+pin = require_module("pinocchio")
 
 PR2_URDF = description_dir("pr2_description") / "urdf" / "pr2.urdf"
 PANDA_URDF = description_dir("panda_description") / "urdf" / "panda.urdf"
