@@ -24,6 +24,9 @@ __all__ = [
     "ROBOTS",
     "PROBE",
     "ROBOT_STEP_KINDS",
+    "BOARD_STEP_KINDS",
+    "STEP_KINDS",
+    "STEP_LABELS",
     "SOURCES",
     "STATUSES",
     "STUDY_CONDITIONS",
@@ -81,6 +84,28 @@ ROBOT_STEP_KINDS: tuple[RobotStepKind, ...] = get_args(RobotStepKind)
 # one calibration step per demonstration, each after the first preceded by a probe.
 PROBE: Literal["probe"] = "probe"
 StepKind = Literal["instructions", RobotStepKind, "probe", "demographics", "done"]
+STEP_KINDS: tuple[StepKind, ...] = (
+    "instructions",
+    *ROBOT_STEP_KINDS[:1],
+    PROBE,
+    *ROBOT_STEP_KINDS[1:],
+    "demographics",
+    "done",
+)
+# What the participant's progress line calls each step (after "Robot X: " on a robot's
+# steps), and the steps drawn on a board beside the text (the page's wide layout). The
+# page gets both from the server (app/routes/pages.py).
+STEP_LABELS: dict[StepKind, str] = {
+    "instructions": "Instructions",
+    "calibration": "watch the demonstrations",
+    "probe": "where can it reach now?",
+    "estimate": "where can it reach?",
+    "collaboration": "clear the table",
+    "survey": "your opinion",
+    "demographics": "About you",
+    "done": "Finished",
+}
+BOARD_STEP_KINDS: frozenset[StepKind] = frozenset({*ROBOT_STEP_KINDS, PROBE})
 
 # The pairwise comparisons of the analysis, in the order of the paper's tables.
 CONDITION_PAIRS: tuple[tuple[Condition, Condition], ...] = tuple(combinations(CONDITIONS, 2))

@@ -12,7 +12,13 @@ from app.participant_deps import StudyConfigDep
 from app.participant_schemas import PREVIEW_ASSIGNMENT
 from app.services.debug_links import debug_token_condition, debug_token_expiry
 from app.templating import templates
-from app.vocabulary import LIKERT_ITEMS, LIKERT_STATEMENTS
+from app.vocabulary import (
+    BOARD_STEP_KINDS,
+    LIKERT_ITEMS,
+    LIKERT_STATEMENTS,
+    STEP_KINDS,
+    STEP_LABELS,
+)
 from planner.game import OBJECT_REWARD, ROUND_PENALTY
 
 router = APIRouter(include_in_schema=False)
@@ -68,11 +74,15 @@ def _entry(request: Request, settings: Settings) -> dict[str, Any]:
     }
 
 
-# What the page shows that the server owns: the Likert statements and the game's reward
-# rule (planner/game.py), written once there and handed to the page's scripts.
+# What the page shows that the server owns: the Likert statements, the game's reward rule
+# (planner/game.py) and the step kinds with their labels and layout, written once there
+# and handed to the page's scripts.
 PAGE_FACTS = {
     "likert": [[item, LIKERT_STATEMENTS[item]] for item in LIKERT_ITEMS],
     "game": {"object_reward": OBJECT_REWARD, "round_penalty": ROUND_PENALTY},
+    "steps": {
+        kind: {"label": STEP_LABELS[kind], "board": kind in BOARD_STEP_KINDS} for kind in STEP_KINDS
+    },
 }
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import httpx
 import pytest
 
-from app.vocabulary import LIKERT_STATEMENTS
+from app.vocabulary import LIKERT_STATEMENTS, STEP_LABELS
 from planner.game import OBJECT_REWARD, ROUND_PENALTY
 from tests.conftest import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS
 from tests.e2e.walk import COMPLETION_CODE, step_of, targets, wait_round, wait_step
@@ -135,6 +135,9 @@ def test_a_participant_takes_the_whole_study(live_server: LiveServer, page) -> N
         page.click("#game-next")
 
         wait_step(page, "survey")
+        # The progress line names the step as the server does (app/vocabulary.py).
+        progress = page.locator("#progress-text").inner_text()
+        assert progress.endswith(f"Robot {robot}: {STEP_LABELS['survey']}"), progress
         page.click("#survey-submit")
         assert page.locator("fieldset.missing").count() == 4
         # The statements, in order and word for word, are the server's (app/vocabulary.py).
