@@ -14,7 +14,7 @@ from enum import StrEnum
 from functools import lru_cache
 from ipaddress import IPv4Network, IPv6Network, ip_network
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -71,6 +71,10 @@ class Settings(BaseSettings):
     trusted_proxies: str = ""
     # The server holds demo views to its own clock (``off`` only for load benchmarks).
     view_clock: bool = True
+    # How the participant path's statements run: compiled once and run on the driver
+    # (``prepared``), or through SQLAlchemy's Connection.execute (``core``, only to measure
+    # the difference; see app.services.participant_store).
+    participant_statements: Literal["prepared", "core"] = "prepared"
     # Largest request body accepted, in bytes; a larger one is refused with 413 unread.
     max_body_bytes: int = Field(default=64 * 1024, ge=1024)
     # Extra origins allowed to frame the participant pages, space-separated (MTurk's

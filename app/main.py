@@ -30,6 +30,7 @@ from app.db import (
 from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.security import BodyLimit, SecurityHeadersMiddleware
 from app.services import hit_expiry, prolific_returns
+from app.services.participant_store import STATEMENTS_OPTION
 from app.services.platforms import Platforms
 
 logger = logging.getLogger("uvicorn.error")
@@ -131,7 +132,9 @@ def create_app(settings: Settings | None = None, platforms: Platforms | None = N
     app.state.sessionmaker = get_sessionmaker(settings.resolved_database_url)
     # The participant API works on Core connections of the same engine (no ORM session).
     app.state.engine = get_engine(settings.resolved_database_url)
-    app.state.participant_engine = app.state.engine.execution_options(**AUTOCOMMIT_READS)
+    app.state.participant_engine = app.state.engine.execution_options(
+        **AUTOCOMMIT_READS, **{STATEMENTS_OPTION: settings.participant_statements}
+    )
     app.state.platforms = platforms or Platforms.from_settings(settings)
     # Closing recruitment on this database expires the MTurk HIT (MTurk credentials only).
     hit_expiry.install(app.state.engine, app.state.platforms)

@@ -27,7 +27,8 @@ from app.config import Settings
 from app.ratelimit import RateLimiter
 from app.services.answers import touch
 from app.services.assignment import abandonment_sweep
-from app.services.participant_state import ParticipantState, by_token_hash
+from app.services.participant_state import ParticipantState
+from app.services.participant_store import ParticipantStore
 from app.services.stimuli import RobotView, get_view
 from app.services.study_config import StudyConfig, load_study_config
 from app.services.tokens import hash_token
@@ -105,7 +106,7 @@ def participant_request(request: Request) -> Iterator[ParticipantRequest]:
     db = engine.connect()
     call = None
     try:
-        participant = by_token_hash(db, hash_token(token))
+        participant = ParticipantStore(db).by_token_hash(hash_token(token))
         if participant is None:
             raise _unauthorized("Unknown session: please open the study from its link again.")
         robot = None

@@ -6,6 +6,10 @@
     ... --database postgresql --workers 4
     python benchmarks/load.py paced --adaptive 50 --adaptive-config FILE
 
+``CALIB_PARTICIPANT_STATEMENTS=core`` in the environment runs the server's participant
+statements through SQLAlchemy's ``Connection.execute`` instead of on the driver (see
+app/services/participant_store.py), to measure what app/prepared.py saves.
+
 ``--adaptive N`` runs N participants of the adaptive condition (a study config whose only
 condition is adaptive), N at a time unless ``--concurrency`` says otherwise, and reports
 the live planning: the latency percentiles of the planned demonstrations (from the

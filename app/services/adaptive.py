@@ -33,14 +33,14 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Connection, Table, bindparam, insert, select, update
+from sqlalchemy import Connection
 from sqlalchemy.exc import IntegrityError
 
 from app.config import Settings
 from app.db import connection_write_transaction
-from app.models import PlannedDemo, Probe
 from app.services import live_planner
 from app.services.participant_state import ParticipantState
+from app.services.participant_store import ParticipantStore
 from app.services.stimuli import RobotView
 from app.vocabulary import ADAPTIVE
 from planner import PlannerError
@@ -54,27 +54,6 @@ log = logging.getLogger("calib.adaptive")
 # A pending row older than the budget and this is taken over by the next reader.
 GRACE_S = 2.0
 POLL_S = 0.05
-
-_TABLE: Table = PlannedDemo.__table__  # type: ignore[assignment]
-
-_ROWS = (
-    select(PlannedDemo)
-    .where(
-        PlannedDemo.participant_id == bindparam("participant_id"),
-        PlannedDemo.robot == bindparam("robot"),
-    )
-    .order_by(PlannedDemo.demo_index)
-)
-_ROW = select(PlannedDemo).where(
-    PlannedDemo.participant_id == bindparam("participant_id"),
-    PlannedDemo.robot == bindparam("robot"),
-    PlannedDemo.demo_index == bindparam("demo_index"),
-)
-_PROBE_ROWS = (
-    select(Probe.probe, Probe.query_index, Probe.selected)
-    .where(Probe.participant_id == bindparam("participant_id"), Probe.robot == bindparam("robot"))
-    .order_by(Probe.probe, Probe.query_index)
-)
 
 
 # -- the live planner's config ---------------------------------------------------------------
@@ -302,23 +281,13 @@ def demos(db: Connection, participant: ParticipantState, robot: RobotView) -> li
     draw)."""
     if participant.condition != ADAPTIVE:
         return list(robot.stimuli.demos(participant.condition, participant.draw(robot.name)))
-    rows = {
-        r.demo_index: r
-        for r in db.execute(_ROWS, {"participant_id": participant.id, "robot": robot.name})
-    }
+    rows = ParticipantStore(db).planned_demos(participant.id, robot.name)
     return demos_shown(robot.stimuli.demos("belief"), rows)
 
 
 def probes_of(db: Connection, participant: ParticipantState, robot: str) -> dict[int, set[int]]:
     """Each stored probe's selected query points, by probe number."""
-    out: dict[int, set[int]] = {}
-    for probe, index, selected in db.execute(
-        _PROBE_ROWS, {"participant_id": participant.id, "robot": robot}
-    ):
-        chosen = out.setdefault(int(probe), set())
-        if selected:
-            chosen.add(int(index))
-    return out
+    return ParticipantStore(db).probes(participant.id, robot)
 
 
 # -- planning -----------------------------------------------------------------------------
@@ -431,18 +400,8 @@ def _finish(
         demo=result.get("demo") if ok else None,
         planned_at=datetime.now(UTC),
     )
-    statement = (
-        update(_TABLE)
-        .where(
-            _TABLE.c.participant_id == participant.id,
-            _TABLE.c.robot == robot,
-            _TABLE.c.demo_index == t,
-            _TABLE.c.status == "pending",
-        )
-        .values(values)
-    )
     with connection_write_transaction(db):
-        db.execute(statement)
+        ParticipantStore(db).resolve_planned(participant.id, robot, t, values)
     if not ok:
         log.warning(
             "adaptive demo %s of robot %s for participant %s fell back: %s",
@@ -544,9 +503,7 @@ async def plan_now(
 
 
 def _read(db: Connection, participant: ParticipantState, robot: str, t: int) -> Any:
-    return db.execute(
-        _ROW, {"participant_id": participant.id, "robot": robot, "demo_index": t}
-    ).first()
+    return ParticipantStore(db).planned_demo(participant.id, robot, t)
 
 
 async def ensure(
@@ -571,8 +528,8 @@ async def ensure(
                 if row is None:
                     try:
                         with connection_write_transaction(db):
-                            db.execute(
-                                insert(_TABLE), [pending_row(participant.id, robot.name, t, now)]
+                            ParticipantStore(db).insert(
+                                "planned_demo", pending_row(participant.id, robot.name, t, now)
                             )
                     except IntegrityError:
                         continue  # another request inserted it: read it again
@@ -584,11 +541,7 @@ async def ensure(
                     plan = True
                 elif now - row.created_at > stale_after:
                     with connection_write_transaction(db):
-                        db.execute(
-                            update(_TABLE)
-                            .where(_TABLE.c.id == row.id, _TABLE.c.status == "pending")
-                            .values(attempts=_TABLE.c.attempts + 1, created_at=now)
-                        )
+                        ParticipantStore(db).retake_planned(row.id, now)
                     plan = True
                 else:
                     plan = False

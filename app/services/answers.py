@@ -4,10 +4,10 @@ own rows, in the transaction that accepts it.
 Every function here takes the participant loaded by the request and claims its row under
 the write lock (SQLite ``BEGIN IMMEDIATE``; on PostgreSQL the claiming UPDATE holds the
 row), re-reading it if another request changed it since (see
-:func:`~app.services.participant_state.claim`), so two tabs answering at once are
-serialised and the step can only move forward. A refused
-answer (:class:`StepConflict`, :class:`AnswerConflict`, :class:`InvalidAnswer`) rolls
-the transaction back: nothing stored changes.
+:meth:`~app.services.participant_store.ParticipantStore.claim`), so two tabs answering
+at once are serialised and the step can only move forward. A refused answer
+(:class:`StepConflict`, :class:`AnswerConflict`, :class:`InvalidAnswer`) rolls the
+transaction back: nothing stored changes.
 """
 
 from __future__ import annotations
@@ -20,26 +20,13 @@ from contextlib import contextmanager
 from datetime import datetime, timedelta
 from typing import Any, Protocol
 
-from sqlalchemy import Connection, Table, bindparam, func, insert, select, update
+from sqlalchemy import Connection
 
 from app.db import connection_write_transaction
-from app.models import (
-    Base,
-    Demographics,
-    DemoView,
-    Estimate,
-    Event,
-    GameMove,
-    InstructionAttempt,
-    Participant,
-    PlannedDemo,
-    Probe,
-    Rating,
-)
-from app.prepared import Prepared
 from app.services.assignment import close_if_targets_met
 from app.services.flow import Step, index_of, step_at
-from app.services.participant_state import ParticipantState, claim, save
+from app.services.participant_state import ParticipantState
+from app.services.participant_store import ParticipantStore
 from app.services.stimuli import RobotView
 from app.services.study_config import StudyConfig
 from app.vocabulary import ADAPTIVE, LIKERT_ITEMS, PROBE, StepKind
@@ -95,30 +82,11 @@ def _describe(step: Step) -> str:
     return step.kind if step.robot is None else f"{step.kind} of robot {step.robot}"
 
 
-def _insert(db: Connection, model: type[Base], *rows: dict[str, Any]) -> None:
-    """Write rows at once, in the open transaction: the answers' rows are never read back
-    as objects, and the insert runs on the driver (see :mod:`app.prepared`)."""
-    _INSERTS[model].insert(db, rows)
-
-
-class _Inserts(dict[type[Base], Prepared]):
-    """One INSERT statement per table, built on first use (inline: the ids of the new rows
-    are not fetched)."""
-
-    def __missing__(self, model: type[Base]) -> Prepared:
-        table: Table = model.__table__  # type: ignore[assignment]
-        statement = self[model] = Prepared(insert(table).inline())
-        return statement
-
-
-_INSERTS = _Inserts()
-
-
-def _touch(db: Connection, participant: ParticipantState, now: datetime) -> None:
+def _touch(store: ParticipantStore, participant: ParticipantState, now: datetime) -> None:
     participant.last_seen_at = now
     if participant.status == "abandoned":
         participant.status = "active"
-        _insert(db, Event, dict(participant_id=participant.id, kind="resumed", created_at=now))
+        store.insert("event", dict(participant_id=participant.id, kind="resumed", created_at=now))
 
 
 def touch(db: Connection, participant: ParticipantState, now: datetime, every: timedelta) -> None:
@@ -128,29 +96,31 @@ def touch(db: Connection, participant: ParticipantState, now: datetime, every: t
         return
     if participant.status != "abandoned" and now - participant.last_seen_at < every:
         return
+    store = ParticipantStore(db)
     with connection_write_transaction(db):
-        claim(db, participant, now)
+        store.claim(participant, now)
         if participant.status != "completed":
-            _touch(db, participant, now)
-        save(db, participant)
+            _touch(store, participant, now)
+        store.save(participant)
 
 
 @contextmanager
 def _answering(
     db: Connection, participant: ParticipantState, now: datetime, answer: bool = True
-) -> Iterator[None]:
+) -> Iterator[ParticipantStore]:
     """The write transaction of an answer (``answer=False``: of something the page saw):
     the participant re-read under the lock, and its changed fields written at the end."""
+    store = ParticipantStore(db)
     with connection_write_transaction(db):
-        claim(db, participant, now)
+        store.claim(participant, now)
         if participant.status != "completed":
-            _touch(db, participant, now)
+            _touch(store, participant, now)
         if answer and participant.first_answer_at is None:
             # From now on the arrival's slot is held by the active cutoff, not the
             # reservation (see assignment.counted).
             participant.first_answer_at = now
-        yield
-        save(db, participant)
+        yield store
+        store.save(participant)
 
 
 def _position(
@@ -189,7 +159,7 @@ def revealed_demos(participant: ParticipantState, robot: str, n_demos: int) -> i
 
 
 def _advance(
-    db: Connection,
+    store: ParticipantStore,
     participant: ParticipantState,
     now: datetime,
     config: StudyConfig | None = None,
@@ -198,9 +168,8 @@ def _advance(
     participant.step_index += 1
     participant.step_started_at = now
     after = current_step(participant)
-    _insert(
-        db,
-        Event,
+    store.insert(
+        "event",
         dict(
             participant_id=participant.id,
             kind="step",
@@ -214,9 +183,9 @@ def _advance(
         participant.status = "completed"
         participant.completed_at = now
         participant.completion_code = completion_code(participant, config)
-        _insert(db, Event, dict(participant_id=participant.id, kind="completed", created_at=now))
-        save(db, participant)  # counted as completed by the check below
-        close_if_targets_met(db)
+        store.insert("event", dict(participant_id=participant.id, kind="completed", created_at=now))
+        store.save(participant)  # counted as completed by the check below
+        close_if_targets_met(store.db)
 
 
 def completion_code(participant: ParticipantState, config: StudyConfig) -> str:
@@ -251,20 +220,19 @@ def submit_instructions(
     if missing:
         raise InvalidAnswer(("body", "answers"), f"every question needs an answer: {missing}")
     wrong = config.wrong_answers(answers)
-    with _answering(db, participant, now):
+    with _answering(db, participant, now) as store:
         if _position(participant, "instructions") == "past":
             if wrong:
                 raise AnswerConflict("The comprehension check was already passed.")
             return True, []
-        attempts = _ATTEMPTS.scalar(db, {"participant_id": participant.id}) or 0
+        attempts = store.instruction_attempts(participant.id)
         if attempts >= MAX_INSTRUCTION_ATTEMPTS:
             raise TooManyAnswers(
                 f"The comprehension check was tried {attempts} times, the most this study "
                 "accepts. Please return the task."
             )
-        _insert(
-            db,
-            InstructionAttempt,
+        store.insert(
+            "instruction_attempt",
             dict(
                 participant_id=participant.id,
                 answers=dict(answers),
@@ -274,13 +242,13 @@ def submit_instructions(
             ),
         )
         if not wrong:
-            _advance(db, participant, now)
+            _advance(store, participant, now)
         elif attempts + 1 >= MAX_INSTRUCTION_ATTEMPTS:
             # Screened out: the study ends here for them, and their condition slot goes to
             # the next arrival (assignment.counted), whatever they do next.
-            _SCREENED_OUT.execute(db, {"participant_id": participant.id})
-            _insert(
-                db, Event, dict(participant_id=participant.id, kind="screened_out", created_at=now)
+            store.free_slot(participant.id, SCREENED_OUT)
+            store.insert(
+                "event", dict(participant_id=participant.id, kind="screened_out", created_at=now)
             )
     return not wrong, wrong
 
@@ -291,16 +259,6 @@ MAX_INSTRUCTION_ATTEMPTS = 20
 # What ``participant.slot_freed`` says of a participant screened out by that cap.
 SCREENED_OUT = "SCREENED-OUT"
 MAX_VIEWS_PER_ROBOT = 60
-_SCREENED_OUT = Prepared(
-    update(Participant)
-    .where(Participant.id == bindparam("participant_id"), Participant.slot_freed.is_(None))
-    .values(slot_freed=SCREENED_OUT)
-)
-_ATTEMPTS = Prepared(
-    select(func.count())
-    .select_from(InstructionAttempt)
-    .where(InstructionAttempt.participant_id == bindparam("participant_id"))
-)
 
 
 # -- calibration ------------------------------------------------------------------------
@@ -332,9 +290,9 @@ def record_view(
         )
     complete = demos[demo_index].counts_as_viewed(duration_ms)
     split = participant.probe_steps > 0
-    with _answering(db, participant, now):
+    with _answering(db, participant, now) as store:
         position = _position(participant, "calibration", robot.name, demo_index if split else None)
-        reports = _VIEWS.all(db, {"participant_id": participant.id, "robot": robot.name})
+        reports = store.views(participant.id, robot.name)
         if len(reports) >= MAX_VIEWS_PER_ROBOT:
             raise TooManyAnswers(
                 f"Robot {robot.name}'s demonstrations were reported {len(reports)} times, "
@@ -351,9 +309,8 @@ def record_view(
             early_s = least_s - (now - started).total_seconds()
             if early_s > 0:
                 raise TooSoon(current_step(participant), max(1, math.ceil(1000 * early_s)))
-        _insert(
-            db,
-            DemoView,
+        store.insert(
+            "demo_view",
             dict(
                 participant_id=participant.id,
                 robot=robot.name,
@@ -365,35 +322,11 @@ def record_view(
         )
         all_viewed = viewed | {demo_index} >= step_demos
         if position == "current" and complete and all_viewed:
-            _advance(db, participant, now)
-
-
-# The statements of every request are built once and run on the driver.
-_VIEWED = Prepared(
-    select(DemoView.demo_index).where(
-        DemoView.participant_id == bindparam("participant_id"),
-        DemoView.robot == bindparam("robot"),
-        DemoView.complete.is_(True),
-    )
-)
-_VIEWS = Prepared(
-    select(DemoView.demo_index, DemoView.complete).where(
-        DemoView.participant_id == bindparam("participant_id"),
-        DemoView.robot == bindparam("robot"),
-    )
-)
-_MOVES = Prepared(
-    select(GameMove.human_object, GameMove.robot_object)
-    .where(
-        GameMove.participant_id == bindparam("participant_id"), GameMove.robot == bindparam("robot")
-    )
-    .order_by(GameMove.round)
-)
+            _advance(store, participant, now)
 
 
 def viewed_demos(db: Connection, participant: ParticipantState, robot: str) -> list[int]:
-    rows = _VIEWED.all(db, {"participant_id": participant.id, "robot": robot})
-    return sorted({index for (index,) in rows})
+    return sorted(ParticipantStore(db).viewed(participant.id, robot))
 
 
 # -- estimate ---------------------------------------------------------------------------
@@ -407,26 +340,17 @@ def submit_estimate(
     now: datetime,
 ) -> None:
     chosen = _check_selection(robot, selected)
-    with _answering(db, participant, now):
+    with _answering(db, participant, now) as store:
         if _position(participant, "estimate", robot.name) == "past":
-            stored = set(
-                db.scalars(
-                    select(Estimate.query_index).where(
-                        Estimate.participant_id == participant.id,
-                        Estimate.robot == robot.name,
-                        Estimate.selected.is_(True),
-                    )
-                )
-            )
+            stored = store.selected_estimates(participant.id, robot.name)
             if stored != chosen:
                 raise AnswerConflict(
                     f"The estimate for robot {robot.name} was already submitted "
                     "and cannot be changed."
                 )
             return
-        _insert(
-            db,
-            Estimate,
+        store.insert(
+            "estimate",
             *(
                 dict(
                     participant_id=participant.id,
@@ -438,16 +362,10 @@ def submit_estimate(
                 for query in robot.queries
             ),
         )
-        _advance(db, participant, now)
+        _advance(store, participant, now)
 
 
 # -- probes -------------------------------------------------------------------------------
-
-_LATEST_PROBE = (
-    select(Probe.probe, Probe.query_index, Probe.selected)
-    .where(Probe.participant_id == bindparam("participant_id"), Probe.robot == bindparam("robot"))
-    .order_by(Probe.probe.desc())
-)
 
 
 def _check_selection(robot: RobotView, selected: Sequence[int]) -> set[int]:
@@ -474,16 +392,15 @@ def submit_probe(
     repeat of the robot's last probe, unchanged, returns ``(its t, False)``; changed, it
     is a 409."""
     chosen = _check_selection(robot, selected)
-    with _answering(db, participant, now):
+    with _answering(db, participant, now) as store:
         step = current_step(participant)
         if participant.probe_steps == 0:
             raise StepConflict("This participant's steps have no probes.", step)
         _position(participant, PROBE, robot.name, 1)
         if step.kind == PROBE and step.robot == robot.name:
             assert step.demo is not None
-            _insert(
-                db,
-                Probe,
+            store.insert(
+                "probe",
                 *(
                     dict(
                         participant_id=participant.id,
@@ -499,19 +416,17 @@ def submit_probe(
             if participant.condition == ADAPTIVE:
                 from app.services.adaptive import pending_row
 
-                _insert(db, PlannedDemo, pending_row(participant.id, robot.name, step.demo, now))
-            _advance(db, participant, now)
+                store.insert(
+                    "planned_demo", pending_row(participant.id, robot.name, step.demo, now)
+                )
+            _advance(store, participant, now)
             return step.demo, True
-        rows = db.execute(
-            _LATEST_PROBE, {"participant_id": participant.id, "robot": robot.name}
-        ).all()
-        latest = rows[0].probe if rows else 0
-        stored = {r.query_index for r in rows if r.probe == latest and r.selected}
-        if not rows or stored != chosen:
+        last = store.latest_probe(participant.id, robot.name)
+        if last is None or last[1] != chosen:
             raise AnswerConflict(
                 f"The probe for robot {robot.name} was already submitted and cannot be changed."
             )
-        return int(latest), False
+        return last[0], False
 
 
 # -- collaboration game -----------------------------------------------------------------
@@ -526,8 +441,7 @@ def game_state(db: Connection, participant: ParticipantState, robot: RobotView) 
     """The game as its stored rounds left it: each round's two picks as recorded (the
     robot's were drawn from the participant's seed when the round was played, so they
     need not be drawn again)."""
-    moves = _MOVES.all(db, {"participant_id": participant.id, "robot": robot.name})
-    return from_moves(robot.game_objects, [(human, pick) for human, pick in moves])
+    return from_moves(robot.game_objects, ParticipantStore(db).moves(participant.id, robot.name))
 
 
 def _move_answer(state: GameState) -> dict[str, Any]:
@@ -549,9 +463,9 @@ def play_move(
     object_id: str,
     now: datetime,
 ) -> dict[str, Any]:
-    with _answering(db, participant, now):
+    with _answering(db, participant, now) as store:
         position = _position(participant, "collaboration", robot.name)
-        state = game_state(db, participant, robot)
+        state = game_state(store.db, participant, robot)
         if state.moves and state.moves[-1].human == object_id:
             return _move_answer(state)  # a replay of the last accepted round
         if position == "past":
@@ -560,9 +474,8 @@ def play_move(
             state, pick = play_round(state, object_id, game_seed(participant, robot.name))
         except GameError as exc:
             raise AnswerConflict(f"Object {object_id!r} is not on the table.") from exc
-        _insert(
-            db,
-            GameMove,
+        store.insert(
+            "game_move",
             dict(
                 participant_id=participant.id,
                 robot=robot.name,
@@ -573,9 +486,8 @@ def play_move(
             ),
         )
         if state.done:
-            _insert(
-                db,
-                Event,
+            store.insert(
+                "event",
                 dict(
                     participant_id=participant.id,
                     kind="game_over",
@@ -584,7 +496,7 @@ def play_move(
                     created_at=now,
                 ),
             )
-            _advance(db, participant, now)
+            _advance(store, participant, now)
         return _move_answer(state)
 
 
@@ -598,25 +510,17 @@ def submit_survey(
     ratings: Mapping[str, int],
     now: datetime,
 ) -> None:
-    with _answering(db, participant, now):
+    with _answering(db, participant, now) as store:
         if _position(participant, "survey", robot.name) == "past":
-            stored = {
-                item: value
-                for item, value in db.execute(
-                    select(Rating.item, Rating.value).where(
-                        Rating.participant_id == participant.id, Rating.robot == robot.name
-                    )
-                )
-            }
+            stored = store.ratings(participant.id, robot.name)
             if stored != dict(ratings):
                 raise AnswerConflict(
                     f"The ratings for robot {robot.name} were already submitted "
                     "and cannot be changed."
                 )
             return
-        _insert(
-            db,
-            Rating,
+        store.insert(
+            "rating",
             *(
                 dict(
                     participant_id=participant.id,
@@ -628,7 +532,7 @@ def submit_survey(
                 for item in LIKERT_ITEMS
             ),
         )
-        _advance(db, participant, now)
+        _advance(store, participant, now)
 
 
 # -- demographics and completion --------------------------------------------------------
@@ -643,23 +547,13 @@ def submit_demographics(
     feedback: str | None,
     now: datetime,
 ) -> None:
-    with _answering(db, participant, now):
+    with _answering(db, participant, now) as store:
         if _position(participant, "demographics") == "past":
-            stored = db.execute(
-                select(Demographics.age, Demographics.gender, Demographics.feedback).where(
-                    Demographics.participant_id == participant.id
-                )
-            ).first()
-            if stored is None or (stored.age, stored.gender, stored.feedback) != (
-                age,
-                gender,
-                feedback,
-            ):
+            if store.demographics(participant.id) != (age, gender, feedback):
                 raise AnswerConflict("The demographics were already submitted.")
             return
-        _insert(
-            db,
-            Demographics,
+        store.insert(
+            "demographics",
             dict(
                 participant_id=participant.id,
                 age=age,
@@ -668,7 +562,7 @@ def submit_demographics(
                 created_at=now,
             ),
         )
-        _advance(db, participant, now, config)
+        _advance(store, participant, now, config)
 
 
 def screened_out(db: Connection, participant: ParticipantState) -> bool:
@@ -677,8 +571,7 @@ def screened_out(db: Connection, participant: ParticipantState) -> bool:
     a passed attempt would have moved them on). The study ends there for them."""
     if participant.step_index != 0:
         return False
-    attempts = _ATTEMPTS.scalar(db, {"participant_id": participant.id}) or 0
-    return attempts >= MAX_INSTRUCTION_ATTEMPTS
+    return ParticipantStore(db).instruction_attempts(participant.id) >= MAX_INSTRUCTION_ATTEMPTS
 
 
 def screen_out(participant: ParticipantState, config: StudyConfig) -> dict[str, Any]:
@@ -721,18 +614,12 @@ def record_client_event(
     """Store an event the page observed (the tab hidden during a demo, say), tagged with
     the step it happened in. At most :data:`MAX_CLIENT_EVENTS` per participant are kept;
     returns whether this one was."""
-    with _answering(db, participant, now, answer=False):
+    with _answering(db, participant, now, answer=False) as store:
         step = current_step(participant)
-        stored = db.scalar(
-            select(func.count())
-            .select_from(Event)
-            .where(Event.participant_id == participant.id, Event.kind.in_(CLIENT_EVENT_KINDS))
-        )
-        if (stored or 0) >= MAX_CLIENT_EVENTS:
+        if store.count_events(participant.id, CLIENT_EVENT_KINDS) >= MAX_CLIENT_EVENTS:
             return False
-        _insert(
-            db,
-            Event,
+        store.insert(
+            "event",
             dict(
                 participant_id=participant.id,
                 kind=kind,

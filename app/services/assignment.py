@@ -26,7 +26,6 @@ from sqlalchemy import (
     ColumnElement,
     Connection,
     and_,
-    bindparam,
     func,
     insert,
     or_,
@@ -37,11 +36,11 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.db import connection_write_transaction, database_key
-from app.models import Deletion, Event, Participant, Study, utcnow
-from app.prepared import Prepared
+from app.models import Event, Participant, Study, utcnow
 from app.services.debug_links import debug_token_expiry
 from app.services.hit_expiry import note_recruitment_closed
-from app.services.participant_state import COLUMNS, ParticipantState
+from app.services.participant_state import ParticipantState
+from app.services.participant_store import ParticipantStore
 from app.services.prolific_returns import note_arrival
 from app.services.quality import min_minutes
 from app.services.stimuli import get_view
@@ -340,24 +339,6 @@ def worker_key(worker_id: str) -> str:
     return worker_id.casefold()
 
 
-# A returning worker's run: the participant API's columns, and what a resume checks.
-_FIND = Prepared(
-    select(
-        *(Participant.__table__.c[name] for name in COLUMNS),
-        Participant.assignment_id,
-        Participant.token_hash,
-    ).where(
-        Participant.mode == bindparam("mode"), Participant.worker_key == bindparam("worker_key")
-    )
-)
-_STUDY_FOR_ARRIVAL = (
-    select(Study.stimulus_set_id, Study.recruitment_open, Study.target_per_condition, Study.config)
-    .where(Study.id == STUDY_ID)
-    .with_for_update()
-)
-_INSERT_PARTICIPANT = insert(Participant).returning(Participant.id)
-
-
 @dataclass
 class Found:
     """A worker's existing run: its participant, and the two fields a resume checks."""
@@ -370,17 +351,12 @@ class Found:
 def was_deleted(db: Connection, mode: str, worker_id: str, secret_key: str) -> bool:
     """Whether a run of this worker in this mode was deleted at their request
     (app/services/deletion.py): the audit keeps a keyed hash of the worker ID."""
-    hashed = deleted_worker_hash(secret_key, worker_id)
-    query = select(Deletion.id).where(Deletion.mode == mode, Deletion.worker_hash == hashed)
-    return db.execute(query.limit(1)).first() is not None
+    return ParticipantStore(db).was_deleted(mode, deleted_worker_hash(secret_key, worker_id))
 
 
 def find_participant(db: Connection, mode: str, worker_id: str) -> Found | None:
-    row = _FIND.first(db, {"mode": mode, "worker_key": worker_key(worker_id)})
-    if row is None:
-        return None
-    *columns, assignment_id, token_hash = row
-    return Found(ParticipantState.from_row(tuple(columns)), assignment_id, token_hash)
+    found = ParticipantStore(db).by_worker(mode, worker_key(worker_id))
+    return None if found is None else Found(*found)
 
 
 def _resume(db: Connection, existing: Found, arrival: Arrival, secret_key: str) -> ParticipantState:
@@ -390,21 +366,12 @@ def _resume(db: Connection, existing: Found, arrival: Arrival, secret_key: str) 
     token_hash = hash_token(derive_token(secret_key, participant.public_id))
     if existing.token_hash != token_hash:
         # The secret key was changed: the participant's token follows it.
+        store = ParticipantStore(db)
         with connection_write_transaction(db):
-            db.execute(
-                update(Participant)
-                .where(Participant.id == participant.id)
-                .values(token_hash=token_hash)
-            )
-            db.execute(
-                insert(Event),
-                [
-                    {
-                        "participant_id": participant.id,
-                        "kind": "token_renewed",
-                        "created_at": utcnow(),
-                    }
-                ],
+            store.renew_token(participant.id, token_hash)
+            store.insert(
+                "event",
+                {"participant_id": participant.id, "kind": "token_renewed", "created_at": utcnow()},
             )
     return participant
 
@@ -474,7 +441,7 @@ def _insert(
     """Whether the new participant was inserted (False: another request created this
     worker's run). ``traversal_draws``: how many of each robot's pool draws are given
     (the first so many; None: all)."""
-    study = db.execute(_STUDY_FOR_ARRIVAL).first()
+    study = ParticipantStore(db).study_for_arrival()
     if study is None or study.stimulus_set_id is None:
         raise StudyNotReady("the study has no stimuli yet")
     if abandonment_sweep.due(db):
@@ -517,8 +484,8 @@ def _insert(
             reservation,
         )
     public_id = str(uuid.uuid4())
-    participant_id = db.execute(
-        _INSERT_PARTICIPANT,
+    store = ParticipantStore(db)
+    participant_id = store.create(
         dict(
             public_id=public_id,
             token_hash=hash_token(derive_token(secret_key, public_id)),
@@ -545,21 +512,19 @@ def _insert(
             last_seen_at=now,
             step_started_at=now,
         ),
-    ).scalar_one()
-    db.execute(
-        insert(Event),
-        [
-            dict(
-                participant_id=participant_id,
-                kind="consent",
-                data={
-                    "condition": condition,
-                    "robot_order": robots,
-                    "counts": counts,
-                    **({} if draws is None else {"draws": draws}),
-                },
-                created_at=now,
-            )
-        ],
+    )
+    store.insert(
+        "event",
+        dict(
+            participant_id=participant_id,
+            kind="consent",
+            data={
+                "condition": condition,
+                "robot_order": robots,
+                "counts": counts,
+                **({} if draws is None else {"draws": draws}),
+            },
+            created_at=now,
+        ),
     )
     return True

@@ -12,7 +12,8 @@ from sqlalchemy import Connection, bindparam, insert, select, update
 from app.db import connection_write_transaction, get_engine
 from app.models import DemoView, Event, Participant
 from app.prepared import Prepared
-from app.services.participant_state import COLUMNS, by_token_hash, claim, save
+from app.services.participant_state import COLUMNS
+from app.services.participant_store import ParticipantStore
 from tests.app.admin_factory import add_participant
 
 _EVENTS = Prepared(
@@ -104,7 +105,7 @@ def test_the_participant_as_the_api_reads_it_is_the_stored_row(world: dict[str, 
     participant = add_participant(world["session"], world["set"], status="active")
     world["session"].commit()
     with _connect(world) as db:
-        state = by_token_hash(db, participant.token_hash)
+        state = ParticipantStore(db).by_token_hash(participant.token_hash)
         assert state is not None
         stored = db.execute(
             select(*(Participant.__table__.c[name] for name in COLUMNS)).where(
@@ -113,15 +114,15 @@ def test_the_participant_as_the_api_reads_it_is_the_stored_row(world: dict[str, 
         ).one()
         assert tuple(getattr(state, name) for name in COLUMNS) == tuple(stored)
         assert isinstance(state.robot_order, list) and state.last_seen_at.tzinfo is not None
-        assert by_token_hash(db, "0" * 64) is None
+        assert ParticipantStore(db).by_token_hash("0" * 64) is None
 
         # The claim matches the row as read (its WHERE compares the stored moments), and
         # a save writes back exactly the changed fields.
         now = state.last_seen_at + timedelta(seconds=5)
         with connection_write_transaction(db):
-            claim(db, state, now)
+            ParticipantStore(db).claim(state, now)
             state.step_index += 1
-            save(db, state)
+            ParticipantStore(db).save(state)
         row = db.execute(
             select(Participant.last_seen_at, Participant.step_index).where(
                 Participant.id == participant.id
@@ -135,7 +136,7 @@ def test_the_participant_as_the_api_reads_it_is_the_stored_row(world: dict[str, 
         )
         db.commit()
         with connection_write_transaction(db):
-            claim(db, state, now + timedelta(seconds=1))
+            ParticipantStore(db).claim(state, now + timedelta(seconds=1))
         assert state.status == "abandoned" and state.last_seen_at == now
 
 
@@ -167,7 +168,7 @@ def test_a_read_on_the_driver_leaves_no_transaction_the_connection_does_not_know
     world["session"].commit()
     engine = get_engine(world["settings"].resolved_database_url)
     with engine.execution_options(sqlite_begin="NONE").connect() as db:
-        assert by_token_hash(db, participant.token_hash) is not None
+        assert ParticipantStore(db).by_token_hash(participant.token_hash) is not None
         assert db.in_transaction() == _driver_in_transaction(db)
         if db.in_transaction():
             db.commit()
