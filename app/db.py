@@ -8,9 +8,10 @@ before) is tightened.
 
 from __future__ import annotations
 
+import logging
 import os
 import stat
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from functools import lru_cache
 from pathlib import Path
@@ -19,7 +20,7 @@ from weakref import WeakKeyDictionary
 
 from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.engine import make_url
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session, SessionTransaction, sessionmaker
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 # SQLite has one writer at a time. Within a process, writers queue on this lock instead
@@ -200,18 +201,78 @@ def _committed(session: Session) -> Iterator[None]:
 @contextmanager
 def connection_write_transaction(conn: Connection) -> Iterator[Connection]:
     """:func:`write_transaction` for a Core connection (the participant API's requests):
-    the same lock up front, without the ORM session's unit of work around it."""
+    the same lock up front, without the ORM session's unit of work around it. What the
+    block hands to :func:`after_commit` runs once it has committed."""
     if conn.in_transaction():
         conn.commit()
-    if conn.dialect.name != "sqlite":
-        with conn.begin():
-            yield conn
+    jobs: list[AfterCommit] = []
+    conn.info[_AFTER_COMMIT] = jobs
+    try:
+        if conn.dialect.name != "sqlite":
+            with conn.begin():
+                yield conn
+        else:
+            with _SQLITE_WRITE_LOCK:
+                conn.info[_BEGIN_MODE] = "IMMEDIATE"
+                try:
+                    transaction = conn.begin()
+                finally:
+                    conn.info.pop(_BEGIN_MODE, None)
+                with transaction:
+                    yield conn
+    finally:
+        # (The connection's info outlives this checkout: nothing is left in it.)
+        conn.info.pop(_AFTER_COMMIT, None)
+    _run(jobs)
+
+
+# -- work after the commit -------------------------------------------------------------------
+# What a transaction decides may call for work outside the database (closing recruitment
+# expires the MTurk HITs): the work is noted in the transaction and handed on once it has
+# committed, never when it rolls back, as a worker's job is enqueued only after the commit
+# of the request that asks for it. A job here is quick (it hands the work to the app's
+# background worker, app.runtime.Background), and runs in the thread that committed.
+
+_AFTER_COMMIT = "calib_after_commit"
+AfterCommit = Callable[[], None]
+
+
+def after_commit(db: Session | Connection, job: AfterCommit) -> None:
+    """Run ``job`` once ``db``'s open transaction has committed; never if it rolls back.
+    A Session's transaction is any (the ORM's own or :func:`write_transaction`'s); a Core
+    connection's is :func:`connection_write_transaction`'s."""
+    if isinstance(db, Session):
+        if not db.in_transaction():
+            db.connection()  # begun now, so that its rollback drops the job too
+        jobs = db.info.get(_AFTER_COMMIT)
+        if jobs is None:
+            jobs = db.info[_AFTER_COMMIT] = []
+            event.listen(db, "after_commit", _session_committed)
+            event.listen(db, "after_transaction_end", _session_transaction_ended)
+        jobs.append(job)
         return
-    with _SQLITE_WRITE_LOCK:
-        conn.info[_BEGIN_MODE] = "IMMEDIATE"
+    jobs = db.info.get(_AFTER_COMMIT)
+    if jobs is None:
+        raise RuntimeError("after_commit on a connection outside connection_write_transaction")
+    jobs.append(job)
+
+
+def _session_committed(session: Session) -> None:
+    if session.in_nested_transaction():  # a savepoint's: the transaction goes on
+        return
+    jobs = session.info[_AFTER_COMMIT]
+    ready, jobs[:] = list(jobs), []
+    _run(ready)
+
+
+def _session_transaction_ended(session: Session, transaction: SessionTransaction) -> None:
+    if transaction.parent is None:  # the outermost ended without a commit: rolled back
+        session.info[_AFTER_COMMIT].clear()
+
+
+def _run(jobs: list[AfterCommit]) -> None:
+    for job in jobs:
         try:
-            transaction = conn.begin()
-        finally:
-            conn.info.pop(_BEGIN_MODE, None)
-        with transaction:
-            yield conn
+            job()
+        except Exception:  # the commit is done: a job's failure is the job's, logged
+            logging.getLogger("calib.db").exception("work after a commit failed")

@@ -17,6 +17,7 @@ import sqlalchemy.exc
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.orm import sessionmaker
 
 from app import __version__
 from app.config import PROJECT_ROOT, Settings, get_settings
@@ -24,12 +25,12 @@ from app.db import (
     AUTOCOMMIT_READS,
     PRIVATE_DIR_MODE,
     get_engine,
-    get_sessionmaker,
     make_private,
 )
 from app.routes import admin_api, admin_pages, health, pages, participant_api
+from app.runtime import RUNTIME_KEY, Runtime
 from app.security import BodyLimit, SecurityHeadersMiddleware
-from app.services import hit_expiry, prolific_returns
+from app.services import adaptive
 from app.services.platforms import Platforms
 
 logger = logging.getLogger("uvicorn.error")
@@ -42,22 +43,22 @@ def _start_live_planning(app: FastAPI) -> list[Any]:
     from sqlalchemy import select
 
     from app.models import Study
-    from app.services import adaptive
     from app.services.stimuli import get_bundle, get_view
     from app.services.study_config import load_study_config
     from app.vocabulary import ADAPTIVE, STUDY_ID
 
-    settings: Settings = app.state.settings
+    runtime: Runtime = app.state.runtime
+    settings = runtime.settings
     if ADAPTIVE not in load_study_config(settings.study_config).conditions:
         return []
     try:
-        with app.state.engine.connect() as db:
+        with runtime.engine.connect() as db:
             set_id = db.scalar(select(Study.stimulus_set_id).where(Study.id == STUDY_ID))
             if set_id is None:
                 return []
             bundle = get_bundle(db, set_id)
             robots = list(get_view(db, set_id).robots.values())
-        return adaptive.start(settings, robots, bundle)
+        return adaptive.start(runtime.planning, settings, robots, bundle)
     except Exception:  # noqa: BLE001 - the pool starts on first use instead
         logging.getLogger("calib.adaptive").exception("the live planners did not start")
         return []
@@ -95,8 +96,7 @@ def _told_to_stop(stopping: asyncio.Event) -> Iterator[None]:
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
-    from app.services import adaptive
-
+    runtime: Runtime = app.state.runtime
     stopping = asyncio.Event()
     with _told_to_stop(stopping):
         app.state.warm_solvers = await adaptive.wait_warm(_start_live_planning(app), stopping)
@@ -106,7 +106,8 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     gc.collect()
     gc.freeze()
     yield
-    adaptive.stop()
+    adaptive.stop(runtime.planning)
+    runtime.background.close()
 
 
 def create_app(settings: Settings | None = None, platforms: Platforms | None = None) -> FastAPI:
@@ -128,15 +129,23 @@ def create_app(settings: Settings | None = None, platforms: Platforms | None = N
     # The var folder holds the secrets, the SQLite database and its backups: the server's
     # user's alone (0700), even where it was created with the umask's mode.
     make_private(settings.var_dir, PRIVATE_DIR_MODE)
-    app.state.sessionmaker = get_sessionmaker(settings.resolved_database_url)
+    engine = get_engine(settings.resolved_database_url)
+    platforms = platforms or Platforms.from_settings(settings)
+    # What this app owns (app.runtime): its solver pool, its background worker, and what
+    # they keep; started and stopped by the lifespan. Its sessions and the participant
+    # API's connections carry it, for the services that are given only those (closing
+    # recruitment expires the MTurk HIT, a live arrival checks Prolific's returns).
+    runtime = Runtime(settings, engine, platforms, adaptive.Planning())
+    app.state.runtime = runtime
+    app.state.engine = engine
+    app.state.platforms = platforms
+    app.state.sessionmaker = sessionmaker(
+        bind=engine, expire_on_commit=False, info={RUNTIME_KEY: runtime}
+    )
     # The participant API works on Core connections of the same engine (no ORM session).
-    app.state.engine = get_engine(settings.resolved_database_url)
-    app.state.participant_engine = app.state.engine.execution_options(**AUTOCOMMIT_READS)
-    app.state.platforms = platforms or Platforms.from_settings(settings)
-    # Closing recruitment on this database expires the MTurk HIT (MTurk credentials only).
-    hit_expiry.install(app.state.engine, app.state.platforms)
-    # Live arrivals check Prolific's returned submissions (Prolific credentials only).
-    prolific_returns.install(app.state.engine, app.state.platforms)
+    app.state.participant_engine = engine.execution_options(
+        **AUTOCOMMIT_READS, **{RUNTIME_KEY: runtime}
+    )
     # The largest real body (an estimate, a page event, the demographics' feedback) is a
     # few KiB; anything far beyond is refused with 413 before it is read into memory.
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)

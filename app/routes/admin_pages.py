@@ -21,6 +21,7 @@ from app.deps import (
     SessionDep,
     SettingsDep,
 )
+from app.runtime import RuntimeDep
 from app.services import analysis as analysis_service
 from app.services import (
     auth,
@@ -113,13 +114,15 @@ def login(
     request: Request,
     settings: SettingsDep,
     session: SessionDep,
+    runtime: RuntimeDep,
     password: Annotated[str, Form()] = "",
     csrf: Annotated[str, Form()] = "",
     next: Annotated[str, Form()] = "/admin",
 ) -> Response:
     target = _safe_next(next)
     client = request.client.host if request.client else "unknown"
-    wait = auth.LOGIN_THROTTLE.retry_after(client)
+    throttle = runtime.login_throttle
+    wait = throttle.retry_after(client)
     if wait is not None:
         response = _login_page(
             request, target, f"Too many wrong passwords; try again in {wait:.0f} s.", 429
@@ -129,9 +132,9 @@ def login(
     if not auth.same_secret(csrf, request.cookies.get(auth.LOGIN_CSRF_COOKIE, "")):
         return _login_page(request, target, "The form expired; please try again.", 403)
     if not auth.same_secret(password, settings.admin_password):
-        auth.LOGIN_THROTTLE.failed(client)
+        throttle.failed(client)
         return _login_page(request, target, "Wrong password.", 401)
-    auth.LOGIN_THROTTLE.succeeded(client)
+    throttle.succeeded(client)
     _session, cookie = auth.start_session(session, settings.secret_key, client)
     response = RedirectResponse(target, status_code=303)
     response.set_cookie(

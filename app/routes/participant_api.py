@@ -221,7 +221,9 @@ async def get_demonstrations(robot: str, request: Request) -> Response:
     participant = call.participant
     answers.require_unlocked(participant, robot)
     if participant.probe_steps:
-        demos_json = json.dumps(await _probed_demos(call), separators=(",", ":")).encode()
+        demos_json = json.dumps(
+            await _probed_demos(call, _planning(request)), separators=(",", ":")
+        ).encode()
     else:
         demos_json = call.robot.public_demos_json(participant.condition, participant.draw(robot))
     viewed = answers.viewed_demos(call.db, participant, robot)
@@ -239,7 +241,14 @@ async def get_demonstrations(robot: str, request: Request) -> Response:
     return Response(body, media_type="application/json")
 
 
-async def _probed_demos(call: ParticipantRequest) -> list[dict[str, Any]]:
+def _planning(request: Request) -> adaptive.Planning:
+    planning: adaptive.Planning = request.app.state.runtime.planning
+    return planning
+
+
+async def _probed_demos(
+    call: ParticipantRequest, planning: adaptive.Planning
+) -> list[dict[str, Any]]:
     """With probes, the demonstrations reached so far; for the adaptive condition each
     one resolved first (planned, or fallen back: never missing)."""
     participant, robot = call.participant, call.robot
@@ -248,7 +257,9 @@ async def _probed_demos(call: ParticipantRequest) -> list[dict[str, Any]]:
         return robot.public_demos(participant.condition, participant.draw(robot.name))[:n]
     bundle = get_bundle(call.db, participant.stimulus_set_id)
     call.release()  # no connection held while a plan is awaited
-    await adaptive.ensure(call.engine.connect, participant, robot, n, call.settings, bundle)
+    await adaptive.ensure(
+        planning, call.engine.connect, participant, robot, n, call.settings, bundle
+    )
     return [d.public(i) for i, d in enumerate(adaptive.demos(call.db, participant, robot)[:n])]
 
 
@@ -277,13 +288,15 @@ async def post_probe(robot: str, body: EstimateAnswer, request: Request) -> dict
     next demonstration is planned before the answer returns (or falls back)."""
     call = current(request)
     participant = call.participant
-    t, new = await adaptive.off_loop(
+    planning = _planning(request)
+    t, new = await planning.off_loop(
         answers.submit_probe, call.db, participant, call.robot, body.selected, _now()
     )
     if participant.condition == ADAPTIVE:
         bundle = get_bundle(call.db, participant.stimulus_set_id)
         call.release()  # no connection held while a plan is awaited
         await adaptive.ensure(
+            planning,
             call.engine.connect,
             participant,
             call.robot,

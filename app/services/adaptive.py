@@ -91,17 +91,11 @@ class LiveConfig:
     problem: str | None = None
 
 
-_configs: dict[tuple[str, str, str], LiveConfig] = {}
-
-
 def live_config(settings: Settings, robot: RobotView, bundle: Bundle) -> LiveConfig:
     """The planner config of ``robot``: ``CALIB_ADAPTIVE_CONFIG`` if set, else the bundle's
-    own hyperparameters (its config as generated)."""
+    own hyperparameters (its config as generated). Read each time: :meth:`Planning.config`
+    keeps it for the app."""
     source = str(settings.adaptive_config or "")
-    key = (robot.name, source, bundle.content_hash)
-    found = _configs.get(key)
-    if found is not None:
-        return found
     try:
         base: Config = (
             load_config(settings.adaptive_config) if source else from_dict(bundle.hyperparameters)
@@ -113,7 +107,6 @@ def live_config(settings: Settings, robot: RobotView, bundle: Bundle) -> LiveCon
             found = LiveConfig(robot.name, cfg.to_dict(), cfg.hash())
     except (PlannerError, OSError, ValueError) as exc:
         found = LiveConfig(robot.name, None, "", f"the planner config cannot be used: {exc}")
-    _configs[key] = found
     return found
 
 
@@ -192,7 +185,42 @@ class _Pool:
                     process.join(1.0)
 
 
-pool = _Pool()
+class Planning:
+    """The adaptive condition's state in one app (its runtime's ``planning``): the pool of
+    solver processes, the plans under way in this process, the threads of the plans'
+    reads and writes, and each robot's planner config. Made with the app, stopped at its
+    end (:func:`stop`)."""
+
+    def __init__(self) -> None:
+        self.pool = _Pool()
+        self.inflight: dict[tuple[int, str, int], asyncio.Future[None]] = {}
+        # A plan's own reads and writes (the job: the participant's demonstrations and
+        # probes; the result: the demonstration and its checks, some tens of kB of JSON)
+        # run in these threads, two at a time, not on the event loop: a burst of probes,
+        # each with its plan's work queued at once, would otherwise hold the loop for every
+        # other participant's request meanwhile (benchmarks/probe_burst.py).
+        self.io = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="plan-io")
+        self._configs: dict[tuple[str, str, str], LiveConfig] = {}
+
+    def config(self, settings: Settings, robot: RobotView, bundle: Bundle) -> LiveConfig:
+        """:func:`live_config`, read once per robot, config and bundle."""
+        key = (robot.name, str(settings.adaptive_config or ""), bundle.content_hash)
+        found = self._configs.get(key)
+        if found is None:
+            found = self._configs[key] = live_config(settings, robot, bundle)
+        return found
+
+    async def off_loop(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(*args)`` in the plan threads: a probe's own write (its answer and the
+        pending row) and a plan's reads and writes, so that a burst of probes waits there,
+        not on the event loop that every other participant's request needs."""
+        return await asyncio.get_running_loop().run_in_executor(self.io, fn, *args)
+
+    def close(self) -> None:
+        self.pool.reset()
+        self.io.shutdown(wait=False, cancel_futures=True)
+
+
 # How long the server's start waits for its solver processes to be warm.
 WARM_TIMEOUT_S = 600.0
 # How long a solver process is given to end on SIGTERM before it is killed.
@@ -200,17 +228,17 @@ STOP_GRACE_S = 3.0
 
 
 def start(
-    settings: Settings, robots: Sequence[RobotView], bundle: Bundle
+    planning: Planning, settings: Settings, robots: Sequence[RobotView], bundle: Bundle
 ) -> list[concurrent.futures.Future[int]]:
     """Start the pool, each process building every robot's planner (at the server's start,
     when the study runs the adaptive condition). Returns one future per process, done
     when all of them are warm (:func:`wait_warm`)."""
     warm = []
     for robot in robots:
-        cfg = live_config(settings, robot, bundle)
+        cfg = planning.config(settings, robot, bundle)
         if cfg.config is not None:
             warm.append((robot.name, cfg.config))
-    executor = pool.get(settings, warm)
+    executor = planning.pool.get(settings, warm)
     # A pool starts its processes on submit; each waits at the barrier once warm, so
     # these jobs land one in each process.
     return [
@@ -259,11 +287,11 @@ async def wait_warm(
     return set(pids)
 
 
-def stop() -> None:
+def stop(planning: Planning) -> None:
     """The server's end: the pool's processes, then the forkserver and the resource
     tracker that the pool started (each is started again if a pool is made later, as in
     tests that make several apps in one process)."""
-    pool.reset()
+    planning.close()
     from multiprocessing import forkserver, resource_tracker
 
     # (Private, present since Python 3.8; each is stopped only by the process that started
@@ -322,8 +350,6 @@ def probes_of(db: Connection, participant: ParticipantState, robot: str) -> dict
 
 
 # -- planning -----------------------------------------------------------------------------
-
-_inflight: dict[tuple[int, str, int], asyncio.Future[None]] = {}
 
 
 def pending_row(participant_id: int, robot: str, demo_index: int, now: datetime) -> dict[str, Any]:
@@ -453,21 +479,6 @@ def _finish(
         )
 
 
-# A plan's own reads and writes (the job: the participant's demonstrations and probes; the
-# result: the demonstration and its checks, some tens of kB of JSON) run in these threads,
-# two at a time, not on the event loop: a burst of probes, each with its plan's work queued
-# at once, would otherwise hold the loop for every other participant's request meanwhile
-# (benchmarks/probe_burst.py).
-_PLAN_IO = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="plan-io")
-
-
-async def off_loop(fn: Callable[..., Any], *args: Any) -> Any:
-    """``fn(*args)`` in the plan threads: a probe's own write (its answer and the pending
-    row) and a plan's reads and writes, so that a burst of probes waits there, not on the
-    event loop that every other participant's request needs."""
-    return await asyncio.get_running_loop().run_in_executor(_PLAN_IO, fn, *args)
-
-
 # Opens a connection of the participant API's engine (``engine.connect``). The planning
 # below holds none while it awaits the solver or another request's plan: a connection is
 # taken for each step that reads or writes and given back before the next wait, so that
@@ -476,6 +487,7 @@ Connect = Callable[[], AbstractContextManager[Connection]]
 
 
 async def _plan(
+    planning: Planning,
     connect: Connect,
     participant: ParticipantState,
     robot: RobotView,
@@ -486,7 +498,7 @@ async def _plan(
     started = time.perf_counter()
     budget = settings.adaptive_budget_s
     asked = time.time()
-    cfg = live_config(settings, robot, bundle)
+    cfg = planning.config(settings, robot, bundle)
     if cfg.config is None:
         result: dict[str, Any] = {"ok": False, "reason": cfg.problem}
     else:
@@ -496,17 +508,17 @@ async def _plan(
                 return _job(db, participant, robot, t, cfg, settings, asked)
 
         loop = asyncio.get_running_loop()
-        job = await off_loop(build)
+        job = await planning.off_loop(build)
         future = None
         try:
-            executor = pool.get(settings)
+            executor = planning.pool.get(settings)
             future = loop.run_in_executor(executor, live_planner.plan, job)
             remaining = max(0.0, budget - (time.perf_counter() - started))
             result = await asyncio.wait_for(future, remaining)
         except TimeoutError:
             result = {"ok": False, "reason": f"no answer within the budget of {budget:g} s"}
         except concurrent.futures.process.BrokenProcessPool:
-            pool.reset()
+            planning.pool.reset()
             result = {"ok": False, "reason": "the solver pool broke; restarted"}
         except Exception as exc:  # noqa: BLE001 - any failure falls back, and says why
             log.exception("live planning failed")
@@ -517,10 +529,11 @@ async def _plan(
         with connect() as db:
             _finish(db, participant, robot.name, t, result, cfg, seconds)
 
-    await off_loop(store)
+    await planning.off_loop(store)
 
 
 async def plan_now(
+    planning: Planning,
     connect: Connect,
     participant: ParticipantState,
     robot: RobotView,
@@ -530,16 +543,16 @@ async def plan_now(
 ) -> None:
     """Plan demonstration t (its pending row stored), once per process at a time."""
     key = (participant.id, robot.name, t)
-    running = _inflight.get(key)
+    running = planning.inflight.get(key)
     if running is not None:
         await asyncio.shield(running)
         return
     done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-    _inflight[key] = done
+    planning.inflight[key] = done
     try:
-        await _plan(connect, participant, robot, t, settings, bundle)
+        await _plan(planning, connect, participant, robot, t, settings, bundle)
     finally:
-        del _inflight[key]
+        del planning.inflight[key]
         done.set_result(None)
 
 
@@ -550,6 +563,7 @@ def _read(db: Connection, participant: ParticipantState, robot: str, t: int) -> 
 
 
 async def ensure(
+    planning: Planning,
     connect: Connect,
     participant: ParticipantState,
     robot: RobotView,
@@ -579,7 +593,7 @@ async def ensure(
                     plan = True
                 elif row.status != "pending":
                     break
-                elif t == mine or (participant.id, robot.name, t) in _inflight:
+                elif t == mine or (participant.id, robot.name, t) in planning.inflight:
                     mine = None
                     plan = True
                 elif now - row.created_at > stale_after:
@@ -593,7 +607,7 @@ async def ensure(
                 else:
                     plan = False
             if plan:
-                await plan_now(connect, participant, robot, t, settings, bundle)
+                await plan_now(planning, connect, participant, robot, t, settings, bundle)
             else:
                 await asyncio.sleep(POLL_S)
 

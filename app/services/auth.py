@@ -206,6 +206,3 @@ class LoginThrottle:
     def succeeded(self, client: str) -> None:
         with self._lock:
             self._failures.pop(client, None)
-
-
-LOGIN_THROTTLE = LoginThrottle()

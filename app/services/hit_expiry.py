@@ -1,25 +1,25 @@
 """Expiring the MTurk HIT when recruitment closes, by hand or on reaching the targets.
 
-Where recruitment closes, one line (:func:`note_recruitment_closed`) hands the work to a
-thread of its own, which waits until the closing transaction has committed (it reads the
-study row until recruitment shows closed; a transaction rolled back leaves it open, and
-then nothing is done), then calls MTurk's ``UpdateExpirationForHIT`` with a moment in
+Where recruitment closes, one line (:func:`note_recruitment_closed`) notes the work in
+the closing transaction (app.db.after_commit): once that transaction has committed, the
+expiry is handed to the app's background worker (app.runtime.Background), as a job is
+enqueued once the request that asks for it has committed; a transaction rolled back
+hands nothing on. The worker calls MTurk's ``UpdateExpirationForHIT`` with a moment in
 the past for every HIT id seen among the MTurk participants of the endpoint's mode
 (live, or sandbox with ``CALIB_MTURK_SANDBOX``), every HIT this server created on that
-endpoint (``python -m app hits create``) and each of ``CALIB_MTURK_HIT_ID``. The
-request that closed recruitment (a participant's last answer, on the participant API's
-Core connection, or the researcher's switch, on an ORM session) neither waits for MTurk
-nor fails with it: each call is stored in ``payout_call`` (action ``expire_hit``) before
-it is sent, a failure is logged and shown on the dashboard's overview, and closing again
-retries. The app registers its platforms for its database engine (:func:`install`);
-without MTurk credentials nothing is registered and closing does nothing more.
+endpoint (``python -m app hits create``) and each of ``CALIB_MTURK_HIT_ID``, unless
+recruitment was opened again meanwhile. The request that closed recruitment (a
+participant's last answer, on the participant API's Core connection, or the
+researcher's switch, on an ORM session) neither waits for MTurk nor fails with it: each
+call is stored in ``payout_call`` (action ``expire_hit``) before it is sent, a failure is
+logged and shown on the dashboard's overview, and closing again retries. The app's
+platforms are its runtime's (app.runtime.runtime_of, from the session or connection);
+without MTurk credentials, or on a session of no app, closing does nothing more.
 """
 
 from __future__ import annotations
 
 import logging
-import threading
-import time
 import uuid
 from datetime import UTC, datetime
 from typing import Any
@@ -27,39 +27,21 @@ from typing import Any
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session
 
-from app.db import database_key, write_transaction
+from app.db import after_commit, write_transaction
 from app.models import MTurkHit, Participant, PayoutCall, Study
+from app.runtime import Runtime, runtime_of
 from app.services.platforms import Outcome, Platforms
 from app.vocabulary import STUDY_ID
 
 log = logging.getLogger("calib.payouts")
 
-# How long the thread waits for the closing transaction to commit.
-COMMIT_WAIT_S = 10.0
-_POLL_S = 0.05
-# The engine and platforms of the app serving each database (the latest app made for
-# it), by database: a request may close recruitment on an engine derived from the app's
-# (the participant API's, with its own execution options).
-_PLATFORMS: dict[str, tuple[Engine, Platforms]] = {}
-_THREADS: list[threading.Thread] = []
-_THREADS_LOCK = threading.Lock()
-
-
-def install(engine: Engine, platforms: Platforms) -> None:
-    """Closing recruitment on ``engine``'s database expires the HITs through ``platforms``
-    (with MTurk credentials; without, it does nothing)."""
-    if platforms.mturk is None:
-        _PLATFORMS.pop(database_key(engine), None)
-    else:
-        _PLATFORMS[database_key(engine)] = (engine, platforms)
-
 
 def note_recruitment_closed(db: Session | Connection) -> None:
     """Recruitment was closed in ``db``'s open transaction: expire the HITs once it commits.
-    Costs a dictionary lookup (and, with MTurk credentials, a thread's start)."""
-    installed = _PLATFORMS.get(database_key(db))
-    if installed is not None:
-        _in_background(*installed)
+    Costs a dictionary lookup (and, with MTurk credentials, a job for the app's worker)."""
+    runtime = runtime_of(db)
+    if runtime is not None and runtime.platforms.mturk is not None:
+        after_commit(db, lambda: runtime.background.submit(_expire_if_closed, runtime))
 
 
 def hit_ids(session: Session, platforms: Platforms) -> list[str]:
@@ -109,7 +91,7 @@ def expire_hits(engine: Engine, platforms: Platforms) -> list[dict[str, Any]]:
                 session.add(call)
             try:
                 outcome = mturk.expire_hit(hit)
-            except Exception as exc:  # never let the thread die silently
+            except Exception as exc:  # a failure is stored, never raised
                 log.exception("expiring HIT %s failed unexpectedly", hit)
                 outcome = Outcome("failed", error=f"{type(exc).__name__}: {exc}")
             with write_transaction(session):
@@ -124,43 +106,12 @@ def expire_hits(engine: Engine, platforms: Platforms) -> list[dict[str, Any]]:
     return results
 
 
-def _closed_once_committed(engine: Engine) -> bool:
-    """Whether recruitment shows closed within COMMIT_WAIT_S (the closing transaction
-    committed); False if it stays open (rolled back, or reopened at once)."""
-    deadline = time.monotonic() + COMMIT_WAIT_S
-    with engine.connect() as conn:
-        while True:
-            is_open = conn.execute(
-                select(Study.recruitment_open).where(Study.id == STUDY_ID)
-            ).scalar_one_or_none()
-            conn.rollback()  # the next read sees what was committed since
-            if is_open is False:
-                return True
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(_POLL_S)
-
-
-def _in_background(engine: Engine, platforms: Platforms) -> None:
-    def run() -> None:
-        try:
-            if _closed_once_committed(engine):
-                expire_hits(engine, platforms)
-            else:
-                log.info("recruitment did not stay closed: the HITs are left as they are")
-        except Exception:
-            log.exception("expiring the HITs failed")
-
-    thread = threading.Thread(target=run, name="calib-hit-expiry", daemon=True)
-    with _THREADS_LOCK:
-        _THREADS[:] = [t for t in _THREADS if t.is_alive()]
-        _THREADS.append(thread)
-    thread.start()
-
-
-def wait(timeout: float = 20.0) -> None:
-    """Wait for the expiries under way (for tests and shutdown)."""
-    with _THREADS_LOCK:
-        threads = list(_THREADS)
-    for thread in threads:
-        thread.join(timeout)
+def _expire_if_closed(runtime: Runtime) -> None:
+    """The worker's job, after the closing commit: expire the HITs, unless recruitment
+    was opened again since (then they are left as they are)."""
+    with runtime.engine.connect() as conn:
+        is_open = conn.execute(select(Study.recruitment_open).where(Study.id == STUDY_ID)).scalar()
+    if is_open:
+        log.info("recruitment was opened again: the HITs are left as they are")
+        return
+    expire_hits(runtime.engine, runtime.platforms)

@@ -12,17 +12,16 @@ whose submission (the arrival's ``SESSION_ID``) and Prolific ID both match. The 
 answered is removed; if they come back their answers are still taken (the status goes back
 to active), and the slot stays free, since Prolific will not count their submission.
 
-When: at most once a minute per database and process, started by a live arrival, and only
-while some live Prolific participant is still unfinished and unmarked. The check runs in a
-thread of its own: an arrival never waits for Prolific, and a failed check is logged and
-tried again a minute later. The researcher can run it at once and see what it found
-(``POST /api/admin/prolific/returns``).
+When: at most once a minute per app, started by a live arrival, and only while some live
+Prolific participant is still unfinished and unmarked. The check runs on the app's
+background worker (app.runtime.Background): an arrival never waits for Prolific, and a
+failed check is logged and tried again a minute later. The researcher can run it at once
+and see what it found (``POST /api/admin/prolific/returns``).
 """
 
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -32,8 +31,9 @@ from typing import Any
 from sqlalchemy import Connection, Engine, insert, select, update
 from sqlalchemy.orm import Session
 
-from app.db import database_key, write_transaction
+from app.db import write_transaction
 from app.models import Event, Participant
+from app.runtime import runtime_of
 from app.services.platforms import Platforms, Prolific
 
 log = logging.getLogger("calib.prolific")
@@ -44,10 +44,6 @@ EVERY_S = 60.0
 PAGE_SIZE = 100
 # A study of more than 100 pages of returned submissions is not a study; stop there.
 MAX_PAGES = 100
-
-_INSTALLED: dict[str, tuple[Engine, Platforms]] = {}
-_NEXT: dict[str, float] = {}
-_LOCK = threading.Lock()
 
 
 @dataclass
@@ -70,39 +66,23 @@ class Check:
         }
 
 
-def install(engine: Engine, platforms: Platforms) -> None:
-    """Arrivals on ``engine``'s database start the check (with Prolific credentials;
-    without, nothing is registered and arrivals do nothing more)."""
-    key = database_key(engine)
-    if platforms.prolific is None:
-        _INSTALLED.pop(key, None)
-    else:
-        _INSTALLED[key] = (engine, platforms)
-    with _LOCK:
-        _NEXT.pop(key, None)
-
-
 def note_arrival(db: Session | Connection) -> None:
-    """A live arrival on ``db``'s database: start a check in the background if one is due.
-    Costs a dictionary lookup without Prolific credentials."""
-    key = database_key(db)
-    installed = _INSTALLED.get(key)
-    if installed is None:
+    """A live arrival on ``db`` (a session or connection of an app): hand a check to the
+    app's worker if one is due. Costs a dictionary lookup without Prolific credentials."""
+    runtime = runtime_of(db)
+    if runtime is None or runtime.platforms.prolific is None:
         return
-    with _LOCK:
-        if time.monotonic() < _NEXT.get(key, 0.0):
+    with runtime.lock:
+        if time.monotonic() < runtime.prolific_due:
             return
-        _NEXT[key] = time.monotonic() + EVERY_S
-    engine, platforms = installed
-    threading.Thread(
-        target=_check_quietly, args=(engine, platforms), name="prolific-returns", daemon=True
-    ).start()
+        runtime.prolific_due = time.monotonic() + EVERY_S
+    runtime.background.submit(_check_quietly, runtime.engine, runtime.platforms)
 
 
 def _check_quietly(engine: Engine, platforms: Platforms) -> None:
     try:
         found = check(engine, platforms)
-    except Exception:  # never let the thread die silently
+    except Exception:  # logged, and tried again at the next arrival that is due
         log.exception("checking Prolific's returned submissions failed")
         return
     for error in found.errors:
@@ -220,9 +200,3 @@ def submissions(prolific: Prolific, study: str, status: str) -> tuple[list[dict[
         if len(results) < PAGE_SIZE or (isinstance(links, dict) and not following):
             return items, ""
     return items, f"more than {MAX_PAGES} pages; the rest was not read"
-
-
-def reset() -> None:
-    """Forget when each database was last checked (tests)."""
-    with _LOCK:
-        _NEXT.clear()

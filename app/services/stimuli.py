@@ -23,8 +23,9 @@ from typing import Any
 from sqlalchemy import Connection, select
 from sqlalchemy.orm import Session
 
-from app.db import build_engine, database_key
+from app.db import build_engine
 from app.models import StimulusSet, Study
+from app.runtime import runtime_of
 from app.vocabulary import CONDITIONS, DRAWN, STUDY_ID
 from planner.game import GameObject
 from planner.stimuli import Bundle, BundleError, Demo, RobotStimuli
@@ -97,23 +98,29 @@ def activate(
 
 # -- stored bundles, parsed once -----------------------------------------------------------
 
+# The parsed bundles, by content hash, for the whole process: a bundle's content is its
+# hash's, the parsed bundle is never changed, and parsing one takes long (the same
+# bundle stored in several databases, or served by several apps in a test, is parsed
+# once). Which stored set has which hash is the database's: each app remembers it for
+# its own database (app.runtime.Runtime.stimulus_hashes).
 _bundles: dict[str, Bundle] = {}
-_hashes: dict[tuple[str, int], str] = {}
 _bundles_lock = threading.Lock()
 
 
 def get_bundle(session: Session | Connection, stimulus_set_id: int) -> Bundle:
     """The stored set's bundle, parsed once per content hash per process (a stored set
-    never changes, so its id's content hash is remembered per database too)."""
-    key = (database_key(session), stimulus_set_id)
-    content_hash = _hashes.get(key)
+    never changes, so the app remembers its id's content hash; a session of no app reads
+    it each time)."""
+    runtime = runtime_of(session)
+    hashes = {} if runtime is None else runtime.stimulus_hashes
+    content_hash = hashes.get(stimulus_set_id)
     if content_hash is None:
         content_hash = session.scalar(
             select(StimulusSet.content_hash).where(StimulusSet.id == stimulus_set_id)
         )
         if content_hash is None:
             raise StimulusError(f"stimulus set {stimulus_set_id} is not stored")
-        _hashes[key] = content_hash
+        hashes[stimulus_set_id] = content_hash
     bundle = _bundles.get(content_hash)
     if bundle is None:
         data = session.scalar(select(StimulusSet.bundle).where(StimulusSet.id == stimulus_set_id))
@@ -231,6 +238,7 @@ def build_view(bundle: Bundle) -> StimuliView:
     )
 
 
+# Built from a parsed bundle alone, by its content hash: process-wide as the bundles are.
 _views: dict[str, StimuliView] = {}
 _views_lock = threading.Lock()
 

@@ -279,13 +279,12 @@ def test_a_request_waiting_for_its_plan_holds_no_database_connection(
     import time
 
     from app.db import get_engine
-    from app.services import adaptive
 
     with client_for(adaptive_settings()) as client:
         headers, robot = _to_first_probe(client, "W-waits")
         base = f"/api/robots/{robot}"
 
-        executor = adaptive.pool.executor
+        executor = client.app.state.runtime.planning.pool.executor
         assert executor is not None
         # The warm-up jobs have started every process; pause them all.
         deadline = time.monotonic() + 120
@@ -481,10 +480,9 @@ def test_the_server_serves_once_every_solver_process_is_warm(adaptive_settings: 
     # Each solver process reports at the pool's barrier after its initializer has built
     # the planners; the server's start waits for all of them, so no early participant
     # gets a fallback because a process was still building.
-    from app.services import adaptive
 
     with client_for(adaptive_settings(adaptive_workers=2)) as client:
-        executor = adaptive.pool.executor
+        executor = client.app.state.runtime.planning.pool.executor
         assert executor is not None
         warm = client.app.state.warm_solvers
         assert len(warm) == 2 and warm == set(executor._processes)

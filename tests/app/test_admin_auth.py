@@ -84,9 +84,8 @@ def test_wrong_passwords_are_throttled(tmp_path: Path) -> None:
     assert throttle.retry_after("a", now=5) == 60 - 5
     assert throttle.retry_after("b", now=5) is None
     assert throttle.retry_after("a", now=61) is None
-    auth.LOGIN_THROTTLE.succeeded("testclient")
     with TestClient(create_app(settings)) as client:
-        for _ in range(auth.LOGIN_THROTTLE.max_failures):
+        for _ in range(client.app.state.runtime.login_throttle.max_failures):
             token = login_token(client)
             wrong = client.post("/admin/login", data={"password": "guess", "csrf": token})
             assert wrong.status_code == 401
@@ -95,7 +94,15 @@ def test_wrong_passwords_are_throttled(tmp_path: Path) -> None:
             "/admin/login", data={"password": STRONG["admin_password"], "csrf": token}
         )
         assert blocked.status_code == 429 and "Retry-After" in blocked.headers
-    auth.LOGIN_THROTTLE.succeeded("testclient")
+    # Another app (a server started again) has a throttle of its own.
+    with TestClient(create_app(settings)) as client:
+        token = login_token(client)
+        fine = client.post(
+            "/admin/login",
+            data={"password": STRONG["admin_password"], "csrf": token},
+            follow_redirects=False,
+        )
+        assert fine.status_code == 303
 
 
 def log_in(client: TestClient) -> str:
@@ -275,30 +282,26 @@ def test_idle_addresses_are_forgotten_first() -> None:
 def test_a_blocked_address_stays_blocked_over_http(tmp_path: Path) -> None:
     settings = settings_for(f"sqlite:///{tmp_path / 'db.sqlite3'}", tmp_path)
     attacker, other = ("203.0.113.7", 40000), ("198.51.100.20", 40001)
-    for who in (attacker, other):
-        auth.LOGIN_THROTTLE.succeeded(who[0])
-    try:
-        with TestClient(create_app(settings), client=attacker) as client:
-            for _ in range(auth.LOGIN_THROTTLE.max_failures):
-                token = login_token(client)
-                wrong = client.post("/admin/login", data={"password": "guess", "csrf": token})
-                assert wrong.status_code == 401
-            # 10,001 other addresses fail once each (what a botnet's login attempts leave).
-            for k in range(10_001):
-                auth.LOGIN_THROTTLE.failed(f"192.0.{k // 256}.{k % 256}#{k}")
+    with TestClient(create_app(settings), client=attacker) as client:
+        throttle = client.app.state.runtime.login_throttle
+        for _ in range(throttle.max_failures):
             token = login_token(client)
-            blocked = client.post(
-                "/admin/login", data={"password": STRONG["admin_password"], "csrf": token}
-            )
-            assert blocked.status_code == 429 and int(blocked.headers["Retry-After"]) > 0
-        with TestClient(create_app(settings), client=other) as client:
-            token = login_token(client)
-            fine = client.post(
-                "/admin/login",
-                data={"password": STRONG["admin_password"], "csrf": token},
-                follow_redirects=False,
-            )
-            assert fine.status_code == 303
-    finally:
-        for who in (attacker, other):
-            auth.LOGIN_THROTTLE.succeeded(who[0])
+            wrong = client.post("/admin/login", data={"password": "guess", "csrf": token})
+            assert wrong.status_code == 401
+        # 10,001 other addresses fail once each (what a botnet's login attempts leave).
+        for k in range(10_001):
+            throttle.failed(f"192.0.{k // 256}.{k % 256}#{k}")
+        token = login_token(client)
+        blocked = client.post(
+            "/admin/login", data={"password": STRONG["admin_password"], "csrf": token}
+        )
+        assert blocked.status_code == 429 and int(blocked.headers["Retry-After"]) > 0
+        # Another address, on the same app, is let in.
+        neighbour = TestClient(client.app, client=other)
+        token = login_token(neighbour)
+        fine = neighbour.post(
+            "/admin/login",
+            data={"password": STRONG["admin_password"], "csrf": token},
+            follow_redirects=False,
+        )
+        assert fine.status_code == 303

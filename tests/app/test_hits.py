@@ -617,8 +617,6 @@ def test_the_api_needs_a_study_url(world: dict[str, Any], mturk: MTurkStandIn) -
 def test_closing_recruitment_expires_the_hits_created_here(
     world: dict[str, Any], mturk: MTurkStandIn
 ) -> None:
-    from app.services import hit_expiry
-
     client = MTurk(mturk_client(mturk.url), sandbox=False)
     ours = hits.create(world["session"], client, spec(), URL).record.hit_id or ""
     sandbox_client = MTurk(mturk_client(mturk.url), sandbox=True)
@@ -626,7 +624,7 @@ def test_closing_recruitment_expires_the_hits_created_here(
     with TestClient(create_app(world["settings"], Platforms(mturk=client))) as api:
         out = api.post("/api/admin/recruitment", json={"open": False}, headers=AUTH)
         assert out.status_code == 200
-        hit_expiry.wait()
+        api.app.state.runtime.background.wait()
     expired = {c["HITId"] for c in mturk.calls("UpdateExpirationForHIT")}
     assert ours in expired and other not in expired  # the sandbox's HIT is not of this endpoint
     assert mturk.hits[ours]["HITStatus"] == "Reviewable"

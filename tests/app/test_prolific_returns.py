@@ -5,7 +5,6 @@ marked. Against the Prolific stand-in over real HTTP, on the test database."""
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,13 +27,6 @@ AUTH = {"Authorization": "Bearer admin-token-0123456789-abcdefghijklmnop"}
 STUDY = "H1"  # the Bot's STUDY_ID (its hit_id); its SESSION_ID is A-{worker}
 
 
-@pytest.fixture(autouse=True)
-def _fresh_checks() -> Iterator[None]:
-    prolific_returns.reset()
-    yield
-    prolific_returns.reset()
-
-
 @pytest.fixture
 def client(
     database_url: str, tmp_path: Path, stimulus_bundle: Path, prolific: ProlificStandIn
@@ -51,11 +43,9 @@ def client(
         yield client
 
 
-def settle() -> None:
-    """Wait for the checks that arrivals started in the background."""
-    for thread in threading.enumerate():
-        if thread.name == "prolific-returns":
-            thread.join(timeout=30)
+def settle(client: TestClient) -> None:
+    """Wait for the checks that arrivals handed to the app's background worker."""
+    client.app.state.runtime.background.wait(30)
 
 
 def arrive(client: TestClient, prolific: ProlificStandIn, worker: str) -> Bot:
@@ -64,7 +54,7 @@ def arrive(client: TestClient, prolific: ProlificStandIn, worker: str) -> Bot:
     prolific.add_submission(f"A-{worker}", worker, STUDY, "ACTIVE")
     bot = Bot(client, worker, source="prolific")
     bot.start()
-    settle()
+    settle(client)
     return bot
 
 

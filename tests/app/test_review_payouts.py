@@ -23,7 +23,7 @@ from sqlalchemy import select
 
 from app.main import create_app
 from app.models import Participant, PayoutCall, Study
-from app.services import hit_expiry, payouts
+from app.services import payouts
 from app.services.exports import pseudonym
 from app.services.platforms import HIT_EXPIRED_AT, MTurk, Platforms, Prolific
 from tests.app.admin_factory import (
@@ -660,7 +660,7 @@ def test_closing_recruitment_expires_the_hit(
     with TestClient(create_app(world["settings"], platforms)) as client:
         out = client.post("/api/admin/recruitment", json={"open": False}, headers=AUTH)
         assert out.status_code == 200 and out.json()["open"] is False
-        hit_expiry.wait()
+        client.app.state.runtime.background.wait()
         stubber.assert_no_pending_responses()
         status = client.get("/api/admin/payouts", headers=AUTH).json()["status"]
         assert [(e["hit_id"], e["status"]) for e in status["hit_expiry"]] == [
@@ -676,7 +676,7 @@ def test_closing_recruitment_expires_the_hit(
         stubber.add_response("update_expiration_for_hit", {})
         out = client.post("/api/admin/recruitment", json={"open": False}, headers=AUTH)
         assert out.status_code == 200
-        hit_expiry.wait()
+        client.app.state.runtime.background.wait()
         stubber.assert_no_pending_responses()
         latest = client.get("/api/admin/payouts", headers=AUTH).json()["status"]["hit_expiry"]
         assert latest[1]["status"] == "failed" and "does not exist" in latest[1]["error"]
@@ -718,7 +718,7 @@ def test_reaching_the_targets_expires_the_hit_after_the_answer(
         backdate_consents(settings.resolved_database_url)  # targets count 5 minutes and more
         for bot in bots:
             bot.run()
-        hit_expiry.wait()
+        client.app.state.runtime.background.wait()
         stubber.assert_no_pending_responses()
         assert client.get("/api/admin/recruitment", headers=headers).json()["open"] is False
 
@@ -741,7 +741,7 @@ def test_a_failed_expiry_never_fails_the_participant(
         backdate_consents(settings.resolved_database_url)
         for bot in bots:
             assert bot.run()["completion_code"]
-        hit_expiry.wait()
+        client.app.state.runtime.background.wait()
         stubber.assert_no_pending_responses()
         status = client.get("/api/admin/payouts", headers=headers).json()["status"]
         assert [e["status"] for e in status["hit_expiry"]] == ["failed"]
