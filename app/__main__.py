@@ -54,7 +54,7 @@ def _prepare_study(settings: Settings) -> str:
             settings.resolved_stimuli,
             config.data,
             config.hash,
-            cache_dir=settings.var_dir / "cache" / "planner",
+            cache_dir=settings.resolved_cache_dir,
         )
     except (StimulusError, StudyConfigError) as exc:
         sys.exit(f"calib: {exc}")

@@ -52,6 +52,9 @@ class Settings(BaseSettings):
     var_dir: Path = Field(default=PROJECT_ROOT / "var")
     database_url: str = ""
     stimuli: Path | None = None
+    # The planner's cache (ground truth, compiled NLP functions) for the server's solver
+    # processes and the bundle it generates; given to the planner, never set in os.environ.
+    cache_dir: Path | None = None
     admin_token: str = ""
     admin_password: str = ""
     secret_key: str = ""
@@ -121,6 +124,10 @@ class Settings(BaseSettings):
     @property
     def resolved_stimuli(self) -> Path:
         return self.stimuli or self.var_dir / "stimuli.json"
+
+    @property
+    def resolved_cache_dir(self) -> Path:
+        return self.cache_dir or self.var_dir / "cache" / "planner"
 
     @property
     def resolved_frame_ancestors(self) -> str:

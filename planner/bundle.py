@@ -30,6 +30,7 @@ from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
@@ -67,12 +68,14 @@ os.register_at_fork(
 _PLANNERS: dict[str, Planner] = {}
 
 
-def build_planner(robot: Robot, config: Config) -> Planner:
+def build_planner(robot: Robot, config: Config, cache: Path | None = None) -> Planner:
     """Ground truth (cached), REMP, S and G for one robot under its config. REMP's compiled
-    NLP functions are used where the cache has them (planner.compiled: the same solutions)."""
-    gt = ground_truth(robot, config.ground_truth.for_robot(robot))
+    NLP functions are used where the cache has them (planner.compiled: the same solutions).
+    ``cache``: the cache directory (default: :func:`planner.reachability.cache_dir`)."""
+    directory = cache_dir() if cache is None else cache
+    gt = ground_truth(robot, config.ground_truth.for_robot(robot), directory=directory)
     remp = build_remp(robot, config.remp)
-    remp.load_compiled(cache_dir())
+    remp.load_compiled(directory)
     starts = start_set(robot, config.taskplan, config.seed)
     targets, target_q = target_set(robot, gt, starts, config.taskplan)
     return Planner(robot, remp, gt, config.belief, starts, targets, target_q)

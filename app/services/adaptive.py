@@ -30,7 +30,6 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Connection, Table, bindparam, insert, select, update
@@ -141,7 +140,7 @@ class _Pool:
             if self.executor is None or self.key != key:
                 if self.executor is not None:
                     self.executor.shutdown(wait=False, cancel_futures=True)
-                cache = cache_dir(settings)
+                cache = settings.resolved_cache_dir
                 context = multiprocessing.get_context("forkserver")
                 self.barrier = context.Barrier(settings.adaptive_workers)
                 self.executor = concurrent.futures.ProcessPoolExecutor(
@@ -610,7 +609,3 @@ async def ensure(
                 await plan_now(planning, connect, participant, robot, t, settings, bundle)
             else:
                 await asyncio.sleep(POLL_S)
-
-
-def cache_dir(settings: Settings) -> Path:
-    return settings.var_dir / "cache" / "planner"

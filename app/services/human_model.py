@@ -241,6 +241,9 @@ def blocks_of_simulated(bundle: Bundle, estimates: Iterable[SimulatedEstimate]) 
 
 # -- the fit ---------------------------------------------------------------------------------
 
+# Fits by what they were fitted to (the selection and the data's fingerprint, which names
+# the database): a memo of a pure computation, right for any app of the process, and
+# shared by the dashboard and the commands; like _distances, it stays process-wide.
 _cache: dict[tuple[Any, ...], HumanModel] = {}
 _cache_lock = threading.Lock()
 

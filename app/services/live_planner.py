@@ -37,9 +37,15 @@ from planner.config import Config, from_dict
 from planner.live import LivePlanner, LiveRequest, LiveSettings, PrePlanned, ProbeAnswers
 from planner.robot import load_robot
 
+# A solver process's own state, set by the pool's initializer (:func:`initialize`): a
+# module's globals are the process's, and each process of a pool (one per app: the
+# app's runtime holds the pool, app.services.adaptive.Planning) has its own. The server's
+# process holds none of it; a test or a benchmark that plans in its own process builds
+# its planners here as a solver process does.
 _PLANNERS: dict[tuple[str, str], tuple[LivePlanner, Config]] = {}
-
-
+# The planner's cache (ground truth, compiled NLP functions): the server's, given to the
+# initializer; without one (planning in a process of its own), the planner's default.
+_CACHE_DIR: Path | None = None
 _BARRIER: Any = None  # the pool's barrier: every process arrives once it is warm
 
 
@@ -55,15 +61,14 @@ def initialize(
     none yet (planner.compiled: the same solutions, faster), used as each is ready. With
     ``server_pid``, the process ends itself once that server process is gone (killed
     without the chance to stop its pool)."""
-    global _BARRIER
+    global _BARRIER, _CACHE_DIR
     if server_pid is not None:
         threading.Thread(
             target=_end_with, args=(server_pid,), name="end-with-server", daemon=True
         ).start()
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(name, "1")
-    if cache_dir:
-        os.environ.setdefault("CALIB_CACHE_DIR", cache_dir)
+    _CACHE_DIR = Path(cache_dir) if cache_dir else None
     _BARRIER = barrier
     for robot, config in warm:
         # A robot that cannot be planned falls back (each job says why).
@@ -108,13 +113,18 @@ def _compile_all() -> None:
         planner = live.planner
         name = planner.robot.name
         try:
-            spent = planner.remp.compile(reachability.cache_dir())
+            spent = planner.remp.compile(cache_directory())
         except Exception as exc:  # noqa: BLE001 - the solves go on uncompiled
             say(f"robot {name}: not compiled: {exc}")
             continue
         for kind, seconds in spent.items():
             if seconds > 0:
                 say(f"robot {name}: {kind} NLP compiled in {seconds:.1f} s")
+
+
+def cache_directory() -> Path:
+    """The planner's cache in this process: the server's, else the planner's default."""
+    return reachability.cache_dir() if _CACHE_DIR is None else _CACHE_DIR
 
 
 def ready(timeout: float) -> int:
@@ -129,7 +139,7 @@ def planner_for(robot: str, config: dict[str, Any]) -> tuple[LivePlanner, Config
     cfg = from_dict(config)
     key = (robot, cfg.hash())
     if key not in _PLANNERS:
-        planner = build_planner(load_robot(robot), cfg)
+        planner = build_planner(load_robot(robot), cfg, cache_directory())
         _PLANNERS[key] = (LivePlanner(planner, steps=cfg.demos_per_robot), cfg)
     return _PLANNERS[key]
 

@@ -323,6 +323,8 @@ def demographics(session: Session, selection: Selection | None = None) -> list[d
 
 # -- the analysis, memoised on the data's fingerprint ----------------------------------------
 
+# (Process-wide, as _answers_cache: a memo keyed by what it was computed from, whichever
+# app or command asks.)
 _analysis_cache: dict[tuple[Any, ...], dict[str, Any]] = {}
 _analysis_lock = threading.Lock()
 

@@ -262,9 +262,10 @@ def generate_bundle(path: Path, cache_dir: Path | None = None) -> None:
 
     Its progress goes to the terminal. The bundle is written to a temporary name and
     moved into place, so an interrupted generation never leaves a half file behind.
-    The planner's ground-truth cache goes to ``cache_dir`` unless ``CALIB_CACHE_DIR``
-    names one: the planner's own default is relative to the working directory, which a
-    server (say, the Docker image's non-root user) may not be allowed to write.
+    The planner's ground-truth cache goes to ``cache_dir`` (the server's
+    ``Settings.resolved_cache_dir``), given to the command's environment alone: the
+    planner's own default is relative to the working directory, which a server (say, the
+    Docker image's non-root user) may not be allowed to write.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial")
@@ -272,7 +273,7 @@ def generate_bundle(path: Path, cache_dir: Path | None = None) -> None:
     print(f"calib: {path} is missing; generating it: {' '.join(command)}", flush=True)
     env = dict(os.environ)
     if cache_dir is not None:
-        env.setdefault("CALIB_CACHE_DIR", str(cache_dir))
+        env["CALIB_CACHE_DIR"] = str(cache_dir)
     result = subprocess.run(command, check=False, env=env)
     if result.returncode != 0 or not partial.exists():
         partial.unlink(missing_ok=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 from typing import Any
 
@@ -124,3 +125,24 @@ def test_each_app_owns_its_runtime(world: dict[str, Any]) -> None:
         assert client.get("/healthz").status_code == 200
     # The app's end stopped its worker.
     assert one.background._closed  # noqa: SLF001
+
+
+def test_the_planner_cache_is_passed_never_set_in_the_environment(
+    tmp_path: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from app.config import Settings
+    from app.services import live_planner
+
+    monkeypatch.delenv("CALIB_CACHE_DIR", raising=False)
+    assert Settings(var_dir=tmp_path).resolved_cache_dir == tmp_path / "cache" / "planner"
+    assert Settings(var_dir=tmp_path, cache_dir=tmp_path / "c").resolved_cache_dir == (
+        tmp_path / "c"
+    )
+    # A solver process is given the server's cache by its initializer.
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        monkeypatch.setenv(name, "1")
+    monkeypatch.setattr(live_planner, "_CACHE_DIR", None)
+    monkeypatch.setattr(live_planner, "_BARRIER", None)
+    live_planner.initialize(str(tmp_path / "solver-cache"), [])
+    assert live_planner.cache_directory() == tmp_path / "solver-cache"
+    assert "CALIB_CACHE_DIR" not in os.environ
