@@ -27,10 +27,11 @@ grid: normalised Gaussian kernel weights along x and y (a separable
 Nadaraya-Watson smoother), b~(x, y) = k_x(x)^T B k_y(y), differentiable in q.
 The static baseline c_s is the same problem with B = b0 everywhere.
 
-The NLP is built once per robot (``build_remp``) and solved many times, over CasADi's
-own evaluation of its functions or, once loaded (:meth:`Remp.load_compiled`,
-:meth:`Remp.compile`), over the same functions compiled to machine code
-(:mod:`planner.compiled`): the same solution to the last bit, faster.
+The NLP is composed of the cost and constraint pieces of :mod:`planner.remp_nlp`, built
+once per robot (``build_remp``) and solved many times, over CasADi's own evaluation of
+its functions or, once loaded (:meth:`Remp.load_compiled`, :meth:`Remp.compile`), over
+the same functions compiled to machine code (:mod:`planner.compiled`): the same solution
+to the last bit, faster.
 """
 
 from __future__ import annotations
@@ -45,8 +46,22 @@ import casadi as ca
 import numpy as np
 
 from planner import PlannerError, compiled
-from planner.body import collision_model, collision_rows, path_violation
-from planner.constraints import CA, configuration_constraints, constraint_violation
+from planner.body import collision_model, path_violation
+from planner.constraints import constraint_violation
+from planner.remp_nlp import (
+    BeliefCost,
+    BodyRows,
+    Bounds,
+    ConfigurationRows,
+    EachWaypoint,
+    GoalRows,
+    JointLimits,
+    Problem,
+    SmoothnessCost,
+    StepRows,
+    TableRows,
+    WorkspaceRows,
+)
 from planner.robot import Robot
 
 log = logging.getLogger("planner.remp")
@@ -121,14 +136,6 @@ def belief_grid_axes(robot: Robot, n_x: int) -> tuple[np.ndarray, np.ndarray]:
     return np.linspace(x0, x1, n_x), np.linspace(y0, y1, n_y)
 
 
-def _kernel_weights(value: Any, centres: np.ndarray, width: float) -> Any:
-    w = [ca.exp(-0.5 * ((value - c) / width) ** 2) for c in centres]
-    total = w[0]
-    for wk in w[1:]:
-        total = total + wk
-    return ca.vertcat(*w) / total
-
-
 def smooth_belief_np(
     xs: np.ndarray, ys: np.ndarray, grid: np.ndarray, points: np.ndarray
 ) -> np.ndarray:
@@ -149,163 +156,43 @@ class Remp:
             raise ValueError(f"n_waypoints: expected >= 3, got {params.n_waypoints}")
         self.robot = robot
         self.params = params
-        n, big_n = robot.n_q, params.n_waypoints
+        big_n = params.n_waypoints
         self.belief_xs, self.belief_ys = belief_grid_axes(robot, params.belief_grid)
-        nbx, nby = len(self.belief_xs), len(self.belief_ys)
         t0 = time.perf_counter()
 
-        # -- decision variables: waypoints 2..N (the start is a parameter) ----
-        x = ca.SX.sym("xi", n, big_n - 1)
-        # -- parameters --------------------------------------------------------
-        start = ca.SX.sym("start", n)
-        target = ca.SX.sym("target", 2)
-        belief = ca.SX.sym("belief", nbx * nby)  # column-major (nbx, nby)
-        b_mat = ca.reshape(belief, nbx, nby)
-        waypoints = ca.horzcat(start, x)
-
-        # -- objective ---------------------------------------------------------
-        hx = float(self.belief_xs[1] - self.belief_xs[0])
-        hy = float(self.belief_ys[1] - self.belief_ys[0])
-        point = ca.SX.sym("point", 2)
-        kx = _kernel_weights(point[0], self.belief_xs, hx)
-        ky = _kernel_weights(point[1], self.belief_ys, hy)
+        belief_cost = BeliefCost(self.belief_xs, self.belief_ys, params.alpha, params.beta)
         #: b~(point, belief): the smooth belief interpolant the cost uses
-        self.belief_at = ca.Function(
-            "belief_at", [point, belief], [ca.mtimes(ca.mtimes(kx.T, b_mat), ky)]
+        self.belief_at = belief_cost.belief_at
+        steps = StepRows.for_path(robot, params.max_path_length, big_n)
+        box = WorkspaceRows.of(robot)
+        problem = Problem(robot, big_n, len(self.belief_xs) * len(self.belief_ys))
+        # The rows in Ipopt's order: the goal, every step, then each waypoint's box and
+        # configuration rows, then (the PR2) the table between waypoints. The body's rows
+        # (planner.body) are a second NLP, the first's rows and then the body pairs at
+        # every waypoint and segment midpoint; a solve uses it only when the first's
+        # solution fails the dense check (the body is rarely in the way).
+        problem.add(
+            belief_cost,
+            SmoothnessCost(params.lam),
+            GoalRows(),
+            EachWaypoint(steps),
+            EachWaypoint(box, ConfigurationRows()),
+            JointLimits.of(robot),
         )
-        expressive: Any = 0
-        ee_list = []
-        for i in range(1, big_n):
-            ee = robot.ee_ca(waypoints[:, i])
-            ee_list.append(ee)
-            b_here = self.belief_at(ee, belief)
-            expressive = expressive + ca.exp(params.beta * (b_here - 1.0))
-        diffs = waypoints[:, 1:] - waypoints[:, :-1]
-        smooth = ca.sumsqr(diffs)
-        objective = params.alpha * expressive + smooth / params.lam
-
-        # -- constraints ---------------------------------------------------------
-        g_parts = [ee_list[-1] - target]
-        lbg, ubg = [np.zeros(2)], [np.zeros(2)]
-        path_rows = [np.zeros(2, dtype=bool)]
-        # waypoints evenly enough spaced that the polyline the belief model sees is the
-        # path the animation shows, and the cost samples all of it
-        ee_start = robot.ee_ca(start)
-        step = params.max_path_length / (big_n - 1) * robot.workspace_scale
-        max_sq = step**2
-        previous = ee_start
-        for ee in ee_list:
-            g_parts.append(ca.sumsqr(ee - previous))
-            lbg.append(np.zeros(1))
-            ubg.append(np.array([max_sq]))
-            path_rows.append(np.ones(1, dtype=bool))
-            previous = ee
-        (x0, x1), (y0, y1) = robot.workspace["x"], robot.workspace["y"]
-        self._box_lo, self._box_hi = np.array([x0, y0]), np.array([x1, y1])
-        for i in range(1, big_n):
-            # the end effector stays inside the workspace rectangle participants see
-            g_parts.append(ee_list[i - 1])
-            lbg.append(self._box_lo)
-            ubg.append(self._box_hi)
-            path_rows.append(np.ones(2, dtype=bool))
-            cons = configuration_constraints(robot, waypoints[:, i], pairs="none")
-            if cons.size:
-                g_parts.append(cons.g)
-                lbg.append(cons.lbg)
-                ubg.append(cons.ubg)
-                path_rows.append(np.zeros(cons.size, dtype=bool))
-        # The body's rows (planner.body) are a second NLP, the first's rows and then the
-        # body pairs at every waypoint and segment midpoint; a solve uses it only when the
-        # first's solution fails the dense check (the body is rarely in the way).
-        body_parts: list[Any] = []
         model = collision_model(robot)
         if model is not None:
-            none = np.zeros((0, 2), dtype=int)
-            rho = [ca.DM(p.rho) for p in model.points]
-            for i in range(big_n - 1):
-                a, b = waypoints[:, i], waypoints[:, i + 1]
-                mid = robot.points_ca((a + b) / 2)
-                # the table at a quarter, half and three quarters of every segment (the
-                # hand, on its plane at both ends, can dip toward the table between)
-                for t in TABLE_FRACTIONS:
-                    pts = mid if t == 0.5 else robot.points_ca(a + t * (b - a))
-                    rows = collision_rows(CA, model, pts, none)
-                    g_parts.append(ca.vertcat(*[r[0] for r in rows]))
-                    lbg.append(np.zeros(len(rows)))
-                    ubg.append(np.full(len(rows), np.inf))
-                    path_rows.append(np.zeros(len(rows), dtype=bool))
-                # the body at the next waypoint and at the midpoint, there with its
-                # clearance widened by a share of the Lipschitz bound of each point's
-                # motion over the segment
-                dq = ca.sqrt((b - a) ** 2 + 1e-8)
-                extra = [MIDPOINT_LIPSCHITZ * ca.dot(r, dq) for r in rho]
-                n_table = len(model.table_points)
-                for pts, ext in ((robot.points_ca(b), None), (mid, extra)):
-                    rows = collision_rows(CA, model, pts, model.pairs, extra=ext)[n_table:]
-                    body_parts.extend(r[0] for r in rows)
-        lbg_all, ubg_all = np.concatenate(lbg), np.concatenate(ubg)
+            problem.add(TableRows(model, TABLE_FRACTIONS), BodyRows(model, MIDPOINT_LIPSCHITZ))
         # The path rows (step length, workspace box) only bind when the belief pulls the
-        # path about; with a constant belief they are lifted (infinite bounds: Ipopt
-        # drops them) and the solution is checked against them instead.
-        rows_mask = np.concatenate(path_rows)
-        self._bounds: dict[str, tuple[np.ndarray, ...]] = {}
-        self._bounds["base"] = (
-            lbg_all,
-            ubg_all,
-            np.where(rows_mask, -np.inf, lbg_all),
-            np.where(rows_mask, np.inf, ubg_all),
-        )
-        if body_parts:
-            nb = len(body_parts)
-            self._bounds["body"] = tuple(
-                np.concatenate([b, np.full(nb, v)])
-                for b, v in zip(self._bounds["base"], (0.0, np.inf, 0.0, np.inf), strict=True)
-            )
-        self._max_step_sq = max_sq
-        lo, hi = robot.limit_arrays()
-        self._lbx = np.tile(lo, big_n - 1)
-        self._ubx = np.tile(hi, big_n - 1)
+        # path about; with a constant belief they are lifted and the solution is checked
+        # against them instead.
+        self._box_lo, self._box_hi = box.lo, box.hi
+        self._max_step_sq = steps.max_sq
+        self._lbx, self._ubx = problem.lbx, problem.ubx
+        self._nlps = {kind: problem.nlp(kind) for kind in problem.kinds}
+        self._bounds: dict[str, Bounds] = {kind: problem.bounds(kind) for kind in problem.kinds}
 
         # -- solver --------------------------------------------------------------
-        nlp = {
-            "x": ca.vec(x),
-            "p": ca.vertcat(start, target, belief),
-            "f": objective,
-            "g": ca.vertcat(*g_parts),
-        }
-        self._nlp_body: dict[str, Any] | None = None
-        if body_parts:
-            self._nlp_body = {**nlp, "g": ca.vertcat(*g_parts, *body_parts)}
-        base: dict[str, Any] = {
-            "print_level": 0,
-            "sb": "yes",
-            "tol": params.tol,
-            "acceptable_tol": 1e-4,
-            "acceptable_iter": 5,
-            "constr_viol_tol": 1e-8,
-            "max_iter": params.max_iter,
-        }
-        cold: dict[str, Any] = {"expand": True, "print_time": False, "ipopt": base}
-        # From a guess near the solution (the static solution given as ``init``, or a
-        # converged solve re-solved with more rows) the barrier starts where it would
-        # end: Ipopt's default mu_init = 0.1 spends a score of iterations walking away
-        # from that guess and back (same optima, a third of the iterations).
-        near: dict[str, Any] = {**cold, "ipopt": {**base, "mu_init": NEAR_MU_INIT}}
-        warm: dict[str, Any] = {
-            "expand": True,
-            "print_time": False,
-            "ipopt": {
-                **base,
-                "warm_start_init_point": "yes",
-                "warm_start_bound_push": 1e-6,
-                "warm_start_mult_bound_push": 1e-6,
-                "mu_init": 1e-5,
-            },
-        }
-        self._nlps = {"base": nlp}
-        if self._nlp_body is not None:
-            self._nlps["body"] = self._nlp_body
-        self._opts = {"cold": cold, "near": near, "warm": warm}
+        self._opts = _solver_options(params)
         self._solvers: dict[tuple[str, str], Any] = {}
         # The same solvers over compiled NLP functions (planner.compiled), every mode of a
         # kind built when its library is loaded: the same iterates to the last bit, faster.
@@ -609,6 +496,37 @@ class Remp:
             _nlp=kind,
         )
         return result
+
+
+def _solver_options(params: RempParams) -> dict[str, dict[str, Any]]:
+    """Ipopt's options for a start of each mode: "cold", "near" and "warm"."""
+    base: dict[str, Any] = {
+        "print_level": 0,
+        "sb": "yes",
+        "tol": params.tol,
+        "acceptable_tol": 1e-4,
+        "acceptable_iter": 5,
+        "constr_viol_tol": 1e-8,
+        "max_iter": params.max_iter,
+    }
+    cold: dict[str, Any] = {"expand": True, "print_time": False, "ipopt": base}
+    # From a guess near the solution (the static solution given as ``init``, or a
+    # converged solve re-solved with more rows) the barrier starts where it would end:
+    # Ipopt's default mu_init = 0.1 spends a score of iterations walking away from that
+    # guess and back (same optima, a third of the iterations).
+    near: dict[str, Any] = {**cold, "ipopt": {**base, "mu_init": NEAR_MU_INIT}}
+    warm: dict[str, Any] = {
+        "expand": True,
+        "print_time": False,
+        "ipopt": {
+            **base,
+            "warm_start_init_point": "yes",
+            "warm_start_bound_push": 1e-6,
+            "warm_start_mult_bound_push": 1e-6,
+            "mu_init": 1e-5,
+        },
+    }
+    return {"cold": cold, "near": near, "warm": warm}
 
 
 def _converged(res: RempResult) -> bool:
