@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.models import Participant, Study
-from app.services import pilot, prolific_returns
+from app.services import pilot
 from app.services.platforms import MTurk, Platforms, Prolific
 from tests.app.admin_factory import (
     AUTH,
@@ -98,14 +98,13 @@ def busy(
     }
     # A pilot is not started for real (its simulated participants would call the server).
     monkeypatch.setattr(pilot.RUNS, "start", lambda *args, **kwargs: True)
-    prolific_returns.reset()
+    # Each app has its own runtime, so Prolific's check schedule starts afresh with it.
     platforms = Platforms(
         mturk=MTurk(mturk_client(mturk.url), sandbox=False),
         prolific=Prolific(prolific.url, prolific.token, STUDY),
     )
     with TestClient(create_app(world["settings"], platforms)) as client:
         yield client, ids
-    prolific_returns.reset()
 
 
 def exercise(client: TestClient, ids: dict[str, Any]) -> list[Answer]:
