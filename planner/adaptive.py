@@ -359,6 +359,11 @@ def simulate_adaptive(
     drawn: dict[str, Layouts] = {}
     for name in robots:
         robot = load_robot(name)
+        if robot.is_3d:
+            raise PlannerError(
+                f"robot {name}: adaptive calibration plans on the plane the participant's "
+                "page shows; a 3D robot runs in planner simulate, not simulate adaptive"
+            )
         ground_truth(robot, configs[name].ground_truth.for_robot(robot), workers, ray=ray)
         drawn[name] = resolve_layouts(load_robot(name), configs[name], layouts, progress)
 

@@ -81,18 +81,22 @@ def make_model(kind: str = "mixture", **fields: float) -> BeliefModel:
 
 
 def squared_distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Squared distance from each of ``points`` (M, 2) to the polyline ``path`` (K, 2).
+    """Squared distance from each of ``points`` (M, 2) to the polyline ``path`` (K, 2),
+    or in 3D from points (M, 3) to a path (K, 3).
 
     Uses the path's segments (a single-point path is its point). Returns (M,).
     """
     points = np.asarray(points, dtype=float)
     path = np.asarray(path, dtype=float)
-    if points.ndim != 2 or points.shape[1] != 2:
-        raise ValueError(f"points: expected shape (M, 2), got {points.shape}")
-    if path.ndim != 2 or path.shape[1] != 2 or len(path) == 0:
-        raise ValueError(f"path: expected shape (K, 2) with K >= 1, got {path.shape}")
+    if points.ndim != 2 or points.shape[1] not in (2, 3):
+        raise ValueError(f"points: expected shape (M, 2) or (M, 3), got {points.shape}")
+    dims = points.shape[1]
+    if path.ndim != 2 or path.shape[1] != dims or len(path) == 0:
+        raise ValueError(f"path: expected shape (K, {dims}) with K >= 1, got {path.shape}")
     if len(path) == 1:
         return np.sum((points - path[0]) ** 2, axis=1)
+    if dims == 3:
+        return _squared_distance_3d(points, path)
     a = path[:-1]  # (S, 2): segment s runs from a[s] to a[s] + ab[s]
     ab = path[1:] - a
     denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)  # (S,)
@@ -107,6 +111,21 @@ def squared_distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray
     dy *= dy
     dx += dy
     return dx.min(axis=1)
+
+
+def _squared_distance_3d(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """:func:`squared_distance_to_path` for points (M, 3) and a path (K >= 2, 3)."""
+    a = path[:-1]
+    ab = path[1:] - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    d = [points[:, k : k + 1] - a[:, k] for k in range(3)]  # (M, S) each
+    t = (d[0] * ab[:, 0] + d[1] * ab[:, 1] + d[2] * ab[:, 2]) / denom
+    np.clip(t, 0.0, 1.0, out=t)
+    total = np.zeros_like(t)
+    for k in range(3):
+        d[k] -= t * ab[:, k]
+        total += d[k] * d[k]
+    return total.min(axis=1)
 
 
 def prior(model: BeliefModel, n_points: int) -> np.ndarray:

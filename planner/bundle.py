@@ -487,6 +487,12 @@ def generate_bundle(
                 f"config robots: {named[robot.name]!r} and {name!r} are both robot {robot.name}"
             )
         named[robot.name] = name
+        if robot.is_3d:
+            raise PlannerError(
+                f"config robots: {name!r} has a 3D workspace; the participant's page draws "
+                "robots on a plane, so stimuli are generated for 2D robots only (3D robots "
+                "run in planner simulate, sensitivity, exact and tune)"
+            )
     tasks = make_tasks(config)
     progress = progress or Progress(len(tasks) + len(robots), enabled=False)
 

@@ -4,7 +4,8 @@ For a planar arm there are none beyond joint limits. For the PR2 (and any robot
 on a plane, :attr:`planner.robot.Robot.on_plane`: an imported arm given a tool plane)
 every configuration keeps the tool frame on the horizontal tool plane with its
 approach axis held, and its arm clear of the table and of its own body
-(base, torso, head, the tucked left arm: :mod:`planner.body`):
+(base, torso, head, the tucked left arm: :mod:`planner.body`). A robot in 3D
+(``workspace.space = "3d"``) has the hand free: only the table and body rows.
 
 - tool plane:   z_tool - z_plane = 0
 - approach:     R[2, 0] = 0 (the PR2's: tool x-axis has no vertical component; in
@@ -58,13 +59,15 @@ def _raw_constraints(
     ``pairs``: ``"all"`` (sample, shape) pairs, ``"nlp"``: those the NLPs carry
     (:attr:`planner.body.CollisionModel.pairs`), or ``"none"`` (the table only).
     """
-    if not robot.on_plane:
+    if not robot.constrained:
         return []
     model = collision_model(robot)
     assert model is not None
-    tool = points[robot.tool_index]
-    rows: list[tuple] = [(tool[2] - robot.tool_plane_z, 0.0, 0.0, "tool_plane")]
-    rows += approach_rows(robot, rot)
+    rows: list[tuple] = []
+    if robot.on_plane:
+        tool = points[robot.tool_index]
+        rows.append((tool[2] - robot.tool_plane_z, 0.0, 0.0, "tool_plane"))
+        rows += approach_rows(robot, rot)
     chosen = {"all": model.all_pairs, "nlp": model.pairs, "none": model.all_pairs[:0]}[pairs]
     for expr, label in collision_rows(xp, model, points, chosen):
         rows.append((expr, 0.0, np.inf, label))
@@ -105,7 +108,7 @@ def constraint_violation(robot: Robot, q: np.ndarray) -> np.ndarray:
     q = np.atleast_2d(np.asarray(q, dtype=float))
     lo, hi = robot.limit_arrays()
     worst = np.maximum(np.max(lo - q, axis=1), np.max(q - hi, axis=1)).clip(min=0.0)
-    if not robot.on_plane:
+    if not robot.constrained:
         return worst
     pts, rot = robot.frames_np(q)
     arrays = [

@@ -63,22 +63,26 @@ class GameError(PlannerError, ValueError):
 
 @dataclass(frozen=True)
 class GameObject:
-    """One object on the table, in workspace coordinates (metres)."""
+    """One object on the table, in workspace coordinates (metres); ``z`` its height
+    for a 3D robot (on a shelf), None on a plane."""
 
     id: str
     x: float
     y: float
     color: str
     reachable: bool
+    z: float | None = None
+
+    @property
+    def position(self) -> tuple[float, ...]:
+        """(x, y), or (x, y, z) in 3D."""
+        return (self.x, self.y) if self.z is None else (self.x, self.y, self.z)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "x": self.x,
-            "y": self.y,
-            "color": self.color,
-            "reachable": self.reachable,
-        }
+        out: dict[str, Any] = {"id": self.id, "x": self.x, "y": self.y}
+        if self.z is not None:
+            out["z"] = self.z
+        return {**out, "color": self.color, "reachable": self.reachable}
 
 
 @dataclass(frozen=True)
@@ -138,7 +142,9 @@ class GameState:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready view, in the shape of the study API's game resource."""
         return {
-            "objects": [{"id": o.id, "x": o.x, "y": o.y, "color": o.color} for o in self.objects],
+            "objects": [
+                {k: v for k, v in o.to_dict().items() if k != "reachable"} for o in self.objects
+            ],
             "moves": [m.to_dict() for m in self.moves],
             "remaining": list(self.remaining),
             "round": self.round,
@@ -167,7 +173,8 @@ def new_game(objects: Iterable[GameObject]) -> GameState:
 
 
 def objects_from_dicts(items: Iterable[Mapping[str, Any]]) -> tuple[GameObject, ...]:
-    """Objects from a robot file's or bundle's ``objects`` (keys id, x, y, color, reachable)."""
+    """Objects from a robot file's or bundle's ``objects`` (keys id, x, y, color,
+    reachable; z for a 3D robot's)."""
     out = []
     for i, item in enumerate(items):
         try:
@@ -178,6 +185,7 @@ def objects_from_dicts(items: Iterable[Mapping[str, Any]]) -> tuple[GameObject, 
                     y=float(item["y"]),
                     color=str(item.get("color", "")),
                     reachable=bool(item["reachable"]),
+                    z=None if item.get("z") is None else float(item["z"]),
                 )
             )
         except KeyError as exc:

@@ -65,7 +65,7 @@ class IkSolver:
         n = robot.n_q
         # decision variables and parameters
         q = ca.SX.sym("q", n)
-        target = ca.SX.sym("target", 2)
+        target = ca.SX.sym("target", robot.dims)
         seed = ca.SX.sym("seed", n)
         # objective
         err = robot.ee_ca(q) - target
@@ -97,8 +97,8 @@ class IkSolver:
             self._full = (ca.nlpsol("ik_full", "ipopt", nlp_full, opts), full.lbg, full.ubg)
 
     def solve(self, target: np.ndarray, seed: np.ndarray) -> IkResult:
-        """IK for ``target`` of shape (2,) from ``seed`` of shape (n_q,)."""
-        target = np.asarray(target, dtype=float).reshape(2)
+        """IK for ``target`` of shape (dims,) from ``seed`` of shape (n_q,)."""
+        target = np.asarray(target, dtype=float).reshape(self.robot.dims)
         seed = np.asarray(seed, dtype=float).reshape(self.robot.n_q)
         x0 = np.clip(seed, self._lbx + 1e-6, self._ubx - 1e-6)
         res = self._run(self._solver, self._lbg, self._ubg, x0, target, seed)

@@ -21,9 +21,11 @@ entry also keeps one IK solution per reachable cell, used for initial guesses.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,57 +39,84 @@ LIMIT_SLACK = 1e-9  # rad: a configuration on its limit, recovered by IK with ro
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """f on the grid: ``reachable[i, j]`` is the point (``xs[i]``, ``ys[j]``)."""
+    """f on the grid: ``reachable[i, j]`` is the point (``xs[i]``, ``ys[j]``); in 3D
+    (``zs`` given) ``reachable[i, j, k]`` is (``xs[i]``, ``ys[j]``, ``zs[k]``)."""
 
     xs: np.ndarray  # of shape (nx,)
     ys: np.ndarray  # of shape (ny,)
-    reachable: np.ndarray  # bool, of shape (nx, ny)
-    q_ik: np.ndarray  # of shape (nx, ny, n_q); NaN where unreachable
+    reachable: np.ndarray  # bool, of shape (nx, ny) or (nx, ny, nz)
+    q_ik: np.ndarray  # of shape reachable.shape + (n_q,); NaN where unreachable
     seconds: float  # how long the computation took (stored with the cache entry)
     cached: bool
+    zs: np.ndarray | None = None  # of shape (nz,) in 3D
+
+    @property
+    def axes(self) -> tuple[np.ndarray, ...]:
+        """The grid's axes: (xs, ys) or (xs, ys, zs)."""
+        return (self.xs, self.ys) if self.zs is None else (self.xs, self.ys, self.zs)
 
     @property
     def points(self) -> np.ndarray:
-        """Grid points of shape (nx * ny, 2), row-major in (i, j)."""
-        gx, gy = np.meshgrid(self.xs, self.ys, indexing="ij")
-        return np.stack([gx.ravel(), gy.ravel()], axis=1)
+        """Grid points of shape (nx * ny [* nz], dims), row-major in (i, j[, k])."""
+        grids = np.meshgrid(*self.axes, indexing="ij")
+        return np.stack([g.ravel() for g in grids], axis=1)
 
     @property
     def flat(self) -> np.ndarray:
-        """f on :attr:`points`, float of shape (nx * ny,)."""
+        """f on :attr:`points`, float of shape (nx * ny [* nz],)."""
         return self.reachable.ravel().astype(float)
 
     def nearest(self, points: np.ndarray) -> np.ndarray:
-        """f at the grid node nearest to each of ``points`` (M, 2); bool (M,)."""
+        """f at the grid node nearest to each of ``points`` (M, dims); bool (M,)."""
         points = np.atleast_2d(points)
-        i = np.abs(points[:, :1] - self.xs[None, :]).argmin(axis=1)
-        j = np.abs(points[:, 1:2] - self.ys[None, :]).argmin(axis=1)
-        return self.reachable[i, j]
+        index = tuple(
+            np.abs(points[:, k : k + 1] - axis[None, :]).argmin(axis=1)
+            for k, axis in enumerate(self.axes)
+        )
+        return self.reachable[index]
+
+    def inside_distance(self) -> np.ndarray:
+        """Each node's distance (m) to the nearest unreachable node, of reachable's shape."""
+        from scipy.ndimage import distance_transform_edt
+
+        if self.zs is None:
+            spacing = float(self.xs[1] - self.xs[0])
+            return distance_transform_edt(self.reachable) * spacing
+        steps = tuple(float(a[1] - a[0]) for a in self.axes)
+        return distance_transform_edt(self.reachable, sampling=steps)
 
 
-def grid_axes(robot: Robot, resolution: float) -> tuple[np.ndarray, np.ndarray]:
-    """Grid nodes with spacing at most ``resolution`` including the rectangle's corners."""
+def grid_axes(robot: Robot, resolution: float) -> tuple[np.ndarray, ...]:
+    """Grid nodes with spacing at most ``resolution`` including the workspace's corners:
+    (xs, ys), and zs for a 3D robot."""
     if resolution <= 0:
         raise ValueError(f"resolution: expected > 0, got {resolution}")
     axes = []
-    for key in ("x", "y"):
+    for key in robot.axes:
         lo, hi = robot.workspace[key]
         n = int(np.ceil(round((hi - lo) / resolution, 9))) + 1
         axes.append(np.linspace(lo, hi, n))
-    return axes[0], axes[1]
+    return tuple(axes)
 
 
 def query_points(robot: Robot) -> np.ndarray:
     """Query points (cell centres of an nx x ny grid over the workspace), shape (nx*ny, 2).
 
-    Indexed row by row from the robot's near-left corner: index = j * nx + i.
+    Indexed row by row from the robot's near-left corner: index = j * nx + i. In 3D the
+    grid is nx x ny x nz, shape (nx*ny*nz, 3), layer by layer from the lowest:
+    index = (k * ny + j) * nx + i.
     """
     spec = robot.data["query_grid"]
     nx, ny = int(spec["nx"]), int(spec["ny"])
     (x0, x1), (y0, y1) = robot.workspace["x"], robot.workspace["y"]
     xs = x0 + (np.arange(nx) + 0.5) * (x1 - x0) / nx
     ys = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
-    return np.array([[x, y] for y in ys for x in xs])
+    if not robot.is_3d:
+        return np.array([[x, y] for y in ys for x in xs])
+    nz = int(spec["nz"])
+    z0, z1 = robot.workspace["z"]
+    zs = z0 + (np.arange(nz) + 0.5) * (z1 - z0) / nz
+    return np.array([[x, y, z] for z in zs for y in ys for x in xs])
 
 
 # -- planar: closed form --------------------------------------------------------
@@ -137,7 +166,7 @@ def planar_ik_all(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
 
 # -- PR2: numerical IK ----------------------------------------------------------
 def pan_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
-    """Seeds with the shoulder pan turned toward ``point`` (2,), elbow bent two ways.
+    """Seeds with the shoulder pan turned toward ``point`` (dims,), elbow bent two ways.
 
     Another robot on a plane (an imported arm): :func:`turn_seeds`."""
     if robot.kind != "pr2":
@@ -146,8 +175,7 @@ def pan_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
     pan = robot.chain[2].origin  # the pan axis offset from the torso (URDF)
     torso = robot.chain[1].origin
     ax, ay = torso[0] + pan[0], torso[1] + pan[1]
-    m = np.asarray(robot.data["workspace_from_base"], dtype=float)[:, :2]
-    bx, by = np.linalg.solve(m, np.asarray(point) - np.asarray(robot.data["workspace_origin"]))
+    bx, by = robot.base_xy(point)
     phi = float(np.arctan2(by - ay, bx - ax))
     seeds = []
     for elbow in (-1.5, -0.6):
@@ -161,12 +189,11 @@ def pan_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
 def turn_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
     """The neutral configuration with its first joint turned (by a whole turn either
     way too, within the limits) so the tool's bearing from that joint is ``point``'s
-    (2,): for an arm whose first joint turns about the vertical (the Panda's)."""
+    (dims,): for an arm whose first joint turns about the vertical (the Panda's)."""
     lo, hi = robot.limit_arrays()
     first = next(k for k, el in enumerate(robot.chain) if el.type in ("revolute", "continuous"))
     pts = robot.points_np(robot.neutral_q)
-    m = np.asarray(robot.data["workspace_from_base"], dtype=float)[:, :2]
-    bx, by = np.linalg.solve(m, np.asarray(point) - np.asarray(robot.data["workspace_origin"]))
+    bx, by = robot.base_xy(point)
     d_point = np.array([bx, by]) - pts[first, :2]
     d_tool = pts[robot.tool_index, :2] - pts[first, :2]
     turn = float(np.arctan2(d_point[1], d_point[0]) - np.arctan2(d_tool[1], d_tool[0]))
@@ -181,8 +208,11 @@ def turn_seeds(robot: Robot, point: np.ndarray) -> list[np.ndarray]:
     return seeds or [robot.neutral_q.copy()]
 
 
-def _pr2_columns(args: tuple[str, np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    robot_path, xs, ys = args
+def _pr2_columns(args: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The continuation scan over the columns ``xs`` of the grid ``xs`` x ``ys`` (at the
+    height ``z``, in 3D: ``args`` then ends with it): (reachable, q_ik) of the columns."""
+    robot_path, xs, ys = args[:3]
+    height = args[3:]  # () on a plane, (z,) in 3D
     from planner.ik import ik_solver
 
     robot = load_robot(robot_path)
@@ -193,7 +223,7 @@ def _pr2_columns(args: tuple[str, np.ndarray, np.ndarray]) -> tuple[np.ndarray, 
     for i, x in enumerate(xs):
         order = range(len(ys)) if i % 2 == 0 else range(len(ys) - 1, -1, -1)
         for j in order:
-            point = np.array([x, ys[j]])
+            point = np.array([x, ys[j], *height])
             seeds = ([previous] if previous is not None else []) + pan_seeds(robot, point)
             res = ik.solve_multi(point, seeds)
             if res.reached:
@@ -214,31 +244,29 @@ def random_seeds(robot: Robot, n: int, rng: np.random.Generator) -> list[np.ndar
 
 
 def rim_cells(reachable: np.ndarray) -> np.ndarray:
-    """Unreachable cells with a reachable 8-neighbour; (K, 2) indices, in scan order."""
+    """Unreachable cells with a reachable neighbour (8 on a plane, 26 in 3D); (K, ndim)
+    indices, in scan order."""
     padded = np.pad(reachable, 1)
     near = np.zeros_like(reachable)
-    nx, ny = reachable.shape
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            near |= padded[1 + di : 1 + di + nx, 1 + dj : 1 + dj + ny]
+    for offset in itertools.product((-1, 0, 1), repeat=reachable.ndim):
+        shifted = zip(offset, reachable.shape, strict=True)
+        near |= padded[tuple(slice(1 + d, 1 + d + n) for d, n in shifted)]
     return np.argwhere(near & ~reachable)
 
 
-def _pr2_restarts(
-    args: tuple[str, np.ndarray, np.ndarray, np.ndarray],
-) -> tuple[np.ndarray, np.ndarray]:
-    """Random-seed IK at the rim cells ``cells`` (K, 2) of the grid ``xs``, ``ys``:
+def _pr2_restarts(args: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Random-seed IK at the rim cells ``cells`` (K, ndim) of the grid on ``axes``:
     (reached (K,), q (K, n_q))."""
-    robot_path, xs, ys, cells = args
+    robot_path, axes, cells = args
     from planner.ik import ik_solver
 
     robot = load_robot(robot_path)
     ik = ik_solver(robot)
     reached = np.zeros(len(cells), dtype=bool)
     q = np.full((len(cells), robot.n_q), np.nan)
-    for k, (i, j) in enumerate(cells):
-        rng = np.random.default_rng([int(i), int(j), len(xs), len(ys)])
-        point = np.array([xs[i], ys[j]])
+    for k, cell in enumerate(cells):
+        rng = np.random.default_rng([int(c) for c in cell] + [len(a) for a in axes])
+        point = np.array([a[c] for a, c in zip(axes, cell, strict=True)])
         res = ik.solve_multi(point, random_seeds(robot, RIM_RESTARTS, rng))
         if res.reached:
             reached[k], q[k] = True, res.q
@@ -246,7 +274,7 @@ def _pr2_restarts(
 
 
 def classify_points(robot: Robot, points: np.ndarray) -> np.ndarray:
-    """Ground truth at arbitrary points (M, 2), independent of any grid; bool (M,)."""
+    """Ground truth at arbitrary points (M, dims), independent of any grid; bool (M,)."""
     points = np.atleast_2d(np.asarray(points, dtype=float))
     if robot.kind == "planar":
         return planar_ik(robot, points)[0]
@@ -281,7 +309,8 @@ def compute_ground_truth(
     import time
 
     t0 = time.perf_counter()
-    xs, ys = grid_axes(robot, resolution)
+    axes = grid_axes(robot, resolution)
+    xs, ys = axes[:2]
     if robot.kind == "planar":
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
         reach, q = planar_ik(robot, np.stack([gx.ravel(), gy.ravel()], 1))
@@ -289,24 +318,35 @@ def compute_ground_truth(
         q_ik = q.reshape(len(xs), len(ys), 2)
     else:
         chunks = np.array_split(np.arange(len(xs)), 4)
-        jobs = [(str(robot.path), xs[c], ys) for c in chunks]
+        heights: list[tuple] = [()] if len(axes) == 2 else [(float(z),) for z in axes[2]]
+        jobs = [(str(robot.path), xs[c], ys, *h) for h in heights for c in chunks]
         if uses_pool(workers, ray, len(jobs)):
             with executor(workers, ray) as pool:
                 parts = list(pool.map(_pr2_columns, jobs))
         else:
             parts = [_pr2_columns(job) for job in jobs]
-        reachable = np.concatenate([p[0] for p in parts], axis=0)
-        q_ik = np.concatenate([p[1] for p in parts], axis=0)
+        layers = [
+            (
+                np.concatenate([p[0] for p in parts[n : n + 4]], axis=0),
+                np.concatenate([p[1] for p in parts[n : n + 4]], axis=0),
+            )
+            for n in range(0, len(parts), 4)
+        ]
+        if len(axes) == 2:
+            reachable, q_ik = layers[0]
+        else:  # (nx, ny, nz) from the layers, lowest first
+            reachable = np.stack([r for r, _ in layers], axis=2)
+            q_ik = np.stack([q for _, q in layers], axis=2)
         # the rim, again from random seeds, until no new cell is reached (each cell is
         # tried once: its seeds are its own)
         tried = np.zeros_like(reachable)
         while True:
             cells = rim_cells(reachable)
-            cells = cells[~tried[cells[:, 0], cells[:, 1]]]
+            cells = cells[~tried[tuple(cells.T)]]
             if not len(cells):
                 break
-            tried[cells[:, 0], cells[:, 1]] = True
-            jobs2 = [(str(robot.path), xs, ys, b) for b in np.array_split(cells, 4) if len(b)]
+            tried[tuple(cells.T)] = True
+            jobs2 = [(str(robot.path), axes, b) for b in np.array_split(cells, 4) if len(b)]
             if uses_pool(workers, ray, len(jobs2)):
                 with executor(workers, ray) as pool:
                     found = list(pool.map(_pr2_restarts, jobs2))
@@ -316,9 +356,10 @@ def compute_ground_truth(
             if not hit.any():
                 break
             got = cells[hit]
-            reachable[got[:, 0], got[:, 1]] = True
-            q_ik[got[:, 0], got[:, 1]] = np.concatenate([f[1] for f in found])[hit]
-    return GroundTruth(xs, ys, reachable, q_ik, time.perf_counter() - t0, cached=False)
+            reachable[tuple(got.T)] = True
+            q_ik[tuple(got.T)] = np.concatenate([f[1] for f in found])[hit]
+    zs = axes[2] if len(axes) == 3 else None
+    return GroundTruth(xs, ys, reachable, q_ik, time.perf_counter() - t0, cached=False, zs=zs)
 
 
 def ground_truth(
@@ -340,12 +381,20 @@ def ground_truth(
                 data["q_ik"],
                 float(data["seconds"]),
                 cached=True,
+                zs=data.get("zs"),
             )
     gt = compute_ground_truth(robot, resolution, workers, ray)
     directory.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-    np.savez_compressed(
-        tmp, xs=gt.xs, ys=gt.ys, reachable=gt.reachable, q_ik=gt.q_ik, seconds=gt.seconds
-    )
+    arrays: dict[str, Any] = {
+        "xs": gt.xs,
+        "ys": gt.ys,
+        "reachable": gt.reachable,
+        "q_ik": gt.q_ik,
+        "seconds": gt.seconds,
+    }
+    if gt.zs is not None:
+        arrays["zs"] = gt.zs
+    np.savez_compressed(tmp, **arrays)
     os.replace(tmp, path)
     return gt

@@ -129,17 +129,35 @@ class RempResult:
         return {"status": self.status, "iterations": self.iterations, "seconds": self.seconds}
 
 
-def belief_grid_axes(robot: Robot, n_x: int) -> tuple[np.ndarray, np.ndarray]:
+def belief_grid_axes(robot: Robot, n_x: int) -> tuple[np.ndarray, ...]:
+    """The belief grid's axes: ``n_x`` nodes along x, y (and z in 3D) spaced alike."""
     (x0, x1), (y0, y1) = robot.workspace["x"], robot.workspace["y"]
     spacing = (x1 - x0) / (n_x - 1)
     n_y = max(2, int(round((y1 - y0) / spacing)) + 1)
-    return np.linspace(x0, x1, n_x), np.linspace(y0, y1, n_y)
+    if not robot.is_3d:
+        return np.linspace(x0, x1, n_x), np.linspace(y0, y1, n_y)
+    z0, z1 = robot.workspace["z"]
+    n_z = max(2, int(round((z1 - z0) / spacing)) + 1)
+    return np.linspace(x0, x1, n_x), np.linspace(y0, y1, n_y), np.linspace(z0, z1, n_z)
+
+
+def _weights_np(values: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    k = np.exp(-0.5 * ((values[:, None] - centres[None]) / (centres[1] - centres[0])) ** 2)
+    return k / k.sum(1, keepdims=True)
 
 
 def smooth_belief_np(
-    xs: np.ndarray, ys: np.ndarray, grid: np.ndarray, points: np.ndarray
+    xs: np.ndarray,
+    ys: np.ndarray,
+    grid: np.ndarray,
+    points: np.ndarray,
+    zs: np.ndarray | None = None,
 ) -> np.ndarray:
-    """NumPy twin of the NLP's belief interpolant, at points (M, 2); returns (M,)."""
+    """NumPy twin of the NLP's belief interpolant, at points (M, 2) on the grid
+    (nbx, nby), or (M, 3) on the grid (nbx, nby, nbz) over ``zs``; returns (M,)."""
+    if zs is not None:
+        kx, ky, kz = (_weights_np(points[:, k], a) for k, a in enumerate((xs, ys, zs)))
+        return np.einsum("mi,ijk,mj,mk->m", kx, grid, ky, kz)
     hx, hy = xs[1] - xs[0], ys[1] - ys[0]
     kx = np.exp(-0.5 * ((points[:, :1] - xs[None]) / hx) ** 2)
     ky = np.exp(-0.5 * ((points[:, 1:2] - ys[None]) / hy) ** 2)
@@ -157,15 +175,20 @@ class Remp:
         self.robot = robot
         self.params = params
         big_n = params.n_waypoints
-        self.belief_xs, self.belief_ys = belief_grid_axes(robot, params.belief_grid)
+        self.belief_axes = belief_grid_axes(robot, params.belief_grid)
+        self.belief_xs, self.belief_ys = self.belief_axes[:2]
+        #: the belief grid's heights (a 3D robot), else None
+        self.belief_zs = self.belief_axes[2] if robot.is_3d else None
         t0 = time.perf_counter()
 
-        belief_cost = BeliefCost(self.belief_xs, self.belief_ys, params.alpha, params.beta)
+        belief_cost = BeliefCost(
+            self.belief_xs, self.belief_ys, params.alpha, params.beta, zs=self.belief_zs
+        )
         #: b~(point, belief): the smooth belief interpolant the cost uses
         self.belief_at = belief_cost.belief_at
         steps = StepRows.for_path(robot, params.max_path_length, big_n)
         box = WorkspaceRows.of(robot)
-        problem = Problem(robot, big_n, len(self.belief_xs) * len(self.belief_ys))
+        problem = Problem(robot, big_n, int(np.prod(self.belief_shape)))
         # The rows in Ipopt's order: the goal, every step, then each waypoint's box and
         # configuration rows, then (the PR2) the table between waypoints. The body's rows
         # (planner.body) are a second NLP, the first's rows and then the body pairs at
@@ -289,13 +312,15 @@ class Remp:
 
     @property
     def belief_points(self) -> np.ndarray:
-        """Belief-grid nodes of shape (nbx * nby, 2), the order :meth:`solve` expects."""
-        gx, gy = np.meshgrid(self.belief_xs, self.belief_ys, indexing="ij")
-        return np.stack([gx.ravel(), gy.ravel()], axis=1)
+        """Belief-grid nodes of shape (nbx * nby [* nbz], dims), the order :meth:`solve`
+        expects."""
+        grids = np.meshgrid(*self.belief_axes, indexing="ij")
+        return np.stack([g.ravel() for g in grids], axis=1)
 
     @property
-    def belief_shape(self) -> tuple[int, int]:
-        return len(self.belief_xs), len(self.belief_ys)
+    def belief_shape(self) -> tuple[int, ...]:
+        """(nbx, nby), or (nbx, nby, nbz) in 3D."""
+        return tuple(len(a) for a in self.belief_axes)
 
     def goal_configurations(self, start_q: np.ndarray, target: np.ndarray) -> list[np.ndarray]:
         """IK solutions at the target used for initial guesses (nearest first)."""
@@ -327,8 +352,8 @@ class Remp:
         belief = np.asarray(belief, dtype=float)
         if start_q.shape != (self.robot.n_q,):
             raise ValueError(f"start_q: expected shape ({self.robot.n_q},), got {start_q.shape}")
-        if target.shape != (2,):
-            raise ValueError(f"target: expected shape (2,), got {target.shape}")
+        if target.shape != (self.robot.dims,):
+            raise ValueError(f"target: expected shape ({self.robot.dims},), got {target.shape}")
         if belief.shape != self.belief_shape:
             raise ValueError(f"belief: expected shape {self.belief_shape}, got {belief.shape}")
         return start_q, target, belief

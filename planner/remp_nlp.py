@@ -59,7 +59,7 @@ class Problem:
         self.n_waypoints = n_waypoints
         self.x = ca.SX.sym("xi", robot.n_q, n_waypoints - 1)
         self.start = ca.SX.sym("start", robot.n_q)
-        self.target = ca.SX.sym("target", 2)
+        self.target = ca.SX.sym("target", robot.dims)
         self.belief = ca.SX.sym("belief", n_belief)
         self.waypoints = ca.horzcat(self.start, self.x)
         self.terms: list[Any] = []
@@ -191,10 +191,14 @@ class BeliefCost:
     ys: np.ndarray
     alpha: float
     beta: float
+    zs: np.ndarray | None = None  # a 3D robot's belief grid heights: b~ over (x, y, z)
     belief_at: ca.Function = field(init=False)
 
     def __post_init__(self) -> None:
         nbx, nby = len(self.xs), len(self.ys)
+        if self.zs is not None:
+            self._in_3d(nbx, nby, len(self.zs))
+            return
         point = ca.SX.sym("point", 2)
         belief = ca.SX.sym("belief", nbx * nby)  # column-major (nbx, nby)
         kx = _kernel_weights(point[0], self.xs, float(self.xs[1] - self.xs[0]))
@@ -202,6 +206,19 @@ class BeliefCost:
         b_mat = ca.reshape(belief, nbx, nby)
         self.belief_at = ca.Function(
             "belief_at", [point, belief], [ca.mtimes(ca.mtimes(kx.T, b_mat), ky)]
+        )
+
+    def _in_3d(self, nbx: int, nby: int, nbz: int) -> None:
+        assert self.zs is not None
+        point = ca.SX.sym("point", 3)
+        belief = ca.SX.sym("belief", nbx * nby * nbz)  # column-major (nbx, nby, nbz)
+        kx = _kernel_weights(point[0], self.xs, float(self.xs[1] - self.xs[0]))
+        ky = _kernel_weights(point[1], self.ys, float(self.ys[1] - self.ys[0]))
+        kz = _kernel_weights(point[2], self.zs, float(self.zs[1] - self.zs[0]))
+        along_x = ca.mtimes(kx.T, ca.reshape(belief, nbx, nby * nbz))  # (1, nby * nbz)
+        b_yz = ca.reshape(along_x, nby, nbz)
+        self.belief_at = ca.Function(
+            "belief_at", [point, belief], [ca.mtimes(ca.mtimes(ky.T, b_yz), kz)]
         )
 
     def add_to(self, problem: Problem) -> None:
@@ -229,7 +246,8 @@ class GoalRows:
 
     def add_to(self, problem: Problem) -> None:
         ee = problem.ee(problem.n_waypoints - 1)
-        problem.add_rows(ee - problem.target, np.zeros(2), np.zeros(2))
+        dims = problem.robot.dims
+        problem.add_rows(ee - problem.target, np.zeros(dims), np.zeros(dims))
 
 
 @dataclass(frozen=True)
@@ -261,8 +279,8 @@ class WorkspaceRows:
 
     @classmethod
     def of(cls, robot: Robot) -> WorkspaceRows:
-        (x0, x1), (y0, y1) = robot.workspace["x"], robot.workspace["y"]
-        return cls(np.array([x0, y0]), np.array([x1, y1]))
+        ranges = [robot.workspace[k] for k in robot.axes]
+        return cls(np.array([r[0] for r in ranges]), np.array([r[1] for r in ranges]))
 
     def add_at(self, problem: Problem, i: int) -> None:
         problem.add_rows(problem.ee(i), self.lo, self.hi, path=True)

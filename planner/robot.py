@@ -96,8 +96,29 @@ class Robot:
         return np.asarray(self.data["neutral_q"], dtype=float)
 
     @property
+    def space(self) -> str:
+        """``"2d"`` (the default: a rectangle on the table, seen from above) or ``"3d"``
+        (``workspace.space = "3d"``: a box above the table, the hand free in it)."""
+        return str(self.data["workspace"].get("space", "2d"))
+
+    @property
+    def is_3d(self) -> bool:
+        return self.space == "3d"
+
+    @property
+    def dims(self) -> int:
+        """Coordinates of a workspace point: 2 (x, y on the plane) or 3 (x, y, z)."""
+        return 3 if self.is_3d else 2
+
+    @property
+    def axes(self) -> tuple[str, ...]:
+        """The workspace's coordinate names: ``("x", "y")`` or ``("x", "y", "z")``."""
+        return ("x", "y", "z")[: self.dims]
+
+    @property
     def workspace(self) -> dict[str, list[float]]:
-        return {"x": list(self.data["workspace"]["x"]), "y": list(self.data["workspace"]["y"])}
+        """The workspace's range on each of :attr:`axes` (m), ``{"x": [lo, hi], ...}``."""
+        return {k: list(self.data["workspace"][k]) for k in self.axes}
 
     @property
     def workspace_scale(self) -> float:
@@ -134,6 +155,12 @@ class Robot:
         return None if plane is None else float(plane["z"])
 
     @property
+    def constrained(self) -> bool:
+        """Configurations are constrained beyond the joint limits (:mod:`planner.constraints`):
+        a robot on a plane, or a robot in 3D (clear of its table and its own body)."""
+        return self.on_plane or (self.is_3d and "collision" in self.data)
+
+    @property
     def on_plane(self) -> bool:
         """The tool is held on the horizontal plane ``tool_plane.z`` with its approach
         constrained (the PR2, or an imported arm given a plane): the configuration
@@ -156,6 +183,14 @@ class Robot:
         if axis not in ("x", "y", "z"):
             raise PlannerError(f"robot {self.name}: tool_plane.tool_axis {axis!r} not x, y or z")
         return mode, "xyz".index(axis)
+
+    def base_xy(self, point: np.ndarray) -> np.ndarray:
+        """The base frame's (x, y) under a workspace point (dims,)."""
+        m = np.asarray(self.data["workspace_from_base"], dtype=float)
+        d = np.asarray(point, dtype=float) - np.asarray(self.data["workspace_origin"], dtype=float)
+        if self.is_3d:
+            return np.linalg.solve(m, d)[:2]
+        return np.linalg.solve(m[:, :2], d)
 
     # -- kinematics ------------------------------------------------------
     def frames_np(self, q: np.ndarray) -> tuple[list[list[Any]], list[list[Any]]]:
@@ -181,16 +216,16 @@ class Robot:
         )
 
     def to_workspace(self, p: np.ndarray) -> np.ndarray:
-        """Map base-frame points (..., 3) to workspace-plane points (..., 2)."""
+        """Map base-frame points (..., 3) to workspace points (..., dims)."""
         m = np.asarray(self.data["workspace_from_base"], dtype=float)
         return np.asarray(p) @ m.T + np.asarray(self.data["workspace_origin"], dtype=float)
 
     def ee_np(self, q: np.ndarray) -> np.ndarray:
-        """Tool position in the workspace plane, shape (..., 2) for q of shape (..., n_q)."""
+        """Tool position in the workspace, shape (..., dims) for q of shape (..., n_q)."""
         return self.to_workspace(self.points_np(q)[..., self.tool_index, :])
 
     def display_np(self, q: np.ndarray) -> np.ndarray:
-        """Display joints (base to tool) in the workspace plane, shape (..., n_display, 2)."""
+        """Display joints (base to tool) in the workspace, shape (..., n_display, dims)."""
         return self.to_workspace(self.points_np(q)[..., self.display_indices, :])
 
     def frames_ca(self, q: ca.SX | ca.MX) -> tuple[list[list[Any]], list[list[Any]]]:
@@ -205,7 +240,7 @@ class Robot:
         return [ca.vertcat(*p) for p in pts]
 
     def ee_ca(self, q: ca.SX | ca.MX) -> Any:
-        """Tool position in the workspace plane as a CasADi 2-vector."""
+        """Tool position in the workspace as a CasADi vector of length dims."""
         m = np.asarray(self.data["workspace_from_base"], dtype=float)
         o = np.asarray(self.data["workspace_origin"], dtype=float)
         return ca.mtimes(ca.DM(m), self.points_ca(q)[self.tool_index]) + ca.DM(o)
@@ -403,9 +438,56 @@ def robot_from_data(data: dict[str, Any], path: Path, sha256: str | None = None)
         chain=chain,
         attached=_parse_points(data.get("points", []), chain),
     )
+    _check_space(robot)
     if robot.neutral_q.shape != (robot.n_q,):
         raise PlannerError(
             f"robot {robot.name}: neutral_q expected shape ({robot.n_q},), "
             f"got {robot.neutral_q.shape}"
         )
     return robot
+
+
+def _check_space(robot: Robot) -> None:
+    """A robot file's workspace is consistent with its space (2D or 3D)."""
+    ws = robot.data.get("workspace")
+    if not isinstance(ws, dict):
+        raise PlannerError(f"robot {robot.name}: workspace expected an object with x and y")
+    space = ws.get("space", "2d")
+    if space not in ("2d", "3d"):
+        raise PlannerError(f"robot {robot.name}: workspace.space {space!r} is not '2d' or '3d'")
+    for key in robot.axes:
+        r = ws.get(key)
+        if not (isinstance(r, list) and len(r) == 2 and float(r[0]) < float(r[1])):
+            raise PlannerError(
+                f"robot {robot.name}: workspace.{key} expected [lo, hi] with lo < hi, got {r!r}"
+            )
+    m = np.asarray(robot.data["workspace_from_base"], dtype=float)
+    o = np.asarray(robot.data["workspace_origin"], dtype=float)
+    if m.shape != (robot.dims, 3) or o.shape != (robot.dims,):
+        raise PlannerError(
+            f"robot {robot.name}: a {space} workspace needs workspace_from_base of shape "
+            f"({robot.dims}, 3) and workspace_origin of length {robot.dims}, got "
+            f"{m.shape} and {o.shape}"
+        )
+    if not robot.is_3d:
+        return
+    if robot.kind == "planar":
+        raise PlannerError(f"robot {robot.name}: a planar arm has no 3D workspace")
+    if "tool_plane" in robot.data:
+        raise PlannerError(
+            f"robot {robot.name}: workspace.space '3d' leaves the hand free in 3D, but the "
+            "file holds it on a plane (tool_plane): remove one of them"
+        )
+    if abs(np.linalg.det(m)) < 1e-9:
+        raise PlannerError(f"robot {robot.name}: workspace_from_base is singular")
+    for obj in robot.data.get("objects", []):
+        if not isinstance(obj.get("z"), (int, float)):
+            raise PlannerError(
+                f"robot {robot.name}: object {obj.get('id')!r} needs a height z in a 3D workspace"
+            )
+    grid = robot.data.get("query_grid", {})
+    if int(grid.get("nz", 0)) < 3:
+        raise PlannerError(
+            f"robot {robot.name}: a 3D workspace needs query points at >= 3 heights "
+            f"(query_grid.nz), got {grid.get('nz')!r}"
+        )

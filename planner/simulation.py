@@ -97,28 +97,34 @@ class Scene:
 
     def __post_init__(self) -> None:
         m = len(self.grid_points)
-        if self.grid_points.shape != (m, 2) or self.grid_truth.shape != (m,):
+        d = self.grid_points.shape[1] if self.grid_points.ndim == 2 else 0
+        if d not in (2, 3) or self.grid_truth.shape != (m,):
             raise ValueError(
-                f"grid: expected points (M, 2) and truth (M,), got "
+                f"grid: expected points (M, 2) or (M, 3) and truth (M,), got "
                 f"{self.grid_points.shape} and {self.grid_truth.shape}"
             )
         q = len(self.query_points)
-        if self.query_points.shape != (q, 2) or self.query_truth.shape != (q,):
+        if self.query_points.shape != (q, d) or self.query_truth.shape != (q,):
             raise ValueError(
-                f"queries: expected points (Q, 2) and truth (Q,), got "
+                f"queries: expected points (Q, {d}) and truth (Q,), got "
                 f"{self.query_points.shape} and {self.query_truth.shape}"
             )
 
     @property
+    def dims(self) -> int:
+        return int(self.grid_points.shape[1])
+
+    @property
     def object_points(self) -> np.ndarray:
-        """Object positions, shape (n_objects, 2)."""
-        return np.array([[o.x, o.y] for o in self.objects], dtype=float).reshape(-1, 2)
+        """Object positions, shape (n_objects, dims)."""
+        pts = [o.position for o in self.objects]
+        return np.array(pts, dtype=float).reshape(-1, self.dims)
 
     @property
     def layout_points(self) -> np.ndarray:
-        """Every layout's object positions, concatenated, shape (sum of sizes, 2)."""
-        pts = [[o.x, o.y] for layout in self.layouts for o in layout]
-        return np.array(pts, dtype=float).reshape(-1, 2)
+        """Every layout's object positions, concatenated, shape (sum of sizes, dims)."""
+        pts = [o.position for layout in self.layouts for o in layout]
+        return np.array(pts, dtype=float).reshape(-1, self.dims)
 
 
 def measures_after_each(
@@ -208,6 +214,11 @@ def resolve_layouts(
     ``progress`` hears how many are drawn, at least every :data:`LAYOUT_PROGRESS_S`."""
     if spec is None or spec.n <= 0:
         return ()
+    if robot.is_3d:
+        raise PlannerError(
+            f"robot {robot.name}: object layouts are drawn on a plane; a 3D robot's game "
+            "uses the objects of its file (run it without --layouts)"
+        )
     gt = ground_truth(robot, config.ground_truth.for_robot(robot))
     if progress is None:
         return tuple(sample_layouts(robot, gt, spec.n, spec.seed, spec.min_distance))
@@ -232,7 +243,7 @@ def build_scene(robot: Robot, config: Config, layouts: LayoutSpec | Layouts | No
     gt = ground_truth(robot, config.ground_truth.for_robot(robot))
     qp = query_points(robot)
     raw = robot.objects
-    opts = np.array([[o["x"], o["y"]] for o in raw], dtype=float).reshape(-1, 2)
+    opts = np.array([[o[k] for k in robot.axes] for o in raw], dtype=float).reshape(-1, robot.dims)
     o_reach = classify_points(robot, opts) if len(raw) else np.zeros(0, bool)
     objects = objects_from_dicts(
         {**o, "reachable": bool(r)} for o, r in zip(raw, o_reach, strict=True)

@@ -42,7 +42,7 @@ def start_set(robot: Robot, params: TaskPlanParams, seed: int) -> np.ndarray:
     lo, hi = robot.limit_arrays()
     out = [robot.neutral_q.copy()]
     ik = None
-    if robot.on_plane:
+    if robot.constrained:
         from planner.ik import ik_solver
 
         ik = ik_solver(robot)
@@ -68,11 +68,8 @@ def start_set(robot: Robot, params: TaskPlanParams, seed: int) -> np.ndarray:
 def target_set(
     robot: Robot, gt: GroundTruth, starts: np.ndarray, params: TaskPlanParams
 ) -> tuple[np.ndarray, np.ndarray]:
-    """G as (targets (n_targets, 2), IK solutions (n_targets, n_q)) from the grid."""
-    from scipy.ndimage import distance_transform_edt
-
-    spacing = float(gt.xs[1] - gt.xs[0])
-    inside = distance_transform_edt(gt.reachable) * spacing  # distance to an unreachable node
+    """G as (targets (n_targets, dims), IK solutions (n_targets, n_q)) from the grid."""
+    inside = gt.inside_distance()  # distance to an unreachable node
     pts = gt.points
     margin_ok = inside.ravel() >= params.target_margin * robot.workspace_scale
     ee_s = robot.ee_np(starts)
@@ -99,7 +96,7 @@ class Demo:
 
     pair: Pair | None
     start_q: np.ndarray  # (n_q,)
-    target: np.ndarray  # (2,)
+    target: np.ndarray  # (dims,)
     result: RempResult
 
     @property
@@ -116,7 +113,7 @@ class Planner:
     gt: GroundTruth
     model: bm.BeliefModel
     starts: np.ndarray  # S, (n_s, n_q)
-    targets: np.ndarray  # G, (n_g, 2)
+    targets: np.ndarray  # G, (n_g, dims)
     target_q: np.ndarray  # IK solution per target, (n_g, n_q)
     failures: list[str] = field(default_factory=list)
     _static: dict[Pair, RempResult] = field(default_factory=dict)

@@ -23,10 +23,7 @@ MAX_TRIES = 10
 
 
 def _candidates(planner: Planner, margin: float) -> np.ndarray:
-    from scipy.ndimage import distance_transform_edt
-
-    spacing = float(planner.gt.xs[1] - planner.gt.xs[0])
-    inside = distance_transform_edt(planner.gt.reachable) * spacing
+    inside = planner.gt.inside_distance()
     return np.flatnonzero(inside.ravel() >= margin * planner.robot.workspace_scale)
 
 
