@@ -1,9 +1,10 @@
 """A 3D robot's ground truth: how long it takes, on the local pool or on Ray, and what it is.
 
     python benchmarks/ground_truth_3d.py [--robot C3d] [--resolution R] [--workers 2]
-                                         [--ray [ADDRESS]]
+                                         [--ray [ADDRESS]] [--keep DIR]
 
-Computes the ground truth from scratch (a fresh cache directory, removed after) and prints
+Computes the ground truth from scratch (in a fresh cache directory, removed after; with
+``--keep DIR``, stored in DIR's cache, which must not hold it yet) and prints
 the grid, the time, the reachable share of the box and of each height, and how many query
 points and objects are reachable. ``--resolution`` defaults to the robot file's.
 """
@@ -34,6 +35,7 @@ def main() -> int:
     parser.add_argument("--resolution", type=float, default=None)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--ray", nargs="?", const=RAY_LOCAL, default=None)
+    parser.add_argument("--keep", type=Path, default=None, help="a planner cache to store it in")
     args = parser.parse_args()
 
     robot = load_robot(args.robot)
@@ -43,9 +45,13 @@ def main() -> int:
     resolution = args.resolution or GroundTruthParams(resolution={}).for_robot(robot)
     where = f"Ray ({args.ray})" if args.ray else f"a pool of {args.workers}"
     with tempfile.TemporaryDirectory(prefix="gt3d-") as scratch:
+        directory = args.keep or Path(scratch)
         t0 = time.perf_counter()
-        gt = ground_truth(robot, resolution, args.workers, Path(scratch), ray=args.ray)
+        gt = ground_truth(robot, resolution, args.workers, directory, ray=args.ray)
         seconds = time.perf_counter() - t0
+    if gt.cached:
+        print(f"{directory} holds this ground truth already: no time to measure", file=sys.stderr)
+        return 2
     assert gt.zs is not None
     nx, ny, nz = gt.reachable.shape
     print(f"{robot.name}: {nx} x {ny} x {nz} = {gt.reachable.size} nodes at {resolution} m")
