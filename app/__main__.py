@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 from app.config import ServeSettings, Settings, SettingsError, ensure_development_secrets
 
 if TYPE_CHECKING:
-    from app.services.simulated import PilotModel
+    from app.services.analysis.simulated import PilotModel
 
 
 def _load_settings() -> Settings:
@@ -36,8 +36,8 @@ def cmd_migrate(_args: argparse.Namespace) -> int:
 
 def _prepare_study(settings: Settings) -> str:
     """Store the stimulus bundle (generated first if missing) and the study config."""
-    from app.services.stimuli import StimulusError, prepare
-    from app.services.study_config import StudyConfigError, load_study_config
+    from app.services.study.stimuli import StimulusError, prepare
+    from app.services.study.study_config import StudyConfigError, load_study_config
 
     try:
         config = load_study_config(settings.study_config)
@@ -94,7 +94,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if not settings.is_production:
         print(f"  try it yourself:  {base}/study?debug=1  (debug mode: never counted)")
     else:
-        from app.services.debug_links import make_debug_token
+        from app.services.participant.debug_links import make_debug_token
 
         link = make_debug_token(settings.secret_key, 24)
         print(f"  try it yourself:  {base}/study?debug={link}  (debug mode, valid 24 h)")
@@ -151,9 +151,9 @@ def cmd_backup(args: argparse.Namespace) -> int:
 def cmd_pilot(args: argparse.Namespace) -> int:
     import json
 
-    from app.services.pilot import run_http_pilot
-    from app.services.simulated import PilotModel, model_from_bundle
-    from app.services.stimuli import StimulusError, load_bundle
+    from app.services.analysis.pilot import run_http_pilot
+    from app.services.analysis.simulated import PilotModel, model_from_bundle
+    from app.services.study.stimuli import StimulusError, load_bundle
 
     settings = _load_settings()
     try:  # the belief and human parameters the stimuli were planned with, if at hand
@@ -164,7 +164,7 @@ def cmd_pilot(args: argparse.Namespace) -> int:
         model = _pilot_model(model, args)
     except ValueError as exc:
         sys.exit(f"calib: {exc}")
-    from app.services.debug_links import make_debug_token
+    from app.services.participant.debug_links import make_debug_token
 
     if args.base_url:
         # The server's own secret key signs the pilot's debug link, so a pilot against a
@@ -259,7 +259,11 @@ def cmd_fit_human(args: argparse.Namespace) -> int:
 
     from app.admin_schemas import HumanModelQuery
     from app.db import build_engine
-    from app.services.human_model import NoDataError, fit_human_model, fitted_planner_config
+    from app.services.analysis.human_model import (
+        NoDataError,
+        fit_human_model,
+        fitted_planner_config,
+    )
     from planner import PlannerError
     from planner.config import load_config
 
@@ -312,9 +316,9 @@ def cmd_power(args: argparse.Namespace) -> int:
     from sqlalchemy.orm import Session
 
     from app.db import build_engine
-    from app.services.dashboard import get_study
-    from app.services.power import estimate_power
-    from app.services.stimuli import load_bundle
+    from app.services.analysis.power import estimate_power
+    from app.services.review.dashboard import get_study
+    from app.services.study.stimuli import load_bundle
 
     settings = _load_settings()
     bundle = load_bundle(Path(args.bundle) if args.bundle else settings.resolved_stimuli)
@@ -369,8 +373,8 @@ def cmd_payouts(args: argparse.Namespace) -> int:
 
     from app.db import build_engine
     from app.migrate import is_up_to_date
-    from app.services import payouts
-    from app.services.platforms import Platforms
+    from app.services.recruitment.platforms import Platforms
+    from app.services.review import payouts
 
     settings = _load_settings()
     url = settings.resolved_database_url
@@ -478,8 +482,8 @@ def cmd_hits_create(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from app.admin_schemas import HitCreateIn
-    from app.services import hits
-    from app.services.platforms import MTurk
+    from app.services.recruitment import hits
+    from app.services.recruitment.platforms import MTurk
 
     settings = _load_settings()
     try:
@@ -556,8 +560,8 @@ def cmd_hits_create(args: argparse.Namespace) -> int:
 def cmd_hits_list(args: argparse.Namespace) -> int:
     import json
 
-    from app.services import hits
-    from app.services.platforms import MTurk
+    from app.services.recruitment import hits
+    from app.services.recruitment.platforms import MTurk
 
     settings = _load_settings()
     sandbox = _endpoint(args, settings)
@@ -583,8 +587,8 @@ def _hit_change(args: argparse.Namespace, change: str) -> int:
     from pydantic import ValidationError
 
     from app.admin_schemas import HitExtendIn
-    from app.services import hits
-    from app.services.platforms import MTurk
+    from app.services.recruitment import hits
+    from app.services.recruitment.platforms import MTurk
 
     settings = _load_settings()
     if change == "extend":

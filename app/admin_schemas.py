@@ -22,11 +22,12 @@ from pydantic import (
 )
 
 from app.participant_schemas import storable
-from app.services import debug_links, hits
-from app.services.analysis import Unit
-from app.services.observations import Selection
-from app.services.review import MAX_BONUS, MAX_BULK
-from app.services.simulated import Response
+from app.services.analysis.analysis import Unit
+from app.services.analysis.observations import Selection
+from app.services.analysis.simulated import Response
+from app.services.participant import debug_links
+from app.services.recruitment import hits
+from app.services.review.review import MAX_BONUS, MAX_BULK
 from app.vocabulary import Category, Mode, Robot, StudyCondition
 
 __all__ = [
@@ -141,7 +142,7 @@ class PilotIn(BaseModel):
     n: int = Field(default=30, ge=1, le=300)
     seed: int | None = Field(default=None, ge=0, lt=2**32)
     # How the simulated participants read their belief into an estimate
-    # (app.services.simulated): threshold (b > 0.5, the planner's reader) or bernoulli.
+    # (app.services.analysis.simulated): threshold (b > 0.5, the planner's reader) or bernoulli.
     response: Response = "threshold"
 
 

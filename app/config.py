@@ -76,7 +76,7 @@ class Settings(BaseSettings):
     view_clock: bool = True
     # How the participant path's statements run: compiled once and run on the driver
     # (``prepared``), or through SQLAlchemy's Connection.execute (``core``, only to measure
-    # the difference; see app.services.participant_store).
+    # the difference; see app.services.participant.participant_store).
     participant_statements: Literal["prepared", "core"] = "prepared"
     # Largest request body accepted, in bytes; a larger one is refused with 413 unread.
     max_body_bytes: int = Field(default=64 * 1024, ge=1024)

@@ -11,8 +11,9 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from app.config import Settings
-from app.services import auth, dashboard
-from app.services.stimuli import get_bundle
+from app.services.review import dashboard
+from app.services.study import auth
+from app.services.study.stimuli import get_bundle
 from planner.stimuli import Bundle
 
 # Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency in

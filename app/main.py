@@ -30,9 +30,9 @@ from app.db import (
 from app.routes import admin_api, admin_pages, health, pages, participant_api
 from app.runtime import RUNTIME_KEY, Runtime
 from app.security import BodyLimit, SecurityHeadersMiddleware
-from app.services import adaptive
-from app.services.participant_store import STATEMENTS_OPTION
-from app.services.platforms import Platforms
+from app.services.adaptive import adaptive
+from app.services.participant.participant_store import STATEMENTS_OPTION
+from app.services.recruitment.platforms import Platforms
 
 logger = logging.getLogger("uvicorn.error")
 
@@ -44,8 +44,8 @@ def _start_live_planning(app: FastAPI) -> list[Any]:
     from sqlalchemy import select
 
     from app.models import Study
-    from app.services.stimuli import get_bundle, get_view
-    from app.services.study_config import load_study_config
+    from app.services.study.stimuli import get_bundle, get_view
+    from app.services.study.study_config import load_study_config
     from app.vocabulary import ADAPTIVE, STUDY_ID
 
     runtime: Runtime = app.state.runtime

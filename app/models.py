@@ -133,8 +133,8 @@ class Participant(Base):
     step_index: Mapped[int] = mapped_column(Integer, default=0)
     status: Mapped[str] = mapped_column(String(16), default="active")
     # Why the run gave up its condition slot before completing, if it did: RETURNED or
-    # TIMED-OUT (its Prolific submission's status, app/services/prolific_returns.py) or
-    # SCREENED-OUT (the comprehension cap, app/services/answers.py); None otherwise.
+    # TIMED-OUT (its Prolific submission's status, app/services/recruitment/prolific_returns.py) or
+    # SCREENED-OUT (the comprehension cap, app/services/participant/answers.py); None otherwise.
     slot_freed: Mapped[str | None] = mapped_column(String(16), nullable=True)
     excluded: Mapped[bool] = mapped_column(Boolean, default=False)
     exclusion_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
@@ -286,7 +286,7 @@ class PayoutCall(Base):
     """One call to a recruiting platform (approve, reject, bonus, expire a HIT), stored
     before it is sent: a call already ``sent`` is never sent again, and one left
     ``pending`` (its answer never came back) is retried with the same ``unique_token``.
-    Only the run holding the call's lease sends it (app/services/leases.py)."""
+    Only the run holding the call's lease sends it (app/services/review/leases.py)."""
 
     __tablename__ = "payout_call"
     __table_args__ = (Index("ix_payout_call_participant_action", "participant_id", "action"),)

@@ -25,13 +25,13 @@ from sqlalchemy import Connection, Engine
 
 from app.config import Settings
 from app.ratelimit import RateLimiter
-from app.services.answers import touch
-from app.services.assignment import abandonment_sweep
-from app.services.participant_state import ParticipantState
-from app.services.participant_store import ParticipantStore
-from app.services.stimuli import RobotView, get_view
-from app.services.study_config import StudyConfig, load_study_config
-from app.services.tokens import hash_token
+from app.services.participant.answers import touch
+from app.services.participant.assignment import abandonment_sweep
+from app.services.participant.participant_state import ParticipantState
+from app.services.participant.participant_store import ParticipantStore
+from app.services.participant.tokens import hash_token
+from app.services.study.stimuli import RobotView, get_view
+from app.services.study.study_config import StudyConfig, load_study_config
 
 SESSION_COOKIE = "calib_session"
 # A GET refreshes the participant's last_seen_at at most this often (answers always do).

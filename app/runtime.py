@@ -22,11 +22,11 @@ from sqlalchemy import Connection, Engine
 from sqlalchemy.orm import Session
 
 from app.config import Settings
-from app.services.auth import LoginThrottle
-from app.services.platforms import Platforms
+from app.services.recruitment.platforms import Platforms
+from app.services.study.auth import LoginThrottle
 
 if TYPE_CHECKING:
-    from app.services.adaptive import Planning
+    from app.services.adaptive.adaptive import Planning
 
 log = logging.getLogger("calib.runtime")
 
@@ -86,7 +86,7 @@ class Background:
 @dataclass
 class Runtime:
     """The app's own state. ``planning``: the adaptive condition's solver pool and the
-    plans under way (app.services.adaptive); ``prolific_due``: when the next check of
+    plans under way (app.services.adaptive.adaptive); ``prolific_due``: when the next check of
     Prolific's returned submissions may start (time.monotonic); ``login_throttle``: the
     dashboard login's wrong passwords by address; ``stimulus_hashes``: each stored
     stimulus set's content hash (a stored set never changes)."""

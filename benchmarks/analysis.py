@@ -50,8 +50,8 @@ from app.models import (  # noqa: E402
     Rating,
     StimulusSet,
 )
-from app.services.stimuli import prepare  # noqa: E402
-from app.services.study_config import load_study_config  # noqa: E402
+from app.services.study.stimuli import prepare  # noqa: E402
+from app.services.study.study_config import load_study_config  # noqa: E402
 from app.vocabulary import CONDITIONS, LIKERT_ITEMS  # noqa: E402
 from tests.support.bundle import write_synthetic_bundle  # noqa: E402
 from tests.support.server import LiveServer  # noqa: E402

@@ -7,7 +7,7 @@ intervals cover them, and how long ``GET /api/admin/human-model`` takes.
         [--adaptive 0 200] [--repeat 3]
 
 ``coverage``: for each response (the pilot's reader: ``threshold``, the default pilot's
-b > 0.5; ``bernoulli``) and each seed, :func:`app.services.simulated.simulate_estimates`
+b > 0.5; ``bernoulli``) and each seed, :func:`app.services.analysis.simulated.simulate_estimates`
 draws ``--n`` participants as the pilot command draws them (each with their own gamma
 and lapse rate, the conditions balanced as the server assigns a pilot), and
 :func:`planner.humanfit.fit` fits them as the route does. Reported per parameter: the
@@ -52,8 +52,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from app.services.human_model import blocks_of_simulated  # noqa: E402
-from app.services.simulated import (  # noqa: E402
+from app.services.analysis.human_model import blocks_of_simulated  # noqa: E402
+from app.services.analysis.simulated import (  # noqa: E402
     RESPONSES,
     PilotModel,
     model_from_bundle,
@@ -173,8 +173,8 @@ def fill(
 
     from app.db import build_engine
     from app.models import Estimate, Participant, PlannedDemo, StimulusSet
-    from app.services.stimuli import prepare
-    from app.services.study_config import load_study_config
+    from app.services.study.stimuli import prepare
+    from app.services.study.study_config import load_study_config
 
     config = load_study_config(None)
     prepare(database_url, bundle_path, config.data, config.hash)
@@ -254,7 +254,7 @@ def route(bundle: Bundle, bundle_path: Path, n: int, n_adaptive: int, repeat: in
     from app.config import Settings
     from app.main import create_app
     from app.migrate import upgrade
-    from app.services import human_model
+    from app.services.analysis import human_model
 
     work = Path(tempfile.mkdtemp(prefix=f"calib-bench-human-model-{n}-"))
     database_url = f"sqlite:///{(work / 'calib.sqlite3').as_posix()}"

@@ -46,7 +46,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from app.services import live_planner  # noqa: E402
+from app.services.adaptive import live_planner  # noqa: E402
 from planner.config import from_dict  # noqa: E402
 from planner.live import LiveSettings  # noqa: E402
 from planner.reachability import cache_dir  # noqa: E402

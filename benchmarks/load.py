@@ -8,7 +8,7 @@
 
 ``CALIB_PARTICIPANT_STATEMENTS=core`` in the environment runs the server's participant
 statements through SQLAlchemy's ``Connection.execute`` instead of on the driver (see
-app/services/participant_store.py), to measure what app/prepared.py saves.
+app/services/participant/participant_store.py), to measure what app/prepared.py saves.
 
 ``--adaptive N`` runs N participants of the adaptive condition (a study config whose only
 condition is adaptive), N at a time unless ``--concurrency`` says otherwise, and reports
@@ -163,7 +163,7 @@ def bot_client(base_url: str) -> aiohttp.ClientSession:
 
 
 def comprehension_answers() -> dict[str, str]:
-    from app.services.study_config import load_study_config
+    from app.services.study.study_config import load_study_config
 
     config = load_study_config()
     return {q["id"]: q["answer"] for q in config.data["comprehension"]}
@@ -437,7 +437,7 @@ def adaptive_env(args: argparse.Namespace, var_dir: Path) -> dict[str, str]:
     """The server's settings for ``--adaptive``: a study config of that one condition."""
     if not args.adaptive:
         return {}
-    from app.services.study_config import DEFAULT_STUDY_CONFIG
+    from app.services.study.study_config import DEFAULT_STUDY_CONFIG
 
     config = json.loads(DEFAULT_STUDY_CONFIG.read_text())
     config["conditions"] = ["adaptive"]

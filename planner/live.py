@@ -2,7 +2,7 @@
 from their own probes (docs/protocol.md, section 9).
 
 This is the one deployed planner. The study server's solver processes
-(``app.services.live_planner``) call :meth:`LivePlanner.plan` for every job, and
+(``app.services.adaptive.live_planner``) call :meth:`LivePlanner.plan` for every job, and
 ``python -m planner simulate adaptive`` (:mod:`planner.adaptive`) calls the same method
 for every simulated person, with the same :class:`LiveSettings`; so what the
 simulation reports is what a participant gets.

@@ -67,24 +67,15 @@ from app.deps import (
     current_bundle,
     require_admin_api,
 )
-from app.services import (
-    dashboard,
-    debug_links,
-    deletion,
-    exports,
-    figures,
-    hits,
-    observations,
-    payouts,
-    pilot,
-    prolific_returns,
-    review,
-)
-from app.services import human_model as human_model_service
-from app.services import monitor as monitor_service
-from app.services import power as power_service
-from app.services.platforms import MTurk
-from app.services.study_config import stored_study_config
+from app.services.analysis import figures, observations, pilot
+from app.services.analysis import human_model as human_model_service
+from app.services.analysis import power as power_service
+from app.services.participant import debug_links
+from app.services.recruitment import hits, prolific_returns
+from app.services.recruitment.platforms import MTurk
+from app.services.review import dashboard, deletion, exports, payouts, review
+from app.services.review import monitor as monitor_service
+from app.services.study.study_config import stored_study_config
 from app.vocabulary import Mode, StudyCondition
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])

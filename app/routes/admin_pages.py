@@ -22,22 +22,14 @@ from app.deps import (
     SettingsDep,
 )
 from app.runtime import RuntimeDep
-from app.services import analysis as analysis_service
-from app.services import (
-    auth,
-    dashboard,
-    deletion,
-    exports,
-    hits,
-    observations,
-    payouts,
-    pilot,
-    quality,
-    review,
-)
-from app.services import monitor as monitor_service
-from app.services import power as power_service
-from app.services.stimuli import get_bundle
+from app.services.analysis import analysis as analysis_service
+from app.services.analysis import observations, pilot
+from app.services.analysis import power as power_service
+from app.services.recruitment import hits
+from app.services.review import dashboard, deletion, exports, payouts, quality, review
+from app.services.review import monitor as monitor_service
+from app.services.study import auth
+from app.services.study.stimuli import get_bundle
 from app.templating import templates
 from app.vocabulary import CATEGORIES, MODES
 

@@ -10,7 +10,7 @@ from app.config import Settings
 from app.deps import SettingsDep
 from app.participant_deps import StudyConfigDep
 from app.participant_schemas import PREVIEW_ASSIGNMENT
-from app.services.debug_links import debug_token_condition, debug_token_expiry
+from app.services.participant.debug_links import debug_token_condition, debug_token_expiry
 from app.templating import templates
 from app.vocabulary import (
     BOARD_STEP_KINDS,

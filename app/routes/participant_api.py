@@ -39,8 +39,9 @@ from app.participant_schemas import (
     SurveyAnswer,
     ViewReport,
 )
-from app.services import adaptive, answers
-from app.services.answers import (
+from app.services.adaptive import adaptive
+from app.services.participant import answers
+from app.services.participant.answers import (
     AnswerConflict,
     HasStep,
     InvalidAnswer,
@@ -49,7 +50,7 @@ from app.services.answers import (
     TooSoon,
     current_step,
 )
-from app.services.assignment import (
+from app.services.participant.assignment import (
     Arrival,
     ModeNotAllowed,
     RecruitmentClosed,
@@ -58,10 +59,10 @@ from app.services.assignment import (
     arrive,
     mode_allowed,
 )
-from app.services.debug_links import debug_token_condition
-from app.services.stimuli import get_bundle
-from app.services.study_config import StudyConfig
-from app.services.tokens import derive_token
+from app.services.participant.debug_links import debug_token_condition
+from app.services.participant.tokens import derive_token
+from app.services.study.stimuli import get_bundle
+from app.services.study.study_config import StudyConfig
 from app.vocabulary import ADAPTIVE
 
 # Arrivals: a new session (or the resumed one of a returning worker).

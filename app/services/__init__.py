@@ -1,0 +1,1 @@
+"""The server's services, one package a domain; they know no web."""

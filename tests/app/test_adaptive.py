@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from app.db import build_engine
 from app.models import PlannedDemo, Probe
 from app.participant_client import Identity, RobotContext, drive, take_study
-from app.services.study_config import DEFAULT_STUDY_CONFIG
+from app.services.study.study_config import DEFAULT_STUDY_CONFIG
 from tests.support.participant import BotPolicy, client_for, prepared_settings
 
 LIVE_CONFIG = Path(__file__).resolve().parents[1] / "support" / "adaptive-config.json"
@@ -133,7 +133,7 @@ def test_an_adaptive_participant_gets_probes_and_demos_planned_from_them(
 def test_a_solve_that_misses_its_budget_falls_back_and_is_recorded(
     adaptive_settings: Any, database_url: str, stimulus_bundle: Path
 ) -> None:
-    from app.services.stimuli import load_bundle
+    from app.services.study.stimuli import load_bundle
 
     with client_for(adaptive_settings(adaptive_budget_s=0.001)) as client:
         done = walk(client, "W-late", Prober(0.5))
@@ -405,8 +405,8 @@ def test_exports_and_analysis_carry_the_probes_the_planned_demos_and_the_design(
 
 
 def test_power_covers_a_four_condition_design(stimulus_bundle: Path) -> None:
-    from app.services.power import estimate_power
-    from app.services.stimuli import load_bundle
+    from app.services.analysis.power import estimate_power
+    from app.services.study.stimuli import load_bundle
     from app.vocabulary import STUDY_CONDITIONS
 
     result = estimate_power(load_bundle(stimulus_bundle), 6, runs=2, conditions=STUDY_CONDITIONS)
@@ -419,7 +419,7 @@ def test_a_pilot_in_an_adaptive_study_plans_its_adaptive_participants_demos(
     adaptive_settings: Any, database_url: str
 ) -> None:
     from app.models import Participant
-    from app.services.pilot import run_http_pilot
+    from app.services.analysis.pilot import run_http_pilot
 
     conditions = ["belief", "static", "traversal", "adaptive"]
     settings = adaptive_settings(conditions=conditions, probes=True)

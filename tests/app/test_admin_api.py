@@ -11,7 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.main import create_app
-from app.services.analysis import analyse
+from app.services.analysis.analysis import analyse
 from tests.app.admin_factory import (
     AUTH,
     BEST_GAME,

@@ -17,7 +17,7 @@ from app.config import Settings
 from app.main import create_app
 from app.migrate import upgrade
 from app.models import AdminSession as AdminSessionRow
-from app.services import auth
+from app.services.study import auth
 from tests.app.admin_factory import AUTH, STRONG, session_for, settings_for
 
 

@@ -13,7 +13,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.main import create_app
-from app.services.debug_links import debug_token_condition, debug_token_expiry
+from app.services.participant.debug_links import debug_token_condition, debug_token_expiry
 from tests.app.admin_factory import AUTH, STRONG, session_for, settings_for, store_bundle
 from tests.app.test_admin_auth import log_in
 from tests.support.server import LiveServer

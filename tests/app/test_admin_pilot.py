@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.services.analysis import MEASURES, analyse
-from app.services.pilot import run_http_pilot
-from app.services.power import REQUEST_BUDGET, estimate_power, runs_that_fit
-from app.services.simulated import simulate_observations
+from app.services.analysis.analysis import MEASURES, analyse
+from app.services.analysis.pilot import run_http_pilot
+from app.services.analysis.power import REQUEST_BUDGET, estimate_power, runs_that_fit
+from app.services.analysis.simulated import simulate_observations
 from planner.stimuli import Bundle
 from tests.support.bundle import synthetic_bundle, write_synthetic_bundle
 from tests.support.participant import client_for, prepared_settings
@@ -22,7 +22,7 @@ from tests.support.participant import client_for, prepared_settings
 def test_a_pilot_on_a_production_server_needs_its_signed_link(
     database_url: str, tmp_path: Path
 ) -> None:
-    from app.services.debug_links import make_debug_token
+    from app.services.participant.debug_links import make_debug_token
 
     bundle = write_synthetic_bundle(tmp_path / "stimuli.json")
     settings = prepared_settings(database_url, tmp_path, bundle, env="production")
@@ -77,7 +77,7 @@ def test_simulated_traversal_participants_see_the_pool_in_turn() -> None:
     # Noise off: a participant's estimate is the threshold of the belief after the demo set
     # shown, so traversal participants k and k + n_draws (one draw) score alike, and the
     # draws of the pool differ, not one draw standing for the condition.
-    from app.services.simulated import PilotModel
+    from app.services.analysis.simulated import PilotModel
     from tests.support.bundle import DRAWS
 
     bundle = Bundle.from_json(synthetic_bundle())
@@ -105,7 +105,12 @@ def test_power_is_a_share_of_runs() -> None:
 
 @pytest.mark.parametrize("kind", ["mixture", "noisy_or"])
 def test_fast_belief_equals_the_planner_model(kind: str) -> None:
-    from app.services.simulated import PilotModel, belief_at, belief_from_distances, draw_person
+    from app.services.analysis.simulated import (
+        PilotModel,
+        belief_at,
+        belief_from_distances,
+        draw_person,
+    )
     from planner.belief import make_model, squared_distance_to_path
 
     rng = np.random.default_rng(4)
@@ -123,7 +128,7 @@ def test_fast_belief_equals_the_planner_model(kind: str) -> None:
 
 
 def test_the_pilot_models_the_bundles_kind_of_belief() -> None:
-    from app.services.simulated import model_from_bundle
+    from app.services.analysis.simulated import model_from_bundle
 
     class Planned:
         def __init__(self, belief: dict[str, object]) -> None:
@@ -171,7 +176,7 @@ def test_runs_that_fit_bound_the_work_of_a_request() -> None:
 
 
 def test_pilot_model_follows_the_bundle() -> None:
-    from app.services.simulated import PilotModel, model_from_bundle
+    from app.services.analysis.simulated import PilotModel, model_from_bundle
 
     data = synthetic_bundle()
     assert model_from_bundle(Bundle.from_json(data)) == PilotModel()
@@ -191,7 +196,7 @@ def test_the_pilot_route_and_form_choose_how_estimates_are_read(
     from fastapi.testclient import TestClient
 
     from app.main import create_app
-    from app.services import pilot
+    from app.services.analysis import pilot
     from tests.app.admin_factory import AUTH, STRONG
 
     started: list[Any] = []

@@ -14,12 +14,12 @@ from urllib.parse import parse_qs, urlsplit
 import pytest
 from fastapi.testclient import TestClient
 
-from app.services.debug_links import (
+from app.services.participant.debug_links import (
     debug_token_condition,
     debug_token_expiry,
     make_debug_token,
 )
-from app.services.study_config import DEFAULT_STUDY_CONFIG
+from app.services.study.study_config import DEFAULT_STUDY_CONFIG
 from tests.support.participant import SECRET, Bot, client_for, prepared_settings, snapshot
 
 ADMIN = {"Authorization": "Bearer admin-token-0123456789-abcdefghijklmnop"}

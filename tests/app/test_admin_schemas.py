@@ -14,8 +14,8 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.models import Participant, Study
-from app.services import pilot
-from app.services.platforms import MTurk, Platforms, Prolific
+from app.services.analysis import pilot
+from app.services.recruitment.platforms import MTurk, Platforms, Prolific
 from tests.app.admin_factory import (
     AUTH,
     BEST_GAME,
@@ -371,7 +371,7 @@ def test_a_key_a_service_adds_without_its_model_is_kept_and_fails_the_check(
 ) -> None:
     """Never dropped from the answer, and never a failed page: kept, and the schema check
     (what this file's other tests run on every route) names it."""
-    from app.services import dashboard
+    from app.services.review import dashboard
 
     recruitment = dashboard.recruitment
     monkeypatch.setattr(dashboard, "recruitment", lambda s: {**recruitment(s), "new": 1})

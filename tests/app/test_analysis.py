@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from app.services.analysis import (
+from app.services.analysis.analysis import (
     CONDITIONS,
     LIKERT_ITEMS,
     MEASURES,

@@ -22,8 +22,8 @@ from schemathesis.specs.openapi.checks import (
 
 from app.db import get_sessionmaker
 from app.main import create_app
-from app.services import power
-from app.services.dashboard import current_stimulus_set
+from app.services.analysis import power
+from app.services.review.dashboard import current_stimulus_set
 from tests.app.admin_factory import RobotAnswers, add_participant
 from tests.support.participant import CORRECT_ANSWERS, Bot, client_for, prepared_settings
 

@@ -12,7 +12,7 @@ from sqlalchemy import func, select
 
 from app.main import create_app
 from app.models import Event, Participant, PayoutCall, Review, Study
-from app.services.platforms import MTurk, Platforms, Prolific
+from app.services.recruitment.platforms import MTurk, Platforms, Prolific
 from tests.app.admin_factory import (
     AUTH,
     BEST_GAME,

@@ -20,10 +20,10 @@ from sqlalchemy.orm import Session
 
 from app.db import build_engine
 from app.models import Deletion, Participant, PayoutCall
-from app.services import exports
-from app.services.deletion import PARTICIPANT_TABLES
-from app.services.exports import pseudonym
-from app.services.tokens import deleted_worker_hash
+from app.services.participant.tokens import deleted_worker_hash
+from app.services.review import exports
+from app.services.review.deletion import PARTICIPANT_TABLES
+from app.services.review.exports import pseudonym
 from tests.support.participant import SECRET, Bot, client_for, prepared_settings
 
 ADMIN = {"Authorization": "Bearer admin-token-0123456789-abcdefghijklmnop"}
@@ -285,7 +285,7 @@ def test_a_call_being_sent_holds_the_deletion_back(client: TestClient) -> None:
 
 
 def test_a_kept_call_loses_the_identifiers_and_keeps_the_amounts() -> None:
-    from app.services.deletion import _redact
+    from app.services.review.deletion import _redact
 
     worker, submission = "5f1e2d3c4b5a69788796a5b4", "SUB-65a1b2c3d4"
     call = {

@@ -22,7 +22,7 @@ from sqlalchemy import select
 
 from app.main import create_app
 from app.models import Demographics, DemoView
-from app.services.exports import DICTIONARY, FORMULA_STARTS, TABLES, pseudonym
+from app.services.review.exports import DICTIONARY, FORMULA_STARTS, TABLES, pseudonym
 from tests.app.admin_factory import (
     AUTH,
     BEST_GAME,

@@ -17,9 +17,9 @@ from sqlalchemy.orm import Session
 from app import models
 from app.config import Settings
 from app.db import build_engine
-from app.services import answers
-from app.services.debug_links import make_debug_token
-from app.services.study_config import load_study_config
+from app.services.participant import answers
+from app.services.participant.debug_links import make_debug_token
+from app.services.study.study_config import load_study_config
 from tests.support.participant import (
     CORRECT_ANSWERS,
     Bot,

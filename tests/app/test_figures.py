@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app.services import figures
-from app.services.analysis import CONDITIONS, LIKERT_ITEMS, ROBOTS, analyse
+from app.services.analysis import figures
+from app.services.analysis.analysis import CONDITIONS, LIKERT_ITEMS, ROBOTS, analyse
 from tests.support.observations import observation_rows
 
 

@@ -145,7 +145,7 @@ def test_api_docs_are_served_in_development_only(tmp_path: Path) -> None:
 
 def test_production_refuses_the_example_prolific_code(tmp_path: Path) -> None:
     from app.__main__ import _prepare_study
-    from app.services.study_config import DEFAULT_STUDY_CONFIG
+    from app.services.study.study_config import DEFAULT_STUDY_CONFIG
     from tests.support.bundle import write_synthetic_bundle
 
     bundle = write_synthetic_bundle(tmp_path / "stimuli.json")

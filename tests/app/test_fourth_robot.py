@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from app.services.pilot import run_http_pilot
+from app.services.analysis.pilot import run_http_pilot
 from tests.support.participant import Bot, client_for, prepared_settings
 from tests.support.robots import write_panda_bundle
 

@@ -26,8 +26,8 @@ from app.admin_schemas import HitCreateIn
 from app.db import build_engine
 from app.main import create_app
 from app.models import MTurkHit, MTurkQualification
-from app.services import hits
-from app.services.platforms import MTurk, Platforms
+from app.services.recruitment import hits
+from app.services.recruitment.platforms import MTurk, Platforms
 from tests.app.admin_factory import AUTH, STRONG, add_participant
 from tests.support.mturk import TEST_KEYS, MTurkStandIn, mturk_client
 

@@ -13,8 +13,8 @@ import pytest
 from fastapi.testclient import TestClient
 from scipy import stats
 
-from app.services.pilot import run_http_pilot
-from app.services.simulated import PilotModel
+from app.services.analysis.pilot import run_http_pilot
+from app.services.analysis.simulated import PilotModel
 from planner import humanfit
 from planner.belief import BeliefModel
 from planner.config import load_config
@@ -206,7 +206,7 @@ def test_the_cli_says_when_there_is_nothing_to_fit(
 def test_the_known_model_answers_bernoulli_with_its_lapse() -> None:
     """The pilot's simulated person, ``response="bernoulli"``: each point selected with
     (1 - lapse) b + lapse / 2, whatever b's side of 0.5."""
-    from app.services.simulated import choose_estimate, draw_person
+    from app.services.analysis.simulated import choose_estimate, draw_person
 
     rng = np.random.default_rng(3)
     person = draw_person(KNOWN, rng)
@@ -229,8 +229,8 @@ def test_the_selection_is_the_analysis_selection(world: dict[str, Any]) -> None:
     """Completed participants by default, incomplete ones with include=partial, excluded
     ones never, one mode at a time; and data the model cannot pin down are fitted with
     their open interval ends reported, not refused."""
-    from app.services.human_model import NoDataError, fit_human_model
-    from app.services.observations import Selection
+    from app.services.analysis.human_model import NoDataError, fit_human_model
+    from app.services.analysis.observations import Selection
     from tests.app.admin_factory import RobotAnswers, add_participant
 
     session, stimulus_set = world["session"], world["set"]
@@ -264,8 +264,8 @@ def test_adaptive_participants_are_fitted_with_the_demos_they_saw(world: dict[st
     counted, never a 500."""
     from app.main import create_app
     from app.models import PlannedDemo
-    from app.services.human_model import blocks_of, fit_human_model
-    from app.services.observations import Selection
+    from app.services.analysis.human_model import blocks_of, fit_human_model
+    from app.services.analysis.observations import Selection
     from tests.app.admin_factory import AUTH, RobotAnswers, add_participant
 
     session, stimulus_set = world["session"], world["set"]
@@ -354,8 +354,8 @@ def test_the_intervals_cover_the_pilots_parameters_over_seeds(
     the default pilot (the planner's own reader, b > 0.5) and from ``--response
     bernoulli``: gamma's and the weight's 95 % intervals cover the pilot's values in at
     least 9 of 12 seeds each."""
-    from app.services.human_model import blocks_of_simulated
-    from app.services.simulated import model_from_bundle, simulate_estimates
+    from app.services.analysis.human_model import blocks_of_simulated
+    from app.services.analysis.simulated import model_from_bundle, simulate_estimates
 
     bundle = Bundle.from_json(json.loads(stimulus_bundle.read_text()))
     model = dataclasses.replace(model_from_bundle(bundle), response=response)
@@ -387,8 +387,8 @@ def test_a_default_pilot_of_60_covers_its_gamma_and_weight(
     intervals would miss in about one run in eight (they cover in 95 and 93 % of seeds)."""
     import random
 
-    from app.services import assignment
-    from app.services.simulated import model_from_bundle
+    from app.services.analysis.simulated import model_from_bundle
+    from app.services.participant import assignment
 
     monkeypatch.setattr(assignment, "_random", random.Random(60))
     settings = prepared_settings(database_url, tmp_path, stimulus_bundle)
@@ -418,8 +418,8 @@ def test_a_second_database_with_the_same_set_id_is_fitted_on_its_own_demonstrati
     """The demonstrations' distances are remembered across fits: by the set's content, not
     its id, which another database (a reset study, a second app in the process) gives to
     other demonstrations."""
-    from app.services import human_model
-    from app.services.observations import Selection
+    from app.services.analysis import human_model
+    from app.services.analysis.observations import Selection
     from tests.app.admin_factory import (
         RobotAnswers,
         add_participant,

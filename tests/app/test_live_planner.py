@@ -1,4 +1,4 @@
-"""The solver processes' job (app.services.live_planner), run in this process with the
+"""The solver processes' job (app.services.adaptive.live_planner), run in this process with the
 real planner: the search over candidates and its time limit, the same plans as the
 simulation's, the distance cache and the compiled NLP."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from app.config import Settings
-from app.services import adaptive, live_planner
+from app.services.adaptive import adaptive, live_planner
 from planner import compiled
 from planner.adaptive import AdaptiveSpec, Shown, cases, probe, run_sequence
 from planner.belief import squared_distance_to_path
@@ -80,7 +80,7 @@ def test_a_plan_solves_its_candidates_in_screening_order_until_its_search_time(
 def test_the_server_plans_what_the_simulation_plans(job: dict[str, Any]) -> None:
     """The deployed function, both ways: a simulated person of ``simulate adaptive``
     (planner.adaptive.run_sequence) over the server's own warm planner, and the same
-    person's probes sent as the server sends them (app.services.adaptive.job_for, with the
+    person's probes sent as the server sends them (app.services.adaptive.adaptive.job_for, with the
     server's live settings, through the solver process's ``plan``): the same plans."""
     live, cfg = live_planner.planner_for("A", job["config"])
     belief = []

@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.db import build_engine
-from app.services.assignment import abandonment_sweep
+from app.services.participant.assignment import abandonment_sweep
 from tests.support.participant import (
     CORRECT_ANSWERS,
     RATINGS,
@@ -313,7 +313,7 @@ def test_text_no_database_can_store_is_422(client: TestClient) -> None:
 
 
 def test_page_events_are_stored_with_their_step_and_capped(client: TestClient) -> None:
-    from app.services import answers
+    from app.services.participant import answers
 
     bot = Bot(client, "EV")
     bot.start()

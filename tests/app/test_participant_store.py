@@ -12,7 +12,7 @@ from sqlalchemy import select
 
 from app.db import AUTOCOMMIT_READS, connection_write_transaction, get_engine
 from app.models import Event, Participant
-from app.services.participant_store import STATEMENTS_OPTION, ParticipantStore
+from app.services.participant.participant_store import STATEMENTS_OPTION, ParticipantStore
 from tests.app.admin_factory import add_participant
 
 

@@ -1,4 +1,4 @@
-"""The lease that lets one run at a time send a payout call (app/services/leases.py): taken
+"""The lease that lets one run at a time send a payout call (app/services/review/leases.py): taken
 once, refused while another run holds it, free again once it expires, and every later
 write of a run that lost it refused; and what the payout runs make of it, two sessions on
 one database standing for two processes: a call being sent elsewhere is in progress and
@@ -22,9 +22,9 @@ from app.db import build_engine, write_transaction
 from app.deps import known_participant
 from app.main import create_app
 from app.models import Base, Participant, PayoutCall
-from app.services import leases, payouts
-from app.services.platforms import MTurk, Platforms, Prolific
-from app.services.review import set_review
+from app.services.recruitment.platforms import MTurk, Platforms, Prolific
+from app.services.review import leases, payouts
+from app.services.review.review import set_review
 from tests.app.admin_factory import AUTH, add_participant, prolific_approval, session_for
 from tests.support.mturk import mturk_client
 from tests.support.prolific import ProlificStandIn

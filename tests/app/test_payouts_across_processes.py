@@ -25,8 +25,8 @@ from sqlalchemy.orm import Session
 
 from app.db import build_engine
 from app.models import PayoutCall, StimulusSet
-from app.services import payouts, review
-from app.services.platforms import MTurk, Platforms
+from app.services.recruitment.platforms import MTurk, Platforms
+from app.services.review import payouts, review
 from tests.app.admin_factory import AUTH, STRONG, add_participant, prolific_approval
 from tests.support.mturk import TEST_KEYS, MTurkStandIn, mturk_client
 from tests.support.participant import prepared_settings
@@ -225,7 +225,7 @@ def test_a_call_of_a_killed_server_is_checked_before_it_is_sent_again(
     """Killed while MTurk approves: MTurk did approve, the answer was lost. Until the dead
     run's lease expires the approval is in progress; after, the next run finds the
     assignment approved (GetAssignment) and does not approve again, then pays once."""
-    from app.services.leases import LEASE_TIME
+    from app.services.review.leases import LEASE_TIME
 
     seeded = seed(
         database_url,

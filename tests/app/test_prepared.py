@@ -12,8 +12,8 @@ from sqlalchemy import Connection, bindparam, insert, select, update
 from app.db import connection_write_transaction, get_engine
 from app.models import DemoView, Event, Participant
 from app.prepared import Prepared
-from app.services.participant_state import COLUMNS
-from app.services.participant_store import ParticipantStore
+from app.services.participant.participant_state import COLUMNS
+from app.services.participant.participant_store import ParticipantStore
 from tests.app.admin_factory import add_participant
 
 _EVENTS = Prepared(

@@ -1,5 +1,5 @@
 """With Prolific credentials, a returned or timed-out submission frees its participant's
-condition slot (app/services/prolific_returns.py): live arrivals start the check in the
+condition slot (app/services/recruitment/prolific_returns.py): live arrivals start the check in the
 background, the researcher can run it at once, and only what Prolific says has left is
 marked. Against the Prolific stand-in over real HTTP, on the test database."""
 
@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from app.services import prolific_returns
+from app.services.recruitment import prolific_returns
 from tests.support.participant import (
     Bot,
     client_for,

@@ -21,8 +21,8 @@ from app import models
 from app.db import build_engine
 from app.main import create_app
 from app.participant_client import RobotContext, Walk, drive, take_study
-from app.services.quality import hidden_seconds, step_times
-from app.services.study_config import load_study_config
+from app.services.review.quality import hidden_seconds, step_times
+from app.services.study.study_config import load_study_config
 from tests.app.admin_factory import AUTH as FACTORY_AUTH
 from tests.app.admin_factory import (
     BEST_GAME,

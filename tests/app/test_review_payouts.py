@@ -23,9 +23,9 @@ from sqlalchemy import select
 
 from app.main import create_app
 from app.models import Participant, PayoutCall, Study
-from app.services import payouts
-from app.services.exports import pseudonym
-from app.services.platforms import HIT_EXPIRED_AT, MTurk, Platforms, Prolific
+from app.services.recruitment.platforms import HIT_EXPIRED_AT, MTurk, Platforms, Prolific
+from app.services.review import payouts
+from app.services.review.exports import pseudonym
 from tests.app.admin_factory import (
     AUTH,
     BEST_GAME,

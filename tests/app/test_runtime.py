@@ -131,7 +131,7 @@ def test_the_planner_cache_is_passed_never_set_in_the_environment(
     tmp_path: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from app.config import Settings
-    from app.services import live_planner
+    from app.services.adaptive import live_planner
 
     monkeypatch.delenv("CALIB_CACHE_DIR", raising=False)
     assert Settings(var_dir=tmp_path).resolved_cache_dir == tmp_path / "cache" / "planner"

@@ -12,8 +12,12 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from app.services.answers import MAX_INSTRUCTION_ATTEMPTS, SCREENED_OUT
-from app.services.study_config import DEFAULT_STUDY_CONFIG, StudyConfigError, load_study_config
+from app.services.participant.answers import MAX_INSTRUCTION_ATTEMPTS, SCREENED_OUT
+from app.services.study.study_config import (
+    DEFAULT_STUDY_CONFIG,
+    StudyConfigError,
+    load_study_config,
+)
 from tests.support.participant import (
     CORRECT_ANSWERS,
     Bot,

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from app.services.study_config import DEFAULT_STUDY_CONFIG
+from app.services.study.study_config import DEFAULT_STUDY_CONFIG
 from tests.support.server import LiveServer
 
 LIVE_CONFIG = Path(__file__).resolve().parents[1] / "support" / "adaptive-config.json"

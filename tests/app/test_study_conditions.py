@@ -17,9 +17,9 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from app.models import Participant, Study
-from app.services import figures
-from app.services.analysis import ROBOTS, analyse
-from app.services.study_config import load_study_config
+from app.services.analysis import figures
+from app.services.analysis.analysis import ROBOTS, analyse
+from app.services.study.study_config import load_study_config
 from tests.app.admin_factory import (
     AUTH,
     BEST_GAME,

@@ -23,8 +23,12 @@ from sqlalchemy.orm import Session
 from app import models
 from app.config import Settings
 from app.db import build_engine
-from app.services.stimuli import StimulusError, check_pool, load_bundle
-from app.services.study_config import DEFAULT_STUDY_CONFIG, StudyConfigError, load_study_config
+from app.services.study.stimuli import StimulusError, check_pool, load_bundle
+from app.services.study.study_config import (
+    DEFAULT_STUDY_CONFIG,
+    StudyConfigError,
+    load_study_config,
+)
 from tests.support.participant import CORRECT_ANSWERS, Bot, client_for, prepared_settings
 from tests.support.server import LiveServer
 

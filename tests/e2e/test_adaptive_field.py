@@ -18,7 +18,7 @@ import pytest
 from sqlalchemy import create_engine, select
 
 from app.models import DemoView, PlannedDemo, Probe
-from app.services.study_config import DEFAULT_STUDY_CONFIG
+from app.services.study.study_config import DEFAULT_STUDY_CONFIG
 from tests.conftest import ARTIFACTS
 from tests.e2e.walk import (
     IN_VIEW,

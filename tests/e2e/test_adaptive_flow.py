@@ -13,7 +13,7 @@ import pytest
 from sqlalchemy import create_engine, select
 
 from app.models import PlannedDemo, Probe
-from app.services.study_config import DEFAULT_STUDY_CONFIG
+from app.services.study.study_config import DEFAULT_STUDY_CONFIG
 from tests.e2e.walk import (
     consent,
     finish,

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 
 from app.db import build_engine
 from app.models import StimulusSet
-from app.services.study_config import DEFAULT_STUDY_CONFIG
+from app.services.study.study_config import DEFAULT_STUDY_CONFIG
 from tests.app.admin_factory import add_participant
 from tests.conftest import ARTIFACTS
 from tests.e2e.test_admin_dashboard import login, secrets

@@ -15,7 +15,7 @@ import httpx
 import pytest
 from playwright.sync_api import expect
 
-from app.services.study_config import DEFAULT_STUDY_CONFIG
+from app.services.study.study_config import DEFAULT_STUDY_CONFIG
 from tests.conftest import ARTIFACTS
 from tests.e2e.test_admin_dashboard import image_loaded, login, secrets
 from tests.support.participant import Bot
@@ -206,7 +206,7 @@ def test_an_adaptive_participants_page_shows_and_plays_its_planned_demos(
     tmp_path: Path,
     page,  # type: ignore[no-untyped-def]
 ) -> None:
-    from app.services.pilot import run_http_pilot
+    from app.services.analysis.pilot import run_http_pilot
 
     config = json.loads(DEFAULT_STUDY_CONFIG.read_text())
     config["conditions"] = ["adaptive"]

@@ -12,7 +12,7 @@ from urllib.parse import quote
 
 import pytest
 
-from app.services.study_config import load_study_config
+from app.services.study.study_config import load_study_config
 from tests.conftest import ARTIFACTS
 from tests.e2e.walk import (
     IN_VIEW,

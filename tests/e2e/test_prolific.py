@@ -14,8 +14,8 @@ from typing import Any
 import httpx
 import pytest
 
-from app.services.answers import MAX_INSTRUCTION_ATTEMPTS
-from app.services.study_config import DEFAULT_STUDY_CONFIG, load_study_config
+from app.services.participant.answers import MAX_INSTRUCTION_ATTEMPTS
+from app.services.study.study_config import DEFAULT_STUDY_CONFIG, load_study_config
 from tests.conftest import ARTIFACTS
 from tests.e2e.walk import consent, wait_step
 from tests.support.participant import Bot

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from app.services.analysis import LIKERT_ITEMS, ROBOTS
+from app.services.analysis.analysis import LIKERT_ITEMS, ROBOTS
 
 Draw = Callable[[np.random.Generator, str], float]  # (rng, condition) -> a value
 

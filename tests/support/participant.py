@@ -17,8 +17,8 @@ from app.db import build_engine
 from app.main import create_app
 from app.migrate import upgrade
 from app.participant_client import Identity, RobotContext, Walk, drive, take_study
-from app.services.stimuli import prepare
-from app.services.study_config import load_study_config
+from app.services.study.stimuli import prepare
+from app.services.study.study_config import load_study_config
 
 SECRET = "test-secret-key-0123456789-abcdefghijklmnop"
 ROW_TABLES = (

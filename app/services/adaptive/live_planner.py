@@ -1,7 +1,7 @@
 """The adaptive condition's solver processes: one participant's next demonstration,
 planned from their own answers (docs/protocol.md, section 9).
 
-This module runs in the processes of the server's pool (:mod:`app.services.adaptive`)
+This module runs in the processes of the server's pool (:mod:`app.services.adaptive.adaptive`)
 and knows nothing of the database or the web: a job is a plain dict in, a plain dict
 out. Each process builds every robot's live planner once (:class:`planner.live.LivePlanner`:
 ground truth, REMP's NLP, the start and target sets, the static solution of every pair
@@ -39,7 +39,7 @@ from planner.robot import load_robot
 
 # A solver process's own state, set by the pool's initializer (:func:`initialize`): a
 # module's globals are the process's, and each process of a pool (one per app: the
-# app's runtime holds the pool, app.services.adaptive.Planning) has its own. The server's
+# app's runtime holds the pool, app.services.adaptive.adaptive.Planning) has its own. The server's
 # process holds none of it; a test or a benchmark that plans in its own process builds
 # its planners here as a solver process does.
 _PLANNERS: dict[tuple[str, str], tuple[LivePlanner, Config]] = {}

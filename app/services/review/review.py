@@ -1,5 +1,5 @@
 """The researcher's review of a finished participant: approve (with a bonus) or reject (with a
-reason), before anything is sent to a platform (app/services/payouts.py sends it).
+reason), before anything is sent to a platform (app/services/review/payouts.py sends it).
 
 The default bonus is the study config's rule: ``bonus.per_point`` (in ``bonus.currency``)
 per point of game reward summed over the robots, never below 0 and at most ``bonus.max``,
@@ -20,9 +20,9 @@ from sqlalchemy.orm import Session
 
 from app.db import write_transaction
 from app.models import Event, Participant, PayoutCall, Review, Study
-from app.services import quality
-from app.services.dashboard import NotFound
-from app.services.study_config import StudyConfig
+from app.services.review import quality
+from app.services.review.dashboard import NotFound
+from app.services.study.study_config import StudyConfig
 from app.vocabulary import STUDY_ID
 
 # No bonus above this, whatever the study config says (a typo must not pay a fortune).
@@ -106,7 +106,7 @@ def study_bonus_rule(session: Session) -> BonusRule:
 def _participant(session: Session, public_id: str, lock: bool = False) -> Participant:
     """The participant, or :class:`NotFound` (unknown, or deleted since the route looked).
     ``lock``: its row locked until the transaction ends, as a payout run locks it to claim
-    a call (app/services/payouts.py), so a decision never changes under a claimed call."""
+    a call (app/services/review/payouts.py), so a decision never changes under a claimed call."""
     query = select(Participant).where(Participant.public_id == public_id)
     participant = session.scalars(query.with_for_update() if lock else query).first()
     if participant is None:

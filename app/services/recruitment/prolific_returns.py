@@ -34,7 +34,7 @@ from sqlalchemy.orm import Session
 from app.db import write_transaction
 from app.models import Event, Participant
 from app.runtime import runtime_of
-from app.services.platforms import Platforms, Prolific
+from app.services.recruitment.platforms import Platforms, Prolific
 
 log = logging.getLogger("calib.prolific")
 

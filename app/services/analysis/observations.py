@@ -21,22 +21,22 @@ from sqlalchemy.orm import Session
 
 from app.db import database_key
 from app.models import Demographics, Estimate, Event, GameMove, Participant, Rating, StimulusSet
-from app.services.stimuli import get_bundle
-from app.services.study_config import stored_study_config
+from app.services.study.stimuli import get_bundle
+from app.services.study.study_config import stored_study_config
 from app.vocabulary import LIKERT_ITEMS
 from planner.game import GameObject, from_moves
 from planner.metrics import iou_from_counts
 from planner.stimuli import RobotStimuli
 
 if TYPE_CHECKING:
-    from app.services.analysis import Unit
+    from app.services.analysis.analysis import Unit
 
 
 def ground_truth(
     session: Session, stimulus_set_ids: Iterable[int]
 ) -> dict[int, dict[str, RobotStimuli]]:
     """Each stimulus set's robots (their ground truth included), per set id; each stored
-    bundle is parsed once per process (:func:`app.services.stimuli.get_bundle`)."""
+    bundle is parsed once per process (:func:`app.services.study.stimuli.get_bundle`)."""
     return {set_id: get_bundle(session, set_id).robots for set_id in sorted(set(stimulus_set_ids))}
 
 
@@ -353,7 +353,7 @@ def analysis_report(
 ) -> dict[str, Any]:
     """The analysis of the selection with the selection it covers, as the researcher's
     API and the analysis page both answer it; ``unit`` as in
-    :func:`app.services.analysis.analyse`."""
+    :func:`app.services.analysis.analysis.analyse`."""
     result = dict(analysis(session, selection, unit))
     result["selection"] = {
         "mode": selection.mode,
@@ -364,9 +364,9 @@ def analysis_report(
 
 
 def draw_report(session: Session, selection: Selection) -> dict[str, Any]:
-    """Traversal grouped by draw (:func:`app.services.analysis.by_draw`) for the
+    """Traversal grouped by draw (:func:`app.services.analysis.analysis.by_draw`) for the
     selection, each draw with its simulated figures from its stimulus set."""
-    from app.services.analysis import by_draw
+    from app.services.analysis.analysis import by_draw
 
     rows = observations(session, selection)
     set_ids = {r["stimulus_set_id"] for r in rows if r["draw"] is not None}
@@ -386,11 +386,11 @@ def draw_report(session: Session, selection: Selection) -> dict[str, Any]:
 
 
 def analysis(session: Session, selection: Selection, unit: Unit = "pooled") -> dict[str, Any]:
-    """:func:`app.services.analysis.analyse` of the selection over the study's conditions,
+    """:func:`app.services.analysis.analysis.analyse` of the selection over the study's conditions,
     with the design it runs (section 9: the conditions and whether every condition has the
     probe steps, from the study config stored with it); recomputed only when the data or
     the design changed (the analysis page asks for it once, then once per figure)."""
-    from app.services.analysis import analyse
+    from app.services.analysis.analysis import analyse
 
     design = stored_study_config(session).design()
     conditions = tuple(design["conditions"])

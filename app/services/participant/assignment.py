@@ -37,14 +37,14 @@ from sqlalchemy.orm import Session
 
 from app.db import connection_write_transaction, database_key
 from app.models import Event, Participant, Study, utcnow
-from app.services.debug_links import debug_token_expiry
-from app.services.hit_expiry import note_recruitment_closed
-from app.services.participant_state import ParticipantState
-from app.services.participant_store import ParticipantStore
-from app.services.prolific_returns import note_arrival
-from app.services.quality import min_minutes
-from app.services.stimuli import get_view
-from app.services.tokens import deleted_worker_hash, derive_token, hash_token
+from app.services.participant.debug_links import debug_token_expiry
+from app.services.participant.participant_state import ParticipantState
+from app.services.participant.participant_store import ParticipantStore
+from app.services.participant.tokens import deleted_worker_hash, derive_token, hash_token
+from app.services.recruitment.hit_expiry import note_recruitment_closed
+from app.services.recruitment.prolific_returns import note_arrival
+from app.services.review.quality import min_minutes
+from app.services.study.stimuli import get_view
 from app.vocabulary import ADAPTIVE, CONDITIONS, DRAWN, STUDY_ID
 
 _random = secrets.SystemRandom()
@@ -119,7 +119,7 @@ def counted(
     consent holds its slot only for ``reservation`` after it arrived, so arrivals that
     never answer (a bot, a worker who closes the tab) cannot fill a condition. A run that
     gave up its slot (``slot_freed``: a returned or timed-out Prolific submission,
-    app/services/prolific_returns.py, or a participant screened out by the comprehension
+    app/services/recruitment/prolific_returns.py, or a participant screened out by the comprehension
     cap) holds none, unless it completed."""
     return and_(
         Participant.excluded.is_(False),
@@ -350,7 +350,7 @@ class Found:
 
 def was_deleted(db: Connection, mode: str, worker_id: str, secret_key: str) -> bool:
     """Whether a run of this worker in this mode was deleted at their request
-    (app/services/deletion.py): the audit keeps a keyed hash of the worker ID."""
+    (app/services/review/deletion.py): the audit keeps a keyed hash of the worker ID."""
     return ParticipantStore(db).was_deleted(mode, deleted_worker_hash(secret_key, worker_id))
 
 

@@ -4,7 +4,7 @@ own rows, in the transaction that accepts it.
 Every function here takes the participant loaded by the request and claims its row under
 the write lock (SQLite ``BEGIN IMMEDIATE``; on PostgreSQL the claiming UPDATE holds the
 row), re-reading it if another request changed it since (see
-:meth:`~app.services.participant_store.ParticipantStore.claim`), so two tabs answering
+:meth:`~app.services.participant.participant_store.ParticipantStore.claim`), so two tabs answering
 at once are serialised and the step can only move forward. A refused answer
 (:class:`StepConflict`, :class:`AnswerConflict`, :class:`InvalidAnswer`) rolls the
 transaction back: nothing stored changes.
@@ -23,12 +23,12 @@ from typing import Any, Protocol
 from sqlalchemy import Connection
 
 from app.db import connection_write_transaction
-from app.services.assignment import close_if_targets_met
-from app.services.flow import Step, index_of, step_at
-from app.services.participant_state import ParticipantState
-from app.services.participant_store import ParticipantStore
-from app.services.stimuli import RobotView
-from app.services.study_config import StudyConfig
+from app.services.participant.assignment import close_if_targets_met
+from app.services.participant.flow import Step, index_of, step_at
+from app.services.participant.participant_state import ParticipantState
+from app.services.participant.participant_store import ParticipantStore
+from app.services.study.stimuli import RobotView
+from app.services.study.study_config import StudyConfig
 from app.vocabulary import ADAPTIVE, LIKERT_ITEMS, PROBE, StepKind
 from planner.game import GameError, GameState, from_moves, play_round
 from planner.stimuli import Demo
@@ -414,7 +414,7 @@ def submit_probe(
                 ),
             )
             if participant.condition == ADAPTIVE:
-                from app.services.adaptive import pending_row
+                from app.services.adaptive.adaptive import pending_row
 
                 store.insert(
                     "planned_demo", pending_row(participant.id, robot.name, step.demo, now)

@@ -30,13 +30,13 @@ from app.models import (
     StimulusSet,
     Study,
 )
-from app.services import quality
-from app.services.assignment import close_if_targets_met, completed_counts
-from app.services.flow import total_steps
-from app.services.hit_expiry import note_recruitment_closed
-from app.services.observations import effective_status, ground_truth
-from app.services.simulated import model_from_bundle
-from app.services.study_config import stored_study_config
+from app.services.analysis.observations import effective_status, ground_truth
+from app.services.analysis.simulated import model_from_bundle
+from app.services.participant.assignment import close_if_targets_met, completed_counts
+from app.services.participant.flow import total_steps
+from app.services.recruitment.hit_expiry import note_recruitment_closed
+from app.services.review import quality
+from app.services.study.study_config import stored_study_config
 from app.vocabulary import (
     ADAPTIVE,
     CATEGORIES,

@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 from app.models import Study
 from app.vocabulary import ADAPTIVE, CONDITIONS, STUDY_CONDITIONS, STUDY_ID, StudyCondition
 
-DEFAULT_STUDY_CONFIG = Path(__file__).resolve().parent.parent / "study_config.json"
+DEFAULT_STUDY_CONFIG = Path(__file__).resolve().parents[2] / "study_config.json"
 # A Prolific code as it goes into the completion URL's query.
 PROLIFIC_CODE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
@@ -41,7 +41,7 @@ class StudyConfigError(ValueError):
 @dataclass(frozen=True)
 class BonusBlock:
     """The config's ``bonus`` block as given (checked by :func:`_verify`); what it pays is
-    the review's rule (app/services/review.py)."""
+    the review's rule (app/services/review/review.py)."""
 
     per_point: float = 0.0
     max: float | None = None

@@ -6,11 +6,11 @@ Each participant's estimate of a robot is read from the stored estimate rows (on
 query point, selected or not) and paired with the demonstrations the participant saw:
 their condition's in their own stimulus set, or, in the adaptive condition, the ones
 planned live for them (``planned_demo``; the bundle's belief demonstration where a plan
-fell back, as :func:`app.services.adaptive.demos_shown` serves them). Participants who
+fell back, as :func:`app.services.adaptive.adaptive.demos_shown` serves them). Participants who
 watched the same demonstrations share one block of :mod:`planner.humanfit` (an adaptive
 participant has a block of their own), which keeps each person's answers for the
 participant-level intervals. The participants are the
-analysis's selection (:class:`app.services.observations.Selection`: ``?mode=`` and
+analysis's selection (:class:`app.services.analysis.observations.Selection`: ``?mode=`` and
 ``?include=``, excluded participants never), optionally one robot and one condition.
 The fit is memoised on the data's fingerprint, as the analysis is.
 """
@@ -29,15 +29,15 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.models import Estimate, PlannedDemo
-from app.services import adaptive
-from app.services.observations import (
+from app.services.adaptive import adaptive
+from app.services.analysis.observations import (
     IN_CHUNK,
     Selection,
     data_fingerprint,
     ground_truth,
     selected_participants,
 )
-from app.services.simulated import SimulatedEstimate
+from app.services.analysis.simulated import SimulatedEstimate
 from app.vocabulary import ADAPTIVE
 from planner import humanfit
 from planner.belief import BeliefModel
@@ -175,7 +175,7 @@ def blocks_of(
     # Groups, and the distances remembered for them across calls, are keyed by the set's
     # content: a set's id is the database's own, and another database (a reset study, a
     # second app in the process) gives the same id to other demonstrations.
-    from app.services.stimuli import get_bundle
+    from app.services.study.stimuli import get_bundle
 
     content = {set_id: get_bundle(session, set_id).content_hash for set_id in truth}
     by_id = {p.id: p for p in people}
@@ -224,8 +224,9 @@ def blocks_of(
 
 
 def blocks_of_simulated(bundle: Bundle, estimates: Iterable[SimulatedEstimate]) -> list[Block]:
-    """Simulated participants' estimates (:func:`app.services.simulated.simulate_estimates`)
-    as fitting blocks, paired with their condition's demonstrations as the stored ones are."""
+    """Simulated participants' estimates
+    (:func:`app.services.analysis.simulated.simulate_estimates`) as fitting blocks, paired
+    with their condition's demonstrations as the stored ones are."""
     groups: dict[tuple[Any, ...], _Answers] = {}
     for e in estimates:
         robot = bundle.robots[e.robot]
@@ -281,7 +282,7 @@ def fit_human_model(
     prior = 0.5
     planned_with: dict[str, Any] = {}
     if stimulus_sets:
-        from app.services.stimuli import get_bundle
+        from app.services.study.stimuli import get_bundle
 
         latest = get_bundle(session, stimulus_sets[-1]["id"])
         planned_with = dict(latest.hyperparameters)
@@ -306,7 +307,7 @@ def fit_human_model(
 
 
 def _stimulus_sets(session: Session, truth: Mapping[int, Any]) -> list[dict[str, Any]]:
-    from app.services.stimuli import get_bundle
+    from app.services.study.stimuli import get_bundle
 
     out = []
     for set_id in sorted(truth):

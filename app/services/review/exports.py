@@ -45,10 +45,10 @@ from app.models import (
     StimulusSet,
     Study,
 )
-from app.services.observations import Selection, ground_truth, observations
-from app.services.quality import FLAGS, assess, min_minutes, step_times
-from app.services.review import bonus_rule
-from app.services.study_config import stored_study_config
+from app.services.analysis.observations import Selection, ground_truth, observations
+from app.services.review.quality import FLAGS, assess, min_minutes, step_times
+from app.services.review.review import bonus_rule
+from app.services.study.study_config import stored_study_config
 from app.vocabulary import CONDITIONS, LIKERT_STATEMENTS, STUDY_ID
 from planner.game import OBJECT_REWARD, ROUND_PENALTY
 
@@ -369,7 +369,7 @@ FORMATS = ("csv", "json")
 
 def dictionary(conditions: Sequence[str] = CONDITIONS) -> dict[str, tuple[str, tuple[Column, ...]]]:
     """The data dictionary of a study that runs ``conditions`` (the study's own: see
-    :func:`app.services.study_config.stored_study_config`): its condition columns name
+    :func:`app.services.study.study_config.stored_study_config`): its condition columns name
     them."""
     described = _c(CONDITION.name, CONDITION.type, condition_text(conditions))
     return {

@@ -20,9 +20,9 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.models import Event, GameMove, InstructionAttempt
-from app.services.flow import step_at
-from app.services.observations import answers_of, game_reward, ground_truth
-from app.services.study_config import DEFAULT_MIN_MINUTES, StudyConfig
+from app.services.analysis.observations import answers_of, game_reward, ground_truth
+from app.services.participant.flow import step_at
+from app.services.study.study_config import DEFAULT_MIN_MINUTES, StudyConfig
 from app.vocabulary import LIKERT_ITEMS, ROBOTS
 from planner.metrics import iou_from_counts
 

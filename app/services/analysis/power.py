@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from app.services.analysis import CORRELATIONS, MEASURES, analyse
-from app.services.simulated import PilotModel, simulate_observations
+from app.services.analysis.analysis import CORRELATIONS, MEASURES, analyse
+from app.services.analysis.simulated import PilotModel, simulate_observations
 from app.vocabulary import CONDITIONS
 from planner.stimuli import Bundle
 

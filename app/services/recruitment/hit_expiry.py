@@ -30,7 +30,7 @@ from sqlalchemy.orm import Session
 from app.db import after_commit, write_transaction
 from app.models import MTurkHit, Participant, PayoutCall, Study
 from app.runtime import Runtime, runtime_of
-from app.services.platforms import Outcome, Platforms
+from app.services.recruitment.platforms import Outcome, Platforms
 from app.vocabulary import STUDY_ID
 
 log = logging.getLogger("calib.payouts")

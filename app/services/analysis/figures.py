@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from itertools import combinations
 from typing import TYPE_CHECKING, Any
 
-from app.services.analysis import CONDITIONS, LIKERT_ITEMS
+from app.services.analysis.analysis import CONDITIONS, LIKERT_ITEMS
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

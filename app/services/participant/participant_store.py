@@ -6,11 +6,11 @@ A participant's requests (its arrival, each page's reads, each answer) work on a
 app.participant_deps), not on an ORM session; this module is the only one of that path
 that names the tables, but for the queries the researcher's side shares on its ORM
 sessions (assignment's counts of the conditions and draws, the abandonment sweep, the
-closing of recruitment: app.services.assignment). The services (answers, assignment,
+closing of recruitment: app.services.participant.assignment). The services (answers, assignment,
 adaptive) say what they want (the participant of a token, the claim of its row, an
 answer's rows) and :class:`ParticipantStore` says how: with which statement, in which
 transaction the caller opened (``connection_write_transaction``), and reading the
-participant's row into a :class:`~app.services.participant_state.ParticipantState`.
+participant's row into a :class:`~app.services.participant.participant_state.ParticipantState`.
 
 The participant's row is claimed in the write transaction without a second read (see
 :meth:`ParticipantStore.claim`) and written back with only its changed fields
@@ -64,7 +64,7 @@ from app.models import (
     Study,
 )
 from app.prepared import Prepared
-from app.services.participant_state import CHANGED_BY_OTHERS, COLUMNS, ParticipantState
+from app.services.participant.participant_state import CHANGED_BY_OTHERS, COLUMNS, ParticipantState
 from app.vocabulary import STUDY_ID
 
 _PARTICIPANT: Table = Participant.__table__  # type: ignore[assignment]
@@ -279,7 +279,7 @@ class ParticipantStore:
         with one statement instead of a second read: an UPDATE that writes
         ``last_seen_at`` (``now``; kept as it was once the participant has completed) only
         where the fields that every other writer changes
-        (:data:`~app.services.participant_state.CHANGED_BY_OTHERS`) are still as this
+        (:data:`~app.services.participant.participant_state.CHANGED_BY_OTHERS`) are still as this
         request read them. That UPDATE holds the row as ``SELECT ... FOR UPDATE`` would;
         where it finds the row changed, the row is read again under the lock."""
         seen_at = state.last_seen_at if state.status == "completed" else now

@@ -3,7 +3,7 @@ participant's assignment (MTurk) or submission (Prolific), then pay the bonus.
 
 Every call is stored in ``payout_call`` and committed *before* it is sent, then marked
 ``sent`` or ``failed`` with the platform's answer. Only the run holding a call's lease in
-the database sends it (app/services/leases.py), so runs that overlap (two server
+the database sends it (app/services/review/leases.py), so runs that overlap (two server
 workers, the command beside the dashboard's button) send each call once: a call that
 another run is sending is reported ``in_progress`` and left to it. Running again sends
 nothing twice:
@@ -24,7 +24,7 @@ nothing twice:
 - a participant whose row is gone (deleted), or whose review changed, after the run
   listed it is left out: the call is claimed in one transaction with the participant's
   row locked and the review checked, and a review cannot change once a call of it is
-  claimed (app/services/review.py).
+  claimed (app/services/review/review.py).
 
 Who goes where: source ``mturk`` to MTurk, ``prolific`` to Prolific, ``direct`` nowhere.
 Debug runs are never sent anywhere; sandbox runs only to MTurk's sandbox endpoint, when
@@ -47,9 +47,9 @@ from sqlalchemy.orm import Session
 
 from app.db import write_transaction
 from app.models import Participant, PayoutCall, Review
-from app.services import leases
-from app.services.platforms import Outcome, Platforms
-from app.services.review import DECISION_ACTIONS, amount_text, study_bonus_rule
+from app.services.recruitment.platforms import Outcome, Platforms
+from app.services.review import leases
+from app.services.review.review import DECISION_ACTIONS, amount_text, study_bonus_rule
 
 log = logging.getLogger("calib.payouts")
 

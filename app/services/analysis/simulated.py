@@ -1,6 +1,6 @@
 """The simulated participant: the paper's simulated human with per-participant noise, for
-the pilot (over HTTP, :mod:`app.services.pilot`) and the power estimate (in process,
-:mod:`app.services.power`). Pure: no HTTP, no database.
+the pilot (over HTTP, :mod:`app.services.analysis.pilot`) and the power estimate (in process,
+:mod:`app.services.analysis.power`). Pure: no HTTP, no database.
 
 - belief: :mod:`planner.belief` (the one model of the project) after the condition's
   demonstrations, evaluated at the query points and the game's objects, with the

@@ -18,7 +18,7 @@ The audit row (:class:`app.models.Deletion`) keeps when, a keyed hash of the wor
 (HMAC-SHA256 under the server's secret key, of the ID casefolded, as workers are
 compared), the run's mode, source, study (HIT) and condition, and how many rows went.
 An arrival of the same worker in the same mode is refused by that hash, as a repeat
-worker is (app/services/assignment.py). The hash follows the secret key: after the key
+worker is (app/services/participant/assignment.py). The hash follows the secret key: after the key
 changes, an earlier deletion no longer recognises its worker.
 
 A deletion takes the participant's row lock first, as a payout run does to claim a
@@ -52,9 +52,10 @@ from app.models import (
     Rating,
     Review,
 )
-from app.services import leases, observations
-from app.services.dashboard import NotFound
-from app.services.tokens import deleted_worker_hash
+from app.services.analysis import observations
+from app.services.participant.tokens import deleted_worker_hash
+from app.services.review import leases
+from app.services.review.dashboard import NotFound
 
 # Every table holding a participant's rows, in the order they are removed (the
 # participant row last: the others refer to it).

@@ -1,5 +1,5 @@
 """A participant as the participant API sees it: a plain value, not an ORM object, read
-and written by :class:`~app.services.participant_store.ParticipantStore`.
+and written by :class:`~app.services.participant.participant_store.ParticipantStore`.
 
 Every participant request loads one (by its token's hash) and answers change a few of its
 fields under the write lock; the unit of work's bookkeeping for that one row cost more

@@ -24,7 +24,7 @@ MTURK_SANDBOX_ENDPOINT = "https://mturk-requester-sandbox.us-east-1.amazonaws.co
 HIT_EXPIRED_AT = datetime(2015, 1, 1, tzinfo=UTC)
 PROLIFIC_TIMEOUT_S = 30.0
 # One MTurk operation, retries included, ends within about two minutes (botocore's
-# defaults allow ten), well inside a payout call's lease (app/services/leases.py).
+# defaults allow ten), well inside a payout call's lease (app/services/review/leases.py).
 MTURK_CONNECT_TIMEOUT_S = 10.0
 MTURK_READ_TIMEOUT_S = 30.0
 MTURK_ATTEMPTS = 3

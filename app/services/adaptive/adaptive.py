@@ -2,7 +2,7 @@
 after the first is planned live, when the probe before it is answered, from the belief
 model fitted to the participant's own probes.
 
-Planning runs in a process pool of warm solvers (:mod:`app.services.live_planner`), off
+Planning runs in a process pool of warm solvers (:mod:`app.services.adaptive.live_planner`), off
 the event loop, with a time budget (``CALIB_ADAPTIVE_BUDGET_S``, 1 s by default). Every
 demonstration is a ``planned_demo`` row, inserted as ``pending`` in the transaction that
 stores the probe, and resolved to ``planned`` (the checked demonstration, stored with
@@ -37,10 +37,10 @@ from sqlalchemy.exc import IntegrityError
 
 from app.config import Settings
 from app.db import connection_write_transaction
-from app.services import live_planner
-from app.services.participant_state import ParticipantState
-from app.services.participant_store import ParticipantStore
-from app.services.stimuli import RobotView
+from app.services.adaptive import live_planner
+from app.services.participant.participant_state import ParticipantState
+from app.services.participant.participant_store import ParticipantStore
+from app.services.study.stimuli import RobotView
 from app.vocabulary import ADAPTIVE
 from planner import PlannerError
 from planner.config import Config, from_dict, load_config

@@ -1,4 +1,4 @@
-"""Pilot runs: simulated participants (:mod:`app.services.simulated`) taking the whole
+"""Pilot runs: simulated participants (:mod:`app.services.analysis.simulated`) taking the whole
 study through the participant API, so the researcher sees the pipeline and the analysis
 before launching.
 
@@ -25,8 +25,8 @@ from sqlalchemy.orm import Session
 from app.db import write_transaction
 from app.models import Event
 from app.participant_client import ApiError, Identity, drive, take_study
-from app.services.debug_links import make_debug_token
-from app.services.simulated import PilotModel, PilotPolicy, Response, model_from_bundle
+from app.services.analysis.simulated import PilotModel, PilotPolicy, Response, model_from_bundle
+from app.services.participant.debug_links import make_debug_token
 from planner.stimuli import Bundle
 
 __all__ = [

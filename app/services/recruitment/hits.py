@@ -1,7 +1,7 @@
 """HITs on MTurk: create one for the study, list, extend and expire them.
 
 ``python -m app hits ...`` and the dashboard's HITs page both come here, with an
-:class:`~app.services.platforms.MTurk` client of the endpoint wanted (live or sandbox).
+:class:`~app.services.recruitment.platforms.MTurk` client of the endpoint wanted (live or sandbox).
 A HIT is an ExternalQuestion to the study's ``/study`` page, with the usual
 qualifications (approval rate, locale) and, to keep out every worker who took part in an
 earlier study of this server, a qualification of our own that each of them is given and
@@ -34,7 +34,7 @@ from sqlalchemy.orm import Session
 
 from app.config import Settings
 from app.models import MTurkHit, MTurkQualification, Participant
-from app.services.platforms import MTurk, Platforms
+from app.services.recruitment.platforms import MTurk, Platforms
 
 # MTurk's limits and fees.
 MIN_REWARD = Decimal("0.01")

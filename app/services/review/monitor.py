@@ -10,7 +10,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.models import Participant
-from app.services.flow import step_at
+from app.services.participant.flow import step_at
 
 # No request for this long: the participant is marked stalled (still active until the
 # abandonment time).

@@ -22,7 +22,7 @@ request times out within two minutes, retries included), and a call of several r
 renews it before each. A lease outlives its run only when the process died in the middle
 (killed, the machine down): the call is then in progress until the lease expires, and
 the first run after that checks with the platform before it sends anything again (see
-app/services/payouts.py). The expiry is judged by the clock of the process taking the
+app/services/review/payouts.py). The expiry is judged by the clock of the process taking the
 lease: machines that share a database keep their clocks in step (NTP), which a lease of
 minutes tolerates.
 

@@ -1,0 +1,1 @@
+"""The adaptive condition: each demonstration planned on the server by a pool of solvers."""

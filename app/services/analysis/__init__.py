@@ -1,0 +1,1 @@
+"""The analysis: observations, measures, figures, human model, simulated participants, power."""

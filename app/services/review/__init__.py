@@ -1,0 +1,1 @@
+"""The researcher's side: dashboard, monitor, quality, review, payouts, deletions, exports."""
