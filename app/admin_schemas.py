@@ -21,7 +21,7 @@ from pydantic import (
     field_validator,
 )
 
-from app.participant_schemas import storable
+from app.services.participant.schemas import storable
 from app.services.analysis.analysis import Unit
 from app.services.analysis.observations import Selection
 from app.services.analysis.simulated import Response

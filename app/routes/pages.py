@@ -9,8 +9,8 @@ from fastapi.responses import HTMLResponse, RedirectResponse
 from app.config import Settings
 from app.deps import SettingsDep
 from app.participant_deps import StudyConfigDep
-from app.participant_schemas import PREVIEW_ASSIGNMENT
 from app.services.participant.debug_links import debug_token_condition, debug_token_expiry
+from app.services.participant.schemas import PREVIEW_ASSIGNMENT
 from app.templating import templates
 from app.vocabulary import (
     BOARD_STEP_KINDS,

@@ -29,16 +29,6 @@ from app.participant_deps import (
     StudyConfigDep,
     current,
 )
-from app.participant_schemas import (
-    ClientEvent,
-    DemographicsAnswer,
-    EstimateAnswer,
-    InstructionsAnswer,
-    MoveRequest,
-    SessionCreate,
-    SurveyAnswer,
-    ViewReport,
-)
 from app.services.adaptive import adaptive
 from app.services.participant import answers
 from app.services.participant.answers import (
@@ -60,6 +50,16 @@ from app.services.participant.assignment import (
     mode_allowed,
 )
 from app.services.participant.debug_links import debug_token_condition
+from app.services.participant.schemas import (
+    ClientEvent,
+    DemographicsAnswer,
+    EstimateAnswer,
+    InstructionsAnswer,
+    MoveRequest,
+    SessionCreate,
+    SurveyAnswer,
+    ViewReport,
+)
 from app.services.participant.tokens import derive_token
 from app.services.study.stimuli import get_bundle
 from app.services.study.study_config import StudyConfig
