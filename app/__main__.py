@@ -257,13 +257,13 @@ def cmd_fit_human(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
     from sqlalchemy.orm import Session
 
-    from app.admin_schemas import HumanModelQuery
     from app.db import build_engine
     from app.services.analysis.human_model import (
         NoDataError,
         fit_human_model,
         fitted_planner_config,
     )
+    from app.services.analysis.schemas import HumanModelQuery
     from planner import PlannerError
     from planner.config import load_config
 
@@ -481,9 +481,9 @@ def cmd_hits_create(args: argparse.Namespace) -> int:
 
     from pydantic import ValidationError
 
-    from app.admin_schemas import HitCreateIn
     from app.services.recruitment import hits
     from app.services.recruitment.platforms import MTurk
+    from app.services.recruitment.schemas import HitCreateIn
 
     settings = _load_settings()
     try:
@@ -586,9 +586,9 @@ def _hit_change(args: argparse.Namespace, change: str) -> int:
 
     from pydantic import ValidationError
 
-    from app.admin_schemas import HitExtendIn
     from app.services.recruitment import hits
     from app.services.recruitment.platforms import MTurk
+    from app.services.recruitment.schemas import HitExtendIn
 
     settings = _load_settings()
     if change == "extend":

@@ -11,52 +11,6 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
-from app.admin_schemas import (
-    AnalysisOut,
-    AnalysisQuery,
-    BulkReviewIn,
-    BulkReviewOut,
-    Category,
-    DebugLinkIn,
-    DebugLinkOut,
-    DeletedOut,
-    DeletionIn,
-    DeletionsOut,
-    DictionaryOut,
-    ExclusionOut,
-    HitCost,
-    HitCreatedOut,
-    HitCreateIn,
-    HitExpireIn,
-    HitExtendIn,
-    HitListOut,
-    HitOut,
-    HitQuoteOut,
-    HumanModelOut,
-    HumanModelQuery,
-    MonitorOut,
-    OverviewOut,
-    ParticipantDetailOut,
-    ParticipantSort,
-    ParticipantsOut,
-    PayoutsIn,
-    PayoutsOut,
-    PilotIn,
-    PilotStartedOut,
-    PilotStatusOut,
-    PowerOut,
-    PreviewLinkOut,
-    PreviewLinksOut,
-    ProlificReturnsOut,
-    Qualification,
-    ReasonIn,
-    RecruitmentIn,
-    RecruitmentOut,
-    ReviewIn,
-    ReviewSetOut,
-    SortOrder,
-    StimuliOut,
-)
 from app.config import Settings
 from app.deps import (
     AdminUser,
@@ -70,13 +24,62 @@ from app.deps import (
 from app.services.analysis import figures, observations, pilot
 from app.services.analysis import human_model as human_model_service
 from app.services.analysis import power as power_service
+from app.services.analysis.schemas import (
+    AnalysisOut,
+    AnalysisQuery,
+    HumanModelOut,
+    HumanModelQuery,
+    PilotIn,
+    PilotStartedOut,
+    PilotStatusOut,
+    PowerOut,
+)
 from app.services.participant import debug_links
 from app.services.recruitment import hits, prolific_returns
 from app.services.recruitment.platforms import MTurk
+from app.services.recruitment.schemas import (
+    HitCost,
+    HitCreatedOut,
+    HitCreateIn,
+    HitExpireIn,
+    HitExtendIn,
+    HitListOut,
+    HitOut,
+    HitQuoteOut,
+    ProlificReturnsOut,
+    Qualification,
+)
 from app.services.review import dashboard, deletion, exports, payouts, review
 from app.services.review import monitor as monitor_service
+from app.services.review.schemas import (
+    BulkReviewIn,
+    BulkReviewOut,
+    DebugLinkIn,
+    DebugLinkOut,
+    DeletedOut,
+    DeletionIn,
+    DeletionsOut,
+    DictionaryOut,
+    ExclusionOut,
+    MonitorOut,
+    OverviewOut,
+    ParticipantDetailOut,
+    ParticipantSort,
+    ParticipantsOut,
+    PayoutsIn,
+    PayoutsOut,
+    PreviewLinkOut,
+    PreviewLinksOut,
+    ReasonIn,
+    RecruitmentIn,
+    RecruitmentOut,
+    ReviewIn,
+    ReviewSetOut,
+    SortOrder,
+    StimuliOut,
+)
 from app.services.study.study_config import stored_study_config
-from app.vocabulary import Mode, StudyCondition
+from app.vocabulary import Category, Mode, StudyCondition
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin_api)])
 

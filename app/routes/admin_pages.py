@@ -11,7 +11,6 @@ from fastapi import APIRouter, FastAPI, Form, HTTPException, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import ValidationError
 
-from app.admin_schemas import AnalysisQuery, PilotIn, ReasonIn, RecruitmentIn
 from app.config import Settings
 from app.deps import (
     AdminLoginRequired,
@@ -25,9 +24,11 @@ from app.runtime import RuntimeDep
 from app.services.analysis import analysis as analysis_service
 from app.services.analysis import observations, pilot
 from app.services.analysis import power as power_service
+from app.services.analysis.schemas import AnalysisQuery, PilotIn
 from app.services.recruitment import hits
 from app.services.review import dashboard, deletion, exports, payouts, quality, review
 from app.services.review import monitor as monitor_service
+from app.services.review.schemas import ReasonIn, RecruitmentIn
 from app.services.study import auth
 from app.services.study.stimuli import get_bundle
 from app.templating import templates

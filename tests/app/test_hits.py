@@ -22,12 +22,12 @@ from botocore.stub import ANY, Stubber
 from fastapi.testclient import TestClient
 from sqlalchemy import func, inspect, select
 
-from app.admin_schemas import HitCreateIn
 from app.db import build_engine
 from app.main import create_app
 from app.models import MTurkHit, MTurkQualification
 from app.services.recruitment import hits
 from app.services.recruitment.platforms import MTurk, Platforms
+from app.services.recruitment.schemas import HitCreateIn
 from tests.app.admin_factory import AUTH, STRONG, add_participant
 from tests.support.mturk import TEST_KEYS, MTurkStandIn, mturk_client
 

@@ -79,7 +79,7 @@ class HitError(Exception):
 
 @dataclass(frozen=True)
 class HitSpec:
-    """What a researcher asks for (checked by ``app.admin_schemas.HitCreateIn``)."""
+    """What a researcher asks for (checked by ``app.services.recruitment.schemas.HitCreateIn``)."""
 
     sandbox: bool
     reward: Decimal

@@ -1,53 +1,45 @@
-"""What researchers send, checked once for the admin API and the dashboard's forms alike:
-the API reads these models from JSON or the query, the pages from their forms, so both
-accept and refuse the same values with the same messages. And what the admin API answers:
-each JSON route's response model, the contract its OpenAPI schema publishes."""
+"""The admin API's models of the researcher's side: the overview, the participants and
+one participant's detail, the live monitor, review and payouts, deletions, debug and
+preview links, the exports' dictionary, the stimuli overview (``app/schemas.py`` has
+their base)."""
 
 from __future__ import annotations
 
 from datetime import datetime
 from decimal import Decimal
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import (
     AfterValidator,
     BaseModel,
-    ConfigDict,
     Field,
     RootModel,
     StringConstraints,
     ValidationInfo,
-    WithJsonSchema,
     field_validator,
 )
 
-from app.services.participant.schemas import storable
-from app.services.analysis.analysis import Unit
-from app.services.analysis.observations import Selection
-from app.services.analysis.simulated import Response
+from app.schemas import Instant, Number, Out, Stored
+from app.services.analysis.schemas import SimulatedFigures
 from app.services.participant import debug_links
-from app.services.recruitment import hits
+from app.services.participant.schemas import storable
+from app.services.recruitment.schemas import HitExpiry
 from app.services.review.review import MAX_BONUS, MAX_BULK
-from app.vocabulary import Category, Mode, Robot, StudyCondition
+from app.vocabulary import Mode, StudyCondition
 
 __all__ = [
-    "AnalysisQuery",
     "BulkReviewIn",
-    "Category",
     "DeletionIn",
     "DebugLinkIn",
     "DebugLinkOut",
-    "HitCreateIn",
-    "HitExtendIn",
-    "HumanModelQuery",
     "ParticipantSort",
     "PayoutsIn",
-    "PilotIn",
     "ReasonIn",
     "RecruitmentIn",
     "ReviewIn",
     "SortOrder",
 ]
+
 
 # How the participants list is ordered: by arrival, or by a computed measure.
 ParticipantSort = Literal["created", "minutes", "iou", "reward"]
@@ -138,41 +130,6 @@ class PayoutsIn(BaseModel):
     repay_unconfirmed: bool = Field(default=False, strict=True)
 
 
-class PilotIn(BaseModel):
-    n: int = Field(default=30, ge=1, le=300)
-    seed: int | None = Field(default=None, ge=0, lt=2**32)
-    # How the simulated participants read their belief into an estimate
-    # (app.services.analysis.simulated): threshold (b > 0.5, the planner's reader) or bernoulli.
-    response: Response = "threshold"
-
-
-# -- responses -------------------------------------------------------------------------------
-#
-# What each admin route answers, as its OpenAPI schema gives it. The services build plain
-# dicts; each route validates its dict against its model here, serialised without the
-# optional keys the service left out (``response_model_exclude_unset``), so the JSON is the
-# service's own. A key a service adds without its model is refused (a 500, which fails the
-# tests), never dropped.
-
-
-# A number as the service computed it: int | float keeps an int an int (a float field would
-# write 2 as 2.0); JSON Schema's "number" covers both.
-Number = Annotated[int | float, WithJsonSchema({"type": "number"})]
-# An instant as the services write it: ISO 8601 text (``datetime.isoformat``), UTC.
-Instant = Annotated[str, WithJsonSchema({"type": "string", "format": "date-time"})]
-# JSON stored as given (an event's data, a planned demonstration's fit and checks, the
-# stimulus bundle's statistics): its keys are the writer's, not this API's.
-Stored = dict[str, Any]
-
-
-class Out(BaseModel):
-    """An admin answer. A key that a service returns and its model does not declare is
-    kept in the answer (a researcher's page never fails on it) and fails
-    tests/app/test_admin_schemas.py, which checks every answer against its schema."""
-
-    model_config = ConfigDict(extra="allow")
-
-
 class DebugLinkIn(BaseModel):
     # A JSON number (strict: not "24", not true), more than 0 and at most a week.
     hours: Annotated[
@@ -196,199 +153,6 @@ class PreviewLinksOut(Out):
 
     links: list[PreviewLinkOut]
     expires_at: datetime
-
-
-# ``?include=partial`` also counts incomplete participants; an empty value is the default.
-Include = Literal["", "partial"]
-
-
-class AnalysisQuery(BaseModel):
-    """Which participants an analysis covers, as the API's query and the page's URL say."""
-
-    model_config = ConfigDict(frozen=True)
-
-    include: Include | None = None
-    mode: Mode | None = None
-    # The unit of analysis: pooled (default: each participant x robot) or participant.
-    unit: Unit | None = None
-    # ``draw``: also traversal grouped by the draw of its pool each participant saw
-    by: Literal["draw"] | None = None
-
-    def selection(self) -> Selection:
-        return Selection(mode=self.mode or "live", include_partial=self.include == "partial")
-
-    def analysis_unit(self) -> Unit:
-        return self.unit or "pooled"
-
-
-class HumanModelQuery(AnalysisQuery):
-    """The analysis's selection, and optionally one robot and one condition (an empty value:
-    all of them)."""
-
-    robot: Literal[Robot, ""] | None = None
-    condition: Literal[StudyCondition, ""] | None = None
-
-    def robot_name(self) -> str | None:
-        return self.robot or None
-
-    def condition_name(self) -> str | None:
-        return self.condition or None
-
-
-# -- HITs ------------------------------------------------------------------------------------
-
-
-def _at_least_min_reward(value: Decimal) -> Decimal:
-    if value < hits.MIN_REWARD:
-        raise ValueError(f"must be at least {hits.MIN_REWARD} USD (MTurk's minimum reward)")
-    if value > hits.MAX_REWARD:
-        raise ValueError(f"must be at most {hits.MAX_REWARD} USD")
-    if value != value.quantize(hits.CENT):
-        raise ValueError("must be whole cents (MTurk pays no fraction of a cent)")
-    return value
-
-
-def _some_assignments(value: int) -> int:
-    if value < 1:
-        raise ValueError("must be at least 1 (a HIT with no assignments takes nobody)")
-    return value
-
-
-def _at_most_a_year(value: float) -> float:
-    if value <= 0:
-        raise ValueError("must be more than 0 hours")
-    if value > hits.MAX_LIFETIME_HOURS:
-        raise ValueError(
-            f"must be at most {hits.MAX_LIFETIME_HOURS} hours (a year, MTurk's longest lifetime)"
-        )
-    return value
-
-
-def _https(value: str | None) -> str | None:
-    if value is not None and not value.startswith("https://"):
-        raise ValueError("must be an https:// URL (MTurk frames HTTPS pages only)")
-    return value
-
-
-HitText = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)]
-Country = Annotated[str, StringConstraints(pattern=r"^[A-Z]{2}$")]
-
-
-class HitCreateIn(BaseModel):
-    """A HIT to create on MTurk (``python -m app hits create`` and ``POST /api/admin/hits``
-    check the same): the endpoint, the reward in USD per assignment, the assignments and
-    the lifetime, and the optional rest. Out of MTurk's bounds, 422 names the field."""
-
-    sandbox: bool = Field(strict=True)
-    reward: Annotated[Decimal, Field(allow_inf_nan=False), AfterValidator(_at_least_min_reward)]
-    assignments: Annotated[int, AfterValidator(_some_assignments), Field(le=100_000)]
-    lifetime_hours: Annotated[float, Field(allow_inf_nan=False), AfterValidator(_at_most_a_year)]
-    exclude_previous: bool = False
-    # The ExternalQuestion's page; unset: CALIB_PUBLIC_URL's /study.
-    url: Annotated[str | None, Field(max_length=2000), AfterValidator(_https)] = None
-    title: Annotated[HitText, Field(max_length=128)] = hits.DEFAULT_TITLE
-    description: HitText = hits.DEFAULT_DESCRIPTION
-    keywords: Annotated[str, Field(max_length=1000)] = hits.DEFAULT_KEYWORDS
-    duration_minutes: int = Field(default=60, ge=1, le=hits.MAX_DURATION_MINUTES)
-    auto_approve_hours: float = Field(default=72.0, ge=0, le=hits.MAX_AUTO_APPROVAL_HOURS)
-    # PercentAssignmentsApproved at least this (0: no requirement).
-    min_approval_rate: int = Field(default=95, ge=0, le=100)
-    # The workers' countries (ISO 3166 codes; empty: anywhere).
-    locales: list[Country] = Field(default_factory=lambda: ["US"], max_length=30)
-
-    def spec(self) -> hits.HitSpec:
-        return hits.HitSpec(**{**self.model_dump(), "locales": tuple(self.locales)})
-
-
-class HitExtendIn(BaseModel):
-    """More assignments and/or more hours before the HIT expires (at least one of them)."""
-
-    sandbox: bool | None = Field(default=None, strict=True)
-    add_assignments: int = Field(default=0, ge=0, le=100_000)
-    extend_hours: float = Field(
-        default=0, ge=0, le=hits.MAX_LIFETIME_HOURS, allow_inf_nan=False, validate_default=True
-    )
-
-    @field_validator("extend_hours")
-    @classmethod
-    def _something(cls, value: float, info: ValidationInfo) -> float:
-        if not value and not info.data.get("add_assignments"):
-            raise ValueError("give assignments to add, hours to extend by, or both")
-        return value
-
-
-class HitExpireIn(BaseModel):
-    # The endpoint of a HIT this server did not create (its own HITs know theirs).
-    sandbox: bool | None = Field(default=None, strict=True)
-
-
-class HitCost(Out):
-    reward: str
-    assignments: int
-    fee_rate: str
-    fee_per_assignment: str
-    rewards: str
-    fees: str
-    total: str
-
-
-class Locale(Out):
-    Country: str
-
-
-class Qualification(Out):
-    QualificationTypeId: str
-    Comparator: str
-    IntegerValues: list[int] | None = None
-    LocaleValues: list[Locale] | None = None
-    ActionsGuarded: str
-
-
-class HitQuoteOut(Out):
-    """What a create would send and cost, nothing sent."""
-
-    cost: HitCost
-    url: str | None
-    url_error: str | None
-    sandbox: bool
-    exclude_previous: bool
-    excluded_workers: int = Field(
-        description="How many earlier workers would get the exclusion qualification."
-    )
-    qualifications: list[Qualification] = Field(
-        description="The HIT's QualificationRequirements, as CreateHIT would send them."
-    )
-
-
-class HitOut(Out):
-    hit_id: str
-    title: str
-    status: str
-    reward: str | None
-    max_assignments: int | None
-    available: int | None
-    pending: int | None
-    completed: int | None
-    expiration: str | None
-    created_at: str | None
-    sandbox: bool
-    # Created by this server (stored in mturk_hit).
-    recorded: bool
-    error: str | None
-
-
-class HitCreatedOut(Out):
-    hit: HitOut
-    cost: HitCost
-    note: str
-    excluded_workers: int
-
-
-class HitListOut(Out):
-    sandbox: bool
-    credentials: bool
-    error: str | None
-    hits: list[HitOut]
 
 
 # -- participants ----------------------------------------------------------------------------
@@ -775,14 +539,6 @@ class BulkReviewOut(Out):
     sent: bool
 
 
-class HitExpiry(Out):
-    hit_id: str | None
-    status: str
-    sandbox: bool | None
-    error: str | None
-    at: Instant
-
-
 class PayoutStatus(Out):
     reviewed: dict[str, int] = Field(description="Decisions stored, approve and reject.")
     calls: dict[str, dict[str, int]] = Field(description="Calls by action, then status.")
@@ -794,18 +550,6 @@ class PayoutsOut(Out):
     counts: dict[str, int] = Field(description="Calls by state.")
     status: PayoutStatus
     sent: bool | None = Field(default=None, description="POST only: whether it sent.")
-
-
-class FreedSlot(Out):
-    participant_id: str
-    slot_freed: str
-
-
-class ProlificReturnsOut(Out):
-    studies: list[str] = Field(description="The Prolific studies asked about.")
-    listed: dict[str, int] = Field(description="Submissions listed, RETURNED and TIMED-OUT.")
-    freed: list[FreedSlot]
-    errors: list[str]
 
 
 # -- deletions -------------------------------------------------------------------------------
@@ -840,191 +584,6 @@ class DeletionAudit(Out):
 class DeletionsOut(Out):
     total: int
     latest: list[DeletionAudit]
-
-
-# -- analysis --------------------------------------------------------------------------------
-
-
-class Described(Out):
-    n: int
-    mean: Number | None
-    se: Number | None
-    sd: Number | None
-    median: Number | None
-    note: str | None = None
-
-
-class Summaries(Out):
-    iou: Described
-    reward: Described
-    likert: dict[str, Described]
-
-
-class Counted(Out):
-    unit: str
-    samples: int = Field(description="What the tests count: pairs, or participants.")
-    participants: int
-    observations: int = Field(description="Participant x robot pairs.")
-    label: str
-
-
-class ConditionSummaries(Summaries):
-    n: Counted
-
-
-class Kruskal(Out):
-    H: Number | None
-    p: Number | None
-    df: int
-    n: int
-    epsilon_squared: Number | None
-    note: str | None = None
-    apa: str | None = None
-
-
-class MannWhitney(Out):
-    U: Number | None
-    p: Number | None
-    p_holm: Number | None
-    n1: int
-    n2: int
-    rank_biserial: Number | None
-    groups: list[str]
-    median_x: Number | None = None
-    median_y: Number | None = None
-    note: str | None = None
-    apa: str | None = None
-
-
-class Compared(Out):
-    kruskal: Kruskal
-    pairwise: dict[str, MannWhitney] = Field(description="By ``a_vs_b``.")
-
-
-class Correlation(Out):
-    r: Number | None
-    p: Number | None
-    n: int
-    df: int | None = None
-    note: str | None = None
-    apa: str | None = None
-
-
-class AgeSummary(Out):
-    median: Number | None
-    min: Number | None
-    max: Number | None
-    n: int
-    note: str | None = None
-
-
-class DemographicsSummary(Out):
-    n: int
-    gender: dict[str, int]
-    age: AgeSummary
-    apa: str | None = Field(description="The APA sentence; null without participants.")
-
-
-class Design(Out):
-    conditions: list[str]
-    probes: bool = Field(description="Every condition has the probe steps.")
-
-
-class SelectionOut(Out):
-    mode: Mode
-    include_partial: bool
-    excluded: str
-
-
-class SimulatedFigures(Out):
-    iou: Number | None
-    iou_queries: Number | None
-    reward: Number | None
-
-
-class DrawStimulus(Out):
-    seed: int | None
-    simulated: SimulatedFigures | None
-    percentile: dict[str, Number] | None = Field(description="Among the reference seeds'.")
-
-
-class DrawGroup(Summaries):
-    stimulus_set_id: int | None
-    draw: int
-    n: int
-    stimulus: DrawStimulus | None
-
-
-class DrawReport(Out):
-    draws: list[DrawGroup]
-    tests: dict[str, Kruskal] = Field(description="Per measure, across the robot's draws.")
-
-
-class AnalysisOut(Out):
-    n_participants: int
-    n_observations: int
-    unit: Unit
-    n: Counted
-    by_condition: dict[str, ConditionSummaries]
-    by_robot_condition: dict[str, dict[str, Summaries]]
-    conditions: list[str]
-    tests: dict[str, Compared] = Field(description="Per measure, across the conditions.")
-    correlations: dict[str, Correlation]
-    tests_by_robot: dict[str, dict[str, Compared]]
-    demographics: DemographicsSummary
-    design: Design
-    selection: SelectionOut
-    by_draw: dict[str, DrawReport] | None = Field(
-        default=None, description="``?by=draw``: traversal grouped by the draw seen, per robot."
-    )
-
-
-class FittedParameter(Out):
-    estimate: Number | None
-    ci95: list[Number] | None
-    fixed: bool | None = None
-    open_ends: list[str] | None = Field(
-        default=None, description="Interval ends that reached the search's bound."
-    )
-
-
-class StimulusSetRef(Out):
-    id: int
-    content_hash: str
-    planner_version: str | None
-
-
-class HumanModelOut(Out):
-    parameters: dict[str, FittedParameter] = Field(description="gamma, weight, d0, lapse, tau.")
-    planner_config: dict[str, Number | None] = Field(
-        description="The values the stimuli were planned with."
-    )
-    n_participants: int
-    n_points: int
-    log_likelihood: Number | None
-    kind: str
-    prior: Number
-    method: str
-    intervals: str
-    interval_factors: dict[str, Number]
-    converged: bool
-    notes: list[str]
-    robot: str | None
-    condition: str | None
-    planner_config_version: str | int | None
-    stimulus_sets: list[StimulusSetRef]
-    selection: SelectionOut
-
-
-class PowerOut(Out):
-    n_per_condition: int
-    runs: int
-    alpha: Number
-    seed: int
-    conditions: list[str]
-    power: dict[str, Number] = Field(description="Per test (``measure.test``).")
-    monte_carlo_se: dict[str, Number]
-    seconds: Number
 
 
 # -- exports, stimuli, pilot -----------------------------------------------------------------
@@ -1110,35 +669,6 @@ class StimuliOut(Out):
     belief_model: BeliefModelOut
     robots: dict[str, StimulusRobot]
     stimulus_set_id: int
-
-
-class PilotResult(Out):
-    """A finished run's result; or, ``stale``, the state of a run that stopped reporting."""
-
-    requested: int | None = None
-    completed: int | None = None
-    errors: list[str] | None = None
-    n_errors: int | None = None
-    seconds: Number | None = None
-    seed: int | None = None
-    stale: bool | None = None
-    running: bool | None = None
-    done: int | None = None
-    started_at: Number | None = None
-    updated_at: Number | None = None
-
-
-class PilotStatusOut(Out):
-    running: bool
-    done: int | None = None
-    requested: int | None = None
-    started_at: Number | None = Field(default=None, description="Unix seconds.")
-    updated_at: Number | None = None
-    last: PilotResult | None = Field(default=None, description="The last run's result.")
-
-
-class PilotStartedOut(PilotStatusOut):
-    started: bool = Field(description="False: a pilot was running already.")
 
 
 class DictionaryOut(RootModel[dict[str, DictionaryTable]]):
