@@ -29,7 +29,28 @@ from app.participant_deps import (
     StudyConfigDep,
     current,
 )
-from app.participant_schemas import (
+from app.services.adaptive import adaptive
+from app.services.participant import answers
+from app.services.participant.answers import (
+    AnswerConflict,
+    HasStep,
+    InvalidAnswer,
+    StepConflict,
+    TooManyAnswers,
+    TooSoon,
+    current_step,
+)
+from app.services.participant.assignment import (
+    Arrival,
+    ModeNotAllowed,
+    RecruitmentClosed,
+    RepeatWorker,
+    StudyNotReady,
+    arrive,
+    mode_allowed,
+)
+from app.services.participant.debug_links import debug_token_condition
+from app.services.participant.schemas import (
     ClientEvent,
     DemographicsAnswer,
     EstimateAnswer,
@@ -39,29 +60,9 @@ from app.participant_schemas import (
     SurveyAnswer,
     ViewReport,
 )
-from app.services import adaptive, answers
-from app.services.answers import (
-    AnswerConflict,
-    HasStep,
-    InvalidAnswer,
-    StepConflict,
-    TooManyAnswers,
-    TooSoon,
-    current_step,
-)
-from app.services.assignment import (
-    Arrival,
-    ModeNotAllowed,
-    RecruitmentClosed,
-    RepeatWorker,
-    StudyNotReady,
-    arrive,
-    mode_allowed,
-)
-from app.services.debug_links import debug_token_condition
-from app.services.stimuli import get_bundle
-from app.services.study_config import StudyConfig
-from app.services.tokens import derive_token
+from app.services.participant.tokens import derive_token
+from app.services.study.stimuli import get_bundle
+from app.services.study.study_config import StudyConfig
 from app.vocabulary import ADAPTIVE
 
 # Arrivals: a new session (or the resumed one of a returning worker).
