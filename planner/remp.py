@@ -155,15 +155,11 @@ def smooth_belief_np(
 ) -> np.ndarray:
     """NumPy twin of the NLP's belief interpolant, at points (M, 2) on the grid
     (nbx, nby), or (M, 3) on the grid (nbx, nby, nbz) over ``zs``; returns (M,)."""
-    if zs is not None:
-        kx, ky, kz = (_weights_np(points[:, k], a) for k, a in enumerate((xs, ys, zs)))
-        return np.einsum("mi,ijk,mj,mk->m", kx, grid, ky, kz)
-    hx, hy = xs[1] - xs[0], ys[1] - ys[0]
-    kx = np.exp(-0.5 * ((points[:, :1] - xs[None]) / hx) ** 2)
-    ky = np.exp(-0.5 * ((points[:, 1:2] - ys[None]) / hy) ** 2)
-    kx /= kx.sum(1, keepdims=True)
-    ky /= ky.sum(1, keepdims=True)
-    return np.einsum("mi,ij,mj->m", kx, grid, ky)
+    axes = (xs, ys) if zs is None else (xs, ys, zs)
+    weights = [_weights_np(points[:, k], a) for k, a in enumerate(axes)]
+    if zs is None:
+        return np.einsum("mi,ij,mj->m", weights[0], grid, weights[1])
+    return np.einsum("mi,ijk,mj,mk->m", weights[0], grid, weights[1], weights[2])
 
 
 class Remp:
